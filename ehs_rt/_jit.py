@@ -1,0 +1,39 @@
+"""numba, when it is there; plain Python otherwise (said once, at import).
+
+Kernels are written as explicit loops over axes with scalar arithmetic, which numba
+compiles to allocation-free machine code. Without numba the same functions run as plain
+Python (correct, slower); ``ehs_rt.control`` then selects its pure-numpy step instead.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable
+from typing import Any
+
+log = logging.getLogger("ehs_rt")
+
+try:
+    if os.environ.get("EHS_RT_DISABLE_NUMBA"):
+        raise ImportError("disabled by EHS_RT_DISABLE_NUMBA")
+    import numba as _numba
+
+    HAVE_NUMBA = True
+    NUMBA_ERROR = ""
+except ImportError as exc:  # pragma: no cover - exercised in a subprocess test
+    _numba = None
+    HAVE_NUMBA = False
+    NUMBA_ERROR = str(exc)
+    log.warning("numba not available (%s): using the pure-numpy/Python path", exc)
+
+
+def njit(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``numba.njit(cache=True, fastmath=False)`` or the function itself without numba.
+
+    The plain function stays reachable as ``kernel.py_func`` in both cases.
+    """
+    if HAVE_NUMBA:
+        return _numba.njit(cache=True)(fn)
+    fn.py_func = fn  # type: ignore[attr-defined]
+    return fn

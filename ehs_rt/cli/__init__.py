@@ -1,0 +1,62 @@
+"""``ehs-rt``: the command line. Each subcommand lives in its own module of this package
+with ``add_parser(subparsers)`` (which sets ``func``) so this file never grows per command.
+
+Exit codes: 0 success, 1 a run that completed but failed its goal (e.g. a fault),
+2 bad input (usage, configuration, missing file or interface), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from ehs_rt import __version__
+from ehs_rt.config import ConfigError
+
+#: subcommand name -> module defining ``add_parser(subparsers)``
+COMMANDS = {
+    "sim": "ehs_rt.cli.sim",
+    "reproduce": "ehs_rt.cli.reproduce",
+    "run": "ehs_rt.cli.run",
+    "demo": "ehs_rt.cli.demo",
+    "plot": "ehs_rt.cli.plot",
+    "busload": "ehs_rt.cli.busload",
+    "bench": "ehs_rt.cli.bench",
+}
+
+
+class UsageError(Exception):
+    """Bad command-line input found after parsing; printed as one line, exit 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ehs-rt",
+        description="Real-time velocity-free tracking control of an electrohydraulic servo "
+        "axis over CAN (command-filtered backstepping with a cascaded adaptive ESO).",
+    )
+    parser.add_argument("--version", action="version", version=f"ehs-rt {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for module in COMMANDS.values():
+        importlib.import_module(module).add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, UsageError, FileNotFoundError) as exc:
+        print(f"ehs-rt {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"ehs-rt {args.command}: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,8 @@
+"""``ehs-rt plot``: PLACEHOLDER until its issue lands (replace this whole module)."""
+
+import argparse
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("plot", help="(not yet built)")
+    p.set_defaults(func=lambda args: print("ehs-rt plot: not built yet") or 1)

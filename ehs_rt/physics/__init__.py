@@ -1,0 +1,21 @@
+"""The plant of the paper (eq. 1-6, Table 1): parameters, model functions, integrator.
+
+Pure: no I/O, no clock, no CAN. Units are SI throughout (m, m/s, Pa, N, V, s).
+"""
+
+from ehs_rt.physics.params import DisturbanceParams, PlantParams, pack_params
+from ehs_rt.physics.model import f1, f2, f3, s, chamber_pressures, load_pressure
+from ehs_rt.physics.plant import Plant
+
+__all__ = [
+    "DisturbanceParams",
+    "PlantParams",
+    "pack_params",
+    "f1",
+    "f2",
+    "f3",
+    "s",
+    "chamber_pressures",
+    "load_pressure",
+    "Plant",
+]
