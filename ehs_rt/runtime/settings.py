@@ -1,0 +1,181 @@
+"""The daemon's configuration tables ``[loop]``, ``[safety]``, ``[limits]``, ``[setpoint]``
+and the validation of a whole ``--config`` TOML file at start-up.
+
+Each table is a frozen dataclass validated once at construction (:mod:`ehs_rt.config`);
+the loop reads plain attributes and never validates. The model, gains and reference tables
+(``[plant]``, ``[model]``, ``[disturbance]``, ``[trajectory]``, ``[controller]``) belong to
+the control core and are loaded by its own loaders (:mod:`ehs_rt.sim.config`); the
+emulator's tables (``[emulator]``, ``[valve]``, ...) are accepted and ignored here.
+
+Example ``axis.toml``::
+
+    [loop]
+    rate_hz = 1000
+    sample_window = 0.4      # of the period
+    time_scale = 1.0         # wall-clock stretch (5.0 = five times slower)
+
+    [safety]
+    max_missing = 3          # predicted cycles before SENSOR_TIMEOUT
+    safe_state = "hold"      # or "disabled"
+
+    [limits]
+    stroke_min = -1.2
+    stroke_max = 1.2
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+from ehs_rt.config import ConfigError, check_sections, from_table, load_toml, param, validate
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """``[loop]``: rate, sample window, mode and pacing of the fixed-rate loop (DESIGN §3)."""
+
+    rate_hz: float = param(1000.0, "Hz", ge=1, le=10000, doc="control rate 1/T")
+    sample_window: float = param(0.4, "periods", gt=0, lt=1,
+                                 doc="sensor frames are collected until t_k + window*T")
+    mode: str = param("sync", choices=("sync", "cyclic"),
+                      doc="sync: sensors answer SYNC(k); cyclic: sensors on their own timers")
+    stale_periods: float = param(3.0, "periods", gt=0,
+                                 doc="cyclic mode: a sample older than this is stale")
+    time_scale: float = param(1.0, "", ge=1, le=1000,
+                              doc="wall-clock cycle = time_scale * T; the control law keeps T")
+    status_every: int = param(10, "cycles", ge=1, le=1000,
+                              doc="Controller_Status / Controller_Estimates every N cycles")
+    stats_interval_s: float = param(1.0, "s", ge=0, doc="one stats line this often (0 = off)")
+    warn_interval_s: float = param(1.0, "s", ge=0, doc="overrun warnings at most this often")
+    record_capacity: int = param(65536, "cycles", ge=16,
+                                 doc="recorder ring size (flushed by a non-RT thread)")
+
+    def __post_init__(self) -> None:
+        validate(self, "loop")
+
+    @property
+    def period_s(self) -> float:
+        """Control period T [s] (the control law's dt)."""
+        return 1.0 / self.rate_hz
+
+    @property
+    def wall_period_ns(self) -> int:
+        """Wall-clock cycle [ns]: T stretched by ``time_scale``."""
+        return int(round(1e9 * self.time_scale / self.rate_hz))
+
+    @property
+    def window_ns(self) -> int:
+        """Wall-clock sample window [ns] after the deadline."""
+        return int(round(self.sample_window * self.wall_period_ns))
+
+
+@dataclass(frozen=True)
+class SafetySettings:
+    """``[safety]``: fault budgets, the safe command, start-up and reset behaviour (DESIGN §4)."""
+
+    max_missing: int = param(3, "cycles", ge=0, le=1000,
+                             doc="consecutive cycles predicted without a sample, then SENSOR_TIMEOUT")
+    ready_cycles: int = param(20, "cycles", ge=1,
+                              doc="consecutive fresh cycles of both sensors before READY")
+    e2e_budget: int = param(20, "frames", ge=1,
+                            doc="rejected frames in the leaky bucket before E2E_BUDGET")
+    e2e_leak_cycles: int = param(100, "cycles", ge=1,
+                                 doc="the reject bucket loses one frame every N cycles")
+    overrun_budget: int = param(10, "cycles", ge=1,
+                                doc="consecutive overruns before OVERRUN_BUDGET")
+    safe_state: str = param("hold", choices=("hold", "disabled"),
+                            doc="valve command on FAULT: HOLD with hold_setpoint, or DISABLED")
+    hold_setpoint: float = param(0.0, "%", ge=-100, le=100, doc="spool setpoint used in HOLD")
+    auto_start: bool = param(True, doc="READY -> ACTIVE by itself once sensors are fresh")
+    arm_cycles: int = param(2, "cycles", ge=0, le=100,
+                            doc="HOLD commands sent between READY and ACTIVE (CiA 408 D->H->M)")
+    valve_status_timeout_s: float = param(0.1, "s", gt=0,
+                                          doc="no Valve_Status for this long in ACTIVE: VALVE_FAULT")
+    require_valve_status: bool = param(True, doc="READY needs a healthy Valve_Status")
+
+    def __post_init__(self) -> None:
+        validate(self, "safety")
+
+
+@dataclass(frozen=True)
+class LimitsSettings:
+    """``[limits]``: stroke and pressure limits that trip STROKE_LIMIT / PRESSURE_LIMIT."""
+
+    stroke_min: float = param(-1.2, "m", ge=-2, le=2, doc="lowest allowed rod position")
+    stroke_max: float = param(1.2, "m", ge=-2, le=2, doc="highest allowed rod position")
+    pressure_max: float = param(10e6, "Pa", gt=0, doc="highest allowed chamber pressure P_A, P_B")
+
+    def __post_init__(self) -> None:
+        validate(self, "limits")
+        if not self.stroke_min < self.stroke_max:
+            raise ConfigError(
+                f"[limits] stroke_min = {self.stroke_min!r} must be below "
+                f"stroke_max = {self.stroke_max!r}"
+            )
+
+
+@dataclass(frozen=True)
+class SetpointSettings:
+    """``[setpoint]``: Setpoint frames from a supervisor (``[trajectory] kind = "setpoint"``)."""
+
+    position_min: float = param(-1.0, "m", ge=-2, le=2, doc="setpoints are clamped to this")
+    position_max: float = param(1.0, "m", ge=-2, le=2, doc="setpoints are clamped to this")
+    max_velocity: float = param(0.5, "m/s", gt=0, le=3.2767, doc="reference rate limit")
+    timeout_s: float = param(0.05, "s", gt=0, doc="no valid Setpoint for this long: SETPOINT_TIMEOUT")
+
+    def __post_init__(self) -> None:
+        validate(self, "setpoint")
+        if not self.position_min < self.position_max:
+            raise ConfigError(
+                f"[setpoint] position_min = {self.position_min!r} must be below "
+                f"position_max = {self.position_max!r}"
+            )
+
+
+#: tables read by the daemon itself
+DAEMON_TABLES = ("loop", "safety", "limits", "setpoint")
+#: tables read by the control core's loaders (ehs_rt.sim.config)
+CONTROL_TABLES = ("plant", "model", "disturbance", "trajectory", "controller")
+#: tables the emulator reads (accepted so one file can serve ehs-plant and ehs-rt demo)
+EMULATOR_TABLES = ("emulator", "valve", "lvdt", "pressure", "noise", "faults")
+ALL_TABLES = DAEMON_TABLES + CONTROL_TABLES + EMULATOR_TABLES
+
+
+@dataclass(frozen=True)
+class DaemonSettings:
+    """The daemon's own tables, validated together; ``raw`` keeps the whole file."""
+
+    loop: LoopSettings
+    safety: SafetySettings
+    limits: LimitsSettings
+    setpoint: SetpointSettings
+    raw: Mapping[str, Any]
+    source: str = "defaults"
+
+
+def settings_from_dict(config: Mapping[str, Any], source: str = "config",
+                       loop_overrides: Mapping[str, Any] | None = None) -> DaemonSettings:
+    """Validate the daemon's tables of an already-parsed TOML document.
+
+    :param loop_overrides: command-line values that replace ``[loop]`` keys (e.g. ``rate_hz``).
+    :raises ConfigError: unknown table or key, wrong type, value out of range.
+    """
+    check_sections(config, ALL_TABLES, source)
+    for name in DAEMON_TABLES:
+        if name in config and not isinstance(config[name], dict):
+            raise ConfigError(f"{source}: [{name}] must be a table")
+    loop = from_table(LoopSettings, config.get("loop"), "loop", **dict(loop_overrides or {}))
+    safety = from_table(SafetySettings, config.get("safety"), "safety")
+    limits = from_table(LimitsSettings, config.get("limits"), "limits")
+    setpoint = from_table(SetpointSettings, config.get("setpoint"), "setpoint")
+    return DaemonSettings(loop=loop, safety=safety, limits=limits, setpoint=setpoint,
+                          raw=dict(config), source=source)
+
+
+def load_settings(path: str | Path | None,
+                  loop_overrides: Mapping[str, Any] | None = None) -> DaemonSettings:
+    """Read and validate ``--config FILE`` (``None``: every default)."""
+    raw = load_toml(path)
+    return settings_from_dict(raw, str(path) if path else "defaults", loop_overrides)

@@ -1,0 +1,269 @@
+"""The safety supervisor: controller states, fault detection, the valve command to send.
+
+States (DESIGN §4, ``Controller_Status.State`` of the DBC)::
+
+    INIT --sensors fresh, valve healthy--> READY --auto start / start()--> ACTIVE
+      ^                                     |  ^                             |
+      +------------ sensors stale ----------+  +---- reset (EStop RESET, ----+--> FAULT (latched)
+                                                      CLI) from FAULT
+
+Every fault latches FAULT with its code (``Controller_Status.FaultCode``) and the valve's
+safe command (HOLD with the hold setpoint, or DISABLED) is what :meth:`Supervisor.command`
+returns from that cycle on; the loop asks for the command after the checks of the cycle,
+so the safe command goes out in the same cycle as the detection.
+
+Pure and O(1) per cycle: no I/O, no clock (times are cycle numbers), no allocation.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+from ehs_rt.runtime.settings import LimitsSettings, SafetySettings
+
+
+#: cycles after an R-bit pulse during which Valve_Status may still show the old latched fault
+_PULSE_SETTLE = 3
+
+
+class State(IntEnum):
+    """Controller state, as ``Controller_Status.State`` in the DBC."""
+
+    INIT = 0
+    READY = 1
+    ACTIVE = 2
+    FAULT = 3
+
+
+class Fault(IntEnum):
+    """Controller fault code, as ``Controller_Status.FaultCode`` in the DBC."""
+
+    NONE = 0
+    SENSOR_TIMEOUT = 1
+    E2E_BUDGET = 2
+    STROKE_LIMIT = 3
+    PRESSURE_LIMIT = 4
+    VALVE_FAULT = 5
+    OVERRUN_BUDGET = 6
+    NON_FINITE = 7
+    SETPOINT_TIMEOUT = 8
+    ESTOP = 9
+
+
+class ControlWord(IntEnum):
+    """CiA 408 control word of ``Valve_Command`` (bits D=1, H=2, M=4, R=8)."""
+
+    INIT = 0
+    DISABLED = 1
+    HOLD = 3
+    ACTIVE = 7
+    DISABLED_RESET = 9
+    HOLD_RESET = 11
+    ACTIVE_RESET = 15
+
+
+class ValveState(IntEnum):
+    """CiA 408 device state reported in ``Valve_Status.DeviceState``."""
+
+    INIT = 0
+    DISABLED = 1
+    HOLD = 2
+    ACTIVE = 3
+    FAULT_HOLD = 4
+    FAULT_DISABLED = 5
+
+
+class EStopCommand(IntEnum):
+    """``EStop.Command``."""
+
+    NONE = 0
+    STOP = 1
+    RESET = 2
+
+
+class Supervisor:
+    """State machine and fault checks of one controller (all axes share one state).
+
+    Per cycle the loop calls, in this order: :meth:`sensors` (which samples arrived),
+    :meth:`check_measurements` (limits), the event methods as frames arrive
+    (:meth:`valve_status`, :meth:`estop`, :meth:`rejects`), :meth:`update` (transitions;
+    returns True on the cycle the loop must seed the controller and go ACTIVE), then after
+    the step :meth:`check_step` and finally :meth:`command` for the Valve_Command.
+    """
+
+    def __init__(self, safety: SafetySettings, limits: LimitsSettings, cycle_s: float) -> None:
+        self.safety = safety
+        self.limits = limits
+        self.state = State.INIT
+        self.fault = Fault.NONE
+        self.fault_cycle = -1          #: cycle number the latched fault was detected in
+        self.fault_count = 0           #: faults entered since start
+        self.last_fault = Fault.NONE   #: the most recent fault (kept after reset)
+        self.missing_y = safety.max_missing + 1  #: consecutive cycles without a valid position
+        self.missing_p = safety.max_missing + 1  #: consecutive cycles without a valid pressure
+        self.predicted = 0             #: cycles run on prediction (no innovation), total
+        self.fresh = 0                 #: consecutive cycles with neither sensor timed out
+        self.reject_bucket = 0.0       #: leaky bucket of rejected frames
+        self.valve_device = -1         #: last DeviceState from Valve_Status (-1: none yet)
+        self.valve_code = 0            #: last FaultCode from Valve_Status
+        self.valve_seen_cycle = -1     #: cycle of the last Valve_Status
+        self.reset_cycle = 0           #: cycle of the last reset pulse (R bit)
+        self.arm_left = 0              #: HOLD cycles left before ACTIVE
+        self._reset_requested = False
+        self._start_requested = safety.auto_start
+        self._valve_timeout_cycles = max(1, int(round(safety.valve_status_timeout_s / cycle_s)))
+        self._leak = 1.0 / safety.e2e_leak_cycles
+        self._safe_word = ControlWord.HOLD if safety.safe_state == "hold" else ControlWord.DISABLED
+        self._pulse_pending = True     # claim the valve at start-up: clear a stale latch
+
+    # ---- requests from outside the loop (CLI, signals, EStop RESET) -----------------------
+    def request_reset(self) -> None:
+        """Ask to leave FAULT for READY at the next :meth:`update` (EStop RESET or CLI)."""
+        self._reset_requested = True
+
+    def request_start(self) -> None:
+        """Ask READY -> ACTIVE (what ``auto_start`` does by itself)."""
+        self._start_requested = True
+
+    # ---- per-cycle inputs -----------------------------------------------------------------
+    def trip(self, fault: Fault, k: int) -> bool:
+        """Latch ``fault`` (first one wins). Returns True if this call entered FAULT."""
+        if self.state == State.FAULT:
+            return False
+        self.state = State.FAULT
+        self.fault = fault
+        self.last_fault = fault
+        self.fault_cycle = k
+        self.fault_count += 1
+        self.arm_left = 0
+        return True
+
+    def sensors(self, k: int, have_y: bool, have_p: bool) -> None:
+        """Count missing samples; beyond ``max_missing`` in ACTIVE it is SENSOR_TIMEOUT."""
+        self.missing_y = 0 if have_y else self.missing_y + 1
+        self.missing_p = 0 if have_p else self.missing_p + 1
+        if max(self.missing_y, self.missing_p) <= self.safety.max_missing:
+            self.fresh += 1
+        else:
+            self.fresh = 0
+        if self.state == State.ACTIVE:
+            if not (have_y and have_p):
+                self.predicted += 1
+            if max(self.missing_y, self.missing_p) > self.safety.max_missing:
+                self.trip(Fault.SENSOR_TIMEOUT, k)
+
+    def check_measurements(self, k: int, y: float, pa: float, pb: float,
+                           out_of_range: bool = False) -> None:
+        """Stroke and pressure limits on the latest valid samples (READY and ACTIVE)."""
+        if self.state not in (State.READY, State.ACTIVE):
+            return
+        lim = self.limits
+        if out_of_range or not (lim.stroke_min <= y <= lim.stroke_max):
+            self.trip(Fault.STROKE_LIMIT, k)
+        elif pa > lim.pressure_max or pb > lim.pressure_max:
+            self.trip(Fault.PRESSURE_LIMIT, k)
+
+    def valve_status(self, k: int, device_state: int, fault_code: int) -> None:
+        """A valid Valve_Status: a valve fault or watchdog trips VALVE_FAULT."""
+        self.valve_device = device_state
+        self.valve_code = fault_code
+        self.valve_seen_cycle = k
+        if self.state in (State.READY, State.ACTIVE) and k > self.reset_cycle + _PULSE_SETTLE and (
+            fault_code != 0 or device_state in (ValveState.FAULT_HOLD, ValveState.FAULT_DISABLED)
+        ):
+            self.trip(Fault.VALVE_FAULT, k)
+
+    def estop(self, k: int, command: int) -> None:
+        """EStop frame: STOP latches ESTOP in any state, RESET asks for a reset."""
+        if command == EStopCommand.STOP:
+            self.trip(Fault.ESTOP, k)
+        elif command == EStopCommand.RESET:
+            self.request_reset()
+
+    def rejects(self, k: int, n_new: int) -> None:
+        """``n_new`` frames rejected this cycle (CRC, counter, length, range) into the bucket."""
+        b = self.reject_bucket + n_new - self._leak
+        self.reject_bucket = b if b > 0.0 else 0.0
+        if self.reject_bucket > self.safety.e2e_budget and self.state in (State.READY, State.ACTIVE):
+            self.trip(Fault.E2E_BUDGET, k)
+
+    def overruns(self, k: int, consecutive: int) -> None:
+        """Consecutive missed deadlines; over ``overrun_budget`` in ACTIVE: OVERRUN_BUDGET."""
+        if consecutive > self.safety.overrun_budget and self.state == State.ACTIVE:
+            self.trip(Fault.OVERRUN_BUDGET, k)
+
+    def setpoint_timeout(self, k: int) -> None:
+        """The Setpoint stream stopped while following it (ACTIVE only)."""
+        if self.state == State.ACTIVE:
+            self.trip(Fault.SETPOINT_TIMEOUT, k)
+
+    def check_step(self, k: int, finite: bool) -> None:
+        """After the control step: a non-finite command or estimate trips NON_FINITE."""
+        if not finite and self.state == State.ACTIVE:
+            self.trip(Fault.NON_FINITE, k)
+
+    # ---- transitions --------------------------------------------------------------------
+    def _valve_healthy(self, k: int) -> bool:
+        if not self.safety.require_valve_status:
+            return True
+        return (self.valve_seen_cycle > self.reset_cycle + _PULSE_SETTLE and self.valve_code == 0
+                and self.valve_device not in (ValveState.FAULT_HOLD, ValveState.FAULT_DISABLED))
+
+    def update(self, k: int) -> bool:
+        """Run the transitions of cycle ``k``. Returns True when the loop must go ACTIVE now
+        (seed the observers, offset the reference, restart the gain schedule's t)."""
+        st = self.state
+        if st == State.FAULT:
+            if self._reset_requested:
+                self._reset_requested = False
+                self.state = State.READY
+                self.fault = Fault.NONE
+                self._pulse_pending = True
+            return False
+        self._reset_requested = False
+        if st == State.ACTIVE:
+            if (self.safety.require_valve_status
+                    and k - self.valve_seen_cycle > self._valve_timeout_cycles):
+                self.trip(Fault.VALVE_FAULT, k)
+            return False
+        # INIT or READY
+        ready = self.fresh >= self.safety.ready_cycles and self._valve_healthy(k)
+        if st == State.INIT:
+            if ready:
+                self.state = State.READY
+            return False
+        if self.fresh == 0:  # READY, a sensor timed out: back to INIT (not a fault, loop open)
+            self.state = State.INIT
+            self.arm_left = 0
+            return False
+        if not ready or not self._start_requested:
+            return False
+        if self.arm_left == 0:
+            self.arm_left = self.safety.arm_cycles + 1
+        self.arm_left -= 1
+        if self.arm_left > 0:
+            return False
+        self.state = State.ACTIVE
+        return True
+
+    def command(self, k: int) -> tuple[int, bool]:
+        """Valve control word for cycle ``k`` and whether the spool setpoint is live (ACTIVE).
+
+        In INIT/READY: DISABLED (with a one-cycle R-bit pulse after start-up and after a
+        reset, to clear the valve's latched faults); while arming: HOLD; in FAULT: the
+        configured safe command.
+        """
+        st = self.state
+        if st == State.ACTIVE:
+            return int(ControlWord.ACTIVE), True
+        if st == State.FAULT:
+            return int(self._safe_word), False
+        if self._pulse_pending and k > self.reset_cycle:
+            # R acts on its 0 -> 1 edge: one DISABLED cycle before, the pulse, DISABLED after
+            if k >= 1:
+                self._pulse_pending = False
+                self.reset_cycle = k
+                return int(ControlWord.DISABLED_RESET), False
+        if self.arm_left > 0:
+            return int(ControlWord.HOLD), False
+        return int(ControlWord.DISABLED), False
