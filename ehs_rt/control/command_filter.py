@@ -1,0 +1,25 @@
+"""First-order command filter (eq. 21), discretised exactly.
+
+alpha_f' = -tau (alpha_f - alpha) with alpha held over a sample period T has the exact
+solution alpha_f+ = alpha + (alpha_f - alpha) exp(-tau T). Explicit Euler instead has its
+pole at 1 - tau T, which is -1 for tau = 2000 at 1 kHz (a 500 Hz oscillation).
+The derivative the control law uses is the one consistent with that update,
+(alpha_f+ - alpha_f) / T: the continuous formula tau (alpha - alpha_f) overestimates it
+2.3x at 1 kHz and drives u into a limit cycle (``equations.md``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ehs_rt._jit import njit
+
+
+@njit
+def filter_advance(alpha, alpha_f, tau, T):
+    """One exact period of eq. (21). Returns (alpha_f at t+T, consistent alpha_f' over T).
+
+    Units follow ``alpha`` (m/s for alpha1, m/s^2 for alpha2); ``tau`` in 1/s, ``T`` in s.
+    """
+    alpha_f_next = alpha + (alpha_f - alpha) * np.exp(-tau * T)  # (21), exact
+    return alpha_f_next, (alpha_f_next - alpha_f) / T

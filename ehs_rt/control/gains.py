@@ -1,0 +1,97 @@
+"""Controller gains: the paper's (section 4) and the shipped, latency-robust defaults.
+
+Keys are named as the paper's symbols. ``ControllerGains()`` are the shipped defaults,
+tuned to survive the 0.3-0.6 ms SYNC-to-command delay of a 1 Mbit/s CAN bus at 1 kHz;
+:func:`paper_gains` gives the paper's exact values. One set serves all four controllers;
+each uses the keys it needs (see ``docs/control.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ehs_rt.config import ConfigError, param, validate
+
+# Column indices of the packed gain row (n_axes, NG) the kernels read.
+(G_K1, G_K2, G_K3, G_OMEGA01, G_OMEGA02, G_TAU1, G_TAU2,
+ G_D11, G_D21, G_D31, G_D12, G_D22, G_D32, G_TC, G_VELFREE, G_DISTCOMP,
+ G_KP, G_KI, G_KD, G_KFF, G_WD, G_LAT, G_T) = range(23)
+NG = 23
+
+
+@dataclass(frozen=True)
+class ControllerGains:
+    """Gains of the command-filtered controllers (eq. 12, 21, 26, 30, 34) and of the PID.
+
+    ``latency`` is the SYNC-to-command delay the observer assumes when it propagates the
+    valve input (the previous command stays on the valve for ``latency`` seconds of each
+    period); 0 gives the paper's observer.
+    """
+
+    k1: float = param(200.0, "1/s", gt=0, doc="position error gain (eq. 26)")
+    k2: float = param(250.0, "1/s", gt=0, doc="velocity error gain (eq. 30)")
+    k3: float = param(250.0, "1/s", gt=0, doc="pressure error gain (eq. 34)")
+    omega01: float = param(50.0, "rad/s", gt=0, doc="third-order AESO base bandwidth (eq. 12)")
+    omega02: float = param(20.0, "rad/s", gt=0, doc="second-order AESO base bandwidth (eq. 12)")
+    tau1: float = param(2000.0, "1/s", gt=0, doc="command filter 1 bandwidth (eq. 21)")
+    tau2: float = param(2000.0, "1/s", gt=0, doc="command filter 2 bandwidth (eq. 21)")
+    delta11: float = param(1.0, "", ge=0, doc="sigma1 swing (eq. 12)")
+    delta21: float = param(10.0, "1/s", ge=0, doc="sigma1 steepness (eq. 12)")
+    delta31: float = param(2.0, "", gt=0, doc="sigma1 centre (eq. 12)")
+    delta12: float = param(1.0, "", ge=0, doc="sigma2 swing (eq. 12)")
+    delta22: float = param(10.0, "1/s", ge=0, doc="sigma2 steepness (eq. 12)")
+    delta32: float = param(2.0, "", gt=0, doc="sigma2 centre (eq. 12)")
+    Tc: float = param(2.0, "s", ge=0, doc="gain transition time (eq. 12)")
+    leso_omega1: float = param(50.0, "rad/s", gt=0, doc="CFVFTC-DC third-order LESO bandwidth")
+    leso_omega2: float = param(20.0, "rad/s", gt=0, doc="CFVFTC-DC second-order LESO bandwidth")
+    latency: float = param(0.0, "s", ge=0, lt=0.1, doc="command delay the observer assumes")
+    kp: float = param(1500.0, "V/m", ge=0, doc="PID proportional gain")
+    ki: float = param(0.0, "V/(m s)", ge=0, doc="PID integral gain")
+    kd: float = param(0.0, "V s/m", ge=0, doc="PID derivative gain")
+    kff: float = param(1.0, "", ge=0, doc="PID velocity feed-forward, fraction of A/(kt sqrt(Ps-Pr))")
+    omega_d: float = param(300.0, "rad/s", gt=0, doc="PID derivative filter bandwidth")
+
+    def __post_init__(self) -> None:
+        validate(self, "controller")
+        for k in ("1", "2"):
+            d1, d3 = getattr(self, "delta1" + k), getattr(self, "delta3" + k)
+            if d1 >= d3:
+                raise ConfigError(
+                    f"[controller] delta1{k} = {d1!r} must be below delta3{k} = {d3!r} "
+                    f"(sigma{k} = delta1{k} tanh(.) + delta3{k} must stay > 0)")
+
+    def with_overrides(self, **kw: float) -> "ControllerGains":
+        """A copy with some gains replaced (validated)."""
+        return replace(self, **kw)
+
+
+def paper_gains() -> ControllerGains:
+    """The paper's gains (section 4): k1 = 200, k2 = k3 = 500, omega0 = 50/20, tau = 2000."""
+    return ControllerGains(k2=500.0, k3=500.0, latency=0.0)
+
+
+def pack_gains(g: ControllerGains, T: float, velocity_free: bool, adaptive: bool,
+               disturbance_compensation: bool, n_axes: int) -> np.ndarray:
+    """Pack gains into the (n_axes, NG) float64 array the kernels read.
+
+    ``adaptive`` False uses the constant LESO bandwidths (sigma = 1).
+    """
+    row = np.zeros(NG)
+    row[G_K1], row[G_K2], row[G_K3] = g.k1, g.k2, g.k3
+    row[G_TAU1], row[G_TAU2] = g.tau1, g.tau2
+    if adaptive:
+        row[G_OMEGA01], row[G_OMEGA02] = g.omega01, g.omega02
+        row[G_D11], row[G_D21], row[G_D31] = g.delta11, g.delta21, g.delta31
+        row[G_D12], row[G_D22], row[G_D32] = g.delta12, g.delta22, g.delta32
+        row[G_TC] = g.Tc
+    else:
+        row[G_OMEGA01], row[G_OMEGA02] = g.leso_omega1, g.leso_omega2
+        row[G_D31] = row[G_D32] = 1.0
+    row[G_VELFREE] = 1.0 if velocity_free else 0.0
+    row[G_DISTCOMP] = 1.0 if disturbance_compensation else 0.0
+    row[G_KP], row[G_KI], row[G_KD], row[G_KFF], row[G_WD] = g.kp, g.ki, g.kd, g.kff, g.omega_d
+    row[G_LAT] = g.latency
+    row[G_T] = T
+    return np.ascontiguousarray(np.tile(row, (n_axes, 1)))

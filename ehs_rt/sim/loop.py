@@ -1,0 +1,124 @@
+"""The offline closed loop: sampled controller, RK4 plant, sensor noise, bus latency.
+
+Latency D (the emulator models it the same way): the command computed from the samples at
+t_k takes effect at t_k + D and is held until t_{k+1} + D, so with D = n T + r the plant
+runs [t_k, t_k + r) on u_{k-n-1} and [t_k + r, t_{k+1}) on u_{k-n} (u = 0 before the first).
+:func:`run_loop` is one compiled function (about 1 us a step); :func:`run_loop_python`
+does the same with ``Controller.step`` and ``Plant.advance`` (the numpy path, and the
+cross-check of the compiled loop).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ehs_rt._jit import njit
+from ehs_rt.control.kernel import control_step
+from ehs_rt.control.state import S_OMEGA1, S_OMEGA2, S_X1H, S_X2H, S_X3H, S_XE1H, S_XE2H
+from ehs_rt.physics.plant import disturbances, rk4_advance
+
+# Channels of the record array (n_steps, n_axes, NREC), all at the sample times t_k.
+(R_X1, R_X2, R_X3, R_XE1, R_XE2, R_Y, R_U, R_X1H, R_X2H, R_XE1H, R_X3H, R_XE2H,
+ R_OMEGA1, R_OMEGA2) = range(14)
+NREC = 14
+CHANNELS = ("x1", "x2", "x3", "xe1", "xe2", "y", "u", "x1_hat", "x2_hat", "xe1_hat",
+            "x3_hat", "xe2_hat", "omega1", "omega2")
+
+
+def delay_split(latency: float, T: float) -> tuple[int, float]:
+    """D = n T + r with 0 <= r < T: returns (n, r)."""
+    n = int(math.floor(latency / T + 1e-12))
+    r = latency - n * T
+    if r < 1e-12 * T:
+        r = 0.0
+    return n, r
+
+
+@njit
+def _substeps(dt, max_substep):
+    n = int(math.ceil(dt / max_substep - 1e-9))
+    return n if n > 1 else 1
+
+
+@njit
+def _record(rec, k, x, y, cstate, d):
+    """True state, disturbances, measurement and the estimates the step at t_k uses."""
+    for i in range(x.shape[0]):
+        r = rec[k, i]
+        r[0], r[1], r[2], r[3], r[4] = x[i, 0], x[i, 1], x[i, 2], d[i, 0], d[i, 1]
+        r[5] = y[i]
+        s = cstate[i]
+        r[7], r[8], r[9], r[10], r[11] = s[S_X1H], s[S_X2H], s[S_XE1H], s[S_X3H], s[S_XE2H]
+        r[12], r[13] = s[S_OMEGA1], s[S_OMEGA2]
+
+
+@njit
+def run_loop(kind, cstate, cgains, cparams, T, x, pparams, dist, max_substep, noise, x1d,
+             x1d_dot, delay_n, delay_r, rec):
+    """Run ``noise.shape[0]`` periods; writes ``rec`` (estimates as used at each t_k)."""
+    n_steps = noise.shape[0]
+    na = x.shape[0]
+    hist = np.zeros((delay_n + 2, na))
+    y = np.zeros(na)
+    x3m = np.zeros(na)
+    xd = np.zeros(na)
+    xdd = np.zeros(na)
+    u = np.zeros(na)
+    ua = np.zeros(na)
+    d = np.zeros((na, 2))
+    have = np.ones(na, dtype=np.bool_)
+    L = delay_n + 2
+    for k in range(n_steps):
+        t = k * T
+        for i in range(na):
+            y[i] = x[i, 0] + noise[k]
+            x3m[i] = x[i, 2]
+            xd[i] = x1d[k]
+            xdd[i] = x1d_dot[k]
+        disturbances(x, t, pparams, dist, d)
+        _record(rec, k, x, y, cstate, d)
+        control_step(kind, cstate, cgains, cparams, y, x3m, xd, xdd, have, have, u)
+        for i in range(na):
+            rec[k, i, R_U] = u[i]
+            hist[k % L, i] = u[i]
+        if delay_r > 0.0:
+            j = k - delay_n - 1
+            for i in range(na):
+                ua[i] = hist[j % L, i] if j >= 0 else 0.0
+            rk4_advance(x, ua, t, delay_r, _substeps(delay_r, max_substep), pparams, dist)
+        j = k - delay_n
+        for i in range(na):
+            ua[i] = hist[j % L, i] if j >= 0 else 0.0
+        rest = T - delay_r
+        rk4_advance(x, ua, t + delay_r, rest, _substeps(rest, max_substep), pparams, dist)
+
+
+def run_loop_python(ctrl, plant, noise: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,
+                    latency: float, rec: np.ndarray) -> None:
+    """:func:`run_loop` written with ``ctrl.step`` and ``plant.advance`` (any backend)."""
+    T = ctrl.T
+    n, r = delay_split(latency, T)
+    na = ctrl.n_axes
+    hist = np.zeros((n + 2, na))
+    L = n + 2
+    zero = np.zeros(na)
+    for k in range(noise.shape[0]):
+        t = k * T
+        y = plant.x[:, 0] + noise[k]
+        d = plant.true_disturbances()
+        rec[k, :, R_X1:R_X3 + 1] = plant.x
+        rec[k, :, R_XE1], rec[k, :, R_XE2] = d[:, 0], d[:, 1]
+        rec[k, :, R_Y] = y
+        for ch, arr in ((R_X1H, ctrl.x1_hat), (R_X2H, ctrl.x2_hat), (R_XE1H, ctrl.xe1_hat),
+                        (R_X3H, ctrl.x3_hat), (R_XE2H, ctrl.xe2_hat),
+                        (R_OMEGA1, ctrl.omega1), (R_OMEGA2, ctrl.omega2)):
+            rec[k, :, ch] = arr
+        u = ctrl.step(y, plant.x[:, 2].copy(), np.full(na, x1d[k]), np.full(na, x1d_dot[k]))
+        rec[k, :, R_U] = u
+        hist[k % L] = u
+        if r > 0.0:
+            plant.advance(r, hist[(k - n - 1) % L] if k - n - 1 >= 0 else zero)
+        plant.advance(T - r, hist[(k - n) % L] if k - n >= 0 else zero)
+        plant.t = t + T

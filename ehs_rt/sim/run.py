@@ -1,0 +1,119 @@
+"""Offline closed-loop simulation: :func:`simulate` one controller on one case.
+
+    from ehs_rt.sim import simulate
+    res = simulate("cfvftc-adc", case=1, rate=1000.0, latency=0.4e-3)
+    res.metrics["rms"]        # m, of e1 = x1 - x1d (true position)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ehs_rt.config import ConfigError
+from ehs_rt.control import make_controller
+from ehs_rt.control.gains import ControllerGains
+from ehs_rt.physics.noise import paper_noise
+from ehs_rt.physics.plant import Plant
+from ehs_rt.reference import Reference, paper_reference
+from ehs_rt.sim.config import AxisConfig, axis_config
+from ehs_rt.sim.loop import CHANNELS, NREC, R_X1, R_U, delay_split, run_loop, run_loop_python
+from ehs_rt.sim.metrics import limit_cycle_index, tracking_metrics
+
+#: default horizon [s] per paper case
+DEFAULT_DURATION = {1: 20.0, 2: 10.0}
+
+
+@dataclass
+class SimResult:
+    """Samples at t_k = k T of one run (axis 0) and its metrics."""
+
+    case: int
+    controller: str
+    rate_hz: float
+    duration_s: float
+    latency_s: float
+    t: np.ndarray
+    x1d: np.ndarray
+    x1d_dot: np.ndarray
+    rec: np.ndarray  # (n_steps, n_axes, NREC), channels ehs_rt.sim.loop.CHANNELS
+    u_max: float
+    metrics: dict[str, float] = field(default_factory=dict)
+
+    def channel(self, name: str, axis: int = 0) -> np.ndarray:
+        """One recorded channel (see ``ehs_rt.sim.loop.CHANNELS``) of one axis."""
+        return self.rec[:, axis, CHANNELS.index(name)]
+
+    @property
+    def e1(self) -> np.ndarray:
+        """True tracking error x1 - x1d [m] of axis 0."""
+        return self.rec[:, 0, R_X1] - self.x1d
+
+    def summary(self) -> dict:
+        """The JSON of ``ehs-rt sim --json``."""
+        return {"case": self.case, "controller": self.controller, "rate_hz": self.rate_hz,
+                "duration_s": self.duration_s, "latency_us": self.latency_s * 1e6,
+                **self.metrics}
+
+
+def noise_signal(case: int, t: np.ndarray, enabled: bool = True) -> np.ndarray:
+    """The paper's position-sensor noise [m] of ``case`` at the times t (zeros if disabled)."""
+    if not enabled:
+        return np.zeros_like(t)
+    return np.fromiter((paper_noise(case, float(tk)) for tk in t), float, t.size)
+
+
+def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0,
+             duration: float | None = None, latency: float = 0.0,
+             config: AxisConfig | None = None, gains: ControllerGains | None = None,
+             reference: Reference | None = None, noise: bool = True,
+             backend: str = "auto") -> SimResult:
+    """Simulate ``controller`` tracking paper ``case`` (or the config's trajectory).
+
+    :param rate: controller sample rate [Hz]. :param duration: [s], default 20 (case 1)
+        or 10 (case 2). :param latency: sample-to-command delay D [s].
+    :param gains: overrides ``config.gains``. :param reference: overrides the trajectory.
+    :param backend: "auto"/"numba" run the compiled loop, "numpy" the Python loop.
+    :raises ConfigError: for bad values (naming the option and what is valid).
+    """
+    if case not in (1, 2):
+        raise ConfigError(f"--case {case!r} is invalid; valid: 1, 2")
+    if not (np.isfinite(rate) and 1.0 <= rate <= 1e6):
+        raise ConfigError(f"--rate {rate!r} Hz is invalid; valid: 1 to 1e6 Hz")
+    duration = DEFAULT_DURATION[case] if duration is None else duration
+    if not (np.isfinite(duration) and 0.0 < duration <= 3600.0):
+        raise ConfigError(f"--duration {duration!r} s is invalid; valid: > 0 and <= 3600 s")
+    if not (np.isfinite(latency) and 0.0 <= latency <= 0.1):
+        raise ConfigError(f"--latency-us {latency * 1e6:g} is invalid; valid: 0 to 100000 us")
+    config = config if config is not None else axis_config({})
+    gains = gains if gains is not None else config.gains
+    ref = reference or config.trajectory or paper_reference(case)
+    T = 1.0 / rate
+    ctrl = make_controller(controller, n_axes=1, T=T, model=config.model, gains=gains,
+                           backend=backend)
+    plant = Plant(config.plant, config.disturbance)
+    n_steps = int(round(duration * rate))
+    t = np.arange(n_steps) * T
+    x1d, x1d_dot = ref.sample(t)
+    x1d = np.ascontiguousarray(x1d, dtype=float)
+    x1d_dot = np.ascontiguousarray(x1d_dot, dtype=float)
+    nz = noise_signal(case, t, noise)
+    x0 = np.zeros((1, 3))
+    x0[0, 0] = x1d[0]
+    plant.reset(x0)
+    ctrl.reset(plant.x[:, 0] + nz[0], plant.x[:, 2].copy())
+    rec = np.zeros((n_steps, 1, NREC))
+    if ctrl.backend == "numba":
+        n, r = delay_split(latency, T)
+        run_loop(ctrl._kind, ctrl.state, ctrl.packed_gains, ctrl.params, T, plant.x,
+                 plant.params, plant.dist, plant.max_substep, nz, x1d, x1d_dot, n, r, rec)
+    else:
+        run_loop_python(ctrl, plant, nz, x1d, x1d_dot, latency, rec)
+    res = SimResult(case, controller, rate, duration, latency, t, x1d, x1d_dot, rec,
+                    config.model.u_max)
+    e1 = res.e1
+    res.metrics = tracking_metrics(t, e1)
+    res.metrics.update(limit_cycle_index(rec[:, 0, R_U], config.model.u_max))
+    res.metrics["finite"] = bool(np.all(np.isfinite(rec)))
+    return res
