@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ehs_rt.config import ConfigError, check_sections, from_table, load_toml, param, validate
+from ehs_rt.sim.config import AXIS_TABLES
 
 
 @dataclass(frozen=True)
@@ -137,9 +138,9 @@ class SetpointSettings:
 #: tables read by the daemon itself
 DAEMON_TABLES = ("loop", "safety", "limits", "setpoint")
 #: tables read by the control core's loaders (ehs_rt.sim.config)
-CONTROL_TABLES = ("plant", "model", "disturbance", "trajectory", "controller")
+CONTROL_TABLES = AXIS_TABLES
 #: tables the emulator reads (accepted so one file can serve ehs-plant and ehs-rt demo)
-EMULATOR_TABLES = ("emulator", "valve", "lvdt", "pressure", "noise", "faults")
+EMULATOR_TABLES = ("emulator", "valve", "sensors")
 ALL_TABLES = DAEMON_TABLES + CONTROL_TABLES + EMULATOR_TABLES
 
 
