@@ -1,8 +1,68 @@
-"""``ehs-rt sim``: PLACEHOLDER until its issue lands (replace this whole module)."""
+"""``ehs-rt sim``: offline closed loop (plant + sampled controller + sensor noise), no CAN.
+
+Examples:
+  ehs-rt sim --case 1 --controller cfvftc-adc --json out.json
+  ehs-rt sim --case 2 --controller cftc --rate 2000 --duration 5
+  ehs-rt sim --case 1 --gains paper --latency-us 400        # the paper's gains on the bus
+  ehs-rt sim --config examples/axis.toml --plot out/sim
+"""
+
+from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
+
+from ehs_rt.config import ConfigError
+from ehs_rt.control import CONTROLLERS
+from ehs_rt.sim import load_axis_config, simulate
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sim", help="(not yet built)")
-    p.set_defaults(func=lambda args: print("ehs-rt sim: not built yet") or 1)
+    p = sub.add_parser("sim", help="offline closed-loop simulation of one controller and case",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--case", type=int, choices=(1, 2), default=1,
+                   help="paper case: trajectory and sensor noise of section 4 (default 1)")
+    p.add_argument("--controller", choices=tuple(CONTROLLERS), default="cfvftc-adc",
+                   help="controller (default cfvftc-adc)")
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
+                   help="controller sample rate in Hz (default 1000)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated seconds (default 20 for case 1, 10 for case 2)")
+    p.add_argument("--config", metavar="FILE",
+                   help="TOML with [plant] [model] [disturbance] [trajectory] [controller]")
+    p.add_argument("--latency-us", type=float, default=0.0, metavar="D",
+                   help="the command of the samples at t_k acts at t_k + D (default 0)")
+    p.add_argument("--gains", choices=("default", "paper"), default="default",
+                   help="base gains: shipped latency-robust defaults or the paper's (default default)")
+    p.add_argument("--no-noise", action="store_true", help="no position-sensor noise")
+    p.add_argument("--json", metavar="FILE", help="write the metrics as JSON")
+    p.add_argument("--plot", metavar="DIR", help="write PNGs: tracking, e1, estimates, u")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_axis_config(args.config, gains=args.gains)
+    res = simulate(args.controller, case=args.case, rate=args.rate, duration=args.duration,
+                   latency=args.latency_us * 1e-6, config=cfg, noise=not args.no_noise)
+    m = res.metrics
+    print(f"{res.controller}  case {res.case}  {res.rate_hz:g} Hz  {res.duration_s:g} s  "
+          f"latency {args.latency_us:g} us  gains {args.gains}")
+    for key in ("mean", "median", "rms", "max_abs", "rms_after_3s"):
+        print(f"  {key:<13} {m[key]: .4e} m")
+    print(f"  {'du_rms':<13} {m['du_rms']: .4e} V    saturated {100 * m['saturated_fraction']:.1f} %")
+    if not m["finite"]:
+        print("  WARNING: the loop produced non-finite values (diverged)")
+    if args.json:
+        try:
+            Path(args.json).write_text(json.dumps(res.summary(), indent=2) + "\n")
+        except OSError as exc:
+            raise ConfigError(f"--json {args.json!r}: cannot write ({exc.strerror})") from None
+    if args.plot:
+        from ehs_rt.sim.plots import plot_run
+        try:
+            files = plot_run(res, args.plot)
+        except OSError as exc:
+            raise ConfigError(f"--plot {args.plot!r}: cannot write ({exc.strerror})") from None
+        print(f"  plots: {', '.join(str(f) for f in files)}")
+    return 0 if m["finite"] else 1

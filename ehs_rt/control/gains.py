@@ -25,14 +25,16 @@ NG = 23
 class ControllerGains:
     """Gains of the command-filtered controllers (eq. 12, 21, 26, 30, 34) and of the PID.
 
-    ``latency`` is the SYNC-to-command delay the observer assumes when it propagates the
-    valve input (the previous command stays on the valve for ``latency`` seconds of each
-    period); 0 gives the paper's observer.
+    ``latency`` D is the sample-to-command delay (SYNC to valve) the controller assumes:
+    the law uses x2^ and x3 predicted to t_k + D under the previous command, and the
+    observer propagates with the previous command for the first D of each period. 0 gives
+    the paper's controller exactly. The shipped D = 0.5 ms keeps the paper's k2 = k3 = 500
+    stable for true delays 0-0.7 ms at 1 kHz (the paper's D = 0 fails from 0.3 ms).
     """
 
     k1: float = param(200.0, "1/s", gt=0, doc="position error gain (eq. 26)")
-    k2: float = param(250.0, "1/s", gt=0, doc="velocity error gain (eq. 30)")
-    k3: float = param(250.0, "1/s", gt=0, doc="pressure error gain (eq. 34)")
+    k2: float = param(500.0, "1/s", gt=0, doc="velocity error gain (eq. 30)")
+    k3: float = param(500.0, "1/s", gt=0, doc="pressure error gain (eq. 34)")
     omega01: float = param(50.0, "rad/s", gt=0, doc="third-order AESO base bandwidth (eq. 12)")
     omega02: float = param(20.0, "rad/s", gt=0, doc="second-order AESO base bandwidth (eq. 12)")
     tau1: float = param(2000.0, "1/s", gt=0, doc="command filter 1 bandwidth (eq. 21)")
@@ -46,7 +48,7 @@ class ControllerGains:
     Tc: float = param(2.0, "s", ge=0, doc="gain transition time (eq. 12)")
     leso_omega1: float = param(50.0, "rad/s", gt=0, doc="CFVFTC-DC third-order LESO bandwidth")
     leso_omega2: float = param(20.0, "rad/s", gt=0, doc="CFVFTC-DC second-order LESO bandwidth")
-    latency: float = param(0.0, "s", ge=0, lt=0.1, doc="command delay the observer assumes")
+    latency: float = param(0.5e-3, "s", ge=0, lt=0.1, doc="sample-to-command delay the predictor assumes")
     kp: float = param(1500.0, "V/m", ge=0, doc="PID proportional gain")
     ki: float = param(0.0, "V/(m s)", ge=0, doc="PID integral gain")
     kd: float = param(0.0, "V s/m", ge=0, doc="PID derivative gain")

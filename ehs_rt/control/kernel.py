@@ -4,8 +4,10 @@
 in their packed gains: schedule on/off, observer or backward difference, disturbance
 compensation on/off); ``pid_step`` the baseline. ``control_step`` dispatches on a kind
 code so the offline simulation loop can be a single compiled function.
-Order within a period (sample at t_k): errors and law from the estimates at t_k, command
-saturated, then filters, xi and observers advanced to t_{k+1} with that command.
+Order within a period (sample at t_k): errors and law from the estimates at t_k (x2^ and
+x3 predicted to t_k + D when the gains' ``latency`` D > 0), command saturated, then filters,
+xi and observers advanced to t_{k+1} with the command as the valve sees it (the previous one
+for the first D of the period, the new one after).
 """
 
 from __future__ import annotations
@@ -69,17 +71,23 @@ def cf_step(state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_out):
         xe1h = s[S_XE1H] * dc
         xe2h = s[S_XE2H] * dc
 
+        # latency predictor: x2, x3 carried to t_k + D, when the command takes effect,
+        # under the previous command that holds the valve until then
+        D = g[G_LAT]
+        uprev = 0.0 if first else s[S_UPREV]
+        x2p = x2h + D * (x3m - Bm * x2h + xe1h)  # (11) without innovation
+        x3p = x3m + D * (_valve_term(x3m, uprev, p) - theta1 * x2h + xe2h)  # (14)
         e1 = ym - x1d[i]  # (22)
         alpha1 = alpha1_law(e1, x1d_dot[i], g[G_K1])  # (26)
         a1f = alpha1 if first else s[S_A1F]
         a1f_next, a1f_dot = filter_advance(alpha1, a1f, g[G_TAU1], T)  # (21)
-        e2 = x2h - a1f  # (22)
-        alpha2 = alpha2_law(e1, e2, x2h, xe1h, a1f_dot, g[G_K2], Bm)  # (30)
+        e2 = x2p - a1f  # (22)
+        alpha2 = alpha2_law(e1, e2, x2p, xe1h, a1f_dot, g[G_K2], Bm)  # (30)
         a2f = alpha2 if first else s[S_A2F]
         a2f_next, a2f_dot = filter_advance(alpha2, a2f, g[G_TAU2], T)  # (21)
-        e3 = x3m - a2f  # (22)
-        num = u_numerator(e2, e3, x2h, xe2h, a2f_dot, g[G_K3], theta1)  # (34)
-        gain = f2(x3m, 1.0 if num >= 0.0 else -1.0, p)
+        e3 = x3p - a2f  # (22)
+        num = u_numerator(e2, e3, x2p, xe2h, a2f_dot, g[G_K3], theta1)  # (34)
+        gain = f2(x3p, 1.0 if num >= 0.0 else -1.0, p)
         umax = p[P_UMAX]
         if gain > 1e-12:
             u = num / gain
@@ -95,7 +103,8 @@ def cf_step(state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_out):
         if g[G_VELFREE] != 0.0:
             w1 = g[G_OMEGA01] * sigma(t, g[G_D11], g[G_D21], g[G_D31], g[G_TC])  # (12)
             w2 = g[G_OMEGA02] * sigma(t, g[G_D12], g[G_D22], g[G_D32], g[G_TC])  # (12)
-            uprev = u if first else s[S_UPREV]
+            if first:
+                uprev = u
             lag = g[G_LAT] / T
             if lag > 1.0:
                 lag = 1.0

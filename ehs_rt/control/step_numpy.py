@@ -64,17 +64,21 @@ def cf_step_numpy(state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_
     xe1h = s[:, S_XE1H] * g[:, G_DISTCOMP]
     xe2h = s[:, S_XE2H] * g[:, G_DISTCOMP]
 
+    D = g[:, G_LAT]
+    uprev = np.where(first, 0.0, s[:, S_UPREV])
+    x2p = x2h + D * (x3m - Bm * x2h + xe1h)  # latency predictor, (11)
+    x3p = x3m + D * (_f2(x3m, _sign(uprev), p) * uprev - theta1 * x2h + xe2h)  # (14)
     e1 = ym - x1d  # (22)
     alpha1 = _alpha1(e1, x1d_dot, g[:, G_K1])  # (26)
     a1f = np.where(first, alpha1, s[:, S_A1F])
     a1f_next, a1f_dot = _filter(alpha1, a1f, g[:, G_TAU1], T)  # (21)
-    e2 = x2h - a1f
-    alpha2 = _alpha2(e1, e2, x2h, xe1h, a1f_dot, g[:, G_K2], Bm)  # (30)
+    e2 = x2p - a1f
+    alpha2 = _alpha2(e1, e2, x2p, xe1h, a1f_dot, g[:, G_K2], Bm)  # (30)
     a2f = np.where(first, alpha2, s[:, S_A2F])
     a2f_next, a2f_dot = _filter(alpha2, a2f, g[:, G_TAU2], T)  # (21)
-    e3 = x3m - a2f
-    num = _num(e2, e3, x2h, xe2h, a2f_dot, g[:, G_K3], theta1)  # (34)
-    gain = _f2(x3m, _sign(num), p)
+    e3 = x3p - a2f
+    num = _num(e2, e3, x2p, xe2h, a2f_dot, g[:, G_K3], theta1)  # (34)
+    gain = _f2(x3p, _sign(num), p)
     umax = p[:, P_UMAX]
     with np.errstate(divide="ignore", invalid="ignore"):
         u = np.where(gain > 1e-12, num / np.where(gain > 1e-12, gain, 1.0), _sign(num) * umax)
@@ -84,7 +88,7 @@ def cf_step_numpy(state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_
              g[:, G_K1], g[:, G_K2], g[:, G_K3], T)  # (24, 28, 32)
     w1 = g[:, G_OMEGA01] * _sigma(t, g[:, G_D11], g[:, G_D21], g[:, G_D31], g[:, G_TC])  # (12)
     w2 = g[:, G_OMEGA02] * _sigma(t, g[:, G_D12], g[:, G_D22], g[:, G_D32], g[:, G_TC])  # (12)
-    uprev = np.where(first, u, s[:, S_UPREV])
+    uprev = np.where(first, u, uprev)
     lag = np.minimum(g[:, G_LAT] / T, 1.0)
     f2u = lag * _f2(x3m, _sign(uprev), p) * uprev + (1.0 - lag) * _f2(x3m, _sign(u), p) * u
     ey = np.where(have_y, y - s[:, S_X1H], 0.0)
