@@ -1,6 +1,176 @@
-"""``ehs-plant``: PLACEHOLDER until the firmware_sim issue lands."""
+"""``ehs-plant``: the plant emulator (LVDT, pressure and valve nodes + hydraulics) on a CAN bus.
+
+Exit codes: 0 stopped cleanly (SIGINT/SIGTERM or ``--duration``), 1 the emulator thread
+failed, 2 bad input (usage, configuration, fault syntax, bus, bus load).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from ehs_rt.config import ConfigError, check_sections, load_toml
+from firmware_sim.faults import HELP_SYNTAX, parse_fault
+
+EPILOG = f"""\
+fault syntax: {HELP_SYNTAX}
+  NODE   lvdt | pressure | valve
+  KIND   drop=P  burst=N  delay=TIME  crc[=P]  counter[=OFFSET]  freeze  stop
+         sensorfault (lvdt)  stuck[=PCT] (valve)
+  START/DURATION in simulated seconds since the first SYNC (s, ms, us suffixes)
+
+examples:
+  ehs-plant -i socketcan -c vcan0                      real time, against ehs-rt run
+  ehs-plant -i socketcan -c vcan0 --mode lockstep      deterministic, one period per SYNC
+  ehs-plant -i virtual -c rig --config axis.toml --stats
+  ehs-plant -i socketcan -c vcan0 --fault lvdt:drop=0.1 --fault valve:stuck@5
+  ehs-plant -i socketcan -c vcan0 --fault pressure:burst=20@3 --fault lvdt:delay=600us
+  ehs-plant -i socketcan -c vcan0 --fault lvdt:freeze@2+0.5 --fault valve:crc@1+0.05
+
+The status line (once a second): simulated time, plant position, valve state (fault),
+spool position, frames in/out, rejected frames, the emulator's work per SYNC
+(integrate + sample + pack + send; p50/p99/max).
+"""
 
 
-def main() -> int:
-    print("ehs-plant: not built yet")
-    return 1
+def build_parser() -> argparse.ArgumentParser:
+    from ehs_rt.can import add_bus_arguments
+
+    p = argparse.ArgumentParser(
+        prog="ehs-plant",
+        description="Emulated rig on the CAN bus: LVDT node, pressure node, G761 valve-driver "
+        "node (CiA 408 device state machine, command watchdog) and the paper's hydraulic "
+        "axis between them. Speaks only the frames of dbc/ehs.dbc.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(p)
+    p.add_argument("--config", metavar="TOML",
+                   help="[plant] [disturbance] (as ehs-rt sim) and [emulator] [valve] [sensors]")
+    p.add_argument("--mode", choices=("realtime", "lockstep"),
+                   help="realtime: plant follows the wall clock (default); lockstep: exactly "
+                   "one period per SYNC, commands act at t_k + latency")
+    p.add_argument("--period", type=float, metavar="S",
+                   help="control period T in seconds (default 1e-3; lockstep time per SYNC, "
+                   "bus-load check)")
+    p.add_argument("--latency", type=float, metavar="S",
+                   help="lockstep: Valve_Command(k) acts at t_k + S (default 4e-4)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault (repeatable), e.g. lvdt:drop=0.1, valve:stuck@2")
+    p.add_argument("--seed", type=int, help="seed of random faults and white noise")
+    p.add_argument("--duration", type=float, metavar="S", help="stop by itself after S seconds")
+    p.add_argument("--stats", action="store_true",
+                   help="print the work-time and frame statistics at exit")
+    p.add_argument("--json", metavar="FILE", help="write the final statistics as JSON")
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    p.add_argument("--dbc", metavar="FILE", help="DBC file (default: the repo's dbc/ehs.dbc)")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    return p
+
+
+def _config(args: argparse.Namespace):
+    from ehs_rt.runtime.settings import ALL_TABLES
+    from firmware_sim.config import load_emulator_config, load_plant_config
+
+    raw = load_toml(args.config)
+    check_sections(raw, ALL_TABLES, args.config or "defaults")
+    for name, value in (("--period", args.period), ("--latency", args.latency),
+                        ("--duration", args.duration)):
+        if value is not None and not value > 0 and not (name == "--latency" and value == 0):
+            raise ConfigError(f"{name} {value!r} must be > 0")
+    cfg = load_emulator_config(raw, mode=args.mode, period_s=args.period,
+                               latency_s=args.latency, seed=args.seed)
+    base = str(Path(args.config).parent) if args.config else None
+    plant, dist = load_plant_config(raw, base)
+    faults = [parse_fault(s) for s in args.fault]
+    return cfg, plant, dist, faults
+
+
+def run(args: argparse.Namespace) -> int:
+    from ehs_rt.can import bus_from_args, check_bus_load, effective_bitrate, load_codecs
+    from firmware_sim.emulator import RX_NAMES, Emulator
+
+    cfg, plant, dist, faults = _config(args)
+    codecs = load_codecs(args.dbc)
+    bitrate = effective_bitrate(args)
+    report = check_bus_load(codecs, 1.0 / cfg.period_s, bitrate)
+    bus = bus_from_args(args, receive_ids=codecs.ids(RX_NAMES))
+    stop = threading.Event()
+
+    def on_signal(signum, frame):  # noqa: ARG001
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    emu = None
+    try:
+        emu = Emulator(bus, config=cfg, plant_params=plant, disturbance=dist, faults=faults,
+                       codecs=codecs)
+        load = getattr(report, "fraction", None)
+        print(f"ehs-plant: {cfg.mode} on {getattr(bus, 'channel_info', bus)}, period "
+              f"{cfg.period_s * 1e3:g} ms"
+              + (f", bus load {100 * load:.1f} % at {bitrate / 1e6:g} Mbit/s" if load is not None else "")
+              + (f", faults: {', '.join(f.spec for f in faults)}" if faults else ""),
+              flush=True)
+        emu.start()
+        end = time.monotonic() + args.duration if args.duration else None
+        next_line = time.monotonic() + 1.0
+        while not stop.is_set():
+            now = time.monotonic()
+            if end is not None and now >= end:
+                break
+            if emu.error is not None:
+                break
+            wait = min(next_line - now, (end - now) if end is not None else 1.0)
+            stop.wait(max(wait, 0.0))
+            if time.monotonic() >= next_line:
+                if not args.quiet:
+                    print(emu.status_line(), flush=True)
+                next_line += 1.0
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if emu is not None:
+            emu.stop()
+        bus.shutdown()
+    if emu.error is not None:
+        print(f"ehs-plant: error: emulator stopped: {emu.error}", file=sys.stderr)
+        return 1
+    stats = emu.stats.as_dict()
+    if args.stats:
+        w = stats["work_us"]
+        print(f"ehs-plant: {stats['syncs']} SYNCs, {stats['commands']} commands, frames "
+              f"in/out {stats['frames_in']}/{stats['frames_out']}, rejects {stats['rejects']}, "
+              f"tx errors {stats['tx_errors']}, dropped by faults {stats['dropped']}")
+        if w["count"]:
+            print(f"ehs-plant: work per SYNC (integrate + sample + pack + send) over {w['count']}: "
+                  f"min {w['min']:.1f} p50 {w['p50']:.0f} p99 {w['p99']:.0f} "
+                  f"p99.9 {w['p999']:.0f} max {w['max']:.1f} us")
+    if args.json:
+        out = {"mode": cfg.mode, "period_s": cfg.period_s, "t": emu.t,
+               "x": emu.plant.x[0].tolist(), "valve_state": emu.valve.state.name,
+               "valve_fault": emu.valve.fault_code.name, **stats}
+        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+    print(f"ehs-plant: stopped at t = {emu.t:.3f} s, valve {emu.valve.state.name}", flush=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return run(args)
+    except (ConfigError, FileNotFoundError) as exc:
+        print(f"ehs-plant: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

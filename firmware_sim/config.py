@@ -1,0 +1,143 @@
+"""The emulator's configuration: ``[emulator]``, ``[valve]`` and ``[sensors]`` TOML tables.
+
+They live in the same file as ``ehs-rt sim``'s ``[plant]`` and ``[disturbance]`` (the true
+plant the emulator integrates), so one file describes the rig for both programs::
+
+    [plant]              # true plant (Table 1 defaults)
+    m = 40.0
+    [emulator]
+    mode = "lockstep"    # or "realtime"
+    period_s = 1e-3      # lockstep: simulated time per SYNC
+    latency_s = 4e-4     # lockstep: Valve_Command(k) acts at t_k + latency_s
+    [valve]
+    natural_frequency_hz = 5000.0
+    damping = 0.7
+    failsafe_pct = 0.0
+    [sensors]
+    noise = "paper"      # "paper" | "white" | "none"
+    noise_case = 1
+
+Every value is checked once, at start-up (:class:`ehs_rt.config.ConfigError` names the key
+and the valid range).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from ehs_rt.config import ConfigError, from_table, param, validate
+from ehs_rt.physics import DisturbanceParams, PlantParams
+
+#: TOML tables this package reads (besides ``[plant]`` and ``[disturbance]``)
+TABLES = ("emulator", "valve", "sensors")
+
+
+@dataclass(frozen=True)
+class ValveConfig:
+    """The valve-driver node (G761 behind a CAN bridge, CiA 408 meaning): ``[valve]``.
+
+    The spool is a second-order lag x'' = wn^2 (r - x) - 2 zeta wn x' from the setpoint r
+    [%] to the spool position x [%] (100 % = u_max V at the plant). Its equivalent delay at
+    low frequency is 2 zeta / wn (45 us for the defaults), small against the 1 ms period,
+    so the default matches the paper's static proportional valve; ``spool_model = "ideal"``
+    is exactly the paper's (spool = setpoint). A real G761 is nearer 150 Hz.
+    """
+
+    spool_model: str = param("second_order", choices=("second_order", "ideal"))
+    natural_frequency_hz: float = param(5000.0, "Hz", gt=0, le=1e6)
+    damping: float = param(0.7, "", gt=0, le=2.0)
+    failsafe_pct: float = param(0.0, "%", ge=-100, le=100,
+                                doc="spool position in INIT, DISABLED, FAULT_DISABLED")
+    watchdog_s: float = param(0.01, "s", ge=0, doc="realtime: max gap between valid commands; 0 = off")
+    watchdog_cycles: int = param(10, "SYNC cycles", ge=0, doc="lockstep: max SYNCs without a valid command; 0 = off")
+    watchdog_reaction: str = param("fault_disabled", choices=("fault_disabled", "fault_hold"))
+    status_period_s: float = param(0.01, "s", gt=0, doc="Valve_Status period (100 Hz)")
+    deviation_limit_pct: float = param(10.0, "%", gt=0, doc="spool monitor: |setpoint - actual| limit")
+    deviation_time_s: float = param(0.01, "s", ge=0, doc="spool monitor: time over the limit -> SPOOL_STUCK; 0 = off")
+    counter_check: bool = param(True, doc="reject a Valve_Command that repeats the last counter")
+
+    def __post_init__(self) -> None:
+        validate(self, "valve")
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """The LVDT and pressure nodes: ``[sensors]``.
+
+    ``trigger = "sync"``: both sample when SYNC arrives and answer with its counter;
+    ``"cyclic"``: they send on their own timer every ``cycle_time_s`` with their own counter
+    (real-time mode only).
+    """
+
+    trigger: str = param("sync", choices=("sync", "cyclic"))
+    cycle_time_s: float = param(1e-3, "s", gt=0, le=1.0)
+    noise: str = param("paper", choices=("paper", "white", "none"))
+    noise_case: int = param(1, choices=(1, 2), doc="which of the paper's noise signals")
+    white_sigma_m: float = param(1e-6, "m", ge=0)
+    pressure_sigma_pa: float = param(0.0, "Pa", ge=0, doc="white noise on P_A, P_B, P_S")
+    lvdt_range_m: float = param(2.0, "m", gt=0, le=2.0, doc="measuring range; outside: OutOfRange bit, clamped")
+
+    def __post_init__(self) -> None:
+        validate(self, "sensors")
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """The whole emulator: ``[emulator]`` plus the nested ``valve`` and ``sensors`` tables."""
+
+    mode: str = param("realtime", choices=("realtime", "lockstep"))
+    period_s: float = param(1e-3, "s", gt=0, le=1.0, doc="control period (lockstep: time per SYNC)")
+    latency_s: float = param(4e-4, "s", ge=0, doc="lockstep: Valve_Command(k) acts at t_k + latency_s")
+    heartbeat_period_s: float = param(0.1, "s", gt=0)
+    max_substep_s: float = param(1e-4, "s", gt=0, le=1e-3, doc="longest RK4 sub-step")
+    seed: int = param(0, "", ge=0, doc="random faults and white noise")
+    trace_capacity: int = param(1 << 16, "samples", ge=0, doc="ring of true states per SYNC; 0 = off")
+    valve: ValveConfig = field(default_factory=ValveConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+
+    def __post_init__(self) -> None:
+        validate(self, "emulator")
+        if self.mode == "lockstep" and self.latency_s >= self.period_s:
+            raise ConfigError(
+                f"[emulator] latency_s = {self.latency_s!r} must be below period_s = "
+                f"{self.period_s!r} (the command of cycle k acts before SYNC k+1)"
+            )
+
+    def replace(self, **changes: Any) -> "EmulatorConfig":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+def load_emulator_config(cfg: Mapping[str, Any], **overrides: Any) -> EmulatorConfig:
+    """Build :class:`EmulatorConfig` from a whole TOML document (its three tables).
+
+    :param overrides: ``[emulator]`` values that replace the file's (e.g. from the CLI).
+    :raises ConfigError: for an unknown key, a wrong type or a value out of range.
+    """
+    for name in TABLES:
+        if name in cfg and not isinstance(cfg[name], Mapping):
+            raise ConfigError(f"[{name}] must be a table")
+    valve = from_table(ValveConfig, cfg.get("valve"), "valve")
+    sensors = from_table(SensorConfig, cfg.get("sensors"), "sensors")
+    table = dict(cfg.get("emulator") or {})
+    for nested in ("valve", "sensors"):
+        if nested in table:
+            raise ConfigError(f"[emulator] {nested!r} is its own table: write [{nested}]")
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    return from_table(EmulatorConfig, table, "emulator", valve=valve, sensors=sensors, **overrides)
+
+
+def load_plant_config(cfg: Mapping[str, Any], base_dir: str | None = None
+                      ) -> tuple[PlantParams, DisturbanceParams]:
+    """The true plant and disturbance from ``[plant]`` and ``[disturbance]``.
+
+    Read by the same loader as ``ehs-rt sim`` (``ehs_rt.sim.config.axis_config``), so the
+    axis tables of a shared file are validated the same way by both programs.
+    """
+    from ehs_rt.sim.config import axis_config
+
+    axis = axis_config(cfg, base_dir)
+    return axis.plant, axis.disturbance

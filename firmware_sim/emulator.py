@@ -1,0 +1,474 @@
+"""The rig on the bus: LVDT, pressure and valve nodes around the paper's hydraulic axis.
+
+Time modes
+----------
+``realtime``: the plant's clock starts at the first SYNC; every event advances the plant to
+its wall-clock instant: SYNC (then sample and answer), a Valve_Command (integrate to that
+instant with the old spool setpoint, then switch), the 100 Hz Valve_Status, the watchdog.
+
+``lockstep``: exactly one period T of simulated time per SYNC, independent of the wall
+clock (deterministic). The commands received after SYNC(k) take effect at t_k + L
+(``latency_s``, default 0.4 ms): on SYNC(k+1) the plant runs [t_k, t_k + L) with the old
+command, the commands are applied, it runs [t_k + L, t_{k+1}), then the sensors sample.
+Valve_Status goes out every ``status_period_s / T`` SYNCs; the watchdog counts SYNCs.
+
+Either way the emulator can run in its own thread (:meth:`Emulator.start`) or be driven
+synchronously (:meth:`Emulator.handle` per frame, :meth:`Emulator.tick` for timers).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import random
+import threading
+import time
+
+import can
+import numpy as np
+
+from ehs_rt.can import Reject, load_codecs
+from ehs_rt.config import ConfigError
+from ehs_rt.physics import DisturbanceParams, Plant, PlantParams
+from firmware_sim.config import EmulatorConfig
+from firmware_sim.dsm import DeviceState
+from firmware_sim.faults import Fault, NodeFaults, split_faults
+from firmware_sim.hydraulics import Hydraulics
+from firmware_sim.sensors import LvdtNode, PressureNode
+from firmware_sim.stats import EmulatorStats
+from firmware_sim.valve import ValveNode
+
+log = logging.getLogger("firmware_sim")
+
+#: ids the emulator consumes (kernel receive filter on socketcan)
+RX_NAMES = ("SYNC", "Valve_Command", "EStop")
+
+#: NMT states of the heartbeat
+NMT_BOOTUP, NMT_OPERATIONAL = 0, 5
+
+#: columns of :meth:`Emulator.trace_array` (one row per SYNC, at the sample instant)
+TRACE_COLUMNS = ("t", "x1", "x2", "x3", "u", "spool_pct", "y", "counter")
+
+_PENDING = 16  # lockstep: commands buffered per cycle (more are applied on arrival)
+
+
+class Emulator:
+    """Plant emulator on a python-can bus.
+
+    :param bus: a python-can bus (``virtual`` in tests, ``socketcan`` on vcan0/can0).
+    :param config: ``[emulator]``/``[valve]``/``[sensors]``; defaults if None.
+    :param plant_params: true plant (Table 1 by default).
+    :param disturbance: Delta1 (section 4 by default).
+    :param mode: ``"lockstep"`` or ``"realtime"``; overrides ``config.mode``.
+    :param period: control period T [s]; overrides ``config.period_s``.
+    :param faults: injected faults (:func:`firmware_sim.parse_fault`).
+    :param codecs: precompiled codecs (``ehs_rt.can.load_codecs()`` if None).
+    :raises ConfigError: for an inconsistent configuration.
+    """
+
+    def __init__(self, bus: can.BusABC, config: EmulatorConfig | None = None,
+                 plant_params: PlantParams | None = None,
+                 disturbance: DisturbanceParams | None = None, mode: str | None = None,
+                 period: float | None = None, faults: list[Fault] | tuple[Fault, ...] = (),
+                 codecs=None) -> None:
+        cfg = config if config is not None else EmulatorConfig()
+        changes = {k: v for k, v in (("mode", mode), ("period_s", period)) if v is not None}
+        if changes:
+            try:
+                cfg = cfg.replace(**changes)
+            except ConfigError:
+                raise
+        if cfg.mode == "lockstep" and cfg.sensors.trigger == "cyclic":
+            raise ConfigError('[sensors] trigger = "cyclic" needs [emulator] mode = "realtime" '
+                              "(lockstep advances the plant only on SYNC)")
+        self.config = cfg
+        self.bus = bus
+        self.lockstep = cfg.mode == "lockstep"
+        self.period = cfg.period_s
+        self.latency = cfg.latency_s
+        self.plant = Plant(plant_params, disturbance, max_substep=cfg.max_substep_s)
+        vcfg = cfg.valve
+        self.hydraulics = Hydraulics(self.plant, vcfg.spool_model, vcfg.natural_frequency_hz,
+                                     vcfg.damping, vcfg.failsafe_pct)
+        rnd = random.Random(cfg.seed)
+        nprng = np.random.default_rng(cfg.seed)
+        groups = split_faults(faults)
+        self.faults = tuple(faults)
+        self.node_faults = {name: NodeFaults(fs, rnd) for name, fs in groups.items()}
+        self.lvdt = LvdtNode(cfg.sensors, self.node_faults["lvdt"], nprng)
+        self.pressure = PressureNode(cfg.sensors, self.node_faults["pressure"],
+                                     self.plant.params[0], nprng)
+        self.valve = ValveNode(vcfg, self.hydraulics, self.node_faults["valve"], self.lockstep)
+        self.stats = EmulatorStats()
+        self.error: BaseException | None = None
+
+        self.codecs = codecs if codecs is not None else load_codecs()
+        c = self.codecs
+        self._c_sync, self._c_cmd, self._c_estop = c["SYNC"], c["Valve_Command"], c["EStop"]
+        self._c_lvdt, self._c_pres, self._c_status = c["LVDT_Position"], c["Pressure"], c["Valve_Status"]
+        self._hb = ((c["Heartbeat_LVDT"], "lvdt"), (c["Heartbeat_Pressure"], "pressure"),
+                    (c["Heartbeat_Valve"], "valve"))
+        self.sync_id = self._c_sync.frame_id
+        self.cmd_id = self._c_cmd.frame_id
+        self.estop_id = self._c_estop.frame_id
+        self.rx_ids = [c[n].frame_id for n in RX_NAMES]
+        lv, pr, st, cm = self._c_lvdt, self._c_pres, self._c_status, self._c_cmd
+        self._i_pos, self._i_sf, self._i_oor = lv.index("Position"), lv.index("SensorFault"), lv.index("OutOfRange")
+        self._i_pa, self._i_pb, self._i_ps = pr.index("P_A"), pr.index("P_B"), pr.index("P_S")
+        self._i_state, self._i_spool = st.index("DeviceState"), st.index("SpoolActual")
+        self._i_fault, self._i_rej = st.index("FaultCode"), st.index("CommandRejects")
+        self._i_cw, self._i_sp, self._i_hold = cm.index("ControlWord"), cm.index("SpoolSetpoint"), cm.index("HoldSetpoint")
+        self._i_estop = self._c_estop.index("Command")
+
+        # time keeping
+        self.started = False  #: True after the first SYNC (the plant's t = 0)
+        self.n_sync = 0  #: SYNCs handled
+        self._t0 = 0.0  # wall-clock instant of the plant's t = 0 (realtime)
+        self._last_cmd_counter = -1
+        self._pending = np.zeros((_PENDING, 3))
+        self._n_pending = 0
+        self._status_every = max(1, int(round(vcfg.status_period_s / self.period)))
+        self._status_counter = 0
+        self._cyclic_counter = 0
+        self._next_status = math.inf
+        self._next_cyclic = math.inf
+        self._next_hb = -math.inf
+        self._hb_sent = False
+        self._delayed: list[tuple[float, can.Message]] = []
+
+        # trace of the true state at each sample (before noise and quantisation)
+        cap = cfg.trace_capacity
+        self._trace = np.zeros((max(cap, 1), len(TRACE_COLUMNS)))
+        self._trace_cap = cap
+        self._trace_n = 0
+
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._warm_up(plant_params, disturbance)
+
+    def _warm_up(self, plant_params: PlantParams | None, disturbance: DisturbanceParams | None) -> None:
+        """Compile (or load from numba's cache) every kernel now, not on the first SYNC."""
+        scratch = Plant(plant_params, disturbance, max_substep=self.config.max_substep_s)
+        for model in ("second_order", "ideal"):
+            hyd = Hydraulics(scratch, model, self.config.valve.natural_frequency_hz,
+                             self.config.valve.damping)
+            hyd.set_setpoint(1.0)
+            hyd.advance(self.config.max_substep_s)
+        self.pressure.sample(0.0, 0.0)
+
+    # ---- public state ------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Simulated time of the plant [s] (0 at the first SYNC)."""
+        return self.plant.t
+
+    @property
+    def mode(self) -> str:
+        return self.config.mode
+
+    def trace_array(self) -> np.ndarray:
+        """The recorded samples, oldest first: (n, len(TRACE_COLUMNS)) copy."""
+        n, cap = self._trace_n, self._trace_cap
+        if cap == 0:
+            return np.zeros((0, len(TRACE_COLUMNS)))
+        if n <= cap:
+            return self._trace[:n].copy()
+        i = n % cap
+        return np.concatenate((self._trace[i:], self._trace[:i]))
+
+    def status_line(self) -> str:
+        """One line: plant position, valve state, frames in/out, rejects, work time."""
+        s = self.stats
+        rej = s.rejected_total
+        valve = self.valve
+        return (f"t={self.plant.t:8.3f}s x1={self.plant.x[0, 0]:+.6f}m "
+                f"valve={valve.state.name}"
+                + (f"({valve.fault_code.name})" if valve.fault_code else "")
+                + f" spool={self.hydraulics.spool_pct:+6.1f}% in={s.frames_in} out={s.frames_out}"
+                f" rej={rej} {s.work_line()}")
+
+    # ---- frames in ---------------------------------------------------------------------
+    def handle(self, msg: can.Message, now: float) -> None:
+        """Process one received frame at wall-clock ``now`` [s, monotonic], then the timers."""
+        self.stats.frames_in += 1
+        fid = msg.arbitration_id
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            if fid in self.rx_ids:
+                self.stats.reject(Reject.FRAME.name)
+                if fid == self.cmd_id:
+                    self.valve.rejected()
+            else:
+                self.stats.ignored += 1
+        elif fid == self.sync_id:
+            self._on_sync(msg, now)
+        elif fid == self.cmd_id:
+            self._on_command(msg, now)
+        elif fid == self.estop_id:
+            self._on_estop(msg, now)
+        else:
+            self.stats.ignored += 1
+        self.tick(now)
+
+    def _advance_to(self, now: float) -> None:
+        """Real time: bring the plant to wall-clock ``now``."""
+        dt = (now - self._t0) - self.plant.t
+        if dt > 0.0:
+            self.hydraulics.advance(dt)
+
+    def _on_sync(self, msg: can.Message, now: float) -> None:
+        t_start = time.perf_counter_ns()
+        if len(msg.data) != self._c_sync.length:
+            self.stats.reject(Reject.DLC.name)
+            return
+        counter = msg.data[0]
+        valve = self.valve
+        if self.lockstep:
+            if self.started:
+                self.hydraulics.advance(self.latency)  # [t_k, t_k + L): previous command
+                self._apply_pending()
+                self.hydraulics.advance(self.period - self.latency)  # [t_k + L, t_{k+1})
+            else:
+                self._start(now)
+            valve.watchdog(self.n_sync)
+        else:
+            if self.started:
+                self._advance_to(now)
+            else:
+                self._start(now)
+            valve.watchdog(now)
+        t = self.plant.t
+        valve.monitor(t)
+        self.n_sync += 1
+        self.stats.syncs += 1
+        if self.config.sensors.trigger == "sync":
+            self._send_sensors(counter, t, now)
+        if self.lockstep and (self.n_sync - 1) % self._status_every == 0:
+            self._send_status(t, now)
+        self._record(counter)
+        self.stats.work.add((time.perf_counter_ns() - t_start) * 1e-3)
+
+    def _start(self, now: float) -> None:
+        self.started = True
+        self._t0 = now
+        self.plant.t = 0.0
+        self._next_status = now
+        self._next_cyclic = now + self.config.sensors.cycle_time_s
+        self._apply_pending()
+
+    def _on_command(self, msg: can.Message, now: float) -> None:
+        c = self._c_cmd
+        reason = c.unpack(msg.data)
+        if reason == Reject.OK and self.config.valve.counter_check and c.counter == self._last_cmd_counter:
+            reason = Reject.COUNTER
+        if reason != Reject.OK:
+            self.stats.reject(Reject(reason).name)
+            self.valve.rejected()
+            return
+        self._last_cmd_counter = c.counter
+        self.stats.commands += 1
+        values = c.values
+        cw, sp, hold = int(values[self._i_cw]), values[self._i_sp], values[self._i_hold]
+        if self.lockstep and self.started and self._n_pending < _PENDING:
+            row = self._pending[self._n_pending]
+            row[0], row[1], row[2] = cw, sp, hold
+            self._n_pending += 1
+            return
+        if self.lockstep:
+            self.valve.command(cw, sp, hold, self.n_sync)
+        else:
+            if self.started:
+                self._advance_to(now)
+            self.valve.command(cw, sp, hold, now)
+
+    def _apply_pending(self) -> None:
+        """Lockstep: the commands of the last cycle take effect (in the order received)."""
+        for j in range(self._n_pending):
+            row = self._pending[j]
+            self.valve.command(int(row[0]), float(row[1]), float(row[2]), self.n_sync)
+        self._n_pending = 0
+
+    def _on_estop(self, msg: can.Message, now: float) -> None:
+        c = self._c_estop
+        reason = c.unpack(msg.data)
+        if reason != Reject.OK:
+            self.stats.reject(Reject(reason).name)
+            return
+        command = int(c.values[self._i_estop])
+        if command in (1, 2):  # STOP, RESET
+            if self.started and not self.lockstep:
+                self._advance_to(now)
+            self.valve.estop(stop=command == 1)
+
+    # ---- frames out --------------------------------------------------------------------
+    def _send(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+            self.stats.frames_out += 1
+        except can.CanError as exc:
+            self.stats.tx_errors += 1
+            if self.stats.tx_errors == 1:
+                log.warning("bus.send failed (%s); counting further failures silently", exc)
+
+    def _send_data(self, codec, node: str, counter: int, t: float, now: float) -> None:
+        """Pack and send one node's data frame through that node's injected faults."""
+        faults = self.node_faults[node]
+        if not faults.any:
+            codec.pack(counter)
+            self._send(codec.msg)
+            return
+        if faults.active("stop", t) is not None or faults.dropped(t):
+            self.stats.dropped += 1
+            return
+        codec.pack((counter + faults.counter_offset(t)) & 0xFF)
+        if faults.corrupt_crc(t):
+            codec.data[7] ^= 0xFF
+        delay = faults.delay(t)
+        if delay > 0.0:
+            copy = can.Message(arbitration_id=codec.frame_id, is_extended_id=False,
+                               data=bytes(codec.data))
+            self._delayed.append((now + delay, copy))
+            self.stats.delayed += 1
+            return
+        self._send(codec.msg)
+
+    def _send_sensors(self, counter: int, t: float, now: float) -> None:
+        x = self.plant.x
+        lvdt, lv = self.lvdt, self._c_lvdt
+        y = lvdt.sample(t, x[0, 0])
+        v = lv.values
+        v[self._i_pos] = y
+        v[self._i_sf] = 1 if lvdt.sensor_fault else 0
+        v[self._i_oor] = 1 if lvdt.out_of_range else 0
+        self._send_data(lv, "lvdt", counter, t, now)
+        pa, pb, ps = self.pressure.sample(t, x[0, 2])
+        pr = self._c_pres
+        v = pr.values
+        v[self._i_pa], v[self._i_pb], v[self._i_ps] = pa, pb, ps
+        self._send_data(pr, "pressure", counter, t, now)
+
+    def _send_status(self, t: float, now: float) -> None:
+        st, valve = self._c_status, self.valve
+        v = st.values
+        v[self._i_state] = int(valve.state)
+        v[self._i_spool] = self.hydraulics.spool_pct
+        v[self._i_fault] = int(valve.fault_code)
+        v[self._i_rej] = valve.rejects & 0xFF
+        self._send_data(st, "valve", self._status_counter, t, now)
+        self._status_counter = (self._status_counter + 1) & 0xFF
+
+    def _send_heartbeats(self, t: float) -> None:
+        state = NMT_OPERATIONAL if self._hb_sent else NMT_BOOTUP
+        for codec, node in self._hb:
+            if self.node_faults[node].active("stop", t) is not None:
+                self.stats.dropped += 1
+                continue
+            codec.values[0] = state
+            codec.pack(0)
+            self._send(codec.msg)
+        self._hb_sent = True
+
+    def _record(self, counter: int) -> None:
+        cap = self._trace_cap
+        if cap == 0:
+            return
+        row = self._trace[self._trace_n % cap]
+        x = self.plant.x
+        row[0], row[1], row[2], row[3] = self.plant.t, x[0, 0], x[0, 1], x[0, 2]
+        row[4], row[5], row[6], row[7] = (self.hydraulics.u[0], self.hydraulics.spool_pct,
+                                          self.lvdt.y, counter)
+        self._trace_n += 1
+
+    # ---- timers ------------------------------------------------------------------------
+    def tick(self, now: float) -> None:
+        """Wall-clock timers at ``now`` [s]: delayed frames, heartbeats; in real time also
+        the watchdog, Valve_Status and cyclic sensors."""
+        if self._delayed:
+            self._flush_delayed(now)
+        t = self.plant.t
+        if now >= self._next_hb:
+            self._send_heartbeats(t)
+            self._next_hb = _next_deadline(self._next_hb, self.config.heartbeat_period_s, now)
+        if self.lockstep or not self.started:
+            return
+        valve = self.valve
+        deadline = valve.watchdog_deadline()
+        if now > deadline:
+            self._advance_to(deadline)  # the spool leaves at the deadline, not when we noticed
+            valve.watchdog(now)
+        if now >= self._next_status:
+            self._advance_to(now)
+            t = self.plant.t
+            valve.monitor(t)
+            self._send_status(t, now)
+            self._next_status = _next_deadline(self._next_status, self.config.valve.status_period_s, now)
+        if now >= self._next_cyclic:
+            self._advance_to(now)
+            t = self.plant.t
+            valve.monitor(t)
+            self._send_sensors(self._cyclic_counter, t, now)
+            self._record(self._cyclic_counter)
+            self._cyclic_counter = (self._cyclic_counter + 1) & 0xFF
+            self._next_cyclic = _next_deadline(self._next_cyclic, self.config.sensors.cycle_time_s, now)
+
+    def _flush_delayed(self, now: float) -> None:
+        keep = []
+        for due, msg in self._delayed:
+            if due <= now:
+                self._send(msg)
+            else:
+                keep.append((due, msg))
+        self._delayed = keep
+
+    def next_due(self, now: float) -> float:
+        """The next wall-clock instant a timer needs attention (for the receive timeout)."""
+        due = self._next_hb
+        if self._delayed:
+            due = min(due, min(d for d, _ in self._delayed))
+        if self.started and not self.lockstep:
+            due = min(due, self._next_status, self._next_cyclic, self.valve.watchdog_deadline())
+        return due
+
+    # ---- thread ------------------------------------------------------------------------
+    def start(self) -> None:
+        """Run :meth:`run` in a daemon thread until :meth:`stop`."""
+        if self._thread is not None and self._thread.is_alive():
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._thread_main, name="ehs-plant", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Ask the thread to finish and wait for it (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    def _thread_main(self) -> None:
+        try:
+            self.run()
+        except BaseException as exc:  # reported to the owner, who decides
+            self.error = exc
+            log.exception("emulator thread stopped by an error")
+
+    def run(self, duration: float | None = None) -> None:
+        """Serve the bus in the calling thread until :meth:`stop` (or ``duration`` s)."""
+        bus, stop = self.bus, self._stop
+        end = math.inf if duration is None else time.monotonic() + duration
+        while not stop.is_set():
+            now = time.monotonic()
+            if now >= end:
+                break
+            timeout = min(max(self.next_due(now) - now, 0.0), 0.01, end - now)
+            msg = bus.recv(timeout)
+            now = time.monotonic()
+            if msg is not None:
+                self.handle(msg, now)
+            else:
+                self.tick(now)
+
+
+def _next_deadline(previous: float, period: float, now: float) -> float:
+    """The next periodic deadline after ``previous``; skips ahead (no burst) if behind."""
+    nxt = previous + period
+    return nxt if nxt > now else now + period

@@ -1,0 +1,148 @@
+"""The axis behind the valve: spool dynamics feeding the paper's plant (``ehs_rt.physics``).
+
+The spool is a second-order lag from its setpoint r [%] to its position x [%]::
+
+    x'' = wn^2 (r - x) - 2 zeta wn x'
+
+integrated exactly (closed form) with r held, and the plant sees u = x u_max / 100 [V].
+Over each RK4 sub-step the plant's input is the spool's exact mean over that sub-step, so
+the plant integrator (``ehs_rt.physics.plant.rk4_advance``) is reused unchanged. With
+``spool_model = "ideal"`` the plant is advanced by ``Plant.advance`` with u held, exactly as
+the offline simulation does (the lockstep acceptance test relies on it).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ehs_rt._jit import njit
+from ehs_rt.physics import Plant
+from ehs_rt.physics.params import P_UMAX
+from ehs_rt.physics.plant import rk4_advance
+
+
+@njit
+def lag_step(e0: float, v0: float, h: float, wn: float, zeta: float):
+    """Exact step of e'' + 2 zeta wn e' + wn^2 e = 0 over ``h`` [s] (e = x - r).
+
+    Returns (e(h), e'(h), integral of e over [0, h]).
+    """
+    sig = zeta * wn
+    ex = math.exp(-sig * h)
+    if zeta < 1.0 - 1e-9:
+        wd = wn * math.sqrt(1.0 - zeta * zeta)
+        c, sn = math.cos(wd * h), math.sin(wd * h)
+        e1 = ex * (e0 * c + (v0 + sig * e0) / wd * sn)
+        v1 = ex * (v0 * c - (wn * wn * e0 + sig * v0) / wd * sn)
+    elif zeta > 1.0 + 1e-9:
+        wd = wn * math.sqrt(zeta * zeta - 1.0)
+        c, sn = math.cosh(wd * h), math.sinh(wd * h)
+        e1 = ex * (e0 * c + (v0 + sig * e0) / wd * sn)
+        v1 = ex * (v0 * c - (wn * wn * e0 + sig * v0) / wd * sn)
+    else:
+        e1 = ex * (e0 + (v0 + wn * e0) * h)
+        v1 = ex * (v0 - wn * (v0 + wn * e0) * h)
+    # wn^2 e = -e'' - 2 zeta wn e'  =>  integral of e = -(de' + 2 zeta wn de) / wn^2
+    integral = -((v1 - v0) + 2.0 * sig * (e1 - e0)) / (wn * wn)
+    return e1, v1, integral
+
+
+@njit
+def advance_with_spool(x: np.ndarray, spool: np.ndarray, r: np.ndarray, stuck: np.ndarray,
+                       u_buf: np.ndarray, t0: float, dt: float, n_sub: int, wn: float,
+                       zeta: float, u_max: float, params: np.ndarray,
+                       dist: np.ndarray) -> None:
+    """Advance plant ``x`` (n_axes, 3) and ``spool`` (n_axes, 2: [%], [%/s]) by ``dt`` [s].
+
+    ``r`` (n_axes,) spool setpoint [%] held; ``stuck`` (n_axes,) bool: that spool does not
+    move; ``u_buf`` (n_axes,) scratch for the plant input [V].
+    """
+    h = dt / n_sub
+    for j in range(n_sub):
+        for i in range(x.shape[0]):
+            if stuck[i]:
+                spool[i, 1] = 0.0
+                mean = spool[i, 0]
+            else:
+                e1, v1, integral = lag_step(spool[i, 0] - r[i], spool[i, 1], h, wn, zeta)
+                mean = r[i] + integral / h
+                spool[i, 0] = r[i] + e1
+                spool[i, 1] = v1
+            u = mean * u_max / 100.0
+            u_buf[i] = min(max(u, -u_max), u_max)
+        rk4_advance(x, u_buf, t0 + j * h, h, 1, params, dist)
+
+
+class Hydraulics:
+    """Spool and plant of one valve-driven axis, advanced in place (allocation-free).
+
+    :param plant: the true plant (``emu.plant``); its ``t`` is the emulator's simulated time.
+    :param model: ``"second_order"`` or ``"ideal"``.
+    :param natural_frequency_hz: spool natural frequency wn / 2 pi [Hz].
+    :param damping: spool damping ratio zeta.
+    :param initial_pct: spool position at start [%].
+    """
+
+    def __init__(self, plant: Plant, model: str = "second_order",
+                 natural_frequency_hz: float = 5000.0, damping: float = 0.7,
+                 initial_pct: float = 0.0) -> None:
+        self.plant = plant
+        self.ideal = model == "ideal"
+        self.wn = 2.0 * math.pi * natural_frequency_hz
+        self.zeta = damping
+        n = plant.n_axes
+        self.u_max = float(plant.params[0, P_UMAX])
+        #: spool state [%], [%/s]
+        self.spool = np.zeros((n, 2))
+        self.spool[:, 0] = initial_pct
+        #: spool setpoint [%] (what the valve electronics command)
+        self.setpoint = np.full(n, float(initial_pct))
+        #: spool held where it is (fault injection ``valve:stuck``)
+        self.stuck = np.zeros(n, dtype=np.bool_)
+        #: plant input during the last sub-step [V]
+        self.u = np.zeros(n)
+        self.u[:] = np.clip(self.setpoint * self.u_max / 100.0, -self.u_max, self.u_max)
+
+    def _volts(self, pct: float) -> float:
+        """Plant input [V] of a spool position [%] (100 % = u_max), limited to +-u_max."""
+        return min(max(pct * self.u_max / 100.0, -self.u_max), self.u_max)
+
+    @property
+    def spool_pct(self) -> float:
+        """Spool position of axis 0 [%]."""
+        return float(self.spool[0, 0])
+
+    def set_setpoint(self, pct: float) -> None:
+        """New spool setpoint [%] for axis 0, held until the next call."""
+        self.setpoint[0] = pct
+        if self.ideal and not self.stuck[0]:
+            self.spool[0, 0] = pct
+            self.spool[0, 1] = 0.0
+            self.u[0] = self._volts(pct)
+
+    def set_stuck(self, stuck: bool, at_pct: float | None = None) -> None:
+        """Freeze (or free) the spool, optionally at a given position [%]."""
+        self.stuck[0] = stuck
+        if stuck and at_pct is not None:
+            self.spool[0, 0] = at_pct
+            self.spool[0, 1] = 0.0
+        if self.ideal:
+            pos = self.spool[0, 0] if stuck else self.setpoint[0]
+            self.spool[0, 0] = pos
+            self.u[0] = self._volts(pos)
+
+    def advance(self, dt: float) -> None:
+        """Integrate ``dt`` [s] with the present setpoint held."""
+        if dt <= 0.0:
+            return
+        plant = self.plant
+        if self.ideal:
+            plant.advance(dt, self.u)
+            return
+        n_sub = max(1, math.ceil(dt / plant.max_substep - 1e-9))
+        advance_with_spool(plant.x, self.spool, self.setpoint, self.stuck, self.u, plant.t, dt,
+                           n_sub, self.wn, self.zeta, self.u_max, plant.params,
+                           plant.dist)
+        plant.t += dt

@@ -1,0 +1,58 @@
+"""The emulator's counters and its own work time per SYNC (integrate + sample + pack + send)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ehs_rt.runtime.stats import Histogram
+
+
+class EmulatorStats:
+    """Frames in/out, rejects by reason, fault-injection effects, work-time histogram.
+
+    Counters are plain ints updated by the emulator's thread; readers in other threads see
+    a consistent-enough snapshot (each is a single attribute).
+    """
+
+    def __init__(self) -> None:
+        self.frames_in = 0  #: frames received (any id)
+        self.frames_out = 0  #: frames handed to the bus
+        self.syncs = 0  #: SYNC frames handled
+        self.commands = 0  #: valid Valve_Commands
+        self.ignored = 0  #: frames with ids the emulator does not consume
+        self.rejects: dict[str, int] = {}  #: invalid frames by reason (CRC, COUNTER, ...)
+        self.tx_errors = 0  #: bus.send failures (e.g. ENOBUFS), counted, not raised
+        self.dropped = 0  #: frames suppressed by injected drop/burst/stop faults
+        self.delayed = 0  #: frames sent late by an injected delay
+        #: emulator work per SYNC [us]: integrate + sample + pack + send
+        self.work = Histogram(hi_us=10_000.0, bin_us=1.0)
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejects.values())
+
+    def reject(self, reason: str) -> None:
+        self.rejects[reason] = self.rejects.get(reason, 0) + 1
+
+    def as_dict(self) -> dict[str, Any]:
+        """Everything, JSON-able (``work_us`` holds count/min/mean/p50/p99/p999/max)."""
+        return {
+            "frames_in": self.frames_in,
+            "frames_out": self.frames_out,
+            "syncs": self.syncs,
+            "commands": self.commands,
+            "ignored": self.ignored,
+            "rejects": dict(self.rejects),
+            "rejected_total": self.rejected_total,
+            "tx_errors": self.tx_errors,
+            "dropped": self.dropped,
+            "delayed": self.delayed,
+            "work_us": self.work.summary(),
+        }
+
+    def work_line(self) -> str:
+        """``work p50/p99/max 12/35/80 us`` for the status line."""
+        if self.work.count == 0:
+            return "work -"
+        p50, p99 = self.work.percentiles((50.0, 99.0))
+        return f"work p50/p99/max {p50:.0f}/{p99:.0f}/{self.work.max:.0f} us"
