@@ -1,11 +1,17 @@
 """Loop statistics, O(1) and allocation-free per cycle: fixed-bin histograms and overruns.
 
-:class:`Histogram` counts samples (microseconds) in fixed linear bins ``[i b, (i+1) b)``
-from 0 to ``hi_us`` plus one overflow bin, and keeps the exact count, min, max and mean.
-A percentile is read from the cumulative counts and reported as the upper edge of the bin
-that holds it, so it is never below the exact sample percentile and at most one bin
-(``bin_us``) above it; when it falls in the overflow bin the exact maximum is reported.
-Negative samples (a clock that stepped) are counted in bin 0.
+:class:`Histogram` counts samples (microseconds) in fixed bins: linear bins of ``bin_us``
+from 0 to ``linear_hi_us``, then geometric bins, each ``rel`` (default 0.5 %) wider than
+the one before, up to ``hi_us``, plus one overflow bin; it keeps the exact count, min, max
+and mean. (Fine resolution where the loop lives, a long tail that still has bins: a
+stalled machine's 20 ms wake-ups are measured, not lost in an overflow.) With
+``linear_hi_us = hi_us`` (the default) the bins are all linear.
+
+A percentile is read from the cumulative counts and reported as the upper edge of the
+bin that holds it (capped at the exact max), so it is never below the exact sample
+percentile and at most one bin above it; in the overflow bin it is the exact maximum.
+Negative samples (a clock that stepped) are counted in bin 0; NaN samples in the overflow
+bin (they count, but stay out of min, max and mean, which is then over the finite ones).
 
 :class:`LoopStats` holds one histogram per timing series of the control loop:
 
@@ -47,21 +53,34 @@ SERIES = ("wake_late_us", "rx_wait_us", "compute_us", "s2c_us", "cycle_us")
 PERCENTILES = {"p50": 50.0, "p99": 99.0, "p999": 99.9}
 
 # columns of a histogram's accumulator row
-_A_COUNT, _A_SUM, _A_MIN, _A_MAX, _A_INVBIN, _A_NBINS = 0, 1, 2, 3, 4, 5
-_N_ACC = 6
+_A_COUNT, _A_SUM, _A_MIN, _A_MAX = 0, 1, 2, 3
+_A_INVBIN, _A_NLIN, _A_LINHI, _A_INVLOGR, _A_NBINS, _A_NAN = 4, 5, 6, 7, 8, 9
+_N_ACC = 10
 
 
 @njit
-def _add(counts: np.ndarray, acc: np.ndarray, x: float) -> None:
-    """One sample into one histogram (counts: >= nbins+1 bins, acc: _N_ACC accumulators)."""
-    nb = acc[5]
-    f = x * acc[4]
-    if f >= nb:
-        i = int(nb)
-    elif f > 0.0:
-        i = int(f)
-    else:
-        i = 0
+def _add(counts: np.ndarray, edges: np.ndarray, acc: np.ndarray, x: float) -> None:
+    """One sample into one histogram: counts (>= nbins + 1), edges (>= nbins + 1), acc."""
+    nb = int(acc[8])
+    if x != x:  # NaN: counted (in the overflow bin), kept out of min/max/mean
+        counts[nb] += 1
+        acc[0] += 1.0
+        acc[9] += 1.0
+        return
+    if x < acc[6]:  # linear part
+        i = int(x * acc[4]) if x > 0.0 else 0
+        if i >= acc[5]:
+            i = int(acc[5]) - 1
+    elif x >= edges[nb]:
+        i = nb  # overflow
+    else:  # geometric part: O(1) by the logarithm, corrected by one bin for rounding
+        i = int(acc[5]) + int(math.log(x / acc[6]) * acc[7])
+        if i >= nb:
+            i = nb - 1
+        if x < edges[i]:
+            i -= 1
+        elif x >= edges[i + 1]:
+            i += 1
     counts[i] += 1
     acc[0] += 1.0
     acc[1] += x
@@ -72,61 +91,95 @@ def _add(counts: np.ndarray, acc: np.ndarray, x: float) -> None:
 
 
 @njit
-def _add5(counts: np.ndarray, acc: np.ndarray, x0: float, x1: float, x2: float, x3: float,
-          x4: float) -> None:
+def _add5(counts: np.ndarray, edges: np.ndarray, acc: np.ndarray, x0: float, x1: float,
+          x2: float, x3: float, x4: float) -> None:
     """One cycle's five samples into the five rows of a LoopStats (one call per cycle)."""
-    _add(counts[0], acc[0], x0)
-    _add(counts[1], acc[1], x1)
-    _add(counts[2], acc[2], x2)
-    _add(counts[3], acc[3], x3)
-    _add(counts[4], acc[4], x4)
+    _add(counts[0], edges[0], acc[0], x0)
+    _add(counts[1], edges[1], acc[1], x1)
+    _add(counts[2], edges[2], acc[2], x2)
+    _add(counts[3], edges[3], acc[3], x3)
+    _add(counts[4], edges[4], acc[4], x4)
+
+
+def _n_linear(hi_us: float, bin_us: float, linear_hi_us: float | None) -> int:
+    lin_hi = hi_us if linear_hi_us is None else min(max(linear_hi_us, bin_us), hi_us)
+    return int(math.ceil(lin_hi / bin_us - 1e-9))
+
+
+def bin_edges(hi_us: float, bin_us: float, linear_hi_us: float | None = None,
+              rel: float = 0.005) -> np.ndarray:
+    """The bin edges [us] of a histogram (``nbins + 1`` values from 0 to >= hi_us)."""
+    if not (bin_us > 0 and hi_us > bin_us and rel > 0):
+        raise ValueError(f"Histogram needs 0 < bin_us < hi_us and rel > 0, got "
+                         f"bin_us={bin_us}, hi_us={hi_us}, rel={rel}")
+    lin = np.arange(_n_linear(hi_us, bin_us, linear_hi_us) + 1) * bin_us
+    if lin[-1] >= hi_us:
+        return lin
+    ngeo = int(math.ceil(math.log(hi_us / lin[-1]) / math.log1p(rel) - 1e-9))
+    return np.concatenate([lin, lin[-1] * (1.0 + rel) ** np.arange(1, ngeo + 1)])
 
 
 class Histogram:
-    """Fixed linear bins of ``bin_us`` from 0 to ``hi_us`` plus an overflow bin.
+    """Fixed bins (linear, then optionally geometric) from 0 to ``hi_us`` plus overflow.
 
     ``add`` is O(1) and allocates nothing (a numba kernel over preallocated arrays);
     reading percentiles costs one cumulative sum over the bins up to the maximum's.
-    ``counts`` (>= nbins + 1 long) and ``acc`` may be views into a larger array, as in
+    ``counts``, ``edges`` and ``acc`` may be views into larger arrays, as in
     :class:`LoopStats`, whose one kernel call per cycle feeds five histograms.
     """
 
-    def __init__(self, hi_us: float = 20_000.0, bin_us: float = 1.0, *,
-                 counts: np.ndarray | None = None, acc: np.ndarray | None = None) -> None:
-        if not (bin_us > 0 and hi_us > bin_us):
-            raise ValueError(f"Histogram needs 0 < bin_us < hi_us, got bin_us={bin_us}, "
-                             f"hi_us={hi_us}")
+    def __init__(self, hi_us: float = 20_000.0, bin_us: float = 1.0,
+                 linear_hi_us: float | None = None, rel: float = 0.005, *,
+                 counts: np.ndarray | None = None, edges: np.ndarray | None = None,
+                 acc: np.ndarray | None = None) -> None:
+        e = bin_edges(hi_us, bin_us, linear_hi_us, rel)
         self.bin_us = float(bin_us)
-        self.nbins = int(math.ceil(hi_us / bin_us))
-        self.hi_us = self.nbins * self.bin_us
+        self.nbins = len(e) - 1
+        self.nlin = _n_linear(hi_us, bin_us, linear_hi_us)
+        self.linear_hi_us = float(e[self.nlin])
+        self.hi_us = float(e[-1])
+        self.rel = float(rel)
         self.counts = np.zeros(self.nbins + 1, np.int64) if counts is None else counts
+        self.bin_edges = np.zeros(self.nbins + 1) if edges is None else edges
         self.acc = np.zeros(_N_ACC) if acc is None else acc
-        if self.counts.shape[0] < self.nbins + 1 or self.acc.shape != (_N_ACC,):
+        if (self.counts.shape[0] < self.nbins + 1 or self.bin_edges.shape[0] < self.nbins + 1
+                or self.acc.shape != (_N_ACC,)):
             raise ValueError("Histogram storage is too small")
+        self.bin_edges[: self.nbins + 1] = e
         self._cum = np.zeros(self.nbins + 1, np.int64)  # scratch for percentiles
         self.reset()
 
     def reset(self) -> None:
         """Forget all samples (keeps the storage)."""
         self.counts[: self.nbins + 1] = 0
-        self.acc[:] = (0.0, 0.0, math.inf, -math.inf, 1.0 / self.bin_us, self.nbins)
+        self.acc[:] = (0.0, 0.0, math.inf, -math.inf, 1.0 / self.bin_us, self.nlin,
+                       self.linear_hi_us, 1.0 / math.log1p(self.rel), self.nbins, 0.0)
 
     def add(self, x_us: float) -> None:
         """Count one sample [us]. O(1), no allocation."""
-        _add(self.counts, self.acc, x_us)
+        _add(self.counts, self.bin_edges, self.acc, x_us)
 
     def add_many(self, xs_us: np.ndarray) -> None:
         """Count an array of samples (vectorised; for offline use, not the loop)."""
         xs = np.asarray(xs_us, dtype=float).ravel()
         if xs.size == 0:
             return
-        idx = np.minimum(np.maximum(xs, 0.0) * self.acc[_A_INVBIN], self.nbins)
-        self.counts[: self.nbins + 1] += np.bincount(idx.astype(np.int64),
-                                                     minlength=self.nbins + 1)
+        e = self.bin_edges[: self.nbins + 1]
+        idx = np.clip(np.searchsorted(e, xs, side="right") - 1, 0, self.nbins)
+        self.counts[: self.nbins + 1] += np.bincount(idx, minlength=self.nbins + 1)
         self.acc[_A_COUNT] += xs.size
-        self.acc[_A_SUM] += xs.sum()
-        self.acc[_A_MIN] = min(self.acc[_A_MIN], xs.min())
-        self.acc[_A_MAX] = max(self.acc[_A_MAX], xs.max())
+        nan = np.isnan(xs)
+        self.acc[_A_NAN] += int(nan.sum())
+        ok = xs[~nan]
+        if ok.size:
+            self.acc[_A_SUM] += ok.sum()
+            self.acc[_A_MIN] = min(self.acc[_A_MIN], ok.min())
+            self.acc[_A_MAX] = max(self.acc[_A_MAX], ok.max())
+
+    def bin_of(self, x_us: float) -> int:
+        """Index of the bin that holds ``x_us`` (``nbins`` = overflow)."""
+        e = self.bin_edges[: self.nbins + 1]
+        return int(min(max(np.searchsorted(e, x_us, side="right") - 1, 0), self.nbins))
 
     @property
     def count(self) -> int:
@@ -134,19 +187,24 @@ class Histogram:
 
     @property
     def min(self) -> float:
-        """Exact minimum [us] (NaN without samples)."""
-        return float(self.acc[_A_MIN]) if self.count else math.nan
+        """Exact minimum [us] (NaN without finite samples)."""
+        return float(self.acc[_A_MIN]) if self.count > self.nan_count else math.nan
 
     @property
     def max(self) -> float:
-        """Exact maximum [us] (NaN without samples)."""
-        return float(self.acc[_A_MAX]) if self.count else math.nan
+        """Exact maximum [us] (NaN without finite samples)."""
+        return float(self.acc[_A_MAX]) if self.count > self.nan_count else math.nan
 
     @property
     def mean(self) -> float:
         """Exact mean [us] (NaN without samples)."""
-        n = self.count
+        n = self.count - int(self.acc[_A_NAN])
         return float(self.acc[_A_SUM]) / n if n else math.nan
+
+    @property
+    def nan_count(self) -> int:
+        """NaN samples (counted in :attr:`count` and the overflow bin)."""
+        return int(self.acc[_A_NAN])
 
     @property
     def overflow(self) -> int:
@@ -163,16 +221,17 @@ class Histogram:
         n = self.count
         if n == 0:
             return [math.nan for _ in qs]
-        top = int(min(max(self.max * self.acc[_A_INVBIN], 0.0), self.nbins))
+        mx = self.max
+        top = self.bin_of(mx)
         cum = np.cumsum(self.counts[: top + 1], out=self._cum[: top + 1])
         out = []
         for q in qs:
             rank = max(1, int(math.ceil(q / 100.0 * n - 1e-9)))
             i = int(np.searchsorted(cum, rank, side="left"))
             if i >= self.nbins:
-                out.append(self.max)
+                out.append(mx)
             else:
-                out.append(min((i + 1) * self.bin_us, self.max))
+                out.append(min(float(self.bin_edges[i + 1]), mx))
         return out
 
     def percentile(self, q: float) -> float:
@@ -181,7 +240,7 @@ class Histogram:
 
     def edges(self) -> np.ndarray:
         """Bin edges [us] of the regular bins (``nbins + 1`` values, 0 .. hi_us)."""
-        return np.arange(self.nbins + 1) * self.bin_us
+        return self.bin_edges[: self.nbins + 1].copy()
 
     def summary(self) -> dict[str, Any]:
         """count, min, mean, p50, p99, p999, max, overflow (JSON-able; None for NaN)."""
@@ -199,31 +258,34 @@ class LoopStats:
     """The control loop's statistics: five timing histograms and the overrun record.
 
     :param period_s: the loop's wall-clock period T [s] (for the summary and as_dict).
-    :param hi_us: histogram range [us]; default 20 T (beyond that is overflow, still
-        counted and reflected in the exact max). Wake lateness uses min(hi_us, 2 T).
-    :param bin_us: histogram resolution [us] for all series except wake lateness.
-    :param wake_bin_us: resolution [us] of the wake-lateness histogram (a spinning sleep
-        wakes within a fraction of a microsecond).
-    :param max_bins: bins are widened so no histogram has more (bounds percentile cost).
+    :param hi_us: histogram range [us]; default 50 T, at least 5 ms (beyond that is
+        overflow, still counted and reflected in the exact max).
+    :param bin_us: linear resolution [us] of all series except wake lateness, up to
+        min(2 T, 2000 bins); geometric bins ``rel`` wider each beyond.
+    :param wake_bin_us: linear resolution [us] of the wake-lateness histogram (a spinning
+        sleep wakes within a fraction of a microsecond).
     """
 
     def __init__(self, period_s: float = 1e-3, *, hi_us: float | None = None,
-                 bin_us: float = 1.0, wake_bin_us: float = 0.1,
-                 max_bins: int = 20_000) -> None:
+                 bin_us: float = 1.0, wake_bin_us: float = 0.1, rel: float = 0.005) -> None:
         if not period_s > 0:
             raise ValueError(f"period_s must be > 0, got {period_s}")
         self.period_s = float(period_s)
         period_us = self.period_s * 1e6
-        hi = float(hi_us) if hi_us is not None else max(20.0 * period_us, 1000.0)
-        # wake lateness beyond 2 T means overruns anyway: finer bins over a shorter range
-        wake_hi = min(hi, max(2.0 * period_us, 1000.0))
-        self.hist: dict[str, Histogram] = {}
-        self._counts = np.zeros((len(SERIES), max_bins + 1), np.int64)
+        hi = float(hi_us) if hi_us is not None else max(50.0 * period_us, 5000.0)
+        # linear to 2 T at bin_us (0.1 us to 200 us for wake lateness), geometric beyond
+        spec = {name: (bin_us, min(2.0 * period_us, 2000.0 * bin_us)) for name in SERIES}
+        spec["wake_late_us"] = (wake_bin_us, min(2.0 * period_us, 2000.0 * wake_bin_us))
+        edges = {n: bin_edges(hi, b, lin, rel) for n, (b, lin) in spec.items()}
+        width = max(len(e) for e in edges.values())
+        self._counts = np.zeros((len(SERIES), width), np.int64)
+        self._edges = np.full((len(SERIES), width), np.inf)
         self._acc = np.zeros((len(SERIES), _N_ACC))
+        self.hist: dict[str, Histogram] = {}
         for i, name in enumerate(SERIES):
-            h, b = (wake_hi, wake_bin_us) if name == "wake_late_us" else (hi, bin_us)
-            self.hist[name] = Histogram(h, max(b, h / max_bins), counts=self._counts[i],
-                                        acc=self._acc[i])
+            b, lin = spec[name]
+            self.hist[name] = Histogram(hi, b, lin, rel, counts=self._counts[i],
+                                        edges=self._edges[i], acc=self._acc[i])
         self.reset()
 
     def reset(self) -> None:
@@ -243,8 +305,8 @@ class LoopStats:
     def record_cycle(self, wake_late_us: float, rx_wait_us: float, compute_us: float,
                      s2c_us: float, cycle_us: float) -> None:
         """One completed cycle's timings [us]. O(1), no allocation (one numba call)."""
-        _add5(self._counts, self._acc, wake_late_us, rx_wait_us, compute_us, s2c_us,
-              cycle_us)
+        _add5(self._counts, self._edges, self._acc, wake_late_us, rx_wait_us, compute_us,
+              s2c_us, cycle_us)
 
     def record_overrun(self, cycle_index: int, t_s: float, missed_cycles: int) -> None:
         """Cycle ``cycle_index`` (at loop time ``t_s`` [s]) ended after the next deadline and
