@@ -1,0 +1,133 @@
+"""The loop's clock: absolute deadlines, bounded spin, EINTR, fallback, overrun skipping."""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import pytest
+
+from ehs_rt.runtime import clock
+from ehs_rt.runtime.clock import monotonic_ns, next_deadline, sleep_until_ns
+
+MS = 1_000_000
+
+
+def test_wakes_at_or_after_the_deadline_and_reports_the_lateness() -> None:
+    for spin in (0, 100_000):
+        deadline = monotonic_ns() + 3 * MS
+        late = sleep_until_ns(deadline, spin_ns=spin)
+        after = monotonic_ns()
+        assert late >= 0
+        assert after >= deadline
+        assert after - deadline >= late  # lateness was measured at the wake, before now
+
+
+def test_deadline_in_the_past_returns_at_once_with_its_lateness() -> None:
+    deadline = monotonic_ns() - 5 * MS
+    t0 = time.perf_counter()
+    late = sleep_until_ns(deadline)
+    assert time.perf_counter() - t0 < 0.002
+    assert 5 * MS <= late < 500 * MS
+
+
+def test_sleeps_instead_of_spinning_the_whole_wait() -> None:
+    """A 50 ms wait with a 100 us spin must use far less than 50 ms of CPU."""
+    cpu0 = time.thread_time_ns()
+    sleep_until_ns(monotonic_ns() + 50 * MS, spin_ns=100_000)
+    used = time.thread_time_ns() - cpu0
+    assert used < 15 * MS, f"used {used / 1e6:.1f} ms of CPU for a 50 ms sleep"
+
+
+def test_spin_lands_closer_to_the_deadline_than_the_spin_window() -> None:
+    """With a 2 ms spin window, the wake is a busy-wait finish: lateness far below the
+    window for most cycles (generous bound for a loaded 2-core machine)."""
+    lates = []
+    for _ in range(20):
+        lates.append(sleep_until_ns(monotonic_ns() + 3 * MS, spin_ns=2 * MS))
+    lates.sort()
+    assert lates[len(lates) // 2] < 1 * MS
+
+
+def test_absolute_deadlines_do_not_drift_with_work_in_the_cycle() -> None:
+    """300 cycles of 1 ms with 0.3 ms of work each: a relative sleep would end ~90 ms late;
+    absolute deadlines end within the last wake's lateness of 300 T."""
+    n, work_ns = 300, 300_000
+    t0 = monotonic_ns() + MS
+    late = 0
+    for k in range(n):
+        late = sleep_until_ns(t0 + k * MS)
+        busy_until = monotonic_ns() + work_ns
+        while monotonic_ns() < busy_until:
+            pass
+    end = monotonic_ns()
+    expected = t0 + (n - 1) * MS + work_ns
+    assert end - expected < 40 * MS + late
+    assert end >= expected
+
+
+def test_eintr_from_signals_does_not_end_the_sleep_early() -> None:
+    hits = []
+    old = signal.signal(signal.SIGALRM, lambda *_: hits.append(1))
+    signal.setitimer(signal.ITIMER_REAL, 0.002, 0.002)
+    try:
+        deadline = monotonic_ns() + 60 * MS
+        late = sleep_until_ns(deadline, spin_ns=0)
+        woke = monotonic_ns()
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0, 0)
+        signal.signal(signal.SIGALRM, old)
+    assert len(hits) >= 3, "the timer signal should have interrupted the sleep"
+    assert woke >= deadline and late >= 0
+
+
+def test_a_signal_handler_that_raises_interrupts_the_sleep() -> None:
+    def boom(*_):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGALRM, boom)
+    signal.setitimer(signal.ITIMER_REAL, 0.01)
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            sleep_until_ns(monotonic_ns() + 2000 * MS, spin_ns=0)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    assert time.monotonic() - t0 < 1.0
+
+
+def test_time_sleep_fallback_keeps_the_contract(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(clock, "_clock_nanosleep", None)
+    deadline = monotonic_ns() + 5 * MS
+    late = sleep_until_ns(deadline, spin_ns=0)
+    assert late >= 0 and monotonic_ns() >= deadline
+
+
+def test_backend_is_clock_nanosleep_on_linux() -> None:
+    assert clock.SLEEP_BACKEND == "clock_nanosleep" and clock.HAVE_CLOCK_NANOSLEEP
+
+
+def test_own_timespec_for_another_thread() -> None:
+    ts = clock.new_timespec()
+    deadline = monotonic_ns() + 2 * MS
+    assert sleep_until_ns(deadline, spin_ns=0, ts=ts) >= 0
+    assert ts.contents.tv_sec * 1_000_000_000 + ts.contents.tv_nsec == deadline
+
+
+@pytest.mark.parametrize(
+    ("now_offset", "expected"),
+    [
+        (0.5, (11, 0)),    # finished inside its period: next cycle, nothing missed
+        (1.0, (12, 1)),    # exactly on t_11: that deadline has passed -> skip it
+        (3.7, (14, 3)),    # t_11..t_13 passed: resume at t_14, never a burst
+        (0.999, (11, 0)),
+    ],
+)
+def test_next_deadline_skips_to_the_first_future_deadline(now_offset, expected) -> None:
+    t0, P, k = 1_000_000_000, MS, 10
+    now = t0 + k * P + int(round(now_offset * P))
+    k_next, missed = next_deadline(t0, P, k, now)
+    assert (k_next, missed) == expected
+    assert t0 + k_next * P > now
+    assert t0 + (k_next - 1) * P <= now or missed == 0
