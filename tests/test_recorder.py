@@ -1,0 +1,194 @@
+"""The cycle recorder: exact round trips, drops counted, crash and signal safety."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehs_rt.runtime.recorder import Recorder, RecordingError
+
+COLS = ("t", "x1d", "y", "u", "state")
+
+
+def rows(n: int) -> np.ndarray:
+    k = np.arange(n, dtype=float)
+    # values that a lossy text format would not keep: exact round trip proves %.17g
+    return np.column_stack([k * 1e-3, np.sin(k) / 3.0, np.cos(k) * 1e-7, -k / 7.0, k % 4])
+
+
+def feed(rec: Recorder, data: np.ndarray, pace_every: int = 200) -> None:
+    row = np.zeros(data.shape[1])
+    for i, r in enumerate(data):
+        row[:] = r
+        rec.append(row)
+        if i % pace_every == pace_every - 1:
+            time.sleep(0.002)  # the loop's own pace gives the writer its turns
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv", None])
+def test_round_trip_is_exact_in_every_format(tmp_path: Path, suffix) -> None:
+    data = rows(5000)
+    path = None if suffix is None else tmp_path / f"rec{suffix}"
+    rec = Recorder(path, COLS, capacity=4096, chunk=256)
+    feed(rec, data)
+    rec.close()
+    assert rec.count == 5000 and rec.dropped == 0
+    got = rec.data() if path is None else Recorder.load(path)
+    assert list(got) == list(COLS)
+    for i, c in enumerate(COLS):
+        np.testing.assert_array_equal(got[c], data[:, i])
+    if path is not None:
+        assert not rec.part_path.exists()  # the part file is replaced by the final file
+
+
+def test_chunks_reach_the_disk_while_the_loop_runs(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "r.npz", COLS, capacity=1024, chunk=64, flush_s=0.05)
+    feed(rec, rows(300), pace_every=50)
+    time.sleep(0.3)
+    mid = Recorder.load(rec.part_path)  # readable while recording
+    assert len(mid["t"]) == 300
+    rec.close()
+
+
+def test_full_ring_drops_and_counts_rows_never_blocks(tmp_path: Path) -> None:
+    """A stalled writer: the producer keeps going, rows beyond the ring are counted."""
+    rec = Recorder(tmp_path / "r.csv", COLS, capacity=100, chunk=10)
+    gate = threading.Event()
+    real_sink = rec._sink
+
+    def stalled(block: np.ndarray) -> None:
+        gate.wait()
+        real_sink(block)
+
+    rec._sink = stalled  # type: ignore[method-assign]
+    data = rows(1000)
+    t0 = time.perf_counter()
+    feed(rec, data, pace_every=10**9)
+    assert time.perf_counter() - t0 < 2.0
+    gate.set()
+    rec.close()
+    assert rec.count + rec.dropped == 1000
+    assert 100 <= rec.count <= 110 and rec.dropped >= 890
+    got = Recorder.load(tmp_path / "r.csv")
+    np.testing.assert_array_equal(got["t"], data[: rec.count, 0])  # the first rows, in order
+
+
+def test_close_is_idempotent_and_later_rows_are_ignored(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path / "r.npz", COLS)
+    feed(rec, rows(10))
+    rec.close()
+    rec.close()
+    rec.append(np.ones(len(COLS)))
+    assert rec.count == 10 and rec.dropped == 0
+    assert len(Recorder.load(tmp_path / "r.npz")["t"]) == 10
+    with Recorder(None, COLS) as mem:
+        feed(mem, rows(3))
+    assert len(mem.data()["t"]) == 3
+
+
+def test_append_allocates_nothing() -> None:
+    rec = Recorder(None, COLS, capacity=2**14, chunk=2**14)  # the writer keeps rows in a list
+    row = np.arange(len(COLS), dtype=float)
+    rec.append(row)
+    tracemalloc.start()
+    try:
+        before = tracemalloc.take_snapshot()
+        for _ in range(5000):
+            rec.append(row)
+        after = tracemalloc.take_snapshot()
+    finally:
+        tracemalloc.stop()
+    rec.close()
+    stats = after.compare_to(before, "filename")
+    grown = sum(d.size_diff for d in stats if d.size_diff > 0
+                and d.traceback[0].filename.endswith("recorder.py"))
+    assert grown < 2048, f"append grew memory by {grown} bytes"
+    assert rec.count == 5001
+
+
+_CHILD = textwrap.dedent("""
+    import signal, sys, time
+    import numpy as np
+    from ehs_rt.runtime.recorder import Recorder
+    rec = Recorder(sys.argv[1], ("k", "v"), capacity=4096, chunk=128, flush_s=0.05)
+    def on_term(signum, frame):
+        rec.close()
+        print(rec.count, rec.dropped, flush=True)
+        sys.exit(0)
+    signal.signal(signal.SIGTERM, on_term)
+    row = np.zeros(2)
+    k = 0
+    print("ready", flush=True)
+    while True:
+        row[0] = k; row[1] = k * 0.5
+        rec.append(row)
+        k += 1
+        time.sleep(0.0005)
+""")
+
+
+def _spawn(path: Path) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    assert proc.stdout.readline().strip() == "ready"
+    return proc
+
+
+def test_sigterm_handler_close_keeps_every_row(tmp_path: Path) -> None:
+    path = tmp_path / "sig.npz"
+    proc = _spawn(path)
+    time.sleep(0.8)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    count, dropped = map(int, out.split())
+    got = Recorder.load(path)
+    assert count > 100 and dropped == 0
+    assert len(got["k"]) == count
+    np.testing.assert_array_equal(got["k"], np.arange(count))  # no gap, no duplicate
+
+
+def test_sigkill_leaves_a_readable_part_file(tmp_path: Path) -> None:
+    path = tmp_path / "crash.npz"
+    proc = _spawn(path)
+    time.sleep(0.8)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    part = path.with_name(path.name + ".part")
+    got = Recorder.load(part)
+    n = len(got["k"])
+    assert n > 50
+    np.testing.assert_array_equal(got["k"], np.arange(n))
+
+
+def test_bad_paths_and_files_have_clear_errors(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match=r"unknown format '\.txt'; valid: \.npz, \.csv"):
+        Recorder(tmp_path / "r.txt", COLS)
+    with pytest.raises(RecordingError, match="cannot write recording"):
+        Recorder(tmp_path / "no" / "such" / "dir.npz", COLS)
+    with pytest.raises(RecordingError, match="unique"):
+        Recorder(None, ("t", "t"))
+    with pytest.raises(FileNotFoundError, match="not found"):
+        Recorder.load(tmp_path / "missing.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip file")
+    with pytest.raises(RecordingError, match="not a valid .npz recording"):
+        Recorder.load(tmp_path / "junk.npz")
+    (tmp_path / "bad.csv").write_text("t,y\n1,2\nfoo,3\n")
+    with pytest.raises(RecordingError, match="not numeric CSV"):
+        Recorder.load(tmp_path / "bad.csv")
+    (tmp_path / "short.csv").write_text("t,y,u\n1,2\n")
+    with pytest.raises(RecordingError, match="2 values per row but 3 columns"):
+        Recorder.load(tmp_path / "short.csv")
+    with pytest.raises(RecordingError, match="is a directory"):
+        Recorder.load(tmp_path)
