@@ -36,6 +36,7 @@ import argparse
 import contextlib
 import ctypes
 import ctypes.util
+import errno
 import gc
 import os
 import resource
@@ -132,10 +133,11 @@ def _apply_priority(opts: RtOptions, applied: RtApplied) -> None:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
     except PermissionError:
         _fail(opts, applied,
-              f"SCHED_FIFO priority {prio} needs CAP_SYS_NICE or an rtprio limit >= {prio} "
-              f"(RLIMIT_RTPRIO is {_rlimit_text(resource.RLIMIT_RTPRIO)}): run as root, "
-              f"'setcap cap_sys_nice+ep' on the interpreter, the systemd unit "
-              f"tools/ehs-rt.service, or an rtprio line as in tools/rt-limits.conf")
+              f"SCHED_FIFO priority {prio} needs CAP_SYS_NICE or RLIMIT_RTPRIO >= {prio}, and "
+              f"this process has neither (RLIMIT_RTPRIO is "
+              f"{_rlimit_text(resource.RLIMIT_RTPRIO)}); grant one with the systemd unit "
+              f"tools/ehs-rt.service, 'setcap cap_sys_nice+ep' on the interpreter, or an "
+              f"rtprio line as in tools/rt-limits.conf")
         return
     except OSError as exc:
         _fail(opts, applied, f"SCHED_FIFO priority {prio} failed: {exc.strerror}")
@@ -172,15 +174,12 @@ def _apply_mlock(opts: RtOptions, applied: RtApplied) -> None:
         applied.append("mlockall(MCL_CURRENT | MCL_FUTURE)")
         return
     err = ctypes.get_errno()
-    if err == 1:  # EPERM
-        why = "needs CAP_IPC_LOCK"
-    else:  # ENOMEM: the memlock limit is below the process's size
-        why = ("needs CAP_IPC_LOCK or an RLIMIT_MEMLOCK above the process's size "
-               f"(RLIMIT_MEMLOCK is {_rlimit_text(resource.RLIMIT_MEMLOCK)} bytes, "
-               f"resident {_rss_text()})")
-    _fail(opts, applied, f"mlockall {why}: run as root, 'setcap cap_ipc_lock+ep', the "
-                         f"systemd unit tools/ehs-rt.service, or a memlock line as in "
-                         f"tools/rt-limits.conf")
+    _fail(opts, applied,
+          f"mlockall needs CAP_IPC_LOCK or an RLIMIT_MEMLOCK above the process's size, and "
+          f"this process has neither (errno {errno.errorcode.get(err, err)}; RLIMIT_MEMLOCK "
+          f"is {_rlimit_text(resource.RLIMIT_MEMLOCK)} bytes, resident {_rss_text()}); grant "
+          f"one with the systemd unit tools/ehs-rt.service, 'setcap cap_ipc_lock+ep' on the "
+          f"interpreter, or a memlock line as in tools/rt-limits.conf")
 
 
 def _apply_slack(opts: RtOptions, applied: RtApplied) -> None:
