@@ -232,3 +232,21 @@ def test_stale_sensors_in_ready_drop_back_to_init_without_fault():
         sv.sensors(k, False, True)
         sv.update(k)
     assert sv.state == State.INIT and sv.fault == Fault.NONE
+
+
+def test_init_reclaims_a_valve_that_latched_before_the_loop_closed():
+    sv = make()
+    pulses = []
+    for k in range(400):
+        sv.sensors(k, True, True)
+        if k % 10 == 0:  # the valve's watchdog tripped before we ever went READY
+            sv.valve_status(k, ValveState.FAULT_DISABLED if k < 250 else ValveState.DISABLED,
+                            1 if k < 250 else 0)
+        sv.update(k)
+        word, _ = sv.command(k)
+        if word == ControlWord.DISABLED_RESET:
+            pulses.append(k)
+        if k < 250:
+            assert sv.state == State.INIT
+    assert len(pulses) >= 3 and all(b - a >= 100 for a, b in zip(pulses, pulses[1:]))
+    assert sv.state == State.ACTIVE and sv.fault_count == 0

@@ -1,8 +1,76 @@
-"""``ehs-rt demo``: PLACEHOLDER until its issue lands (replace this whole module)."""
+"""``ehs-rt demo``: the controller and the plant emulator in one process, in real time, on
+python-can's ``virtual`` bus: the whole product on any machine, no CAN hardware.
+
+The controller daemon's loop (SYNC, sensor frames, control step, valve command, safety
+supervisor, statistics) runs in the main thread; the emulator (LVDT, pressure and valve
+nodes around the hydraulic plant) runs in its own thread, in real time by default. Paper
+case 1 by default. Prints a short table (e1 RMS and max, overruns, faults, frames) and,
+with --plot, writes PNGs of the recording.
+
+examples:
+  ehs-rt demo                                  # 10 s of paper case 1
+  ehs-rt demo --duration 20 --json demo.json --plot out/demo
+  ehs-rt demo --case 2 --controller cfvftc-dc
+  ehs-rt demo --fault lvdt:drop=0.1            # 10 % of LVDT frames lost
+  ehs-rt demo --lockstep                       # emulator in lockstep (deterministic plant)
+  ehs-rt demo --config axis.toml --record demo.npz
+
+exit codes: 0 no fault, 1 the run faulted, 2 bad input.
+"""
+
+from __future__ import annotations
 
 import argparse
+import json
+import sys
+from pathlib import Path
+
+from ehs_rt.cli.run import add_common_arguments
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="(not yet built)")
-    p.set_defaults(func=lambda args: print("ehs-rt demo: not built yet") or 1)
+    p = sub.add_parser("demo", help="controller + plant emulator on a virtual bus, real time",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_common_arguments(p)
+    p.set_defaults(duration=10.0)
+    p.add_argument("--case", type=int, default=1, choices=(1, 2),
+                   help="paper trajectory when the config has no [trajectory] (default 1)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="emulator fault injection, repeatable (ehs-plant --help lists them)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="emulator in lockstep: one period of plant time per SYNC")
+    p.add_argument("--record", metavar="FILE", help="also write the recording (.npz or .csv)")
+    p.add_argument("--plot", metavar="DIR", help="write PNGs of the run into DIR")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from ehs_rt.config import ConfigError
+    from ehs_rt.runtime.daemon import summary_text
+    from ehs_rt.runtime.loopback import run_loopback
+    from ehs_rt.runtime.rt import rt_options_from_args
+
+    if not (args.duration > 0):
+        raise ConfigError(f"--duration {args.duration!r} is invalid; valid: > 0 s")
+    rt = rt_options_from_args(args)
+    res = run_loopback(
+        args.duration, rate_hz=args.rate, rt=rt, config_path=args.config,
+        controller=args.controller, gains=args.gains, case=args.case,
+        faults=args.fault, mode="lockstep" if args.lockstep else "realtime",
+        time_scale=args.time_scale, record_path=args.record, dbc=args.dbc,
+        progress=lambda line: print(line, file=sys.stderr, flush=True),
+    )
+    d = res.summary
+    print(f"ehs-rt demo: {d['controller']} on paper case {d['case']}, {d['duration_s']:g} s "
+          f"at {d['rate_hz']:g} Hz, emulator {d['emulator_mode']}")
+    print(summary_text(d))
+    if args.json:
+        Path(args.json).write_text(json.dumps(d, indent=2))
+        print(f"wrote {args.json}")
+    if args.plot:
+        from ehs_rt.cli.plot import plot_recording
+
+        written, _skipped = plot_recording(res.data, args.plot)
+        for path in written:
+            print(f"wrote {path}")
+    return 1 if d["faults"] else 0

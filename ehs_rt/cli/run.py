@@ -1,8 +1,67 @@
-"""``ehs-rt run``: PLACEHOLDER until its issue lands (replace this whole module)."""
+"""``ehs-rt run``: the controller daemon on a CAN bus.
+
+Closes the loop on the axis: every period it sends SYNC, collects the LVDT and pressure
+frames, runs one control step and sends the valve command (DESIGN.md §3); the safety
+supervisor latches faults and commands the valve's safe state (§4). Statistics print once
+a second and at exit. SIGINT/SIGTERM: DISABLED on the bus, recording flushed, summary,
+exit 0. SIGUSR1 (or an EStop RESET frame) resets a latched fault.
+
+examples:
+  ehs-rt run -i socketcan -c vcan0                      # defaults: 1 kHz, paper case 1
+  ehs-rt run -i socketcan -c can0 --config axis.toml --record run.npz --candump run.log
+  ehs-rt run -i socketcan -c vcan0 --duration 10 --json run.json
+  ehs-rt run -i socketcan -c vcan0 --time-scale 5       # slow host: 1 ms law, 5 ms cycle
+  sudo ehs-rt run -i socketcan -c can0 --rt-priority 80 --cpu 1 --mlock
+  kill -USR1 $(pidof -s ehs-rt)                         # reset a latched fault
+
+exit codes: 0 stopped cleanly, 1 stopped while in FAULT, 2 bad input (flag, config, DBC,
+interface), 130 interrupted before the loop started.
+"""
+
+from __future__ import annotations
 
 import argparse
 
 
+def add_common_arguments(p: argparse.ArgumentParser) -> None:
+    """Flags shared by ``run`` and ``demo``: config, controller, rate, time scale, RT."""
+    from ehs_rt.can import DEFAULT_DBC
+    from ehs_rt.runtime.rt import add_rt_arguments
+
+    p.add_argument("--config", metavar="FILE", help="TOML: [loop] [safety] [limits] "
+                   "[setpoint] [plant] [model] [disturbance] [trajectory] [controller] "
+                   "(docs/daemon.md)")
+    p.add_argument("--controller", default="cfvftc-adc", metavar="NAME",
+                   help="cfvftc-adc (default), cfvftc-dc, cftc, pid")
+    p.add_argument("--gains", default="default", choices=("default", "paper"),
+                   help="base gains that [controller] overrides (default: latency-robust)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="control rate (overrides "
+                   "[loop] rate_hz, default 1000)")
+    p.add_argument("--time-scale", type=float, metavar="X", help="stretch the wall-clock "
+                   "cycle X times; the control law keeps T (for slow hosts, emulator in "
+                   "lockstep)")
+    p.add_argument("--duration", type=float, metavar="S", help="stop by itself after S "
+                   "seconds of control time")
+    p.add_argument("--json", metavar="FILE", help="write the run's figures as JSON")
+    p.add_argument("--dbc", default=str(DEFAULT_DBC), metavar="FILE",
+                   help="the CAN contract (default: the shipped dbc/ehs.dbc)")
+    add_rt_arguments(p)
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("run", help="(not yet built)")
-    p.set_defaults(func=lambda args: print("ehs-rt run: not built yet") or 1)
+    from ehs_rt.can import add_bus_arguments
+
+    p = sub.add_parser("run", help="the controller daemon on a CAN bus",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(p)
+    add_common_arguments(p)
+    p.add_argument("--record", metavar="FILE", help="record every cycle (.npz or .csv)")
+    p.add_argument("--candump", metavar="FILE", help="log the bus traffic through a second "
+                   "bus object (can.Logger: .log is candump -L format, also .asc .blf .csv)")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from ehs_rt.runtime.daemon import run_daemon
+
+    return run_daemon(args)

@@ -24,6 +24,8 @@ from ehs_rt.runtime.settings import LimitsSettings, SafetySettings
 
 #: cycles after an R-bit pulse during which Valve_Status may still show the old latched fault
 _PULSE_SETTLE = 3
+#: in INIT, a valve that still reports a latched fault gets another R pulse this often
+_REPULSE_CYCLES = 100
 
 
 class State(IntEnum):
@@ -258,6 +260,12 @@ class Supervisor:
             return int(ControlWord.ACTIVE), True
         if st == State.FAULT:
             return int(self._safe_word), False
+        if (st == State.INIT and k - self.reset_cycle >= _REPULSE_CYCLES
+                and self.valve_seen_cycle > self.reset_cycle + _PULSE_SETTLE
+                and not self._valve_healthy(k)):
+            # INIT, valve still (or again) latched, e.g. its watchdog tripped while the
+            # loop stalled before closing it: claim it again (DISABLED either way)
+            self._pulse_pending = True
         if self._pulse_pending and k > self.reset_cycle:
             # R acts on its 0 -> 1 edge: one DISABLED cycle before, the pulse, DISABLED after
             if k >= 1:

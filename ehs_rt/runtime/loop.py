@@ -1,0 +1,599 @@
+"""The SYNC-driven fixed-rate control loop (DESIGN §3).
+
+Cycle k, wall-clock deadline ``t_k = t_0 + k P`` on CLOCK_MONOTONIC (``P`` = T times the
+time scale; the control law always steps with its nominal T):
+
+1. wake at t_k (absolute-deadline sleep), send SYNC(k mod 256);
+2. collect LVDT_Position(k) and Pressure(k) until ``t_k + sample_window P``, each receive
+   timeout computed from that absolute deadline (in cyclic mode: drain what is queued and
+   keep the newest valid sample, stale after ``stale_periods``); Valve_Status, EStop and
+   Setpoint frames are handled whenever they arrive; every frame goes through the CAN
+   layer's validator (id, length, CRC, counter, range);
+3. supervisor checks and transitions, then one control step (a missing sample is
+   predicted without innovation, see :mod:`ehs_rt.runtime.supervisor`);
+4. send Valve_Command(k) (the supervisor's command: the safe one from the cycle a fault
+   is detected in); every ``status_every`` cycles Controller_Status and
+   Controller_Estimates, every 100 ms the heartbeat;
+5. one row into the recorder, one sample of each timing series into the statistics;
+6. if t_{k+1} has passed: count the overrun and skip to the first future deadline.
+
+Nothing here logs, allocates arrays or calls cantools per cycle: frames are the CAN layer's
+precompiled codecs with preallocated messages, the controller steps preallocated arrays,
+the row is a preallocated array and the reporter thread (:mod:`ehs_rt.runtime.daemon`)
+prints. Python floats are the only per-cycle objects.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
+
+from ehs_rt.physics.params import PlantParams
+from ehs_rt.runtime.clock import monotonic_ns, next_deadline, sleep_until_ns
+from ehs_rt.runtime.settings import DaemonSettings
+from ehs_rt.runtime.setpoint import SetpointReference
+from ehs_rt.runtime.stats import LoopStats
+from ehs_rt.runtime.supervisor import ControlWord, State, Supervisor
+
+#: the G761's signal-conditioned input: 16384 counts = 100 % = +10 V
+VALVE_FULL_SCALE_V = 10.0
+#: a sensor frame answering one of the last LATE_SPAN SYNCs is late, not an E2E error
+LATE_SPAN = 8
+#: NMT states of the controller's heartbeat
+NMT_OPERATIONAL, NMT_PRE_OPERATIONAL = 5, 127
+
+#: columns of every recorded cycle, in order (units: s, m, m/s, m/s^2, Pa, V, us)
+COLUMNS = (
+    "t",            # control time k T [s] since the loop started
+    "k",            # cycle index
+    "state",        # supervisor State
+    "fault",        # latched Fault (0 = NONE)
+    "x1d",          # reference position [m]
+    "x1d_dot",      # reference velocity [m/s]
+    "y",            # measured position [m] (last valid)
+    "x3",           # measured A P_L / m [m/s^2] (last valid)
+    "p_a",          # chamber pressure A [Pa]
+    "p_b",          # chamber pressure B [Pa]
+    "have_y",       # 1 if LVDT(k) was valid this cycle
+    "have_p",       # 1 if Pressure(k) was valid this cycle
+    "x2_hat",       # velocity estimate [m/s]
+    "xe1_hat",      # mismatched disturbance estimate [m/s^2]
+    "x3_hat",       # x3 estimate [m/s^2]
+    "xe2_hat",      # matched disturbance estimate [m/s^3]
+    "e1",           # y - x1d [m]
+    "u",            # commanded valve input [V] (0 unless ACTIVE)
+    "control_word",  # Valve_Command control word sent
+    "wake_late_us",
+    "rx_wait_us",
+    "compute_us",
+    "s2c_us",
+    "cycle_us",
+    "rejects",      # frames rejected by the validator since start
+    "overruns",     # overrun events since start
+)
+_C = {name: i for i, name in enumerate(COLUMNS)}
+
+
+class Controller(Protocol):
+    """What the loop needs from a controller of :mod:`ehs_rt.control` (one axis used)."""
+
+    t: float
+    u: np.ndarray
+    x2_hat: np.ndarray
+    xe1_hat: np.ndarray
+    x3_hat: np.ndarray
+    xe2_hat: np.ndarray
+    e1: np.ndarray
+
+    def reset(self, y0: np.ndarray, x3_0: np.ndarray) -> None: ...
+
+    def step(self, y: np.ndarray, x3: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,
+             have_y: np.ndarray, have_x3: np.ndarray) -> np.ndarray: ...
+
+
+class Sink(Protocol):
+    """Where each cycle's row goes (the recorder's ring, or an in-memory array)."""
+
+    def append(self, row: np.ndarray) -> None: ...
+
+
+@dataclass
+class LoopResult:
+    """What a finished run reports."""
+
+    cycles: int               #: cycles run (= rows recorded)
+    last_cycle: int           #: index k of the last cycle run
+    state: State
+    fault_count: int
+    last_fault: int
+    rejects: int
+    stats: LoopStats
+    elapsed_s: float          #: wall-clock time from t_0 to the end of the last cycle
+    metrics: dict[str, Any]
+
+
+class ErrorMetrics:
+    """Running RMS / max of e1 in ACTIVE, overall and after ``after_s`` (O(1) per cycle)."""
+
+    def __init__(self, after_s: float = 3.0) -> None:
+        self.after_s = after_s
+        self.n = 0
+        self.sum2 = 0.0
+        self.max_abs = 0.0
+        self.n_after = 0
+        self.sum2_after = 0.0
+        self.max_abs_after = 0.0
+
+    def add(self, t_active: float, e: float) -> None:
+        a = abs(e)
+        self.n += 1
+        self.sum2 += e * e
+        if a > self.max_abs:
+            self.max_abs = a
+        if t_active >= self.after_s:
+            self.n_after += 1
+            self.sum2_after += e * e
+            if a > self.max_abs_after:
+                self.max_abs_after = a
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "rms": math.sqrt(self.sum2 / self.n) if self.n else None,
+            "max_abs": self.max_abs if self.n else None,
+            "rms_after_3s": math.sqrt(self.sum2_after / self.n_after) if self.n_after else None,
+            "max_abs_after_3s": self.max_abs_after if self.n_after else None,
+            "active_cycles": self.n,
+        }
+
+
+class ControlLoop:
+    """One controller node on one bus: the cycle of DESIGN §3 around a controller.
+
+    :param bus: a python-can bus (receive filters set by the CAN layer).
+    :param codecs: the CAN layer's precompiled codecs by message name.
+    :param validator: the CAN layer's ``FrameValidator`` over ``codecs``.
+    :param controller: a controller from ``ehs_rt.control.make_controller`` (n_axes = 1).
+    :param reference: an object with ``evaluate(t) -> (x1d, x1d_dot)`` (control time t [s]
+        since ACTIVE), or a :class:`SetpointReference` to follow Setpoint frames.
+    :param settings: the daemon's validated tables.
+    :param model: the controller's nominal plant (x3 = A (P_A - P_B) / m).
+    :param sink: receives one row (:data:`COLUMNS` + ``extra_columns``) per cycle.
+    :param probe: called after each cycle with the row's extra part (a view) to fill
+        ``extra_columns`` (e.g. the emulator's true plant state in a loopback test).
+    """
+
+    def __init__(self, bus: Any, codecs: Any, validator: Any, controller: Controller,
+                 reference: Any, settings: DaemonSettings, model: PlantParams | None = None,
+                 *, stats: LoopStats | None = None, sink: Sink | None = None,
+                 extra_columns: Sequence[str] = (), probe: Callable[[np.ndarray], None] | None = None,
+                 metrics_after_s: float = 3.0) -> None:
+        self.bus = bus
+        self.codecs = codecs
+        self.validator = validator
+        self.ctrl = controller
+        self.reference = reference
+        self.settings = settings
+        self.model = model or PlantParams()
+        lp = settings.loop
+        self.T = lp.period_s
+        self.P = lp.wall_period_ns
+        self.window = lp.window_ns
+        self.cyclic = lp.mode == "cyclic"
+        self.stale = max(1, int(math.ceil(lp.stale_periods)))
+        self.status_every = lp.status_every
+        self.heartbeat_every = max(1, int(round(0.1 / (lp.period_s * lp.time_scale))))
+        self.stats = stats or LoopStats(lp.period_s * lp.time_scale)
+        self.sv = Supervisor(settings.safety, settings.limits, lp.period_s * lp.time_scale)
+        self.following_setpoints = isinstance(reference, SetpointReference)
+        self.sink = sink
+        self.probe = probe
+        self.columns = COLUMNS + tuple(extra_columns)
+        self.row = np.zeros(len(self.columns))
+        self._extra = self.row[len(COLUMNS):]
+        self.metrics = ErrorMetrics(metrics_after_s)
+        self.stop_event = threading.Event()
+        self._x3_per_pa = self.model.A / self.model.m
+        self._hold_pct = settings.safety.hold_setpoint
+        self._spool_per_volt = 100.0 / VALVE_FULL_SCALE_V
+        # controller inputs, preallocated (one axis)
+        self._y = np.zeros(1)
+        self._x3 = np.zeros(1)
+        self._x1d = np.zeros(1)
+        self._x1d_dot = np.zeros(1)
+        self._have_y = np.zeros(1, dtype=bool)
+        self._have_x3 = np.zeros(1, dtype=bool)
+        self._bind_codecs(codecs)
+        # latest valid samples
+        self.y = 0.0
+        self.p_a = 0.0
+        self.p_b = 0.0
+        self.x3 = 0.0
+        self.out_of_range = False
+        self.y_cycle = -(10**9)
+        self.p_cycle = -(10**9)
+        self.k_active = 0
+        self.ref_offset = 0.0
+        self.k = 0
+        self.cycles = 0
+        self.consecutive_overruns = 0
+        self.t0_ns = 0
+        self.reset_requests = 0
+        self.late_frames = 0           #: sensor answers to SYNC(k-1) that arrived in cycle k
+        self._reset_flag = False
+        self._last_word = int(ControlWord.DISABLED)
+        self._e1 = 0.0
+        self._u = 0.0
+
+    # ---- codecs ------------------------------------------------------------------------
+    def _bind_codecs(self, codecs: Any) -> None:
+        """Look up every codec and signal index once (never by name in the cycle)."""
+        c = codecs
+        self.c_sync = c["SYNC"]
+        self.c_lvdt = c["LVDT_Position"]
+        self.c_pres = c["Pressure"]
+        self.c_cmd = c["Valve_Command"]
+        self.c_vstat = c["Valve_Status"]
+        self.c_status = c["Controller_Status"]
+        self.c_est = c["Controller_Estimates"]
+        self.c_estop = c["EStop"]
+        self.c_set = c["Setpoint"]
+        self.c_hb = c["Heartbeat_Controller"]
+        self.i_pos = self.c_lvdt.index("Position")
+        self.i_sfault = self.c_lvdt.index("SensorFault")
+        self.i_oor = self.c_lvdt.index("OutOfRange")
+        self.i_pa = self.c_pres.index("P_A")
+        self.i_pb = self.c_pres.index("P_B")
+        self.i_word = self.c_cmd.index("ControlWord")
+        self.i_spool = self.c_cmd.index("SpoolSetpoint")
+        self.i_hold = self.c_cmd.index("HoldSetpoint")
+        self.i_vstate = self.c_vstat.index("DeviceState")
+        self.i_vcode = self.c_vstat.index("FaultCode")
+        self.i_st_state = self.c_status.index("State")
+        self.i_st_fault = self.c_status.index("FaultCode")
+        self.i_st_e1 = self.c_status.index("TrackingError")
+        self.i_st_over = self.c_status.index("Overruns")
+        self.i_est_x2 = self.c_est.index("x2_hat")
+        self.i_est_xe1 = self.c_est.index("xe1_hat")
+        self.i_est_xe2 = self.c_est.index("xe2_hat")
+        self.i_estop = self.c_estop.index("Command")
+        self.i_set_pos = self.c_set.index("PositionRef")
+        self.i_set_vel = self.c_set.index("VelocityRef")
+        self.i_hb = self.c_hb.index("NMTState")
+        self.id_lvdt = self.c_lvdt.frame_id
+        self.id_pres = self.c_pres.frame_id
+        self.id_vstat = self.c_vstat.frame_id
+        self.id_estop = self.c_estop.frame_id
+        self.id_set = self.c_set.frame_id
+        self._counters = {"cmd": 0, "status": 0, "est": 0}
+
+    # ---- requests from other threads ---------------------------------------------------
+    def stop(self) -> None:
+        """Ask the loop to end after the current cycle (signal handlers call this)."""
+        self.stop_event.set()
+
+    def request_reset(self) -> None:
+        """Ask FAULT -> READY at the next cycle (CLI / SIGUSR1); thread-safe."""
+        self._reset_flag = True
+
+    # ---- receive ----------------------------------------------------------------------
+    def _handle(self, msg: Any, k: int, now_ns: int, before_sync: bool = False) -> int:
+        """Validate and use one received frame. Returns 1 for LVDT(k), 2 for Pressure(k).
+
+        ``before_sync``: the frame was queued before SYNC(k) went out, so a sensor frame is
+        a late answer to an earlier SYNC: counted in ``late_frames``, not as an E2E error.
+        """
+        fid = msg.arbitration_id
+        now = now_ns * 1e-9
+        if fid == self.id_lvdt or fid == self.id_pres:
+            if self.cyclic:
+                codec = self.validator.feed(msg, now)
+            elif before_sync or (len(msg.data) == 8 and 0 < ((k - msg.data[6]) & 0xFF) <= LATE_SPAN):
+                # queued before SYNC(k) went out, or the answer to one of the last SYNCs:
+                # a late frame (the loop or the node was slow), not a protection error
+                self.late_frames += 1
+                return 0
+            else:
+                codec = self.validator.feed(msg, now, expected_counter=k & 0xFF)
+            if codec is None:
+                return 0
+            if fid == self.id_lvdt:
+                v = codec.values
+                if v[self.i_sfault]:
+                    return 0  # the transducer says the value is bad: treat as missing
+                self.y = float(v[self.i_pos])
+                self.out_of_range = bool(v[self.i_oor])
+                self.y_cycle = k
+                return 1
+            v = codec.values
+            self.p_a = float(v[self.i_pa])
+            self.p_b = float(v[self.i_pb])
+            self.x3 = (self.p_a - self.p_b) * self._x3_per_pa  # x3 = A P_L / m (5)
+            self.p_cycle = k
+            return 2
+        codec = self.validator.feed(msg, now)
+        if codec is None:
+            return 0
+        if fid == self.id_vstat:
+            v = codec.values
+            self.sv.valve_status(k, int(v[self.i_vstate]), int(v[self.i_vcode]))
+        elif fid == self.id_estop:
+            self.sv.estop(k, int(codec.values[self.i_estop]))
+        elif fid == self.id_set and self.following_setpoints:
+            v = codec.values
+            self.reference.receive(k, float(v[self.i_set_pos]), float(v[self.i_set_vel]))
+        return 0
+
+    def _drain(self, k: int) -> None:
+        """Handle what was queued before SYNC(k): status, EStop, Setpoint, late answers."""
+        recv = self.bus.recv
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                return
+            self._handle(msg, k, monotonic_ns(), before_sync=True)
+
+    def _collect_sync(self, k: int, window_end_ns: int) -> tuple[bool, bool]:
+        """Receive until both samples of cycle k are in or the window closes."""
+        have_y = have_p = False
+        recv = self.bus.recv
+        while not (have_y and have_p):
+            remaining = window_end_ns - monotonic_ns()
+            if remaining <= 0:
+                break
+            msg = recv(remaining * 1e-9)
+            if msg is None:
+                break
+            got = self._handle(msg, k, monotonic_ns())
+            if got == 1:
+                have_y = True
+            elif got == 2:
+                have_p = True
+        return have_y, have_p
+
+    def _collect_cyclic(self, k: int) -> tuple[bool, bool]:
+        """Take what is queued (newest valid sample wins); stale after ``stale`` cycles."""
+        recv = self.bus.recv
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                break
+            self._handle(msg, k, monotonic_ns())
+        return (k - self.y_cycle) < self.stale, (k - self.p_cycle) < self.stale
+
+    # ---- the cycle ---------------------------------------------------------------------
+    def _send(self, codec: Any, counter_key: str | None) -> None:
+        if counter_key is None:
+            codec.pack(0)
+        else:
+            n = self._counters[counter_key]
+            codec.pack(n)
+            self._counters[counter_key] = (n + 1) & 0xFF
+        self.bus.send(codec.msg)
+
+    def _reference(self, k: int) -> tuple[float, float]:
+        """Reference of cycle k (only in ACTIVE): trajectory time counted from ACTIVE and
+        offset to start at the measured position, or the rate-limited setpoint."""
+        ref = self.reference
+        if self.following_setpoints:
+            ref.advance()
+            return ref.x1d, ref.x1d_dot
+        x1d, x1d_dot = ref.evaluate((k - self.k_active) * self.T)
+        return x1d + self.ref_offset, x1d_dot
+
+    def _activate(self, k: int) -> None:
+        """Bumpless start: observers seeded from the measured state, reference offset so it
+        starts at the measured position, gain schedule time from now."""
+        self._y[0] = self.y
+        self._x3[0] = self.x3
+        self.ctrl.reset(self._y, self._x3)
+        self.k_active = k
+        if self.following_setpoints:
+            self.reference.start(k, self.y)
+            self.ref_offset = 0.0
+        else:
+            x1d0, _ = self.reference.evaluate(0.0)
+            self.ref_offset = self.y - x1d0
+
+    def cycle(self, k: int, deadline_ns: int) -> None:
+        """Run cycle ``k`` whose deadline is ``deadline_ns`` (wakes, works, records)."""
+        sv = self.sv
+        late_ns = sleep_until_ns(deadline_ns)
+        t_wake = monotonic_ns()
+        if not self.cyclic:
+            self._drain(k)
+        self.c_sync.pack(k & 0xFF)
+        self.bus.send(self.c_sync.msg)
+        t_sync = monotonic_ns()
+        if self.cyclic:
+            have_y, have_p = self._collect_cyclic(k)
+        else:
+            have_y, have_p = self._collect_sync(k, deadline_ns + self.window)
+        t_rx = monotonic_ns()
+
+        # supervisor: samples, limits, rejects, requests, transitions
+        rejects = self.validator.rejected_total
+        sv.sensors(k, have_y, have_p)
+        if self.y_cycle > -(10**9) and self.p_cycle > -(10**9):
+            sv.check_measurements(k, self.y, self.p_a, self.p_b, self.out_of_range)
+        sv.rejects(k, rejects - self._rejects_seen)
+        self._rejects_seen = rejects
+        if self._reset_flag:
+            self._reset_flag = False
+            self.reset_requests += 1
+            sv.request_reset()
+        sv.overruns(k, self.consecutive_overruns)
+        if self.following_setpoints and sv.state == State.ACTIVE and self.reference.timed_out(k):
+            sv.setpoint_timeout(k)
+        if sv.update(k):
+            self._activate(k)
+
+        u = 0.0
+        x1d = x1d_dot = 0.0
+        if sv.state == State.ACTIVE:
+            x1d, x1d_dot = self._reference(k)
+            self._y[0] = self.y
+            self._x3[0] = self.x3
+            self._x1d[0] = x1d
+            self._x1d_dot[0] = x1d_dot
+            self._have_y[0] = have_y
+            self._have_x3[0] = have_p
+            u = float(self.ctrl.step(self._y, self._x3, self._x1d, self._x1d_dot,
+                                     self._have_y, self._have_x3)[0])
+            finite = math.isfinite(u) and math.isfinite(float(self.ctrl.x2_hat[0])) \
+                and math.isfinite(float(self.ctrl.xe2_hat[0]))
+            sv.check_step(k, finite)
+            self._e1 = self.y - x1d
+            if sv.state == State.ACTIVE:
+                self.metrics.add((k - self.k_active) * self.T, self._e1)
+            else:
+                u = 0.0
+        word, live = sv.command(k)
+        v = self.c_cmd.values
+        v[self.i_word] = word
+        v[self.i_spool] = min(max(u * self._spool_per_volt, -100.0), 100.0) if live else 0.0
+        v[self.i_hold] = self._hold_pct
+        self._send(self.c_cmd, "cmd")
+        t_cmd = monotonic_ns()
+        self._last_word = word
+        self._u = u if live else 0.0
+
+        if k % self.status_every == 0:
+            self._send_status()
+        if k % self.heartbeat_every == 0:
+            self.c_hb.values[self.i_hb] = NMT_OPERATIONAL if sv.state == State.ACTIVE \
+                else NMT_PRE_OPERATIONAL
+            self._send(self.c_hb, None)
+
+        t_end = monotonic_ns()
+        wake_us = late_ns * 1e-3
+        rx_us = (t_rx - t_sync) * 1e-3
+        comp_us = (t_cmd - t_rx) * 1e-3
+        s2c_us = (t_cmd - t_sync) * 1e-3
+        cyc_us = (t_end - t_wake) * 1e-3
+        self.stats.record_cycle(wake_us, rx_us, comp_us, s2c_us, cyc_us)
+        if self.sink is not None:
+            self._fill_row(k, x1d, x1d_dot, have_y, have_p, word, wake_us, rx_us, comp_us,
+                           s2c_us, cyc_us, rejects)
+            if self.probe is not None:
+                self.probe(self._extra)
+            self.sink.append(self.row)
+        self.cycles += 1
+
+    def _send_status(self) -> None:
+        sv = self.sv
+        v = self.c_status.values
+        v[self.i_st_state] = int(sv.state)
+        v[self.i_st_fault] = int(sv.fault if sv.state == State.FAULT else 0)
+        v[self.i_st_e1] = min(max(self._e1, -0.0032768), 0.0032767)
+        v[self.i_st_over] = min(self.stats.overruns, 65535)
+        self._send(self.c_status, "status")
+        c = self.ctrl
+        v = self.c_est.values
+        v[self.i_est_x2] = _clip(float(c.x2_hat[0]), 3.2767)
+        v[self.i_est_xe1] = _clip(float(c.xe1_hat[0]), 32.767)
+        v[self.i_est_xe2] = _clip(float(c.xe2_hat[0]), 327.67)
+        self._send(self.c_est, "est")
+
+    def _fill_row(self, k, x1d, x1d_dot, have_y, have_p, word, wake_us, rx_us, comp_us,
+                  s2c_us, cyc_us, rejects) -> None:
+        r = self.row
+        c = self.ctrl
+        r[0] = k * self.T
+        r[1] = k
+        r[2] = int(self.sv.state)
+        r[3] = int(self.sv.fault)
+        r[4] = x1d
+        r[5] = x1d_dot
+        r[6] = self.y
+        r[7] = self.x3
+        r[8] = self.p_a
+        r[9] = self.p_b
+        r[10] = have_y
+        r[11] = have_p
+        r[12] = c.x2_hat[0]
+        r[13] = c.xe1_hat[0]
+        r[14] = c.x3_hat[0]
+        r[15] = c.xe2_hat[0]
+        r[16] = self._e1
+        r[17] = self._u
+        r[18] = word
+        r[19] = wake_us
+        r[20] = rx_us
+        r[21] = comp_us
+        r[22] = s2c_us
+        r[23] = cyc_us
+        r[24] = rejects
+        r[25] = self.stats.overruns
+
+    def warm_up(self) -> None:
+        """Run every code path of the cycle once before t_0, so no first cycle pays for
+        numba loading or first-call costs: a controller step (then reset), a stats sample
+        into a scratch LoopStats, a pack of every frame the loop sends, the reference."""
+        self._y[0] = self._x3[0] = 0.0
+        self._have_y[0] = self._have_x3[0] = True
+        self.ctrl.step(self._y, self._x3, self._x1d, self._x1d_dot, self._have_y, self._have_x3)
+        self.ctrl.reset(self._y, self._x3)
+        LoopStats(self.stats.period_s).record_cycle(0.0, 0.0, 0.0, 0.0, 0.0)
+        for c in (self.c_sync, self.c_cmd, self.c_status, self.c_est, self.c_hb):
+            c.pack(0)
+        if not self.following_setpoints:
+            self.reference.evaluate(0.0)
+        monotonic_ns()
+
+    # ---- the run -----------------------------------------------------------------------
+    def run(self, duration_s: float | None = None, max_cycles: int | None = None) -> LoopResult:
+        """Run cycles until :meth:`stop`, ``duration_s`` of control time or ``max_cycles``.
+
+        Overruns: when cycle k ends after t_{k+1}, the loop counts it, records which
+        deadlines it missed and continues at the first deadline still in the future.
+        """
+        self.warm_up()
+        self._rejects_seen = self.validator.rejected_total
+        end_k = None
+        if duration_s is not None:
+            end_k = int(round(duration_s / self.T))
+        if max_cycles is not None:
+            end_k = max_cycles if end_k is None else min(end_k, max_cycles)
+        P = self.P
+        self.t0_ns = t0 = monotonic_ns() + P
+        k = 0
+        stop = self.stop_event
+        while not stop.is_set() and (end_k is None or k < end_k):
+            self.k = k
+            self.cycle(k, t0 + k * P)
+            k_next, missed = next_deadline(t0, P, k, monotonic_ns())
+            if missed:
+                self.consecutive_overruns += 1
+                self.stats.record_overrun(k, k * self.T, missed)
+            else:
+                self.consecutive_overruns = 0
+            k = k_next
+        elapsed = (monotonic_ns() - t0) * 1e-9
+        return self.result(elapsed)
+
+    def shutdown_command(self, repeats: int = 3) -> None:
+        """Command DISABLED (hydraulic fail-safe spool) on the bus, ``repeats`` times."""
+        v = self.c_cmd.values
+        v[self.i_word] = int(ControlWord.DISABLED)
+        v[self.i_spool] = 0.0
+        v[self.i_hold] = self._hold_pct
+        for _ in range(repeats):
+            self._send(self.c_cmd, "cmd")
+        self._last_word = int(ControlWord.DISABLED)
+
+    def result(self, elapsed_s: float) -> LoopResult:
+        sv = self.sv
+        return LoopResult(cycles=self.cycles, last_cycle=self.k, state=sv.state,
+                          fault_count=sv.fault_count, last_fault=int(sv.last_fault),
+                          rejects=int(self.validator.rejected_total), stats=self.stats,
+                          elapsed_s=elapsed_s, metrics=self.metrics.as_dict())
+
+
+def _clip(x: float, lim: float) -> float:
+    if not math.isfinite(x):
+        return 0.0
+    return min(max(x, -lim), lim)

@@ -1,0 +1,247 @@
+"""Controller and plant emulator in one process on python-can's ``virtual`` bus.
+
+The loop runs in the calling thread exactly as ``ehs-rt run`` runs it (same
+:class:`~ehs_rt.runtime.loop.ControlLoop`, same codecs, validator and supervisor); the
+emulator (:class:`firmware_sim.emulator.Emulator`) serves its own bus object on the same
+virtual channel in its own thread. Used by ``ehs-rt demo``, by the loop and daemon tests
+and by ``ehs-rt bench jitter``.
+
+The tracking error is reported twice: ``rms`` / ``max_abs`` / ``rms_after_3s`` from the
+emulator's true position at each SYNC (as ``ehs-rt sim`` reports it: e1 = x1 - x1d), and
+``measured`` from the LVDT frames the controller received (noise and quantisation
+included).
+
+Example::
+
+    res = run_loopback(10.0)                         # paper case 1, emulator in real time
+    print(res.summary["rms_after_3s"], res.stats.summary_line())
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from ehs_rt.config import ConfigError, load_toml
+from ehs_rt.runtime.daemon import (RECEIVE_MESSAGES, ControlSetup, build_loop, control_setup,
+                                   expected_frames, summary)
+from ehs_rt.runtime.loop import COLUMNS, ControlLoop, LoopResult
+from ehs_rt.runtime.settings import settings_from_dict
+from ehs_rt.runtime.stats import LoopStats
+
+_channels = itertools.count()
+
+
+@dataclass
+class LoopbackResult:
+    """One loopback run: the loop's result and statistics, the recording, the emulator."""
+
+    result: LoopResult
+    stats: LoopStats
+    summary: dict[str, Any]
+    data: dict[str, np.ndarray]          #: recorded columns (ehs_rt.runtime.loop.COLUMNS)
+    trace: np.ndarray                    #: emulator trace rows (firmware_sim TRACE_COLUMNS)
+    loop: ControlLoop
+    emulator: Any
+    setup: ControlSetup
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def true_e1(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t since ACTIVE [s], x1 - x1d [m]) over the ACTIVE cycles, x1 from the emulator."""
+        return _true_error(self.data, self.trace)
+
+
+def _aligned_x1(data: Mapping[str, np.ndarray], trace: np.ndarray) -> np.ndarray | None:
+    """The emulator's true x1 for each recorded cycle (one SYNC per cycle), or None."""
+    n = len(data["k"])
+    if n == 0 or trace.shape[0] == 0:
+        return None
+    # one trace row per SYNC the emulator handled, in order; the loop sends one per cycle
+    # (the emulator may stop before it handled the last SYNCs: those rows get NaN)
+    x1 = np.full(n, np.nan)
+    m = min(n, trace.shape[0])
+    x1[:m] = trace[:m, 1]
+    return x1
+
+
+def _true_error(data: Mapping[str, np.ndarray], trace: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    x1 = _aligned_x1(data, trace)
+    active = data["state"] == 2
+    if x1 is None:
+        return np.zeros(0), np.zeros(0)
+    active &= np.isfinite(x1)
+    if not active.any():
+        return np.zeros(0), np.zeros(0)
+    t = data["t"][active] - data["t"][active][0]
+    return t, x1[active] - data["x1d"][active]
+
+
+def _metrics(t: np.ndarray, e: np.ndarray, after: float = 3.0) -> dict[str, Any]:
+    if e.size == 0:
+        return {"rms": None, "max_abs": None, "rms_after_3s": None}
+    late = e[t >= after]
+    return {"rms": float(np.sqrt(np.mean(e * e))), "max_abs": float(np.max(np.abs(e))),
+            "rms_after_3s": float(np.sqrt(np.mean(late * late))) if late.size else None}
+
+
+def warm_up_emulator(emulator_cls: Any, codecs: Any, period: float) -> None:
+    """Drive a throwaway emulator through start-up and closed-loop commands on a private
+    channel, synchronously, so the run's emulator thread pays no first-call costs (numba
+    loading of the plant and valve kernels) in its first ACTIVE cycles."""
+    import can
+
+    ch = f"ehs-warmup-{os.getpid()}-{next(_channels)}"
+    bus = can.Bus(interface="virtual", channel=ch)
+    try:
+        emu = emulator_cls(bus, mode="lockstep", period=period, codecs=codecs)
+        sync, cmd = codecs["SYNC"], codecs["Valve_Command"]
+        i_word, i_spool = cmd.index("ControlWord"), cmd.index("SpoolSetpoint")
+        words = (1, 9, 1, 3, 7, 7, 7, 7, 1)
+        for k, word in enumerate(words):
+            sync.pack(k)
+            emu.handle(sync.msg, k * period)
+            cmd.values[i_word] = word
+            cmd.values[i_spool] = 5.0 if word == 7 else 0.0
+            cmd.pack(k)
+            emu.handle(cmd.msg, k * period + 0.3 * period)
+    finally:
+        bus.shutdown()
+
+
+def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = None, *,
+                 config: Mapping[str, Any] | None = None, config_path: str | Path | None = None,
+                 controller: str = "cfvftc-adc", gains: str = "default", case: int = 1,
+                 mode: str = "realtime", faults: Sequence[Any] = (),
+                 time_scale: float | None = None, loop_overrides: Mapping[str, Any] | None = None,
+                 record_path: str | Path | None = None, dbc: str | Path | None = None,
+                 latency_s: float | None = None, seed: int | None = None,
+                 on_cycle: Callable[[ControlLoop, Any], None] | None = None,
+                 progress: Callable[[str], None] | None = None) -> LoopbackResult:
+    """Run controller + emulator for ``duration_s`` seconds of control time.
+
+    :param rate_hz: control rate (overrides ``[loop] rate_hz``; None keeps the file's).
+    :param rt: :class:`ehs_rt.runtime.rt.RtOptions` applied to the loop thread (None: none).
+    :param config: a parsed TOML document (or ``config_path`` to read one): all tables of
+        the daemon, the control core and the emulator.
+    :param mode: emulator time mode, ``"realtime"`` or ``"lockstep"``.
+    :param faults: emulator fault specs (strings as ``ehs-plant --fault``, or parsed).
+    :param latency_s: lockstep command latency (overrides ``[emulator] latency_s``).
+    :param on_cycle: test hook called in the loop thread after every cycle with
+        ``(loop, emulator)`` (e.g. to kill the emulator or send an EStop at some cycle).
+    :param progress: called with a line once a second (the reporter's statistics line).
+    :raises ConfigError: bad configuration, fault spec or DBC.
+    """
+    import can
+
+    from ehs_rt.can import FrameValidator, load_codecs
+    from ehs_rt.runtime.daemon import Reporter
+    from ehs_rt.runtime.recorder import Recorder
+    from ehs_rt.runtime.rt import apply_rt, rt_section
+    from firmware_sim.config import load_emulator_config, load_plant_config
+    from firmware_sim.emulator import Emulator
+    from firmware_sim.faults import parse_fault
+
+    if not (duration_s > 0 and math.isfinite(duration_s)):
+        raise ConfigError(f"duration {duration_s!r} s is invalid; valid: > 0 s")
+    if mode not in ("realtime", "lockstep"):
+        raise ConfigError(f"emulator mode {mode!r} is invalid; valid: 'realtime', 'lockstep'")
+    raw = dict(config) if config is not None else load_toml(config_path)
+    overrides = dict(loop_overrides or {})
+    if rate_hz is not None:
+        overrides["rate_hz"] = float(rate_hz)
+    if time_scale is not None:
+        overrides["time_scale"] = float(time_scale)
+    settings = settings_from_dict(raw, str(config_path or "config"), overrides)
+    base = Path(config_path).parent if config_path else None
+    setup = control_setup(settings, controller, case=case, gains=gains, base_dir=base)
+    lp = settings.loop
+
+    n_cycles = int(round(duration_s * lp.rate_hz))
+    emu_overrides: dict[str, Any] = {"trace_capacity": n_cycles + 16}
+    if latency_s is not None:
+        emu_overrides["latency_s"] = latency_s
+    if seed is not None:
+        emu_overrides["seed"] = seed
+    emu_cfg = load_emulator_config(raw, **emu_overrides)
+    plant, disturbance = load_plant_config(raw)
+    parsed = [parse_fault(f) if isinstance(f, str) else f for f in faults]
+    codecs = load_codecs(dbc)
+    emu_codecs = load_codecs(dbc)
+
+    channel = f"ehs-loopback-{os.getpid()}-{next(_channels)}"
+    ids = [codecs[n].frame_id for n in RECEIVE_MESSAGES]
+    bus = can.Bus(interface="virtual", channel=channel,
+                  can_filters=[{"can_id": i, "can_mask": 0x7FF} for i in ids])
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    emu = Emulator(emu_bus, config=emu_cfg, plant_params=plant, disturbance=disturbance,
+                   mode=mode, period=lp.period_s, faults=parsed, codecs=emu_codecs)
+    warm_up_emulator(Emulator, load_codecs(dbc), lp.period_s)
+    recorder = Recorder(record_path, COLUMNS, capacity=max(n_cycles + 16, 1024))
+    validator = FrameValidator(codecs, expected=expected_frames(settings))
+    loop = build_loop(bus, codecs, validator, settings, setup, sink=recorder)
+    if on_cycle is not None:
+        _wrap_cycle(loop, lambda: on_cycle(loop, emu))
+    reporter = None
+    if progress is not None:
+        reporter = Reporter(loop, out=progress)
+    result = None
+    try:
+        emu.start()
+        if reporter is not None:
+            reporter.start()
+        applied = apply_rt(rt) if rt is not None else []
+        with rt_section(switch_interval_s=0.0002):
+            result = loop.run(duration_s=duration_s)
+        loop.shutdown_command()
+    finally:
+        if reporter is not None:
+            reporter.stop()
+        emu.stop()
+        recorder.close()
+        bus.shutdown()
+        emu_bus.shutdown()
+    data = recorder.data() if record_path is None else recorder.load(record_path)
+    trace = emu.trace_array()
+    x1 = _aligned_x1(data, trace)
+    if x1 is not None:  # the plant's true state at each cycle's sample instant
+        n = len(data["k"])
+        m = min(n, trace.shape[0])
+        data["x1"] = x1
+        for name, col in (("x2", 2), ("x3_true", 3)):
+            data[name] = np.full(n, np.nan)
+            data[name][:m] = trace[:m, col]
+    t, e = _true_error(data, trace)
+    true_m = _metrics(t, e)
+    d = summary(result, loop)
+    d["measured"] = {k: d[k] for k in ("rms", "max_abs", "rms_after_3s")}
+    d.update(true_m)
+    d.update({
+        "controller": controller, "case": case if setup.reference_name.startswith("paper")
+        else setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,
+        "time_scale": lp.time_scale, "emulator_mode": mode,
+        "emulator_latency_us": emu_cfg.latency_s * 1e6 if mode == "lockstep" else None,
+        "faults_injected": [str(f) for f in faults],
+        "frames_tx": int(emu.stats.frames_in), "frames_rx": int(emu.stats.frames_out),
+        "emulator_rejects": int(emu.stats.rejected_total),
+        "rt": list(applied),
+    })
+    return LoopbackResult(result, loop.stats, d, data, trace, loop, emu, setup)
+
+
+def _wrap_cycle(loop: ControlLoop, hook: Callable[[], None]) -> None:
+    """Call ``hook`` after every cycle (test hook; the production loop has none)."""
+    inner = loop.cycle
+
+    def cycle(k: int, deadline_ns: int) -> None:
+        inner(k, deadline_ns)
+        hook()
+
+    loop.cycle = cycle  # type: ignore[method-assign]
+
+

@@ -1,0 +1,166 @@
+"""Scripted sensor and valve nodes: the smallest bus partner the loop can close on.
+
+No physics: the LVDT answers SYNC(k) with a scripted position, the pressure node with
+scripted pressures, the valve node mirrors the control word in Valve_Status (every
+``status_every`` SYNCs) and can be told to report a fault. Every Valve_Command is logged
+with the SYNC counter it followed, so a test can check which command went out in which
+cycle. Used by the loop tests (deterministic failures on demand) and ``ehs-rt bench loop``;
+the plant emulator (:mod:`firmware_sim`) is the realistic partner.
+
+Example::
+
+    nodes = ScriptedNodes(can.Bus(interface="virtual", channel="x"), load_codecs())
+    nodes.start()
+    nodes.y = 0.01            # the LVDT now reports 10 mm
+    nodes.drop_lvdt = True    # ... or nothing at all
+    nodes.stop()
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from ehs_rt.runtime.supervisor import ControlWord, ValveState
+
+_DEVICE_FOR_WORD = {int(ControlWord.DISABLED): ValveState.DISABLED,
+                    int(ControlWord.DISABLED_RESET): ValveState.DISABLED,
+                    int(ControlWord.HOLD): ValveState.HOLD,
+                    int(ControlWord.HOLD_RESET): ValveState.HOLD,
+                    int(ControlWord.ACTIVE): ValveState.ACTIVE,
+                    int(ControlWord.ACTIVE_RESET): ValveState.ACTIVE}
+
+
+class ScriptedNodes:
+    """LVDT, pressure and valve nodes answering SYNC with scripted values, in a thread.
+
+    Attributes a test may change at any time: ``y`` [m], ``p_a``, ``p_b``, ``p_s`` [Pa],
+    ``drop_lvdt``, ``drop_pressure``, ``silent`` (answer nothing), ``corrupt_lvdt`` (bad
+    CRC), ``valve_fault`` (FaultCode to report, 0 = healthy), ``lvdt_out_of_range``.
+    ``commands`` lists ``(sync_counter, control_word, spool_pct, hold_pct)`` per
+    Valve_Command received; ``syncs`` counts SYNC frames.
+    """
+
+    def __init__(self, bus: Any, codecs: Any, *, y: float = 0.0, p_a: float = 3.5e6,
+                 p_b: float = 3.5e6, p_s: float = 7e6, status_every: int = 10) -> None:
+        self.bus = bus
+        self.codecs = codecs
+        self.y = y
+        self.p_a = p_a
+        self.p_b = p_b
+        self.p_s = p_s
+        self.status_every = status_every
+        self.drop_lvdt = False
+        self.drop_pressure = False
+        self.silent = False
+        self.corrupt_lvdt = False
+        self.lvdt_out_of_range = False
+        self.valve_fault = 0
+        self.commands: list[tuple[int, int, float, float]] = []
+        self.syncs = 0
+        self.last_sync = -1
+        self._word = int(ControlWord.INIT)
+        self._latched = False
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._sync_id = codecs["SYNC"].frame_id
+        self._cmd = codecs["Valve_Command"]
+        self._cmd_id = self._cmd.frame_id
+        self._lvdt = codecs["LVDT_Position"]
+        self._pres = codecs["Pressure"]
+        self._vstat = codecs["Valve_Status"]
+        self._sup_estop = codecs["EStop"]
+        self._sup_set = codecs["Setpoint"]
+        self._vcount = 0
+        self._ecount = 0
+        self._scount = 0
+
+    def start(self) -> ScriptedNodes:
+        self._thread = threading.Thread(target=self._run, name="scripted-nodes", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    # ---- what a supervisor would send -------------------------------------------------
+    def send_estop(self, command: int) -> None:
+        """An EStop frame (1 STOP, 2 RESET)."""
+        c = self._sup_estop
+        c.values[c.index("Command")] = command
+        c.pack(self._ecount)
+        self._ecount = (self._ecount + 1) & 0xFF
+        self.bus.send(c.msg)
+
+    def send_setpoint(self, position: float, velocity: float = 0.0) -> None:
+        """A Setpoint frame [m, m/s]."""
+        c = self._sup_set
+        c.values[c.index("PositionRef")] = position
+        c.values[c.index("VelocityRef")] = velocity
+        c.pack(self._scount)
+        self._scount = (self._scount + 1) & 0xFF
+        self.bus.send(c.msg)
+
+    # ---- the nodes ----------------------------------------------------------------------
+    def answer(self, k8: int) -> None:
+        """Send LVDT(k8), Pressure(k8) and, every ``status_every``, Valve_Status."""
+        if self.silent:
+            return
+        if not self.drop_lvdt:
+            c = self._lvdt
+            v = c.values
+            v[c.index("Position")] = self.y
+            v[c.index("OutOfRange")] = 1 if self.lvdt_out_of_range else 0
+            c.pack(k8)
+            if self.corrupt_lvdt:
+                c.data[7] ^= 0x5A
+            self.bus.send(c.msg)
+        if not self.drop_pressure:
+            c = self._pres
+            v = c.values
+            v[c.index("P_A")] = self.p_a
+            v[c.index("P_B")] = self.p_b
+            v[c.index("P_S")] = self.p_s
+            c.pack(k8)
+            self.bus.send(c.msg)
+        if self.syncs % self.status_every == 0:
+            self.send_valve_status()
+
+    def send_valve_status(self) -> None:
+        c = self._vstat
+        v = c.values
+        if self.valve_fault:
+            self._latched = True
+        if self._latched:
+            state = ValveState.FAULT_DISABLED
+        else:
+            state = _DEVICE_FOR_WORD.get(self._word, ValveState.INIT)
+        v[c.index("DeviceState")] = int(state)
+        v[c.index("FaultCode")] = self.valve_fault if self._latched else 0
+        c.pack(self._vcount)
+        self._vcount = (self._vcount + 1) & 0xFF
+        self.bus.send(c.msg)
+
+    def _run(self) -> None:
+        recv = self.bus.recv
+        while not self._stop.is_set():
+            msg = recv(0.05)
+            if msg is None:
+                continue
+            fid = msg.arbitration_id
+            if fid == self._sync_id:
+                self.syncs += 1
+                self.last_sync = msg.data[0]
+                self.answer(msg.data[0])
+            elif fid == self._cmd_id:
+                c = self._cmd
+                if c.unpack(msg.data) == 0:
+                    v = c.values
+                    word = int(v[c.index("ControlWord")])
+                    if word & 8 and not self._word & 8 and not self.valve_fault:
+                        self._latched = False  # R bit edge clears the latch
+                    self._word = word
+                    self.commands.append((self.last_sync, word, float(v[c.index("SpoolSetpoint")]),
+                                          float(v[c.index("HoldSetpoint")])))
