@@ -252,7 +252,8 @@ class Emulator:
         self._t0 = now
         self.plant.t = 0.0
         self._next_status = now
-        self._next_cyclic = now + self.config.sensors.cycle_time_s
+        self._next_cyclic = (now + self.config.sensors.cycle_time_s
+                             if self.config.sensors.trigger == "cyclic" else math.inf)
         self._apply_pending()
 
     def _on_command(self, msg: can.Message, now: float) -> None:
@@ -388,8 +389,12 @@ class Emulator:
         if now >= self._next_hb:
             self._send_heartbeats(t)
             self._next_hb = _next_deadline(self._next_hb, self.config.heartbeat_period_s, now)
-        if self.lockstep or not self.started:
+        if self.lockstep:
             return
+        if not self.started:
+            if self.config.sensors.trigger != "cyclic":
+                return
+            self._start(now)  # sensors on their own timers need no SYNC to start
         valve = self.valve
         deadline = valve.watchdog_deadline()
         if now > deadline:

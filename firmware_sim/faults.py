@@ -65,6 +65,7 @@ _SPEC = re.compile(
 )
 _TIME = re.compile(r"^([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(s|ms|us)?$")
 _UNIT = {None: 1.0, "s": 1.0, "ms": 1e-3, "us": 1e-6}
+_SLACK = 1e-9  # s
 
 
 class FaultSyntaxError(ConfigError):
@@ -86,7 +87,9 @@ class Fault:
     spec: str = ""
 
     def active(self, t: float) -> bool:
-        """Is the fault active at simulated time ``t`` [s]?"""
+        """Is the fault active at simulated time ``t`` [s]? (1 ns slack: lockstep time is a
+        sum of periods, so SYNC k's t may sit an ulp below k T.)"""
+        t = t + _SLACK
         return self.start <= t < self.start + self.duration
 
 
@@ -173,7 +176,7 @@ class NodeFaults:
         for i, f in enumerate(self.faults):
             if f.kind == "drop" and f.active(t) and self.rng.random() < f.value:
                 return True
-            if f.kind == "burst" and t >= f.start and self._burst_left[i] > 0:
+            if f.kind == "burst" and t + _SLACK >= f.start and self._burst_left[i] > 0:
                 self._burst_left[i] -= 1
                 return True
         return False
