@@ -16,10 +16,16 @@ from ehs_rt._jit import njit
 
 
 @njit
-def filter_advance(alpha, alpha_f, tau, T):
+def filter_advance(alpha, alpha_f, decay, T):
     """One exact period of eq. (21). Returns (alpha_f at t+T, consistent alpha_f' over T).
 
-    Units follow ``alpha`` (m/s for alpha1, m/s^2 for alpha2); ``tau`` in 1/s, ``T`` in s.
+    Units follow ``alpha`` (m/s for alpha1, m/s^2 for alpha2); ``decay`` = exp(-tau T)
+    (precomputed, see :func:`filter_decay`), ``T`` in s.
     """
-    alpha_f_next = alpha + (alpha_f - alpha) * np.exp(-tau * T)  # (21), exact
+    alpha_f_next = alpha + (alpha_f - alpha) * decay  # (21), exact
     return alpha_f_next, (alpha_f_next - alpha_f) / T
+
+
+def filter_decay(tau: float, T: float) -> float:
+    """exp(-tau T): the exact per-period decay of eq. (21) (tau [1/s], T [s])."""
+    return float(np.exp(-tau * T))

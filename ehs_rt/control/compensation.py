@@ -8,22 +8,19 @@ for diagnostics.
 
 from __future__ import annotations
 
-import numpy as np
-
 from ehs_rt._jit import njit
 
 
 @njit
-def _decay(x, k, v, T):
-    """Exact period of x' = -k x + v with v held: x e^{-kT} + v (1 - e^{-kT}) / k."""
-    e = np.exp(-k * T)
-    return x * e + v * (1.0 - e) / k
+def xi_advance(xi1, xi2, xi3, alpha1, alpha1_f, alpha2, alpha2_f, k1, k2, k3, E1, E2, E3):
+    """Advance (xi1 [m], xi2 [m/s], xi3 [m/s^2]) one period; returns the new triple.
 
-
-@njit
-def xi_advance(xi1, xi2, xi3, alpha1, alpha1_f, alpha2, alpha2_f, k1, k2, k3, T):
-    """Advance (xi1 [m], xi2 [m/s], xi3 [m/s^2]) one period T [s]; returns the new triple."""
-    n1 = _decay(xi1, k1, (alpha1_f - alpha1) + xi2, T)  # (24)
-    n2 = _decay(xi2, k2, (alpha2_f - alpha2) - xi1 + xi3, T)  # (28)
-    n3 = _decay(xi3, k3, -xi2, T)  # (32)
+    ``Ej`` = exp(-kj T), precomputed: x' = -k x + v over T gives x E + v (1 - E) / k.
+    """
+    v1 = (alpha1_f - alpha1) + xi2
+    v2 = (alpha2_f - alpha2) - xi1 + xi3
+    v3 = -xi2
+    n1 = xi1 * E1 + v1 * (1.0 - E1) / k1  # (24)
+    n2 = xi2 * E2 + v2 * (1.0 - E2) / k2  # (28)
+    n3 = xi3 * E3 + v3 * (1.0 - E3) / k3  # (32)
     return n1, n2, n3

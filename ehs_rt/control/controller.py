@@ -18,13 +18,14 @@ from ehs_rt._jit import HAVE_NUMBA
 from ehs_rt.config import ConfigError
 from ehs_rt.control.aeso import check_observer_rate
 from ehs_rt.control.gains import ControllerGains, pack_gains
-from ehs_rt.control.kernel import KIND_CF, KIND_PID, control_step
+from ehs_rt.control.gains import NG
+from ehs_rt.control.kernel import KIND_CF, KIND_PID, cf_step, pid_step
 from ehs_rt.control.schedule import sigma_max
-from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_ALPHA2,
+from ehs_rt.control.state import (NB, NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_ALPHA2,
                                   S_E1, S_E2, S_E3, S_FIRST, S_OMEGA1, S_OMEGA2, S_T, S_U,
                                   S_X1H, S_X2H, S_X3H, S_XE1H, S_XE2H, S_XI1, S_XI2, S_XI3,
                                   S_YPREV)
-from ehs_rt.control.step_numpy import control_step_numpy
+from ehs_rt.control.step_numpy import cf_step_numpy, pid_step_numpy
 from ehs_rt.physics.params import PlantParams, pack_params
 
 log = logging.getLogger("ehs_rt.control")
@@ -63,7 +64,7 @@ class Controller:
     [m/s^2], ``x3_hat`` [m/s^2], ``xe2_hat`` [m/s^3], ``alpha1`` [m/s], ``alpha2`` [m/s^2],
     ``alpha1_f``, ``alpha2_f``, ``alpha1_f_dot``, ``alpha2_f_dot``, ``xi1``, ``xi2``,
     ``xi3``, ``e1`` [m], ``e2`` [m/s], ``e3`` [m/s^2], ``omega1``, ``omega2`` [rad/s],
-    ``u`` [V] (the last command).
+    ``u`` [V] (the last command). ``block`` is the one array behind all of them.
     """
 
     def __init__(self, name: str, n_axes: int, T: float, model: PlantParams | list[PlantParams],
@@ -76,12 +77,21 @@ class Controller:
         self.gains = gains
         self.backend = backend
         self._kind = self.spec.kind
-        self._step = control_step if backend == "numba" else control_step_numpy
-        self.params = pack_params(model, n_axes)
-        self.packed_gains = pack_gains(gains, T, self.spec.velocity_free, self.spec.adaptive,
-                                       self.spec.disturbance_compensation, n_axes)
-        self.state = np.zeros((n_axes, NS))
-        self.u = np.zeros(n_axes)
+        pid = self._kind == KIND_PID
+        if backend == "numba":
+            self._step = pid_step if pid else cf_step
+        else:
+            self._step = pid_step_numpy if pid else cf_step_numpy
+        self.block = np.zeros((n_axes, NB))
+        self.block[:, NS + NG:] = pack_params(model, n_axes)
+        self.block[:, NS:NS + NG] = pack_gains(gains, T, self.spec.velocity_free,
+                                               self.spec.adaptive,
+                                               self.spec.disturbance_compensation,
+                                               self.block[:, NS + NG:])
+        self.state = self.block[:, :NS]
+        self.packed_gains = self.block[:, NS:NS + NG]
+        self.params = self.block[:, NS + NG:]
+        self.u = self.block[:, S_U]
         self._true = np.ones(n_axes, dtype=np.bool_)
         col = self.state.__getitem__
         self.x1_hat, self.x2_hat, self.xe1_hat = col((slice(None), S_X1H)), col((slice(None), S_X2H)), col((slice(None), S_XE1H))
@@ -110,7 +120,6 @@ class Controller:
         self.state[:, S_YPREV] = y0
         self.state[:, S_X3H] = x3_0
         self.state[:, S_FIRST] = 1.0
-        self.u[:] = 0.0
 
     def step(self, y: np.ndarray, x3: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,
              have_y: np.ndarray | None = None, have_x3: np.ndarray | None = None) -> np.ndarray:
@@ -119,9 +128,9 @@ class Controller:
         ``have_y`` / ``have_x3`` (bool (n_axes,), default all True): False makes that
         observer predict without innovation for this period.
         """
-        self._step(self._kind, self.state, self.packed_gains, self.params, y, x3, x1d,
-                   x1d_dot, self._true if have_y is None else have_y,
-                   self._true if have_x3 is None else have_x3, self.u)
+        self._step(self.block, y, x3, x1d, x1d_dot,
+                   self._true if have_y is None else have_y,
+                   self._true if have_x3 is None else have_x3)
         return self.u
 
     def validate_rate(self) -> None:

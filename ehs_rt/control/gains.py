@@ -13,12 +13,17 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ehs_rt.config import ConfigError, param, validate
+from ehs_rt.physics.params import P_A, P_B, P_BETA, P_KT, P_M, P_PR, P_PS, P_VT
 
 # Column indices of the packed gain row (n_axes, NG) the kernels read.
 (G_K1, G_K2, G_K3, G_OMEGA01, G_OMEGA02, G_TAU1, G_TAU2,
  G_D11, G_D21, G_D31, G_D12, G_D22, G_D32, G_TC, G_VELFREE, G_DISTCOMP,
- G_KP, G_KI, G_KD, G_KFF, G_WD, G_LAT, G_T) = range(23)
-NG = 23
+ G_KP, G_KI, G_KD, G_KFF, G_WD, G_LAT, G_T, G_KX3,
+ G_EF1, G_EF2, G_EK1, G_EK2, G_EK3, G_EWD,
+ G_BM, G_THETA1, G_F2C, G_PLX, G_DP0, G_UFF) = range(36)
+NG = 36
+# G_E*: per-period decays exp(-rate T); G_BM..G_DP0: constants of the nominal model
+# (B/m, theta1, 4 beta_e kt A/(m Vt), m/A, Ps - Pr, A/(kt sqrt(Ps - Pr))), precomputed.
 
 
 @dataclass(frozen=True)
@@ -49,11 +54,12 @@ class ControllerGains:
     leso_omega1: float = param(50.0, "rad/s", gt=0, doc="CFVFTC-DC third-order LESO bandwidth")
     leso_omega2: float = param(20.0, "rad/s", gt=0, doc="CFVFTC-DC second-order LESO bandwidth")
     latency: float = param(0.5e-3, "s", ge=0, lt=0.1, doc="sample-to-command delay the predictor assumes")
-    kp: float = param(1500.0, "V/m", ge=0, doc="PID proportional gain")
-    ki: float = param(0.0, "V/(m s)", ge=0, doc="PID integral gain")
-    kd: float = param(0.0, "V s/m", ge=0, doc="PID derivative gain")
+    kp: float = param(8.0, "V/m", ge=0, doc="PID proportional gain")
+    ki: float = param(500.0, "V/(m s)", ge=0, doc="PID integral gain")
+    kd: float = param(1.5, "V s/m", ge=0, doc="PID derivative gain")
     kff: float = param(1.0, "", ge=0, doc="PID velocity feed-forward, fraction of A/(kt sqrt(Ps-Pr))")
     omega_d: float = param(300.0, "rad/s", gt=0, doc="PID derivative filter bandwidth")
+    kx3: float = param(0.01, "V s^2/m", ge=0, doc="PID load-pressure feedback (damping), per unit x3")
 
     def __post_init__(self) -> None:
         validate(self, "controller")
@@ -75,10 +81,11 @@ def paper_gains() -> ControllerGains:
 
 
 def pack_gains(g: ControllerGains, T: float, velocity_free: bool, adaptive: bool,
-               disturbance_compensation: bool, n_axes: int) -> np.ndarray:
+               disturbance_compensation: bool, model: np.ndarray) -> np.ndarray:
     """Pack gains into the (n_axes, NG) float64 array the kernels read.
 
-    ``adaptive`` False uses the constant LESO bandwidths (sigma = 1).
+    ``adaptive`` False uses the constant LESO bandwidths (sigma = 1); ``model`` is the packed
+    nominal plant (n_axes, NP) whose constants are precomputed here.
     """
     row = np.zeros(NG)
     row[G_K1], row[G_K2], row[G_K3] = g.k1, g.k2, g.k3
@@ -94,6 +101,18 @@ def pack_gains(g: ControllerGains, T: float, velocity_free: bool, adaptive: bool
     row[G_VELFREE] = 1.0 if velocity_free else 0.0
     row[G_DISTCOMP] = 1.0 if disturbance_compensation else 0.0
     row[G_KP], row[G_KI], row[G_KD], row[G_KFF], row[G_WD] = g.kp, g.ki, g.kd, g.kff, g.omega_d
+    row[G_KX3] = g.kx3
     row[G_LAT] = g.latency
     row[G_T] = T
-    return np.ascontiguousarray(np.tile(row, (n_axes, 1)))
+    row[G_EF1], row[G_EF2] = np.exp(-g.tau1 * T), np.exp(-g.tau2 * T)  # (21)
+    row[G_EK1], row[G_EK2], row[G_EK3] = np.exp(-g.k1 * T), np.exp(-g.k2 * T), np.exp(-g.k3 * T)
+    row[G_EWD] = np.exp(-g.omega_d * T)
+    out = np.tile(row, (model.shape[0], 1))
+    m, A, beta, Vt = model[:, P_M], model[:, P_A], model[:, P_BETA], model[:, P_VT]
+    out[:, G_BM] = model[:, P_B] / m  # f1 = -(B/m) x2 (6)
+    out[:, G_THETA1] = 4.0 * beta * A * A / (m * Vt)  # f3 = -theta1 x2 (6)
+    out[:, G_F2C] = 4.0 * beta * model[:, P_KT] * A / (m * Vt)  # f2 = F2C sqrt(dP) (6)
+    out[:, G_PLX] = m / A  # P_L = (m/A) x3
+    out[:, G_DP0] = model[:, P_PS] - model[:, P_PR]
+    out[:, G_UFF] = A / (model[:, P_KT] * np.sqrt(out[:, G_DP0]))  # valve volts per m/s
+    return np.ascontiguousarray(out)

@@ -14,50 +14,58 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from ehs_rt._jit import njit
 from ehs_rt.control.aeso import aeso_advance
 from ehs_rt.control.command_filter import filter_advance
 from ehs_rt.control.compensation import xi_advance
 from ehs_rt.control.gains import (G_D11, G_D12, G_D21, G_D22, G_D31, G_D32, G_DISTCOMP,
-                                  G_K1, G_K2, G_K3, G_KD, G_KFF, G_KI, G_KP, G_LAT,
-                                  G_OMEGA01, G_OMEGA02, G_T, G_TAU1, G_TAU2, G_TC,
-                                  G_VELFREE, G_WD)
+                                  G_BM, G_DP0, G_F2C, G_PLX, G_EF1, G_EF2, G_EK1, G_EK2, G_EK3, G_EWD, G_THETA1, G_UFF,
+                                  G_K1, G_K2, G_K3, G_KD, G_KX3, G_KFF, G_KI, G_KP, G_LAT,
+                                  G_OMEGA01, G_OMEGA02, G_T, G_TC,
+                                  G_VELFREE, NG)
 from ehs_rt.control.laws import alpha1_law, alpha2_law, u_numerator
 from ehs_rt.control.schedule import sigma
-from ehs_rt.control.state import (S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_ALPHA2, S_E1,
+from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_ALPHA2, S_E1,
                                   S_E2, S_E3, S_FIRST, S_INT, S_OMEGA1, S_OMEGA2, S_T,
                                   S_U, S_UPREV, S_VF, S_X1H, S_X2H, S_X3H, S_XE1H, S_XE2H,
                                   S_XI1, S_XI2, S_XI3, S_YPREV)
-from ehs_rt.physics.model import f2
-from ehs_rt.physics.params import P_A, P_B, P_BETA, P_KT, P_M, P_PR, P_PS, P_UMAX, P_VT
+from ehs_rt.physics.params import P_UMAX
 
 KIND_CF = 0
 KIND_PID = 1
 
 
 @njit
-def _valve_term(x3, u, p):
-    """f2(x3, u) u [m/s^3] (eq. 5) on the nominal model row ``p``."""
-    return f2(x3, 1.0 if u >= 0.0 else -1.0, p) * u
+def _f2(x3, su, g):
+    """f2(x3, u) [m/s^3 per V] of eq. (6) from the gain row's precomputed model constants
+    (``su`` = s(u); root argument clamped at 0 as in :func:`ehs_rt.physics.model.f2`)."""
+    dp = g[G_DP0] - su * g[G_PLX] * x3
+    return g[G_F2C] * math.sqrt(dp) if dp > 0.0 else 0.0
 
 
 @njit
-def cf_step(state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_out):
+def _valve_term(x3, u, g):
+    """f2(x3, u) u [m/s^3] (eq. 5)."""
+    return _f2(x3, 1.0 if u >= 0.0 else -1.0, g) * u
+
+
+@njit
+def cf_step(block, y, x3, x1d, x1d_dot, have_y, have_x3):
     """One period of the command-filtered controller on every axis (eq. 11-34).
 
-    Inputs (n_axes,): y [m], x3 [m/s^2] measured, x1d [m], x1d_dot [m/s], have_y/have_x3
-    (False: that observer predicts without innovation). Writes u_out [V] and ``state``.
+    ``block`` (n_axes, NB) holds state | packed gains | nominal model parameters (see
+    :mod:`ehs_rt.control.state`). Inputs (n_axes,): y [m], x3 [m/s^2] measured, x1d [m],
+    x1d_dot [m/s], have_y/have_x3 (False: that observer predicts without innovation).
+    Writes the state, including the command u [V] in column ``S_U``.
     """
-    for i in range(state.shape[0]):
-        s = state[i]
-        g = gains[i]
-        p = params[i]
+    for i in range(block.shape[0]):
+        s = block[i, :NS]
+        g = block[i, NS:NS + NG]
+        p = block[i, NS + NG:]
         T = g[G_T]
         t = s[S_T]
-        Bm = p[P_B] / p[P_M]
-        theta1 = 4.0 * p[P_BETA] * p[P_A] * p[P_A] / (p[P_M] * p[P_VT])
+        Bm = g[G_BM]
+        theta1 = g[G_THETA1]
         first = s[S_FIRST] != 0.0
         x3m = x3[i] if have_x3[i] else s[S_X3H]
         if g[G_VELFREE] != 0.0:
@@ -76,18 +84,19 @@ def cf_step(state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_out):
         D = g[G_LAT]
         uprev = 0.0 if first else s[S_UPREV]
         x2p = x2h + D * (x3m - Bm * x2h + xe1h)  # (11) without innovation
-        x3p = x3m + D * (_valve_term(x3m, uprev, p) - theta1 * x2h + xe2h)  # (14)
+        f2u_prev = _valve_term(x3m, uprev, g)
+        x3p = x3m + D * (f2u_prev - theta1 * x2h + xe2h)  # (14)
         e1 = ym - x1d[i]  # (22)
         alpha1 = alpha1_law(e1, x1d_dot[i], g[G_K1])  # (26)
         a1f = alpha1 if first else s[S_A1F]
-        a1f_next, a1f_dot = filter_advance(alpha1, a1f, g[G_TAU1], T)  # (21)
+        a1f_next, a1f_dot = filter_advance(alpha1, a1f, g[G_EF1], T)  # (21)
         e2 = x2p - a1f  # (22)
         alpha2 = alpha2_law(e1, e2, x2p, xe1h, a1f_dot, g[G_K2], Bm)  # (30)
         a2f = alpha2 if first else s[S_A2F]
-        a2f_next, a2f_dot = filter_advance(alpha2, a2f, g[G_TAU2], T)  # (21)
+        a2f_next, a2f_dot = filter_advance(alpha2, a2f, g[G_EF2], T)  # (21)
         e3 = x3p - a2f  # (22)
         num = u_numerator(e2, e3, x2p, xe2h, a2f_dot, g[G_K3], theta1)  # (34)
-        gain = f2(x3p, 1.0 if num >= 0.0 else -1.0, p)
+        gain = _f2(x3p, 1.0 if num >= 0.0 else -1.0, g)
         umax = p[P_UMAX]
         if gain > 1e-12:
             u = num / gain
@@ -99,16 +108,14 @@ def cf_step(state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_out):
             u = -umax
 
         xi1, xi2, xi3 = xi_advance(s[S_XI1], s[S_XI2], s[S_XI3], alpha1, a1f, alpha2, a2f,
-                                   g[G_K1], g[G_K2], g[G_K3], T)  # (24, 28, 32)
+                                   g[G_K1], g[G_K2], g[G_K3], g[G_EK1], g[G_EK2], g[G_EK3])  # (24, 28, 32)
         if g[G_VELFREE] != 0.0:
             w1 = g[G_OMEGA01] * sigma(t, g[G_D11], g[G_D21], g[G_D31], g[G_TC])  # (12)
             w2 = g[G_OMEGA02] * sigma(t, g[G_D12], g[G_D22], g[G_D32], g[G_TC])  # (12)
-            if first:
-                uprev = u
-            lag = g[G_LAT] / T
-            if lag > 1.0:
-                lag = 1.0
-            f2u = lag * _valve_term(x3m, uprev, p) + (1.0 - lag) * _valve_term(x3m, u, p)
+            f2u = _valve_term(x3m, u, g)
+            if D > 0.0 and not first:  # the previous command holds the valve until t_k + D
+                lag = D / T if D < T else 1.0
+                f2u = lag * f2u_prev + (1.0 - lag) * f2u
             ey = y[i] - s[S_X1H] if have_y[i] else 0.0
             e3o = x3[i] - s[S_X3H] if have_x3[i] else 0.0
             (s[S_X1H], s[S_X2H], s[S_XE1H], s[S_X3H], s[S_XE2H]) = aeso_advance(
@@ -128,29 +135,31 @@ def cf_step(state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_out):
         s[S_U] = u
         s[S_FIRST] = 0.0
         s[S_T] = t + T
-        u_out[i] = u
 
 
 @njit
-def pid_step(state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_out):
+def pid_step(block, y, x3, x1d, x1d_dot, have_y, have_x3):
     """One period of the PID baseline with velocity feed-forward, every axis.
 
     u = kff x1d' A / (kt sqrt(Ps - Pr)) + kp e + ki int(e) + kd (x1d' - v),  e = x1d - y,
-    v the measured velocity (backward difference, first-order filter at omega_d);
+    v the measured velocity (backward difference, first-order filter at omega_d), kx3 the
+    load-pressure feedback that damps the hydraulic resonance (x3 = A P_L / m);
     conditional integration (anti-windup) at the +-u_max limit.
     """
-    for i in range(state.shape[0]):
-        s = state[i]
-        g = gains[i]
-        p = params[i]
+    for i in range(block.shape[0]):
+        s = block[i, :NS]
+        g = block[i, NS:NS + NG]
+        p = block[i, NS + NG:]
         T = g[G_T]
         first = s[S_FIRST] != 0.0
         ym = y[i] if have_y[i] else s[S_YPREV] + s[S_VF] * T
         v_raw = 0.0 if first else (ym - s[S_YPREV]) / T
-        vf = s[S_VF] + (1.0 - math.exp(-g[G_WD] * T)) * (v_raw - s[S_VF])
+        vf = s[S_VF] + (1.0 - g[G_EWD]) * (v_raw - s[S_VF])
         e = x1d[i] - ym
-        ff = g[G_KFF] * p[P_A] / (p[P_KT] * math.sqrt(p[P_PS] - p[P_PR])) * x1d_dot[i]
-        u = ff + g[G_KP] * e + g[G_KI] * s[S_INT] + g[G_KD] * (x1d_dot[i] - vf)
+        ff = g[G_KFF] * g[G_UFF] * x1d_dot[i]
+        x3m = x3[i] if have_x3[i] else s[S_X3H]
+        u = (ff + g[G_KP] * e + g[G_KI] * s[S_INT] + g[G_KD] * (x1d_dot[i] - vf)
+             - g[G_KX3] * x3m)
         umax = p[P_UMAX]
         if u > umax:
             u = umax
@@ -161,20 +170,19 @@ def pid_step(state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_out):
         s[S_VF] = vf
         s[S_X1H] = ym
         s[S_X2H] = vf
-        s[S_X3H] = x3[i] if have_x3[i] else s[S_X3H]
+        s[S_X3H] = x3m
         s[S_E1] = -e
         s[S_YPREV] = ym
         s[S_UPREV] = u
         s[S_U] = u
         s[S_FIRST] = 0.0
         s[S_T] = s[S_T] + T
-        u_out[i] = u
 
 
 @njit
-def control_step(kind, state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_out):
+def control_step(kind, block, y, x3, x1d, x1d_dot, have_y, have_x3):
     """Dispatch one period to ``cf_step`` (kind 0) or ``pid_step`` (kind 1)."""
     if kind == KIND_PID:
-        pid_step(state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_out)
+        pid_step(block, y, x3, x1d, x1d_dot, have_y, have_x3)
     else:
-        cf_step(state, gains, params, y, x3, x1d, x1d_dot, have_y, have_x3, u_out)
+        cf_step(block, y, x3, x1d, x1d_dot, have_y, have_x3)

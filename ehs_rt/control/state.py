@@ -1,8 +1,10 @@
-"""Column layout of the controller state array ``(n_axes, NS)`` shared by both step paths.
+"""Column layout of the controller block ``(n_axes, NB)`` shared by both step paths.
 
-Every controller keeps all of its state in one preallocated float64 array; the public
-attributes (``x2_hat``, ``alpha1``, ...) are column views of it, so reading them allocates
-nothing and always shows the latest step.
+Every controller keeps all of its state, its packed gains and its nominal model in one
+preallocated float64 array ``block = [state (NS) | gains (NG) | model params (NP)]``, so a
+step call passes one array for all of them (each numba array argument costs ~0.1 us to
+unbox). The public attributes (``x2_hat``, ``alpha1``, ``u``, ...) are column views of it:
+reading them allocates nothing and always shows the latest step.
 """
 
 (S_X1H, S_X2H, S_XE1H, S_X3H, S_XE2H,       # observer estimates (eq. 11, 14)
@@ -14,3 +16,8 @@ nothing and always shows the latest step.
  S_YPREV, S_UPREV, S_U, S_FIRST, S_T,       # last sample, last command, start flag, time
  S_INT, S_VF) = range(26)                   # PID integrator and filtered velocity
 NS = 26
+
+from ehs_rt.control.gains import NG  # noqa: E402
+from ehs_rt.physics.params import NP  # noqa: E402
+
+NB = NS + NG + NP

@@ -16,7 +16,7 @@ import numpy as np
 
 from ehs_rt._jit import njit
 from ehs_rt.control.kernel import control_step
-from ehs_rt.control.state import S_OMEGA1, S_OMEGA2, S_X1H, S_X2H, S_X3H, S_XE1H, S_XE2H
+from ehs_rt.control.state import NS, S_U, S_OMEGA1, S_OMEGA2, S_X1H, S_X2H, S_X3H, S_XE1H, S_XE2H
 from ehs_rt.physics.plant import disturbances, rk4_advance
 
 # Channels of the record array (n_steps, n_axes, NREC), all at the sample times t_k.
@@ -55,8 +55,8 @@ def _record(rec, k, x, y, cstate, d):
 
 
 @njit
-def run_loop(kind, cstate, cgains, cparams, T, x, pparams, dist, max_substep, noise, x1d,
-             x1d_dot, delay_n, delay_r, rec):
+def run_loop(kind, block, T, x, pparams, dist, max_substep, noise, x1d, x1d_dot, delay_n,
+             delay_r, rec):
     """Run ``noise.shape[0]`` periods; writes ``rec`` (estimates as used at each t_k)."""
     n_steps = noise.shape[0]
     na = x.shape[0]
@@ -65,7 +65,8 @@ def run_loop(kind, cstate, cgains, cparams, T, x, pparams, dist, max_substep, no
     x3m = np.zeros(na)
     xd = np.zeros(na)
     xdd = np.zeros(na)
-    u = np.zeros(na)
+    u = block[:, S_U]
+    cstate = block[:, :NS]
     ua = np.zeros(na)
     d = np.zeros((na, 2))
     have = np.ones(na, dtype=np.bool_)
@@ -79,7 +80,7 @@ def run_loop(kind, cstate, cgains, cparams, T, x, pparams, dist, max_substep, no
             xdd[i] = x1d_dot[k]
         disturbances(x, t, pparams, dist, d)
         _record(rec, k, x, y, cstate, d)
-        control_step(kind, cstate, cgains, cparams, y, x3m, xd, xdd, have, have, u)
+        control_step(kind, block, y, x3m, xd, xdd, have, have)
         for i in range(na):
             rec[k, i, R_U] = u[i]
             hist[k % L, i] = u[i]

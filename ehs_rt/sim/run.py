@@ -106,8 +106,8 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     rec = np.zeros((n_steps, 1, NREC))
     if ctrl.backend == "numba":
         n, r = delay_split(latency, T)
-        run_loop(ctrl._kind, ctrl.state, ctrl.packed_gains, ctrl.params, T, plant.x,
-                 plant.params, plant.dist, plant.max_substep, nz, x1d, x1d_dot, n, r, rec)
+        run_loop(ctrl._kind, ctrl.block, T, plant.x, plant.params, plant.dist,
+                 plant.max_substep, nz, x1d, x1d_dot, n, r, rec)
     else:
         run_loop_python(ctrl, plant, nz, x1d, x1d_dot, latency, rec)
     res = SimResult(case, controller, rate, duration, latency, t, x1d, x1d_dot, rec,
