@@ -297,30 +297,41 @@ def plot_report(report: dict[str, Any], stats: LoopStats, path: Path) -> Path:
     return path
 
 
-def measure(duration_s: float, rate_hz: float, rt: RtOptions, *, bare: bool = False,
-            spin_ns: int = DEFAULT_SPIN_NS, cyclictest: bool = True) -> tuple[dict, LoopStats]:
-    """Run the loop, then cyclictest; the report dict (the JSON) and the loop's LoopStats."""
-    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-    if bare:
-        stats = bare_loop(duration_s, rate_hz, rt, spin_ns)
-    else:
-        stats = loopback_loop(duration_s, rate_hz, rt)
+def loop_report(stats: LoopStats, rate_hz: float, rt: RtOptions, *, bare: bool = False,
+                spin_ns: int | None = None, duration_s: float | None = None,
+                cyclictest: dict | None = None, cyclictest_note: str = "") -> dict[str, Any]:
+    """The report (the JSON) for a loop's statistics and optional cyclictest figures."""
     py = python_figures(stats, bare)
-    ct, note = (run_cyclictest(duration_s, rate_hz, rt) if cyclictest
-                else (None, "not run (--no-cyclictest)"))
-    report = {
-        "started": started, "duration_s": duration_s, "rate_hz": rate_hz,
+    return {
+        "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "duration_s": duration_s, "rate_hz": rate_hz,
         "python_loop": "bare clock loop" if bare else "loopback",
-        "spin_us": spin_ns / 1000 if bare else None,
+        "spin_us": spin_ns / 1000 if bare and spin_ns is not None else None,
         "sleep_backend": SLEEP_BACKEND,
         "rt": {"priority": rt.priority, "cpu": rt.cpu, "mlock": rt.mlock,
                "best_effort": rt.best_effort,
                "policy": "SCHED_FIFO" if rt.priority is not None else "SCHED_OTHER"},
-        "python": py, "cyclictest": ct, "cyclictest_note": note or None,
-        "ratio_p50": _ratio(py["p50_us"], ct["p50_us"]) if ct else None,
-        "ratio_p99": _ratio(py["p99_us"], ct["p99_us"]) if ct else None,
-        "host": {"rt_state_after": rt_state()},
+        "python": py, "cyclictest": cyclictest, "cyclictest_note": cyclictest_note or None,
+        "ratio_p50": _ratio(py["p50_us"], cyclictest["p50_us"]) if cyclictest else None,
+        "ratio_p99": _ratio(py["p99_us"], cyclictest["p99_us"]) if cyclictest else None,
     }
+
+
+def measure(duration_s: float, rate_hz: float, rt: RtOptions, *, bare: bool = False,
+            spin_ns: int = DEFAULT_SPIN_NS, cyclictest: bool = True) -> tuple[dict, LoopStats]:
+    """Run the loop, then cyclictest; the report dict (the JSON) and the loop's LoopStats."""
+    if bare:
+        stats = bare_loop(duration_s, rate_hz, rt, spin_ns)
+    else:
+        try:
+            stats = loopback_loop(duration_s, rate_hz, rt)
+        finally:
+            reset_rt()  # cyclictest (a child) must not inherit the loop's SCHED_FIFO
+    ct, note = (run_cyclictest(duration_s, rate_hz, rt) if cyclictest
+                else (None, "not run (--no-cyclictest)"))
+    report = loop_report(stats, rate_hz, rt, bare=bare, spin_ns=spin_ns, duration_s=duration_s,
+                         cyclictest=ct, cyclictest_note=note)
+    report["host"] = {"rt_state_after": rt_state()}
     return report, stats
 
 

@@ -212,7 +212,9 @@ def hist_panel(ax, edges: np.ndarray, counts: np.ndarray, label: str, color: str
     if nz.size:
         first, last = int(nz[0]), int(nz[-1]) + 1
         ax.stairs(counts[first:last], edges[first:last + 1], color=color, label=label,
-                  lw=1.2, baseline=None)
+                  lw=1.2, baseline=0.5)
+        lo, hi = ax.get_ylim() if ax.has_data() and ax.get_yscale() == "log" else (0.5, 1.0)
+        ax.set_ylim(0.5, max(hi, float(counts.max()) * 2.0))
     for v in marks.values():
         if v > 0 or not log_x:
             ax.axvline(v, color=color, ls=":", lw=0.9, alpha=0.9)

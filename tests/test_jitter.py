@@ -1,0 +1,119 @@
+"""Timing-jitter test: the real loop (controller + emulator on the virtual bus) at 1 kHz.
+
+Correctness, not speed (this runs on loaded 2-core CI machines): absolute deadlines do
+not drift, an injected stall is counted as an overrun and skipped (no catch-up burst),
+the histogram percentiles agree with the raw per-cycle samples, and the statistics are
+reported. The jitter report (JSON + histogram PNG) is written under artifacts/jitter/.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ehs_rt.bench.jitter import loop_report, plot_report
+from ehs_rt.runtime.clock import monotonic_ns
+from ehs_rt.runtime.loopback import run_loopback
+from ehs_rt.runtime.rt import RtOptions
+from ehs_rt.runtime.stats import SERIES
+
+DURATION_S = 4.0
+RATE_HZ = 1000.0
+T = 1.0 / RATE_HZ
+STALL_AT = 2500          # cycle index at which the test stalls the loop thread
+STALL_S = 0.006          # below the valve's 10 ms command watchdog
+
+
+@pytest.fixture(scope="module")
+def run():
+    stalled: dict[str, int] = {}
+
+    def on_cycle(loop, _emu) -> None:
+        if "k" not in stalled and loop.k >= STALL_AT:
+            stalled["k"] = loop.k
+            until = monotonic_ns() + int(STALL_S * 1e9)
+            while monotonic_ns() < until:
+                pass
+
+    res = run_loopback(DURATION_S, rate_hz=RATE_HZ, rt=RtOptions(), on_cycle=on_cycle)
+    return res, stalled["k"]
+
+
+def _exact(xs: np.ndarray, q: float) -> float:
+    s = np.sort(xs)
+    return float(s[max(1, math.ceil(q / 100.0 * len(s) - 1e-9)) - 1])
+
+
+def test_no_drift_cycles_match_elapsed_time(run) -> None:
+    res, _ = run
+    stats, k = res.stats, res.data["k"]
+    n = int(round(DURATION_S * RATE_HZ))
+    elapsed_periods = res.result.elapsed_s / T
+    last_busy = res.data["cycle_us"][-1] * 1e-6 / T  # the last cycle's own lateness + work
+    # every deadline was either run or counted as missed
+    assert stats.cycles == len(k) == res.result.cycles
+    assert stats.cycles + stats.missed_cycles >= n
+    # the last cycle started on its absolute deadline t0 + k T: no accumulated drift
+    assert abs(elapsed_periods - (k[-1] + last_busy)) <= 1.0, (elapsed_periods, k[-1], last_busy)
+    assert abs(elapsed_periods - n) <= 1.0 + last_busy, (elapsed_periods, n, last_busy)
+
+
+def test_overruns_are_counted_and_skipped_without_a_burst(run) -> None:
+    res, k_stall = run
+    stats, d = res.stats, res.data
+    k = d["k"].astype(np.int64)
+    gaps = np.diff(k) - 1
+    # every overrun is a gap in the cycle indices and the gaps add up to the missed cycles
+    trailing = stats.missed_cycles - int(gaps.sum())
+    assert trailing >= 0
+    assert int((gaps > 0).sum()) == stats.overruns - (1 if trailing else 0)
+    if trailing:
+        assert stats.last_overrun_cycle == k[-1]
+    # the stall: at least 5 deadlines skipped right after it, resumed at a future deadline
+    i = int(np.flatnonzero(k == k_stall)[0])
+    skipped = int(k[i + 1] - k[i] - 1)
+    assert skipped >= int(STALL_S / T) - 1
+    assert stats.longest_miss_run >= skipped
+    # no catch-up burst: every cycle run had a deadline later than the end of the cycle
+    # before it (a burst runs cycles whose deadlines passed while the previous one worked)
+    end_prev = k[:-1] * T + d["cycle_us"][:-1] * 1e-6  # deadline + lateness + work
+    assert np.all(k[1:] * T > end_prev), np.flatnonzero(k[1:] * T <= end_prev)[:5]
+
+
+def test_histogram_percentiles_agree_with_the_raw_samples(run) -> None:
+    res, _ = run
+    stats, d = res.stats, res.data
+    for name in SERIES:
+        h = stats.hist[name]
+        raw = d[name]
+        assert h.count == len(raw)
+        assert h.max == pytest.approx(raw.max()) and h.min == pytest.approx(raw.min())
+        for q in (50.0, 99.0, 99.9):
+            exact = _exact(raw, q)
+            got = h.percentile(q)
+            i = h.bin_of(exact)
+            upper = h.bin_edges[i + 1] if i < h.nbins else h.max
+            assert exact - 1e-9 <= got <= upper + 1e-9, (name, q, got, exact)
+
+
+def test_stats_are_reported_and_the_report_is_written(run, artifacts_dir) -> None:
+    res, _ = run
+    stats = res.stats
+    line = stats.summary_line()
+    assert f"cycles {stats.cycles}" in line and f"overruns {stats.overruns}" in line
+    d = json.loads(json.dumps(stats.as_dict(), allow_nan=False))
+    assert d["overruns"] == res.summary["overruns"] == stats.overruns >= 1
+    report = loop_report(stats, RATE_HZ, RtOptions(), duration_s=DURATION_S,
+                         cyclictest_note="not run in the test (see ehs-rt bench jitter)")
+    report["summary_line"] = line
+    report["loop_summary"] = {k: v for k, v in res.summary.items()
+                              if isinstance(v, (int, float, str, type(None)))}
+    out = artifacts_dir / "jitter"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "jitter.json").write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
+    png = plot_report(report, stats, out / "jitter.png")
+    assert png.stat().st_size > 10_000
+    assert json.loads((out / "jitter.json").read_text())["python"]["cycles"] == stats.cycles
