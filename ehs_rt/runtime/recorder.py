@@ -37,6 +37,7 @@ import logging
 import os
 import threading
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -69,8 +70,8 @@ class Recorder:
     :param path: ``.npz`` or ``.csv`` file, or None to keep the rows in memory only.
     :param columns: column names, the order of every row.
     :param capacity: ring rows (the writer may fall this far behind before rows drop).
-    :param chunk: rows per write; the writer also writes a partial chunk every
-        ``flush_s`` seconds so a crash loses little.
+    :param chunk: rows per write (at most half the ring); the writer also writes a
+        partial chunk every ``flush_s`` seconds so a crash loses little.
     :param flush_s: longest time rows wait in the ring before the writer writes them.
     :raises RecordingError: unknown format, duplicate columns, or a folder that is missing.
     """
@@ -80,9 +81,10 @@ class Recorder:
         self.columns = tuple(columns)
         if not self.columns or len(set(self.columns)) != len(self.columns):
             raise RecordingError(f"recorder columns must be unique and non-empty: {columns!r}")
-        if capacity < 2 or not 1 <= chunk <= capacity:
-            raise RecordingError(f"recorder needs capacity >= 2 and 1 <= chunk <= capacity, "
+        if capacity < 2 or chunk < 1:
+            raise RecordingError(f"recorder needs capacity >= 2 and chunk >= 1, "
                                  f"got capacity={capacity}, chunk={chunk}")
+        chunk = min(chunk, capacity // 2)  # the writer must start before the ring is full
         self.path = None if path is None else Path(path)
         self.format = None if self.path is None else _format_of(self.path)
         self.capacity = int(capacity)
@@ -286,7 +288,9 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
             raise RecordingError(f"recording {str(path)!r} is empty (no header line)")
         columns = [c.strip() for c in header.split(",")]
         try:
-            table = np.loadtxt(fh, delimiter=",", ndmin=2)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
+                table = np.loadtxt(fh, delimiter=",", ndmin=2)
         except ValueError as exc:
             raise RecordingError(f"recording {str(path)!r}: not numeric CSV after the "
                                  f"header: {exc}") from None

@@ -1,0 +1,118 @@
+"""``ehs-rt plot``: recordings into PNGs, missing columns skipped, bad files exit 2."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehs_rt.cli import plot as plot_cli
+from ehs_rt.runtime.recorder import Recorder, RecordingError
+
+ALL = ("t", "k", "state", "fault", "x1d", "y", "x1", "x2", "x2_hat", "xe1_hat", "x3",
+       "x3_hat", "xe2_hat", "e1", "u", "wake_late_us", "rx_wait_us", "compute_us", "s2c_us",
+       "cycle_us", "rejects", "overruns")
+FIGURES = {"tracking.png", "e1.png", "estimates.png", "u.png", "timing.png", "state.png"}
+
+
+def recording(path: Path | None, columns=ALL, n: int = 3000) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(0)
+    t = np.arange(n) * 1e-3
+    state = np.where(t < 0.05, 1, 2).astype(float)
+    state[t > 2.5] = 3
+    x1d = 0.1 * np.sin(np.pi * t) * (state >= 2)
+    x1 = x1d + 2e-6 * rng.standard_normal(n)
+    d = {"t": t, "k": np.arange(n, dtype=float), "state": state,
+         "fault": np.where(state == 3, 1.0, 0.0), "x1d": x1d, "y": x1 + 1e-7, "x1": x1,
+         "x2": np.gradient(x1, t), "x2_hat": np.gradient(x1d, t), "xe1_hat": np.sin(2 * t),
+         "x3": np.cos(t), "x3_hat": np.cos(t), "xe2_hat": -np.cos(t), "e1": x1 + 1e-7 - x1d,
+         "u": np.clip(12 * np.sin(3 * t), -10, 10), "wake_late_us": rng.exponential(3, n),
+         "rx_wait_us": 200 + rng.exponential(20, n), "compute_us": 30 + rng.exponential(5, n),
+         "s2c_us": 250 + rng.exponential(25, n), "cycle_us": 300 + rng.exponential(30, n),
+         "rejects": np.zeros(n), "overruns": (t > 1.0).astype(float)}
+    d = {c: d[c] for c in columns}
+    if path is not None:
+        rec = Recorder(path, columns, capacity=n + 1)
+        for i in range(n):
+            rec.append(np.array([d[c][i] for c in columns]))
+        rec.close()
+    return d
+
+
+def run_plot(capsys, *argv: str) -> tuple[int, str, str]:
+    from ehs_rt.cli import main
+
+    code = main(["plot", *argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_full_recording_gives_every_figure(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "run.npz"
+    recording(path)
+    code, out, err = run_plot(capsys, str(path), "--out", str(tmp_path / "figs"))
+    assert code == 0, err
+    written = {p.name for p in (tmp_path / "figs").glob("*.png")}
+    assert written == FIGURES
+    for name in FIGURES:
+        png = (tmp_path / "figs" / name).read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 15_000
+    assert "skipped" not in out
+
+
+def test_csv_recording_and_default_output_folder(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "demo.csv"
+    recording(path, columns=("t", "x1d", "y", "u"), n=500)
+    code, out, _ = run_plot(capsys, str(path))
+    assert code == 0
+    assert {p.name for p in (tmp_path / "demo_plots").glob("*.png")} == \
+        {"tracking.png", "e1.png", "u.png"}
+    assert str(tmp_path / "demo_plots" / "tracking.png") in out
+    assert out.count("skipped") == 3
+
+
+def test_missing_columns_are_skipped_with_a_note(tmp_path: Path) -> None:
+    d = recording(None, columns=("t", "x1d", "y", "cycle_us"), n=400)
+    written, skipped = plot_cli.plot_recording(d, tmp_path)
+    assert {p.name for p in written} == {"tracking.png", "e1.png", "timing.png"}
+    assert sorted(s.split(":")[0] for s in skipped) == ["estimates.png", "state.png", "u.png"]
+    assert any("no u column" in s for s in skipped)
+
+
+def test_timing_only_recording(tmp_path: Path) -> None:
+    d = recording(None, columns=("t", "wake_late_us"), n=200)
+    written, skipped = plot_cli.plot_recording(d, tmp_path)
+    assert [p.name for p in written] == ["timing.png"] and len(skipped) == 5
+
+
+@pytest.mark.parametrize(("content", "name", "message"), [
+    (None, "missing.npz", "not found"),
+    (b"garbage", "bad.npz", "not a valid .npz recording"),
+    (b"t,y\n1,zz\n", "bad.csv", "not numeric CSV"),
+    (b"y,u\n1,2\n", "no_t.csv", "no 't' column"),
+    (b"t,y\n", "empty.csv", "no rows"),
+    (b"x", "notes.txt", "unknown format '.txt'"),
+])
+def test_bad_files_exit_2_with_one_line(tmp_path: Path, capsys, content, name, message) -> None:
+    path = tmp_path / name
+    if content is not None:
+        path.write_bytes(content)
+    code, out, err = run_plot(capsys, str(path))
+    assert code == 2
+    assert err.startswith("ehs-rt plot: error: ") and message in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_plot_recording_rejects_ragged_columns(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match="differ in length: y"):
+        plot_cli.plot_recording({"t": np.zeros(3), "y": np.zeros(2)}, tmp_path)
+
+
+def test_help_has_examples() -> None:
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers()
+    plot_cli.add_parser(sub)
+    text = sub.choices["plot"].format_help()
+    assert "ehs-rt plot run.npz" in text and "--out" in text
