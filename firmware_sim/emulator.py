@@ -112,6 +112,9 @@ class Emulator:
         self.cmd_id = self._c_cmd.frame_id
         self.estop_id = self._c_estop.frame_id
         self.rx_ids = [c[n].frame_id for n in RX_NAMES]
+        self._tx = {cd.frame_id: can.Message(arbitration_id=cd.frame_id, is_extended_id=False,
+                                             data=bytes(cd.length))
+                    for cd in (self._c_lvdt, self._c_pres, self._c_status, *(h for h, _ in self._hb))}
         lv, pr, st, cm = self._c_lvdt, self._c_pres, self._c_status, self._c_cmd
         self._i_pos, self._i_sf, self._i_oor = lv.index("Position"), lv.index("SensorFault"), lv.index("OutOfRange")
         self._i_pa, self._i_pb, self._i_ps = pr.index("P_A"), pr.index("P_B"), pr.index("P_S")
@@ -217,6 +220,7 @@ class Emulator:
 
     def _on_sync(self, msg: can.Message, now: float) -> None:
         t_start = time.perf_counter_ns()
+        cpu_start = time.thread_time_ns()
         if len(msg.data) != self._c_sync.length:
             self.stats.reject(Reject.DLC.name)
             return
@@ -246,6 +250,7 @@ class Emulator:
             self._send_status(t, now)
         self._record(counter)
         self.stats.work.add((time.perf_counter_ns() - t_start) * 1e-3)
+        self.stats.work_cpu.add((time.thread_time_ns() - cpu_start) * 1e-3)
 
     def _start(self, now: float) -> None:
         self.started = True
@@ -310,12 +315,21 @@ class Emulator:
             if self.stats.tx_errors == 1:
                 log.warning("bus.send failed (%s); counting further failures silently", exc)
 
+    def _send_frame(self, codec) -> None:
+        """Send a packed codec's frame through this emulator's own message object whose
+        data is an immutable copy: python-can's virtual bus deep-copies every frame per
+        receiver, and a bytes payload copies 2-3x faster than the codec's bytearray (8
+        bytes allocated per frame instead; on socketcan the payload is copied anyway)."""
+        msg = self._tx[codec.frame_id]
+        msg.data = bytes(codec.data)
+        self._send(msg)
+
     def _send_data(self, codec, node: str, counter: int, t: float, now: float) -> None:
         """Pack and send one node's data frame through that node's injected faults."""
         faults = self.node_faults[node]
         if not faults.any:
             codec.pack(counter)
-            self._send(codec.msg)
+            self._send_frame(codec)
             return
         if faults.active("stop", t) is not None or faults.dropped(t):
             self.stats.dropped += 1
@@ -330,18 +344,18 @@ class Emulator:
             self._delayed.append((now + delay, copy))
             self.stats.delayed += 1
             return
-        self._send(codec.msg)
+        self._send_frame(codec)
 
     def _send_sensors(self, counter: int, t: float, now: float) -> None:
         x = self.plant.x
         lvdt, lv = self.lvdt, self._c_lvdt
-        y = lvdt.sample(t, x[0, 0])
+        y = lvdt.sample(t, float(x[0, 0]))  # Python floats: the codec rounds them faster
         v = lv.values
         v[self._i_pos] = y
         v[self._i_sf] = 1 if lvdt.sensor_fault else 0
         v[self._i_oor] = 1 if lvdt.out_of_range else 0
         self._send_data(lv, "lvdt", counter, t, now)
-        pa, pb, ps = self.pressure.sample(t, x[0, 2])
+        pa, pb, ps = self.pressure.sample(t, float(x[0, 2]))
         pr = self._c_pres
         v = pr.values
         v[self._i_pa], v[self._i_pb], v[self._i_ps] = pa, pb, ps
@@ -365,7 +379,7 @@ class Emulator:
                 continue
             codec.values[0] = state
             codec.pack(0)
-            self._send(codec.msg)
+            self._send_frame(codec)
         self._hb_sent = True
 
     def _record(self, counter: int) -> None:

@@ -89,12 +89,13 @@ class PressureNode:
         self.params = params
         self._white = WhiteNoise(rng)
         self.p_a = self.p_b = 0.0  #: last measured chamber pressures [Pa]
-        self.p_s = float(params[P_PS])  #: last measured supply pressure [Pa]
+        self._ps = float(params[P_PS])
+        self.p_s = self._ps  #: last measured supply pressure [Pa]
 
     def sample(self, t: float, x3: float) -> tuple[float, float, float]:
         """Measure at ``t`` [s] with true x3 = A P_L / m [m/s^2]; returns (P_A, P_B, P_S) [Pa]."""
         pa, pb = chamber_pressures(x3, self.params)
-        ps = float(self.params[P_PS])
+        pa, pb, ps = float(pa), float(pb), self._ps
         sigma = self.cfg.pressure_sigma_pa
         if sigma > 0.0:
             pa += sigma * self._white.next()

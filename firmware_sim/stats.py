@@ -26,6 +26,9 @@ class EmulatorStats:
         self.delayed = 0  #: frames sent late by an injected delay
         #: emulator work per SYNC [us]: integrate + sample + pack + send
         self.work = Histogram(hi_us=10_000.0, bin_us=1.0)
+        #: the same work as this thread's CPU time [us]: without preemption by other
+        #: processes or waits for the GIL (what the emulator itself costs)
+        self.work_cpu = Histogram(hi_us=10_000.0, bin_us=1.0)
 
     @property
     def rejected_total(self) -> int:
@@ -48,6 +51,7 @@ class EmulatorStats:
             "dropped": self.dropped,
             "delayed": self.delayed,
             "work_us": self.work.summary(),
+            "work_cpu_us": self.work_cpu.summary(),
         }
 
     def work_line(self) -> str:
@@ -55,4 +59,6 @@ class EmulatorStats:
         if self.work.count == 0:
             return "work -"
         p50, p99 = self.work.percentiles((50.0, 99.0))
-        return f"work p50/p99/max {p50:.0f}/{p99:.0f}/{self.work.max:.0f} us"
+        c50, c99 = self.work_cpu.percentiles((50.0, 99.0))
+        return (f"work p50/p99/max {p50:.0f}/{p99:.0f}/{self.work.max:.0f} us "
+                f"(cpu {c50:.0f}/{c99:.0f})")

@@ -1,0 +1,140 @@
+"""``ehs-rt bench plant``: the emulator's own work per SYNC (integrate + sample + pack + send).
+
+The emulator runs in real-time mode on python-can's ``virtual`` bus at 1 kHz: SYNC(k) on
+absolute deadlines (``clock_nanosleep``), Valve_Command(k) 0.3 T later (ACTIVE, a slow
+sine), as the daemon would send them. The figure is the emulator's own histogram of the
+time from taking a SYNC to having handed both sensor frames to the bus, measured with
+``perf_counter_ns`` inside :meth:`Emulator.handle`.
+
+``--driver inline`` (default): one thread wakes on the deadlines and calls
+``emu.handle(frame, now)``, so the figure is the emulator's work right after a wake-up,
+with nothing else competing for the GIL (as ``ehs-plant`` in its own process).
+``--driver thread``: the emulator serves the bus in its own thread (``emu.start()``) and a
+scripted controller in the main thread talks to it, as in ``ehs-rt demo``; the figure then
+includes waiting for the GIL held by the other thread.
+On the virtual bus each send deep-copies the frame (about 10 us); on socketcan it is a
+syscall of similar cost.
+
+Examples::
+
+    ehs-rt bench plant                      # 10 s at 1 kHz, real time, default spool
+    ehs-rt bench plant --duration 30 --json plant.json
+    ehs-rt bench plant --driver thread --spool ideal
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+HELP = "emulator work per SYNC (integrate + pack + send): p50/p99/max"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--duration", type=float, default=10.0, metavar="S",
+                        help="seconds of 1 kHz traffic (default 10)")
+    parser.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
+                        help="SYNC rate (default 1000)")
+    parser.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime",
+                        help="emulator time mode (default realtime)")
+    parser.add_argument("--spool", choices=("second_order", "ideal"), default="second_order",
+                        help="valve spool model (default second_order)")
+    parser.add_argument("--driver", choices=("inline", "thread"), default="inline",
+                        help="inline: the emulator handles frames in the timing thread "
+                        "(default); thread: emulator thread + scripted controller")
+    parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    import can
+
+    from ehs_rt.can import load_codecs
+    from ehs_rt.config import ConfigError
+    from ehs_rt.runtime.clock import monotonic_ns, sleep_until_ns
+    from firmware_sim.config import EmulatorConfig, ValveConfig
+    from firmware_sim.emulator import Emulator
+
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        raise ConfigError(f"--duration {args.duration!r} must be > 0")
+    if not 1 <= args.rate <= 10_000:
+        raise ConfigError(f"--rate {args.rate!r} is out of range; valid: 1..10000 Hz")
+    period = 1.0 / args.rate
+    channel = f"ehs-bench-plant-{os.getpid()}"
+    emu_bus = can.Bus(interface="virtual", channel=channel)
+    ctl_bus = can.Bus(interface="virtual", channel=channel)
+    cfg = EmulatorConfig(mode=args.mode, period_s=period, latency_s=min(4e-4, 0.4 * period),
+                         valve=ValveConfig(spool_model=args.spool), trace_capacity=0)
+    emu = Emulator(emu_bus, config=cfg)
+    codecs = load_codecs()
+    sync, cmd = codecs["SYNC"], codecs["Valve_Command"]
+    i_cw, i_sp = cmd.index("ControlWord"), cmd.index("SpoolSetpoint")
+    lvdt_id, pres_id = codecs["LVDT_Position"].frame_id, codecs["Pressure"].frame_id
+    n = int(round(args.duration * args.rate))
+    period_ns = int(round(period * 1e9))
+    missing = 0
+    cmd_offset_ns = int(0.3 * period_ns)
+
+    def command(k: int) -> None:
+        cmd.values[i_cw] = 7 if k > 2 else 1
+        cmd.values[i_sp] = 5.0 * math.sin(2 * math.pi * 0.5 * k * period)
+        cmd.pack(k)
+
+    try:
+        if args.driver == "thread":
+            emu.start()
+            time.sleep(0.05)
+        t0 = monotonic_ns() + period_ns
+        for k in range(n):
+            deadline = t0 + k * period_ns
+            sleep_until_ns(deadline)
+            sync.values[0] = k & 0xFF
+            sync.pack(k)
+            if args.driver == "inline":
+                emu.handle(sync.msg, monotonic_ns() * 1e-9)
+                sleep_until_ns(deadline + cmd_offset_ns)
+                command(k)
+                emu.handle(cmd.msg, monotonic_ns() * 1e-9)
+                while ctl_bus.recv(0.0) is not None:  # keep the receiver's queue short
+                    pass
+                continue
+            ctl_bus.send(sync.msg)
+            got = 0
+            window_end = deadline + int(0.6 * period_ns)
+            while got < 2:
+                left = (window_end - monotonic_ns()) * 1e-9
+                if left <= 0:
+                    break
+                msg = ctl_bus.recv(left)
+                if msg is not None and msg.arbitration_id in (lvdt_id, pres_id):
+                    got += 1
+            missing += 2 - got
+            command(k)
+            ctl_bus.send(cmd.msg)
+    finally:
+        emu.stop()
+        emu_bus.shutdown()
+        ctl_bus.shutdown()
+    if emu.error is not None:
+        print(f"ehs-rt bench plant: emulator failed: {emu.error}")
+        return 1
+    w = emu.stats.work.summary()
+    print(f"emulator work per SYNC ({args.mode}, {args.spool} spool, {args.driver} driver, {args.rate:g} Hz, "
+          f"{w['count']} SYNCs, virtual bus): min {w['min']:.1f}  p50 {w['p50']:.0f}  "
+          f"p99 {w['p99']:.0f}  p99.9 {w['p999']:.0f}  max {w['max']:.1f} us")
+    if args.driver == "thread":
+        print(f"sensor frames missing in the 0.6 T window: {missing}")
+    print(f"emulator rejects: {emu.stats.rejected_total}; valve {emu.valve.state.name}")
+    c = emu.stats.work_cpu.summary()
+    print(f"the same as thread CPU time (no preemption, no GIL waits): min {c['min']:.1f}  "
+          f"p50 {c['p50']:.0f}  p99 {c['p99']:.0f}  p99.9 {c['p999']:.0f}  max {c['max']:.1f} us")
+    goal = w["p99"] is not None and w["p99"] <= 100.0
+    print(f"goal p99 <= 100 us at 1 kHz: {'met' if goal else 'NOT met'}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(
+            {"mode": args.mode, "spool": args.spool, "driver": args.driver, "rate_hz": args.rate, "work_us": w, "work_cpu_us": c,
+             "missing_sensor_frames": missing, "stats": emu.stats.as_dict()}, indent=2) + "\n")
+    return 0

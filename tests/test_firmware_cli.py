@@ -1,0 +1,138 @@
+"""``ehs-plant``: bad input -> exit 2 with one clear line; a short run; SIGTERM -> exit 0."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from firmware_sim import cli
+from firmware_sim.config import load_emulator_config
+from ehs_rt.config import ConfigError
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--fault", "lvdt:dorp=0.1"], "unknown kind 'dorp'"),
+    (["--fault", "valve:stuck=300"], "stuck position 300 must be -100..100 %"),
+    (["--fault", "nonsense"], "is not NODE:KIND"),
+    (["--period", "0"], "--period 0.0 must be > 0"),
+    (["--mode", "lockstep", "--period", "1e-3", "--latency", "2e-3"], "latency_s = 0.002 must be below period_s"),
+    (["--config", "/nonexistent/axis.toml"], "config file '/nonexistent/axis.toml' not found"),
+    (["--period", "1e-4"], "bus load"),  # 10 kHz does not fit 1 Mbit/s
+])
+def test_bad_input_exits_2_with_one_line(argv, message, capsys, virtual_channel):
+    rc = cli.main(["-i", "virtual", "-c", virtual_channel, *argv])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.startswith("ehs-plant: error: ") and message in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize("toml,message", [
+    ("[valve]\ndamping = 5\n", "[valve] damping = 5.0 is out of range; valid: > 0 and <= 2"),
+    ("[valve]\nbandwidth = 100\n", "[valve] unknown key 'bandwidth'; valid keys:"),
+    ("[sensors]\nnoise = \"pink\"\n", "[sensors] noise = 'pink' is invalid; valid: one of 'paper', 'white', 'none'"),
+    ("[emulator]\nmode = \"fast\"\n", "[emulator] mode = 'fast' is invalid"),
+    ("[emulator]\nvalve = 3\n", "[emulator] 'valve' is its own table: write [valve]"),
+    ("[plant]\nm = -1\n", "[plant] m = -1.0 is out of range; valid: > 0 kg"),
+    ("[plnat]\nm = 40\n", "unknown table [plnat]"),
+    ("[valve\n", "is not valid TOML"),
+])
+def test_bad_config_exits_2(toml, message, tmp_path, capsys, virtual_channel):
+    path = tmp_path / "axis.toml"
+    path.write_text(toml)
+    rc = cli.main(["-i", "virtual", "-c", virtual_channel, "--config", str(path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err, err
+
+
+def test_config_tables_reach_the_emulator(tmp_path):
+    cfg = load_emulator_config({"emulator": {"mode": "lockstep", "latency_s": 2e-4},
+                                "valve": {"failsafe_pct": -2.0, "spool_model": "ideal"},
+                                "sensors": {"noise": "white", "white_sigma_m": 1e-7}})
+    assert (cfg.mode, cfg.latency_s) == ("lockstep", 2e-4)
+    assert (cfg.valve.failsafe_pct, cfg.valve.spool_model) == (-2.0, "ideal")
+    assert (cfg.sensors.noise, cfg.sensors.white_sigma_m) == ("white", 1e-7)
+    with pytest.raises(ConfigError, match="watchdog_cycles"):
+        load_emulator_config({"valve": {"watchdog_cycles": -1}})
+
+
+def test_help_shows_fault_syntax_with_examples(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--help"])
+    out = capsys.readouterr().out
+    assert exc.value.code == 0
+    for text in ("NODE:KIND[=VALUE][@START[+DURATION]]", "--fault lvdt:drop=0.1",
+                 "valve:stuck@5", "-i socketcan -c vcan0", "--mode lockstep"):
+        assert text in out
+
+
+def test_short_run_answers_syncs_prints_status_and_json(tmp_path, capsys, virtual_channel):
+    """ehs-plant in this process (main thread) against a scripted controller thread."""
+    out_json = tmp_path / "stats.json"
+    stop = threading.Event()
+    answered = []
+
+    def controller():
+        from firmware_sim.scripted import ScriptedController
+        bus = can.Bus(interface="virtual", channel=virtual_channel)
+        ctl = ScriptedController(bus)
+        time.sleep(0.5)  # let ehs-plant open its bus
+        k = 0
+        while not stop.is_set():
+            ctl.sync(k)
+            if ctl.wait_for("LVDT_Position", timeout=0.5, Counter=k & 0xFF) is not None:
+                answered.append(k)
+            ctl.command(7 if k else 9, 5.0, counter=k)
+            k += 1
+            time.sleep(0.002)
+        bus.shutdown()
+
+    th = threading.Thread(target=controller, daemon=True)
+    th.start()
+    rc = cli.main(["-i", "virtual", "-c", virtual_channel, "--duration", "3", "--stats",
+                   "--json", str(out_json), "--fault", "pressure:drop=0.5",
+                   "--config", str(_write(tmp_path, "[valve]\nwatchdog_s = 1.0\n"))])
+    stop.set()
+    th.join(5)
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "ehs-plant: realtime on" in out and "faults: pressure:drop=0.5" in out
+    lines = [ln for ln in out.splitlines() if ln.startswith("t=")]
+    assert len(lines) >= 2 and "work p50/p99/max" in lines[-1]
+    assert "valve=ACTIVE" in lines[-1], lines
+    assert "work per SYNC (integrate + sample + pack + send)" in out
+    assert len(answered) > 50
+    data = json.loads(out_json.read_text())
+    assert data["valve_state"] == "ACTIVE" and data["syncs"] >= len(answered)
+    assert data["dropped"] > 0 and data["work_us"]["count"] == data["syncs"]
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "emu.toml"
+    p.write_text(text)
+    return p
+
+
+def test_sigterm_exits_0_cleanly():
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "-i", "virtual", "-c",
+                             "sigterm-test"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=REPO, env=env)
+    try:
+        first = proc.stdout.readline()
+        assert first.startswith("ehs-plant: realtime on"), first + proc.stderr.read()
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    assert "ehs-plant: stopped at t = " in out and "Traceback" not in err
