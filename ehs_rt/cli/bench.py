@@ -14,6 +14,7 @@ BENCHMARKS = {
     "codec": "ehs_rt.bench.codec",
     "loop": "ehs_rt.bench.loop",
     "jitter": "ehs_rt.bench.jitter",
+    "plant": "firmware_sim.bench",
 }
 
 
