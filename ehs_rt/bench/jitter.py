@@ -10,12 +10,14 @@ with ``cyclictest`` (Debian/Ubuntu package ``rt-tests``) at the same period and 
    cyclictest is not installed (``apt-get install rt-tests``).
 3. The ratio Python / cyclictest of the wake-lateness p50 and p99.
 
-The loop sleeps with ``clock_nanosleep`` until ``--spin-us`` before the deadline and spins
-the rest, so with a spin longer than the kernel's typical wake-up latency its p50 can be
-below cyclictest's (which does not spin); ``--spin-us 0`` compares the bare sleeps.
+The loop sleeps with ``clock_nanosleep`` until 100 us before the deadline and spins the
+rest, so when the kernel wakes it within the spin its lateness is a fraction of a
+microsecond and its p50 is below cyclictest's (which does not spin); ``--bare --spin-us 0``
+compares the bare sleeps.
 
 Percentiles are histogram values (upper bin edges: 0.1 us bins for the loop's wake
-lateness, 1 us for the rest and for cyclictest), at most one bin above the exact ones.
+lateness, 1 us for its other series up to 2 T, 0.5 % wider each beyond; 1 us bins up to
+50 T for cyclictest), at most one bin above the exact ones.
 
 Examples::
 
@@ -188,7 +190,7 @@ def run_cyclictest(duration_s: float, rate_hz: float, rt: RtOptions) -> tuple[di
     """(figures, note): None with the reason when cyclictest is missing or fails."""
     if shutil.which("cyclictest") is None:
         return None, "cyclictest not installed (Debian/Ubuntu: apt-get install rt-tests)"
-    hist_us = int(max(20 * 1e6 / rate_hz, 1000))
+    hist_us = int(max(50 * 1e6 / rate_hz, 5000))  # the loop's histograms reach 50 T too
     cmd = cyclictest_command(duration_s, rate_hz, rt, hist_us)
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True,
