@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from ehs_rt.physics import Plant
+from ehs_rt.physics import Plant, PlantParams
 from firmware_sim.hydraulics import Hydraulics, lag_step
 
 
@@ -84,3 +84,39 @@ def test_stuck_spool_ignores_setpoint_and_frees_again():
     h.set_stuck(False)
     h.advance(0.02)
     assert h.spool_pct == pytest.approx(-80.0, abs=1e-3)
+
+
+def test_default_spool_costs_nothing_in_the_closed_loop():
+    """The default 5 kHz spool keeps the paper's static-valve assumption: with the shipped
+    gains and the lockstep latency split (0.4 ms) the tracking error equals the ideal
+    valve's to 1 % (docs/firmware_sim.md: a 300 Hz spool, nearer a real G761, drives the
+    same loop into a saturated limit cycle once the observer gain has risen, t > 2 s)."""
+    from ehs_rt.control import make_controller
+    from ehs_rt.physics.noise import paper_noise
+    from ehs_rt.reference import paper_reference
+
+    def rms(model, fn, dur=2.5, T=1e-3, L=4e-4):
+        ref, plant = paper_reference(1), Plant()
+        hyd = Hydraulics(plant, model, fn, 0.7)
+        ctrl = make_controller("cfvftc-adc", T=T)
+        n = int(round(dur / T))
+        t = np.arange(n) * T
+        x1d, x1d_dot = ref.sample(t)
+        ctrl.reset(np.array([paper_noise(1, 0.0)]), np.array([0.0]))
+        y, x3, a, b = (np.zeros(1) for _ in range(4))
+        e = np.zeros(n)
+        for k in range(n):
+            y[0], x3[0] = plant.x[0, 0] + paper_noise(1, t[k]), plant.x[0, 2]
+            e[k] = plant.x[0, 0] - x1d[k]
+            a[0], b[0] = x1d[k], x1d_dot[k]
+            u = ctrl.step(y, x3, a, b)
+            hyd.advance(L)
+            hyd.set_setpoint(u[0] / PlantParams().u_max * 100.0)
+            hyd.advance(T - L)
+        return float(np.sqrt(np.mean(e * e)))
+
+    ideal = rms("ideal", 5000.0)
+    assert ideal < 3e-5
+    fast = rms("second_order", 5000.0)
+    assert fast == pytest.approx(ideal, rel=0.01)
+    assert fast != ideal  # a different valve really ran
