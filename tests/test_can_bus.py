@@ -172,3 +172,16 @@ def test_no_such_device_and_device_down(vcan0) -> None:
             open_bus("socketcan", "ehsdown0")
     finally:
         _ip("link", "del", "dev", "ehsdown0")
+
+
+def test_permission_and_other_os_errors_become_one_line() -> None:
+    """The errno -> message table (EPERM cannot be provoked as root or in the VM)."""
+    import errno
+
+    from ehs_rt.can.bus import _explain_os_error
+    perm = _explain_os_error(OSError(errno.EPERM, "Operation not permitted"), "socketcan", "can0")
+    assert perm == "cannot open socketcan:can0: permission denied (Operation not permitted)"
+    down = _explain_os_error(OSError(errno.ENETDOWN, "Network is down"), "socketcan", "can0")
+    assert "'can0' is down (sudo ip link set can0 up)" in down
+    other = _explain_os_error(OSError(errno.EBUSY, "Device or resource busy"), "pcan", None)
+    assert other == "cannot open pcan: Device or resource busy"

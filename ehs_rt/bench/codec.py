@@ -2,23 +2,28 @@
 
 For every message of the DBC, with mid-range values in every signal: the fast codec's
 ``pack(counter)`` and ``unpack(data)`` (E2E CRC computed and checked) against cantools'
-``Message.encode(dict)`` and ``Message.decode(bytes)``; each figure is the median over
---repeat batches of --number calls, and the headline is the median over all messages.
+``Message.encode(dict)`` and ``Message.decode(bytes)``. A message's figure is the best of
+--repeat batches of --number calls (timeit's practice: slower batches measure other load on
+the machine, not the code); the headline is the median of those over all messages.
+--timer cpu counts this process's CPU time instead of wall time (for a busy machine).
 Also times ``FrameValidator.feed`` for the sensor frames (SYNC mode).
 
 Examples:
   ehs-rt bench codec
   ehs-rt bench codec --json artifacts/bench-codec.json
   ehs-rt bench codec --number 2000 --repeat 3          # quick
+  ehs-rt bench codec --timer cpu                       # on a machine shared with other work
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
+import time
 import timeit
 from pathlib import Path
 from typing import Any
@@ -26,34 +31,30 @@ from typing import Any
 import can
 
 from ehs_rt.can import FrameValidator, load_codecs
+from ehs_rt.can.bus import positive_int
 from ehs_rt.config import ConfigError
 
 HELP = "pack/unpack microseconds per frame: fast codec vs cantools"
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} is out of range; valid: >= 1")
-    return v
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--number", type=_positive_int, default=20000, metavar="N",
+    parser.add_argument("--number", type=positive_int, default=20000, metavar="N",
                         help="calls per timed batch of the fast codec (cantools: N/10; "
                              "default 20000)")
-    parser.add_argument("--repeat", type=_positive_int, default=7, metavar="R",
-                        help="timed batches per figure; the median is reported (default 7)")
+    parser.add_argument("--repeat", type=positive_int, default=7, metavar="R",
+                        help="timed batches per figure; the best is reported (default 7)")
+    parser.add_argument("--timer", choices=("wall", "cpu"), default="wall",
+                        help="wall: perf_counter; cpu: process_time (default wall)")
     parser.add_argument("--dbc", metavar="FILE", help="DBC file (default: dbc/ehs.dbc)")
     parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
 
 
-def _median_us(stmt: str, env: dict[str, Any], number: int, repeat: int) -> float:
-    t = timeit.Timer(stmt, globals=env)
-    return statistics.median(t.repeat(repeat=repeat, number=number)) / number * 1e6
+_TIMERS = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
+def _best_us(stmt: str, env: dict[str, Any], number: int, repeat: int, timer: str) -> float:
+    t = timeit.Timer(stmt, globals=env, timer=_TIMERS[timer])
+    return min(t.repeat(repeat=repeat, number=number)) / number * 1e6
 
 
 def _fill_mid_range(codec: Any) -> dict[str, Any]:
@@ -71,7 +72,8 @@ def _fill_mid_range(codec: Any) -> dict[str, Any]:
     return out
 
 
-def measure(dbc: str | None = None, number: int = 20000, repeat: int = 7) -> dict[str, Any]:
+def measure(dbc: str | None = None, number: int = 20000, repeat: int = 7,
+            timer: str = "wall") -> dict[str, Any]:
     """Run the benchmark; returns the JSON document."""
     codecs = load_codecs(dbc)
     slow_n = max(1, number // 10)
@@ -90,10 +92,10 @@ def measure(dbc: str | None = None, number: int = 20000, repeat: int = 7) -> dic
                "decode": m.decode, "ref": ref}
         row = {
             "name": name, "id": c.frame_id, "dlc": c.length, "e2e": c.e2e,
-            "fast_pack_us": _median_us("pack(5)", env, number, repeat),
-            "fast_unpack_us": _median_us("unpack(data)", env, number, repeat),
-            "cantools_pack_us": _median_us("encode(ref)", env, slow_n, repeat),
-            "cantools_unpack_us": _median_us("decode(data)", env, slow_n, repeat),
+            "fast_pack_us": _best_us("pack(5)", env, number, repeat, timer),
+            "fast_unpack_us": _best_us("unpack(data)", env, number, repeat, timer),
+            "cantools_pack_us": _best_us("encode(ref)", env, slow_n, repeat, timer),
+            "cantools_unpack_us": _best_us("decode(data)", env, slow_n, repeat, timer),
         }
         if encode_mismatch := (m.encode(ref) != data):
             row["mismatch"] = encode_mismatch
@@ -108,20 +110,21 @@ def measure(dbc: str | None = None, number: int = 20000, repeat: int = 7) -> dic
     _fill_mid_range(lvdt)
     lvdt.pack(7)
     msg = can.Message(arbitration_id=lvdt.frame_id, is_extended_id=False, data=bytes(lvdt.data))
-    feed_us = _median_us("feed(msg, 0.0, 7)", {"feed": v.feed, "msg": msg}, number, repeat)
+    feed_us = _best_us("feed(msg, 0.0, 7)", {"feed": v.feed, "msg": msg}, number, repeat, timer)
     return {
         "fast": {"pack_median_us": med("fast_pack_us"), "unpack_median_us": med("fast_unpack_us")},
         "cantools": {"pack_median_us": med("cantools_pack_us"),
                      "unpack_median_us": med("cantools_unpack_us")},
         "validator_feed_us": feed_us,
         "messages": rows,
-        "number": number, "repeat": repeat,
+        "number": number, "repeat": repeat, "timer": timer,
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
         "python": sys.version.split()[0], "machine": platform.machine(),
     }
 
 
 def run(args: argparse.Namespace) -> int:
-    doc = measure(args.dbc, args.number, args.repeat)
+    doc = measure(args.dbc, args.number, args.repeat, args.timer)
     print(f"{'message':<22} {'fast pack':>9} {'unpack':>8} {'cantools enc':>12} {'dec':>7}  (us/frame)")
     for r in doc["messages"]:
         print(f"{r['name']:<22} {r['fast_pack_us']:>9.3f} {r['fast_unpack_us']:>8.3f} "

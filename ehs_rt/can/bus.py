@@ -43,13 +43,14 @@ class BusOpenError(ConfigError):
     """The CAN bus could not be opened; the message says why and what to do."""
 
 
-def _positive_int(text: str) -> int:
+def positive_int(text: str) -> int:
+    """argparse type: an integer > 0 (decimal, or 0x.. hex)."""
     try:
         value = int(text, 0)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+        raise argparse.ArgumentTypeError(f"{text!r} is out of range; valid: > 0")
     return value
 
 
@@ -64,11 +65,11 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("-c", "--channel", metavar="CHANNEL",
                    help="channel of the interface, e.g. vcan0, can0 (socketcan) or any name "
                         "(virtual)")
-    g.add_argument("-b", "--bitrate", metavar="BPS", type=_positive_int,
+    g.add_argument("-b", "--bitrate", metavar="BPS", type=positive_int,
                    help=f"bus bit rate in bit/s for the bus-load check and for interfaces "
                         f"that set it (default {DEFAULT_BITRATE}; socketcan's is set with "
                         f"'ip link')")
-    g.add_argument("--rx-buffer", metavar="BYTES", type=_positive_int,
+    g.add_argument("--rx-buffer", metavar="BYTES", type=positive_int,
                    help="kernel receive buffer (SO_RCVBUF) on socketcan, e.g. 262144")
 
 

@@ -225,11 +225,27 @@ def _layout(name: str, length: int, specs: Sequence[SignalSpec]) -> list[_Slot]:
         else:
             b += 1
     slots.sort(key=lambda sl: sl.offset)
-    return slots
+    # a one-byte bit-field group next to a one-byte pad reads both as one 16-bit field:
+    # one struct field and one CRC lookup fewer per frame
+    merged: list[_Slot] = []
+    for sl in slots:
+        prev = merged[-1] if merged else None
+        if (prev is not None and sl.width == 1 and prev.width == 1
+                and {prev.pad, sl.pad} == {True, False}
+                and not (prev if sl.pad else sl).aligned):
+            bits = sl if prev.pad else prev
+            bits.offset, bits.width = prev.offset, 2
+            merged[-1] = bits
+        else:
+            merged.append(sl)
+    return merged
 
 
 def _crc_terms(slot: _Slot, var: str) -> list[str]:
-    """Source terms XORed into the CRC for a field value held in ``var``."""
+    """Source terms XORed into the CRC for a field value held in ``var``. The Counter
+    byte's table ``_TK`` has the data-id constant ``K_id`` folded in."""
+    if slot.offset == PROTECTED_BYTES - 1 and slot.width == 1:
+        return [f"_TK[{var}]"]
     if slot.offset + slot.width > PROTECTED_BYTES:
         raise DbcError("a field other than Counter/CRC reaches into bytes 6..7")
     if slot.width == 1:
@@ -333,8 +349,10 @@ class Codec:
             "_v": self.values, "_d": self.data, "_self": self,
             "_pi": self._pack_struct.pack_into, "_uf": self._unpack_struct.unpack_from,
             "_E": _PACK_ERRORS, "_slow": self._pack_slow,
-            "_K": id_constant(self.frame_id) if self.e2e else 0,
         }
+        if self.e2e:
+            k_id = id_constant(self.frame_id)
+            ns["_TK"] = bytes(k_id ^ b for b in field_table(PROTECTED_BYTES - 1, 1))
         crc_slot = next((sl for sl in self._slots
                          if sl.members and self.signal_names[sl.members[0]] == CRC), None)
         # ---- pack
@@ -346,7 +364,9 @@ class Codec:
             if sl.pad or sl is crc_slot:
                 continue
             var = f"f{n}"
-            if sl.aligned:
+            if sl.aligned and self._raw_expr(sl.members[0]) == "_c":
+                var = "_c"  # the Counter field: no copy
+            elif sl.aligned:
                 expr = self._raw_expr(sl.members[0])
             else:
                 parts = []
@@ -357,12 +377,13 @@ class Codec:
                     term = f"({self._raw_expr(i)} & {mask})"
                     parts.append(term if shift == 0 else f"({term} << {shift})")
                 expr = " | ".join(parts)
-            body.append(f"        {var} = {expr}")
+            if var != "_c":
+                body.append(f"        {var} = {expr}")
             args.append(var)
             if self.e2e and sl.offset < PROTECTED_BYTES:
                 crc_terms += _crc_terms(sl, var)
         if crc_slot is not None:
-            args.append(" ^ ".join(["_K"] + crc_terms))
+            args.append(" ^ ".join(crc_terms))
         body.append(f"        _pi(_d, 0, {', '.join(args)})" if args else "        pass")
         body += ["    except _E:", "        return _slow(counter)", "    return _d"]
         # ---- unpack
@@ -372,7 +393,7 @@ class Codec:
         if fvars:
             ub.append(f"    {', '.join(fvars)}{',' if len(fvars) == 1 else ''} = _uf(data)")
         if self.e2e:
-            terms = ["_K"]
+            terms = []
             for n, sl in enumerate(self._slots):
                 if sl is not crc_slot and sl.offset < PROTECTED_BYTES:
                     terms += _crc_terms(sl, f"f{n}")
