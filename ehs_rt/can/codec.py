@@ -335,7 +335,8 @@ class Codec:
             return "_c" if s.length == 8 else f"(_c & {(1 << s.length) - 1})"
         if s.integer:
             return f"_v[{i}]"
-        num = f"_v[{i}]" if s.offset == 0 else f"(_v[{i}] - {s.offset!r})"
+        # float(): a numpy scalar would otherwise make every operation 10x slower
+        num = f"_f(_v[{i}])" if s.offset == 0 else f"(_f(_v[{i}]) - {s.offset!r})"
         return f"({num} / {s.scale!r}).__round__()"
 
     def _phys_expr(self, i: int, raw: str) -> str:
@@ -348,7 +349,7 @@ class Codec:
         ns: dict[str, Any] = {
             "_v": self.values, "_d": self.data, "_self": self,
             "_pi": self._pack_struct.pack_into, "_uf": self._unpack_struct.unpack_from,
-            "_E": _PACK_ERRORS, "_slow": self._pack_slow,
+            "_E": _PACK_ERRORS, "_slow": self._pack_slow, "_f": float,
         }
         if self.e2e:
             k_id = id_constant(self.frame_id)
