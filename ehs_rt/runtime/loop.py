@@ -187,7 +187,9 @@ class ControlLoop:
         self.status_every = lp.status_every
         self.heartbeat_every = max(1, int(round(0.1 / (lp.period_s * lp.time_scale))))
         self.stats = stats or LoopStats(lp.period_s * lp.time_scale)
-        self.sv = Supervisor(settings.safety, settings.limits, lp.period_s * lp.time_scale)
+        # valve-status timeout in control time: a time-scaled rig is a lockstep emulator,
+        # whose Valve_Status comes every 10 SYNCs whatever the wall clock
+        self.sv = Supervisor(settings.safety, settings.limits, lp.period_s)
         self.following_setpoints = isinstance(reference, SetpointReference)
         self.sink = sink
         self.probe = probe
@@ -218,6 +220,7 @@ class ControlLoop:
         self.k_active = 0
         self.ref_offset = 0.0
         self.k = 0
+        self.k_end = 0
         self.cycles = 0
         self.consecutive_overruns = 0
         self.t0_ns = 0
@@ -572,6 +575,7 @@ class ControlLoop:
             else:
                 self.consecutive_overruns = 0
             k = k_next
+        self.k_end = k  # the first deadline not run: deadlines covered = k_end
         elapsed = (monotonic_ns() - t0) * 1e-9
         return self.result(elapsed)
 

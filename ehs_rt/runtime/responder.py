@@ -164,3 +164,76 @@ class ScriptedNodes:
                     self._word = word
                     self.commands.append((self.last_sync, word, float(v[c.index("SpoolSetpoint")]),
                                           float(v[c.index("HoldSetpoint")])))
+
+
+class ScriptedRig:
+    """A :class:`~ehs_rt.runtime.loop.ControlLoop` closed on :class:`ScriptedNodes` over a
+    private virtual channel, recording every cycle in memory (tests, ``bench loop``).
+
+    :param config: a parsed TOML document for the daemon (``[loop]``, ``[safety]``, ...).
+    :param controller: any name of :func:`ehs_rt.control.make_controller`, or an object
+        with the controller interface (e.g. a wrapper that injects a slow or NaN step).
+    """
+
+    _n = 0
+
+    def __init__(self, config: dict | None = None, controller: Any = "cfvftc-adc",
+                 start_nodes: bool = True, **node_kw: Any) -> None:
+        import os
+
+        import can
+
+        from ehs_rt.can import FrameValidator, load_codecs
+        from ehs_rt.runtime.daemon import build_loop, control_setup, expected_frames
+        from ehs_rt.runtime.loop import COLUMNS, ControlLoop
+        from ehs_rt.runtime.recorder import Recorder
+        from ehs_rt.runtime.settings import settings_from_dict
+
+        ScriptedRig._n += 1
+        ch = f"ehs-rig-{os.getpid()}-{ScriptedRig._n}"
+        self.settings = settings_from_dict(config or {})
+        self.setup = control_setup(self.settings, controller if isinstance(controller, str)
+                                   else "cfvftc-adc")
+        self.codecs = load_codecs()
+        self.bus = can.Bus(interface="virtual", channel=ch)
+        self.node_bus = can.Bus(interface="virtual", channel=ch)
+        self.nodes = ScriptedNodes(self.node_bus, load_codecs(), **node_kw)
+        self.validator = FrameValidator(self.codecs, expected=expected_frames(self.settings))
+        self.recorder = Recorder(None, COLUMNS, capacity=1 << 17)
+        if isinstance(controller, str):
+            self.loop = build_loop(self.bus, self.codecs, self.validator, self.settings,
+                                   self.setup, sink=self.recorder)
+        else:
+            self.loop = ControlLoop(self.bus, self.codecs, self.validator, controller,
+                                    self.setup.reference, self.settings, self.setup.axis.model,
+                                    sink=self.recorder)
+        if start_nodes:
+            self.nodes.start()
+        self._data: dict | None = None
+
+    def run(self, max_cycles: int | None = None, duration_s: float | None = None,
+            hook: Any = None) -> Any:
+        """Run the loop; ``hook(loop, nodes)`` after every cycle (in the loop thread)."""
+        if hook is not None:
+            inner = self.loop.cycle
+            loop, nodes = self.loop, self.nodes
+
+            def cycle(k: int, deadline_ns: int) -> None:
+                inner(k, deadline_ns)
+                hook(loop, nodes)
+
+            self.loop.cycle = cycle  # type: ignore[method-assign]
+        try:
+            return self.loop.run(duration_s=duration_s, max_cycles=max_cycles)
+        finally:
+            self.loop.shutdown_command()
+
+    def close(self) -> dict:
+        """Stop the nodes, close the buses and the recorder; returns the recorded columns."""
+        if self._data is None:
+            self.nodes.stop()
+            self.recorder.close()
+            self.bus.shutdown()
+            self.node_bus.shutdown()
+            self._data = self.recorder.data()
+        return self._data

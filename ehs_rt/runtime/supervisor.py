@@ -221,6 +221,7 @@ class Supervisor:
                 self.state = State.READY
                 self.fault = Fault.NONE
                 self._pulse_pending = True
+                self.reject_bucket = 0.0  # the operator acknowledged the rejects too
             return False
         self._reset_requested = False
         if st == State.ACTIVE:

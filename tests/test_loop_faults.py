@@ -1,0 +1,226 @@
+"""One test per fault kind through the real loop on the virtual bus: the fault is detected,
+the valve's safe command is on the bus in the cycle of detection (the scripted valve node
+logs every Valve_Command with the SYNC it followed), the state stays latched until a
+reset, and after the reset the loop closes again (bumpless). Plus: killing the emulator
+mid-run is a SENSOR_TIMEOUT within the configured cycles.
+
+The loops run with a stretched wall-clock cycle (time scale 5: 5 ms cycles, 2 ms sample
+window) so a busy 2-core machine does not turn scheduling delays into sensor timeouts.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ehs_rt.control import make_controller
+from ehs_rt.runtime.responder import ScriptedRig
+from ehs_rt.runtime.supervisor import ControlWord, EStopCommand, Fault, State
+
+TS = 5.0  # time scale of these tests
+SAFE = {"hold": int(ControlWord.HOLD), "disabled": int(ControlWord.DISABLED)}
+
+
+class NanController:
+    """A real controller whose step returns NaN while ``poison`` is set."""
+
+    def __init__(self) -> None:
+        self.inner = make_controller("cfvftc-adc")
+        self.poison = False
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def reset(self, y0, x3_0):
+        self.inner.reset(y0, x3_0)
+
+    def step(self, *args):
+        u = self.inner.step(*args)
+        if self.poison:
+            u[0] = math.nan
+        return u
+
+
+class SlowController(NanController):
+    """Sleeps ``delay_s`` in the step while ``slow`` is set (an injected slow step)."""
+
+    def __init__(self, delay_s: float) -> None:
+        super().__init__()
+        self.delay_s = delay_s
+        self.slow = False
+
+    def step(self, *args):
+        import time
+
+        if self.slow:
+            time.sleep(self.delay_s)
+        return self.inner.step(*args)
+
+
+def _config(safe_state: str, **safety) -> dict:
+    # max_missing 25 (125 ms at this time scale): only the sensor tests lose samples on
+    # purpose; a starved machine must not turn into a SENSOR_TIMEOUT in the others
+    safety = {"safe_state": safe_state, "ready_cycles": 5, "max_missing": 25,
+              "valve_status_timeout_s": 2.0, **safety}
+    return {"loop": {"time_scale": TS, "stats_interval_s": 0}, "safety": safety}
+
+
+INJECT = {
+    "SENSOR_TIMEOUT": ("drop_lvdt", True, False),
+    "E2E_BUDGET": ("corrupt_lvdt", True, False),
+    "STROKE_LIMIT": ("y", 1.5, 0.0),
+    "PRESSURE_LIMIT": ("p_a", 12e6, 3.5e6),
+    "VALVE_FAULT": ("valve_fault", 3, 0),
+}
+
+
+def _run_fault(kind: str, safe_state: str, rig: ScriptedRig, inject, clear, reset,
+               tick=None) -> None:
+    """Run: ACTIVE for 20 cycles, inject, 25 cycles later clear the cause, 5 cycles later
+    reset, then run until ACTIVE again."""
+    marks: dict[str, int] = {}
+
+    def hook(loop, nodes):
+        if tick is not None:
+            tick(loop, nodes)
+        k = loop.k
+        sv = loop.sv
+        if sv.state == State.ACTIVE and "active" not in marks:
+            marks["active"] = k
+        if "active" in marks and k >= marks["active"] + 20 and "inject" not in marks:
+            marks["inject"] = k
+            inject(loop, nodes)
+        if sv.state == State.FAULT and "fault" not in marks:
+            marks["fault"] = k
+        if "fault" in marks and k >= marks["fault"] + 25 and "clear" not in marks:
+            marks["clear"] = k
+            clear(loop, nodes)  # the cause goes away; the fault stays latched
+        if "clear" in marks and k >= marks["clear"] + 5 and "reset" not in marks:
+            marks["reset"] = k
+            reset(loop, nodes)
+        if "reset" in marks and sv.state == State.ACTIVE and "again" not in marks:
+            marks["again"] = k
+            loop.stop()
+
+    rig.run(max_cycles=1000, hook=hook)
+    data = rig.close()
+    sv = rig.loop.sv
+    assert "fault" in marks, f"{kind}: no fault; marks {marks}"
+    assert sv.last_fault == Fault[kind], f"expected {kind}, got {Fault(sv.last_fault).name}"
+    # the cycle the fault was detected in already commanded the safe state on the bus
+    k_det = marks["fault"]
+    cmds = [c for c in rig.nodes.commands if c[0] == (k_det & 0xFF)]
+    assert cmds, f"no Valve_Command after SYNC({k_det})"
+    assert cmds[-1][1] == SAFE[safe_state], (kind, cmds[-1])  # (-1: counters wrap at 256)
+    if safe_state == "hold":
+        assert cmds[-1][3] == 0.0  # hold setpoint
+    # latched until the reset: every recorded cycle from detection to reset is FAULT + safe
+    assert "reset" in marks, f"{kind}: run ended before the reset; marks {marks}"
+    k = data["k"]
+    latched = (k >= k_det) & (k < marks["reset"])
+    assert latched.sum() >= 10  # (deadlines a loaded machine skipped are not rows)
+    assert np.all(data["state"][latched] == int(State.FAULT))
+    assert np.all(data["fault"][latched] == int(Fault[kind]))
+    assert np.all(data["control_word"][latched] == SAFE[safe_state])
+    assert np.all(data["u"][latched] == 0.0)
+    # after the reset the loop closes again (READY -> ACTIVE, bumpless: e1 starts at 0)
+    assert "again" in marks, f"{kind}: not ACTIVE again after reset; marks {marks}"
+    assert sv.state == State.ACTIVE and sv.fault_count == 1
+
+
+@pytest.mark.parametrize("safe_state", ["hold", "disabled"])
+@pytest.mark.parametrize("kind", sorted(INJECT))
+def test_node_side_faults(kind, safe_state):
+    attr, bad, good = INJECT[kind]
+    safety = {"e2e_budget": 2, "max_missing": 50} if kind == "E2E_BUDGET" else {}
+    if kind == "SENSOR_TIMEOUT":
+        safety = {"max_missing": 3}
+    rig = ScriptedRig(_config(safe_state, **safety))
+    _run_fault(kind, safe_state, rig,
+               inject=lambda loop, nodes: setattr(nodes, attr, bad),
+               clear=lambda loop, nodes: setattr(nodes, attr, good),
+               reset=lambda loop, nodes: nodes.send_estop(EStopCommand.RESET))
+
+
+def test_estop_frame_latches_and_estop_reset_clears():
+    rig = ScriptedRig(_config("hold"))
+    _run_fault("ESTOP", "hold", rig,
+               inject=lambda loop, nodes: nodes.send_estop(EStopCommand.STOP),
+               clear=lambda loop, nodes: None,
+               reset=lambda loop, nodes: nodes.send_estop(EStopCommand.RESET))
+
+
+def test_non_finite_step_and_cli_reset():
+    ctrl = NanController()
+    rig = ScriptedRig(_config("disabled"), controller=ctrl)
+    _run_fault("NON_FINITE", "disabled", rig,
+               inject=lambda loop, nodes: setattr(ctrl, "poison", True),
+               clear=lambda loop, nodes: setattr(ctrl, "poison", False),
+               reset=lambda loop, nodes: loop.request_reset())  # what SIGUSR1 does
+
+
+def test_consecutive_overruns_over_budget():
+    P = 1e-3 * TS
+    ctrl = SlowController(1.6 * P)
+    rig = ScriptedRig(_config("hold", overrun_budget=3), controller=ctrl)
+    _run_fault("OVERRUN_BUDGET", "hold", rig,
+               inject=lambda loop, nodes: setattr(ctrl, "slow", True),
+               clear=lambda loop, nodes: setattr(ctrl, "slow", False),
+               reset=lambda loop, nodes: nodes.send_estop(EStopCommand.RESET))
+    assert rig.loop.stats.overruns >= 4
+
+
+def test_setpoint_timeout():
+    cfg = _config("hold")
+    cfg["trajectory"] = {"kind": "setpoint"}
+    cfg["setpoint"] = {"timeout_s": 0.05}
+    rig = ScriptedRig(cfg)
+    streaming = {"on": True}
+
+    def stream(loop, nodes):  # the supervisor's stream, one frame a cycle while on
+        if streaming["on"]:
+            nodes.send_setpoint(0.001, 0.0)
+
+    def inject(loop, nodes):
+        streaming["on"] = False
+
+    def clear(loop, nodes):
+        streaming["on"] = True
+
+    _run_fault("SETPOINT_TIMEOUT", "hold", rig, inject=inject, clear=clear,
+               reset=lambda loop, nodes: nodes.send_estop(EStopCommand.RESET), tick=stream)
+    ref = rig.loop.reference
+    assert ref.frames > 20
+    # the frames were followed: the reference slewed from the measured 0 to 1 mm, at
+    # most max_velocity T = 0.5 mm a cycle
+    x1d = rig.close()["x1d"]
+    assert np.max(x1d) == pytest.approx(0.001)
+    assert np.max(np.diff(x1d)) <= 0.5e-3 + 1e-12
+
+
+def test_killing_the_emulator_is_a_sensor_timeout_within_max_missing():
+    from ehs_rt.runtime.loopback import run_loopback
+
+    kill: dict[str, int] = {}
+
+    def hook(loop, emu):
+        if loop.sv.state == State.ACTIVE and "k" not in kill and loop.k > 40:
+            kill["k"] = loop.k
+            emu.stop()
+        if "k" in kill and loop.k > kill["k"] + 30:
+            loop.stop()
+
+    res = run_loopback(2.0, mode="lockstep", time_scale=2 * TS, on_cycle=hook,
+                       config={"safety": {"max_missing": 3, "ready_cycles": 5}})
+    sv = res.loop.sv
+    assert "k" in kill
+    assert sv.last_fault == Fault.SENSOR_TIMEOUT
+    # killed after cycle k: the next 3 cycles run are predicted, the 4th is the fault
+    # (sooner if a sample of cycle k itself was already missing)
+    d = res.data
+    run_between = np.sum((d["k"] > kill["k"]) & (d["k"] <= sv.fault_cycle))
+    assert 1 <= run_between <= 3 + 1
+    after = d["k"] >= sv.fault_cycle
+    assert np.all(d["control_word"][after] == int(ControlWord.HOLD))

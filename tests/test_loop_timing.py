@@ -1,0 +1,145 @@
+"""Loop correctness (no tight wall-clock asserts): absolute deadlines do not drift,
+an injected slow step produces counted, skipped overruns and no catch-up burst, the
+statistics' percentiles agree with the raw per-cycle samples, and the loop's cycle work
+allocates no arrays."""
+
+from __future__ import annotations
+
+import math
+import time
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from ehs_rt.control import make_controller
+from ehs_rt.runtime.clock import monotonic_ns
+from ehs_rt.runtime.responder import ScriptedRig
+from ehs_rt.runtime.stats import SERIES
+from ehs_rt.runtime.supervisor import State
+
+
+class SlowSteps:
+    """A real controller whose step sleeps ``delay_s`` on the listed step numbers."""
+
+    def __init__(self, delay_s: float, slow_steps: set[int]) -> None:
+        self.inner = make_controller("cfvftc-adc")
+        self.delay_s = delay_s
+        self.slow_steps = slow_steps
+        self.n = 0
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def reset(self, y0, x3_0):
+        self.inner.reset(y0, x3_0)
+
+    def step(self, *args):
+        self.n += 1
+        if self.n in self.slow_steps:
+            time.sleep(self.delay_s)
+        return self.inner.step(*args)
+
+
+def test_no_drift_over_5_s():
+    """Deadlines are t_0 + k P: after 5 s the cycle index is elapsed / P within one cycle,
+    and every deadline was either run or counted as missed."""
+    rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0},
+                       "safety": {"max_missing": 1000, "valve_status_timeout_s": 100.0}})
+    P_s = rig.settings.loop.wall_period_ns * 1e-9
+    res = rig.run(duration_s=5.0 / 2.0)  # 2.5 s of control time = 5 s of wall clock
+    t_end = monotonic_ns()
+    rig.close()
+    loop = rig.loop
+    elapsed = (t_end - loop.t0_ns) * 1e-9
+    assert 4.9 < elapsed < 5.5
+    # the loop stopped at the first deadline past its duration: deadline index = time / P
+    assert abs(loop.k_end - elapsed / P_s) <= 1.0
+    assert loop.k_end >= 2500 and res.last_cycle < 2500
+    # every deadline was either run or counted as missed
+    assert res.cycles + res.stats.missed_cycles == loop.k_end
+
+
+def test_slow_steps_are_counted_and_skipped_without_a_burst():
+    TS = 5.0
+    P = 1e-3 * TS
+    slow = {40, 80, 120}
+    ctrl = SlowSteps(3.5 * P, slow)
+    rig = ScriptedRig({"loop": {"time_scale": TS, "stats_interval_s": 0},
+                       "safety": {"ready_cycles": 5, "max_missing": 50,
+                                  "valve_status_timeout_s": 100.0, "overrun_budget": 100}},
+                      controller=ctrl)
+    res = rig.run(max_cycles=260)
+    d = rig.close()
+    st = res.stats
+    assert rig.loop.sv.state == State.ACTIVE
+    # each slow step is one overrun event that skipped 3 or 4 deadlines (3.5 P late)
+    k = d["k"].astype(int)
+    jumps = np.diff(k)
+    big = np.flatnonzero(jumps > 1)
+    assert st.overruns >= len(slow)
+    # every cycle index is either run or counted as missed
+    assert len(k) + st.missed_cycles == rig.loop.k_end
+    assert int(np.sum(jumps - 1)) == st.missed_cycles - (rig.loop.k_end - 1 - k[-1])
+    # the cycle after each skip waited for its (future) deadline: no catch-up burst, so its
+    # wake lateness is far below a period (a burst would start it 1..4 periods late)
+    after = big + 1
+    assert len(after) >= len(slow)
+    assert np.median(d["wake_late_us"][after]) < 0.5 * P * 1e6
+    assert st.longest_miss_run >= 3
+
+
+def test_stats_percentiles_agree_with_the_raw_samples():
+    rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0},
+                       "safety": {"max_missing": 1000, "valve_status_timeout_s": 100.0}})
+    res = rig.run(max_cycles=1500)
+    d = rig.close()
+    assert len(d["k"]) == res.stats.cycles
+    for name in SERIES:
+        h = res.stats.hist[name]
+        raw = np.sort(d[name])
+        n = raw.size
+        assert h.count == n
+        assert h.max == pytest.approx(raw[-1], rel=1e-12, abs=1e-9)
+        assert h.min == pytest.approx(raw[0], rel=1e-12, abs=1e-9)
+        for q in (50.0, 99.0, 99.9):
+            exact = raw[max(1, math.ceil(q / 100.0 * n - 1e-9)) - 1]
+            got = h.percentile(q)
+            # the histogram reports the upper edge of the bin holding the exact sample
+            i = h.bin_of(exact)
+            edges = h.edges()
+            upper = edges[i + 1] if i + 1 < len(edges) else h.max
+            assert exact - 1e-9 <= got <= min(upper, h.max) + 1e-9, (name, q, exact, got)
+
+
+def test_a_cycle_allocates_no_arrays():
+    """tracemalloc over 300 ACTIVE cycles: no growth beyond Python's small-object noise."""
+    rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0},
+                       "safety": {"ready_cycles": 5, "max_missing": 1000,
+                                  "valve_status_timeout_s": 100.0}})
+    snap = {}
+
+    def hook(loop, nodes):
+        if loop.sv.state == State.ACTIVE and "start" not in snap and loop.k > 50:
+            nodes.commands.clear()
+            tracemalloc.start()
+            snap["start"] = tracemalloc.take_snapshot()
+            snap["k"] = loop.k
+        elif "start" in snap and loop.k >= snap["k"] + 300 and "end" not in snap:
+            nodes.commands.clear()
+            snap["end"] = tracemalloc.take_snapshot()
+            tracemalloc.stop()
+            loop.stop()
+
+    rig.run(max_cycles=2000, hook=hook)
+    rig.close()
+    assert "end" in snap
+    stats = snap["end"].compare_to(snap["start"], "filename")
+    # the loop's own code (the scripted nodes' log and the in-memory recorder's chunks
+    # grow by design, in other threads)
+    mine = ("runtime/loop.py", "runtime/supervisor.py", "runtime/setpoint.py",
+            "ehs_rt/control/", "ehs_rt/can/", "runtime/stats.py", "runtime/clock.py")
+    ours = [s for s in stats if any(m in str(s.traceback) for m in mine)]
+    grown = sum(s.size_diff for s in ours)
+    # 300 cycles of one float64 array (1 element, ~100 bytes) each would be 30 kB
+    assert grown < 8_000, [str(s) for s in ours[:5]]
