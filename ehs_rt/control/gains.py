@@ -33,8 +33,9 @@ class ControllerGains:
     ``latency`` D is the sample-to-command delay (SYNC to valve) the controller assumes:
     the law uses x2^ and x3 predicted to t_k + D under the previous command, and the
     observer propagates with the previous command for the first D of each period. 0 gives
-    the paper's controller exactly. The shipped D = 0.5 ms keeps the paper's k2 = k3 = 500
-    stable for true delays 0-0.7 ms at 1 kHz (the paper's D = 0 fails from 0.3 ms).
+    the paper's controller exactly. The shipped D = 0.6 ms keeps the paper's k2 = k3 = 500
+    stable and smooth for true delays 0-0.7 ms at 1 kHz (with D = 0 they fall into a
+    +-10 V limit cycle from 0.2 ms).
     """
 
     k1: float = param(200.0, "1/s", gt=0, doc="position error gain (eq. 26)")
@@ -53,7 +54,7 @@ class ControllerGains:
     Tc: float = param(2.0, "s", ge=0, doc="gain transition time (eq. 12)")
     leso_omega1: float = param(50.0, "rad/s", gt=0, doc="CFVFTC-DC third-order LESO bandwidth")
     leso_omega2: float = param(20.0, "rad/s", gt=0, doc="CFVFTC-DC second-order LESO bandwidth")
-    latency: float = param(0.5e-3, "s", ge=0, lt=0.1, doc="sample-to-command delay the predictor assumes")
+    latency: float = param(0.6e-3, "s", ge=0, lt=0.1, doc="sample-to-command delay the predictor assumes")
     kp: float = param(8.0, "V/m", ge=0, doc="PID proportional gain")
     ki: float = param(500.0, "V/(m s)", ge=0, doc="PID integral gain")
     kd: float = param(1.5, "V s/m", ge=0, doc="PID derivative gain")

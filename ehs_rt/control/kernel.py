@@ -5,7 +5,8 @@ in their packed gains: schedule on/off, observer or backward difference, disturb
 compensation on/off); ``pid_step`` the baseline. ``control_step`` dispatches on a kind
 code so the offline simulation loop can be a single compiled function.
 Order within a period (sample at t_k): errors and law from the estimates at t_k (x2^ and
-x3 predicted to t_k + D when the gains' ``latency`` D > 0), command saturated, then filters,
+x3 predicted to t_k + D when the gains' ``latency`` D > 0; the command filters' outputs
+at mid-period, see :mod:`ehs_rt.control.command_filter`), command saturated, then filters,
 xi and observers advanced to t_{k+1} with the command as the valve sees it (the previous one
 for the first D of the period, the new one after).
 """
@@ -90,11 +91,11 @@ def cf_step(block, y, x3, x1d, x1d_dot, have_y, have_x3):
         alpha1 = alpha1_law(e1, x1d_dot[i], g[G_K1])  # (26)
         a1f = alpha1 if first else s[S_A1F]
         a1f_next, a1f_dot = filter_advance(alpha1, a1f, g[G_EF1], T)  # (21)
-        e2 = x2p - a1f  # (22)
+        e2 = x2p - 0.5 * (a1f + a1f_next)  # (22), alpha1f at mid-period
         alpha2 = alpha2_law(e1, e2, x2p, xe1h, a1f_dot, g[G_K2], Bm)  # (30)
         a2f = alpha2 if first else s[S_A2F]
         a2f_next, a2f_dot = filter_advance(alpha2, a2f, g[G_EF2], T)  # (21)
-        e3 = x3p - a2f  # (22)
+        e3 = x3p - 0.5 * (a2f + a2f_next)  # (22), alpha2f at mid-period
         num = u_numerator(e2, e3, x2p, xe2h, a2f_dot, g[G_K3], theta1)  # (34)
         gain = _f2(x3p, 1.0 if num >= 0.0 else -1.0, g)
         umax = p[P_UMAX]

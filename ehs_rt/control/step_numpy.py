@@ -84,11 +84,11 @@ def cf_step_numpy(block, y, x3, x1d, x1d_dot, have_y, have_x3) -> None:
     alpha1 = _alpha1(e1, x1d_dot, g[:, G_K1])  # (26)
     a1f = alpha1 if first else s[:, S_A1F]
     a1f_next, a1f_dot = _filter(alpha1, a1f, g[:, G_EF1], T)  # (21)
-    e2 = x2p - a1f
+    e2 = x2p - 0.5 * (a1f + a1f_next)  # (22), alpha1f at mid-period
     alpha2 = _alpha2(e1, e2, x2p, xe1h, a1f_dot, g[:, G_K2], Bm)  # (30)
     a2f = alpha2 if first else s[:, S_A2F]
     a2f_next, a2f_dot = _filter(alpha2, a2f, g[:, G_EF2], T)  # (21)
-    e3 = x3p - a2f
+    e3 = x3p - 0.5 * (a2f + a2f_next)  # (22), alpha2f at mid-period
     num = _num(e2, e3, x2p, xe2h, a2f_dot, g[:, G_K3], theta1)  # (34)
     su = _sign(num)
     gain = _f2(x3p, su, g)

@@ -1,0 +1,99 @@
+"""The numba kernels against the pure-numpy twin; allocation-free step; bumpless reset."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from ehs_rt.control import CONTROLLERS, make_controller, paper_gains
+from ehs_rt.physics import Plant
+from ehs_rt.physics.noise import paper_noise
+from ehs_rt.reference import paper_reference
+
+N_STEPS = 10_000
+
+
+@pytest.mark.parametrize("name, gains", [(n, "default") for n in CONTROLLERS]
+                         + [("cfvftc-adc", "paper")])
+def test_numba_matches_numpy_over_1e4_steps(name, gains):
+    """Each path closes the loop on its own plant (3 axes, different references, 3 %
+    dropped samples); commands and plant states must agree to 1e-9 relative."""
+    g = paper_gains() if gains == "paper" else None
+    n = 3
+    a = make_controller(name, n_axes=n, gains=g, backend="numba")
+    b = make_controller(name, n_axes=n, gains=g, backend="numpy")
+    assert a._step is not b._step
+    pa, pb = Plant(n_axes=n), Plant(n_axes=n)
+    t = np.arange(N_STEPS) * 1e-3
+    x1d, x1dd = paper_reference(1).sample(t)
+    rng = np.random.default_rng(7)
+    have_y = rng.random((N_STEPS, n)) > 0.03  # dropped samples: prediction only
+    have_x3 = rng.random((N_STEPS, n)) > 0.03
+    scale = np.array([1.0, 0.5, -0.2])
+    ua = np.empty((N_STEPS, n))
+    ub = np.empty((N_STEPS, n))
+    for k in range(N_STEPS):
+        nz = paper_noise(1, t[k])
+        ua[k] = a.step(pa.x[:, 0] + nz, pa.x[:, 2].copy(), x1d[k] * scale, x1dd[k] * scale,
+                       have_y[k], have_x3[k])
+        ub[k] = b.step(pb.x[:, 0] + nz, pb.x[:, 2].copy(), x1d[k] * scale, x1dd[k] * scale,
+                       have_y[k], have_x3[k])
+        pa.advance(1e-3, ua[k])
+        pb.advance(1e-3, ub[k])
+    assert np.max(np.abs(ub)) > 0.1  # the run actually commands the valve
+    assert np.max(np.abs(ua - ub)) <= 1e-9 * np.max(np.abs(ub))
+    assert np.max(np.abs(pa.x - pb.x)) <= 1e-9 * np.max(np.abs(pb.x))
+    for attr in ("x2_hat", "xe1_hat", "x3_hat", "xe2_hat", "alpha1", "alpha2", "e1", "xi1"):
+        va, vb = getattr(a, attr), getattr(b, attr)
+        assert np.allclose(va, vb, rtol=1e-9, atol=1e-9 * (np.max(np.abs(vb)) + 1e-30)), attr
+    assert a.t == pytest.approx(N_STEPS * 1e-3) and b.t == pytest.approx(N_STEPS * 1e-3)
+
+
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_step_allocates_nothing(name):
+    ctrl = make_controller(name, n_axes=4, backend="numba")
+    y, x3, x1d, x1dd = (np.full(4, 0.01) for _ in range(4))
+    have = np.ones(4, dtype=np.bool_)
+    for _ in range(10):
+        ctrl.step(y, x3, x1d, x1dd, have, have)  # compile and warm up
+    u = ctrl.u
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    for _ in range(2000):
+        out = ctrl.step(y, x3, x1d, x1dd, have, have)
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
+    assert out is u  # the same preallocated array every call
+    assert grown < 2000  # bytes, over 2000 steps: no per-step allocation
+
+
+def test_reset_is_bumpless_and_restarts_the_schedule():
+    ctrl = make_controller("cfvftc-adc")
+    y0 = np.array([0.123])
+    x3_0 = np.array([-0.4])
+    ctrl.step(np.array([0.3]), np.array([5.0]), np.array([0.0]), np.array([0.0]))
+    ctrl.reset(y0, x3_0)
+    assert ctrl.t == 0.0
+    assert ctrl.x1_hat[0] == 0.123 and ctrl.x3_hat[0] == -0.4 and ctrl.x2_hat[0] == 0.0
+    ctrl.reset(y0, np.zeros(1))
+    # at rest on the reference far from 0: no kick from stale estimates or filters
+    u = ctrl.step(y0, np.zeros(1), y0.copy(), np.zeros(1))
+    assert abs(u[0]) < 1e-9
+    assert ctrl.alpha1_f_dot[0] == 0.0  # filters start at their inputs
+    assert ctrl.t == pytest.approx(1e-3)
+
+
+def test_missing_samples_predict_without_innovation():
+    ctrl = make_controller("cfvftc-adc", n_axes=2)
+    ctrl.reset(np.zeros(2), np.zeros(2))
+    y = np.array([0.01, 0.01])
+    no = np.array([True, False])
+    for _ in range(50):
+        ctrl.step(y, np.zeros(2), np.zeros(2), np.zeros(2), no, np.ones(2, dtype=np.bool_))
+    # axis 0 sees y = 1 cm and its estimate moves there; axis 1 never gets a sample
+    assert ctrl.x1_hat[0] > 0.005
+    assert abs(ctrl.x1_hat[1]) < 1e-4
+    assert np.all(np.isfinite(ctrl.state))

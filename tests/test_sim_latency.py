@@ -1,0 +1,42 @@
+"""Bus latency: the shipped gains stay stable and smooth for 0-0.6 ms at 1 kHz; the
+paper's gains fall into a +-10 V limit cycle from 0.3 ms (equations.md)."""
+
+from __future__ import annotations
+
+import pytest
+
+from ehs_rt.control import paper_gains
+from ehs_rt.sim import simulate
+
+LATENCIES_MS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+
+
+@pytest.mark.parametrize("case", [1, 2])
+def test_shipped_gains_survive_0_to_0_6_ms(case):
+    base = simulate("cfvftc-adc", case=case).metrics["rms"]
+    for d in LATENCIES_MS:
+        m = simulate("cfvftc-adc", case=case, latency=d * 1e-3).metrics
+        assert m["finite"]
+        assert m["saturated_fraction"] == 0.0, d  # u never rides the limit
+        assert m["du_rms"] < 0.1, d  # no limit cycle in u (one is several volts)
+        assert m["rms"] < 1.1 * base, d
+        assert m["rms"] < (1.2e-5 if case == 1 else 2.0e-5), d
+
+
+def test_shipped_gains_cost_little_against_the_paper_at_zero_latency():
+    for case, limit in ((1, 1.05), (2, 1.12)):
+        ours = simulate("cfvftc-adc", case=case).metrics["rms"]
+        paper = simulate("cfvftc-adc", case=case, gains=paper_gains()).metrics["rms"]
+        assert ours < limit * paper
+
+
+def test_paper_gains_limit_cycle_at_0_4_ms():
+    m = simulate("cfvftc-adc", case=1, latency=0.4e-3, gains=paper_gains()).metrics
+    assert m["du_rms"] > 1.0  # bang-bang between the limits
+    assert m["rms"] > 1e-4
+
+
+def test_latency_changes_the_plant_input_timing():
+    a = simulate("cfvftc-adc", case=1, duration=2.0, latency=0.0, gains=paper_gains())
+    b = simulate("cfvftc-adc", case=1, duration=2.0, latency=0.25e-3, gains=paper_gains())
+    assert a.metrics["rms"] != b.metrics["rms"]

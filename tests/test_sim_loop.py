@@ -1,0 +1,61 @@
+"""The compiled closed loop equals the one written with Controller.step and Plant.advance;
+latency is applied as on the bus."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ehs_rt.control import make_controller
+from ehs_rt.physics import DisturbanceParams, Plant, PlantParams
+from ehs_rt.sim import simulate
+from ehs_rt.sim.loop import NREC, delay_split, run_loop_python
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.35e-3, 1.4e-3])
+def test_compiled_loop_equals_python_loop(latency):
+    a = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numba")
+    b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numpy")
+    assert np.max(np.abs(a.rec - b.rec) / (np.max(np.abs(b.rec), axis=0) + 1e-30)) < 1e-9
+
+
+def test_delay_split():
+    assert delay_split(0.0, 1e-3) == (0, 0.0)
+    n, r = delay_split(0.4e-3, 1e-3)
+    assert n == 0 and r == pytest.approx(0.4e-3)
+    n, r = delay_split(2.5e-3, 1e-3)
+    assert n == 2 and r == pytest.approx(0.5e-3)
+
+
+class _Constant:
+    """A stand-in controller that commands 1 V from step 0 on (for the timing check)."""
+
+    T = 1e-3
+    n_axes = 1
+
+    def __init__(self):
+        self.u = np.ones(1)
+        z = np.zeros(1)
+        self.x1_hat = self.x2_hat = self.xe1_hat = self.x3_hat = self.xe2_hat = z
+        self.omega1 = self.omega2 = z
+
+    def step(self, *args):
+        return self.u
+
+
+def test_command_acts_after_the_latency():
+    # plant at rest, no disturbance: x3 stays 0 until the first command reaches the valve
+    p = PlantParams()
+    plant = Plant(p, DisturbanceParams(d1_amplitude=0.0))
+    rec = np.zeros((3, 1, NREC))
+    zeros = np.zeros(3)
+    run_loop_python(_Constant(), plant, zeros, zeros, zeros, 1.6e-3, rec)
+    assert rec[0, 0, 2] == 0.0 and rec[1, 0, 2] == 0.0  # t = 0, 1 ms: still no flow
+    assert rec[2, 0, 2] > 0.0  # t = 2 ms: the command acted from 1.6 ms
+
+
+def test_many_axes_share_one_kernel_call():
+    ctrl = make_controller("cfvftc-adc", n_axes=64)
+    y = np.linspace(-1e-6, 1e-6, 64)
+    u = ctrl.step(y, np.zeros(64), np.zeros(64), np.zeros(64))
+    assert u.shape == (64,) and np.all(np.diff(u) < 0) and np.max(np.abs(u)) < 10.0
