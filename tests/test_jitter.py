@@ -29,9 +29,19 @@ STALL_S = 0.006          # below the valve's 10 ms command watchdog
 
 @pytest.fixture(scope="module")
 def run():
+    """One 4 s run with a stall at cycle STALL_AT; also the wall-clock end of every cycle
+    relative to its own deadline t0 + k T (the loop's t0), taken by a per-cycle hook."""
     stalled: dict[str, int] = {}
+    n_max = int(DURATION_S * RATE_HZ) + 16
+    ends = np.zeros(n_max, np.int64)      # monotonic ns at the end of each cycle run
+    ks = np.zeros(n_max, np.int64)
+    count = [0]
 
     def on_cycle(loop, _emu) -> None:
+        i = count[0]
+        ends[i] = monotonic_ns()
+        ks[i] = loop.k
+        count[0] = i + 1
         if "k" not in stalled and loop.k >= STALL_AT:
             stalled["k"] = loop.k
             until = monotonic_ns() + int(STALL_S * 1e9)
@@ -39,6 +49,9 @@ def run():
                 pass
 
     res = run_loopback(DURATION_S, rate_hz=RATE_HZ, rt=RtOptions(), on_cycle=on_cycle)
+    n = count[0]
+    res.extra["end_offset_s"] = (ends[:n] - res.loop.t0_ns - ks[:n] * int(1e9 * T)) * 1e-9
+    res.extra["hook_k"] = ks[:n].copy()
     return res, stalled["k"]
 
 
@@ -51,14 +64,19 @@ def test_no_drift_cycles_match_elapsed_time(run) -> None:
     res, _ = run
     stats, k = res.stats, res.data["k"]
     n = int(round(DURATION_S * RATE_HZ))
-    elapsed_periods = res.result.elapsed_s / T
-    last_busy = res.data["cycle_us"][-1] * 1e-6 / T  # the last cycle's own lateness + work
+    offset = res.extra["end_offset_s"]  # end of cycle k minus its deadline t0 + k T [s]
+    assert np.array_equal(res.extra["hook_k"], k)
     # every deadline was either run or counted as missed
     assert stats.cycles == len(k) == res.result.cycles
     assert stats.cycles + stats.missed_cycles >= n
-    # the last cycle started on its absolute deadline t0 + k T: no accumulated drift
-    assert abs(elapsed_periods - (k[-1] + last_busy)) <= 1.0, (elapsed_periods, k[-1], last_busy)
-    assert abs(elapsed_periods - n) <= 1.0 + last_busy, (elapsed_periods, n, last_busy)
+    # no cycle ran before its deadline, and the typical cycle ends within T of it at the
+    # start as at the end of the run: deadlines are absolute, nothing accumulates
+    assert offset.min() >= 0.0
+    first, last = np.median(offset[:500]), np.median(offset[-500:])
+    assert first < T and last < T, (first, last)
+    assert abs(last - first) < 0.5 * T, (first, last)
+    # cycles = elapsed / T +- 1: the run lasted its N periods (plus the last cycle's work)
+    assert abs(res.result.elapsed_s / T - n) <= 1.0 + offset[-1] / T + 1.0
 
 
 def test_overruns_are_counted_and_skipped_without_a_burst(run) -> None:

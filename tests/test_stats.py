@@ -8,7 +8,7 @@ import tracemalloc
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from ehs_rt.runtime.stats import SERIES, Histogram, LoopStats, bin_edges
@@ -37,6 +37,7 @@ samples = st.lists(st.floats(min_value=0.0, max_value=3e4, allow_nan=False), min
 @settings(max_examples=150, deadline=None)
 @given(samples, st.sampled_from([(20_000.0, 1.0, None), (5_000.0, 0.1, 200.0),
                                  (50_000.0, 1.0, 2000.0)]))
+@example([2.0, 1.9], (5_000.0, 0.1, 200.0))  # 1.9 * 10 = 18.999...: the edges decide
 def test_percentiles_within_one_bin_of_the_exact_ones(xs, layout) -> None:
     hi, b, lin = layout
     h = Histogram(hi, b, lin)
@@ -62,11 +63,13 @@ def test_add_and_add_many_fill_the_same_bins() -> None:
     assert a.count == b.count == xs.size
 
 
-def test_every_sample_lands_in_the_bin_whose_edges_hold_it() -> None:
-    h = Histogram(50_000.0, 1.0, 2000.0)
+@pytest.mark.parametrize("layout", [(50_000.0, 1.0, 2000.0), (5_000.0, 0.1, 200.0)])
+def test_every_sample_lands_in_the_bin_whose_edges_hold_it(layout) -> None:
+    h = Histogram(*layout)
     e = h.bin_edges
     rng = np.random.default_rng(3)
-    for x in np.r_[rng.uniform(0, 49_000, 3000), e[1:h.nbins - 1], e[1:h.nbins - 1] - 1e-7]:
+    inner = e[1:h.nbins - 1]
+    for x in np.r_[rng.uniform(0, 0.98 * h.hi_us, 2000), inner, np.nextafter(inner, 0)]:
         h.reset()
         h.add(float(x))
         i = int(np.flatnonzero(h.counts)[0])

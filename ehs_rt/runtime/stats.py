@@ -22,8 +22,8 @@ wake_late_us    wake-up time minus the cycle's absolute deadline t_k (>= 0)
 rx_wait_us      time spent waiting for the cycle's sensor frames after SYNC was sent
 compute_us      validation + control step (the work between the last frame and the command)
 s2c_us          SYNC send to Valve_Command send: the delay the control law must tolerate
-cycle_us        the cycle's whole busy time, wake-up to the end of its work (the slack to
-                the period T is what protects the next deadline)
+cycle_us        the cycle's deadline to the end of its work (wake lateness + busy time;
+                the slack to the period T is what protects the next deadline)
 ==============  ==========================================================================
 
 and the overrun record: overrun events, deadlines missed, the longest run of consecutive
@@ -67,16 +67,18 @@ def _add(counts: np.ndarray, edges: np.ndarray, acc: np.ndarray, x: float) -> No
         acc[0] += 1.0
         acc[9] += 1.0
         return
-    if x < acc[6]:  # linear part
-        i = int(x * acc[4]) if x > 0.0 else 0
-        if i >= acc[5]:
-            i = int(acc[5]) - 1
-    elif x >= edges[nb]:
+    if x >= edges[nb]:
         i = nb  # overflow
-    else:  # geometric part: O(1) by the logarithm, corrected by one bin for rounding
-        i = int(acc[5]) + int(math.log(x / acc[6]) * acc[7])
+    elif x <= 0.0:
+        i = 0
+    else:
+        if x < acc[6]:  # linear part
+            i = int(x * acc[4])
+        else:  # geometric part: O(1) by the logarithm
+            i = int(acc[5]) + int(math.log(x / acc[6]) * acc[7])
         if i >= nb:
             i = nb - 1
+        # the edges are authoritative: correct the rounding of the index by one bin
         if x < edges[i]:
             i -= 1
         elif x >= edges[i + 1]:
