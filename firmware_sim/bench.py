@@ -20,6 +20,7 @@ Examples::
     ehs-rt bench plant                      # 10 s at 1 kHz, real time, default spool
     ehs-rt bench plant --duration 30 --json plant.json
     ehs-rt bench plant --driver thread --spool ideal
+    sudo ehs-rt bench plant --rt-priority 70 --cpu 1
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="inline: the emulator handles frames in the timing thread "
                         "(default); thread: emulator thread + scripted controller")
     parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    from ehs_rt.runtime.rt import add_rt_arguments
+    add_rt_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -55,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
     from ehs_rt.can import load_codecs
     from ehs_rt.config import ConfigError
     from ehs_rt.runtime.clock import monotonic_ns, sleep_until_ns
+    from ehs_rt.runtime.rt import apply_rt, reset_rt, rt_options_from_args, rt_section, rt_state
     from firmware_sim.config import EmulatorConfig, ValveConfig
     from firmware_sim.emulator import Emulator
 
@@ -63,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.rate <= 10_000:
         raise ConfigError(f"--rate {args.rate!r} is out of range; valid: 1..10000 Hz")
     period = 1.0 / args.rate
+    rt = rt_options_from_args(args)
     channel = f"ehs-bench-plant-{os.getpid()}"
     emu_bus = can.Bus(interface="virtual", channel=channel)
     ctl_bus = can.Bus(interface="virtual", channel=channel)
@@ -83,6 +88,9 @@ def run(args: argparse.Namespace) -> int:
         cmd.values[i_sp] = 5.0 * math.sin(2 * math.pi * 0.5 * k * period)
         cmd.pack(k)
 
+    applied = apply_rt(rt)  # this thread; an emulator thread started below inherits it
+    section = rt_section()
+    section.__enter__()
     try:
         if args.driver == "thread":
             emu.start()
@@ -115,9 +123,14 @@ def run(args: argparse.Namespace) -> int:
             command(k)
             ctl_bus.send(cmd.msg)
     finally:
+        section.__exit__(None, None, None)
+        state = rt_state()
+        reset_rt()
         emu.stop()
         emu_bus.shutdown()
         ctl_bus.shutdown()
+    print(f"scheduling: {state['policy']} priority {state['priority']}, cpus {state['cpus']}"
+          + "".join(f"; {a}" for a in applied if a.startswith("warning")))
     if emu.error is not None:
         print(f"ehs-rt bench plant: emulator failed: {emu.error}")
         return 1
@@ -135,6 +148,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"goal p99 <= 100 us at 1 kHz: {'met' if goal else 'NOT met'}")
     if args.json:
         Path(args.json).write_text(json.dumps(
-            {"mode": args.mode, "spool": args.spool, "driver": args.driver, "rate_hz": args.rate, "work_us": w, "work_cpu_us": c,
+            {"mode": args.mode, "spool": args.spool, "driver": args.driver, "rate_hz": args.rate, "work_us": w, "work_cpu_us": c, "rt": state,
              "missing_sensor_frames": missing, "stats": emu.stats.as_dict()}, indent=2) + "\n")
     return 0

@@ -32,6 +32,7 @@ examples:
   ehs-plant -i socketcan -c vcan0 --fault lvdt:drop=0.1 --fault valve:stuck@5
   ehs-plant -i socketcan -c vcan0 --fault pressure:burst=20@3 --fault lvdt:delay=600us
   ehs-plant -i socketcan -c vcan0 --fault lvdt:freeze@2+0.5 --fault valve:crc@1+0.05
+  sudo ehs-plant -i socketcan -c vcan0 --rt-priority 70 --cpu 0 --stats
 
 The status line (once a second): simulated time, plant position, valve state (fault),
 spool position, frames in/out, rejected frames, the emulator's work per SYNC
@@ -41,6 +42,7 @@ spool position, frames in/out, rejected frames, the emulator's work per SYNC
 
 def build_parser() -> argparse.ArgumentParser:
     from ehs_rt.can import add_bus_arguments
+    from ehs_rt.runtime.rt import add_rt_arguments
 
     p = argparse.ArgumentParser(
         prog="ehs-plant",
@@ -69,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.add_argument("--dbc", metavar="FILE", help="DBC file (default: the repo's dbc/ehs.dbc)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    add_rt_arguments(p)  # applied before the emulator thread starts, which inherits them
     return p
 
 
@@ -92,9 +95,11 @@ def _config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from ehs_rt.can import bus_from_args, check_bus_load, effective_bitrate, load_codecs
+    from ehs_rt.runtime.rt import apply_rt, rt_options_from_args, rt_section
     from firmware_sim.emulator import RX_NAMES, Emulator
 
     cfg, plant, dist, faults = _config(args)
+    rt = rt_options_from_args(args)
     codecs = load_codecs(args.dbc)
     bitrate = effective_bitrate(args)
     report = check_bus_load(codecs, 1.0 / cfg.period_s, bitrate)
@@ -106,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     emu = None
+    section = None
     try:
         emu = Emulator(bus, config=cfg, plant_params=plant, disturbance=dist, faults=faults,
                        codecs=codecs)
@@ -115,6 +121,11 @@ def run(args: argparse.Namespace) -> int:
               + (f", bus load {100 * load:.1f} % at {bitrate / 1e6:g} Mbit/s" if load is not None else "")
               + (f", faults: {', '.join(f.spec for f in faults)}" if faults else ""),
               flush=True)
+        for line in apply_rt(rt):  # this thread; the emulator thread inherits the settings
+            if line.startswith("warning") or rt.any_privileged or rt.cpu is not None:
+                print(f"ehs-plant: {line}", flush=True)
+        section = rt_section()
+        section.__enter__()  # gc frozen and off while serving the bus
         emu.start()
         end = time.monotonic() + args.duration if args.duration else None
         next_line = time.monotonic() + 1.0
@@ -135,6 +146,8 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(s, h)
         if emu is not None:
             emu.stop()
+        if section is not None:
+            section.__exit__(None, None, None)
         bus.shutdown()
     if emu.error is not None:
         print(f"ehs-plant: error: emulator stopped: {emu.error}", file=sys.stderr)

@@ -74,10 +74,7 @@ class Emulator:
         cfg = config if config is not None else EmulatorConfig()
         changes = {k: v for k, v in (("mode", mode), ("period_s", period)) if v is not None}
         if changes:
-            try:
-                cfg = cfg.replace(**changes)
-            except ConfigError:
-                raise
+            cfg = cfg.replace(**changes)  # validated again (ConfigError)
         if cfg.mode == "lockstep" and cfg.sensors.trigger == "cyclic":
             raise ConfigError('[sensors] trigger = "cyclic" needs [emulator] mode = "realtime" '
                               "(lockstep advances the plant only on SYNC)")

@@ -24,28 +24,33 @@ from ehs_rt.physics.plant import rk4_advance
 
 
 @njit
+def lag_coefficients(h: float, wn: float, zeta: float):
+    """Transition matrix [[a11, a12], [a21, a22]] of e'' + 2 zeta wn e' + wn^2 e = 0 over
+    ``h`` [s]: (e, e')(h) = A (e, e')(0), exact for every zeta > 0."""
+    sig = zeta * wn
+    ex = math.exp(-sig * h)
+    if zeta < 1.0 - 1e-9:
+        wd = wn * math.sqrt(1.0 - zeta * zeta)
+        c, sw = math.cos(wd * h), math.sin(wd * h) / wd
+    elif zeta > 1.0 + 1e-9:
+        wd = wn * math.sqrt(zeta * zeta - 1.0)
+        c, sw = math.cosh(wd * h), math.sinh(wd * h) / wd
+    else:
+        c, sw = 1.0, h  # the limits of cos(wd h) and sin(wd h) / wd as wd -> 0
+    return ex * (c + sig * sw), ex * sw, -ex * wn * wn * sw, ex * (c - sig * sw)
+
+
+@njit
 def lag_step(e0: float, v0: float, h: float, wn: float, zeta: float):
     """Exact step of e'' + 2 zeta wn e' + wn^2 e = 0 over ``h`` [s] (e = x - r).
 
     Returns (e(h), e'(h), integral of e over [0, h]).
     """
-    sig = zeta * wn
-    ex = math.exp(-sig * h)
-    if zeta < 1.0 - 1e-9:
-        wd = wn * math.sqrt(1.0 - zeta * zeta)
-        c, sn = math.cos(wd * h), math.sin(wd * h)
-        e1 = ex * (e0 * c + (v0 + sig * e0) / wd * sn)
-        v1 = ex * (v0 * c - (wn * wn * e0 + sig * v0) / wd * sn)
-    elif zeta > 1.0 + 1e-9:
-        wd = wn * math.sqrt(zeta * zeta - 1.0)
-        c, sn = math.cosh(wd * h), math.sinh(wd * h)
-        e1 = ex * (e0 * c + (v0 + sig * e0) / wd * sn)
-        v1 = ex * (v0 * c - (wn * wn * e0 + sig * v0) / wd * sn)
-    else:
-        e1 = ex * (e0 + (v0 + wn * e0) * h)
-        v1 = ex * (v0 - wn * (v0 + wn * e0) * h)
+    a11, a12, a21, a22 = lag_coefficients(h, wn, zeta)
+    e1 = a11 * e0 + a12 * v0
+    v1 = a21 * e0 + a22 * v0
     # wn^2 e = -e'' - 2 zeta wn e'  =>  integral of e = -(de' + 2 zeta wn de) / wn^2
-    integral = -((v1 - v0) + 2.0 * sig * (e1 - e0)) / (wn * wn)
+    integral = -((v1 - v0) + 2.0 * zeta * wn * (e1 - e0)) / (wn * wn)
     return e1, v1, integral
 
 
@@ -60,14 +65,19 @@ def advance_with_spool(x: np.ndarray, spool: np.ndarray, r: np.ndarray, stuck: n
     move; ``u_buf`` (n_axes,) scratch for the plant input [V].
     """
     h = dt / n_sub
+    a11, a12, a21, a22 = lag_coefficients(h, wn, zeta)  # one h for every sub-step
+    k_int = 2.0 * zeta * wn
+    inv = 1.0 / (wn * wn * h)
     for j in range(n_sub):
         for i in range(x.shape[0]):
             if stuck[i]:
                 spool[i, 1] = 0.0
                 mean = spool[i, 0]
             else:
-                e1, v1, integral = lag_step(spool[i, 0] - r[i], spool[i, 1], h, wn, zeta)
-                mean = r[i] + integral / h
+                e0, v0 = spool[i, 0] - r[i], spool[i, 1]
+                e1 = a11 * e0 + a12 * v0
+                v1 = a21 * e0 + a22 * v0
+                mean = r[i] - ((v1 - v0) + k_int * (e1 - e0)) * inv  # exact mean over h
                 spool[i, 0] = r[i] + e1
                 spool[i, 1] = v1
             u = mean * u_max / 100.0
