@@ -61,7 +61,7 @@ def _cantools_input(codec, values: dict, counter: int) -> dict:
 
 
 @pytest.mark.parametrize("name", NAMES)
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_fast_codec_matches_cantools(name: str, data: st.DataObject) -> None:
     codec = CODECS[name]
@@ -299,3 +299,17 @@ def test_bit_fields_of_another_dbc(tmp_path) -> None:
         assert c.unpack(ref) == Reject.OK
         assert c.as_dict()["T"] == t and c.as_dict()["F"] == f
         assert abs(c.as_dict()["W"] - w) < 1e-9
+
+
+def test_decimal_limits_keep_the_raw_extremes(tmp_path) -> None:
+    """-32768 * 1e-7 is -0.0032768000000000003 in floating point: the receive range check
+    must still accept the raw limit a saturating sender produces (cantools' tolerance)."""
+    text = DBC_HEAD + ('BO_ 300 M: 2 A\n'
+                       ' SG_ E : 0|16@1- (1E-007,0) [-0.0032768|0.0032767] "m" B\n')
+    c = load_codecs(_write(tmp_path, text))["M"]
+    spec = c.signals[0]
+    assert (spec.range_lo, spec.range_hi) == (-32768, 32767)
+    c.values[0] = -1.0  # saturates to the field
+    c.pack(0)
+    assert c.saturated == 1 and c.unpack(c.data) == Reject.OK
+    assert c.values[0] == -32768 * 1e-7

@@ -129,9 +129,15 @@ def _raw_bounds(length: int, signed: bool) -> tuple[int, int]:
 
 def _physical_range(raw_min: int, raw_max: int, scale: float, offset: float,
                     minimum: float | None, maximum: float | None) -> tuple[int, int]:
-    """Raw interval whose physical values ``raw * scale + offset`` lie in [minimum, maximum]."""
+    """Raw interval whose physical values ``raw * scale + offset`` lie in [minimum, maximum],
+    with cantools' tolerance of a millionth of a count (so that a raw limit whose product
+    rounds just past a decimal DBC limit, such as -32768 * 1e-7, still counts as inside)."""
     def phys(r: int) -> float:
         return r * scale + offset
+
+    tol = abs(scale) * 1e-6
+    minimum = None if minimum is None else minimum - tol
+    maximum = None if maximum is None else maximum + tol
 
     lo, hi = raw_min, raw_max
     if minimum is not None:
