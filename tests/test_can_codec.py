@@ -302,14 +302,15 @@ def test_bit_fields_of_another_dbc(tmp_path) -> None:
 
 
 def test_decimal_limits_keep_the_raw_extremes(tmp_path) -> None:
-    """-32768 * 1e-7 is -0.0032768000000000003 in floating point: the receive range check
-    must still accept the raw limit a saturating sender produces (cantools' tolerance)."""
+    """32767 * 0.1 is 3276.7000000000003 in floating point: the receive range check must
+    still accept the raw limit a saturating sender produces (cantools' tolerance)."""
     text = DBC_HEAD + ('BO_ 300 M: 2 A\n'
-                       ' SG_ E : 0|16@1- (1E-007,0) [-0.0032768|0.0032767] "m" B\n')
+                       ' SG_ E : 0|16@1- (0.1,0) [-3276.8|3276.7] "N" B\n')
     c = load_codecs(_write(tmp_path, text))["M"]
     spec = c.signals[0]
+    assert 32767 * 0.1 > 3276.7
     assert (spec.range_lo, spec.range_hi) == (-32768, 32767)
-    c.values[0] = -1.0  # saturates to the field
+    c.values[0] = 1e9  # saturates to the field
     c.pack(0)
     assert c.saturated == 1 and c.unpack(c.data) == Reject.OK
-    assert c.values[0] == -32768 * 1e-7
+    assert c.values[0] == 32767 * 0.1

@@ -131,7 +131,7 @@ def _physical_range(raw_min: int, raw_max: int, scale: float, offset: float,
                     minimum: float | None, maximum: float | None) -> tuple[int, int]:
     """Raw interval whose physical values ``raw * scale + offset`` lie in [minimum, maximum],
     with cantools' tolerance of a millionth of a count (so that a raw limit whose product
-    rounds just past a decimal DBC limit, such as -32768 * 1e-7, still counts as inside)."""
+    rounds just past a decimal DBC limit, such as 32767 * 0.1 > 3276.7, counts as inside)."""
     def phys(r: int) -> float:
         return r * scale + offset
 
