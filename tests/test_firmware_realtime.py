@@ -79,6 +79,7 @@ def test_valve_status_100_hz_and_heartbeats_10_hz_of_wall_clock(rig):
     ctl.drain()
     assert len(ctl.received["Valve_Status"]) == pytest.approx(101, abs=1)
     assert len(ctl.received["Heartbeat_Valve"]) == pytest.approx(11, abs=1)
+    assert len(ctl.received["LVDT_Position"]) == 1  # SYNC-triggered sensors: only on SYNC
     assert emu.t == pytest.approx(1.0, abs=0.011)  # the plant keeps up (status ticks advance it)
 
 
