@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 from ehs_rt.config import ConfigError
@@ -43,14 +44,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_axis_config(args.config, gains=args.gains)
+    t0 = time.perf_counter()
     res = simulate(args.controller, case=args.case, rate=args.rate, duration=args.duration,
                    latency=args.latency_us * 1e-6, config=cfg, noise=not args.no_noise)
+    wall = time.perf_counter() - t0
     m = res.metrics
     print(f"{res.controller}  case {res.case}  {res.rate_hz:g} Hz  {res.duration_s:g} s  "
           f"latency {args.latency_us:g} us  gains {args.gains}")
     for key in ("mean", "median", "rms", "max_abs", "rms_after_3s"):
         print(f"  {key:<13} {m[key]: .4e} m")
     print(f"  {'du_rms':<13} {m['du_rms']: .4e} V    saturated {100 * m['saturated_fraction']:.1f} %")
+    print(f"  simulated {res.duration_s:g} s: loop {res.loop_s:.3f} s "
+          f"({res.duration_s / res.loop_s:.0f}x real time), {wall:.2f} s with JIT load and setup")
     if not m["finite"]:
         print("  WARNING: the loop produced non-finite values (diverged)")
     if args.json:

@@ -20,19 +20,23 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+def plot_tracking(res: SimResult, path: str | Path) -> Path:
+    """Desired and true position of one run (the paper's Figs 4 and 12)."""
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ax.plot(res.t, res.x1d, label="x1d (desired)")
+    ax.plot(res.t, res.channel("x1"), "--", label="x1 (true)")
+    ax.set(xlabel="t [s]", ylabel="position [m]", title=f"{res.controller}, case {res.case}: tracking")
+    ax.legend()
+    return _save(fig, Path(path))
+
+
 def plot_run(res: SimResult, out_dir: str | Path, prefix: str = "") -> list[Path]:
     """Tracking, e1, estimates against true states (x2, xe1, x3, xe2) and u of one run."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pre = prefix or f"case{res.case}_{res.controller}_"
     t = res.t
-    files = []
-    fig, ax = plt.subplots(figsize=(8, 3.5))
-    ax.plot(t, res.x1d, label="x1d (desired)")
-    ax.plot(t, res.channel("x1"), "--", label="x1 (true)")
-    ax.set(xlabel="t [s]", ylabel="position [m]", title=f"{res.controller}, case {res.case}: tracking")
-    ax.legend()
-    files.append(_save(fig, out / f"{pre}tracking.png"))
+    files = [plot_tracking(res, out / f"{pre}tracking.png")]
     fig, ax = plt.subplots(figsize=(8, 3.5))
     ax.plot(t, res.e1)
     ax.set(xlabel="t [s]", ylabel="e1 = x1 - x1d [m]",
@@ -84,5 +88,16 @@ def plot_latency(table: dict[int, list[tuple[float, float]]], path: str | Path) 
     for case, rows in table.items():
         ax.semilogy([d * 1e3 for d, _ in rows], [r for _, r in rows], "o-", label=f"case {case}")
     ax.set(xlabel="latency [ms]", ylabel="RMS e1 [m]", title="latency robustness")
+    ax.legend()
+    return _save(fig, Path(path))
+
+
+def plot_signals(res: SimResult, names: Sequence[tuple[str, str]], ylabel: str, title: str,
+                 path: str | Path) -> Path:
+    """Recorded channels of one run on one axes, e.g. [("x2", "true"), ("x2_hat", "AESO")]."""
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for i, (name, label) in enumerate(names):
+        ax.plot(res.t, res.channel(name), "-" if i == 0 else "--", label=label)
+    ax.set(xlabel="t [s]", ylabel=ylabel, title=title)
     ax.legend()
     return _save(fig, Path(path))

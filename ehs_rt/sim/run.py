@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -39,6 +40,7 @@ class SimResult:
     x1d_dot: np.ndarray
     rec: np.ndarray  # (n_steps, n_axes, NREC), channels ehs_rt.sim.loop.CHANNELS
     u_max: float
+    loop_s: float = 0.0  # wall time of the closed loop itself [s] (JIT load excluded)
     metrics: dict[str, float] = field(default_factory=dict)
 
     def channel(self, name: str, axis: int = 0) -> np.ndarray:
@@ -55,6 +57,14 @@ class SimResult:
         return {"case": self.case, "controller": self.controller, "rate_hz": self.rate_hz,
                 "duration_s": self.duration_s, "latency_us": self.latency_s * 1e6,
                 **self.metrics}
+
+
+def _warm_up(args: tuple, n: int, r: float) -> None:
+    """Load (or compile) the loop kernel on throw-away copies, outside the timed run."""
+    kind, block, T, x, params, dist, h = args
+    z = np.zeros(1)
+    run_loop(kind, block.copy(), T, x.copy(), params, dist, h, z, z, z, n, r,
+             np.zeros((1, x.shape[0], NREC)))
 
 
 def noise_signal(case: int, t: np.ndarray, enabled: bool = True) -> np.ndarray:
@@ -106,12 +116,16 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     rec = np.zeros((n_steps, 1, NREC))
     if ctrl.backend == "numba":
         n, r = delay_split(latency, T)
-        run_loop(ctrl._kind, ctrl.block, T, plant.x, plant.params, plant.dist,
-                 plant.max_substep, nz, x1d, x1d_dot, n, r, rec)
+        args = (ctrl._kind, ctrl.block, T, plant.x, plant.params, plant.dist, plant.max_substep)
+        _warm_up(args, n, r)
+        t0 = time.perf_counter()
+        run_loop(*args, nz, x1d, x1d_dot, n, r, rec)
     else:
+        t0 = time.perf_counter()
         run_loop_python(ctrl, plant, nz, x1d, x1d_dot, latency, rec)
+    loop_s = time.perf_counter() - t0
     res = SimResult(case, controller, rate, duration, latency, t, x1d, x1d_dot, rec,
-                    config.model.u_max)
+                    config.model.u_max, loop_s=loop_s)
     e1 = res.e1
     res.metrics = tracking_metrics(t, e1)
     res.metrics.update(limit_cycle_index(rec[:, 0, R_U], config.model.u_max))
