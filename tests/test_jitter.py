@@ -135,3 +135,88 @@ def test_stats_are_reported_and_the_report_is_written(run, artifacts_dir) -> Non
     png = plot_report(report, stats, out / "jitter.png")
     assert png.stat().st_size > 10_000
     assert json.loads((out / "jitter.json").read_text())["python"]["cycles"] == stats.cycles
+
+
+# --- ehs-rt bench jitter: parsing, cyclictest command, bad input ---------------------------
+CT_OUTPUT = """# /dev/cpu_dma_latency set to 0us
+# Histogram
+000000 000000
+000001 000000
+000002 000050
+000003 000040
+000004 000009
+000005 000000
+# Total: 000000099
+# Min Latencies: 00002
+# Avg Latencies: 00004
+# Max Latencies: 00250
+# Histogram Overflows: 00001
+# Histogram Overflow at cycle number:
+# Thread 0: 00042
+"""
+
+
+def test_parse_cyclictest_histogram() -> None:
+    from ehs_rt.bench.jitter import parse_cyclictest
+
+    f = parse_cyclictest(CT_OUTPUT)
+    assert f["cycles"] == 100 and f["overflow"] == 1
+    assert (f["min_us"], f["mean_us"], f["max_us"]) == (2.0, 4.0, 250.0)
+    assert f["p50_us"] == 3.0            # rank 50 in the 2 us bin: upper edge 3 us
+    assert f["p99_us"] == 5.0            # rank 99 in the 4 us bin
+    assert f["p999_us"] == 250.0         # rank 100 is the overflow: the max
+    assert f["histogram"] == {"2": 50, "3": 40, "4": 9}
+    with pytest.raises(ValueError, match="no cyclictest histogram"):
+        parse_cyclictest("cyclictest: unrecognized option\n")
+
+
+def test_cyclictest_runs_with_the_loops_period_and_priority(tmp_path, monkeypatch) -> None:
+    """A stand-in cyclictest on PATH records its arguments and prints a histogram."""
+    from ehs_rt.bench.jitter import run_cyclictest
+
+    args_file = tmp_path / "args"
+    fake = tmp_path / "cyclictest"
+    fake.write_text(f"#!/bin/sh\necho \"$@\" > {args_file}\ncat <<'EOT'\n{CT_OUTPUT}EOT\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{tmp_path}:/usr/bin:/bin")
+    fig, note = run_cyclictest(2.0, 500.0, RtOptions(priority=80, cpu=1, mlock=True))
+    assert note == "" and fig is not None and fig["p99_us"] == 5.0
+    args = args_file.read_text().split()
+    assert args[args.index("-i") + 1] == "2000"        # 500 Hz -> 2000 us
+    assert args[args.index("-l") + 1] == "1000"        # 2 s at 500 Hz
+    assert args[args.index("-p") + 1] == "80" and "--policy=fifo" in args
+    assert args[args.index("-a") + 1] == "1" and "-m" in args
+    assert int(args[args.index("-h") + 1]) >= 50 * 2000
+    fig, note = run_cyclictest(1.0, 1000.0, RtOptions())
+    assert "--policy=other" in args_file.read_text()
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))
+    fig, note = run_cyclictest(1.0, 1000.0, RtOptions())
+    assert fig is None and "apt-get install rt-tests" in note
+
+
+def test_bench_jitter_bare_json(tmp_path, capsys) -> None:
+    from ehs_rt.cli import main
+
+    out = tmp_path / "j.json"
+    assert main(["bench", "jitter", "--bare", "--duration", "0.5", "--no-cyclictest",
+                 "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    py = d["python"]
+    assert {"p50_us", "p99_us", "p999_us", "max_us", "overruns"} <= set(py)
+    assert py["cycles"] + py["missed_cycles"] >= 500
+    assert d["cyclictest"] is None and d["ratio_p50"] is None and d["ratio_p99"] is None
+    assert "ratio" not in capsys.readouterr().out.splitlines()[-2]
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--duration", "0"], "--duration 0.0 is invalid; valid: > 0 seconds"),
+    (["--rate", "50000"], "--rate 50000.0 is out of range; valid: 1 .. 20000 Hz"),
+    (["--spin-us", "2000"], "--spin-us 2000.0 is out of range"),
+    (["--rt-priority", "0"], "--rt-priority 0 is out of range; valid: >= 1 and <= 99"),
+])
+def test_bench_jitter_bad_input_exits_2(capsys, argv, message) -> None:
+    from ehs_rt.cli import main
+
+    assert main(["bench", "jitter", "--bare", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("ehs-rt bench: error: ") and message in err

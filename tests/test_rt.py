@@ -149,3 +149,14 @@ def test_rt_section_freezes_and_disables_gc_and_restores() -> None:
     with pytest.raises(ValueError), rt_section():
         raise ValueError("loop crashed")
     assert gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_cli_without_privilege_exits_2_naming_the_capability() -> None:
+    prefix, hook = _unprivileged()
+    out = subprocess.run(prefix + [sys.executable, "-m", "ehs_rt", "bench", "jitter", "--bare",
+                                   "--duration", "0.2", "--no-cyclictest", "--rt-priority", "80"],
+                         capture_output=True, text=True, timeout=120, preexec_fn=hook)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ehs-rt bench: error: SCHED_FIFO priority 80")
+    assert "CAP_SYS_NICE" in lines[0] and "Traceback" not in out.stderr
