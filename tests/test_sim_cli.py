@@ -1,0 +1,138 @@
+"""``ehs-rt sim`` / ``reproduce`` / ``bench step``: outputs and bad input (exit 2, one line)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ehs_rt.cli import main
+from ehs_rt.config import ConfigError
+from ehs_rt.control import ControllerGains, make_controller
+from ehs_rt.sim import AXIS_TABLES, axis_config, load_axis_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_sim_json_and_plots(tmp_path, capsys):
+    out = tmp_path / "out.json"
+    rc = main(["sim", "--case", "2", "--controller", "cfvftc-adc", "--duration", "4",
+               "--latency-us", "400", "--json", str(out), "--plot", str(tmp_path / "p")])
+    assert rc == 0
+    data = json.loads(out.read_text())
+    for key in ("case", "controller", "rate_hz", "duration_s", "mean", "median", "rms",
+                "max_abs", "rms_after_3s"):
+        assert key in data
+    assert data["case"] == 2 and data["duration_s"] == 4.0 and data["rate_hz"] == 1000.0
+    assert 0 < data["rms"] < 1e-4
+    pngs = sorted(p.name for p in (tmp_path / "p").glob("*.png"))
+    assert len(pngs) == 4 and all(p.startswith("case2_cfvftc-adc_") for p in pngs)
+    assert "real time" in capsys.readouterr().out
+
+
+def test_example_config_loads_and_equals_the_defaults():
+    cfg = load_axis_config(ROOT / "examples" / "axis.toml")
+    assert cfg.gains == ControllerGains()
+    assert cfg.model == cfg.plant
+    assert cfg.trajectory is not None and cfg.trajectory.kind == "case1"
+
+
+def test_model_table_defaults_to_plant_and_other_tables_pass():
+    cfg = axis_config({"plant": {"m": 44.0}, "loop": {"rate": 500}})
+    assert cfg.model.m == 44.0 and cfg.plant.m == 44.0
+    cfg = axis_config({"plant": {"m": 44.0}, "model": {"m": 40.0}}, gains="paper")
+    assert cfg.model.m == 40.0 and cfg.gains.k2 == 500.0 and cfg.gains.latency == 0.0
+    assert set(AXIS_TABLES) == {"plant", "model", "disturbance", "trajectory", "controller"}
+
+
+def _run(argv, tmp_path, capsys):
+    rc = main(argv)
+    err = capsys.readouterr().err
+    return rc, err
+
+
+@pytest.mark.parametrize("toml, words", [
+    ("[controller]\nk2 = -5.0\n", ["[controller] k2", "-5", "> 0"]),
+    ("[plant]\nm = -40\n", ["[plant] m", "> 0"]),
+    ("[controller]\nkk = 1\n", ["unknown key", "kk", "k1"]),
+    ("[plant\nm = 40\n", ["not valid TOML", "line 1"]),
+    ("[trajectory]\nkind = 'zigzag'\n", ["[trajectory] kind", "case1"]),
+    ("[controller]\ndelta11 = 3.0\n", ["delta11", "delta31"]),
+])
+def test_bad_config_exits_2_naming_the_key(tmp_path, capsys, toml, words):
+    cfg = tmp_path / "axis.toml"
+    cfg.write_text(toml)
+    rc, err = _run(["sim", "--config", str(cfg), "--duration", "0.1"], tmp_path, capsys)
+    assert rc == 2
+    assert err.startswith("ehs-rt sim: error: ") and err.count("\n") == 1
+    for w in words:
+        assert w in err
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--rate", "100"], ["w1", "150", "rate > 150 Hz"]),
+    (["--rate", "-3"], ["--rate", "valid"]),
+    (["--duration", "-1"], ["--duration", "valid"]),
+    (["--latency-us", "-5"], ["--latency-us", "valid"]),
+    (["--config", "/nonexistent/axis.toml"], ["not found"]),
+])
+def test_bad_options_exit_2(tmp_path, capsys, argv, words):
+    rc, err = _run(["sim", *argv], tmp_path, capsys)
+    assert rc == 2
+    for w in words:
+        assert w in err
+
+
+def test_unknown_controller_exits_2(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "--controller", "lqr"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "lqr" in err and "cfvftc-adc" in err and "Traceback" not in err
+    with pytest.raises(ConfigError, match="unknown controller 'lqr'; valid: cfvftc-adc"):
+        make_controller("lqr")
+
+
+def test_observer_rate_check_in_make_controller():
+    make_controller("cfvftc-adc", T=1.0 / 200)  # w1 T = 0.75: stable
+    with pytest.raises(ConfigError, match="w1\\*T = 1.5"):
+        make_controller("cfvftc-adc", T=1.0 / 100)
+    with pytest.raises(ConfigError, match="leso_omega1"):
+        make_controller("cfvftc-dc", T=1.0 / 40)
+    make_controller("cftc", T=1.0 / 40)  # no observer, nothing to check
+
+
+def test_bench_step_json(tmp_path, capsys):
+    out = tmp_path / "b.json"
+    assert main(["bench", "step", "--steps", "300", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    for path in ("numba", "numpy"):
+        for n in ("1", "8", "64"):
+            assert data[path][n]["median_us"] > 0 and data[path][n]["p99_us"] >= data[path][n]["median_us"]
+
+
+def test_reproduce_tables_only(tmp_path, capsys):
+    assert main(["reproduce", "--out", str(tmp_path), "--no-latency", "--no-figures"]) == 0
+    text = (tmp_path / "results.md").read_text()
+    assert "Table 2" in text and "Table 3" in text and "4.315e-06" in text
+    out = capsys.readouterr().out
+    assert "[6/6]" in out  # progress
+
+
+def test_numpy_path_without_numba_says_so_once():
+    code = ("import logging; logging.basicConfig(); "
+            "from ehs_rt.control import make_controller; from ehs_rt.sim import simulate; "
+            "make_controller('cfvftc-adc'); make_controller('cftc'); "
+            "r = simulate('cfvftc-adc', case=2, duration=0.3); "
+            "print(r.metrics['rms'] > 0, r.metrics['finite'])")
+    env = dict(os.environ, EHS_RT_DISABLE_NUMBA="1")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "True True"
+    assert proc.stderr.count("numba") >= 1
+    assert proc.stderr.count("pure-numpy step") == 1
