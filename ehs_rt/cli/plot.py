@@ -85,6 +85,15 @@ def _rms_after(t: np.ndarray, e: np.ndarray, mask: np.ndarray, t_from: float) ->
     return float(np.sqrt(np.mean(e[sel] ** 2))) if sel.any() else float("nan")
 
 
+def _rms_label(t: np.ndarray, e: np.ndarray, mask: np.ndarray) -> str:
+    """'RMS after 3 s: 4.3 um' (in closed loop), or the whole run's RMS if shorter."""
+    rms = _rms_after(t, e, mask, 3.0)
+    if np.isfinite(rms):
+        return f"RMS after 3 s: {rms * 1e6:.3g} um"
+    rms = _rms_after(t, e, mask, 0.0)
+    return f"RMS: {rms * 1e6:.3g} um" if np.isfinite(rms) else "no closed-loop samples"
+
+
 def _fig_tracking(plt, d, out: Path) -> Path:
     t = d["t"]
     fig, ax = plt.subplots(figsize=(10, 4.5))
@@ -107,14 +116,12 @@ def _fig_e1(plt, d, out: Path) -> Path:
     e_meas = np.where(mask, e_meas, np.nan)
     fig, ax = plt.subplots(figsize=(10, 4.5))
     _shade_active(ax, d)
-    rms = _rms_after(t, e_meas, mask, 3.0)
     ax.plot(t, e_meas * 1e6, color="tab:blue", lw=0.8,
-            label=f"$y - x_{{1d}}$ (RMS after 3 s: {rms * 1e6:.3g} um)")
+            label=f"$y - x_{{1d}}$ ({_rms_label(t, e_meas, mask)})")
     if "x1" in d:
         e_true = np.where(mask, d["x1"] - d["x1d"], np.nan)
-        rms_t = _rms_after(t, e_true, mask, 3.0)
         ax.plot(t, e_true * 1e6, color="tab:orange", lw=0.8,
-                label=f"$x_1 - x_{{1d}}$ true (RMS after 3 s: {rms_t * 1e6:.3g} um)")
+                label=f"$x_1 - x_{{1d}}$ true ({_rms_label(t, e_true, mask)})")
     finite = e_meas[np.isfinite(e_meas)]
     if finite.size:  # zoom past the start-up transient: 99.5 % of the samples in view
         lim = float(np.percentile(np.abs(finite), 99.5)) * 1e6 * 1.3
