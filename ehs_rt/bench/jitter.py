@@ -42,8 +42,8 @@ from typing import Any
 from ehs_rt.config import ConfigError
 from ehs_rt.runtime.clock import (DEFAULT_SPIN_NS, SLEEP_BACKEND, monotonic_ns, next_deadline,
                                   sleep_until_ns)
-from ehs_rt.runtime.rt import (RtOptions, add_rt_arguments, apply_rt, reset_rt, rt_options_from_args,
-                               rt_section, rt_state)
+from ehs_rt.runtime.rt import (RtOptions, add_rt_arguments, apply_rt, reset_rt,
+                               rt_options_from_args, rt_section, rt_state)
 from ehs_rt.runtime.stats import LoopStats
 
 HELP = "wake lateness and cycle work of the loop vs cyclictest (p50/p99 ratio)"
@@ -285,9 +285,10 @@ def plot_report(report: dict[str, Any], stats: LoopStats, path: Path) -> Path:
     axes[0].set_title(title, fontsize=10)
     c = stats.hist["cycle_us"]
     cy = py.get("cycle_us", {})
-    hist_panel(axes[1], c.edges(), c.counts[: c.nbins], f"python cycle busy ({report['python_loop']})",
-               color="tab:green", marks={"p50": cy.get("p50_us"), "p99": cy.get("p99_us"),
-                                         "max": cy.get("max_us")}, log_x=True)
+    hist_panel(axes[1], c.edges(), c.counts[: c.nbins],
+               f"python cycle busy ({report['python_loop']})", color="tab:green",
+               marks={"p50": cy.get("p50_us"), "p99": cy.get("p99_us"), "max": cy.get("max_us")},
+               log_x=True)
     axes[1].axvline(1e6 / report["rate_hz"], color="tab:red", lw=1.0, label="period")
     axes[1].set_ylabel("cycles per bin")
     axes[1].set_xlabel("us")

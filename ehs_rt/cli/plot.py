@@ -101,7 +101,8 @@ def _fig_tracking(plt, d, out: Path) -> Path:
     ax.plot(t, d["x1d"] * 1e3, color="k", lw=1.2, label="reference $x_{1d}$")
     ax.plot(t, d["y"] * 1e3, color="tab:blue", lw=1.0, alpha=0.8, label="measured $y$ (LVDT)")
     if "x1" in d:
-        ax.plot(t, d["x1"] * 1e3, color="tab:orange", lw=1.0, ls="--", label="true $x_1$ (emulator)")
+        ax.plot(t, d["x1"] * 1e3, color="tab:orange", lw=1.0, ls="--",
+                label="true $x_1$ (emulator)")
     ax.set(xlabel="t [s]", ylabel="position [mm]",
            title="Position tracking (grey: not in closed loop)")
     ax.grid(alpha=0.3)
