@@ -106,9 +106,12 @@ def _cfg(tmp_path: Path) -> Path:
 
 def test_duration_stops_by_itself_and_sigusr1_resets(tmp_path):
     js = tmp_path / "run.json"
-    # EStop STOP from the scripted supervisor after 0.5 s, SIGUSR1 from the test
+    # EStop STOP from the scripted supervisor after 200 SYNCs, SIGUSR1 from the test
     script = RIG.replace("rc = main(", "import threading, time\n"
-                         "threading.Timer(0.5, lambda: nodes.send_estop(1)).start()\n"
+                         "def stop_later():\n"
+                         "    while nodes.syncs < 200: time.sleep(0.01)\n"
+                         "    nodes.send_estop(1)\n"
+                         "threading.Thread(target=stop_later, daemon=True).start()\n"
                          "rc = main(")
     proc = subprocess.Popen(
         [sys.executable, "-c", script, f"usr1-{os.getpid()}", "--time-scale", "2",
