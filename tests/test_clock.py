@@ -131,3 +131,31 @@ def test_next_deadline_skips_to_the_first_future_deadline(now_offset, expected) 
     assert (k_next, missed) == expected
     assert t0 + k_next * P > now
     assert t0 + (k_next - 1) * P <= now or missed == 0
+
+
+def test_each_thread_sleeps_with_its_own_timespec() -> None:
+    """The loop and the emulator thread sleep at once in one process: a shared timespec
+    could be overwritten between filling it and the call, handing one thread the other's
+    deadline. Each thread's timespec holds its own last target."""
+    import threading
+
+    seen: dict[int, tuple[object, int, set[int]]] = {}
+
+    def worker(offset_ns: int) -> None:
+        targets = set()
+        for _ in range(20):
+            d = monotonic_ns() + 2 * MS + offset_ns
+            targets.add(d - 100_000)
+            sleep_until_ns(d, spin_ns=100_000)
+        ts = clock._thread_ts()
+        seen[offset_ns] = (ts, ts.contents.tv_sec * 1_000_000_000 + ts.contents.tv_nsec, targets)
+
+    threads = [threading.Thread(target=worker, args=(o,)) for o in (0, 300_000)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    (ts_a, got_a, mine_a), (ts_b, got_b, mine_b) = seen[0], seen[300_000]
+    assert ts_a is not ts_b and ts_a is not clock._thread_ts()
+    assert got_a in mine_a and got_a not in mine_b
+    assert got_b in mine_b and got_b not in mine_a

@@ -30,6 +30,7 @@ import ctypes
 import ctypes.util
 import errno
 import logging
+import threading
 import time
 
 log = logging.getLogger("ehs_rt.runtime.clock")
@@ -68,10 +69,17 @@ _clock_nanosleep = _load_clock_nanosleep()
 SLEEP_BACKEND = "clock_nanosleep" if _clock_nanosleep is not None else "time.sleep"
 HAVE_CLOCK_NANOSLEEP = _clock_nanosleep is not None
 
-# One preallocated timespec per thread would be ideal; the loop runs in one thread, and a
-# second thread that sleeps through this module gets its own by passing ``ts=``.
-_TS = _Timespec()
-_TS_PTR = ctypes.pointer(_TS)
+# One preallocated timespec per thread (the loop's and, in one process, the emulator's):
+# a shared one could be overwritten by the other thread between filling it and the call.
+_local = threading.local()
+
+
+def _thread_ts():
+    try:
+        return _local.ts
+    except AttributeError:
+        _local.ts = ctypes.pointer(_Timespec())
+        return _local.ts
 
 
 def _sleep_abs_ns(target_ns: int, ts_ptr) -> None:
@@ -97,8 +105,8 @@ def sleep_until_ns(deadline_ns: int, spin_ns: int = DEFAULT_SPIN_NS, ts=None) ->
     :param spin_ns: wake this much before the deadline and busy-wait the rest (0 = pure
         sleep; lateness is then the kernel's wake-up latency plus the thread's timer slack).
         The spin never starts earlier than ``spin_ns`` before the deadline.
-    :param ts: a preallocated ``ctypes.pointer(_Timespec())`` for threads other than the
-        loop's (the module's own one is not thread-safe); None uses the module's.
+    :param ts: a preallocated timespec pointer (:func:`new_timespec`); None uses the
+        calling thread's own (created at its first sleep).
     A deadline already in the past returns at once with its lateness (no sleep, no spin).
     """
     now = monotonic_ns()
@@ -106,7 +114,7 @@ def sleep_until_ns(deadline_ns: int, spin_ns: int = DEFAULT_SPIN_NS, ts=None) ->
         return now - deadline_ns
     wake = deadline_ns - spin_ns
     if now < wake:
-        _sleep_abs_ns(wake, _TS_PTR if ts is None else ts)
+        _sleep_abs_ns(wake, _thread_ts() if ts is None else ts)
     now = monotonic_ns()
     while now < deadline_ns:
         now = monotonic_ns()
@@ -114,7 +122,7 @@ def sleep_until_ns(deadline_ns: int, spin_ns: int = DEFAULT_SPIN_NS, ts=None) ->
 
 
 def new_timespec():
-    """A preallocated timespec pointer for :func:`sleep_until_ns` (``ts=``) in another thread."""
+    """A preallocated timespec pointer for :func:`sleep_until_ns` (``ts=``)."""
     return ctypes.pointer(_Timespec())
 
 
