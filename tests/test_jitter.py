@@ -97,7 +97,7 @@ def test_overruns_are_counted_and_skipped_without_a_burst(run) -> None:
     assert stats.longest_miss_run >= skipped
     # no catch-up burst: every cycle run had a deadline later than the end of the cycle
     # before it (a burst runs cycles whose deadlines passed while the previous one worked)
-    end_prev = k[:-1] * T + d["cycle_us"][:-1] * 1e-6  # deadline + lateness + work
+    end_prev = k[:-1] * T + (d["wake_late_us"][:-1] + d["cycle_us"][:-1]) * 1e-6
     assert np.all(k[1:] * T > end_prev), np.flatnonzero(k[1:] * T <= end_prev)[:5]
 
 

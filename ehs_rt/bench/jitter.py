@@ -73,8 +73,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 # --- the Python side ------------------------------------------------------------------------
 def bare_loop(duration_s: float, rate_hz: float, rt: RtOptions, spin_ns: int) -> LoopStats:
-    """A loop that sleeps to absolute deadlines and records only its wake lateness and
-    the time between wakes, with the same RT settings and overrun rule as the real loop."""
+    """A loop that sleeps to absolute deadlines and records only its wake lateness (and a
+    busy time of ~0), with the same RT settings and overrun rule as the real loop."""
     stats = LoopStats(1.0 / rate_hz)
     P = int(round(1e9 / rate_hz))
     n = int(round(duration_s * rate_hz))
@@ -88,8 +88,7 @@ def bare_loop(duration_s: float, rate_hz: float, rt: RtOptions, spin_ns: int) ->
                 deadline = t0 + k * P
                 late = sleep_until_ns(deadline, spin_ns)
                 t_wake = monotonic_ns()
-                work = (monotonic_ns() - t_wake) * 1e-3 + late * 1e-3
-                stats.record_cycle(late * 1e-3, 0.0, 0.0, 0.0, work)
+                stats.record_cycle(late * 1e-3, 0.0, 0.0, 0.0, (monotonic_ns() - t_wake) * 1e-3)
                 k_next, missed = next_deadline(t0, P, k, monotonic_ns())
                 if missed:
                     stats.record_overrun(k, k / rate_hz, missed)

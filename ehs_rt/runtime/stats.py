@@ -22,8 +22,8 @@ wake_late_us    wake-up time minus the cycle's absolute deadline t_k (>= 0)
 rx_wait_us      time spent waiting for the cycle's sensor frames after SYNC was sent
 compute_us      validation + control step (the work between the last frame and the command)
 s2c_us          SYNC send to Valve_Command send: the delay the control law must tolerate
-cycle_us        the cycle's deadline to the end of its work (wake lateness + busy time;
-                the slack to the period T is what protects the next deadline)
+cycle_us        the cycle's busy time, wake-up to the end of its work (wake lateness plus
+                this must stay below the period T, or the next deadline is missed)
 ==============  ==========================================================================
 
 and the overrun record: overrun events, deadlines missed, the longest run of consecutive
