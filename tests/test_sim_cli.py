@@ -74,7 +74,7 @@ def test_bad_config_exits_2_naming_the_key(tmp_path, capsys, toml, words):
 
 
 @pytest.mark.parametrize("argv, words", [
-    (["--rate", "100"], ["w1", "150", "rate > 150 Hz"]),
+    (["--rate", "100"], ["w1", "200", "rate > 200 Hz"]),
     (["--rate", "-3"], ["--rate", "valid"]),
     (["--duration", "-1"], ["--duration", "valid"]),
     (["--latency-us", "-5"], ["--latency-us", "valid"]),
@@ -98,8 +98,8 @@ def test_unknown_controller_exits_2(capsys):
 
 
 def test_observer_rate_check_in_make_controller():
-    make_controller("cfvftc-adc", T=1.0 / 200)  # w1 T = 0.75: stable
-    with pytest.raises(ConfigError, match="w1\\*T = 1.5"):
+    make_controller("cfvftc-adc", T=1.0 / 250)  # w1 = 200 rad/s: w1 T = 0.8, stable
+    with pytest.raises(ConfigError, match="w1\\*T = 2"):
         make_controller("cfvftc-adc", T=1.0 / 100)
     with pytest.raises(ConfigError, match="leso_omega1"):
         make_controller("cfvftc-dc", T=1.0 / 40)

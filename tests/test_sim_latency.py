@@ -1,5 +1,5 @@
 """Bus latency: the shipped gains stay stable and smooth for 0-0.6 ms at 1 kHz; the
-paper's gains fall into a +-10 V limit cycle from 0.3 ms (equations.md)."""
+paper's gains fall into a +-10 V limit cycle from 0.2-0.3 ms (equations.md)."""
 
 from __future__ import annotations
 
@@ -19,15 +19,15 @@ def test_shipped_gains_survive_0_to_0_6_ms(case):
         assert m["finite"]
         assert m["saturated_fraction"] == 0.0, d  # u never rides the limit
         assert m["du_rms"] < 0.1, d  # no limit cycle in u (one is several volts)
-        assert m["rms"] < 1.1 * base, d
-        assert m["rms"] < (1.2e-5 if case == 1 else 2.0e-5), d
+        assert m["rms"] < 1.05 * base, d
+        assert m["rms"] < (4.315e-6 if case == 1 else 8.065e-6), d  # the paper's Table 2/3
 
 
-def test_shipped_gains_cost_little_against_the_paper_at_zero_latency():
-    for case, limit in ((1, 1.05), (2, 1.12)):
+def test_shipped_gains_beat_the_paper_gains_without_latency_too():
+    for case in (1, 2):
         ours = simulate("cfvftc-adc", case=case).metrics["rms"]
         paper = simulate("cfvftc-adc", case=case, gains=paper_gains()).metrics["rms"]
-        assert ours < limit * paper
+        assert ours < 0.5 * paper
 
 
 def test_paper_gains_limit_cycle_at_0_4_ms():

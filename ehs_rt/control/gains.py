@@ -1,8 +1,11 @@
 """Controller gains: the paper's (section 4) and the shipped, latency-robust defaults.
 
 Keys are named as the paper's symbols. ``ControllerGains()`` are the shipped defaults,
-tuned to survive the 0.3-0.6 ms SYNC-to-command delay of a 1 Mbit/s CAN bus at 1 kHz;
-:func:`paper_gains` gives the paper's exact values. One set serves all four controllers;
+tuned to survive the 0.3-0.6 ms SYNC-to-command delay of a 1 Mbit/s CAN bus at 1 kHz:
+the paper's k1, k2, k3, omega0 and tau, a latency predictor (D = 0.6 ms), and a faster
+AESO schedule (sigma1 from 1 to 4, Tc = 0.1 s: w1 reaches 200 rad/s at once, since the
+observers start seeded from the measurements). :func:`paper_gains` gives the paper's
+exact values. One set serves all four controllers;
 each uses the keys it needs (see ``docs/control.md``).
 """
 
@@ -45,13 +48,13 @@ class ControllerGains:
     omega02: float = param(20.0, "rad/s", gt=0, doc="second-order AESO base bandwidth (eq. 12)")
     tau1: float = param(2000.0, "1/s", gt=0, doc="command filter 1 bandwidth (eq. 21)")
     tau2: float = param(2000.0, "1/s", gt=0, doc="command filter 2 bandwidth (eq. 21)")
-    delta11: float = param(1.0, "", ge=0, doc="sigma1 swing (eq. 12)")
+    delta11: float = param(1.5, "", ge=0, doc="sigma1 swing (eq. 12)")
     delta21: float = param(10.0, "1/s", ge=0, doc="sigma1 steepness (eq. 12)")
-    delta31: float = param(2.0, "", gt=0, doc="sigma1 centre (eq. 12)")
+    delta31: float = param(2.5, "", gt=0, doc="sigma1 centre (eq. 12)")
     delta12: float = param(1.0, "", ge=0, doc="sigma2 swing (eq. 12)")
     delta22: float = param(10.0, "1/s", ge=0, doc="sigma2 steepness (eq. 12)")
     delta32: float = param(2.0, "", gt=0, doc="sigma2 centre (eq. 12)")
-    Tc: float = param(2.0, "s", ge=0, doc="gain transition time (eq. 12)")
+    Tc: float = param(0.1, "s", ge=0, doc="gain transition time (eq. 12)")
     leso_omega1: float = param(50.0, "rad/s", gt=0, doc="CFVFTC-DC third-order LESO bandwidth")
     leso_omega2: float = param(20.0, "rad/s", gt=0, doc="CFVFTC-DC second-order LESO bandwidth")
     latency: float = param(0.6e-3, "s", ge=0, lt=0.1, doc="sample-to-command delay the predictor assumes")
@@ -77,8 +80,11 @@ class ControllerGains:
 
 
 def paper_gains() -> ControllerGains:
-    """The paper's gains (section 4): k1 = 200, k2 = k3 = 500, omega0 = 50/20, tau = 2000."""
-    return ControllerGains(k2=500.0, k3=500.0, latency=0.0)
+    """The paper's gains (section 4): k1 = 200, k2 = k3 = 500, omega0 = 50/20, tau = 2000,
+    sigma1 = sigma2 = tanh(10 (t - 2)) + 2, no latency predictor."""
+    return ControllerGains(k1=200.0, k2=500.0, k3=500.0, omega01=50.0, omega02=20.0,
+                           tau1=2000.0, tau2=2000.0, delta11=1.0, delta21=10.0, delta31=2.0,
+                           delta12=1.0, delta22=10.0, delta32=2.0, Tc=2.0, latency=0.0)
 
 
 def pack_gains(g: ControllerGains, T: float, velocity_free: bool, adaptive: bool,
