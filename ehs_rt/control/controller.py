@@ -93,6 +93,9 @@ class Controller:
         self.params = self.block[:, NS + NG:]
         self.u = self.block[:, S_U]
         self._true = np.ones(n_axes, dtype=np.bool_)
+        self._fast = self._step
+        if backend == "numba":
+            self._fast = _entry_point(self._step, self.block, self._true)
         col = self.state.__getitem__
         self.x1_hat, self.x2_hat, self.xe1_hat = col((slice(None), S_X1H)), col((slice(None), S_X2H)), col((slice(None), S_XE1H))
         self.x3_hat, self.xe2_hat = col((slice(None), S_X3H)), col((slice(None), S_XE2H))
@@ -128,9 +131,12 @@ class Controller:
         ``have_y`` / ``have_x3`` (bool (n_axes,), default all True): False makes that
         observer predict without innovation for this period.
         """
-        self._step(self.block, y, x3, x1d, x1d_dot,
-                   self._true if have_y is None else have_y,
-                   self._true if have_x3 is None else have_x3)
+        hy = self._true if have_y is None else have_y
+        hx = self._true if have_x3 is None else have_x3
+        try:
+            self._fast(self.block, y, x3, x1d, x1d_dot, hy, hx)
+        except TypeError:  # not float64/bool C arrays: let numba's dispatcher convert
+            self._step(self.block, y, x3, x1d, x1d_dot, hy, hx)
         return self.u
 
     def validate_rate(self) -> None:
@@ -148,6 +154,18 @@ class Controller:
             names = ("leso_omega1", "leso_omega2")
         for row in self.params:
             check_observer_rate(w1, w2, row[2] / row[0], self.T, names)
+
+
+def _entry_point(kernel, block: np.ndarray, have: np.ndarray):
+    """The compiled entry of ``kernel`` for float64/bool C arrays, skipping numba's per-call
+    type dispatch (~0.5 us of a ~1.5 us call). Arguments of other types raise TypeError
+    before anything runs, and :meth:`Controller.step` then falls back to the dispatcher."""
+    z = np.zeros(block.shape[0])
+    kernel(block.copy(), z, z, z, z, have, have)  # compile or load from cache
+    for sig, overload in kernel.overloads.items():
+        if all(getattr(a, "layout", "C") == "C" for a in sig):
+            return overload.entry_point
+    return kernel
 
 
 def make_controller(name: str, n_axes: int = 1, T: float = 1e-3,
