@@ -217,7 +217,7 @@ def run_daemon(args: Any) -> int:
     import can
 
     from ehs_rt.can import (FrameValidator, bus_from_args, check_bus_load, effective_bitrate,
-                            load_codecs)
+                            load_codecs, resolve_config)
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.rt import apply_rt, rt_options_from_args, rt_section
     from ehs_rt.runtime.settings import load_settings
@@ -236,7 +236,12 @@ def run_daemon(args: Any) -> int:
     codecs = load_codecs(args.dbc)
     check_bus_load(codecs, settings.loop.rate_hz / settings.loop.time_scale,
                    effective_bitrate(args))
-    receive_ids = [codecs[n].frame_id for n in RECEIVE_MESSAGES]
+    # kernel receive filters on socketcan; elsewhere python-can filters in software, and a
+    # filtered frame at the head of the queue ends a non-blocking recv(0) early, so the
+    # loop (which ignores and counts foreign ids) gets everything
+    iface = resolve_config(args.interface, args.channel, getattr(args, "bitrate", None))
+    receive_ids = (codecs.ids(RECEIVE_MESSAGES) if iface.get("interface") == "socketcan"
+                   else None)
     recorder = None
     if args.record:
         recorder = Recorder(args.record, COLUMNS, capacity=settings.loop.record_capacity)

@@ -48,7 +48,8 @@ NMT_OPERATIONAL, NMT_PRE_OPERATIONAL = 5, 127
 
 #: columns of every recorded cycle, in order (units: s, m, m/s, m/s^2, Pa, V, us)
 COLUMNS = (
-    "t",            # control time k T [s] since the loop started
+    "t",            # control time k T [s] since the loop started (cycles run x T with
+                    # reference_time = "cycle")
     "k",            # cycle index
     "state",        # supervisor State
     "fault",        # latched Fault (0 = NONE)
@@ -218,6 +219,8 @@ class ControlLoop:
         self.y_cycle = -(10**9)
         self.p_cycle = -(10**9)
         self.k_active = 0
+        self.n_active = 0
+        self._ref_by_cycles = lp.reference_time == "cycle"
         self.ref_offset = 0.0
         self.k = 0
         self.k_end = 0
@@ -340,14 +343,14 @@ class ControlLoop:
             self._handle(msg, k, monotonic_ns(), before_sync=True)
 
     def _collect_sync(self, k: int, window_end_ns: int) -> tuple[bool, bool]:
-        """Receive until both samples of cycle k are in or the window closes."""
+        """Receive until both samples of cycle k are in or the window closes (what is
+        already queued when it has closed is still taken)."""
         have_y = have_p = False
         recv = self.bus.recv
         while not (have_y and have_p):
             remaining = window_end_ns - monotonic_ns()
-            if remaining <= 0:
-                break
-            msg = recv(remaining * 1e-9)
+            # past the window (e.g. a late wake-up) frames already queued still count
+            msg = recv(remaining * 1e-9 if remaining > 0 else 0.0)
             if msg is None:
                 break
             got = self._handle(msg, k, monotonic_ns())
@@ -384,8 +387,16 @@ class ControlLoop:
         if self.following_setpoints:
             ref.advance()
             return ref.x1d, ref.x1d_dot
-        x1d, x1d_dot = ref.evaluate((k - self.k_active) * self.T)
+        x1d, x1d_dot = ref.evaluate(self._t_active(k))
         return x1d + self.ref_offset, x1d_dot
+
+    def _t_active(self, k: int) -> float:
+        """Control time since ACTIVE [s]: deadlines x T (a real plant moves on during
+        skipped deadlines), or cycles run x T (``reference_time = "cycle"``: a lockstep
+        emulator's plant advances one T per SYNC, and a skipped deadline sends none)."""
+        if self._ref_by_cycles:
+            return (self.cycles - self.n_active) * self.T
+        return (k - self.k_active) * self.T
 
     def _activate(self, k: int) -> None:
         """Bumpless start: observers seeded from the measured state, reference offset so it
@@ -394,6 +405,7 @@ class ControlLoop:
         self._x3[0] = self.x3
         self.ctrl.reset(self._y, self._x3)
         self.k_active = k
+        self.n_active = self.cycles
         if self.following_setpoints:
             self.reference.start(k, self.y)
             self.ref_offset = 0.0
@@ -451,7 +463,7 @@ class ControlLoop:
             sv.check_step(k, finite)
             self._e1 = self.y - x1d
             if sv.state == State.ACTIVE:
-                self.metrics.add((k - self.k_active) * self.T, self._e1)
+                self.metrics.add(self._t_active(k), self._e1)
             else:
                 u = 0.0
         word, live = sv.command(k)
@@ -505,7 +517,7 @@ class ControlLoop:
                   s2c_us, cyc_us, rejects) -> None:
         r = self.row
         c = self.ctrl
-        r[0] = k * self.T
+        r[0] = (self.cycles if self._ref_by_cycles else k) * self.T
         r[1] = k
         r[2] = int(self.sv.state)
         r[3] = int(self.sv.fault)
@@ -549,7 +561,8 @@ class ControlLoop:
 
     # ---- the run -----------------------------------------------------------------------
     def run(self, duration_s: float | None = None, max_cycles: int | None = None) -> LoopResult:
-        """Run cycles until :meth:`stop`, ``duration_s`` of control time or ``max_cycles``.
+        """Run cycles until :meth:`stop`, ``duration_s`` of control time or ``max_cycles``
+        (deadlines; cycles run with ``reference_time = "cycle"``).
 
         Overruns: when cycle k ends after t_{k+1}, the loop counts it, records which
         deadlines it missed and continues at the first deadline still in the future.
@@ -565,7 +578,10 @@ class ControlLoop:
         self.t0_ns = t0 = monotonic_ns() + P
         k = 0
         stop = self.stop_event
-        while not stop.is_set() and (end_k is None or k < end_k):
+        # duration in control time: deadlines, or cycles run when the plant's time is the
+        # count of SYNCs (reference_time = "cycle")
+        by_cycles = self._ref_by_cycles
+        while not stop.is_set() and (end_k is None or (self.cycles if by_cycles else k) < end_k):
             self.k = k
             self.cycle(k, t0 + k * P)
             k_next, missed = next_deadline(t0, P, k, monotonic_ns())

@@ -22,6 +22,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -29,8 +30,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from ehs_rt.config import ConfigError, load_toml
-from ehs_rt.runtime.daemon import (RECEIVE_MESSAGES, ControlSetup, build_loop, control_setup,
-                                   expected_frames, summary)
+from ehs_rt.runtime.daemon import ControlSetup, build_loop, control_setup, expected_frames, summary
 from ehs_rt.runtime.loop import COLUMNS, ControlLoop, LoopResult
 from ehs_rt.runtime.settings import settings_from_dict
 from ehs_rt.runtime.stats import LoopStats
@@ -90,6 +90,34 @@ def _metrics(t: np.ndarray, e: np.ndarray, after: float = 3.0) -> dict[str, Any]
             "rms_after_3s": float(np.sqrt(np.mean(late * late))) if late.size else None}
 
 
+class SynchronousEmulatorBus:
+    """The loop's bus, with the emulator driven in the loop's own thread: every frame the
+    loop sends goes on the virtual bus and the emulator handles it at once, so its answers
+    are queued before the loop starts receiving. Deterministic whatever the machine's load
+    (no thread scheduling between the two nodes); for the lockstep emulator."""
+
+    def __init__(self, bus: Any, emulator: Any, emulator_bus: Any) -> None:
+        self.bus = bus
+        self.emulator = emulator
+        self.emulator_bus = emulator_bus
+
+    def send(self, msg: Any, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+        recv, handle = self.emulator_bus.recv, self.emulator.handle
+        now = time.monotonic()
+        while True:
+            m = recv(0.0)
+            if m is None:
+                return
+            handle(m, now)
+
+    def recv(self, timeout: float | None = None) -> Any:
+        return self.bus.recv(timeout)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
+
+
 def warm_up_emulator(emulator_cls: Any, codecs: Any, period: float) -> None:
     """Drive a throwaway emulator through start-up and closed-loop commands on a private
     channel, synchronously, so the run's emulator thread pays no first-call costs (numba
@@ -121,6 +149,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
                  time_scale: float | None = None, loop_overrides: Mapping[str, Any] | None = None,
                  record_path: str | Path | None = None, dbc: str | Path | None = None,
                  latency_s: float | None = None, seed: int | None = None,
+                 synchronous: bool = False,
                  on_cycle: Callable[[ControlLoop, Any], None] | None = None,
                  progress: Callable[[str], None] | None = None) -> LoopbackResult:
     """Run controller + emulator for ``duration_s`` seconds of control time.
@@ -132,6 +161,9 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     :param mode: emulator time mode, ``"realtime"`` or ``"lockstep"``.
     :param faults: emulator fault specs (strings as ``ehs-plant --fault``, or parsed).
     :param latency_s: lockstep command latency (overrides ``[emulator] latency_s``).
+    :param synchronous: drive the emulator in the loop's thread
+        (:class:`SynchronousEmulatorBus`; lockstep only): deterministic under any load.
+        Otherwise the emulator serves its bus in its own thread, as a separate node would.
     :param on_cycle: test hook called in the loop thread after every cycle with
         ``(loop, emulator)`` (e.g. to kill the emulator or send an EStop at some cycle).
     :param progress: called with a line once a second (the reporter's statistics line).
@@ -151,12 +183,17 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         raise ConfigError(f"duration {duration_s!r} s is invalid; valid: > 0 s")
     if mode not in ("realtime", "lockstep"):
         raise ConfigError(f"emulator mode {mode!r} is invalid; valid: 'realtime', 'lockstep'")
+    if synchronous and mode != "lockstep":
+        raise ConfigError("a synchronous emulator needs mode 'lockstep' (real time needs its "
+                          "own thread to keep its timers)")
     raw = dict(config) if config is not None else load_toml(config_path)
     overrides = dict(loop_overrides or {})
     if rate_hz is not None:
         overrides["rate_hz"] = float(rate_hz)
     if time_scale is not None:
         overrides["time_scale"] = float(time_scale)
+    if mode == "lockstep" and "reference_time" not in (raw.get("loop") or {}):
+        overrides.setdefault("reference_time", "cycle")  # plant time = SYNCs sent
     settings = settings_from_dict(raw, str(config_path or "config"), overrides)
     base = Path(config_path).parent if config_path else None
     setup = control_setup(settings, controller, case=case, gains=gains, base_dir=base)
@@ -175,16 +212,18 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     emu_codecs = load_codecs(dbc)
 
     channel = f"ehs-loopback-{os.getpid()}-{next(_channels)}"
-    ids = [codecs[n].frame_id for n in RECEIVE_MESSAGES]
-    bus = can.Bus(interface="virtual", channel=channel,
-                  can_filters=[{"can_id": i, "can_mask": 0x7FF} for i in ids])
+    # no receive filters: python-can filters a virtual bus in software, and a filtered
+    # frame at the head of the queue makes a non-blocking recv(0) return None (the loop's
+    # polls would stop early); the loop ignores (and counts) ids it does not consume
+    bus = can.Bus(interface="virtual", channel=channel)
     emu_bus = can.Bus(interface="virtual", channel=channel)
     emu = Emulator(emu_bus, config=emu_cfg, plant_params=plant, disturbance=disturbance,
                    mode=mode, period=lp.period_s, faults=parsed, codecs=emu_codecs)
     warm_up_emulator(Emulator, load_codecs(dbc), lp.period_s)
     recorder = Recorder(record_path, COLUMNS, capacity=max(n_cycles + 16, 1024))
     validator = FrameValidator(codecs, expected=expected_frames(settings))
-    loop = build_loop(bus, codecs, validator, settings, setup, sink=recorder)
+    loop_bus = SynchronousEmulatorBus(bus, emu, emu_bus) if synchronous else bus
+    loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder)
     if on_cycle is not None:
         _wrap_cycle(loop, lambda: on_cycle(loop, emu))
     reporter = None
@@ -192,7 +231,8 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         reporter = Reporter(loop, out=progress)
     result = None
     try:
-        emu.start()
+        if not synchronous:
+            emu.start()
         if reporter is not None:
             reporter.start()
         applied = apply_rt(rt) if rt is not None else []
@@ -226,6 +266,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         else setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,
         "time_scale": lp.time_scale, "emulator_mode": mode,
         "emulator_latency_us": emu_cfg.latency_s * 1e6 if mode == "lockstep" else None,
+        "emulator_thread": not synchronous,
         "faults_injected": [str(f) for f in faults],
         "frames_tx": int(emu.stats.frames_in), "frames_rx": int(emu.stats.frames_out),
         "emulator_rejects": int(emu.stats.rejected_total),

@@ -46,6 +46,9 @@ class LoopSettings:
                                  doc="cyclic mode: a sample older than this is stale")
     time_scale: float = param(1.0, "", ge=1, le=1000,
                               doc="wall-clock cycle = time_scale * T; the control law keeps T")
+    reference_time: str = param("deadline", choices=("deadline", "cycle"),
+                                doc="trajectory time: deadlines x T (real plant), or cycles "
+                                    "run x T (lockstep emulator: one T of plant time per SYNC)")
     status_every: int = param(10, "cycles", ge=1, le=1000,
                               doc="Controller_Status / Controller_Estimates every N cycles")
     stats_interval_s: float = param(1.0, "s", ge=0, doc="one stats line this often (0 = off)")
