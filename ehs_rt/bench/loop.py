@@ -1,12 +1,161 @@
-"""``ehs-rt bench loop``: PLACEHOLDER until its issue lands (replace this whole module)."""
+"""``ehs-rt bench loop``: the cycle's own work, without waiting for a bus partner.
 
-HELP = "(not yet built)"
+One cycle of the daemon's loop (:class:`ehs_rt.runtime.loop.ControlLoop`) in ACTIVE:
+drain, SYNC send, receive and validate-decode LVDT + Pressure, supervisor, one step of the
+controller, Valve_Command encode + send, recorder row, statistics. The sensor answers are
+queued on the virtual bus before each cycle, so the receive never waits: what is measured
+is the work. Two ways:
+
+- back to back: each cycle starts as soon as the previous one ended (warm caches);
+- after a wake: each cycle starts at an absolute deadline 1 ms after the previous one,
+  as in the real loop (code right after a wake-up runs slower: cold caches, a CPU that
+  clocked down).
+
+Figures: ``cycle`` = wake-up to end of the cycle's work, ``compute`` = samples in to
+command sent (supervisor + step + encode + send), ``s2c`` = SYNC sent to command sent,
+in us (median, p99, max).
+
+examples:
+  ehs-rt bench loop
+  ehs-rt bench loop --cycles 20000 --json loop.json
+  ehs-rt bench loop --controller pid
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+HELP = "the loop's cycle work (rx-decode-step-encode-tx), back to back and after a wake"
 
 
-def add_arguments(parser) -> None:
-    pass
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--cycles", type=int, default=5000, metavar="N",
+                        help="cycles per mode (default 5000)")
+    parser.add_argument("--controller", default="cfvftc-adc", metavar="NAME",
+                        help="controller to step (default cfvftc-adc)")
+    parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
 
 
-def run(args) -> int:
-    print("ehs-rt bench loop: not built yet")
-    return 1
+def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc") -> dict[str, Any]:
+    """Run ``n_cycles`` ACTIVE cycles back to back and ``n_cycles`` after a wake; returns
+    ``{"back_to_back": {...}, "after_wake": {...}}`` with median/p99/max per series."""
+    import numpy as np
+
+    from ehs_rt.can import load_codecs
+    from ehs_rt.config import ConfigError
+    from ehs_rt.runtime.clock import monotonic_ns
+    from ehs_rt.runtime.responder import ScriptedRig
+    from ehs_rt.runtime.stats import LoopStats
+    from ehs_rt.runtime.supervisor import State
+
+    if n_cycles < 100:
+        raise ConfigError(f"--cycles {n_cycles} is invalid; valid: >= 100")
+    rig = ScriptedRig({"loop": {"stats_interval_s": 0},
+                       "safety": {"ready_cycles": 5, "require_valve_status": False,
+                                  "max_missing": 1000, "overrun_budget": 10**6}},
+                      controller=controller, start_nodes=False)
+    loop, node_bus = rig.loop, rig.node_bus
+    primed = _PrimedBus(loop.bus)
+    loop.bus = primed
+    answers = _Answers(load_codecs())
+    out: dict[str, Any] = {"controller": controller, "cycles": n_cycles}
+    try:
+        loop.warm_up()
+        loop._rejects_seen = loop.validator.rejected_total
+        k = 0
+
+        def one(k: int, deadline: int) -> None:
+            primed.pending = answers.frames(k)  # arrive the instant SYNC(k) is sent
+            loop.cycle(k, deadline)
+            while node_bus.recv(0.0) is not None:  # the other end's queue, outside timing
+                pass
+
+        # INIT -> READY -> ACTIVE with answered cycles
+        while loop.sv.state != State.ACTIVE and k < 1000:
+            one(k, monotonic_ns())
+            k += 1
+        if loop.sv.state != State.ACTIVE:
+            raise RuntimeError(f"loop did not reach ACTIVE ({loop.sv.state.name})")
+        for mode, spacing_ns in (("back_to_back", 0), ("after_wake", 1_000_000)):
+            loop.stats = LoopStats(1e-3)
+            late_before = loop.late_frames
+            t = monotonic_ns()
+            for _ in range(n_cycles):
+                t = (monotonic_ns() if spacing_ns == 0 else t + spacing_ns)
+                one(k, t)
+                k += 1
+            st = loop.stats
+            res = {}
+            for name in ("cycle_us", "compute_us", "s2c_us", "rx_wait_us", "wake_late_us"):
+                h = st.hist[name]
+                p50, p99 = h.percentiles((50.0, 99.0))
+                res[name] = {"median": p50, "p99": p99, "max": h.max}
+            res["overruns"] = st.overruns
+            res["late_frames"] = int(loop.late_frames - late_before)
+            out[mode] = res
+        out["state"] = loop.sv.state.name
+        out["mean_abs_u"] = float(np.abs(loop.ctrl.u).mean())
+    finally:
+        rig.close()
+    return out
+
+
+class _PrimedBus:
+    """The loop's bus; the frames in ``pending`` enter its receive queue the moment SYNC is
+    sent (python-can's virtual bus keeps one ``queue`` per bus object)."""
+
+    def __init__(self, bus: Any) -> None:
+        self.bus = bus
+        self.pending: list[Any] = []
+
+    def send(self, msg: Any, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+        if msg.arbitration_id == 0x080 and self.pending:
+            put = self.bus.queue.put
+            for m in self.pending:
+                put(m)
+            self.pending = []
+
+    def recv(self, timeout: float | None = None) -> Any:
+        return self.bus.recv(timeout)
+
+
+class _Answers:
+    """LVDT(k) and Pressure(k) as the sensor nodes would send them (packed outside timing)."""
+
+    def __init__(self, codecs: Any) -> None:
+        import can
+
+        self._can = can
+        self.lvdt, self.pres = codecs["LVDT_Position"], codecs["Pressure"]
+        self.lvdt.values[self.lvdt.index("Position")] = 1e-3
+        v = self.pres.values
+        v[self.pres.index("P_A")], v[self.pres.index("P_B")] = 3.6e6, 3.4e6
+        v[self.pres.index("P_S")] = 7e6
+
+    def frames(self, k: int) -> list[Any]:
+        out = []
+        for c in (self.lvdt, self.pres):
+            c.pack(k & 0xFF)
+            out.append(self._can.Message(arbitration_id=c.frame_id, is_extended_id=False,
+                                         data=bytes(c.data), timestamp=0.0))
+        return out
+
+
+def run(args: argparse.Namespace) -> int:
+    res = measure(args.cycles, args.controller)
+    print(f"ehs-rt bench loop: {res['controller']}, {res['cycles']} ACTIVE cycles per mode "
+          f"on the virtual bus (answers queued at SYNC), us")
+    print(f"  {'':14s} {'series':10s} {'median':>8s} {'p99':>8s} {'max':>8s}")
+    for mode in ("back_to_back", "after_wake"):
+        for name in ("cycle_us", "compute_us", "s2c_us"):
+            r = res[mode][name]
+            print(f"  {mode:14s} {name[:-3]:10s} {r['median']:8.1f} {r['p99']:8.1f} "
+                  f"{r['max']:8.1f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
+        print(f"wrote {args.json}")
+    return 0

@@ -15,6 +15,8 @@ examples:
   ehs-rt demo --lockstep                       # emulator in lockstep (deterministic plant)
   ehs-rt demo --config axis.toml --record demo.npz
 
+Ctrl-C (SIGINT) or SIGTERM ends the run early with the same table; SIGUSR1 resets a fault.
+
 exit codes: 0 no fault, 1 the run faulted, 2 bad input.
 """
 
@@ -59,6 +61,7 @@ def _run(args: argparse.Namespace) -> int:
         faults=args.fault, mode="lockstep" if args.lockstep else "realtime",
         time_scale=args.time_scale, record_path=args.record, dbc=args.dbc,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
+        stop_on_signals=True,
     )
     d = res.summary
     print(f"ehs-rt demo: {d['controller']} on paper case {d['case']}, {d['duration_s']:g} s "

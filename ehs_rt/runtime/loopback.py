@@ -149,7 +149,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
                  time_scale: float | None = None, loop_overrides: Mapping[str, Any] | None = None,
                  record_path: str | Path | None = None, dbc: str | Path | None = None,
                  latency_s: float | None = None, seed: int | None = None,
-                 synchronous: bool = False,
+                 synchronous: bool = False, stop_on_signals: bool = False,
                  on_cycle: Callable[[ControlLoop, Any], None] | None = None,
                  progress: Callable[[str], None] | None = None) -> LoopbackResult:
     """Run controller + emulator for ``duration_s`` seconds of control time.
@@ -167,12 +167,14 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     :param on_cycle: test hook called in the loop thread after every cycle with
         ``(loop, emulator)`` (e.g. to kill the emulator or send an EStop at some cycle).
     :param progress: called with a line once a second (the reporter's statistics line).
+    :param stop_on_signals: SIGINT/SIGTERM end the run after the current cycle (the result
+        is complete), SIGUSR1 resets a latched fault (``ehs-rt demo``; main thread only).
     :raises ConfigError: bad configuration, fault spec or DBC.
     """
     import can
 
     from ehs_rt.can import FrameValidator, load_codecs
-    from ehs_rt.runtime.daemon import Reporter
+    from ehs_rt.runtime.daemon import Reporter, install_signals
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.rt import apply_rt, rt_section
     from firmware_sim.config import load_emulator_config, load_plant_config
@@ -226,6 +228,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder)
     if on_cycle is not None:
         _wrap_cycle(loop, lambda: on_cycle(loop, emu))
+    restore = install_signals(loop) if stop_on_signals else None
     reporter = None
     if progress is not None:
         reporter = Reporter(loop, out=progress)
@@ -240,6 +243,8 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
             result = loop.run(duration_s=duration_s)
         loop.shutdown_command()
     finally:
+        if restore is not None:
+            restore()
         if reporter is not None:
             reporter.stop()
         emu.stop()

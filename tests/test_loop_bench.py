@@ -1,0 +1,30 @@
+"""``ehs-rt bench loop`` runs the real cycle in ACTIVE and reports its figures (no speed
+assert: speed targets are the benchmark's output, not a test)."""
+
+from __future__ import annotations
+
+import json
+
+from ehs_rt.cli import main
+
+
+def test_bench_loop_reports_both_modes(tmp_path, capsys):
+    js = tmp_path / "loop.json"
+    assert main(["bench", "loop", "--cycles", "300", "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    d = json.loads(js.read_text())
+    assert d["state"] == "ACTIVE"
+    for mode in ("back_to_back", "after_wake"):
+        r = d[mode]
+        assert r["late_frames"] == 0  # every answer was taken in its own cycle
+        for series in ("cycle_us", "compute_us", "s2c_us"):
+            assert 0 < r[series]["median"] <= r[series]["p99"] <= r[series]["max"]
+        # the receive never waited: the answers were there when SYNC went out
+        assert r["rx_wait_us"]["median"] < r["cycle_us"]["median"]
+    assert "after_wake" in out and "back_to_back" in out
+    assert d["mean_abs_u"] > 0  # the controller did step
+
+
+def test_bench_loop_rejects_too_few_cycles(capsys):
+    assert main(["bench", "loop", "--cycles", "5"]) == 2
+    assert "--cycles 5 is invalid" in capsys.readouterr().err
