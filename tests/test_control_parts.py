@@ -66,3 +66,13 @@ def test_xi_is_driven_by_the_filtering_error():
     for _ in range(100):  # alpha1_f - alpha1 = 0.01 held: xi1 -> 0.01 / k1 (eq. 24)
         xi = xi_advance(*xi, 0.0, 0.01, 0.0, 0.0, k, 1e6, 1e6, E, 0.0, 0.0)
     assert xi[0] == pytest.approx(0.01 / k, rel=1e-3)
+
+
+def test_x3_from_pressures_inverts_chamber_pressures():
+    from ehs_rt.physics import PlantParams, chamber_pressures, pack_params, x3_from_pressures
+
+    p = pack_params(PlantParams())[0]
+    for x3 in (-20.0, -1.5, 0.0, 3.0, 50.0):
+        pa, pb = chamber_pressures(x3, p)
+        assert x3_from_pressures(pa, pb, p) == pytest.approx(x3, abs=1e-9)
+    assert x3_from_pressures(4e6, 3e6, p) == pytest.approx(2e-4 * 1e6 / 40.0)

@@ -4,7 +4,7 @@ Pure: no I/O, no clock, no CAN. Units are SI throughout (m, m/s, Pa, N, V, s).
 """
 
 from ehs_rt.physics.params import DisturbanceParams, PlantParams, pack_params
-from ehs_rt.physics.model import f1, f2, f3, s, chamber_pressures, load_pressure
+from ehs_rt.physics.model import f1, f2, f3, s, chamber_pressures, load_pressure, x3_from_pressures
 from ehs_rt.physics.plant import Plant
 
 __all__ = [
@@ -17,5 +17,6 @@ __all__ = [
     "s",
     "chamber_pressures",
     "load_pressure",
+    "x3_from_pressures",
     "Plant",
 ]

@@ -64,3 +64,9 @@ def chamber_pressures(x3: float, p: np.ndarray) -> tuple[float, float]:
     pa = min(max(mid + 0.5 * pl, p[P_PR]), p[P_PS])
     pb = min(max(mid - 0.5 * pl, p[P_PR]), p[P_PS])
     return pa, pb
+
+
+@njit
+def x3_from_pressures(pa: float, pb: float, p: np.ndarray) -> float:
+    """x3 = A (P_A - P_B) / m [m/s^2] from the chamber pressures [Pa] (the controller's input)."""
+    return p[P_A] * (pa - pb) / p[P_M]

@@ -18,7 +18,7 @@ PAPER = {
     2: {"cfvftc-adc": (-3.647e-8, -1.190e-7, 8.065e-6), "cftc": (-1.410e-7, -4.963e-7, 3.655e-5),
         "cfvftc-dc": (-3.686e-8, -1.047e-7, 9.223e-6)},
 }
-LATENCIES_MS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8)
+LATENCIES_MS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 
 
 def latency_table(gains: ControllerGains, cases=(1, 2), latencies_ms=LATENCIES_MS,
