@@ -72,7 +72,7 @@ def test_x3_from_pressures_inverts_chamber_pressures():
     from ehs_rt.physics import PlantParams, chamber_pressures, pack_params, x3_from_pressures
 
     p = pack_params(PlantParams())[0]
-    for x3 in (-20.0, -1.5, 0.0, 3.0, 50.0):
+    for x3 in (-20.0, -1.5, 0.0, 3.0, 30.0):  # |P_L| < Ps: no clamping
         pa, pb = chamber_pressures(x3, p)
         assert x3_from_pressures(pa, pb, p) == pytest.approx(x3, abs=1e-9)
     assert x3_from_pressures(4e6, 3e6, p) == pytest.approx(2e-4 * 1e6 / 40.0)
