@@ -84,3 +84,10 @@ def test_setpoint_reference_clamps_rate_limits_and_times_out():
     assert xs[-1] == 0.1
     assert not ref.timed_out(21)
     assert ref.timed_out(22)
+
+
+def test_a_stretched_cycle_counts_reference_time_in_cycles_run():
+    assert settings_from_dict({}).loop.reference_time == "deadline"
+    assert settings_from_dict({"loop": {"time_scale": 5}}).loop.reference_time == "cycle"
+    s = settings_from_dict({"loop": {"time_scale": 5, "reference_time": "deadline"}})
+    assert s.loop.reference_time == "deadline"

@@ -44,7 +44,7 @@ class SlowSteps:
 def test_no_drift_over_5_s():
     """Deadlines are t_0 + k P: after 5 s the cycle index is elapsed / P within one cycle,
     and every deadline was either run or counted as missed."""
-    rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0},
+    rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0, "reference_time": "deadline"},
                        "safety": {"max_missing": 1000, "valve_status_timeout_s": 100.0}})
     P_s = rig.settings.loop.wall_period_ns * 1e-9
     res = rig.run(duration_s=5.0 / 2.0)  # 2.5 s of control time = 5 s of wall clock
@@ -65,7 +65,7 @@ def test_slow_steps_are_counted_and_skipped_without_a_burst():
     P = 1e-3 * TS
     slow = {40, 80, 120}
     ctrl = SlowSteps(3.5 * P, slow)
-    rig = ScriptedRig({"loop": {"time_scale": TS, "stats_interval_s": 0},
+    rig = ScriptedRig({"loop": {"time_scale": TS, "stats_interval_s": 0, "reference_time": "deadline"},
                        "safety": {"ready_cycles": 5, "max_missing": 50,
                                   "valve_status_timeout_s": 100.0, "overrun_budget": 100}},
                       controller=ctrl)
@@ -90,7 +90,7 @@ def test_slow_steps_are_counted_and_skipped_without_a_burst():
 
 
 def test_stats_percentiles_agree_with_the_raw_samples():
-    rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0},
+    rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0, "reference_time": "deadline"},
                        "safety": {"max_missing": 1000, "valve_status_timeout_s": 100.0}})
     res = rig.run(max_cycles=1500)
     d = rig.close()
@@ -114,7 +114,7 @@ def test_stats_percentiles_agree_with_the_raw_samples():
 
 def test_a_cycle_allocates_no_arrays():
     """tracemalloc over 300 ACTIVE cycles: no growth beyond Python's small-object noise."""
-    rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0},
+    rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0, "reference_time": "deadline"},
                        "safety": {"ready_cycles": 5, "max_missing": 1000,
                                   "valve_status_timeout_s": 100.0}})
     snap = {}

@@ -25,6 +25,7 @@ Example ``axis.toml``::
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -47,8 +48,9 @@ class LoopSettings:
     time_scale: float = param(1.0, "", ge=1, le=1000,
                               doc="wall-clock cycle = time_scale * T; the control law keeps T")
     reference_time: str = param("deadline", choices=("deadline", "cycle"),
-                                doc="trajectory time: deadlines x T (real plant), or cycles "
-                                    "run x T (lockstep emulator: one T of plant time per SYNC)")
+                                doc="trajectory time and --duration: deadlines x T (real "
+                                    "plant), or cycles run x T (lockstep emulator: one T of "
+                                    "plant time per SYNC); default cycle when time_scale > 1")
     status_every: int = param(10, "cycles", ge=1, le=1000,
                               doc="Controller_Status / Controller_Estimates every N cycles")
     stats_interval_s: float = param(1.0, "s", ge=0, doc="one stats line this often (0 = off)")
@@ -170,7 +172,13 @@ def settings_from_dict(config: Mapping[str, Any], source: str = "config",
     for name in DAEMON_TABLES:
         if name in config and not isinstance(config[name], dict):
             raise ConfigError(f"{source}: [{name}] must be a table")
-    loop = from_table(LoopSettings, config.get("loop"), "loop", **dict(loop_overrides or {}))
+    overrides = dict(loop_overrides or {})
+    loop = from_table(LoopSettings, config.get("loop"), "loop", **overrides)
+    if (loop.time_scale > 1.0 and "reference_time" not in (config.get("loop") or {})
+            and "reference_time" not in overrides):
+        # a stretched cycle serves a lockstep emulator (one T of plant time per SYNC): the
+        # trajectory follows the SYNCs sent, not the deadlines (a skipped one sends none)
+        loop = dataclasses.replace(loop, reference_time="cycle")
     safety = from_table(SafetySettings, config.get("safety"), "safety")
     limits = from_table(LimitsSettings, config.get("limits"), "limits")
     setpoint = from_table(SetpointSettings, config.get("setpoint"), "setpoint")
