@@ -228,7 +228,8 @@ class ControlLoop:
         self.consecutive_overruns = 0
         self.t0_ns = 0
         self.reset_requests = 0
-        self.late_frames = 0           #: sensor answers to SYNC(k-1) that arrived in cycle k
+        self.late_frames = 0           #: sensor answers to an earlier SYNC, seen in cycle k
+        self._new_y = self._new_p = False  # cyclic mode: a sample arrived in this cycle
         self._reset_flag = False
         self._last_word = int(ControlWord.DISABLED)
         self._e1 = 0.0
@@ -368,6 +369,9 @@ class ControlLoop:
             if msg is None:
                 break
             self._handle(msg, k, monotonic_ns())
+        # innovation only with a sample new in this cycle; stale (missing) after ``stale``
+        self._new_y = self.y_cycle == k
+        self._new_p = self.p_cycle == k
         return (k - self.y_cycle) < self.stale, (k - self.p_cycle) < self.stale
 
     # ---- the cycle ---------------------------------------------------------------------
@@ -454,8 +458,12 @@ class ControlLoop:
             self._x3[0] = self.x3
             self._x1d[0] = x1d
             self._x1d_dot[0] = x1d_dot
-            self._have_y[0] = have_y
-            self._have_x3[0] = have_p
+            if self.cyclic:  # a fresh but already used sample is not an innovation
+                self._have_y[0] = self._new_y
+                self._have_x3[0] = self._new_p
+            else:
+                self._have_y[0] = have_y
+                self._have_x3[0] = have_p
             u = float(self.ctrl.step(self._y, self._x3, self._x1d, self._x1d_dot,
                                      self._have_y, self._have_x3)[0])
             finite = math.isfinite(u) and math.isfinite(float(self.ctrl.x2_hat[0])) \

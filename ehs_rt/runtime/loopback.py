@@ -71,7 +71,8 @@ def _aligned_x1(data: Mapping[str, np.ndarray], trace: np.ndarray) -> np.ndarray
 
 
 def _true_error(data: Mapping[str, np.ndarray], trace: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    x1 = _aligned_x1(data, trace)
+    # the trace has one row per sensor sample: per SYNC, except with cyclic sensors
+    x1 = _aligned_x1(data, trace) if emu_cfg.sensors.trigger == "sync" else None
     active = data["state"] == 2
     if x1 is None:
         return np.zeros(0), np.zeros(0)
@@ -253,7 +254,8 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         emu_bus.shutdown()
     data = recorder.data() if record_path is None else recorder.load(record_path)
     trace = emu.trace_array()
-    x1 = _aligned_x1(data, trace)
+    # the trace has one row per sensor sample: per SYNC, except with cyclic sensors
+    x1 = _aligned_x1(data, trace) if emu_cfg.sensors.trigger == "sync" else None
     if x1 is not None:  # the plant's true state at each cycle's sample instant
         n = len(data["k"])
         m = min(n, trace.shape[0])
@@ -261,11 +263,13 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         for name, col in (("x2", 2), ("x3_true", 3)):
             data[name] = np.full(n, np.nan)
             data[name][:m] = trace[:m, col]
-    t, e = _true_error(data, trace)
+    t, e = _true_error(data, trace) if x1 is not None else (np.zeros(0), np.zeros(0))
     true_m = _metrics(t, e)
     d = summary(result, loop)
     d["measured"] = {k: d[k] for k in ("rms", "max_abs", "rms_after_3s")}
-    d.update(true_m)
+    if x1 is not None:  # the emulator's true position (else the LVDT's figures stay)
+        d.update(true_m)
+    d["e1_source"] = "true x1 (emulator)" if x1 is not None else "measured y (LVDT)"
     d.update({
         "controller": controller, "case": case if setup.reference_name.startswith("paper")
         else setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,

@@ -32,7 +32,8 @@ _DEVICE_FOR_WORD = {int(ControlWord.DISABLED): ValveState.DISABLED,
 
 
 class ScriptedNodes:
-    """LVDT, pressure and valve nodes answering SYNC with scripted values, in a thread.
+    """LVDT, pressure and valve nodes answering SYNC with scripted values, in a thread
+    (or, with ``cyclic_period_s``, sending on their own timer with their own counter).
 
     Attributes a test may change at any time: ``y`` [m], ``p_a``, ``p_b``, ``p_s`` [Pa],
     ``drop_lvdt``, ``drop_pressure``, ``silent`` (answer nothing), ``corrupt_lvdt`` (bad
@@ -42,7 +43,8 @@ class ScriptedNodes:
     """
 
     def __init__(self, bus: Any, codecs: Any, *, y: float = 0.0, p_a: float = 3.5e6,
-                 p_b: float = 3.5e6, p_s: float = 7e6, status_every: int = 10) -> None:
+                 p_b: float = 3.5e6, p_s: float = 7e6, status_every: int = 10,
+                 cyclic_period_s: float | None = None) -> None:
         self.bus = bus
         self.codecs = codecs
         self.y = y
@@ -50,6 +52,8 @@ class ScriptedNodes:
         self.p_b = p_b
         self.p_s = p_s
         self.status_every = status_every
+        self.cyclic_period_s = cyclic_period_s
+        self.cyclic_counter = 0
         self.drop_lvdt = False
         self.drop_pressure = False
         self.silent = False
@@ -144,16 +148,30 @@ class ScriptedNodes:
         self.bus.send(c.msg)
 
     def _run(self) -> None:
+        import time
+
         recv = self.bus.recv
+        period = self.cyclic_period_s
+        due = time.monotonic() + (period or 0.0)
         while not self._stop.is_set():
-            msg = recv(0.05)
+            if period is not None:  # cyclic sensors: own timer, own counter
+                now = time.monotonic()
+                if now >= due:
+                    self.syncs += 1
+                    self.answer(self.cyclic_counter)
+                    self.cyclic_counter = (self.cyclic_counter + 1) & 0xFF
+                    due = max(due + period, now)
+                msg = recv(max(0.0, min(0.05, due - time.monotonic())))
+            else:
+                msg = recv(0.05)
             if msg is None:
                 continue
             fid = msg.arbitration_id
             if fid == self._sync_id:
-                self.syncs += 1
                 self.last_sync = msg.data[0]
-                self.answer(msg.data[0])
+                if period is None:
+                    self.syncs += 1
+                    self.answer(msg.data[0])
             elif fid == self._cmd_id:
                 c = self._cmd
                 if c.unpack(msg.data) == 0:
