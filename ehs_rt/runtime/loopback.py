@@ -71,8 +71,7 @@ def _aligned_x1(data: Mapping[str, np.ndarray], trace: np.ndarray) -> np.ndarray
 
 
 def _true_error(data: Mapping[str, np.ndarray], trace: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    # the trace has one row per sensor sample: per SYNC, except with cyclic sensors
-    x1 = _aligned_x1(data, trace) if emu_cfg.sensors.trigger == "sync" else None
+    x1 = _aligned_x1(data, trace)
     active = data["state"] == 2
     if x1 is None:
         return np.zeros(0), np.zeros(0)
