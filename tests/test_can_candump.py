@@ -5,7 +5,6 @@ from __future__ import annotations
 import re
 import subprocess
 import sys
-import time
 
 import can
 
@@ -66,17 +65,16 @@ def test_logger_log_decodes_with_cantools(tmp_path, virtual_channel) -> None:
     with can.Bus(interface="virtual", channel=virtual_channel) as tx, \
             can.Bus(interface="virtual", channel=virtual_channel) as rx:
         logger = can.Logger(str(log_path))
-        notifier = can.Notifier(rx, [logger])
         try:
             for k, (name, values) in enumerate(TRAFFIC.items()):
                 c = codecs[name].set(**values)
                 c.pack(k)
                 tx.send(c.msg)  # the preallocated message; virtual copies on send
-            deadline = time.monotonic() + 10
-            while time.monotonic() < deadline and log_path.read_text().count("\n") < len(TRAFFIC):
-                time.sleep(0.02)
+            for _ in TRAFFIC:
+                msg = rx.recv(timeout=5.0)
+                assert msg is not None, "frame lost on the virtual bus"
+                logger(msg)
         finally:
-            notifier.stop()
             logger.stop()
     text = log_path.read_text()
     assert text.count("\n") == len(TRAFFIC), text
