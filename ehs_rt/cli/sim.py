@@ -52,10 +52,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"{res.controller}  case {res.case}  {res.rate_hz:g} Hz  {res.duration_s:g} s  "
           f"latency {args.latency_us:g} us  gains {args.gains}")
     for key in ("mean", "median", "rms", "max_abs", "rms_after_3s"):
-        print(f"  {key:<13} {m[key]: .4e} m")
+        print(f"  {key:<13} {m[key]: .4e} m" if m[key] == m[key] else f"  {key:<13} -")
     print(f"  {'du_rms':<13} {m['du_rms']: .4e} V    saturated {100 * m['saturated_fraction']:.1f} %")
     print(f"  simulated {res.duration_s:g} s: loop {res.loop_s:.3f} s "
-          f"({res.duration_s / res.loop_s:.0f}x real time), {wall:.2f} s with JIT load and setup")
+          f"({res.duration_s / res.loop_s:.0f}x real time), {wall:.2f} s in total")
     if not m["finite"]:
         print("  WARNING: the loop produced non-finite values (diverged)")
     if args.json:

@@ -54,9 +54,10 @@ class SimResult:
 
     def summary(self) -> dict:
         """The JSON of ``ehs-rt sim --json``."""
+        metrics = {k: (None if isinstance(v, float) and v != v else v)  # NaN -> null
+                   for k, v in self.metrics.items()}
         return {"case": self.case, "controller": self.controller, "rate_hz": self.rate_hz,
-                "duration_s": self.duration_s, "latency_us": self.latency_s * 1e6,
-                **self.metrics}
+                "duration_s": self.duration_s, "latency_us": self.latency_s * 1e6, **metrics}
 
 
 def _warm_up(args: tuple, n: int, r: float) -> None:
