@@ -151,6 +151,32 @@ class ErrorMetrics:
         }
 
 
+class ChunkedReference:
+    """A trajectory's samples on the cycle grid, computed ``chunk`` cycles at a time with
+    one vectorised ``sample`` call (about 1 us per cycle less than a scalar ``evaluate``,
+    and no per-cycle arrays); a jump out of the chunk (skipped deadlines) refills it."""
+
+    def __init__(self, reference: Any, T: float, chunk: int = 1024) -> None:
+        self.reference = reference
+        self.T = T
+        self.chunk = chunk
+        self.base = -chunk - 1
+        self.x = np.zeros(chunk)
+        self.v = np.zeros(chunk)
+        self._i = np.arange(chunk, dtype=float)
+
+    def at(self, i: int) -> tuple[float, float]:
+        """x1d [m], x1d' [m/s] at control time i T."""
+        j = i - self.base
+        if j < 0 or j >= self.chunk:
+            self.base = i
+            x, v = self.reference.sample((i + self._i) * self.T)
+            self.x[:] = x
+            self.v[:] = v
+            j = 0
+        return float(self.x[j]), float(self.v[j])
+
+
 class ControlLoop:
     """One controller node on one bus: the cycle of DESIGN §3 around a controller.
 
@@ -192,6 +218,7 @@ class ControlLoop:
         # whose Valve_Status comes every 10 SYNCs whatever the wall clock
         self.sv = Supervisor(settings.safety, settings.limits, lp.period_s)
         self.following_setpoints = isinstance(reference, SetpointReference)
+        self._ref_table = None if self.following_setpoints else ChunkedReference(reference, self.T)
         self.sink = sink
         self.probe = probe
         self.columns = COLUMNS + tuple(extra_columns)
@@ -391,16 +418,20 @@ class ControlLoop:
         if self.following_setpoints:
             ref.advance()
             return ref.x1d, ref.x1d_dot
-        x1d, x1d_dot = ref.evaluate(self._t_active(k))
+        x1d, x1d_dot = self._ref_table.at(self._i_active(k))
         return x1d + self.ref_offset, x1d_dot
+
+    def _i_active(self, k: int) -> int:
+        """Control periods since ACTIVE (see :meth:`_t_active`)."""
+        if self._ref_by_cycles:
+            return self.cycles - self.n_active
+        return k - self.k_active
 
     def _t_active(self, k: int) -> float:
         """Control time since ACTIVE [s]: deadlines x T (a real plant moves on during
         skipped deadlines), or cycles run x T (``reference_time = "cycle"``: a lockstep
         emulator's plant advances one T per SYNC, and a skipped deadline sends none)."""
-        if self._ref_by_cycles:
-            return (self.cycles - self.n_active) * self.T
-        return (k - self.k_active) * self.T
+        return self._i_active(k) * self.T
 
     def _activate(self, k: int) -> None:
         """Bumpless start: observers seeded from the measured state, reference offset so it
@@ -564,7 +595,7 @@ class ControlLoop:
         for c in (self.c_sync, self.c_cmd, self.c_status, self.c_est, self.c_hb):
             c.pack(0)
         if not self.following_setpoints:
-            self.reference.evaluate(0.0)
+            self._ref_table.at(0)
         monotonic_ns()
 
     # ---- the run -----------------------------------------------------------------------
