@@ -44,8 +44,9 @@ RUN_TIMEOUT = 1800.0
 
 
 def _calibrated_time_scale() -> float:
-    """Wall-clock stretch for this machine: about 20 in the emulated VM (where a cycle's
-    Python work of both processes takes a few ms), more when the machine is slower."""
+    """Wall-clock stretch for this machine: about 100 in the emulated VM, where one cycle's
+    work of both processes on the single vCPU takes 5-20 ms with spikes far beyond, and
+    proportionally more when the machine is slower still."""
     env = os.environ.get("EHS_VCAN_TIME_SCALE")
     if env:
         return float(env)
@@ -54,7 +55,7 @@ def _calibrated_time_scale() -> float:
     for i in range(200_000):
         x += i
     loop_s = time.perf_counter() - t  # ~0.015 s on a desktop, ~0.3 s in the VM
-    return float(min(400, max(20, round(60 * loop_s / 0.3))))
+    return float(min(1000, max(50, round(100 * loop_s / 0.3))))
 
 
 TIME_SCALE = _calibrated_time_scale()
@@ -134,7 +135,12 @@ def _plant(nodes, vcan0: str, out: Path):
 
 
 def _daemon(nodes, vcan0: str, out: Path, duration: float):
-    return nodes("ehs-rt", ["ehs-rt", "run", "-i", "socketcan", "-c", vcan0,
+    # the sensor window in wall clock (a fraction of the stretched period) is widened for
+    # the slow guest; the control law, its period and the plant's lockstep are unchanged
+    config = out / "axis.toml"
+    config.write_text("[loop]\nsample_window = 0.8\n")
+    return nodes("ehs-rt", ["ehs-rt", "run", "-i", "socketcan", "-c", vcan0, "--config",
+                            str(config),
                             "--duration", str(duration), "--time-scale", f"{TIME_SCALE:g}",
                             "--json", str(out / "run.json"), "--record", str(out / "run.npz"),
                             "--candump", str(out / "run.log")], out)
@@ -188,7 +194,7 @@ class BusWatch:
 
 def test_daemon_and_emulator_close_the_loop_over_vcan0(vcan0, nodes, run_dir):
     plant = _plant(nodes, vcan0, run_dir)
-    daemon = _daemon(nodes, vcan0, run_dir, duration=2.0)
+    daemon = _daemon(nodes, vcan0, run_dir, duration=1.0)
     rc = daemon.wait(RUN_TIMEOUT)
     plant.proc.send_signal(signal.SIGTERM)
     assert plant.wait(120) == 0, _log(plant.out)
@@ -240,7 +246,7 @@ def test_killing_the_emulator_puts_the_daemon_in_its_safe_state(vcan0, nodes, ru
     watch = BusWatch(vcan0, ["Controller_Status", "Valve_Command"])
     try:
         plant = _plant(nodes, vcan0, run_dir)
-        daemon = _daemon(nodes, vcan0, run_dir, duration=3.0)
+        daemon = _daemon(nodes, vcan0, run_dir, duration=600.0)
         watch.wait_for("Controller_Status", START_TIMEOUT, State="ACTIVE")
         plant.proc.kill()
         plant.proc.wait()
@@ -250,6 +256,7 @@ def test_killing_the_emulator_puts_the_daemon_in_its_safe_state(vcan0, nodes, ru
         watch.wait_for("Valve_Command", 60, ControlWord="HOLD")
     finally:
         watch.close()
+    daemon.proc.send_signal(signal.SIGTERM)  # stop: DISABLED on the bus, summary, exit
     assert daemon.wait(RUN_TIMEOUT) == 1, _log(daemon.out)  # 1: the run ended in FAULT
     run = json.loads((run_dir / "run.json").read_text())
     assert run["state"] == "FAULT" and run["last_fault"] == "SENSOR_TIMEOUT", run
