@@ -54,32 +54,40 @@ def lag_step(e0: float, v0: float, h: float, wn: float, zeta: float):
     return e1, v1, integral
 
 
-@njit
-def advance_with_spool(x: np.ndarray, spool: np.ndarray, r: np.ndarray, stuck: np.ndarray,
-                       u_buf: np.ndarray, t0: float, dt: float, n_sub: int, wn: float,
-                       zeta: float, u_max: float, params: np.ndarray,
-                       dist: np.ndarray) -> None:
-    """Advance plant ``x`` (n_axes, 3) and ``spool`` (n_axes, 2: [%], [%/s]) by ``dt`` [s].
+# columns of the spool state (n_axes, 3) and of the kernel's scalar block
+SP_POS, SP_VEL, SP_SET = 0, 1, 2
+K_T0, K_DT, K_NSUB, K_WN, K_ZETA, K_UMAX = range(6)
 
-    ``r`` (n_axes,) spool setpoint [%] held; ``stuck`` (n_axes,) bool: that spool does not
-    move; ``u_buf`` (n_axes,) scratch for the plant input [V].
+
+@njit
+def advance_with_spool(x: np.ndarray, spool: np.ndarray, stuck: np.ndarray, u_buf: np.ndarray,
+                       k: np.ndarray, params: np.ndarray, dist: np.ndarray) -> None:
+    """Advance plant ``x`` (n_axes, 3) and ``spool`` (n_axes, 3: position [%], velocity
+    [%/s], setpoint [%] held) by ``k[K_DT]`` seconds from ``k[K_T0]`` in ``k[K_NSUB]``
+    sub-steps (spool lag wn ``k[K_WN]``, zeta ``k[K_ZETA]``; 100 % = ``k[K_UMAX]`` V).
+
+    ``stuck`` (n_axes,) bool: that spool does not move; ``u_buf`` (n_axes,) receives the
+    plant input [V]. Few, array-only arguments: numba's dispatch costs per argument.
     """
+    t0, dt, n_sub = k[K_T0], k[K_DT], int(k[K_NSUB])
+    wn, zeta, u_max = k[K_WN], k[K_ZETA], k[K_UMAX]
     h = dt / n_sub
     a11, a12, a21, a22 = lag_coefficients(h, wn, zeta)  # one h for every sub-step
     k_int = 2.0 * zeta * wn
     inv = 1.0 / (wn * wn * h)
     for j in range(n_sub):
         for i in range(x.shape[0]):
+            r = spool[i, SP_SET]
             if stuck[i]:
-                spool[i, 1] = 0.0
-                mean = spool[i, 0]
+                spool[i, SP_VEL] = 0.0
+                mean = spool[i, SP_POS]
             else:
-                e0, v0 = spool[i, 0] - r[i], spool[i, 1]
+                e0, v0 = spool[i, SP_POS] - r, spool[i, SP_VEL]
                 e1 = a11 * e0 + a12 * v0
                 v1 = a21 * e0 + a22 * v0
-                mean = r[i] - ((v1 - v0) + k_int * (e1 - e0)) * inv  # exact mean over h
-                spool[i, 0] = r[i] + e1
-                spool[i, 1] = v1
+                mean = r - ((v1 - v0) + k_int * (e1 - e0)) * inv  # exact mean over h
+                spool[i, SP_POS] = r + e1
+                spool[i, SP_VEL] = v1
             u = mean * u_max / 100.0
             u_buf[i] = min(max(u, -u_max), u_max)
         rk4_advance(x, u_buf, t0 + j * h, h, 1, params, dist)
@@ -104,11 +112,15 @@ class Hydraulics:
         self.zeta = damping
         n = plant.n_axes
         self.u_max = float(plant.params[0, P_UMAX])
-        #: spool state [%], [%/s]
-        self.spool = np.zeros((n, 2))
-        self.spool[:, 0] = initial_pct
-        #: spool setpoint [%] (what the valve electronics command)
-        self.setpoint = np.full(n, float(initial_pct))
+        self._state = np.zeros((n, 3))
+        self._state[:, SP_POS] = initial_pct
+        self._state[:, SP_SET] = initial_pct
+        #: spool state view (n_axes, 2): position [%], velocity [%/s]
+        self.spool = self._state[:, SP_POS:SP_SET]
+        #: spool setpoint view (n_axes,) [%] (what the valve electronics command)
+        self.setpoint = self._state[:, SP_SET]
+        self._k = np.zeros(6)
+        self._k[K_WN], self._k[K_ZETA], self._k[K_UMAX] = self.wn, self.zeta, self.u_max
         #: spool held where it is (fault injection ``valve:stuck``)
         self.stuck = np.zeros(n, dtype=np.bool_)
         #: plant input during the last sub-step [V]
@@ -151,8 +163,8 @@ class Hydraulics:
         if self.ideal:
             plant.advance(dt, self.u)
             return
-        n_sub = max(1, math.ceil(dt / plant.max_substep - 1e-9))
-        advance_with_spool(plant.x, self.spool, self.setpoint, self.stuck, self.u, plant.t, dt,
-                           n_sub, self.wn, self.zeta, self.u_max, plant.params,
-                           plant.dist)
+        k = self._k
+        k[K_T0], k[K_DT] = plant.t, dt
+        k[K_NSUB] = max(1, math.ceil(dt / plant.max_substep - 1e-9))
+        advance_with_spool(plant.x, self._state, self.stuck, self.u, k, plant.params, plant.dist)
         plant.t += dt
