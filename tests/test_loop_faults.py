@@ -224,3 +224,31 @@ def test_killing_the_emulator_is_a_sensor_timeout_within_max_missing():
     assert 1 <= run_between <= 3 + 1
     after = d["k"] >= sv.fault_cycle
     assert np.all(d["control_word"][after] == int(ControlWord.HOLD))
+
+
+def test_bus_errors_are_counted_not_raised():
+    """A bus that refuses sends (ENOBUFS, interface down): the loop goes on, counts the
+    errors, and the missing answers become a SENSOR_TIMEOUT with the safe command."""
+    import can
+
+    rig = ScriptedRig(_config("hold", max_missing=3))
+    real_send = rig.loop.bus.send
+    state = {"broken": False}
+
+    def send(msg, timeout=None):
+        if state["broken"]:
+            raise can.CanOperationError("Failed to transmit: [Errno 105] No buffer space")
+        real_send(msg, timeout)
+
+    rig.loop.bus.send = send
+
+    def hook(loop, nodes):
+        if loop.sv.state == State.ACTIVE and loop.k > 40:
+            state["broken"] = True
+        if loop.sv.state == State.FAULT:
+            loop.stop()
+
+    rig.run(max_cycles=600, hook=hook)
+    rig.close()
+    assert rig.loop.tx_errors >= 4
+    assert rig.loop.sv.last_fault == Fault.SENSOR_TIMEOUT

@@ -112,6 +112,8 @@ class Reporter(threading.Thread):
         warned_overruns = 0
         next_stats = time.monotonic() + lp.stats_interval_s
         next_warn = 0.0
+        last_errors = 0
+        next_err = 0.0
         while not self._halt.wait(0.05):
             now = time.monotonic()
             state = sv.state
@@ -123,6 +125,12 @@ class Reporter(threading.Thread):
             if state != last_state:
                 self.out(f"state {last_state.name} -> {state.name} at cycle {self.loop.k}")
                 last_state = state
+            errs = self.loop.tx_errors + self.loop.rx_errors
+            if errs > last_errors and now >= next_err:
+                self.out(f"warning: bus errors: {self.loop.tx_errors} send, "
+                         f"{self.loop.rx_errors} receive (ENOBUFS or interface down?)")
+                last_errors = errs
+                next_err = now + 1.0
             stats = self.loop.stats
             if stats.overruns > warned_overruns and now >= next_warn and lp.warn_interval_s > 0:
                 self.out(f"warning: {stats.overruns - warned_overruns} overrun(s) "
@@ -151,6 +159,8 @@ def summary(result: LoopResult, loop: ControlLoop, extra: Mapping[str, Any] | No
         "rx_rejects": result.rejects,
         "predicted_cycles": loop.sv.predicted,
         "late_frames": loop.late_frames,
+        "tx_errors": loop.tx_errors,
+        "rx_errors": loop.rx_errors,
         "rms": m["rms"],
         "max_abs": m["max_abs"],
         "rms_after_3s": m["rms_after_3s"],

@@ -30,6 +30,7 @@ import threading
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol, Sequence
 
+import can
 import numpy as np
 
 from ehs_rt.physics.params import PlantParams
@@ -256,6 +257,8 @@ class ControlLoop:
         self.t0_ns = 0
         self.reset_requests = 0
         self.late_frames = 0           #: sensor answers to an earlier SYNC, seen in cycle k
+        self.tx_errors = 0             #: sends the bus refused (ENOBUFS, interface down)
+        self.rx_errors = 0             #: receive errors
         self._new_y = self._new_p = False  # cyclic mode: a sample arrived in this cycle
         self._reset_flag = False
         self._last_word = int(ControlWord.DISABLED)
@@ -363,7 +366,7 @@ class ControlLoop:
 
     def _drain(self, k: int) -> None:
         """Handle what was queued before SYNC(k): status, EStop, Setpoint, late answers."""
-        recv = self.bus.recv
+        recv = self._rx
         while True:
             msg = recv(0.0)
             if msg is None:
@@ -374,7 +377,7 @@ class ControlLoop:
         """Receive until both samples of cycle k are in or the window closes (what is
         already queued when it has closed is still taken)."""
         have_y = have_p = False
-        recv = self.bus.recv
+        recv = self._rx
         while not (have_y and have_p):
             remaining = window_end_ns - monotonic_ns()
             # past the window (e.g. a late wake-up) frames already queued still count
@@ -390,7 +393,7 @@ class ControlLoop:
 
     def _collect_cyclic(self, k: int) -> tuple[bool, bool]:
         """Take what is queued (newest valid sample wins); stale after ``stale`` cycles."""
-        recv = self.bus.recv
+        recv = self._rx
         while True:
             msg = recv(0.0)
             if msg is None:
@@ -409,7 +412,23 @@ class ControlLoop:
             n = self._counters[counter_key]
             codec.pack(n)
             self._counters[counter_key] = (n + 1) & 0xFF
-        self.bus.send(codec.msg)
+        self._tx(codec.msg)
+
+    def _tx(self, msg: Any) -> None:
+        """Send; a bus error (ENOBUFS, interface down) is counted, never raised: the cycle
+        goes on, the valve's watchdog and the sensor timeout take care of a dead bus."""
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.tx_errors += 1
+
+    def _rx(self, timeout: float) -> Any:
+        """Receive; a bus error is counted and reads as "nothing received"."""
+        try:
+            return self.bus.recv(timeout)
+        except can.CanError:
+            self.rx_errors += 1
+            return None
 
     def _reference(self, k: int) -> tuple[float, float]:
         """Reference of cycle k (only in ACTIVE): trajectory time counted from ACTIVE and
@@ -456,7 +475,7 @@ class ControlLoop:
         if not self.cyclic:
             self._drain(k)
         self.c_sync.pack(k & 0xFF)
-        self.bus.send(self.c_sync.msg)
+        self._tx(self.c_sync.msg)
         t_sync = monotonic_ns()
         if self.cyclic:
             have_y, have_p = self._collect_cyclic(k)

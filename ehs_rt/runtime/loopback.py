@@ -234,11 +234,12 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         reporter = Reporter(loop, out=progress)
     result = None
     try:
+        # RT settings first: the emulator thread started after them inherits the policy
+        applied = apply_rt(rt) if rt is not None else []
         if not synchronous:
             emu.start()
         if reporter is not None:
             reporter.start()
-        applied = apply_rt(rt) if rt is not None else []
         with rt_section(switch_interval_s=0.0002):
             result = loop.run(duration_s=duration_s)
         loop.shutdown_command()
