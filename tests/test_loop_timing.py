@@ -143,3 +143,30 @@ def test_a_cycle_allocates_no_arrays():
     grown = sum(s.size_diff for s in ours)
     # 300 cycles of one float64 array (1 element, ~100 bytes) each would be 30 kB
     assert grown < 8_000, [str(s) for s in ours[:5]]
+
+
+def test_late_answers_are_late_frames_not_protection_errors():
+    """Answers that arrive after the window (a slow node), also across skipped deadlines,
+    are counted as late and predicted over; the E2E reject count stays 0."""
+    TS = 5.0
+    P = 1e-3 * TS
+    ctrl = SlowSteps(2.5 * P, {30, 60, 90})
+    rig = ScriptedRig({"loop": {"time_scale": TS, "stats_interval_s": 0,
+                                "reference_time": "deadline"},
+                       "safety": {"ready_cycles": 5, "max_missing": 1000,
+                                  "valve_status_timeout_s": 100.0, "overrun_budget": 100}},
+                      controller=ctrl)
+    marks = {}
+
+    def hook(loop, nodes):
+        if loop.sv.state == State.ACTIVE and "slow" not in marks:
+            marks["slow"] = loop.k
+            nodes.answer_delay_s = 0.6 * P  # past the 0.4 P window
+    rig.run(max_cycles=200, hook=hook)
+    d = rig.close()
+    assert rig.loop.stats.overruns >= 3
+    assert rig.loop.late_frames > 50
+    assert rig.validator.rejected_total == 0
+    assert rig.loop.sv.state == State.ACTIVE
+    late = d["k"] > marks["slow"] + 2
+    assert d["have_y"][late].mean() < 0.5  # the cycles predicted over the late answers

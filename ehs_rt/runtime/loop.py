@@ -42,7 +42,7 @@ from ehs_rt.runtime.supervisor import ControlWord, State, Supervisor
 
 #: the G761's signal-conditioned input: 16384 counts = 100 % = +10 V
 VALVE_FULL_SCALE_V = 10.0
-#: a sensor frame answering one of the last LATE_SPAN SYNCs is late, not an E2E error
+#: a sensor frame answering one of the last LATE_SPAN SYNCs sent is late, not an E2E error
 LATE_SPAN = 8
 #: NMT states of the controller's heartbeat
 NMT_OPERATIONAL, NMT_PRE_OPERATIONAL = 5, 127
@@ -258,6 +258,8 @@ class ControlLoop:
         self.reset_requests = 0
         self.late_frames = 0           #: sensor answers to an earlier SYNC, seen in cycle k
         self.tx_errors = 0             #: sends the bus refused (ENOBUFS, interface down)
+        self._recent_syncs = [-1] * LATE_SPAN
+        self._recent_i = 0
         self.rx_errors = 0             #: receive errors
         self._new_y = self._new_p = False  # cyclic mode: a sample arrived in this cycle
         self._reset_flag = False
@@ -328,7 +330,8 @@ class ControlLoop:
         if fid == self.id_lvdt or fid == self.id_pres:
             if self.cyclic:
                 codec = self.validator.feed(msg, now)
-            elif before_sync or (len(msg.data) == 8 and 0 < ((k - msg.data[6]) & 0xFF) <= LATE_SPAN):
+            elif before_sync or (len(msg.data) == 8 and msg.data[6] != (k & 0xFF)
+                                 and msg.data[6] in self._recent_syncs):
                 # queued before SYNC(k) went out, or the answer to one of the last SYNCs:
                 # a late frame (the loop or the node was slow), not a protection error
                 self.late_frames += 1
@@ -476,6 +479,9 @@ class ControlLoop:
             self._drain(k)
         self.c_sync.pack(k & 0xFF)
         self._tx(self.c_sync.msg)
+        i = self._recent_i  # the counters of the last SYNCs sent (skipped deadlines send none)
+        self._recent_syncs[i] = k & 0xFF
+        self._recent_i = (i + 1) % LATE_SPAN
         t_sync = monotonic_ns()
         if self.cyclic:
             have_y, have_p = self._collect_cyclic(k)

@@ -37,7 +37,8 @@ class ScriptedNodes:
 
     Attributes a test may change at any time: ``y`` [m], ``p_a``, ``p_b``, ``p_s`` [Pa],
     ``drop_lvdt``, ``drop_pressure``, ``silent`` (answer nothing), ``corrupt_lvdt`` (bad
-    CRC), ``valve_fault`` (FaultCode to report, 0 = healthy), ``lvdt_out_of_range``.
+    CRC), ``valve_fault`` (FaultCode to report, 0 = healthy), ``lvdt_out_of_range``,
+    ``answer_delay_s`` (answer SYNC this late).
     ``commands`` lists ``(sync_counter, control_word, spool_pct, hold_pct)`` per
     Valve_Command received; ``syncs`` counts SYNC frames.
     """
@@ -60,6 +61,7 @@ class ScriptedNodes:
         self.corrupt_lvdt = False
         self.lvdt_out_of_range = False
         self.valve_fault = 0
+        self.answer_delay_s = 0.0
         self.commands: list[tuple[int, int, float, float]] = []
         self.syncs = 0
         self.last_sync = -1
@@ -171,6 +173,8 @@ class ScriptedNodes:
                 self.last_sync = msg.data[0]
                 if period is None:
                     self.syncs += 1
+                    if self.answer_delay_s > 0.0:
+                        time.sleep(self.answer_delay_s)
                     self.answer(msg.data[0])
             elif fid == self._cmd_id:
                 c = self._cmd
