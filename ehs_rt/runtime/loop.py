@@ -43,7 +43,7 @@ from ehs_rt.runtime.supervisor import ControlWord, State, Supervisor
 #: the G761's signal-conditioned input: 16384 counts = 100 % = +10 V
 VALVE_FULL_SCALE_V = 10.0
 #: a sensor frame answering one of the last LATE_SPAN SYNCs sent is late, not an E2E error
-LATE_SPAN = 8
+LATE_SPAN = 32
 #: NMT states of the controller's heartbeat
 NMT_OPERATIONAL, NMT_PRE_OPERATIONAL = 5, 127
 
