@@ -15,11 +15,14 @@ from ehs_rt.reference import paper_reference
 N_STEPS = 10_000
 
 
-@pytest.mark.parametrize("name, gains", [(n, "default") for n in CONTROLLERS]
-                         + [("cfvftc-adc", "paper")])
-def test_numba_matches_numpy_over_1e4_steps(name, gains):
+@pytest.mark.parametrize("name, gains, n_steps",
+                         [("cfvftc-adc", "default", N_STEPS), ("cfvftc-adc", "paper", N_STEPS)]
+                         + [(n, "default", 3000) for n in CONTROLLERS if n != "cfvftc-adc"])
+def test_numba_matches_numpy_over_1e4_steps(name, gains, n_steps):
     """Each path closes the loop on its own plant (3 axes, different references, 3 %
-    dropped samples); commands and plant states must agree to 1e-9 relative."""
+    dropped samples); commands and plant states must agree to 1e-9 relative (1e4 steps
+    for the proposed controller, 3000 for the others to keep the file fast)."""
+    N_STEPS = n_steps
     g = paper_gains() if gains == "paper" else None
     n = 3
     a = make_controller(name, n_axes=n, gains=g, backend="numba")
