@@ -12,7 +12,8 @@ examples:
   ehs-rt demo --duration 20 --json demo.json --plot out/demo
   ehs-rt demo --case 2 --controller cfvftc-dc
   ehs-rt demo --fault lvdt:drop=0.1            # 10 % of LVDT frames lost
-  ehs-rt demo --lockstep                       # emulator in lockstep (deterministic plant)
+  ehs-rt demo --lockstep                       # lockstep emulator in the loop's thread:
+                                               # deterministic, whatever the machine's load
   ehs-rt demo --config axis.toml --record demo.npz
 
 Ctrl-C (SIGINT) or SIGTERM ends the run early with the same table; SIGUSR1 resets a fault.
@@ -40,7 +41,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="emulator fault injection, repeatable (ehs-plant --help lists them)")
     p.add_argument("--lockstep", action="store_true",
-                   help="emulator in lockstep: one period of plant time per SYNC")
+                   help="emulator in lockstep (one period of plant time per SYNC), driven "
+                        "in the loop's thread: deterministic on any machine load (late "
+                        "cycles endanger nothing: no overrun budget unless configured)")
     p.add_argument("--record", metavar="FILE", help="also write the recording (.npz or .csv)")
     p.add_argument("--plot", metavar="DIR", help="write PNGs of the run into DIR")
     p.set_defaults(func=_run)
@@ -59,6 +62,7 @@ def _run(args: argparse.Namespace) -> int:
         args.duration, rate_hz=args.rate, rt=rt, config_path=args.config,
         controller=args.controller, gains=args.gains, case=args.case,
         faults=args.fault, mode="lockstep" if args.lockstep else "realtime",
+        synchronous=args.lockstep,
         time_scale=args.time_scale, record_path=args.record, dbc=args.dbc,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
         stop_on_signals=True,

@@ -196,6 +196,10 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         overrides["time_scale"] = float(time_scale)
     if mode == "lockstep" and "reference_time" not in (raw.get("loop") or {}):
         overrides.setdefault("reference_time", "cycle")  # plant time = SYNCs sent
+    if synchronous and "overrun_budget" not in (raw.get("safety") or {}):
+        # the plant moves one period per SYNC, not with the wall clock: a late cycle
+        # endangers nothing, so the consecutive-overrun budget is off unless configured
+        raw["safety"] = {**(raw.get("safety") or {}), "overrun_budget": 1_000_000_000}
     settings = settings_from_dict(raw, str(config_path or "config"), overrides)
     base = Path(config_path).parent if config_path else None
     setup = control_setup(settings, controller, case=case, gains=gains, base_dir=base)
