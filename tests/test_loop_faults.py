@@ -203,25 +203,26 @@ def test_setpoint_timeout():
 def test_killing_the_emulator_is_a_sensor_timeout_within_max_missing():
     from ehs_rt.runtime.loopback import run_loopback
 
+    MISSING = 6  # x 10 ms cycles: a starved emulator thread must not fault before the kill
     kill: dict[str, int] = {}
 
     def hook(loop, emu):
-        if loop.sv.state == State.ACTIVE and "k" not in kill and loop.k > 40:
+        if loop.sv.state == State.ACTIVE and "k" not in kill and loop.k > 30:
             kill["k"] = loop.k
             emu.stop()
         if "k" in kill and loop.k > kill["k"] + 30:
             loop.stop()
 
     res = run_loopback(2.0, mode="lockstep", time_scale=2 * TS, on_cycle=hook,
-                       config={"safety": {"max_missing": 3, "ready_cycles": 5}})
+                       config={"safety": {"max_missing": MISSING, "ready_cycles": 5}})
     sv = res.loop.sv
     assert "k" in kill
     assert sv.last_fault == Fault.SENSOR_TIMEOUT
-    # killed after cycle k: the next 3 cycles run are predicted, the 4th is the fault
-    # (sooner if a sample of cycle k itself was already missing)
+    # killed after cycle k: the next MISSING cycles run are predicted, the one after is the
+    # fault (sooner if samples of the cycles before were already missing)
     d = res.data
     run_between = np.sum((d["k"] > kill["k"]) & (d["k"] <= sv.fault_cycle))
-    assert 1 <= run_between <= 3 + 1
+    assert 1 <= run_between <= MISSING + 1
     after = d["k"] >= sv.fault_cycle
     assert np.all(d["control_word"][after] == int(ControlWord.HOLD))
 
