@@ -29,12 +29,15 @@ def test_ehs_plant_process_closes_the_frame_loop_on_vcan0(vcan0, tmp_path):
     bus = open_bus(interface="socketcan", channel=vcan0, receive_ids=codecs.ids(names))
     try:
         ctl = ScriptedController(bus, codecs)
-        # the emulator is up when its heartbeat arrives (imports take long in the VM)
-        assert ctl.wait_for("Heartbeat_Valve", timeout=90.0) is not None, proc.stderr.read()
+        # the emulator is up when its heartbeat arrives (imports, and numba compiling when
+        # the guest's cache is cold, take minutes in the emulated VM)
+        if ctl.wait_for("Heartbeat_Valve", timeout=600.0) is None:
+            proc.kill()
+            pytest.fail(f"ehs-plant sent no heartbeat within 600 s: {proc.communicate()[1]}")
         n = 60
         for k in range(n):
             ctl.sync(k)
-            got = ctl.wait_for("LVDT_Position", timeout=5.0, Counter=k & 0xFF)
+            got = ctl.wait_for("LVDT_Position", timeout=10.0, Counter=k & 0xFF)
             assert got is not None, f"no LVDT_Position for SYNC {k}"
             ctl.command(7 if k else 1, 20.0, 0.0, counter=k)
         ctl.sync(n)
