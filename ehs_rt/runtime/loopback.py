@@ -36,6 +36,9 @@ from ehs_rt.runtime.settings import settings_from_dict
 from ehs_rt.runtime.stats import LoopStats
 
 _channels = itertools.count()
+#: GIL switch interval while loop and emulator share the interpreter (Python's default is
+#: 5 ms: a thread that wants the GIL would wait up to that long for the other to yield)
+SWITCH_INTERVAL_S = 2e-4
 
 
 @dataclass
@@ -244,7 +247,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
             emu.start()
         if reporter is not None:
             reporter.start()
-        with rt_section(switch_interval_s=0.0002):
+        with rt_section(switch_interval_s=SWITCH_INTERVAL_S):
             result = loop.run(duration_s=duration_s)
         loop.shutdown_command()
     finally:
