@@ -35,6 +35,16 @@ from pathlib import Path
 HELP = "emulator work per SYNC (integrate + pack + send): p50/p99/max"
 
 
+def _cpu_ticks() -> tuple[int, int] | None:
+    """(steal, total) jiffies of all CPUs from /proc/stat, or None (not Linux)."""
+    try:
+        with open("/proc/stat") as fh:
+            fields = [int(v) for v in fh.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=10.0, metavar="S",
                         help="seconds of 1 kHz traffic (default 10)")
@@ -89,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         cmd.pack(k)
 
     applied = apply_rt(rt)  # this thread; an emulator thread started below inherits it
+    ticks0 = _cpu_ticks()
     section = rt_section()
     section.__enter__()
     try:
@@ -129,7 +140,13 @@ def run(args: argparse.Namespace) -> int:
         emu.stop()
         emu_bus.shutdown()
         ctl_bus.shutdown()
+    ticks1 = _cpu_ticks()
+    steal = None
+    if ticks0 and ticks1 and ticks1[1] > ticks0[1]:
+        steal = (ticks1[0] - ticks0[0]) / (ticks1[1] - ticks0[1])
     print(f"scheduling: {state['policy']} priority {state['priority']}, cpus {state['cpus']}"
+          + (f"; hypervisor steal {100 * steal:.0f} % of all CPU time during the run "
+             "(inflates wall and thread CPU times alike)" if steal is not None else "")
           + "".join(f"; {a}" for a in applied if a.startswith("warning")))
     if emu.error is not None:
         print(f"ehs-rt bench plant: emulator failed: {emu.error}")
@@ -148,6 +165,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"goal p99 <= 100 us at 1 kHz: {'met' if goal else 'NOT met'}")
     if args.json:
         Path(args.json).write_text(json.dumps(
-            {"mode": args.mode, "spool": args.spool, "driver": args.driver, "rate_hz": args.rate, "work_us": w, "work_cpu_us": c, "rt": state,
+            {"mode": args.mode, "spool": args.spool, "driver": args.driver, "rate_hz": args.rate, "work_us": w, "work_cpu_us": c, "rt": state, "steal_fraction": steal,
              "missing_sensor_frames": missing, "stats": emu.stats.as_dict()}, indent=2) + "\n")
     return 0
