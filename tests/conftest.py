@@ -50,7 +50,7 @@ def vcan_problem(ifname: str = VCAN_IFNAME) -> str | None:
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Mark every test under tests/vcan/ with ``vcan`` so ``-m "not vcan"`` never runs it."""
     for item in items:
-        if _VCAN_DIR in Path(str(item.fspath)).resolve().parents:
+        if _VCAN_DIR in Path(item.path).resolve().parents:
             item.add_marker(pytest.mark.vcan)
 
 

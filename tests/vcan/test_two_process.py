@@ -317,3 +317,26 @@ def test_killing_the_daemon_drives_the_valve_to_fail_safe(vcan0, nodes, run_dir)
         watch.close()
     plant.proc.send_signal(signal.SIGTERM)
     assert plant.wait(120) == 0, _log(plant.out)
+
+
+def test_interface_down_mid_run_faults_the_daemon_without_a_hang(scratch_vcan, ip, nodes,
+                                                                 run_dir):
+    watch = BusWatch(scratch_vcan, ["Controller_Status"])
+    try:
+        plant = _plant(nodes, scratch_vcan, run_dir)
+        daemon = _daemon(nodes, scratch_vcan, run_dir, duration=600.0,
+                         time_scale=2 * TIME_SCALE)
+        watch.wait_for("Controller_Status", START_TIMEOUT, State="ACTIVE")
+    finally:
+        watch.close()
+    ip("link", "set", scratch_vcan, "down")
+    # the daemon counts the refused sends / failed receives and says so; the sensors are
+    # gone, so the supervisor latches SENSOR_TIMEOUT; nothing blocks
+    daemon.wait_for_output(r"warning: bus errors: [1-9]\d* send", 300)
+    daemon.wait_for_output(r"FAULT SENSOR_TIMEOUT", 300)
+    daemon.proc.send_signal(signal.SIGTERM)
+    assert daemon.wait(120) == 1, _log(daemon.out)
+    run = json.loads((run_dir / "run.json").read_text())
+    assert run["state"] == "FAULT" and run["last_fault"] == "SENSOR_TIMEOUT", run
+    plant.proc.send_signal(signal.SIGTERM)
+    assert plant.wait(120) in (0, 1), _log(plant.out)  # stops either way, no hang
