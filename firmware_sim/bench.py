@@ -9,6 +9,8 @@ time from taking a SYNC to having handed both sensor frames to the bus, measured
 ``--driver inline`` (default): one thread wakes on the deadlines and calls
 ``emu.handle(frame, now)``, so the figure is the emulator's work right after a wake-up,
 with nothing else competing for the GIL (as ``ehs-plant`` in its own process).
+``--driver back-to-back``: the same frames without sleeping, the clock advanced by T per
+cycle: the warm figure (code right after a wake-up runs about 3x slower).
 ``--driver thread``: the emulator serves the bus in its own thread (``emu.start()``) and a
 scripted controller in the main thread talks to it, as in ``ehs-rt demo``; the figure then
 includes waiting for the GIL held by the other thread.
@@ -54,9 +56,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="emulator time mode (default realtime)")
     parser.add_argument("--spool", choices=("second_order", "ideal"), default="second_order",
                         help="valve spool model (default second_order)")
-    parser.add_argument("--driver", choices=("inline", "thread"), default="inline",
+    parser.add_argument("--driver", choices=("inline", "thread", "back-to-back"),
+                        default="inline",
                         help="inline: the emulator handles frames in the timing thread "
-                        "(default); thread: emulator thread + scripted controller")
+                        "(default); thread: emulator thread + scripted controller; "
+                        "back-to-back: no sleeps, a simulated 1 kHz clock (warm caches)")
     parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
     from ehs_rt.runtime.rt import add_rt_arguments
     add_rt_arguments(parser)
@@ -109,9 +113,16 @@ def run(args: argparse.Namespace) -> int:
         t0 = monotonic_ns() + period_ns
         for k in range(n):
             deadline = t0 + k * period_ns
-            sleep_until_ns(deadline)
             sync.values[0] = k & 0xFF
             sync.pack(k)
+            if args.driver == "back-to-back":
+                emu.handle(sync.msg, deadline * 1e-9)
+                command(k)
+                emu.handle(cmd.msg, (deadline + cmd_offset_ns) * 1e-9)
+                while ctl_bus.recv(0.0) is not None:
+                    pass
+                continue
+            sleep_until_ns(deadline)
             if args.driver == "inline":
                 emu.handle(sync.msg, monotonic_ns() * 1e-9)
                 sleep_until_ns(deadline + cmd_offset_ns)

@@ -136,3 +136,22 @@ def test_sigterm_exits_0_cleanly():
         proc.kill()
     assert proc.returncode == 0, err
     assert "ehs-plant: stopped at t = " in out and "Traceback" not in err
+
+
+@pytest.mark.parametrize("driver", ["back-to-back", "inline", "thread"])
+def test_bench_plant_prints_work_figures(driver, capsys, tmp_path):
+    from ehs_rt.cli import main as ehs_rt_main
+    out_json = tmp_path / "bench.json"
+    rc = ehs_rt_main(["bench", "plant", "--duration", "0.3", "--driver", driver,
+                      "--json", str(out_json)])
+    out = capsys.readouterr().out
+    assert rc == 0
+    assert f"{driver} driver" in out and "p99" in out and "thread CPU time" in out
+    data = json.loads(out_json.read_text())
+    assert data["work_us"]["count"] >= 250 and data["work_us"]["p50"] > 0
+
+
+def test_bench_plant_bad_duration_exits_2(capsys):
+    from ehs_rt.cli import main as ehs_rt_main
+    assert ehs_rt_main(["bench", "plant", "--duration", "-1"]) == 2
+    assert "--duration -1.0 must be > 0" in capsys.readouterr().err
