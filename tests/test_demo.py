@@ -1,6 +1,7 @@
 """``ehs-rt demo``: controller and emulator in one process on the virtual bus.
 
-Real time (the default): the acceptance run is no fault and e1 RMS after 3 s within 2x of
+Real time (the default; the emulator handles each frame in the loop's thread at its send
+time, or with --emulator-thread in a thread of its own): the acceptance run is no fault and e1 RMS after 3 s within 2x of
 ``ehs-rt sim --case 1 --rate 1000`` over the same window. The emulator shares the
 interpreter with the loop, so a starved machine (another process or the hypervisor
 taking the CPUs for tens of ms) makes the emulated valve's 10 ms command watchdog or the
@@ -38,12 +39,14 @@ def _demo(tmp_path, capsys, *extra: str) -> tuple[int, dict, str]:
     return rc, json.loads(js.read_text()), out.out + out.err
 
 
-def test_demo_real_time(tmp_path, capsys, sim):
+@pytest.mark.parametrize("thread", [False, True], ids=["in-loop-emulator", "emulator-thread"])
+def test_demo_real_time(tmp_path, capsys, sim, thread):
     plots = tmp_path / "plots"
-    rc, d, out = _demo(tmp_path, capsys, "--plot", str(plots))
+    extra = ("--emulator-thread",) if thread else ()
+    rc, d, out = _demo(tmp_path, capsys, "--plot", str(plots), *extra)
     for key in KEYS:
         assert key in d, key
-    assert d["emulator_mode"] == "realtime" and d["emulator_thread"] is True
+    assert d["emulator_mode"] == "realtime" and d["emulator_thread"] is thread
     assert "e1 RMS after 3 s" in out and "overruns" in out
     names = {p.name for p in plots.iterdir()}
     assert {"tracking.png", "e1.png", "u.png", "timing.png", "state.png"} <= names

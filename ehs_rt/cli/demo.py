@@ -2,8 +2,12 @@
 python-can's ``virtual`` bus: the whole product on any machine, no CAN hardware.
 
 The controller daemon's loop (SYNC, sensor frames, control step, valve command, safety
-supervisor, statistics) runs in the main thread; the emulator (LVDT, pressure and valve
-nodes around the hydraulic plant) runs in its own thread, in real time by default. Paper
+supervisor, statistics) runs in the main thread on absolute 1 ms deadlines; the emulator
+(LVDT, pressure and valve nodes around the hydraulic plant) advances its plant with the
+wall clock and handles each frame at the instant the loop sends it, in the loop's thread
+(no GIL hand-offs between two threads of one interpreter, which on a busy machine push
+sensor answers past the sample window). --emulator-thread gives it a thread of its own,
+as a separate node would have. Paper
 case 1 by default. Prints a short table (e1 RMS and max, overruns, faults, frames) and,
 with --plot, writes PNGs of the recording.
 
@@ -12,8 +16,9 @@ examples:
   ehs-rt demo --duration 20 --json demo.json --plot out/demo
   ehs-rt demo --case 2 --controller cfvftc-dc
   ehs-rt demo --fault lvdt:drop=0.1            # 10 % of LVDT frames lost
-  ehs-rt demo --lockstep                       # lockstep emulator in the loop's thread:
+  ehs-rt demo --lockstep                       # lockstep emulator (one period per SYNC):
                                                # deterministic, whatever the machine's load
+  ehs-rt demo --emulator-thread                # emulator in its own thread (shares the GIL)
   ehs-rt demo --config axis.toml --record demo.npz
 
 Ctrl-C (SIGINT) or SIGTERM ends the run early with the same table; SIGUSR1 resets a fault.
@@ -44,6 +49,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="emulator in lockstep (one period of plant time per SYNC), driven "
                         "in the loop's thread: deterministic on any machine load (late "
                         "cycles endanger nothing: no overrun budget unless configured)")
+    p.add_argument("--emulator-thread", action="store_true",
+                   help="run the real-time emulator in its own thread, serving its own "
+                        "bus object like a separate node (default: driven in the loop's "
+                        "thread at each frame's send time)")
     p.add_argument("--record", metavar="FILE", help="also write the recording (.npz or .csv)")
     p.add_argument("--plot", metavar="DIR", help="write PNGs of the run into DIR")
     p.set_defaults(func=_run)
@@ -62,7 +71,7 @@ def _run(args: argparse.Namespace) -> int:
         args.duration, rate_hz=args.rate, rt=rt, config_path=args.config,
         controller=args.controller, gains=args.gains, case=args.case,
         faults=args.fault, mode="lockstep" if args.lockstep else "realtime",
-        synchronous=args.lockstep,
+        synchronous=args.lockstep or not args.emulator_thread,
         time_scale=args.time_scale, record_path=args.record, dbc=args.dbc,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
         stop_on_signals=True,

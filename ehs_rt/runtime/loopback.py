@@ -96,8 +96,10 @@ def _metrics(t: np.ndarray, e: np.ndarray, after: float = 3.0) -> dict[str, Any]
 class SynchronousEmulatorBus:
     """The loop's bus, with the emulator driven in the loop's own thread: every frame the
     loop sends goes on the virtual bus and the emulator handles it at once, so its answers
-    are queued before the loop starts receiving. Deterministic whatever the machine's load
-    (no thread scheduling between the two nodes); for the lockstep emulator."""
+    are queued before the loop starts receiving. No thread scheduling between the two nodes:
+    deterministic in lockstep, and in real time the emulator sees each frame at its true
+    send time, without the GIL hand-offs that a second thread costs (0.1-1 ms each on a
+    loaded 2-core machine, enough to miss the sample window)."""
 
     def __init__(self, bus: Any, emulator: Any, emulator_bus: Any) -> None:
         self.bus = bus
@@ -165,8 +167,13 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     :param faults: emulator fault specs (strings as ``ehs-plant --fault``, or parsed).
     :param latency_s: lockstep command latency (overrides ``[emulator] latency_s``).
     :param synchronous: drive the emulator in the loop's thread
-        (:class:`SynchronousEmulatorBus`; lockstep only): deterministic under any load.
-        Otherwise the emulator serves its bus in its own thread, as a separate node would.
+        (:class:`SynchronousEmulatorBus`): every frame the loop sends is handled at once,
+        at its wall-clock send time. In lockstep that is deterministic under any load; in
+        real time the plant still advances with the wall clock (a late command or a
+        stalled cycle costs what it would on the rig) and the emulator's timers (watchdog,
+        Valve_Status, heartbeats) are served, at their due times, on the next frame.
+        Otherwise the emulator serves its bus in its own thread, as a separate node would,
+        and the two share the interpreter's GIL.
     :param on_cycle: test hook called in the loop thread after every cycle with
         ``(loop, emulator)`` (e.g. to kill the emulator or send an EStop at some cycle).
     :param progress: called with a line once a second (the reporter's statistics line).
@@ -188,9 +195,6 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         raise ConfigError(f"duration {duration_s!r} s is invalid; valid: > 0 s")
     if mode not in ("realtime", "lockstep"):
         raise ConfigError(f"emulator mode {mode!r} is invalid; valid: 'realtime', 'lockstep'")
-    if synchronous and mode != "lockstep":
-        raise ConfigError("a synchronous emulator needs mode 'lockstep' (real time needs its "
-                          "own thread to keep its timers)")
     raw = dict(config) if config is not None else load_toml(config_path)
     overrides = dict(loop_overrides or {})
     if rate_hz is not None:
@@ -199,7 +203,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         overrides["time_scale"] = float(time_scale)
     if mode == "lockstep" and "reference_time" not in (raw.get("loop") or {}):
         overrides.setdefault("reference_time", "cycle")  # plant time = SYNCs sent
-    if synchronous and "overrun_budget" not in (raw.get("safety") or {}):
+    if synchronous and mode == "lockstep" and "overrun_budget" not in (raw.get("safety") or {}):
         # the plant moves one period per SYNC, not with the wall clock: a late cycle
         # endangers nothing, so the consecutive-overrun budget is off unless configured
         raw["safety"] = {**(raw.get("safety") or {}), "overrun_budget": 1_000_000_000}
