@@ -283,6 +283,10 @@ def run_daemon(args: Any) -> int:
     finally:
         if notifier is not None:
             notifier.stop()
+            # the notifier's thread stops between two reads: frames still queued on the
+            # dump bus (the shutdown DISABLED commands above) go to the log here
+            while (msg := dump_bus.recv(0.05)) is not None:
+                writer(msg)
         if writer is not None:
             writer.stop()
         if dump_bus is not None:
