@@ -256,12 +256,11 @@ def run_daemon(args: Any) -> int:
     if args.record:
         recorder = Recorder(args.record, COLUMNS, capacity=settings.loop.record_capacity)
     bus = bus_from_args(args, receive_ids=receive_ids)
-    dump_bus = notifier = writer = None
+    dump_bus = notifier = None
     try:
         if args.candump:
             dump_bus = bus_from_args(args, receive_ids=None)
-            writer = can.Logger(args.candump)
-            notifier = can.Notifier(dump_bus, [writer], timeout=0.1)
+            notifier = CandumpWriter(dump_bus, args.candump)
         validator = FrameValidator(codecs, expected=expected_frames(settings))
         loop = build_loop(bus, codecs, validator, settings, setup, sink=recorder)
         print(f"ehs-rt run: {setup.controller} at {settings.loop.rate_hz:g} Hz "
@@ -282,13 +281,7 @@ def run_daemon(args: Any) -> int:
             restore()
     finally:
         if notifier is not None:
-            notifier.stop()
-            # the notifier's thread stops between two reads: frames still queued on the
-            # dump bus (the shutdown DISABLED commands above) go to the log here
-            while (msg := dump_bus.recv(0.05)) is not None:
-                writer(msg)
-        if writer is not None:
-            writer.stop()
+            notifier.stop()  # drains what is queued (the shutdown commands), closes the log
         if dump_bus is not None:
             dump_bus.shutdown()
         bus.shutdown()
@@ -299,6 +292,37 @@ def run_daemon(args: Any) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(d, indent=2))
     return 1 if result.state == State.FAULT else 0
+
+
+class CandumpWriter:
+    """``--candump FILE``: every frame on a second bus object into ``can.Logger(FILE)``,
+    from a thread of its own (not the loop's). Unlike ``can.Notifier``, :meth:`stop`
+    first drains what is still queued, so the log ends with the shutdown commands."""
+
+    def __init__(self, bus: Any, path: str, poll_s: float = 0.1) -> None:
+        self.bus = bus
+        import can
+
+        self.writer = can.Logger(path)
+        self.poll_s = poll_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="ehs-candump", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        recv, write = self.bus.recv, self.writer
+        while True:
+            msg = recv(self.poll_s)
+            if msg is not None:
+                write(msg)
+            elif self._stop.is_set():
+                return  # stopped and nothing left to read
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Write what is queued, then close the log (idempotent)."""
+        self._stop.set()
+        self._thread.join(timeout)
+        self.writer.stop()
 
 
 def expected_frames(settings: DaemonSettings) -> dict[str, float | None]:
