@@ -26,16 +26,7 @@ from __future__ import annotations
 
 from enum import IntEnum
 
-
-class DeviceState(IntEnum):
-    """``Valve_Status.DeviceState`` (VAL_ table of dbc/ehs.dbc)."""
-
-    INIT = 0
-    DISABLED = 1
-    HOLD = 2
-    ACTIVE = 3
-    FAULT_HOLD = 4
-    FAULT_DISABLED = 5
+from ehs_rt.can.cia408 import DeviceState
 
 
 class FaultCode(IntEnum):

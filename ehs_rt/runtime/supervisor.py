@@ -19,6 +19,8 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+from ehs_rt.can.cia408 import ControlWord
+from ehs_rt.can.cia408 import DeviceState as ValveState
 from ehs_rt.runtime.settings import LimitsSettings, SafetySettings
 
 
@@ -50,29 +52,6 @@ class Fault(IntEnum):
     NON_FINITE = 7
     SETPOINT_TIMEOUT = 8
     ESTOP = 9
-
-
-class ControlWord(IntEnum):
-    """CiA 408 control word of ``Valve_Command`` (bits D=1, H=2, M=4, R=8)."""
-
-    INIT = 0
-    DISABLED = 1
-    HOLD = 3
-    ACTIVE = 7
-    DISABLED_RESET = 9
-    HOLD_RESET = 11
-    ACTIVE_RESET = 15
-
-
-class ValveState(IntEnum):
-    """CiA 408 device state reported in ``Valve_Status.DeviceState``."""
-
-    INIT = 0
-    DISABLED = 1
-    HOLD = 2
-    ACTIVE = 3
-    FAULT_HOLD = 4
-    FAULT_DISABLED = 5
 
 
 class EStopCommand(IntEnum):
