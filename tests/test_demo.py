@@ -73,3 +73,40 @@ def test_demo_lockstep_is_deterministic_and_accurate(tmp_path, capsys, sim):
     assert d["emulator_thread"] is False and d["late_frames"] == 0
     assert d["cycles"] == DURATION * 1000
     assert d["rms_after_3s"] <= 2.0 * sim.metrics["rms_after_3s"]
+
+
+def test_real_time_tracks_with_a_jittered_sync_instant(monkeypatch):
+    """Real-time emulator on a virtual clock: every SYNC goes out 0-150 us after its
+    deadline (wake-up, drain and send jitter of a Python loop), so the sensors sample up
+    to 150 us off the t_k grid, about 0.1 mm at the trajectory's 0.7 m/s. The loop takes
+    the reference at the SYNC's instant: tracking stays near the lockstep figures and u
+    does not fall into the +-10 V alternation (with the reference at t_k: ~40 % of the
+    cycles saturated, e1 RMS ~2e-5 m)."""
+    import types
+
+    import numpy as np
+
+    import ehs_rt.runtime.loop as loop_mod
+    import ehs_rt.runtime.loopback as loopback
+
+    rng = np.random.default_rng(3)
+    clock = [10**12]  # ns; every reading of the loop's clock costs 1 us
+
+    def monotonic_ns() -> int:
+        clock[0] += 1000
+        return clock[0]
+
+    def sleep_until_ns(deadline_ns: int, spin_ns: int = 0, ts=None) -> int:
+        clock[0] = max(clock[0], deadline_ns + int(rng.uniform(0.0, 150e3)))
+        return clock[0] - deadline_ns
+
+    monkeypatch.setattr(loop_mod, "monotonic_ns", monotonic_ns)
+    monkeypatch.setattr(loop_mod, "sleep_until_ns", sleep_until_ns)
+    monkeypatch.setattr(loopback, "time", types.SimpleNamespace(monotonic=lambda: clock[0] * 1e-9))
+    res = loopback.run_loopback(2.0, mode="realtime", synchronous=True)
+    d = res.summary
+    assert d["faults"] == 0 and d["overruns"] == 0, (d["faults"], d["overruns"])
+    u = res.data["u"][res.data["state"] == 2]
+    saturated = float(np.mean(np.abs(u) > 9.9))
+    assert saturated < 0.01, saturated
+    assert d["rms"] < 1.2e-5, d["rms"]

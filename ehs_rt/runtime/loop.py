@@ -249,6 +249,14 @@ class ControlLoop:
         self.k_active = 0
         self.n_active = 0
         self._ref_by_cycles = lp.reference_time == "cycle"
+        # deadline time: the sensors sample when SYNC reaches them, i.e. when this loop
+        # sends it, which is t_k plus a wake-up / drain / send delay that varies by tens of
+        # us cycle to cycle; at up to 0.7 m/s each us is ~0.5 um of position, so the
+        # reference is taken at that instant (control time), not at t_k
+        self._ref_at_sync = not self._ref_by_cycles and not self.cyclic
+        self._sync_s_per_ns = 1e-9 / lp.time_scale
+        self._sync_late_ns = 0          #: SYNC(k) handed to the bus at t_k + this
+        self._sync_late_active_ns = 0   #: the same at the ACTIVE cycle (reference t = 0)
         self.ref_offset = 0.0
         self.k = 0
         self.k_end = 0
@@ -441,6 +449,8 @@ class ControlLoop:
             ref.advance()
             return ref.x1d, ref.x1d_dot
         x1d, x1d_dot = self._ref_table.at(self._i_active(k))
+        if self._ref_at_sync:  # at the sample instant (see __init__); |dt| < P typically
+            x1d += (self._sync_late_ns - self._sync_late_active_ns) * self._sync_s_per_ns * x1d_dot
         return x1d + self.ref_offset, x1d_dot
 
     def _i_active(self, k: int) -> int:
@@ -463,6 +473,7 @@ class ControlLoop:
         self.ctrl.reset(self._y, self._x3)
         self.k_active = k
         self.n_active = self.cycles
+        self._sync_late_active_ns = self._sync_late_ns
         if self.following_setpoints:
             self.reference.start(k, self.y)
             self.ref_offset = 0.0
@@ -478,6 +489,7 @@ class ControlLoop:
         if not self.cyclic:
             self._drain(k)
         self.c_sync.pack(k & 0xFF)
+        self._sync_late_ns = monotonic_ns() - deadline_ns  # the sample instant
         self._tx(self.c_sync.msg)
         i = self._recent_i  # the counters of the last SYNCs sent (skipped deadlines send none)
         self._recent_syncs[i] = k & 0xFF

@@ -107,9 +107,11 @@ class SynchronousEmulatorBus:
         self.emulator_bus = emulator_bus
 
     def send(self, msg: Any, timeout: float | None = None) -> None:
+        # the instant the loop hands the frame over (a SYNC: the sensors' sample instant),
+        # not after the virtual bus's per-receiver copies (tens of us, varying)
+        now = time.monotonic()
         self.bus.send(msg, timeout)
         recv, handle = self.emulator_bus.recv, self.emulator.handle
-        now = time.monotonic()
         while True:
             m = recv(0.0)
             if m is None:

@@ -50,7 +50,8 @@ class LoopSettings:
     reference_time: str = param("deadline", choices=("deadline", "cycle"),
                                 doc="trajectory time and --duration: deadlines x T (real "
                                     "plant), or cycles run x T (lockstep emulator: one T of "
-                                    "plant time per SYNC); default cycle when time_scale > 1")
+                                    "plant time per SYNC); default cycle when time_scale > 1. "
+                                    "deadline: the trajectory is taken at SYNC's send instant")
     status_every: int = param(10, "cycles", ge=1, le=1000,
                               doc="Controller_Status / Controller_Estimates every N cycles")
     stats_interval_s: float = param(1.0, "s", ge=0, doc="one stats line this often (0 = off)")
