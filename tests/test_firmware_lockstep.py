@@ -16,9 +16,14 @@ from firmware_sim.scripted import ScriptedController
 T, L = 1e-3, 4e-4
 
 
-def _pair(channel):
-    return (can.Bus(interface="virtual", channel=channel),
-            can.Bus(interface="virtual", channel=channel))
+@pytest.fixture
+def buses(virtual_channel):
+    """The emulator's and the scripted controller's bus on one virtual channel."""
+    emu_bus = can.Bus(interface="virtual", channel=virtual_channel)
+    ctl_bus = can.Bus(interface="virtual", channel=virtual_channel)
+    yield emu_bus, ctl_bus
+    emu_bus.shutdown()
+    ctl_bus.shutdown()
 
 
 def _quantised_pct(codecs, pct):
@@ -30,7 +35,7 @@ def _quantised_pct(codecs, pct):
     return c.values[c.index("SpoolSetpoint")]
 
 
-def test_lockstep_trajectory_equals_offline_plant_over_the_virtual_bus(virtual_channel):
+def test_lockstep_trajectory_equals_offline_plant_over_the_virtual_bus(buses):
     """Acceptance: scripted SYNC/command sequence through the emulator's own thread; its
     true state at each sample equals Plant integrated offline with [t_k, t_k + L) on the old
     command and [t_k + L, t_k+1) on command k (1e-9 relative, before quantisation)."""
@@ -39,7 +44,7 @@ def test_lockstep_trajectory_equals_offline_plant_over_the_virtual_bus(virtual_c
     cfg = EmulatorConfig(mode="lockstep", period_s=T, latency_s=L,
                          valve=ValveConfig(spool_model="ideal"),
                          sensors=SensorConfig(noise="none"))
-    emu_bus, ctl_bus = _pair(virtual_channel)
+    emu_bus, ctl_bus = buses
     codecs = load_codecs()
     emu = Emulator(emu_bus, config=cfg, plant_params=plant_params, disturbance=dist)
     ctl = ScriptedController(ctl_bus)
@@ -59,8 +64,6 @@ def test_lockstep_trajectory_equals_offline_plant_over_the_virtual_bus(virtual_c
         assert ctl.wait_for("LVDT_Position", timeout=5.0, Counter=n & 0xFF) is not None
     finally:
         emu.stop()
-        emu_bus.shutdown()
-        ctl_bus.shutdown()
     assert emu.error is None
     trace = emu.trace_array()
     assert trace.shape[0] == n + 1
@@ -94,111 +97,99 @@ def _drive(emu, ctl, k, now, cw=None, pct=0.0, hold=0.0, counter=None):
         emu.handle(ctl.command_message(cw, pct, hold, k if counter is None else counter), now)
 
 
-def test_watchdog_ten_cycles_to_fault_disabled_latched_until_r_bit(virtual_channel):
+def test_watchdog_ten_cycles_to_fault_disabled_latched_until_r_bit(buses):
     cfg = EmulatorConfig(mode="lockstep", valve=ValveConfig(failsafe_pct=-5.0))
-    emu_bus, ctl_bus = _pair(virtual_channel)
+    emu_bus, ctl_bus = buses
     emu = Emulator(emu_bus, config=cfg)
     ctl = ScriptedController(ctl_bus)
-    try:
-        now = 0.0
-        for k in range(20):  # commands 0..19, ACTIVE at 40 %
-            _drive(emu, ctl, k, now, cw=7, pct=40.0)
-            now += T
-        emu.handle(ctl.sync_message(20), now)  # applies command 19
-        assert emu.valve.state == DeviceState.ACTIVE
-        assert emu.hydraulics.spool_pct == pytest.approx(40.0, abs=0.1)
-        states = []
-        for k in range(21, 31):  # no commands from 20 on
-            now += T
-            emu.handle(ctl.sync_message(k), now)
-            states.append(emu.valve.state)
-        # ten cycles without a command (20..29): FAULT_DISABLED at SYNC 30, not before
-        assert states[:-1] == [DeviceState.ACTIVE] * 9
-        assert states[-1] == DeviceState.FAULT_DISABLED
-        assert emu.valve.fault_code == FaultCode.COMMAND_WATCHDOG
-        for k in range(31, 60):  # commands resume: still latched, spool at fail-safe
-            now += T
-            _drive(emu, ctl, k, now, cw=7, pct=40.0)
-            assert emu.valve.state == DeviceState.FAULT_DISABLED
-        assert emu.hydraulics.spool_pct == pytest.approx(-5.0, abs=0.01)
-        ctl.drain()
-        status = ctl.received["Valve_Status"][-1]
-        assert status["DeviceState"] == DeviceState.FAULT_DISABLED
-        assert status["FaultCode"] == FaultCode.COMMAND_WATCHDOG
-        assert status["SpoolActual"] == pytest.approx(-5.0, abs=0.01)
+    now = 0.0
+    for k in range(20):  # commands 0..19, ACTIVE at 40 %
+        _drive(emu, ctl, k, now, cw=7, pct=40.0)
         now += T
-        _drive(emu, ctl, 60, now, cw=15, pct=40.0)  # R bit 0 -> 1
-        for k in range(61, 64):
-            now += T
-            _drive(emu, ctl, k, now, cw=7, pct=40.0)
-        assert emu.valve.state == DeviceState.ACTIVE
-        assert emu.valve.fault_code == FaultCode.NONE
-        assert emu.hydraulics.spool_pct == pytest.approx(40.0, abs=0.1)
-    finally:
-        emu_bus.shutdown()
-        ctl_bus.shutdown()
-
-
-def test_invalid_commands_are_counted_ignored_and_end_in_command_e2e(virtual_channel):
-    emu_bus, ctl_bus = _pair(virtual_channel)
-    emu = Emulator(emu_bus, mode="lockstep")
-    ctl = ScriptedController(ctl_bus)
-    try:
-        now = 0.0
-        for k in range(5):
-            _drive(emu, ctl, k, now, cw=7, pct=20.0)
-            now += T
-        # a repeated counter, a bad CRC, an out-of-range setpoint (raw 20000 > 16384)
-        emu.handle(ctl.command_message(7, 90.0, counter=4), now)
-        emu.handle(ctl.command_message(7, 90.0, counter=5, corrupt_crc=True), now)
-        bad = ctl.command_message(7, 0.0, counter=6)
-        data = bytearray(bad.data)
-        data[2:4] = (20000).to_bytes(2, "little")
-        c = load_codecs()["Valve_Command"]
-        from ehs_rt.can import e2e_crc
-        data[7] = e2e_crc(c.frame_id, data)
-        emu.handle(can.Message(arbitration_id=c.frame_id, data=bytes(data), is_extended_id=False), now)
-        emu.handle(can.Message(arbitration_id=c.frame_id, data=b"\x07\x00", is_extended_id=False), now)
-        assert emu.stats.rejects == {"COUNTER": 1, "CRC": 1, "RANGE": 1, "DLC": 1}
-        assert emu.valve.rejects == 4
-        assert emu.valve.spool_setpoint == pytest.approx(20.0, abs=0.01)  # ignored
-        for k in range(5, 16):  # only invalid commands from now on
-            emu.handle(ctl.sync_message(k), now)
-            emu.handle(ctl.command_message(7, 20.0, counter=k, corrupt_crc=True), now)
-            now += T
+    emu.handle(ctl.sync_message(20), now)  # applies command 19
+    assert emu.valve.state == DeviceState.ACTIVE
+    assert emu.hydraulics.spool_pct == pytest.approx(40.0, abs=0.1)
+    states = []
+    for k in range(21, 31):  # no commands from 20 on
+        now += T
+        emu.handle(ctl.sync_message(k), now)
+        states.append(emu.valve.state)
+    # ten cycles without a command (20..29): FAULT_DISABLED at SYNC 30, not before
+    assert states[:-1] == [DeviceState.ACTIVE] * 9
+    assert states[-1] == DeviceState.FAULT_DISABLED
+    assert emu.valve.fault_code == FaultCode.COMMAND_WATCHDOG
+    for k in range(31, 60):  # commands resume: still latched, spool at fail-safe
+        now += T
+        _drive(emu, ctl, k, now, cw=7, pct=40.0)
         assert emu.valve.state == DeviceState.FAULT_DISABLED
-        assert emu.valve.fault_code == FaultCode.COMMAND_E2E
-        for k in range(16, 30):
-            emu.handle(ctl.sync_message(k), now)
-            now += T
-        ctl.drain()
-        assert ctl.received["Valve_Status"][-1]["CommandRejects"] == 4 + 11
-    finally:
-        emu_bus.shutdown()
-        ctl_bus.shutdown()
+    assert emu.hydraulics.spool_pct == pytest.approx(-5.0, abs=0.01)
+    ctl.drain()
+    status = ctl.received["Valve_Status"][-1]
+    assert status["DeviceState"] == DeviceState.FAULT_DISABLED
+    assert status["FaultCode"] == FaultCode.COMMAND_WATCHDOG
+    assert status["SpoolActual"] == pytest.approx(-5.0, abs=0.01)
+    now += T
+    _drive(emu, ctl, 60, now, cw=15, pct=40.0)  # R bit 0 -> 1
+    for k in range(61, 64):
+        now += T
+        _drive(emu, ctl, k, now, cw=7, pct=40.0)
+    assert emu.valve.state == DeviceState.ACTIVE
+    assert emu.valve.fault_code == FaultCode.NONE
+    assert emu.hydraulics.spool_pct == pytest.approx(40.0, abs=0.1)
 
 
-def test_sync_answers_status_every_ten_cycles_and_heartbeats(virtual_channel):
-    emu_bus, ctl_bus = _pair(virtual_channel)
+def test_invalid_commands_are_counted_ignored_and_end_in_command_e2e(buses):
+    emu_bus, ctl_bus = buses
     emu = Emulator(emu_bus, mode="lockstep")
     ctl = ScriptedController(ctl_bus)
-    try:
-        for k in range(300):
-            emu.handle(ctl.sync_message(k), 0.01 * k)  # 10 ms of wall clock per SYNC
-        ctl.drain()
-        r = ctl.received
-        assert [f["Counter"] for f in r["LVDT_Position"]] == [k & 0xFF for k in range(300)]
-        assert [f["Counter"] for f in r["Pressure"]] == [k & 0xFF for k in range(300)]
-        assert len(r["Valve_Status"]) == 30  # 100 Hz of simulated time
-        assert [f["Counter"] for f in r["Valve_Status"]] == list(range(30))
-        for name in ("Heartbeat_LVDT", "Heartbeat_Pressure", "Heartbeat_Valve"):
-            states = [f["NMTState"] for f in r[name]]
-            assert states[0] == 0 and set(states[1:]) == {5}  # BOOTUP, then OPERATIONAL
-            assert 28 <= len(states) <= 31  # 10 Hz of wall clock over 2.99 s
-        assert not ctl.bad
-        p = r["Pressure"][0]
-        assert p["P_A"] == pytest.approx(3.5e6) and p["P_B"] == pytest.approx(3.5e6)
-        assert p["P_S"] == pytest.approx(7e6)
-    finally:
-        emu_bus.shutdown()
-        ctl_bus.shutdown()
+    now = 0.0
+    for k in range(5):
+        _drive(emu, ctl, k, now, cw=7, pct=20.0)
+        now += T
+    # a repeated counter, a bad CRC, an out-of-range setpoint (raw 20000 > 16384)
+    emu.handle(ctl.command_message(7, 90.0, counter=4), now)
+    emu.handle(ctl.command_message(7, 90.0, counter=5, corrupt_crc=True), now)
+    bad = ctl.command_message(7, 0.0, counter=6)
+    data = bytearray(bad.data)
+    data[2:4] = (20000).to_bytes(2, "little")
+    c = load_codecs()["Valve_Command"]
+    from ehs_rt.can import e2e_crc
+    data[7] = e2e_crc(c.frame_id, data)
+    emu.handle(can.Message(arbitration_id=c.frame_id, data=bytes(data), is_extended_id=False), now)
+    emu.handle(can.Message(arbitration_id=c.frame_id, data=b"\x07\x00", is_extended_id=False), now)
+    assert emu.stats.rejects == {"COUNTER": 1, "CRC": 1, "RANGE": 1, "DLC": 1}
+    assert emu.valve.rejects == 4
+    assert emu.valve.spool_setpoint == pytest.approx(20.0, abs=0.01)  # ignored
+    for k in range(5, 16):  # only invalid commands from now on
+        emu.handle(ctl.sync_message(k), now)
+        emu.handle(ctl.command_message(7, 20.0, counter=k, corrupt_crc=True), now)
+        now += T
+    assert emu.valve.state == DeviceState.FAULT_DISABLED
+    assert emu.valve.fault_code == FaultCode.COMMAND_E2E
+    for k in range(16, 30):
+        emu.handle(ctl.sync_message(k), now)
+        now += T
+    ctl.drain()
+    assert ctl.received["Valve_Status"][-1]["CommandRejects"] == 4 + 11
+
+
+def test_sync_answers_status_every_ten_cycles_and_heartbeats(buses):
+    emu_bus, ctl_bus = buses
+    emu = Emulator(emu_bus, mode="lockstep")
+    ctl = ScriptedController(ctl_bus)
+    for k in range(300):
+        emu.handle(ctl.sync_message(k), 0.01 * k)  # 10 ms of wall clock per SYNC
+    ctl.drain()
+    r = ctl.received
+    assert [f["Counter"] for f in r["LVDT_Position"]] == [k & 0xFF for k in range(300)]
+    assert [f["Counter"] for f in r["Pressure"]] == [k & 0xFF for k in range(300)]
+    assert len(r["Valve_Status"]) == 30  # 100 Hz of simulated time
+    assert [f["Counter"] for f in r["Valve_Status"]] == list(range(30))
+    for name in ("Heartbeat_LVDT", "Heartbeat_Pressure", "Heartbeat_Valve"):
+        states = [f["NMTState"] for f in r[name]]
+        assert states[0] == 0 and set(states[1:]) == {5}  # BOOTUP, then OPERATIONAL
+        assert 28 <= len(states) <= 31  # 10 Hz of wall clock over 2.99 s
+    assert not ctl.bad
+    p = r["Pressure"][0]
+    assert p["P_A"] == pytest.approx(3.5e6) and p["P_B"] == pytest.approx(3.5e6)
+    assert p["P_S"] == pytest.approx(7e6)
