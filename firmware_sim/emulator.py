@@ -33,8 +33,9 @@ from ehs_rt.physics import DisturbanceParams, Plant, PlantParams
 from firmware_sim.config import EmulatorConfig
 from firmware_sim.dsm import DeviceState
 from firmware_sim.faults import Fault, NodeFaults, split_faults
+from firmware_sim.frames import tx_frame
 from firmware_sim.hydraulics import Hydraulics
-from firmware_sim.sensors import LvdtNode, PressureNode
+from firmware_sim.sensors import FRAME_LVDT, FRAME_PRESSURE, Sensors
 from firmware_sim.stats import EmulatorStats
 from firmware_sim.valve import ValveNode
 
@@ -92,9 +93,6 @@ class Emulator:
         groups = split_faults(faults)
         self.faults = tuple(faults)
         self.node_faults = {name: NodeFaults(fs, rnd) for name, fs in groups.items()}
-        self.lvdt = LvdtNode(cfg.sensors, self.node_faults["lvdt"], nprng)
-        self.pressure = PressureNode(cfg.sensors, self.node_faults["pressure"],
-                                     self.plant.params[0], nprng)
         self.valve = ValveNode(vcfg, self.hydraulics, self.node_faults["valve"], self.lockstep)
         self.stats = EmulatorStats()
         self.error: BaseException | None = None
@@ -109,12 +107,14 @@ class Emulator:
         self.cmd_id = self._c_cmd.frame_id
         self.estop_id = self._c_estop.frame_id
         self.rx_ids = [c[n].frame_id for n in RX_NAMES]
-        self._tx = {cd.frame_id: can.Message(arbitration_id=cd.frame_id, is_extended_id=False,
-                                             data=bytes(cd.length))
+        self.sensors = Sensors(cfg.sensors, self.node_faults["lvdt"], self.node_faults["pressure"],
+                               self.hydraulics, nprng, self._c_lvdt, self._c_pres)
+        self.lvdt, self.pressure = self.sensors.lvdt, self.sensors.pressure
+        # one message per frame id around its codec's buffer, sent as it is
+        self._tx = {cd.frame_id: tx_frame(cd)
                     for cd in (self._c_lvdt, self._c_pres, self._c_status, *(h for h, _ in self._hb))}
-        lv, pr, st, cm = self._c_lvdt, self._c_pres, self._c_status, self._c_cmd
-        self._i_pos, self._i_sf, self._i_oor = lv.index("Position"), lv.index("SensorFault"), lv.index("OutOfRange")
-        self._i_pa, self._i_pb, self._i_ps = pr.index("P_A"), pr.index("P_B"), pr.index("P_S")
+        self._tx_lvdt, self._tx_pres = self._tx[self._c_lvdt.frame_id], self._tx[self._c_pres.frame_id]
+        st, cm = self._c_status, self._c_cmd
         self._i_state, self._i_spool = st.index("DeviceState"), st.index("SpoolActual")
         self._i_fault, self._i_rej = st.index("FaultCode"), st.index("CommandRejects")
         self._i_cw, self._i_sp, self._i_hold = cm.index("ControlWord"), cm.index("SpoolSetpoint"), cm.index("HoldSetpoint")
@@ -128,6 +128,7 @@ class Emulator:
         self._pending = np.zeros((_PENDING, 3))
         self._n_pending = 0
         self._status_every = max(1, int(round(vcfg.status_period_s / self.period)))
+        self._sample_on_sync = cfg.sensors.trigger == "sync"
         self._status_counter = 0
         self._cyclic_counter = 0
         self._next_status = math.inf
@@ -149,12 +150,16 @@ class Emulator:
     def _warm_up(self, plant_params: PlantParams | None, disturbance: DisturbanceParams | None) -> None:
         """Compile (or load from numba's cache) every kernel now, not on the first SYNC."""
         scratch = Plant(plant_params, disturbance, max_substep=self.config.max_substep_s)
+        codecs = self.codecs
         for model in ("second_order", "ideal"):
             hyd = Hydraulics(scratch, model, self.config.valve.natural_frequency_hz,
                              self.config.valve.damping)
             hyd.set_setpoint(1.0)
             hyd.advance(self.config.max_substep_s)
-        self.pressure.sample(0.0, 0.0)
+            sensors = Sensors(self.config.sensors, NodeFaults((), random.Random(0)),
+                              NodeFaults((), random.Random(0)), hyd, np.random.default_rng(0),
+                              codecs["LVDT_Position"], codecs["Pressure"])
+            sensors.sample(self.config.max_substep_s, 0)
 
     # ---- public state ------------------------------------------------------------------
     @property
@@ -223,26 +228,29 @@ class Emulator:
             return
         counter = msg.data[0]
         valve = self.valve
+        dt = 0.0  # to the sample instant
         if self.lockstep:
             if self.started:
                 self.hydraulics.advance(self.latency)  # [t_k, t_k + L): previous command
                 self._apply_pending()
-                self.hydraulics.advance(self.period - self.latency)  # [t_k + L, t_{k+1})
+                dt = self.period - self.latency  # [t_k + L, t_{k+1})
             else:
                 self._start(now)
-            valve.watchdog(self.n_sync)
+        elif self.started:
+            dt = (now - self._t0) - self.plant.t
         else:
-            if self.started:
-                self._advance_to(now)
-            else:
-                self._start(now)
-            valve.watchdog(now)
+            self._start(now)
+        if self._sample_on_sync:
+            status = self.sensors.sample(dt, counter)  # integrate, sample, pack
+        else:
+            self.hydraulics.advance(dt)
+        valve.watchdog(self.n_sync if self.lockstep else now)
         t = self.plant.t
         valve.monitor(t)
         self.n_sync += 1
         self.stats.syncs += 1
-        if self.config.sensors.trigger == "sync":
-            self._send_sensors(counter, t, now)
+        if self._sample_on_sync:
+            self._send_sensors(counter, t, now, status)
         if self.lockstep and (self.n_sync - 1) % self._status_every == 0:
             self._send_status(t, now)
         self._record(counter)
@@ -312,21 +320,15 @@ class Emulator:
             if self.stats.tx_errors == 1:
                 log.warning("bus.send failed (%s); counting further failures silently", exc)
 
-    def _send_frame(self, codec) -> None:
-        """Send a packed codec's frame through this emulator's own message object whose
-        data is an immutable copy: python-can's virtual bus deep-copies every frame per
-        receiver, and a bytes payload copies 2-3x faster than the codec's bytearray (8
-        bytes allocated per frame instead; on socketcan the payload is copied anyway)."""
-        msg = self._tx[codec.frame_id]
-        msg.data = bytes(codec.data)
-        self._send(msg)
-
     def _send_data(self, codec, node: str, counter: int, t: float, now: float) -> None:
-        """Pack and send one node's data frame through that node's injected faults."""
+        """Pack (with the codec) and send one node's data frame through that node's
+        injected faults. The frame goes out in the emulator's :class:`TxFrame` around the
+        codec's buffer (python-can's virtual bus copies it per receiver, socketcan into the
+        kernel's frame)."""
         faults = self.node_faults[node]
         if not faults.any:
             codec.pack(counter)
-            self._send_frame(codec)
+            self._send(self._tx[codec.frame_id])
             return
         if faults.active("stop", t) is not None or faults.dropped(t):
             self.stats.dropped += 1
@@ -341,22 +343,20 @@ class Emulator:
             self._delayed.append((now + delay, copy))
             self.stats.delayed += 1
             return
-        self._send_frame(codec)
+        self._send(self._tx[codec.frame_id])
 
-    def _send_sensors(self, counter: int, t: float, now: float) -> None:
-        x = self.plant.x
-        lvdt, lv = self.lvdt, self._c_lvdt
-        y = lvdt.sample(t, float(x[0, 0]))  # Python floats: the codec rounds them faster
-        v = lv.values
-        v[self._i_pos] = y
-        v[self._i_sf] = 1 if lvdt.sensor_fault else 0
-        v[self._i_oor] = 1 if lvdt.out_of_range else 0
-        self._send_data(lv, "lvdt", counter, t, now)
-        pa, pb, ps = self.pressure.sample(t, float(x[0, 2]))
-        pr = self._c_pres
-        v = pr.values
-        v[self._i_pa], v[self._i_pb], v[self._i_ps] = pa, pb, ps
-        self._send_data(pr, "pressure", counter, t, now)
+    def _send_sensors(self, counter: int, t: float, now: float, status: int) -> None:
+        """Send the frames :meth:`Sensors.sample` packed (``status``: those it left to the
+        codec); a node with injected faults goes through :meth:`_send_data`."""
+        sensors = self.sensors
+        if status & 1 or self.lvdt.faults.any:
+            self._send_data(sensors.to_codec(FRAME_LVDT), "lvdt", counter, t, now)
+        else:
+            self._send(self._tx_lvdt)
+        if status & 2 or self.pressure.faults.any:
+            self._send_data(sensors.to_codec(FRAME_PRESSURE), "pressure", counter, t, now)
+        else:
+            self._send(self._tx_pres)
 
     def _send_status(self, t: float, now: float) -> None:
         st, valve = self._c_status, self.valve
@@ -376,7 +376,7 @@ class Emulator:
                 continue
             codec.values[0] = state
             codec.pack(0)
-            self._send_frame(codec)
+            self._send(self._tx[codec.frame_id])
         self._hb_sent = True
 
     def _record(self, counter: int) -> None:
@@ -418,10 +418,10 @@ class Emulator:
             self._send_status(t, now)
             self._next_status = _next_deadline(self._next_status, self.config.valve.status_period_s, now)
         if now >= self._next_cyclic:
-            self._advance_to(now)
+            status = self.sensors.sample((now - self._t0) - self.plant.t, self._cyclic_counter)
             t = self.plant.t
             valve.monitor(t)
-            self._send_sensors(self._cyclic_counter, t, now)
+            self._send_sensors(self._cyclic_counter, t, now, status)
             self._record(self._cyclic_counter)
             self._cyclic_counter = (self._cyclic_counter + 1) & 0xFF
             self._next_cyclic = _next_deadline(self._next_cyclic, self.config.sensors.cycle_time_s, now)

@@ -7,8 +7,8 @@ The spool is a second-order lag from its setpoint r [%] to its position x [%]::
 integrated exactly (closed form) with r held, and the plant sees u = x u_max / 100 [V].
 Over each RK4 sub-step the plant's input is the spool's exact mean over that sub-step, so
 the plant integrator (``ehs_rt.physics.plant.rk4_advance``) is reused unchanged. With
-``spool_model = "ideal"`` the plant is advanced by ``Plant.advance`` with u held, exactly as
-the offline simulation does (the lockstep acceptance test relies on it).
+``spool_model = "ideal"`` the plant is advanced by ``Plant.advance``'s integrator with u
+held, exactly as the offline simulation does (the lockstep acceptance test relies on it).
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def lag_step(e0: float, v0: float, h: float, wn: float, zeta: float):
 
 # columns of the spool state (n_axes, 3) and of the kernel's scalar block
 SP_POS, SP_VEL, SP_SET = 0, 1, 2
-K_T0, K_DT, K_NSUB, K_WN, K_ZETA, K_UMAX = range(6)
+K_T0, K_DT, K_NSUB, K_WN, K_ZETA, K_UMAX, K_IDEAL = range(7)
 
 
 @njit
@@ -93,6 +93,20 @@ def advance_with_spool(x: np.ndarray, spool: np.ndarray, stuck: np.ndarray, u_bu
         rk4_advance(x, u_buf, t0 + j * h, h, 1, params, dist)
 
 
+@njit
+def advance_hydraulics(x: np.ndarray, spool: np.ndarray, stuck: np.ndarray, u_buf: np.ndarray,
+                       k: np.ndarray, params: np.ndarray, dist: np.ndarray) -> None:
+    """One step of :class:`Hydraulics` as :meth:`Hydraulics.set_step` left it in ``k``:
+    nothing for ``k[K_DT] <= 0``; the ideal valve (``k[K_IDEAL]``) is ``Plant.advance``'s
+    integrator with ``u_buf`` held; otherwise :func:`advance_with_spool`."""
+    if k[K_DT] <= 0.0:
+        return
+    if k[K_IDEAL] != 0.0:
+        rk4_advance(x, u_buf, k[K_T0], k[K_DT], int(k[K_NSUB]), params, dist)
+    else:
+        advance_with_spool(x, spool, stuck, u_buf, k, params, dist)
+
+
 class Hydraulics:
     """Spool and plant of one valve-driven axis, advanced in place (allocation-free).
 
@@ -119,8 +133,9 @@ class Hydraulics:
         self.spool = self._state[:, SP_POS:SP_SET]
         #: spool setpoint view (n_axes,) [%] (what the valve electronics command)
         self.setpoint = self._state[:, SP_SET]
-        self._k = np.zeros(6)
+        self._k = np.zeros(7)
         self._k[K_WN], self._k[K_ZETA], self._k[K_UMAX] = self.wn, self.zeta, self.u_max
+        self._k[K_IDEAL] = 1.0 if self.ideal else 0.0
         #: spool held where it is (fault injection ``valve:stuck``)
         self.stuck = np.zeros(n, dtype=np.bool_)
         #: plant input during the last sub-step [V]
@@ -155,16 +170,28 @@ class Hydraulics:
             self.spool[0, 0] = pos
             self.u[0] = self._volts(pos)
 
+    def set_step(self, dt: float) -> None:
+        """Prepare the kernel block for a step of ``dt`` [s] from ``plant.t`` (no step for
+        ``dt <= 0``); sub-steps as ``Plant.advance`` chooses them."""
+        plant, k = self.plant, self._k
+        k[K_T0] = plant.t
+        if dt > 0.0:
+            k[K_DT] = dt
+            k[K_NSUB] = max(1, math.ceil(dt / plant.max_substep - 1e-9))
+        else:
+            k[K_DT] = 0.0
+
+    def kernel_args(self) -> tuple[np.ndarray, ...]:
+        """The arrays of :func:`advance_hydraulics`, in its order (for fused kernels)."""
+        plant = self.plant
+        return plant.x, self._state, self.stuck, self.u, self._k, plant.params, plant.dist
+
     def advance(self, dt: float) -> None:
         """Integrate ``dt`` [s] with the present setpoint held."""
         if dt <= 0.0:
             return
+        self.set_step(dt)
         plant = self.plant
-        if self.ideal:
-            plant.advance(dt, self.u)
-            return
-        k = self._k
-        k[K_T0], k[K_DT] = plant.t, dt
-        k[K_NSUB] = max(1, math.ceil(dt / plant.max_substep - 1e-9))
-        advance_with_spool(plant.x, self._state, self.stuck, self.u, k, plant.params, plant.dist)
+        advance_hydraulics(plant.x, self._state, self.stuck, self.u, self._k, plant.params,
+                           plant.dist)
         plant.t += dt

@@ -1,22 +1,86 @@
-"""The LVDT and pressure nodes: sample the true plant, add noise, hand values to the codec.
+"""The LVDT and pressure nodes: sample the true plant, add noise, quantise into their frames.
 
-Quantisation is the codec's (the DBC scaling: 10 nm per LVDT count, 0.5 kPa per pressure
-count); the values kept here (``y``, ``p_a`` ...) are before quantisation.
+One kernel call per sample (:func:`advance_and_sample`): it advances the hydraulics to the
+sample instant, measures y = x1 + noise (clamped to the measuring range) and the chamber
+pressures P_A, P_B from x3 (symmetric cylinder) and P_S, each plus its noise and at least
+0 Pa, and packs LVDT_Position and Pressure into the codecs' own buffers
+(:func:`firmware_sim.frames.pack_frame`: the DBC scaling is the quantisation, 10 nm per
+LVDT count, 0.5 kPa per pressure count). The noise values are drawn in Python before the
+call (the paper's signals are functions of the sample time). The measured values, before
+quantisation and after injected faults, stay in the nodes' shared ``io`` block (``y``,
+``p_a`` ...).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import numpy as np
 
+from ehs_rt._jit import njit
+from ehs_rt.can.codec import Codec
 from ehs_rt.physics import chamber_pressures
 from ehs_rt.physics.noise import paper_noise
 from ehs_rt.physics.params import P_PS
 from firmware_sim.config import SensorConfig
 from firmware_sim.faults import NodeFaults
+from firmware_sim.frames import frame_table, pack_frame
+from firmware_sim.hydraulics import Hydraulics, advance_hydraulics
 
 _BLOCK = 4096  # white-noise samples drawn at a time (refilled in place)
+
+# slots of the io block shared by the kernel and the nodes
+IO_ZERO = 0  # always 0.0: frame signals the emulator does not set
+IO_NOISE_Y, IO_NOISE_PA, IO_NOISE_PB, IO_NOISE_PS = 1, 2, 3, 4  # noise of this sample
+IO_RANGE = 5  # LVDT measuring range [m]
+IO_COUNTER = 6  # Counter of the frames
+IO_Y, IO_OOR, IO_SF = 7, 8, 9  # position [m], OutOfRange, SensorFault
+IO_PA, IO_PB, IO_PS = 10, 11, 12  # chamber and supply pressures [Pa]
+IO_N = 13
+
+#: the physics' chamber model, compiled for the kernel (it is plain Python there)
+_chamber_pressures = njit(chamber_pressures)
+
+#: frames of the kernel (rows of its pack table) and where their signals come from
+FRAME_LVDT, FRAME_PRESSURE = 0, 1
+LVDT_SOURCES: Mapping[str, int] = {"Position": IO_Y, "SensorFault": IO_SF, "OutOfRange": IO_OOR}
+PRESSURE_SOURCES: Mapping[str, int] = {"P_A": IO_PA, "P_B": IO_PB, "P_S": IO_PS}
+
+
+@njit
+def advance_and_sample(x: np.ndarray, spool: np.ndarray, stuck: np.ndarray, u: np.ndarray,
+                       k: np.ndarray, params: np.ndarray, dist: np.ndarray, io: np.ndarray,
+                       tab: np.ndarray, lvdt_buf: np.ndarray, pressure_buf: np.ndarray) -> int:
+    """Advance the hydraulics as ``k`` says (:func:`advance_hydraulics`), sample axis 0 into
+    ``io`` and pack both frames. Returns the frames the kernel could not pack (bit 0
+    LVDT_Position, bit 1 Pressure: a value outside its field), for the codec to pack."""
+    advance_hydraulics(x, spool, stuck, u, k, params, dist)
+    # LVDT: y = x1 + noise, clamped to the measuring range (and flagged)
+    y = x[0, 0] + io[IO_NOISE_Y]
+    rng = io[IO_RANGE]
+    oor = not -rng <= y <= rng
+    if oor or not math.isfinite(y):
+        y = math.copysign(rng, y) if math.isfinite(y) else rng
+        oor = True
+    io[IO_Y] = y
+    io[IO_OOR] = 1.0 if oor else 0.0
+    io[IO_SF] = 0.0
+    # pressures: P_A, P_B of x3 = A P_L / m, P_S the supply; a transducer reads >= 0 Pa
+    pa, pb = _chamber_pressures(x[0, 2], params[0])
+    pa += io[IO_NOISE_PA]
+    pb += io[IO_NOISE_PB]
+    ps = params[0, P_PS] + io[IO_NOISE_PS]
+    io[IO_PA] = 0.0 if pa < 0.0 else pa  # (NaN stays NaN: the codec then refuses it)
+    io[IO_PB] = 0.0 if pb < 0.0 else pb
+    io[IO_PS] = 0.0 if ps < 0.0 else ps
+    counter = int(io[IO_COUNTER])
+    status = 0
+    if not pack_frame(lvdt_buf, tab, FRAME_LVDT, io, counter):
+        status |= 1
+    if not pack_frame(pressure_buf, tab, FRAME_PRESSURE, io, counter):
+        status |= 2
+    return status
 
 
 class WhiteNoise:
@@ -40,16 +104,29 @@ class LvdtNode:
     """Position transducer: y = x1 + noise, clamped to the measuring range.
 
     :param cfg: ``[sensors]``.
-    :param faults: this node's injected faults (freeze, sensorfault use the values here).
+    :param faults: this node's injected faults (freeze, sensorfault act on the sample).
+    :param io: the sensors' shared io block (slots ``IO_*``).
     """
 
-    def __init__(self, cfg: SensorConfig, faults: NodeFaults, rng: np.random.Generator) -> None:
+    def __init__(self, cfg: SensorConfig, faults: NodeFaults, rng: np.random.Generator,
+                 io: np.ndarray) -> None:
         self.cfg = cfg
         self.faults = faults
         self._white = WhiteNoise(rng)
-        self.y = 0.0  #: last measured position [m] before quantisation
-        self.out_of_range = False
-        self.sensor_fault = False
+        self.io = io
+
+    @property
+    def y(self) -> float:
+        """Last measured position [m] before quantisation."""
+        return float(self.io[IO_Y])
+
+    @property
+    def out_of_range(self) -> bool:
+        return bool(self.io[IO_OOR])
+
+    @property
+    def sensor_fault(self) -> bool:
+        return bool(self.io[IO_SF])
 
     def noise(self, t: float) -> float:
         """Position noise [m] at simulated time ``t`` [s]."""
@@ -60,50 +137,109 @@ class LvdtNode:
             return self.cfg.white_sigma_m * self._white.next()
         return 0.0
 
-    def sample(self, t: float, x1: float) -> float:
-        """Measure at ``t`` [s] with true position ``x1`` [m]; returns y [m]."""
-        y = x1 + self.noise(t)
-        rng = self.cfg.lvdt_range_m
-        self.out_of_range = not -rng <= y <= rng
-        if self.out_of_range or not math.isfinite(y):
-            y = math.copysign(rng, y) if math.isfinite(y) else rng
-            self.out_of_range = True
-        self.sensor_fault = False
-        if self.faults.any:
-            (y,) = self.faults.frozen(t, (y,))
-            self.sensor_fault = self.faults.active("sensorfault", t) is not None
-        self.y = y
-        return y
+    def apply_faults(self, t: float) -> None:
+        """Injected freeze and sensorfault on the sample at ``t`` [s] (fault path only)."""
+        io = self.io
+        (io[IO_Y],) = self.faults.frozen(t, (float(io[IO_Y]),))
+        io[IO_SF] = 1.0 if self.faults.active("sensorfault", t) is not None else 0.0
 
 
 class PressureNode:
     """Chamber pressures P_A, P_B from the load pressure (symmetric cylinder) and P_S.
 
-    :param params: one packed plant-parameter row (``Plant.params[0]``).
+    :param io: the sensors' shared io block (slots ``IO_*``).
     """
 
-    def __init__(self, cfg: SensorConfig, faults: NodeFaults, params: np.ndarray,
-                 rng: np.random.Generator) -> None:
+    def __init__(self, cfg: SensorConfig, faults: NodeFaults, rng: np.random.Generator,
+                 io: np.ndarray) -> None:
         self.cfg = cfg
         self.faults = faults
-        self.params = params
         self._white = WhiteNoise(rng)
-        self.p_a = self.p_b = 0.0  #: last measured chamber pressures [Pa]
-        self._ps = float(params[P_PS])
-        self.p_s = self._ps  #: last measured supply pressure [Pa]
+        self._sigma = cfg.pressure_sigma_pa
+        self.io = io
 
-    def sample(self, t: float, x3: float) -> tuple[float, float, float]:
-        """Measure at ``t`` [s] with true x3 = A P_L / m [m/s^2]; returns (P_A, P_B, P_S) [Pa]."""
-        pa, pb = chamber_pressures(x3, self.params)
-        pa, pb, ps = float(pa), float(pb), self._ps
-        sigma = self.cfg.pressure_sigma_pa
+    @property
+    def p_a(self) -> float:
+        """Last measured chamber pressure A [Pa] before quantisation."""
+        return float(self.io[IO_PA])
+
+    @property
+    def p_b(self) -> float:
+        return float(self.io[IO_PB])
+
+    @property
+    def p_s(self) -> float:
+        """Last measured supply pressure [Pa]."""
+        return float(self.io[IO_PS])
+
+    def draw_noise(self) -> None:
+        """White noise of P_A, P_B, P_S into the io block (nothing when sigma is 0)."""
+        sigma = self._sigma
         if sigma > 0.0:
-            pa += sigma * self._white.next()
-            pb += sigma * self._white.next()
-            ps += sigma * self._white.next()
-        # a transducer cannot read below 0 Pa (the frame is unsigned)
-        pa, pb, ps = max(pa, 0.0), max(pb, 0.0), max(ps, 0.0)
-        if self.faults.any:
-            pa, pb, ps = self.faults.frozen(t, (pa, pb, ps))
-        self.p_a, self.p_b, self.p_s = pa, pb, ps
-        return pa, pb, ps
+            io, w = self.io, self._white
+            io[IO_NOISE_PA] = sigma * w.next()
+            io[IO_NOISE_PB] = sigma * w.next()
+            io[IO_NOISE_PS] = sigma * w.next()
+
+    def apply_faults(self, t: float) -> None:
+        """Injected freeze on the sample at ``t`` [s] (fault path only)."""
+        io = self.io
+        io[IO_PA], io[IO_PB], io[IO_PS] = self.faults.frozen(
+            t, (float(io[IO_PA]), float(io[IO_PB]), float(io[IO_PS])))
+
+
+class Sensors:
+    """The LVDT and pressure nodes, sampled and packed by one kernel call per sample.
+
+    :param hydraulics: the axis they measure (advanced by :meth:`sample`).
+    :param lvdt, pressure: the codecs whose ``data`` buffers receive the frames.
+    """
+
+    def __init__(self, cfg: SensorConfig, lvdt_faults: NodeFaults, pressure_faults: NodeFaults,
+                 hydraulics: Hydraulics, rng: np.random.Generator, lvdt: Codec,
+                 pressure: Codec) -> None:
+        self.io = np.zeros(IO_N)
+        self.io[IO_RANGE] = cfg.lvdt_range_m
+        self.io[IO_PS] = hydraulics.plant.params[0, P_PS]
+        self.lvdt = LvdtNode(cfg, lvdt_faults, rng, self.io)
+        self.pressure = PressureNode(cfg, pressure_faults, rng, self.io)
+        self.hydraulics = hydraulics
+        self.codecs = (lvdt, pressure)
+        sources = (LVDT_SOURCES, PRESSURE_SOURCES)
+        self.table = frame_table(self.codecs, sources, IO_ZERO)
+        # codec path (faults, or a value outside its field): (codec index, io slot, int?)
+        self._to_codec = tuple(
+            tuple((c.index(name), slot, c.signals[c.index(name)].integer)
+                  for name, slot in src.items())
+            for c, src in zip(self.codecs, sources))
+        buffers = tuple(np.frombuffer(c.data, dtype=np.uint8) for c in self.codecs)
+        self._args = (*hydraulics.kernel_args(), self.io, self.table, *buffers)
+        self._plant = hydraulics.plant
+
+    def sample(self, dt: float, counter: int) -> int:
+        """Advance the hydraulics by ``dt`` [s] (none if <= 0), sample at the new ``t`` and
+        pack both frames with ``counter``. Returns the frames the codec must pack (bit 0
+        LVDT_Position, bit 1 Pressure); injected freeze/sensorfault are applied here."""
+        plant = self._plant
+        t = plant.t + dt if dt > 0.0 else plant.t
+        io = self.io
+        io[IO_NOISE_Y] = self.lvdt.noise(t)
+        self.pressure.draw_noise()
+        io[IO_COUNTER] = counter
+        self.hydraulics.set_step(dt)
+        status = advance_and_sample(*self._args)
+        plant.t = t
+        if self.lvdt.faults.any:
+            self.lvdt.apply_faults(t)
+        if self.pressure.faults.any:
+            self.pressure.apply_faults(t)
+        return status
+
+    def to_codec(self, frame: int) -> Codec:
+        """Copy frame ``frame``'s measured values into its codec's ``values`` (for packing
+        by the codec: the fault path); returns the codec."""
+        codec, io = self.codecs[frame], self.io
+        v = codec.values
+        for i, slot, integer in self._to_codec[frame]:
+            v[i] = int(io[slot]) if integer else float(io[slot])
+        return codec
