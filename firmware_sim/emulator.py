@@ -35,7 +35,7 @@ from firmware_sim.dsm import DeviceState
 from firmware_sim.faults import Fault, NodeFaults, split_faults
 from firmware_sim.frames import tx_frame
 from firmware_sim.hydraulics import Hydraulics
-from firmware_sim.sensors import FRAME_LVDT, FRAME_PRESSURE, Sensors
+from firmware_sim.sensors import FRAME_LVDT, FRAME_PRESSURE, TRACE_COLUMNS, Sensors
 from firmware_sim.stats import EmulatorStats
 from firmware_sim.valve import ValveNode
 
@@ -46,9 +46,6 @@ RX_NAMES = ("SYNC", "Valve_Command", "EStop")
 
 #: NMT states of the heartbeat
 NMT_BOOTUP, NMT_OPERATIONAL = 0, 5
-
-#: columns of :meth:`Emulator.trace_array` (one row per SYNC, at the sample instant)
-TRACE_COLUMNS = ("t", "x1", "x2", "x3", "u", "spool_pct", "y", "counter")
 
 _PENDING = 16  # lockstep: commands buffered per cycle (more are applied on arrival)
 
@@ -107,8 +104,14 @@ class Emulator:
         self.cmd_id = self._c_cmd.frame_id
         self.estop_id = self._c_estop.frame_id
         self.rx_ids = [c[n].frame_id for n in RX_NAMES]
+        # trace of the true state at each sample (before noise and quantisation): one row
+        # per SYNC (TRACE_COLUMNS), written by the sensors' kernel
+        cap = cfg.trace_capacity
+        self._trace = np.zeros((max(cap, 1), len(TRACE_COLUMNS)))
+        self._trace_cap = cap
+        self._trace_n = 0
         self.sensors = Sensors(cfg.sensors, self.node_faults["lvdt"], self.node_faults["pressure"],
-                               self.hydraulics, nprng, self._c_lvdt, self._c_pres)
+                               self.hydraulics, nprng, self._c_lvdt, self._c_pres, self._trace)
         self.lvdt, self.pressure = self.sensors.lvdt, self.sensors.pressure
         # one message per frame id around its codec's buffer, sent as it is
         self._tx = {cd.frame_id: tx_frame(cd)
@@ -136,12 +139,6 @@ class Emulator:
         self._next_hb = -math.inf
         self._hb_sent = False
         self._delayed: list[tuple[float, can.Message]] = []
-
-        # trace of the true state at each sample (before noise and quantisation)
-        cap = cfg.trace_capacity
-        self._trace = np.zeros((max(cap, 1), len(TRACE_COLUMNS)))
-        self._trace_cap = cap
-        self._trace_n = 0
 
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -194,9 +191,24 @@ class Emulator:
 
     # ---- frames in ---------------------------------------------------------------------
     def handle(self, msg: can.Message, now: float) -> None:
-        """Process one received frame at wall-clock ``now`` [s, monotonic], then the timers."""
+        """Process one received frame at wall-clock ``now`` [s, monotonic], then the timers.
+
+        A SYNC's whole handling (integrate, sample, pack, send, the timers it makes due)
+        is the work per SYNC of ``stats.work`` (wall) and ``stats.work_cpu`` (this
+        thread's CPU time); the clock reads around it are not part of it."""
         self.stats.frames_in += 1
         fid = msg.arbitration_id
+        if fid == self.sync_id and not (msg.is_extended_id or msg.is_remote_frame
+                                        or msg.is_error_frame):
+            cpu_start = time.thread_time_ns()
+            t_start = time.perf_counter_ns()
+            handled = self._on_sync(msg, now)
+            self.tick(now)
+            t_end = time.perf_counter_ns()
+            cpu_end = time.thread_time_ns()
+            if handled:
+                self.stats.add_work((t_end - t_start) * 1e-3, (cpu_end - cpu_start) * 1e-3)
+            return
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
             if fid in self.rx_ids:
                 self.stats.reject(Reject.FRAME.name)
@@ -204,8 +216,6 @@ class Emulator:
                     self.valve.rejected()
             else:
                 self.stats.ignored += 1
-        elif fid == self.sync_id:
-            self._on_sync(msg, now)
         elif fid == self.cmd_id:
             self._on_command(msg, now)
         elif fid == self.estop_id:
@@ -220,12 +230,11 @@ class Emulator:
         if dt > 0.0:
             self.hydraulics.advance(dt)
 
-    def _on_sync(self, msg: can.Message, now: float) -> None:
-        t_start = time.perf_counter_ns()
-        cpu_start = time.thread_time_ns()
+    def _on_sync(self, msg: can.Message, now: float) -> bool:
+        """Integrate to the sample instant, sample, answer; False for a refused SYNC."""
         if len(msg.data) != self._c_sync.length:
             self.stats.reject(Reject.DLC.name)
-            return
+            return False
         counter = msg.data[0]
         valve = self.valve
         dt = 0.0  # to the sample instant
@@ -240,22 +249,27 @@ class Emulator:
             dt = (now - self._t0) - self.plant.t
         else:
             self._start(now)
+        hyd = self.hydraulics
         if self._sample_on_sync:
-            status = self.sensors.sample(dt, counter)  # integrate, sample, pack
+            row = self._trace_row()
+            status = self.sensors.sample(dt, counter, row)  # integrate, sample, pack, trace
+            changes = hyd.changes
         else:
-            self.hydraulics.advance(dt)
+            hyd.advance(dt)
         valve.watchdog(self.n_sync if self.lockstep else now)
         t = self.plant.t
         valve.monitor(t)
         self.n_sync += 1
         self.stats.syncs += 1
         if self._sample_on_sync:
+            if hyd.changes != changes and row >= 0:
+                self.sensors.retrace_spool(row)  # the valve moved the spool since the sample
             self._send_sensors(counter, t, now, status)
+        else:
+            self._record(counter)
         if self.lockstep and (self.n_sync - 1) % self._status_every == 0:
             self._send_status(t, now)
-        self._record(counter)
-        self.stats.work.add((time.perf_counter_ns() - t_start) * 1e-3)
-        self.stats.work_cpu.add((time.thread_time_ns() - cpu_start) * 1e-3)
+        return True
 
     def _start(self, now: float) -> None:
         self.started = True
@@ -379,16 +393,25 @@ class Emulator:
             self._send(self._tx[codec.frame_id])
         self._hb_sent = True
 
-    def _record(self, counter: int) -> None:
+    def _trace_row(self) -> int:
+        """The trace row of the next sample (-1: no trace)."""
         cap = self._trace_cap
         if cap == 0:
+            return -1
+        row = self._trace_n % cap
+        self._trace_n += 1
+        return row
+
+    def _record(self, counter: int) -> None:
+        """A trace row at a SYNC without a sample (sensors on their own timer)."""
+        i = self._trace_row()
+        if i < 0:
             return
-        row = self._trace[self._trace_n % cap]
+        row = self._trace[i]
         x = self.plant.x
         row[0], row[1], row[2], row[3] = self.plant.t, x[0, 0], x[0, 1], x[0, 2]
         row[4], row[5], row[6], row[7] = (self.hydraulics.u[0], self.hydraulics.spool_pct,
                                           self.lvdt.y, counter)
-        self._trace_n += 1
 
     # ---- timers ------------------------------------------------------------------------
     def tick(self, now: float) -> None:
@@ -418,11 +441,13 @@ class Emulator:
             self._send_status(t, now)
             self._next_status = _next_deadline(self._next_status, self.config.valve.status_period_s, now)
         if now >= self._next_cyclic:
-            status = self.sensors.sample((now - self._t0) - self.plant.t, self._cyclic_counter)
+            row = self._trace_row()
+            status = self.sensors.sample((now - self._t0) - self.plant.t, self._cyclic_counter, row)
             t = self.plant.t
             valve.monitor(t)
+            if row >= 0:
+                self.sensors.retrace_spool(row)
             self._send_sensors(self._cyclic_counter, t, now, status)
-            self._record(self._cyclic_counter)
             self._cyclic_counter = (self._cyclic_counter + 1) & 0xFF
             self._next_cyclic = _next_deadline(self._next_cyclic, self.config.sensors.cycle_time_s, now)
 

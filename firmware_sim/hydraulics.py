@@ -54,23 +54,31 @@ def lag_step(e0: float, v0: float, h: float, wn: float, zeta: float):
     return e1, v1, integral
 
 
-# columns of the spool state (n_axes, 3) and of the kernel's scalar block
-SP_POS, SP_VEL, SP_SET = 0, 1, 2
-K_T0, K_DT, K_NSUB, K_WN, K_ZETA, K_UMAX, K_IDEAL = range(7)
+# columns of the spool state (n_axes, 5): position [%], velocity [%/s], setpoint [%],
+# stuck (1.0: the spool does not move), plant input u [V]; and of the kernel's scalar block
+SP_POS, SP_VEL, SP_SET, SP_STUCK, SP_U = range(5)
+K_T0, K_DT, K_HMAX, K_WN, K_ZETA, K_UMAX, K_IDEAL = range(7)
 
 
 @njit
-def advance_with_spool(x: np.ndarray, spool: np.ndarray, stuck: np.ndarray, u_buf: np.ndarray,
-                       k: np.ndarray, params: np.ndarray, dist: np.ndarray) -> None:
-    """Advance plant ``x`` (n_axes, 3) and ``spool`` (n_axes, 3: position [%], velocity
-    [%/s], setpoint [%] held) by ``k[K_DT]`` seconds from ``k[K_T0]`` in ``k[K_NSUB]``
-    sub-steps (spool lag wn ``k[K_WN]``, zeta ``k[K_ZETA]``; 100 % = ``k[K_UMAX]`` V).
+def n_substeps(dt: float, max_substep: float) -> int:
+    """RK4 sub-steps for ``dt`` [s], as ``ehs_rt.physics.Plant.advance`` chooses them."""
+    return max(1, math.ceil(dt / max_substep - 1e-9))
 
-    ``stuck`` (n_axes,) bool: that spool does not move; ``u_buf`` (n_axes,) receives the
-    plant input [V]. Few, array-only arguments: numba's dispatch costs per argument.
+
+@njit
+def advance_with_spool(x: np.ndarray, spool: np.ndarray, k: np.ndarray, params: np.ndarray,
+                       dist: np.ndarray) -> None:
+    """Advance plant ``x`` (n_axes, 3) and ``spool`` (n_axes, 5: ``SP_*``, setpoint held)
+    by ``k[K_DT]`` seconds from ``k[K_T0]`` in sub-steps of at most ``k[K_HMAX]`` (spool lag
+    wn ``k[K_WN]``, zeta ``k[K_ZETA]``; 100 % = ``k[K_UMAX]`` V); ``spool[:, SP_U]``
+    receives the plant input [V]. Few, array-only arguments: numba's dispatch costs per
+    argument.
     """
-    t0, dt, n_sub = k[K_T0], k[K_DT], int(k[K_NSUB])
+    t0, dt = k[K_T0], k[K_DT]
+    n_sub = n_substeps(dt, k[K_HMAX])
     wn, zeta, u_max = k[K_WN], k[K_ZETA], k[K_UMAX]
+    u_buf = spool[:, SP_U]
     h = dt / n_sub
     a11, a12, a21, a22 = lag_coefficients(h, wn, zeta)  # one h for every sub-step
     k_int = 2.0 * zeta * wn
@@ -78,7 +86,7 @@ def advance_with_spool(x: np.ndarray, spool: np.ndarray, stuck: np.ndarray, u_bu
     for j in range(n_sub):
         for i in range(x.shape[0]):
             r = spool[i, SP_SET]
-            if stuck[i]:
+            if spool[i, SP_STUCK] != 0.0:
                 spool[i, SP_VEL] = 0.0
                 mean = spool[i, SP_POS]
             else:
@@ -94,17 +102,18 @@ def advance_with_spool(x: np.ndarray, spool: np.ndarray, stuck: np.ndarray, u_bu
 
 
 @njit
-def advance_hydraulics(x: np.ndarray, spool: np.ndarray, stuck: np.ndarray, u_buf: np.ndarray,
-                       k: np.ndarray, params: np.ndarray, dist: np.ndarray) -> None:
+def advance_hydraulics(x: np.ndarray, spool: np.ndarray, k: np.ndarray, params: np.ndarray,
+                       dist: np.ndarray) -> None:
     """One step of :class:`Hydraulics` as :meth:`Hydraulics.set_step` left it in ``k``:
     nothing for ``k[K_DT] <= 0``; the ideal valve (``k[K_IDEAL]``) is ``Plant.advance``'s
-    integrator with ``u_buf`` held; otherwise :func:`advance_with_spool`."""
-    if k[K_DT] <= 0.0:
+    integrator with ``spool[:, SP_U]`` held; otherwise :func:`advance_with_spool`."""
+    dt = k[K_DT]
+    if dt <= 0.0:
         return
     if k[K_IDEAL] != 0.0:
-        rk4_advance(x, u_buf, k[K_T0], k[K_DT], int(k[K_NSUB]), params, dist)
+        rk4_advance(x, spool[:, SP_U], k[K_T0], dt, n_substeps(dt, k[K_HMAX]), params, dist)
     else:
-        advance_with_spool(x, spool, stuck, u_buf, k, params, dist)
+        advance_with_spool(x, spool, k, params, dist)
 
 
 class Hydraulics:
@@ -126,21 +135,24 @@ class Hydraulics:
         self.zeta = damping
         n = plant.n_axes
         self.u_max = float(plant.params[0, P_UMAX])
-        self._state = np.zeros((n, 3))
+        self._state = np.zeros((n, 5))
         self._state[:, SP_POS] = initial_pct
         self._state[:, SP_SET] = initial_pct
         #: spool state view (n_axes, 2): position [%], velocity [%/s]
         self.spool = self._state[:, SP_POS:SP_SET]
         #: spool setpoint view (n_axes,) [%] (what the valve electronics command)
         self.setpoint = self._state[:, SP_SET]
+        #: spool held where it is (fault injection ``valve:stuck``), view (n_axes,): 1.0 stuck
+        self.stuck = self._state[:, SP_STUCK]
+        #: plant input during the last sub-step [V], view (n_axes,)
+        self.u = self._state[:, SP_U]
+        self.u[:] = np.clip(self.setpoint * self.u_max / 100.0, -self.u_max, self.u_max)
         self._k = np.zeros(7)
+        self._k[K_HMAX] = plant.max_substep
         self._k[K_WN], self._k[K_ZETA], self._k[K_UMAX] = self.wn, self.zeta, self.u_max
         self._k[K_IDEAL] = 1.0 if self.ideal else 0.0
-        #: spool held where it is (fault injection ``valve:stuck``)
-        self.stuck = np.zeros(n, dtype=np.bool_)
-        #: plant input during the last sub-step [V]
-        self.u = np.zeros(n)
-        self.u[:] = np.clip(self.setpoint * self.u_max / 100.0, -self.u_max, self.u_max)
+        #: calls of set_setpoint / set_stuck so far (what may have moved spool and u)
+        self.changes = 0
 
     def _volts(self, pct: float) -> float:
         """Plant input [V] of a spool position [%] (100 % = u_max), limited to +-u_max."""
@@ -153,6 +165,7 @@ class Hydraulics:
 
     def set_setpoint(self, pct: float) -> None:
         """New spool setpoint [%] for axis 0, held until the next call."""
+        self.changes += 1
         self.setpoint[0] = pct
         if self.ideal and not self.stuck[0]:
             self.spool[0, 0] = pct
@@ -161,7 +174,8 @@ class Hydraulics:
 
     def set_stuck(self, stuck: bool, at_pct: float | None = None) -> None:
         """Freeze (or free) the spool, optionally at a given position [%]."""
-        self.stuck[0] = stuck
+        self.changes += 1
+        self.stuck[0] = 1.0 if stuck else 0.0
         if stuck and at_pct is not None:
             self.spool[0, 0] = at_pct
             self.spool[0, 1] = 0.0
@@ -171,20 +185,16 @@ class Hydraulics:
             self.u[0] = self._volts(pos)
 
     def set_step(self, dt: float) -> None:
-        """Prepare the kernel block for a step of ``dt`` [s] from ``plant.t`` (no step for
-        ``dt <= 0``); sub-steps as ``Plant.advance`` chooses them."""
-        plant, k = self.plant, self._k
-        k[K_T0] = plant.t
-        if dt > 0.0:
-            k[K_DT] = dt
-            k[K_NSUB] = max(1, math.ceil(dt / plant.max_substep - 1e-9))
-        else:
-            k[K_DT] = 0.0
+        """Prepare the kernel block for a step of ``dt`` [s] from ``plant.t`` (none for
+        ``dt <= 0``)."""
+        k = self._k
+        k[K_T0] = self.plant.t
+        k[K_DT] = dt
 
     def kernel_args(self) -> tuple[np.ndarray, ...]:
         """The arrays of :func:`advance_hydraulics`, in its order (for fused kernels)."""
         plant = self.plant
-        return plant.x, self._state, self.stuck, self.u, self._k, plant.params, plant.dist
+        return plant.x, self._state, self._k, plant.params, plant.dist
 
     def advance(self, dt: float) -> None:
         """Integrate ``dt`` [s] with the present setpoint held."""
@@ -192,6 +202,5 @@ class Hydraulics:
             return
         self.set_step(dt)
         plant = self.plant
-        advance_hydraulics(plant.x, self._state, self.stuck, self.u, self._k, plant.params,
-                           plant.dist)
+        advance_hydraulics(plant.x, self._state, self._k, plant.params, plant.dist)
         plant.t += dt

@@ -5,10 +5,10 @@ sample instant, measures y = x1 + noise (clamped to the measuring range) and the
 pressures P_A, P_B from x3 (symmetric cylinder) and P_S, each plus its noise and at least
 0 Pa, and packs LVDT_Position and Pressure into the codecs' own buffers
 (:func:`firmware_sim.frames.pack_frame`: the DBC scaling is the quantisation, 10 nm per
-LVDT count, 0.5 kPa per pressure count). The noise values are drawn in Python before the
-call (the paper's signals are functions of the sample time). The measured values, before
-quantisation and after injected faults, stay in the nodes' shared ``io`` block (``y``,
-``p_a`` ...).
+LVDT count, 0.5 kPa per pressure count), and writes the trace row of the sample. The
+paper's noise signals are computed in the kernel (functions of the sample time); white
+noise is drawn in Python before the call. The measured values, before quantisation and
+after injected faults, stay in the nodes' shared ``io`` block (``y``, ``p_a`` ...).
 """
 
 from __future__ import annotations
@@ -21,12 +21,12 @@ import numpy as np
 from ehs_rt._jit import njit
 from ehs_rt.can.codec import Codec
 from ehs_rt.physics import chamber_pressures
-from ehs_rt.physics.noise import paper_noise
+from ehs_rt.physics.noise import paper_noise_value
 from ehs_rt.physics.params import P_PS
 from firmware_sim.config import SensorConfig
 from firmware_sim.faults import NodeFaults
 from firmware_sim.frames import frame_table, pack_frame
-from firmware_sim.hydraulics import Hydraulics, advance_hydraulics
+from firmware_sim.hydraulics import K_DT, K_T0, SP_POS, SP_U, Hydraulics, advance_hydraulics
 
 _BLOCK = 4096  # white-noise samples drawn at a time (refilled in place)
 
@@ -37,7 +37,13 @@ IO_RANGE = 5  # LVDT measuring range [m]
 IO_COUNTER = 6  # Counter of the frames
 IO_Y, IO_OOR, IO_SF = 7, 8, 9  # position [m], OutOfRange, SensorFault
 IO_PA, IO_PB, IO_PS = 10, 11, 12  # chamber and supply pressures [Pa]
-IO_N = 13
+IO_NOISE_CASE = 13  # the paper's noise signal (1, 2) computed in the kernel; 0: IO_NOISE_Y
+IO_ROW = 14  # trace row of this sample; -1: no trace
+IO_N = 15
+
+#: columns of the trace (one row per sample, true state before noise and quantisation)
+TRACE_COLUMNS = ("t", "x1", "x2", "x3", "u", "spool_pct", "y", "counter")
+TR_T, TR_X1, TR_X2, TR_X3, TR_U, TR_SPOOL, TR_Y, TR_COUNTER = range(8)
 
 #: the physics' chamber model, compiled for the kernel (it is plain Python there)
 _chamber_pressures = njit(chamber_pressures)
@@ -49,15 +55,19 @@ PRESSURE_SOURCES: Mapping[str, int] = {"P_A": IO_PA, "P_B": IO_PB, "P_S": IO_PS}
 
 
 @njit
-def advance_and_sample(x: np.ndarray, spool: np.ndarray, stuck: np.ndarray, u: np.ndarray,
-                       k: np.ndarray, params: np.ndarray, dist: np.ndarray, io: np.ndarray,
-                       tab: np.ndarray, lvdt_buf: np.ndarray, pressure_buf: np.ndarray) -> int:
+def advance_and_sample(x: np.ndarray, spool: np.ndarray, k: np.ndarray, params: np.ndarray,
+                       dist: np.ndarray, io: np.ndarray, tab: np.ndarray, lvdt_buf: np.ndarray,
+                       pressure_buf: np.ndarray, trace: np.ndarray) -> int:
     """Advance the hydraulics as ``k`` says (:func:`advance_hydraulics`), sample axis 0 into
-    ``io`` and pack both frames. Returns the frames the kernel could not pack (bit 0
-    LVDT_Position, bit 1 Pressure: a value outside its field), for the codec to pack."""
-    advance_hydraulics(x, spool, stuck, u, k, params, dist)
+    ``io``, pack both frames and write the trace row ``io[IO_ROW]``. Returns the frames the
+    kernel could not pack (bit 0 LVDT_Position, bit 1 Pressure: a value outside its
+    field), for the codec to pack."""
+    advance_hydraulics(x, spool, k, params, dist)
+    t = k[K_T0] + k[K_DT] if k[K_DT] > 0.0 else k[K_T0]  # as the caller's plant.t
+    case = int(io[IO_NOISE_CASE])
+    noise = paper_noise_value(case, t) if case != 0 else io[IO_NOISE_Y]
     # LVDT: y = x1 + noise, clamped to the measuring range (and flagged)
-    y = x[0, 0] + io[IO_NOISE_Y]
+    y = x[0, 0] + noise
     rng = io[IO_RANGE]
     oor = not -rng <= y <= rng
     if oor or not math.isfinite(y):
@@ -75,6 +85,11 @@ def advance_and_sample(x: np.ndarray, spool: np.ndarray, stuck: np.ndarray, u: n
     io[IO_PB] = 0.0 if pb < 0.0 else pb
     io[IO_PS] = 0.0 if ps < 0.0 else ps
     counter = int(io[IO_COUNTER])
+    row = int(io[IO_ROW])
+    if row >= 0:
+        r = trace[row]
+        r[TR_T], r[TR_X1], r[TR_X2], r[TR_X3] = t, x[0, 0], x[0, 1], x[0, 2]
+        r[TR_U], r[TR_SPOOL], r[TR_Y], r[TR_COUNTER] = spool[0, SP_U], spool[0, SP_POS], y, counter
     status = 0
     if not pack_frame(lvdt_buf, tab, FRAME_LVDT, io, counter):
         status |= 1
@@ -128,14 +143,11 @@ class LvdtNode:
     def sensor_fault(self) -> bool:
         return bool(self.io[IO_SF])
 
-    def noise(self, t: float) -> float:
-        """Position noise [m] at simulated time ``t`` [s]."""
-        kind = self.cfg.noise
-        if kind == "paper":
-            return paper_noise(self.cfg.noise_case, t)
-        if kind == "white":
-            return self.cfg.white_sigma_m * self._white.next()
-        return 0.0
+    def draw_noise(self) -> None:
+        """White position noise into the io block (``noise = "white"``; the paper's signals
+        are computed in the kernel, ``"none"`` leaves 0)."""
+        if self.cfg.noise == "white":
+            self.io[IO_NOISE_Y] = self.cfg.white_sigma_m * self._white.next()
 
     def apply_faults(self, t: float) -> None:
         """Injected freeze and sensorfault on the sample at ``t`` [s] (fault path only)."""
@@ -197,10 +209,14 @@ class Sensors:
 
     def __init__(self, cfg: SensorConfig, lvdt_faults: NodeFaults, pressure_faults: NodeFaults,
                  hydraulics: Hydraulics, rng: np.random.Generator, lvdt: Codec,
-                 pressure: Codec) -> None:
+                 pressure: Codec, trace: np.ndarray | None = None) -> None:
         self.io = np.zeros(IO_N)
         self.io[IO_RANGE] = cfg.lvdt_range_m
         self.io[IO_PS] = hydraulics.plant.params[0, P_PS]
+        self.io[IO_NOISE_CASE] = cfg.noise_case if cfg.noise == "paper" else 0
+        #: the trace rows :meth:`sample` writes (n, len(TRACE_COLUMNS))
+        self.trace = trace if trace is not None else np.zeros((1, len(TRACE_COLUMNS)))
+        self._white_y = cfg.noise == "white"
         self.lvdt = LvdtNode(cfg, lvdt_faults, rng, self.io)
         self.pressure = PressureNode(cfg, pressure_faults, rng, self.io)
         self.hydraulics = hydraulics
@@ -213,27 +229,38 @@ class Sensors:
                   for name, slot in src.items())
             for c, src in zip(self.codecs, sources))
         buffers = tuple(np.frombuffer(c.data, dtype=np.uint8) for c in self.codecs)
-        self._args = (*hydraulics.kernel_args(), self.io, self.table, *buffers)
+        self._args = (*hydraulics.kernel_args(), self.io, self.table, *buffers, self.trace)
         self._plant = hydraulics.plant
 
-    def sample(self, dt: float, counter: int) -> int:
-        """Advance the hydraulics by ``dt`` [s] (none if <= 0), sample at the new ``t`` and
-        pack both frames with ``counter``. Returns the frames the codec must pack (bit 0
-        LVDT_Position, bit 1 Pressure); injected freeze/sensorfault are applied here."""
+    def sample(self, dt: float, counter: int, row: int = -1) -> int:
+        """Advance the hydraulics by ``dt`` [s] (none if <= 0), sample at the new ``t``,
+        pack both frames with ``counter`` and write trace row ``row`` (-1: none). Returns
+        the frames the codec must pack (bit 0 LVDT_Position, bit 1 Pressure); injected
+        freeze/sensorfault are applied here."""
         plant = self._plant
         t = plant.t + dt if dt > 0.0 else plant.t
         io = self.io
-        io[IO_NOISE_Y] = self.lvdt.noise(t)
+        if self._white_y:
+            self.lvdt.draw_noise()
         self.pressure.draw_noise()
         io[IO_COUNTER] = counter
+        io[IO_ROW] = row
         self.hydraulics.set_step(dt)
         status = advance_and_sample(*self._args)
         plant.t = t
         if self.lvdt.faults.any:
             self.lvdt.apply_faults(t)
+            if row >= 0:
+                self.trace[row, TR_Y] = io[IO_Y]
         if self.pressure.faults.any:
             self.pressure.apply_faults(t)
         return status
+
+    def retrace_spool(self, row: int) -> None:
+        """Rewrite u and the spool position of trace row ``row`` (after the valve moved the
+        spool between the sample and the end of the SYNC: a fault, in the ideal model)."""
+        r, state = self.trace[row], self.hydraulics
+        r[TR_U], r[TR_SPOOL] = state.u[0], state.spool[0, 0]
 
     def to_codec(self, frame: int) -> Codec:
         """Copy frame ``frame``'s measured values into its codec's ``values`` (for packing

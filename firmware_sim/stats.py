@@ -4,7 +4,20 @@ from __future__ import annotations
 
 from typing import Any
 
-from ehs_rt.runtime.stats import Histogram
+import numpy as np
+
+from ehs_rt._jit import njit
+from ehs_rt.runtime.stats import Histogram, _add, bin_edges
+
+_HI_US, _BIN_US = 10_000.0, 1.0
+
+
+@njit
+def _add_work(counts: np.ndarray, edges: np.ndarray, acc: np.ndarray, wall_us: float,
+              cpu_us: float) -> None:
+    """One SYNC's work into both histograms (rows 0 wall, 1 CPU) in one kernel call."""
+    _add(counts[0], edges[0], acc[0], wall_us)
+    _add(counts[1], edges[1], acc[1], cpu_us)
 
 
 class EmulatorStats:
@@ -24,11 +37,20 @@ class EmulatorStats:
         self.tx_errors = 0  #: bus.send failures (e.g. ENOBUFS), counted, not raised
         self.dropped = 0  #: frames suppressed by injected drop/burst/stop faults
         self.delayed = 0  #: frames sent late by an injected delay
-        #: emulator work per SYNC [us]: integrate + sample + pack + send
-        self.work = Histogram(hi_us=10_000.0, bin_us=1.0)
+        n = len(bin_edges(_HI_US, _BIN_US))
+        self._counts = np.zeros((2, n), np.int64)
+        self._edges = np.zeros((2, n))
+        self._acc = np.zeros((2, 10))
+        rows = [dict(counts=self._counts[i], edges=self._edges[i], acc=self._acc[i]) for i in (0, 1)]
+        #: emulator work per SYNC [us]: integrate + sample + pack + send (+ due timers)
+        self.work = Histogram(hi_us=_HI_US, bin_us=_BIN_US, **rows[0])
         #: the same work as this thread's CPU time [us]: without preemption by other
         #: processes or waits for the GIL (what the emulator itself costs)
-        self.work_cpu = Histogram(hi_us=10_000.0, bin_us=1.0)
+        self.work_cpu = Histogram(hi_us=_HI_US, bin_us=_BIN_US, **rows[1])
+
+    def add_work(self, wall_us: float, cpu_us: float) -> None:
+        """One SYNC's work [us], wall and thread CPU time (one kernel call, no allocation)."""
+        _add_work(self._counts, self._edges, self._acc, wall_us, cpu_us)
 
     @property
     def rejected_total(self) -> int:
