@@ -95,11 +95,18 @@ def _metrics(t: np.ndarray, e: np.ndarray, after: float = 3.0) -> dict[str, Any]
 
 class SynchronousEmulatorBus:
     """The loop's bus, with the emulator driven in the loop's own thread: every frame the
-    loop sends goes on the virtual bus and the emulator handles it at once, so its answers
-    are queued before the loop starts receiving. No thread scheduling between the two nodes:
-    deterministic in lockstep, and in real time the emulator sees each frame at its true
-    send time, without the GIL hand-offs that a second thread costs (0.1-1 ms each on a
-    loaded 2-core machine, enough to miss the sample window)."""
+    loop sends is handed to the emulator at once, so its answers are queued before the
+    loop starts receiving. No thread scheduling between the two nodes: deterministic in
+    lockstep, and in real time the emulator sees each frame at its true send time, without
+    the GIL hand-offs that a second thread costs (0.1-1 ms each on a loaded 2-core
+    machine, enough to miss the sample window).
+
+    The loop and the emulator are the only nodes on their private virtual channel, so the
+    loop's frames go straight to :meth:`Emulator.handle` (which reads a frame while it
+    handles it and keeps no reference): not through the virtual bus, whose deep copy of a
+    plain ``can.Message`` (~10 us) and the emulator-side receive (~5 us) would add to every
+    cycle only because both nodes share a process. The emulator's frames still reach the
+    loop over the virtual bus (``emulator_bus``)."""
 
     def __init__(self, bus: Any, emulator: Any, emulator_bus: Any) -> None:
         self.bus = bus
@@ -107,16 +114,8 @@ class SynchronousEmulatorBus:
         self.emulator_bus = emulator_bus
 
     def send(self, msg: Any, timeout: float | None = None) -> None:
-        # the instant the loop hands the frame over (a SYNC: the sensors' sample instant),
-        # not after the virtual bus's per-receiver copies (tens of us, varying)
-        now = time.monotonic()
-        self.bus.send(msg, timeout)
-        recv, handle = self.emulator_bus.recv, self.emulator.handle
-        while True:
-            m = recv(0.0)
-            if m is None:
-                return
-            handle(m, now)
+        # the instant the loop hands the frame over (a SYNC: the sensors' sample instant)
+        self.emulator.handle(msg, time.monotonic())
 
     def recv(self, timeout: float | None = None) -> Any:
         return self.bus.recv(timeout)
