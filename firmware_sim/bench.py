@@ -1,10 +1,11 @@
 """``ehs-rt bench plant``: the emulator's own work per SYNC (integrate + sample + pack + send).
 
-The emulator runs in real-time mode on python-can's ``virtual`` bus at 1 kHz: SYNC(k) on
-absolute deadlines (``clock_nanosleep``), Valve_Command(k) 0.3 T later (ACTIVE, a slow
-sine), as the daemon would send them. The figure is the emulator's own histogram of the
-time from taking a SYNC to having handed both sensor frames to the bus, measured with
-``perf_counter_ns`` inside :meth:`Emulator.handle`.
+The emulator runs in real-time mode on python-can's ``virtual`` bus at 1 kHz, configured as
+``ehs-plant`` runs it (trace on): SYNC(k) on absolute deadlines (``clock_nanosleep``),
+Valve_Command(k) 0.3 T later (ACTIVE, a slow sine), as the daemon would send them. The
+figure is the emulator's own histogram of its whole handling of each SYNC (integrate,
+sample, pack, send both sensor frames, and the timers then due: Valve_Status every 10th
+SYNC, heartbeats), measured with ``perf_counter_ns`` inside :meth:`Emulator.handle`.
 
 ``--driver inline`` (default): one thread wakes on the deadlines and calls
 ``emu.handle(frame, now)``, so the figure is the emulator's work right after a wake-up,
@@ -14,14 +15,21 @@ cycle: the warm figure (code right after a wake-up runs about 3x slower).
 ``--driver thread``: the emulator serves the bus in its own thread (``emu.start()``) and a
 scripted controller in the main thread talks to it, as in ``ehs-rt demo``; the figure then
 includes waiting for the GIL held by the other thread.
-On the virtual bus each send deep-copies the frame (about 10 us); on socketcan it is a
-syscall of similar cost.
+On the virtual bus each send deep-copies the frame per receiver (the emulator's frames
+copy in about 2 us, a plain ``can.Message`` in about 10 us); on socketcan a send is a
+syscall.
+
+``--reference`` times a fixed pure-Python workload (not the emulator; about as long as the
+emulator's warm work) on the same schedule: what this machine does to any code of that
+size right after a wake-up (caches and branch predictors refilled after other processes
+and guests ran), the part of the figure that is not the emulator's.
 
 Examples::
 
     ehs-rt bench plant                      # 10 s at 1 kHz, real time, default spool
     ehs-rt bench plant --duration 30 --json plant.json
     ehs-rt bench plant --driver thread --spool ideal
+    ehs-rt bench plant --reference          # the machine: a fixed workload after each wake
     sudo ehs-rt bench plant --rt-priority 70 --cpu 1
 """
 
@@ -35,6 +43,26 @@ import time
 from pathlib import Path
 
 HELP = "emulator work per SYNC (integrate + pack + send): p50/p99/max"
+
+
+class _Cell:
+    __slots__ = ("a", "b", "c")
+
+    def __init__(self, i: int) -> None:
+        self.a, self.b, self.c = 1.0 + i, 1e-3 * i, 0.0
+
+
+_CELLS = [_Cell(i) for i in range(400)]
+
+
+def reference_work() -> float:
+    """A fixed workload (attribute reads and writes, float arithmetic over 400 objects):
+    about the emulator's warm work per SYNC, the same every call."""
+    s = 0.0
+    for c in _CELLS:
+        s += c.a * c.b + c.c
+        c.c = s * 1e-12
+    return s
 
 
 def _cpu_ticks() -> tuple[int, int] | None:
@@ -61,6 +89,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="inline: the emulator handles frames in the timing thread "
                         "(default); thread: emulator thread + scripted controller; "
                         "back-to-back: no sleeps, a simulated 1 kHz clock (warm caches)")
+    parser.add_argument("--reference", action="store_true",
+                        help="time a fixed reference workload instead of the emulator, on the "
+                        "same schedule (inline or back-to-back): the machine's share")
     parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
     from ehs_rt.runtime.rt import add_rt_arguments
     add_rt_arguments(parser)
@@ -80,13 +111,15 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--duration {args.duration!r} must be > 0")
     if not 1 <= args.rate <= 10_000:
         raise ConfigError(f"--rate {args.rate!r} is out of range; valid: 1..10000 Hz")
+    if args.reference and args.driver == "thread":
+        raise ConfigError("--reference runs on the inline or back-to-back schedule, not --driver thread")
     period = 1.0 / args.rate
     rt = rt_options_from_args(args)
     channel = f"ehs-bench-plant-{os.getpid()}"
     emu_bus = can.Bus(interface="virtual", channel=channel)
     ctl_bus = can.Bus(interface="virtual", channel=channel)
     cfg = EmulatorConfig(mode=args.mode, period_s=period, latency_s=min(4e-4, 0.4 * period),
-                         valve=ValveConfig(spool_model=args.spool), trace_capacity=0)
+                         valve=ValveConfig(spool_model=args.spool))
     emu = Emulator(emu_bus, config=cfg)
     codecs = load_codecs()
     sync, cmd = codecs["SYNC"], codecs["Valve_Command"]
@@ -102,6 +135,20 @@ def run(args: argparse.Namespace) -> int:
         cmd.values[i_sp] = 5.0 * math.sin(2 * math.pi * 0.5 * k * period)
         cmd.pack(k)
 
+    from ehs_rt.runtime.stats import Histogram
+    ref = Histogram(hi_us=10_000.0, bin_us=1.0)
+    clock = time.perf_counter_ns
+    reference_work()
+
+    def handle(msg, now: float) -> None:
+        if args.reference:
+            if msg is sync.msg:
+                t_ref = clock()
+                reference_work()
+                ref.add((clock() - t_ref) * 1e-3)
+            return
+        emu.handle(msg, now)
+
     applied = apply_rt(rt)  # this thread; an emulator thread started below inherits it
     ticks0 = _cpu_ticks()
     section = rt_section()
@@ -116,18 +163,18 @@ def run(args: argparse.Namespace) -> int:
             sync.values[0] = k & 0xFF
             sync.pack(k)
             if args.driver == "back-to-back":
-                emu.handle(sync.msg, deadline * 1e-9)
+                handle(sync.msg, deadline * 1e-9)
                 command(k)
-                emu.handle(cmd.msg, (deadline + cmd_offset_ns) * 1e-9)
+                handle(cmd.msg, (deadline + cmd_offset_ns) * 1e-9)
                 while ctl_bus.recv(0.0) is not None:
                     pass
                 continue
             sleep_until_ns(deadline)
             if args.driver == "inline":
-                emu.handle(sync.msg, monotonic_ns() * 1e-9)
+                handle(sync.msg, monotonic_ns() * 1e-9)
                 sleep_until_ns(deadline + cmd_offset_ns)
                 command(k)
-                emu.handle(cmd.msg, monotonic_ns() * 1e-9)
+                handle(cmd.msg, monotonic_ns() * 1e-9)
                 while ctl_bus.recv(0.0) is not None:  # keep the receiver's queue short
                     pass
                 continue
@@ -162,6 +209,16 @@ def run(args: argparse.Namespace) -> int:
     if emu.error is not None:
         print(f"ehs-rt bench plant: emulator failed: {emu.error}")
         return 1
+    if args.reference:
+        r = ref.summary()
+        print(f"reference workload (fixed, not the emulator; {args.driver} schedule, {args.rate:g} Hz, "
+              f"{r['count']} runs): min {r['min']:.1f}  p50 {r['p50']:.0f}  p99 {r['p99']:.0f}  "
+              f"p99.9 {r['p999']:.0f}  max {r['max']:.1f} us")
+        if args.json:
+            Path(args.json).write_text(json.dumps(
+                {"reference": True, "driver": args.driver, "rate_hz": args.rate, "work_us": r,
+                 "rt": state, "steal_fraction": steal}, indent=2) + "\n")
+        return 0
     w = emu.stats.work.summary()
     print(f"emulator work per SYNC ({args.mode}, {args.spool} spool, {args.driver} driver, {args.rate:g} Hz, "
           f"{w['count']} SYNCs, virtual bus): min {w['min']:.1f}  p50 {w['p50']:.0f}  "

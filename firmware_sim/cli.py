@@ -159,9 +159,11 @@ def run(args: argparse.Namespace) -> int:
               f"in/out {stats['frames_in']}/{stats['frames_out']}, rejects {stats['rejects']}, "
               f"tx errors {stats['tx_errors']}, dropped by faults {stats['dropped']}")
         if w["count"]:
-            print(f"ehs-plant: work per SYNC (integrate + sample + pack + send) over {w['count']}: "
-                  f"min {w['min']:.1f} p50 {w['p50']:.0f} p99 {w['p99']:.0f} "
-                  f"p99.9 {w['p999']:.0f} max {w['max']:.1f} us")
+            c = stats["work_cpu_us"]
+            print(f"ehs-plant: work per SYNC (integrate + sample + pack + send + due timers) over "
+                  f"{w['count']}: min {w['min']:.1f} p50 {w['p50']:.0f} p99 {w['p99']:.0f} "
+                  f"p99.9 {w['p999']:.0f} max {w['max']:.1f} us (thread CPU time p50 "
+                  f"{c['p50']:.0f} p99 {c['p99']:.0f} us)")
     if args.json:
         out = {"mode": cfg.mode, "period_s": cfg.period_s, "t": emu.t,
                "x": emu.plant.x[0].tolist(), "valve_state": emu.valve.state.name,

@@ -109,7 +109,7 @@ def test_short_run_answers_syncs_prints_status_and_json(tmp_path, capsys, virtua
     lines = [ln for ln in out.splitlines() if ln.startswith("t=")]
     assert len(lines) >= 2 and "work p50/p99/max" in lines[-1]
     assert "valve=ACTIVE" in lines[-1], lines
-    assert "work per SYNC (integrate + sample + pack + send)" in out
+    assert "work per SYNC (integrate + sample + pack + send + due timers)" in out and "thread CPU time" in out
     assert len(answered) > 50
     data = json.loads(out_json.read_text())
     assert data["valve_state"] == "ACTIVE" and data["syncs"] >= len(answered)
@@ -149,6 +149,15 @@ def test_bench_plant_prints_work_figures(driver, capsys, tmp_path):
     assert f"{driver} driver" in out and "p99" in out and "thread CPU time" in out
     data = json.loads(out_json.read_text())
     assert data["work_us"]["count"] >= 250 and data["work_us"]["p50"] > 0
+
+
+@pytest.mark.parametrize("driver", ["back-to-back", "inline"])
+def test_bench_plant_reference_times_the_fixed_workload(driver, capsys):
+    from ehs_rt.cli import main as ehs_rt_main
+    assert ehs_rt_main(["bench", "plant", "--duration", "0.2", "--driver", driver, "--reference"]) == 0
+    out = capsys.readouterr().out
+    assert f"reference workload (fixed, not the emulator; {driver} schedule" in out and "p99" in out
+    assert ehs_rt_main(["bench", "plant", "--duration", "0.2", "--driver", "thread", "--reference"]) == 2
 
 
 def test_bench_plant_bad_duration_exits_2(capsys):
