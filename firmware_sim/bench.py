@@ -3,9 +3,10 @@
 The emulator runs in real-time mode on python-can's ``virtual`` bus at 1 kHz, configured as
 ``ehs-plant`` runs it (trace on): SYNC(k) on absolute deadlines (``clock_nanosleep``),
 Valve_Command(k) 0.3 T later (ACTIVE, a slow sine), as the daemon would send them. The
-figure is the emulator's own histogram of its whole handling of each SYNC (integrate,
-sample, pack, send both sensor frames, and the timers then due: Valve_Status every 10th
-SYNC, heartbeats), measured with ``perf_counter_ns`` inside :meth:`Emulator.handle`.
+figure is the emulator's own histogram of its handling of each SYNC (integrate, sample,
+pack, send both sensor frames), measured with ``perf_counter_ns`` inside
+:meth:`Emulator.handle`; the valve node's 100 Hz Valve_Status and the heartbeats run on
+their own wall-clock timers right after it and are not part of the figure.
 
 ``--driver inline`` (default): one thread wakes on the deadlines and calls
 ``emu.handle(frame, now)``, so the figure is the emulator's work right after a wake-up,

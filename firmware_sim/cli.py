@@ -160,7 +160,7 @@ def run(args: argparse.Namespace) -> int:
               f"tx errors {stats['tx_errors']}, dropped by faults {stats['dropped']}")
         if w["count"]:
             c = stats["work_cpu_us"]
-            print(f"ehs-plant: work per SYNC (integrate + sample + pack + send + due timers) over "
+            print(f"ehs-plant: work per SYNC (integrate + sample + pack + send) over "
                   f"{w['count']}: min {w['min']:.1f} p50 {w['p50']:.0f} p99 {w['p99']:.0f} "
                   f"p99.9 {w['p999']:.0f} max {w['max']:.1f} us (thread CPU time p50 "
                   f"{c['p50']:.0f} p99 {c['p99']:.0f} us)")

@@ -193,9 +193,11 @@ class Emulator:
     def handle(self, msg: can.Message, now: float) -> None:
         """Process one received frame at wall-clock ``now`` [s, monotonic], then the timers.
 
-        A SYNC's whole handling (integrate, sample, pack, send, the timers it makes due)
-        is the work per SYNC of ``stats.work`` (wall) and ``stats.work_cpu`` (this
-        thread's CPU time); the clock reads around it are not part of it."""
+        A SYNC's handling (integrate, sample, pack, send both sensor frames; in lockstep
+        also the Valve_Status it is due for) is the work per SYNC of ``stats.work`` (wall)
+        and ``stats.work_cpu`` (this thread's CPU time); the clock reads around it are not
+        part of it, nor are the wall-clock timers that follow (in real time the valve
+        node's 100 Hz Valve_Status, the heartbeats: other nodes' own schedules)."""
         self.stats.frames_in += 1
         fid = msg.arbitration_id
         if fid == self.sync_id and not (msg.is_extended_id or msg.is_remote_frame
@@ -203,11 +205,11 @@ class Emulator:
             cpu_start = time.thread_time_ns()
             t_start = time.perf_counter_ns()
             handled = self._on_sync(msg, now)
-            self.tick(now)
             t_end = time.perf_counter_ns()
             cpu_end = time.thread_time_ns()
             if handled:
                 self.stats.add_work((t_end - t_start) * 1e-3, (cpu_end - cpu_start) * 1e-3)
+            self.tick(now)
             return
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
             if fid in self.rx_ids:

@@ -115,13 +115,19 @@ class WhiteNoise:
         return float(v)
 
 
-class LvdtNode:
-    """Position transducer: y = x1 + noise, clamped to the measuring range.
+class _IoValue:
+    """A node's measured value, read from the shared io block (``float`` or ``bool``)."""
 
-    :param cfg: ``[sensors]``.
-    :param faults: this node's injected faults (freeze, sensorfault act on the sample).
-    :param io: the sensors' shared io block (slots ``IO_*``).
-    """
+    def __init__(self, slot: int, kind: type = float, doc: str = "") -> None:
+        self.slot, self.kind, self.__doc__ = slot, kind, doc
+
+    def __get__(self, node, owner=None):
+        return self if node is None else self.kind(node.io[self.slot])
+
+
+class _SensorNode:
+    """A sensor node: its ``[sensors]`` configuration, injected faults, white-noise source
+    and the shared io block (slots ``IO_*``) its kernel fills."""
 
     def __init__(self, cfg: SensorConfig, faults: NodeFaults, rng: np.random.Generator,
                  io: np.ndarray) -> None:
@@ -130,18 +136,14 @@ class LvdtNode:
         self._white = WhiteNoise(rng)
         self.io = io
 
-    @property
-    def y(self) -> float:
-        """Last measured position [m] before quantisation."""
-        return float(self.io[IO_Y])
 
-    @property
-    def out_of_range(self) -> bool:
-        return bool(self.io[IO_OOR])
+class LvdtNode(_SensorNode):
+    """Position transducer: y = x1 + noise, clamped to the measuring range (freeze and
+    sensorfault faults act on the sample)."""
 
-    @property
-    def sensor_fault(self) -> bool:
-        return bool(self.io[IO_SF])
+    y = _IoValue(IO_Y, float, "Last measured position [m] before quantisation.")
+    out_of_range = _IoValue(IO_OOR, bool, "The position was outside the measuring range.")
+    sensor_fault = _IoValue(IO_SF, bool, "SensorFault set (injected fault).")
 
     def draw_noise(self) -> None:
         """White position noise into the io block (``noise = "white"``; the paper's signals
@@ -156,37 +158,16 @@ class LvdtNode:
         io[IO_SF] = 1.0 if self.faults.active("sensorfault", t) is not None else 0.0
 
 
-class PressureNode:
-    """Chamber pressures P_A, P_B from the load pressure (symmetric cylinder) and P_S.
+class PressureNode(_SensorNode):
+    """Chamber pressures P_A, P_B from the load pressure (symmetric cylinder) and P_S."""
 
-    :param io: the sensors' shared io block (slots ``IO_*``).
-    """
-
-    def __init__(self, cfg: SensorConfig, faults: NodeFaults, rng: np.random.Generator,
-                 io: np.ndarray) -> None:
-        self.cfg = cfg
-        self.faults = faults
-        self._white = WhiteNoise(rng)
-        self._sigma = cfg.pressure_sigma_pa
-        self.io = io
-
-    @property
-    def p_a(self) -> float:
-        """Last measured chamber pressure A [Pa] before quantisation."""
-        return float(self.io[IO_PA])
-
-    @property
-    def p_b(self) -> float:
-        return float(self.io[IO_PB])
-
-    @property
-    def p_s(self) -> float:
-        """Last measured supply pressure [Pa]."""
-        return float(self.io[IO_PS])
+    p_a = _IoValue(IO_PA, float, "Last measured chamber pressure A [Pa] before quantisation.")
+    p_b = _IoValue(IO_PB, float, "Last measured chamber pressure B [Pa] before quantisation.")
+    p_s = _IoValue(IO_PS, float, "Last measured supply pressure [Pa].")
 
     def draw_noise(self) -> None:
         """White noise of P_A, P_B, P_S into the io block (nothing when sigma is 0)."""
-        sigma = self._sigma
+        sigma = self.cfg.pressure_sigma_pa
         if sigma > 0.0:
             io, w = self.io, self._white
             io[IO_NOISE_PA] = sigma * w.next()

@@ -42,7 +42,7 @@ class EmulatorStats:
         self._edges = np.zeros((2, n))
         self._acc = np.zeros((2, 10))
         rows = [dict(counts=self._counts[i], edges=self._edges[i], acc=self._acc[i]) for i in (0, 1)]
-        #: emulator work per SYNC [us]: integrate + sample + pack + send (+ due timers)
+        #: emulator work per SYNC [us]: integrate + sample + pack + send
         self.work = Histogram(hi_us=_HI_US, bin_us=_BIN_US, **rows[0])
         #: the same work as this thread's CPU time [us]: without preemption by other
         #: processes or waits for the GIL (what the emulator itself costs)

@@ -109,7 +109,7 @@ def test_short_run_answers_syncs_prints_status_and_json(tmp_path, capsys, virtua
     lines = [ln for ln in out.splitlines() if ln.startswith("t=")]
     assert len(lines) >= 2 and "work p50/p99/max" in lines[-1]
     assert "valve=ACTIVE" in lines[-1], lines
-    assert "work per SYNC (integrate + sample + pack + send + due timers)" in out and "thread CPU time" in out
+    assert "work per SYNC (integrate + sample + pack + send)" in out and "thread CPU time" in out
     assert len(answered) > 50
     data = json.loads(out_json.read_text())
     assert data["valve_state"] == "ACTIVE" and data["syncs"] >= len(answered)
