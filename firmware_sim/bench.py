@@ -20,6 +20,10 @@ On the virtual bus each send deep-copies the frame per receiver (the emulator's 
 copy in about 2 us, a plain ``can.Message`` in about 10 us); on socketcan a send is a
 syscall.
 
+``--spin-us N``: the inline driver wakes N us before each frame and busy-waits the rest
+(default 100); with N >= the period the thread never gives up its CPU, as on a CPU reserved
+for the emulator (``isolcpus``, ``idle=poll``): the same code without the after-wake cost.
+
 ``--reference`` times a fixed pure-Python workload (not the emulator; about as long as the
 emulator's warm work) on the same schedule: what this machine does to any code of that
 size right after a wake-up (caches and branch predictors refilled after other processes
@@ -31,6 +35,7 @@ Examples::
     ehs-rt bench plant --duration 30 --json plant.json
     ehs-rt bench plant --driver thread --spool ideal
     ehs-rt bench plant --reference          # the machine: a fixed workload after each wake
+    ehs-rt bench plant --spin-us 1000       # never sleep: the CPU stays with the emulator
     sudo ehs-rt bench plant --rt-priority 70 --cpu 1
 """
 
@@ -90,6 +95,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="inline: the emulator handles frames in the timing thread "
                         "(default); thread: emulator thread + scripted controller; "
                         "back-to-back: no sleeps, a simulated 1 kHz clock (warm caches)")
+    parser.add_argument("--spin-us", type=float, default=100.0, metavar="US",
+                        help="inline driver: busy-wait the last US before each frame instead of "
+                        "sleeping (default 100; >= the period: never sleep)")
     parser.add_argument("--reference", action="store_true",
                         help="time a fixed reference workload instead of the emulator, on the "
                         "same schedule (inline or back-to-back): the machine's share")
@@ -112,6 +120,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--duration {args.duration!r} must be > 0")
     if not 1 <= args.rate <= 10_000:
         raise ConfigError(f"--rate {args.rate!r} is out of range; valid: 1..10000 Hz")
+    if not 0 <= args.spin_us <= 1e6:
+        raise ConfigError(f"--spin-us {args.spin_us!r} is out of range; valid: 0..1000000")
+    spin_ns = int(args.spin_us * 1000)
     if args.reference and args.driver == "thread":
         raise ConfigError("--reference runs on the inline or back-to-back schedule, not --driver thread")
     period = 1.0 / args.rate
@@ -170,10 +181,10 @@ def run(args: argparse.Namespace) -> int:
                 while ctl_bus.recv(0.0) is not None:
                     pass
                 continue
-            sleep_until_ns(deadline)
+            sleep_until_ns(deadline, spin_ns)
             if args.driver == "inline":
                 handle(sync.msg, monotonic_ns() * 1e-9)
-                sleep_until_ns(deadline + cmd_offset_ns)
+                sleep_until_ns(deadline + cmd_offset_ns, spin_ns)
                 command(k)
                 handle(cmd.msg, monotonic_ns() * 1e-9)
                 while ctl_bus.recv(0.0) is not None:  # keep the receiver's queue short
@@ -221,7 +232,8 @@ def run(args: argparse.Namespace) -> int:
                  "rt": state, "steal_fraction": steal}, indent=2) + "\n")
         return 0
     w = emu.stats.work.summary()
-    print(f"emulator work per SYNC ({args.mode}, {args.spool} spool, {args.driver} driver, {args.rate:g} Hz, "
+    spin = f", spin {args.spin_us:g} us" if args.driver == "inline" else ""
+    print(f"emulator work per SYNC ({args.mode}, {args.spool} spool, {args.driver} driver{spin}, {args.rate:g} Hz, "
           f"{w['count']} SYNCs, virtual bus): min {w['min']:.1f}  p50 {w['p50']:.0f}  "
           f"p99 {w['p99']:.0f}  p99.9 {w['p999']:.0f}  max {w['max']:.1f} us")
     if args.driver == "thread":

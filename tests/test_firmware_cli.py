@@ -160,6 +160,13 @@ def test_bench_plant_reference_times_the_fixed_workload(driver, capsys):
     assert ehs_rt_main(["bench", "plant", "--duration", "0.2", "--driver", "thread", "--reference"]) == 2
 
 
+def test_bench_plant_spin_keeps_the_cpu(capsys):
+    from ehs_rt.cli import main as ehs_rt_main
+    assert ehs_rt_main(["bench", "plant", "--duration", "0.2", "--spin-us", "1000"]) == 0
+    assert "inline driver, spin 1000 us" in capsys.readouterr().out
+    assert ehs_rt_main(["bench", "plant", "--duration", "0.2", "--spin-us", "-1"]) == 2
+
+
 def test_bench_plant_bad_duration_exits_2(capsys):
     from ehs_rt.cli import main as ehs_rt_main
     assert ehs_rt_main(["bench", "plant", "--duration", "-1"]) == 2
