@@ -27,7 +27,7 @@ def test_numba_matches_numpy_over_1e4_steps(name, gains, n_steps):
     n = 3
     a = make_controller(name, n_axes=n, gains=g, backend="numba")
     b = make_controller(name, n_axes=n, gains=g, backend="numpy")
-    assert a._step is not b._step
+    assert a.backend == "numba" and b.backend == "numpy"
     pa, pb = Plant(n_axes=n), Plant(n_axes=n)
     t = np.arange(N_STEPS) * 1e-3
     x1d, x1dd = paper_reference(1).sample(t)

@@ -14,6 +14,19 @@ from ehs_rt.sim.loop import NREC, delay_split, run_loop_python
 
 @pytest.mark.parametrize("latency", [0.0, 0.35e-3, 1.4e-3])
 def test_compiled_loop_equals_python_loop(latency):
+    """Same controller kernel, both loops: equal to 1e-9 (the loops keep time differently;
+    1.4 ms, beyond the assumed 0.6 ms, is a +-10 V limit cycle)."""
+    a = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numba")
+    b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numba",
+                 python_loop=True)
+    assert np.max(np.abs(a.rec - b.rec) / (np.max(np.abs(b.rec), axis=0) + 1e-30)) < 1e-9
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.35e-3])
+def test_compiled_loop_equals_numpy_controller_loop(latency):
+    """The numpy step in the Python loop against the numba kernel in the compiled loop, on
+    the stable loops (the numpy step sums in another order, so a limit cycle would amplify
+    its rounding differences)."""
     a = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numba")
     b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numpy")
     assert np.max(np.abs(a.rec - b.rec) / (np.max(np.abs(b.rec), axis=0) + 1e-30)) < 1e-9

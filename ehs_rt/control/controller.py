@@ -3,6 +3,10 @@
     ctrl = make_controller("cfvftc-adc", n_axes=1, T=1e-3, model=PlantParams())
     ctrl.reset(y0, x3_0)
     u = ctrl.step(y, x3, x1d, x1d_dot, have_y, have_x3)   # ctrl.u, volts, in place
+    # or, allocation- and copy-free: write the input columns, then step
+    ctrl.y_in[0] = y; ctrl.x3_in[0] = x3; ctrl.x1d_in[0] = x1d; ctrl.x1d_dot_in[0] = x1d_dot
+    ctrl.have_y_in[0] = ctrl.have_x3_in[0] = 1.0
+    ctrl.step_in_place()                                  # ctrl.u
 
 The step path (numba kernel or numpy twin) is chosen once, at construction.
 """
@@ -11,6 +15,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -19,13 +24,14 @@ from ehs_rt.config import ConfigError
 from ehs_rt.control.aeso import check_observer_rate
 from ehs_rt.control.gains import ControllerGains, pack_gains
 from ehs_rt.control.gains import NG
-from ehs_rt.control.kernel import KIND_CF, KIND_PID, cf_step, pid_step
+from ehs_rt.control.kernel import KIND_CF, KIND_PID, cf_step, load_and_step, pid_step
 from ehs_rt.control.schedule import sigma_max
 from ehs_rt.control.state import (NB, NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_ALPHA2,
-                                  S_E1, S_E2, S_E3, S_FIRST, S_OMEGA1, S_OMEGA2, S_T, S_U,
-                                  S_X1H, S_X2H, S_X3H, S_XE1H, S_XE2H, S_XI1, S_XI2, S_XI3,
-                                  S_YPREV)
-from ehs_rt.control.step_numpy import cf_step_numpy, pid_step_numpy
+                                  S_E1, S_E2, S_E3, S_FIRST, S_HAVE_X3, S_HAVE_Y, S_OMEGA1,
+                                  S_OMEGA2, S_T, S_U, S_X1D_IN, S_X1DD_IN, S_X1H, S_X2H,
+                                  S_X3_IN, S_X3H, S_XE1H, S_XE2H, S_XI1, S_XI2, S_XI3,
+                                  S_Y_IN, S_YM)
+from ehs_rt.control.step_numpy import NumpyStep
 from ehs_rt.physics.params import PlantParams, pack_params
 
 log = logging.getLogger("ehs_rt.control")
@@ -64,7 +70,10 @@ class Controller:
     [m/s^2], ``x3_hat`` [m/s^2], ``xe2_hat`` [m/s^3], ``alpha1`` [m/s], ``alpha2`` [m/s^2],
     ``alpha1_f``, ``alpha2_f``, ``alpha1_f_dot``, ``alpha2_f_dot``, ``xi1``, ``xi2``,
     ``xi3``, ``e1`` [m], ``e2`` [m/s], ``e3`` [m/s^2], ``omega1``, ``omega2`` [rad/s],
-    ``u`` [V] (the last command). ``block`` is the one array behind all of them.
+    ``u`` [V] (the last command). Inputs of :meth:`step_in_place` (views to write):
+    ``y_in`` [m], ``x3_in`` [m/s^2], ``x1d_in`` [m], ``x1d_dot_in`` [m/s], ``have_y_in``,
+    ``have_x3_in`` (1.0 fresh sample, 0.0 predict only; 1.0 after construction).
+    ``block`` is the one array behind all of them.
     """
 
     def __init__(self, name: str, n_axes: int, T: float, model: PlantParams | list[PlantParams],
@@ -77,11 +86,6 @@ class Controller:
         self.gains = gains
         self.backend = backend
         self._kind = self.spec.kind
-        pid = self._kind == KIND_PID
-        if backend == "numba":
-            self._step = pid_step if pid else cf_step
-        else:
-            self._step = pid_step_numpy if pid else cf_step_numpy
         self.block = np.zeros((n_axes, NB))
         self.block[:, NS + NG:] = pack_params(model, n_axes)
         self.block[:, NS:NS + NG] = pack_gains(gains, T, self.spec.velocity_free,
@@ -92,11 +96,11 @@ class Controller:
         self.packed_gains = self.block[:, NS:NS + NG]
         self.params = self.block[:, NS + NG:]
         self.u = self.block[:, S_U]
-        self._true = np.ones(n_axes, dtype=np.bool_)
-        self._fast = self._step
-        if backend == "numba":
-            self._fast = _entry_point(self._step, self.block, self._true)
         col = self.state.__getitem__
+        self.y_in, self.x3_in = col((slice(None), S_Y_IN)), col((slice(None), S_X3_IN))
+        self.x1d_in, self.x1d_dot_in = col((slice(None), S_X1D_IN)), col((slice(None), S_X1DD_IN))
+        self.have_y_in, self.have_x3_in = col((slice(None), S_HAVE_Y)), col((slice(None), S_HAVE_X3))
+        self.have_y_in[:] = self.have_x3_in[:] = 1.0
         self.x1_hat, self.x2_hat, self.xe1_hat = col((slice(None), S_X1H)), col((slice(None), S_X2H)), col((slice(None), S_XE1H))
         self.x3_hat, self.xe2_hat = col((slice(None), S_X3H)), col((slice(None), S_XE2H))
         self.alpha1, self.alpha2 = col((slice(None), S_ALPHA1)), col((slice(None), S_ALPHA2))
@@ -105,6 +109,16 @@ class Controller:
         self.xi1, self.xi2, self.xi3 = col((slice(None), S_XI1)), col((slice(None), S_XI2)), col((slice(None), S_XI3))
         self.e1, self.e2, self.e3 = col((slice(None), S_E1)), col((slice(None), S_E2)), col((slice(None), S_E3))
         self.omega1, self.omega2 = col((slice(None), S_OMEGA1)), col((slice(None), S_OMEGA2))
+        self._true = np.ones(n_axes, dtype=np.bool_)
+        if backend == "numba":
+            kernel = pid_step if self._kind == KIND_PID else cf_step
+            self._run = partial(_entry_point(kernel, (self.block.copy(),)), self.block)
+            z = np.zeros(n_axes)
+            self._load = _entry_point(load_and_step, (self._kind, self.block.copy(), z, z, z, z,
+                                                      self._true, self._true))
+        else:
+            self._run = NumpyStep(self._kind, self.block)
+            self._load = None
         self.reset(np.zeros(n_axes), np.zeros(n_axes))
 
     @property
@@ -117,26 +131,44 @@ class Controller:
 
         Observers are seeded from the measurements (x2^ = xe1^ = xe2^ = 0), the command
         filters start at their inputs on the first step, xi = 0, schedule time t = 0.
+        The input columns (``y_in`` ... ``have_x3_in``) are left as they are.
         """
-        self.state[:] = 0.0
+        self.state[:, S_YM:] = 0.0
         self.state[:, S_X1H] = y0
-        self.state[:, S_YPREV] = y0
+        self.state[:, S_YM] = y0
         self.state[:, S_X3H] = x3_0
         self.state[:, S_FIRST] = 1.0
+
+    def step_in_place(self) -> np.ndarray:
+        """One sample period on the inputs already written into ``y_in`` ... ``have_x3_in``:
+        no argument, no copy, no allocation; returns ``self.u`` [V] (saturated)."""
+        self._run()
+        return self.u
 
     def step(self, y: np.ndarray, x3: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,
              have_y: np.ndarray | None = None, have_x3: np.ndarray | None = None) -> np.ndarray:
         """One sample period: measurements in, ``self.u`` [V] out (saturated, in place).
 
         ``have_y`` / ``have_x3`` (bool (n_axes,), default all True): False makes that
-        observer predict without innovation for this period.
+        observer predict without innovation for this period. Copies the inputs into the
+        input columns (one compiled call on the numba path), then steps.
         """
         hy = self._true if have_y is None else have_y
         hx = self._true if have_x3 is None else have_x3
+        if self._load is None:
+            s = self.state
+            s[:, S_Y_IN] = y
+            s[:, S_X3_IN] = x3
+            s[:, S_X1D_IN] = x1d
+            s[:, S_X1DD_IN] = x1d_dot
+            s[:, S_HAVE_Y] = hy
+            s[:, S_HAVE_X3] = hx
+            self._run()
+            return self.u
         try:
-            self._fast(self.block, y, x3, x1d, x1d_dot, hy, hx)
+            self._load(self._kind, self.block, y, x3, x1d, x1d_dot, hy, hx)
         except TypeError:  # not float64/bool C arrays: let numba's dispatcher convert
-            self._step(self.block, y, x3, x1d, x1d_dot, hy, hx)
+            load_and_step(self._kind, self.block, y, x3, x1d, x1d_dot, hy, hx)
         return self.u
 
     def validate_rate(self) -> None:
@@ -156,12 +188,12 @@ class Controller:
             check_observer_rate(w1, w2, row[2] / row[0], self.T, names)
 
 
-def _entry_point(kernel, block: np.ndarray, have: np.ndarray):
+def _entry_point(kernel, args: tuple):
     """The compiled entry of ``kernel`` for float64/bool C arrays, skipping numba's per-call
-    type dispatch (~0.5 us of a ~1.5 us call). Arguments of other types raise TypeError
-    before anything runs, and :meth:`Controller.step` then falls back to the dispatcher."""
-    z = np.zeros(block.shape[0])
-    kernel(block.copy(), z, z, z, z, have, have)  # compile or load from cache
+    type dispatch (~0.5 us of a ~1.5 us call). ``args`` (scratch copies) compile or load it
+    from the cache. Arguments of other types raise TypeError before anything runs, and
+    :meth:`Controller.step` then falls back to the dispatcher."""
+    kernel(*args)
     for sig, overload in kernel.overloads.items():
         if all(getattr(a, "layout", "C") == "C" for a in sig):
             return overload.entry_point

@@ -16,17 +16,18 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ehs_rt.config import ConfigError, param, validate
-from ehs_rt.physics.params import P_A, P_B, P_BETA, P_KT, P_M, P_PR, P_PS, P_VT
+from ehs_rt.physics.params import P_A, P_B, P_BETA, P_KT, P_M, P_PR, P_PS, P_UMAX, P_VT
 
 # Column indices of the packed gain row (n_axes, NG) the kernels read.
 (G_K1, G_K2, G_K3, G_OMEGA01, G_OMEGA02, G_TAU1, G_TAU2,
  G_D11, G_D21, G_D31, G_D12, G_D22, G_D32, G_TC, G_VELFREE, G_DISTCOMP,
  G_KP, G_KI, G_KD, G_KFF, G_WD, G_LAT, G_T, G_KX3,
  G_EF1, G_EF2, G_EK1, G_EK2, G_EK3, G_EWD,
- G_BM, G_THETA1, G_F2C, G_PLX, G_DP0, G_UFF) = range(36)
-NG = 36
-# G_E*: per-period decays exp(-rate T); G_BM..G_DP0: constants of the nominal model
-# (B/m, theta1, 4 beta_e kt A/(m Vt), m/A, Ps - Pr, A/(kt sqrt(Ps - Pr))), precomputed.
+ G_BM, G_THETA1, G_F2C, G_PLX, G_DP0, G_UFF, G_UMIN) = range(37)
+NG = 37
+# G_E*: per-period decays exp(-rate T); G_BM..G_UMIN: constants of the nominal model
+# (B/m, theta1, 4 beta_e kt A/(m Vt), m/A, Ps - Pr, A/(kt sqrt(Ps - Pr)), -u_max),
+# precomputed. G_BM, G_THETA1 are adjacent: the numpy step uses them as one pair.
 
 
 @dataclass(frozen=True)
@@ -122,4 +123,5 @@ def pack_gains(g: ControllerGains, T: float, velocity_free: bool, adaptive: bool
     out[:, G_PLX] = m / A  # P_L = (m/A) x3
     out[:, G_DP0] = model[:, P_PS] - model[:, P_PR]
     out[:, G_UFF] = A / (model[:, P_KT] * np.sqrt(out[:, G_DP0]))  # valve volts per m/s
+    out[:, G_UMIN] = -model[:, P_UMAX]
     return np.ascontiguousarray(out)

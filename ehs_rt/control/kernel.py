@@ -9,6 +9,8 @@ x3 predicted to t_k + D when the gains' ``latency`` D > 0; the command filters' 
 at mid-period, see :mod:`ehs_rt.control.command_filter`), command saturated, then filters,
 xi and observers advanced to t_{k+1} with the command as the valve sees it (the previous one
 for the first D of the period, the new one after).
+The kernels take the block only (inputs in its columns ``S_Y_IN`` .. ``S_HAVE_X3``, see
+:mod:`ehs_rt.control.state`): one array argument is the cheapest call numba has.
 """
 
 from __future__ import annotations
@@ -27,10 +29,16 @@ from ehs_rt.control.gains import (G_D11, G_D12, G_D21, G_D22, G_D31, G_D32, G_DI
 from ehs_rt.control.laws import alpha1_law, alpha2_law, u_numerator
 from ehs_rt.control.schedule import sigma
 from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_ALPHA2, S_E1,
-                                  S_E2, S_E3, S_FIRST, S_INT, S_OMEGA1, S_OMEGA2, S_T,
-                                  S_U, S_UPREV, S_VF, S_X1H, S_X2H, S_X3H, S_XE1H, S_XE2H,
-                                  S_XI1, S_XI2, S_XI3, S_YPREV)
+                                  S_E2, S_E3, S_E3O, S_EY, S_FIRST, S_GX2, S_GX3, S_HAVE_X3,
+                                  S_HAVE_Y, S_INT, S_NUM, S_OMEGA1, S_OMEGA2, S_Q1, S_Q2, S_T,
+                                  S_U, S_VF, S_X1D_IN, S_X1DD_IN, S_X1H, S_X2H, S_X2P, S_X3_IN,
+                                  S_X3H, S_X3M, S_X3P, S_XE1H, S_XE2H, S_XI1, S_XI2, S_XI3,
+                                  S_Y_IN, S_YM)
 from ehs_rt.physics.params import P_UMAX
+
+#: Floor of f2 [m/s^3 per V] in the division of eq. (34): at (or beyond) the supply pressure
+#: f2 = 0 and u = num / 1e-12 saturates at +-u_max with the sign of the numerator.
+F2_FLOOR = 1e-12
 
 KIND_CF = 0
 KIND_PID = 1
@@ -51,30 +59,32 @@ def _valve_term(x3, u, g):
 
 
 @njit
-def cf_step(block, y, x3, x1d, x1d_dot, have_y, have_x3):
+def cf_step(block):
     """One period of the command-filtered controller on every axis (eq. 11-34).
 
-    ``block`` (n_axes, NB) holds state | packed gains | nominal model parameters (see
-    :mod:`ehs_rt.control.state`). Inputs (n_axes,): y [m], x3 [m/s^2] measured, x1d [m],
-    x1d_dot [m/s], have_y/have_x3 (False: that observer predicts without innovation).
-    Writes the state, including the command u [V] in column ``S_U``.
+    ``block`` (n_axes, NB) holds inputs + state | packed gains | nominal model parameters
+    (see :mod:`ehs_rt.control.state`). Inputs, written by the caller: y [m], x3 [m/s^2]
+    measured, x1d [m], x1d_dot [m/s], have_y/have_x3 (0.0: that observer predicts without
+    innovation). Writes the state, including the command u [V] in column ``S_U``.
     """
     for i in range(block.shape[0]):
         s = block[i, :NS]
         g = block[i, NS:NS + NG]
         p = block[i, NS + NG:]
+        have_y = s[S_HAVE_Y] != 0.0
+        have_x3 = s[S_HAVE_X3] != 0.0
         T = g[G_T]
         t = s[S_T]
         Bm = g[G_BM]
         theta1 = g[G_THETA1]
         first = s[S_FIRST] != 0.0
-        x3m = x3[i] if have_x3[i] else s[S_X3H]
+        x3m = s[S_X3_IN] if have_x3 else s[S_X3H]
         if g[G_VELFREE] != 0.0:
-            ym = y[i] if have_y[i] else s[S_X1H]
+            ym = s[S_Y_IN] if have_y else s[S_X1H]
             x2h = s[S_X2H]
         else:  # CFTC: backward difference of the measured position
-            ym = y[i] if have_y[i] else s[S_YPREV] + s[S_X2H] * T
-            x2h = 0.0 if first else (ym - s[S_YPREV]) / T
+            ym = s[S_Y_IN] if have_y else s[S_YM] + s[S_X2H] * T
+            x2h = 0.0 if first else (ym - s[S_YM]) / T
             s[S_X2H] = x2h
         dc = g[G_DISTCOMP]
         xe1h = s[S_XE1H] * dc
@@ -83,12 +93,12 @@ def cf_step(block, y, x3, x1d, x1d_dot, have_y, have_x3):
         # latency predictor: x2, x3 carried to t_k + D, when the command takes effect,
         # under the previous command that holds the valve until then
         D = g[G_LAT]
-        uprev = 0.0 if first else s[S_UPREV]
+        uprev = 0.0 if first else s[S_U]
         x2p = x2h + D * (x3m - Bm * x2h + xe1h)  # (11) without innovation
         f2u_prev = _valve_term(x3m, uprev, g)
         x3p = x3m + D * (f2u_prev - theta1 * x2h + xe2h)  # (14)
-        e1 = ym - x1d[i]  # (22)
-        alpha1 = alpha1_law(e1, x1d_dot[i], g[G_K1])  # (26)
+        e1 = ym - s[S_X1D_IN]  # (22)
+        alpha1 = alpha1_law(e1, s[S_X1DD_IN], g[G_K1])  # (26)
         a1f = alpha1 if first else s[S_A1F]
         a1f_next, a1f_dot = filter_advance(alpha1, a1f, g[G_EF1], T)  # (21)
         e2 = x2p - 0.5 * (a1f + a1f_next)  # (22), alpha1f at mid-period
@@ -98,11 +108,8 @@ def cf_step(block, y, x3, x1d, x1d_dot, have_y, have_x3):
         e3 = x3p - 0.5 * (a2f + a2f_next)  # (22), alpha2f at mid-period
         num = u_numerator(e2, e3, x2p, xe2h, a2f_dot, g[G_K3], theta1)  # (34)
         gain = _f2(x3p, 1.0 if num >= 0.0 else -1.0, g)
+        u = num / (gain if gain > F2_FLOOR else F2_FLOOR)
         umax = p[P_UMAX]
-        if gain > 1e-12:
-            u = num / gain
-        else:
-            u = umax if num >= 0.0 else -umax
         if u > umax:
             u = umax
         elif u < -umax:
@@ -117,8 +124,11 @@ def cf_step(block, y, x3, x1d, x1d_dot, have_y, have_x3):
             if D > 0.0 and not first:  # the previous command holds the valve until t_k + D
                 lag = D / T if D < T else 1.0
                 f2u = lag * f2u_prev + (1.0 - lag) * f2u
-            ey = y[i] - s[S_X1H] if have_y[i] else 0.0
-            e3o = x3[i] - s[S_X3H] if have_x3[i] else 0.0
+            ey = s[S_Y_IN] - s[S_X1H] if have_y else 0.0
+            e3o = s[S_X3_IN] - s[S_X3H] if have_x3 else 0.0
+            s[S_EY], s[S_E3O] = ey, e3o
+            s[S_GX2] = x3m - Bm * x2h + s[S_XE1H]  # (11), the drift of x2^
+            s[S_GX3] = f2u - theta1 * x2h + s[S_XE2H]  # (14), the drift of x3^
             (s[S_X1H], s[S_X2H], s[S_XE1H], s[S_X3H], s[S_XE2H]) = aeso_advance(
                 s[S_X1H], s[S_X2H], s[S_XE1H], s[S_X3H], s[S_XE2H], ey, e3o, x3m, f2u,
                 w1, w2, Bm, theta1, T)
@@ -131,21 +141,23 @@ def cf_step(block, y, x3, x1d, x1d_dot, have_y, have_x3):
         s[S_A1F], s[S_A2F] = a1f_next, a2f_next
         s[S_ALPHA1], s[S_ALPHA2], s[S_A1FD], s[S_A2FD] = alpha1, alpha2, a1f_dot, a2f_dot
         s[S_E1], s[S_E2], s[S_E3] = e1, e2, e3
-        s[S_YPREV] = ym
-        s[S_UPREV] = u
+        s[S_YM], s[S_X3M], s[S_X2P], s[S_X3P] = ym, x3m, x2p, x3p
+        s[S_Q1] = Bm * x2p - xe1h  # -f1(x2p) - xe1^ of (30)
+        s[S_Q2] = theta1 * x2p - xe2h  # -f3(x2p) - xe2^ of (34)
+        s[S_NUM] = num
         s[S_U] = u
         s[S_FIRST] = 0.0
         s[S_T] = t + T
 
 
 @njit
-def pid_step(block, y, x3, x1d, x1d_dot, have_y, have_x3):
+def pid_step(block):
     """One period of the PID baseline with velocity feed-forward, every axis.
 
     u = kff x1d' A / (kt sqrt(Ps - Pr)) + kp e + ki int(e) + kd (x1d' - v),  e = x1d - y,
     v the measured velocity (backward difference, first-order filter at omega_d), kx3 the
     load-pressure feedback that damps the hydraulic resonance (x3 = A P_L / m);
-    conditional integration (anti-windup) at the +-u_max limit.
+    conditional integration (anti-windup) at the +-u_max limit. Inputs as for ``cf_step``.
     """
     for i in range(block.shape[0]):
         s = block[i, :NS]
@@ -153,13 +165,14 @@ def pid_step(block, y, x3, x1d, x1d_dot, have_y, have_x3):
         p = block[i, NS + NG:]
         T = g[G_T]
         first = s[S_FIRST] != 0.0
-        ym = y[i] if have_y[i] else s[S_YPREV] + s[S_VF] * T
-        v_raw = 0.0 if first else (ym - s[S_YPREV]) / T
+        x1d_dot = s[S_X1DD_IN]
+        ym = s[S_Y_IN] if s[S_HAVE_Y] != 0.0 else s[S_YM] + s[S_VF] * T
+        v_raw = 0.0 if first else (ym - s[S_YM]) / T
         vf = s[S_VF] + (1.0 - g[G_EWD]) * (v_raw - s[S_VF])
-        e = x1d[i] - ym
-        ff = g[G_KFF] * g[G_UFF] * x1d_dot[i]
-        x3m = x3[i] if have_x3[i] else s[S_X3H]
-        u = (ff + g[G_KP] * e + g[G_KI] * s[S_INT] + g[G_KD] * (x1d_dot[i] - vf)
+        e = s[S_X1D_IN] - ym
+        ff = g[G_KFF] * g[G_UFF] * x1d_dot
+        x3m = s[S_X3_IN] if s[S_HAVE_X3] != 0.0 else s[S_X3H]
+        u = (ff + g[G_KP] * e + g[G_KI] * s[S_INT] + g[G_KD] * (x1d_dot - vf)
              - g[G_KX3] * x3m)
         umax = p[P_UMAX]
         if u > umax:
@@ -173,17 +186,31 @@ def pid_step(block, y, x3, x1d, x1d_dot, have_y, have_x3):
         s[S_X2H] = vf
         s[S_X3H] = x3m
         s[S_E1] = -e
-        s[S_YPREV] = ym
-        s[S_UPREV] = u
+        s[S_YM] = ym
         s[S_U] = u
         s[S_FIRST] = 0.0
         s[S_T] = s[S_T] + T
 
 
 @njit
-def control_step(kind, block, y, x3, x1d, x1d_dot, have_y, have_x3):
+def control_step(kind, block):
     """Dispatch one period to ``cf_step`` (kind 0) or ``pid_step`` (kind 1)."""
     if kind == KIND_PID:
-        pid_step(block, y, x3, x1d, x1d_dot, have_y, have_x3)
+        pid_step(block)
     else:
-        cf_step(block, y, x3, x1d, x1d_dot, have_y, have_x3)
+        cf_step(block)
+
+
+@njit
+def load_and_step(kind, block, y, x3, x1d, x1d_dot, have_y, have_x3):
+    """Copy the six input arrays (n_axes,) into the block's input columns, then
+    :func:`control_step`: the one compiled call behind ``Controller.step``."""
+    for i in range(block.shape[0]):
+        s = block[i]
+        s[S_Y_IN] = y[i]
+        s[S_X3_IN] = x3[i]
+        s[S_X1D_IN] = x1d[i]
+        s[S_X1DD_IN] = x1d_dot[i]
+        s[S_HAVE_Y] = 1.0 if have_y[i] else 0.0
+        s[S_HAVE_X3] = 1.0 if have_x3[i] else 0.0
+    control_step(kind, block)

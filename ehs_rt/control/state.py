@@ -1,21 +1,39 @@
 """Column layout of the controller block ``(n_axes, NB)`` shared by both step paths.
 
-Every controller keeps all of its state, its packed gains and its nominal model in one
-preallocated float64 array ``block = [state (NS) | gains (NG) | model params (NP)]``, so a
-step call passes one array for all of them (each numba array argument costs ~0.1 us to
-unbox). The public attributes (``x2_hat``, ``alpha1``, ``u``, ...) are column views of it:
-reading them allocates nothing and always shows the latest step.
+Every controller keeps its inputs, all of its state, its packed gains and its nominal model
+in one preallocated float64 array ``block = [inputs + state (NS) | gains (NG) | model (NP)]``,
+so a step call passes one array and nothing else (each numba array argument costs ~0.1 us
+to unbox, ~0.5 us in all for six inputs). The public attributes (``y_in``, ``x2_hat``,
+``alpha1``, ``u``, ...) are column views of it: writing the inputs and reading the results
+allocates nothing and always shows the latest step.
+
+The order groups what the pure-numpy step evaluates together (one numpy call on a
+contiguous column range instead of one per column, see :mod:`ehs_rt.control.step_numpy`):
+the innovation pairs, the inputs of the linear part of the law (eq. 21-34) followed by its
+outputs (overlapping in the filter and xi states), and the observer's inputs after its five
+estimates (eq. 11, 14). The numba kernels index single columns and do not care.
 """
 
-(S_X1H, S_X2H, S_XE1H, S_X3H, S_XE2H,       # observer estimates (eq. 11, 14)
- S_A1F, S_A2F,                              # command filter outputs (eq. 21)
- S_XI1, S_XI2, S_XI3,                       # compensation (eq. 24, 28, 32)
- S_ALPHA1, S_ALPHA2, S_A1FD, S_A2FD,        # virtual controls and filter derivatives
- S_E1, S_E2, S_E3,                          # errors (eq. 22)
- S_OMEGA1, S_OMEGA2,                        # observer bandwidths w1, w2 (eq. 12)
- S_YPREV, S_UPREV, S_U, S_FIRST, S_T,       # last sample, last command, start flag, time
- S_INT, S_VF) = range(26)                   # PID integrator and filtered velocity
-NS = 26
+(S_HAVE_Y, S_HAVE_X3,                     # inputs: 1.0 = fresh sample, 0.0 = predict only
+ S_Y_IN, S_X3_IN,                         # inputs: y [m], x3 [m/s^2] measured
+ S_X1D_IN, S_X1DD_IN,                     # inputs: x1d [m], x1d' [m/s]; law inputs from here
+ S_YM, S_X3M,                             # y and x3 as used at t_k (measured or predicted)
+ S_X3P, S_X2P,                            # x3, x2 predicted to t_k + D (latency predictor)
+ S_Q1, S_Q2,                              # -f1(x2p) - xe1^, -f3(x2p) - xe2^ (eq. 30, 34)
+ S_A1F, S_A2F,                            # command filter outputs (eq. 21); law outputs from here
+ S_XI1, S_XI2, S_XI3,                     # compensation (eq. 24, 28, 32)
+ S_E1, S_E2, S_E3,                        # errors (eq. 22)
+ S_ALPHA1, S_ALPHA2, S_A1FD, S_A2FD,      # virtual controls and filter derivatives
+ S_NUM,                                   # f2 u before the division (eq. 34)
+ S_X1H, S_X3H, S_X2H, S_XE1H, S_XE2H,     # observer estimates (eq. 11, 14)
+ S_EY, S_E3O,                             # innovations y - x1^, x3 - x3^ (0 without a sample)
+ S_GX2, S_GX3,                            # observer drift of x2^ and x3^ (eq. 11, 14)
+ S_OMEGA1, S_OMEGA2,                      # observer bandwidths w1, w2 (eq. 12)
+ S_U, S_FIRST, S_T,                       # command (also the previous one), start flag, time
+ S_INT, S_VF) = range(41)                 # PID integrator and filtered velocity
+NS = 41
+#: The six inputs a caller writes before a step, in this order.
+INPUTS = (S_Y_IN, S_X3_IN, S_X1D_IN, S_X1DD_IN, S_HAVE_Y, S_HAVE_X3)
 
 from ehs_rt.control.gains import NG  # noqa: E402
 from ehs_rt.physics.params import NP  # noqa: E402

@@ -16,7 +16,9 @@ import numpy as np
 
 from ehs_rt._jit import njit
 from ehs_rt.control.kernel import control_step
-from ehs_rt.control.state import NS, S_U, S_OMEGA1, S_OMEGA2, S_X1H, S_X2H, S_X3H, S_XE1H, S_XE2H
+from ehs_rt.control.state import (NS, S_HAVE_X3, S_HAVE_Y, S_OMEGA1, S_OMEGA2, S_U, S_X1D_IN,
+                                  S_X1DD_IN, S_X1H, S_X2H, S_X3_IN, S_X3H, S_XE1H, S_XE2H,
+                                  S_Y_IN)
 from ehs_rt.physics.plant import disturbances, rk4_advance
 
 # Channels of the record array (n_steps, n_axes, NREC), all at the sample times t_k.
@@ -62,25 +64,25 @@ def run_loop(kind, block, T, x, pparams, dist, max_substep, noise, x1d, x1d_dot,
     na = x.shape[0]
     hist = np.zeros((delay_n + 2, na))
     y = np.zeros(na)
-    x3m = np.zeros(na)
-    xd = np.zeros(na)
-    xdd = np.zeros(na)
     u = block[:, S_U]
     cstate = block[:, :NS]
     ua = np.zeros(na)
     d = np.zeros((na, 2))
-    have = np.ones(na, dtype=np.bool_)
     L = delay_n + 2
     for k in range(n_steps):
         t = k * T
         for i in range(na):
             y[i] = x[i, 0] + noise[k]
-            x3m[i] = x[i, 2]
-            xd[i] = x1d[k]
-            xdd[i] = x1d_dot[k]
+            s = cstate[i]
+            s[S_Y_IN] = y[i]
+            s[S_X3_IN] = x[i, 2]
+            s[S_X1D_IN] = x1d[k]
+            s[S_X1DD_IN] = x1d_dot[k]
+            s[S_HAVE_Y] = 1.0
+            s[S_HAVE_X3] = 1.0
         disturbances(x, t, pparams, dist, d)
         _record(rec, k, x, y, cstate, d)
-        control_step(kind, block, y, x3m, xd, xdd, have, have)
+        control_step(kind, block)
         for i in range(na):
             rec[k, i, R_U] = u[i]
             hist[k % L, i] = u[i]

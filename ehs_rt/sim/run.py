@@ -79,13 +79,14 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
              duration: float | None = None, latency: float = 0.0,
              config: AxisConfig | None = None, gains: ControllerGains | None = None,
              reference: Reference | None = None, noise: bool = True,
-             backend: str = "auto") -> SimResult:
+             backend: str = "auto", python_loop: bool = False) -> SimResult:
     """Simulate ``controller`` tracking paper ``case`` (or the config's trajectory).
 
     :param rate: controller sample rate [Hz]. :param duration: [s], default 20 (case 1)
         or 10 (case 2). :param latency: sample-to-command delay D [s].
     :param gains: overrides ``config.gains``. :param reference: overrides the trajectory.
     :param backend: "auto"/"numba" run the compiled loop, "numpy" the Python loop.
+    :param python_loop: run the Python loop whatever the backend (to check the compiled one).
     :raises ConfigError: for bad values (naming the option and what is valid).
     """
     if case not in (1, 2):
@@ -115,7 +116,7 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     plant.reset(x0)
     ctrl.reset(plant.x[:, 0] + nz[0], plant.x[:, 2].copy())
     rec = np.zeros((n_steps, 1, NREC))
-    if ctrl.backend == "numba":
+    if ctrl.backend == "numba" and not python_loop:
         n, r = delay_split(latency, T)
         args = (ctrl._kind, ctrl.block, T, plant.x, plant.params, plant.dist, plant.max_substep)
         _warm_up(args, n, r)
