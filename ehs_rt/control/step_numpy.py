@@ -142,8 +142,7 @@ class NumpyStep:
         self.zero2 = np.zeros((n, 2))
         self.gp = np.zeros((n, 2))
         # scalars as 0-d arrays: a Python float operand costs a numpy call ~0.5 us more
-        self.c_T, self.c_D, self.c_zero, self.c_floor = (np.array(v) for v in (self.T, self.D, 0.0,
-                                                                                  F2_FLOOR))
+        self.c_T, self.c_D = np.array(self.T), np.array(self.D)
         self.c_lag, self.c_lag1 = np.array(self.lag), np.array(1.0 - self.lag)
 
         def c(i: int) -> np.ndarray:
@@ -177,9 +176,14 @@ class NumpyStep:
         self.vf, self.int, self.e1 = c(S_VF), c(S_INT), c(S_E1)
         # nominal model: per axis (n,) and as (n, 1) against pairs
         self.model2 = b[:, NS + G_BM:NS + G_BM + 2]  # B/m, theta1
-        self.plx, self.dp0, self.f2c = c(NS + G_PLX), c(NS + G_DP0), c(NS + G_F2C)
-        self.plx_col, self.dp0_col, self.f2c_col = (r(NS + G_PLX, NS + G_PLX), r(NS + G_DP0, NS + G_DP0),
-                                                    r(NS + G_F2C, NS + G_F2C))
+        # f2 = F2C sqrt(DP0 - s(u) PLX x3) (6) as sqrt(k0 - s(u) k1 x3): per axis, and for
+        # the pair (x3m, x3p) whose second member, the divisor of (34), is floored
+        f2c2 = b[:, NS + G_F2C] ** 2
+        self.k1, self.k0 = f2c2 * b[:, NS + G_PLX], f2c2 * b[:, NS + G_DP0]
+        self.k1_2, self.k0_2 = np.repeat(self.k1[:, None], 2, 1), np.repeat(self.k0[:, None], 2, 1)
+        self.lo, self.lo_2 = np.zeros(n), np.zeros((n, 2))
+        self.lo_2[:, 1] = F2_FLOOR ** 2
+        self.law_scr, self.obs_scr = np.zeros((n, LAW_OUT.stop - LAW_OUT.start)), np.zeros((n, 5))
         self.umin, self.umax, self.uff = c(NS + G_UMIN), c(NS + NG + P_UMAX), c(NS + G_UFF)
 
     def __call__(self) -> None:
@@ -195,17 +199,18 @@ class NumpyStep:
         sub(xe, out, out)
         add(out_x2, self.x3m, out_x2)
 
-    def _f2(self, plx: np.ndarray, dp0: np.ndarray, f2c: np.ndarray, x3: np.ndarray,
-            sign: np.ndarray, out: np.ndarray) -> None:
-        """out = f2(x3, s(sign)) [m/s^3 per V] of eq. (6), root argument clamped at 0, with
-        the model's m/A, Ps - Pr and f2 constant per axis (s(v) = +1 for v >= 0, else -1;
-        copysign gives -1 for v = -0.0, where only the product f2 u = 0 is used)."""
-        np.copysign(plx, sign, out)  # s(sign) m/A (m/A > 0)
+    @staticmethod
+    def _f2(k1: np.ndarray, k0: np.ndarray, lo: np.ndarray, x3: np.ndarray, sign: np.ndarray,
+            out: np.ndarray) -> None:
+        """out = f2(x3, s(sign)) = sqrt(max(k0 - s(sign) k1 x3, lo)) [m/s^3 per V] of eq. (6),
+        k0 = F2C^2 (Ps - Pr), k1 = F2C^2 m/A (> 0) per axis, ``lo`` 0 or F2_FLOOR^2
+        (s(v) = +1 for v >= 0, else -1; copysign gives -1 for v = -0.0, where only the
+        product f2 u = 0 is used)."""
+        np.copysign(k1, sign, out)
         mul(out, x3, out)
-        sub(dp0, out, out)
-        np.maximum(out, self.c_zero, out=out)
+        sub(k0, out, out)
+        np.maximum(out, lo, out=out)
         np.sqrt(out, out)
-        mul(f2c, out, out)
 
     def _cf(self) -> None:
         """Numpy twin of :func:`ehs_rt.control.kernel.cf_step`."""
@@ -248,7 +253,7 @@ class NumpyStep:
             if first:
                 f2u_prev.fill(0.0)
             else:
-                self._f2(self.plx, self.dp0, self.f2c, x3m, self.u, f2u_prev)
+                self._f2(self.k1, self.k0, self.lo, x3m, self.u, f2u_prev)
                 mul(f2u_prev, self.u, f2u_prev)
             mul(g2, self.c_D, x2p)
             add(x2h, x2p, x2p)
@@ -263,15 +268,14 @@ class NumpyStep:
         sub(q, xe, q)
 
         # the law (21-34) up to the division by f2, filters and xi advanced: one product
-        np.matmul(self.law_in, self.law[first], out=self.law_out)
+        np.dot(self.law_in, self.law[first], out=self.law_scr)
+        np.copyto(self.law_out, self.law_scr)
 
         # u = num / f2(x3p, s(num)), floored and saturated (34); f2(x3m, s(u)) alongside
         f2 = self.f2
-        self._f2(self.plx_col, self.dp0_col, self.f2c_col, self.x3m_x3p, self.num_col, f2)
-        gain = self.gain
-        np.maximum(gain, self.c_floor, out=gain)
+        self._f2(self.k1_2, self.k0_2, self.lo_2, self.x3m_x3p, self.num_col, f2)
         u = self.u
-        div(self.num, gain, u)
+        div(self.num, self.gain, u)
         np.maximum(u, self.umin, out=u)
         np.minimum(u, self.umax, out=u)
 
@@ -289,12 +293,13 @@ class NumpyStep:
             t = b.item(0, S_T)
             w = (o01 * (d11 * math.tanh(d21 * (t - tc)) + d31),  # (12)
                  o02 * (d12 * math.tanh(d22 * (t - tc)) + d32))
-            if w != self.w:
+            if w != self.w or first:
                 set_observer_bandwidths(self.obs, w[0], w[1], T)
                 self.w = w
-            self.omega1.fill(w[0])
-            self.omega2.fill(w[1])
-            np.matmul(self.obs_in, self.obs, out=self.obs_out)  # (11, 14)
+                self.omega1.fill(w[0])
+                self.omega2.fill(w[1])
+            np.dot(self.obs_in, self.obs, out=self.obs_scr)  # (11, 14)
+            np.copyto(self.obs_out, self.obs_scr)
         else:
             np.copyto(self.x1h, ym)
             np.copyto(self.x3h, x3m)
