@@ -1,4 +1,5 @@
-"""The numba kernels against the pure-numpy twin; allocation-free step; bumpless reset."""
+"""The numba kernels against the pure-numpy twin; the in-place input API; allocation-free
+step; bumpless reset."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ import numpy as np
 import pytest
 
 from ehs_rt.control import CONTROLLERS, make_controller, paper_gains
-from ehs_rt.physics import Plant
+from ehs_rt.control.state import NS
+from ehs_rt.control.step_numpy import NumpyStep
+from ehs_rt.physics import Plant, PlantParams
 from ehs_rt.physics.noise import paper_noise
 from ehs_rt.reference import paper_reference
 
@@ -37,6 +40,7 @@ def test_numba_matches_numpy_over_1e4_steps(name, gains, n_steps):
     scale = np.array([1.0, 0.5, -0.2])
     ua = np.empty((N_STEPS, n))
     ub = np.empty((N_STEPS, n))
+    size = np.zeros_like(b.state)  # largest |value| of each state entry over the run
     for k in range(N_STEPS):
         nz = paper_noise(1, t[k])
         ua[k] = a.step(pa.x[:, 0] + nz, pa.x[:, 2].copy(), x1d[k] * scale, x1dd[k] * scale,
@@ -45,18 +49,70 @@ def test_numba_matches_numpy_over_1e4_steps(name, gains, n_steps):
                        have_y[k], have_x3[k])
         pa.advance(1e-3, ua[k])
         pb.advance(1e-3, ub[k])
+        np.maximum(size, np.abs(b.state), out=size)
     assert np.max(np.abs(ub)) > 0.1  # the run actually commands the valve
     assert np.max(np.abs(ua - ub)) <= 1e-9 * np.max(np.abs(ub))
     assert np.max(np.abs(pa.x - pb.x)) <= 1e-9 * np.max(np.abs(pb.x))
     for attr in ("x2_hat", "xe1_hat", "x3_hat", "xe2_hat", "alpha1", "alpha2", "e1", "xi1"):
         va, vb = getattr(a, attr), getattr(b, attr)
         assert np.allclose(va, vb, rtol=1e-9, atol=1e-9 * (np.max(np.abs(vb)) + 1e-30)), attr
+    # every column of the state, diagnostics included (the numpy step writes them as it goes),
+    # relative to the column's size over the run
+    scale = np.max(size, axis=0) + 1e-30
+    assert np.max(np.abs(a.state - b.state) / scale) <= 1e-9
     assert a.t == pytest.approx(N_STEPS * 1e-3) and b.t == pytest.approx(N_STEPS * 1e-3)
 
 
+@pytest.mark.parametrize("name", ["cfvftc-adc", "cftc", "pid"])
+def test_numba_matches_numpy_with_a_nominal_model_per_axis(name):
+    """The nominal model may differ per axis (the gains may not on the numpy path)."""
+    models = [PlantParams(), PlantParams(m=60.0, B=120.0), PlantParams(Vt=3e-3, Ps=8e6)]
+    a = make_controller(name, n_axes=3, model=models, backend="numba")
+    b = make_controller(name, n_axes=3, model=models, backend="numpy")
+    pa, pb = Plant(models), Plant(models)
+    x1d, x1dd = paper_reference(2).sample(np.arange(2000) * 1e-3)
+    for k in range(2000):
+        ua = a.step(pa.x[:, 0].copy(), pa.x[:, 2].copy(), np.full(3, x1d[k]), np.full(3, x1dd[k]))
+        ub = b.step(pb.x[:, 0].copy(), pb.x[:, 2].copy(), np.full(3, x1d[k]), np.full(3, x1dd[k]))
+        pa.advance(1e-3, ua)
+        pb.advance(1e-3, ub)
+    assert np.max(np.abs(pb.x)) > 0.05
+    assert np.max(np.abs(pa.x - pb.x)) <= 1e-9 * np.max(np.abs(pb.x))
+    assert not np.allclose(a.x3_hat[0], a.x3_hat[1:])  # the axes really differ
+
+
+def test_numpy_step_refuses_gains_that_differ_per_axis():
+    ctrl = make_controller("cfvftc-adc", n_axes=2, backend="numba")
+    ctrl.packed_gains[1, 0] *= 2.0
+    with pytest.raises(ValueError, match="one controller gain set"):
+        NumpyStep(0, ctrl.block)
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
 @pytest.mark.parametrize("name", list(CONTROLLERS))
-def test_step_allocates_nothing(name):
-    ctrl = make_controller(name, n_axes=4, backend="numba")
+def test_in_place_inputs_step_like_the_array_call(name, backend):
+    """Writing ``y_in`` ... ``have_x3_in`` and ``step_in_place()`` is ``step(...)`` exactly,
+    dropped samples (have = 0.0) included."""
+    a = make_controller(name, n_axes=2, backend=backend)
+    b = make_controller(name, n_axes=2, backend=backend)
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        y, x3 = 0.01 * np.sin(k * 1e-2 + np.arange(2)), rng.normal(size=2)
+        x1d, x1dd = 0.01 * np.sin(k * 1e-2) * np.ones(2), 0.01 * np.cos(k * 1e-2) * np.ones(2)
+        hy, hx = rng.random(2) > 0.1, rng.random(2) > 0.1
+        ua = a.step(y, x3, x1d, x1dd, hy, hx).copy()
+        b.y_in[:], b.x3_in[:], b.x1d_in[:], b.x1d_dot_in[:] = y, x3, x1d, x1dd
+        b.have_y_in[:], b.have_x3_in[:] = hy, hx
+        assert b.step_in_place() is b.u
+        assert np.array_equal(ua, b.u)
+    assert np.array_equal(a.state[:, NS - 30:], b.state[:, NS - 30:])
+    assert np.any(a.u != 0.0)
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_step_allocates_nothing(name, backend):
+    ctrl = make_controller(name, n_axes=4, backend=backend)
     y, x3, x1d, x1dd = (np.full(4, 0.01) for _ in range(4))
     have = np.ones(4, dtype=np.bool_)
     for _ in range(10):
@@ -64,12 +120,14 @@ def test_step_allocates_nothing(name):
     u = ctrl.u
     tracemalloc.start()
     before = tracemalloc.take_snapshot()
-    for _ in range(2000):
+    for _ in range(1000):
         out = ctrl.step(y, x3, x1d, x1dd, have, have)
+        ctrl.y_in[0] = 0.011
+        out2 = ctrl.step_in_place()
     after = tracemalloc.take_snapshot()
     tracemalloc.stop()
     grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
-    assert out is u  # the same preallocated array every call
+    assert out is u and out2 is u  # the same preallocated array every call
     assert grown < 2000  # bytes, over 2000 steps: no per-step allocation
 
 

@@ -160,7 +160,7 @@ class NumpyStep:
         self.x3m_x3p, self.x2p, self.x3p = r(S_X3M, S_X3P), c(S_X2P), c(S_X3P)
         self.x2p_col = r(S_X2P, S_X2P)
         self.q = r(S_Q1, S_Q2)
-        self.num, self.num_col, self.u = c(S_NUM), r(S_NUM, S_NUM), c(S_U)
+        self.u = c(S_U)
         # observer
         self.x1h_x3h, self.x1h, self.x3h = r(S_X1H, S_X3H), c(S_X1H), c(S_X3H)
         self.x2h, self.x2h_col = c(S_X2H), r(S_X2H, S_X2H)
@@ -169,8 +169,16 @@ class NumpyStep:
         self.gx, self.gx2, self.gx3 = r(S_GX2, S_GX3), c(S_GX2), c(S_GX3)
         self.gp2, self.gp3 = self.gp[:, 0], self.gp[:, 1]
         self.omega1, self.omega2 = c(S_OMEGA1), c(S_OMEGA2)
-        self.law_in, self.law_out = b[:, LAW_IN], b[:, LAW_OUT]
-        self.obs_in, self.obs_out = b[:, OBS_IN], b[:, OBS_OUT]
+        # both products go to one scratch, copied to the block at the end of the step in
+        # one call (the law's outputs and the estimates are adjacent columns)
+        assert OBS_OUT.start == LAW_OUT.stop
+        self.law_in, self.obs_in = b[:, LAW_IN], b[:, OBS_IN]
+        nl = LAW_OUT.stop - LAW_OUT.start
+        self.scr = np.zeros((n, OBS_OUT.stop - LAW_OUT.start))
+        self.law_scr, self.obs_scr = self.scr[:, :nl], self.scr[:, nl:]
+        self.law_out, self.law_obs_out = b[:, LAW_OUT], b[:, LAW_OUT.start:OBS_OUT.stop]
+        self.num, self.num_col = self.scr[:, S_NUM - S_A1F], self.scr[:, S_NUM - S_A1F:S_NUM - S_A1F + 1]
+        self.prod = np.dot if n == 1 else np.matmul  # dot wants a C-contiguous out
         self.t, self.first = c(S_T), c(S_FIRST)
         # PID
         self.vf, self.int, self.e1 = c(S_VF), c(S_INT), c(S_E1)
@@ -183,7 +191,6 @@ class NumpyStep:
         self.k1_2, self.k0_2 = np.repeat(self.k1[:, None], 2, 1), np.repeat(self.k0[:, None], 2, 1)
         self.lo, self.lo_2 = np.zeros(n), np.zeros((n, 2))
         self.lo_2[:, 1] = F2_FLOOR ** 2
-        self.law_scr, self.obs_scr = np.zeros((n, LAW_OUT.stop - LAW_OUT.start)), np.zeros((n, 5))
         self.umin, self.umax, self.uff = c(NS + G_UMIN), c(NS + NG + P_UMAX), c(NS + G_UFF)
 
     def __call__(self) -> None:
@@ -268,8 +275,7 @@ class NumpyStep:
         sub(q, xe, q)
 
         # the law (21-34) up to the division by f2, filters and xi advanced: one product
-        np.dot(self.law_in, self.law[first], out=self.law_scr)
-        np.copyto(self.law_out, self.law_scr)
+        self.prod(self.law_in, self.law[first], out=self.law_scr)
 
         # u = num / f2(x3p, s(num)), floored and saturated (34); f2(x3m, s(u)) alongside
         f2 = self.f2
@@ -298,9 +304,10 @@ class NumpyStep:
                 self.w = w
                 self.omega1.fill(w[0])
                 self.omega2.fill(w[1])
-            np.dot(self.obs_in, self.obs, out=self.obs_scr)  # (11, 14)
-            np.copyto(self.obs_out, self.obs_scr)
+            self.prod(self.obs_in, self.obs, out=self.obs_scr)  # (11, 14)
+            np.copyto(self.law_obs_out, self.scr)
         else:
+            np.copyto(self.law_out, self.law_scr)
             np.copyto(self.x1h, ym)
             np.copyto(self.x3h, x3m)
         if first:
