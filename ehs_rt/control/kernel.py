@@ -66,7 +66,12 @@ def cf_step(block):
     (see :mod:`ehs_rt.control.state`). Inputs, written by the caller: y [m], x3 [m/s^2]
     measured, x1d [m], x1d_dot [m/s], have_y/have_x3 (0.0: that observer predicts without
     innovation). Writes the state, including the command u [V] in column ``S_U``.
+    The schedule (12) is evaluated again only for an axis whose time or schedule gains differ
+    from the previous axis's (two tanh per axis were a third of a 64-axis step).
     """
+    nan = math.nan
+    last = (nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)  # what w1, w2 were computed from
+    w1 = w2 = 0.0
     for i in range(block.shape[0]):
         s = block[i, :NS]
         g = block[i, NS:NS + NG]
@@ -118,8 +123,12 @@ def cf_step(block):
         xi1, xi2, xi3 = xi_advance(s[S_XI1], s[S_XI2], s[S_XI3], alpha1, a1f, alpha2, a2f,
                                    g[G_K1], g[G_K2], g[G_K3], g[G_EK1], g[G_EK2], g[G_EK3])  # (24, 28, 32)
         if g[G_VELFREE] != 0.0:
-            w1 = g[G_OMEGA01] * sigma(t, g[G_D11], g[G_D21], g[G_D31], g[G_TC])  # (12)
-            w2 = g[G_OMEGA02] * sigma(t, g[G_D12], g[G_D22], g[G_D32], g[G_TC])  # (12)
+            key = (t, g[G_OMEGA01], g[G_D11], g[G_D21], g[G_D31], g[G_OMEGA02], g[G_D12],
+                   g[G_D22], g[G_D32], g[G_TC])
+            if key != last:
+                w1 = g[G_OMEGA01] * sigma(t, g[G_D11], g[G_D21], g[G_D31], g[G_TC])  # (12)
+                w2 = g[G_OMEGA02] * sigma(t, g[G_D12], g[G_D22], g[G_D32], g[G_TC])  # (12)
+                last = key
             f2u = _valve_term(x3m, u, g)
             if D > 0.0 and not first:  # the previous command holds the valve until t_k + D
                 lag = D / T if D < T else 1.0
