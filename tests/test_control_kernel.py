@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ehs_rt.control import CONTROLLERS, make_controller, paper_gains
-from ehs_rt.control.state import NS
+from ehs_rt.control.state import S_U
 from ehs_rt.control.step_numpy import NumpyStep
 from ehs_rt.physics import Plant, PlantParams
 from ehs_rt.physics.noise import paper_noise
@@ -71,13 +71,18 @@ def test_numba_matches_numpy_with_a_nominal_model_per_axis(name):
     b = make_controller(name, n_axes=3, model=models, backend="numpy")
     pa, pb = Plant(models), Plant(models)
     x1d, x1dd = paper_reference(2).sample(np.arange(2000) * 1e-3)
+    du = 0.0
+    size = np.zeros_like(b.state)
     for k in range(2000):
         ua = a.step(pa.x[:, 0].copy(), pa.x[:, 2].copy(), np.full(3, x1d[k]), np.full(3, x1dd[k]))
         ub = b.step(pb.x[:, 0].copy(), pb.x[:, 2].copy(), np.full(3, x1d[k]), np.full(3, x1dd[k]))
+        du = max(du, float(np.max(np.abs(ua - ub))))
         pa.advance(1e-3, ua)
         pb.advance(1e-3, ub)
+        np.maximum(size, np.abs(b.state), out=size)
     assert np.max(np.abs(pb.x)) > 0.05
-    assert np.max(np.abs(pa.x - pb.x)) <= 1e-9 * np.max(np.abs(pb.x))
+    assert du <= 1e-9 * np.max(size[:, S_U])
+    assert np.max(np.abs(a.state - b.state) / (np.max(size, axis=0) + 1e-30)) <= 1e-9
     assert not np.allclose(a.x3_hat[0], a.x3_hat[1:])  # the axes really differ
 
 
@@ -105,7 +110,7 @@ def test_in_place_inputs_step_like_the_array_call(name, backend):
         b.have_y_in[:], b.have_x3_in[:] = hy, hx
         assert b.step_in_place() is b.u
         assert np.array_equal(ua, b.u)
-    assert np.array_equal(a.state[:, NS - 30:], b.state[:, NS - 30:])
+    assert np.array_equal(a.state, b.state)
     assert np.any(a.u != 0.0)
 
 

@@ -26,7 +26,7 @@ from ehs_rt.control.gains import ControllerGains, pack_gains
 from ehs_rt.control.gains import NG
 from ehs_rt.control.kernel import KIND_CF, KIND_PID, cf_step, load_and_step, pid_step
 from ehs_rt.control.schedule import sigma_max
-from ehs_rt.control.state import (NB, NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_ALPHA2,
+from ehs_rt.control.state import (N_INPUTS, NB, NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_ALPHA2,
                                   S_E1, S_E2, S_E3, S_FIRST, S_HAVE_X3, S_HAVE_Y, S_OMEGA1,
                                   S_OMEGA2, S_T, S_U, S_X1D_IN, S_X1DD_IN, S_X1H, S_X2H,
                                   S_X3_IN, S_X3H, S_XE1H, S_XE2H, S_XI1, S_XI2, S_XI3,
@@ -133,7 +133,7 @@ class Controller:
         filters start at their inputs on the first step, xi = 0, schedule time t = 0.
         The input columns (``y_in`` ... ``have_x3_in``) are left as they are.
         """
-        self.state[:, S_YM:] = 0.0
+        self.state[:, N_INPUTS:] = 0.0
         self.state[:, S_X1H] = y0
         self.state[:, S_YM] = y0
         self.state[:, S_X3H] = x3_0

@@ -29,7 +29,7 @@ from ehs_rt.control.gains import (G_D11, G_D12, G_D21, G_D22, G_D31, G_D32, G_DI
 from ehs_rt.control.laws import alpha1_law, alpha2_law, u_numerator
 from ehs_rt.control.schedule import sigma
 from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_ALPHA2, S_E1,
-                                  S_E2, S_E3, S_E3O, S_EY, S_FIRST, S_GX2, S_GX3, S_HAVE_X3,
+                                  S_E2, S_E3, S_E3O, S_EY, S_F2U, S_F2UP, S_FIRST, S_GX2, S_GX3, S_HAVE_X3,
                                   S_HAVE_Y, S_INT, S_NUM, S_OMEGA1, S_OMEGA2, S_Q1, S_Q2, S_T,
                                   S_U, S_VF, S_X1D_IN, S_X1DD_IN, S_X1H, S_X2H, S_X2P, S_X3_IN,
                                   S_X3H, S_X3M, S_X3P, S_XE1H, S_XE2H, S_XI1, S_XI2, S_XI3,
@@ -56,6 +56,45 @@ def _f2(x3, su, g):
 def _valve_term(x3, u, g):
     """f2(x3, u) u [m/s^3] (eq. 5)."""
     return _f2(x3, 1.0 if u >= 0.0 else -1.0, g) * u
+
+
+@njit
+def step_law(ym, x1d, x1d_dot, x2h, x3m, xe1h, xe2h, f2u_prev, a1f, a2f, xi1, xi2, xi3,
+             first, g):
+    """The part of one period that is linear in its signals (eq. 21-34 up to the division
+    by f2, the latency predictor, the compensation xi), for one axis; ``g`` its gain row.
+
+    Scalars in the kernel; the numpy step runs ``.py_func`` on unit vectors to get the same
+    equations as a matrix. Inputs: ym [m], x1d [m], x1d_dot [m/s], x2h [m/s], x3m [m/s^2],
+    xe1h, xe2h (already times the disturbance-compensation flag), f2u_prev = f2(x3, u_prev)
+    u_prev [m/s^3], filter states a1f, a2f and xi1..xi3 at t_k; ``first``: the filters
+    start at their inputs. Returns (x2p, x3p, e1, e2, e3, alpha1, alpha2, a1f+, a2f+,
+    a1f', a2f', num, xi1+, xi2+, xi3+), num = f2 u of (34).
+    """
+    T = g[G_T]
+    Bm = g[G_BM]
+    theta1 = g[G_THETA1]
+    # latency predictor: x2, x3 carried to t_k + D, when the command takes effect,
+    # under the previous command that holds the valve until then
+    D = g[G_LAT]
+    x2p = x2h + D * (x3m - Bm * x2h + xe1h)  # (11) without innovation
+    x3p = x3m + D * (f2u_prev - theta1 * x2h + xe2h)  # (14)
+    e1 = ym - x1d  # (22)
+    alpha1 = alpha1_law(e1, x1d_dot, g[G_K1])  # (26)
+    if first:
+        a1f = alpha1
+    a1f_next, a1f_dot = filter_advance(alpha1, a1f, g[G_EF1], T)  # (21)
+    e2 = x2p - 0.5 * (a1f + a1f_next)  # (22), alpha1f at mid-period
+    alpha2 = alpha2_law(e1, e2, x2p, xe1h, a1f_dot, g[G_K2], Bm)  # (30)
+    if first:
+        a2f = alpha2
+    a2f_next, a2f_dot = filter_advance(alpha2, a2f, g[G_EF2], T)  # (21)
+    e3 = x3p - 0.5 * (a2f + a2f_next)  # (22), alpha2f at mid-period
+    num = u_numerator(e2, e3, x2p, xe2h, a2f_dot, g[G_K3], theta1)  # (34)
+    xi1, xi2, xi3 = xi_advance(xi1, xi2, xi3, alpha1, a1f, alpha2, a2f,
+                               g[G_K1], g[G_K2], g[G_K3], g[G_EK1], g[G_EK2], g[G_EK3])  # (24, 28, 32)
+    return (x2p, x3p, e1, e2, e3, alpha1, alpha2, a1f_next, a2f_next, a1f_dot, a2f_dot, num,
+            xi1, xi2, xi3)
 
 
 @njit
@@ -94,24 +133,12 @@ def cf_step(block):
         dc = g[G_DISTCOMP]
         xe1h = s[S_XE1H] * dc
         xe2h = s[S_XE2H] * dc
-
-        # latency predictor: x2, x3 carried to t_k + D, when the command takes effect,
-        # under the previous command that holds the valve until then
         D = g[G_LAT]
         uprev = 0.0 if first else s[S_U]
-        x2p = x2h + D * (x3m - Bm * x2h + xe1h)  # (11) without innovation
         f2u_prev = _valve_term(x3m, uprev, g)
-        x3p = x3m + D * (f2u_prev - theta1 * x2h + xe2h)  # (14)
-        e1 = ym - s[S_X1D_IN]  # (22)
-        alpha1 = alpha1_law(e1, s[S_X1DD_IN], g[G_K1])  # (26)
-        a1f = alpha1 if first else s[S_A1F]
-        a1f_next, a1f_dot = filter_advance(alpha1, a1f, g[G_EF1], T)  # (21)
-        e2 = x2p - 0.5 * (a1f + a1f_next)  # (22), alpha1f at mid-period
-        alpha2 = alpha2_law(e1, e2, x2p, xe1h, a1f_dot, g[G_K2], Bm)  # (30)
-        a2f = alpha2 if first else s[S_A2F]
-        a2f_next, a2f_dot = filter_advance(alpha2, a2f, g[G_EF2], T)  # (21)
-        e3 = x3p - 0.5 * (a2f + a2f_next)  # (22), alpha2f at mid-period
-        num = u_numerator(e2, e3, x2p, xe2h, a2f_dot, g[G_K3], theta1)  # (34)
+        (x2p, x3p, e1, e2, e3, alpha1, alpha2, a1f_next, a2f_next, a1f_dot, a2f_dot, num,
+         xi1, xi2, xi3) = step_law(ym, s[S_X1D_IN], s[S_X1DD_IN], x2h, x3m, xe1h, xe2h, f2u_prev,
+                                   s[S_A1F], s[S_A2F], s[S_XI1], s[S_XI2], s[S_XI3], first, g)
         gain = _f2(x3p, 1.0 if num >= 0.0 else -1.0, g)
         u = num / (gain if gain > F2_FLOOR else F2_FLOOR)
         umax = p[P_UMAX]
@@ -120,8 +147,10 @@ def cf_step(block):
         elif u < -umax:
             u = -umax
 
-        xi1, xi2, xi3 = xi_advance(s[S_XI1], s[S_XI2], s[S_XI3], alpha1, a1f, alpha2, a2f,
-                                   g[G_K1], g[G_K2], g[G_K3], g[G_EK1], g[G_EK2], g[G_EK3])  # (24, 28, 32)
+        s[S_GX2] = x3m - Bm * x2h + s[S_XE1H]  # (11), the drift of x2^
+        s[S_GX3] = -theta1 * x2h + s[S_XE2H]  # (14), the drift of x3^ but the valve term
+        if D > 0.0:
+            s[S_F2UP] = f2u_prev
         if g[G_VELFREE] != 0.0:
             key = (t, g[G_OMEGA01], g[G_D11], g[G_D21], g[G_D31], g[G_OMEGA02], g[G_D12],
                    g[G_D22], g[G_D32], g[G_TC])
@@ -135,9 +164,7 @@ def cf_step(block):
                 f2u = lag * f2u_prev + (1.0 - lag) * f2u
             ey = s[S_Y_IN] - s[S_X1H] if have_y else 0.0
             e3o = s[S_X3_IN] - s[S_X3H] if have_x3 else 0.0
-            s[S_EY], s[S_E3O] = ey, e3o
-            s[S_GX2] = x3m - Bm * x2h + s[S_XE1H]  # (11), the drift of x2^
-            s[S_GX3] = f2u - theta1 * x2h + s[S_XE2H]  # (14), the drift of x3^
+            s[S_EY], s[S_E3O], s[S_F2U] = ey, e3o, f2u
             (s[S_X1H], s[S_X2H], s[S_XE1H], s[S_X3H], s[S_XE2H]) = aeso_advance(
                 s[S_X1H], s[S_X2H], s[S_XE1H], s[S_X3H], s[S_XE2H], ey, e3o, x3m, f2u,
                 w1, w2, Bm, theta1, T)
