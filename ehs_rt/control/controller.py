@@ -224,7 +224,7 @@ def make_controller(name: str, n_axes: int = 1, T: float = 1e-3,
         backend = "numba" if HAVE_NUMBA else "numpy"
         if backend == "numpy" and not _numpy_notice_given:
             log.warning("numba is not available: the controller runs its pure-numpy step "
-                        "(about 50 us a step instead of < 1 us)")
+                        "(tens of us a step instead of < 1 us)")
             _numpy_notice_given = True
     elif backend == "numba" and not HAVE_NUMBA:
         raise ConfigError("step backend 'numba' requested but numba cannot be imported")

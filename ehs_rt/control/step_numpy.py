@@ -202,6 +202,21 @@ class NumpyStep:
         np.maximum(out, lo, out=out)
         np.sqrt(out, out)
 
+    def _position(self, v: np.ndarray, first: bool, y: np.ndarray, diff: np.ndarray) -> None:
+        """y = the sampled position, or ym + v T without a sample (ym the last one used, v
+        [m/s] the last velocity); diff = (y - ym) / T, 0 on the first step. ``diff`` may
+        be ``v``."""
+        mul(v, self.c_T, y)
+        add(self.ym, y, y)  # y predicted without a sample
+        sub(self.y_in, y, diff)
+        mul(diff, self.have_y, diff)
+        add(y, diff, y)
+        if first:
+            diff.fill(0.0)
+        else:
+            sub(y, self.ym, diff)
+            div(diff, self.c_T, diff)
+
     def _cf(self) -> None:
         """Numpy twin of :func:`ehs_rt.control.kernel.cf_step`."""
         b = self.block
@@ -214,18 +229,8 @@ class NumpyStep:
             mul(inn, self.have, inn)
             add(self.x1h_x3h, inn, self.ym_x3m)
         else:  # CFTC: backward difference of the measured position
-            pred, y = tmp[0], tmp[1]
-            mul(x2h, self.c_T, pred)
-            add(ym, pred, pred)  # y predicted without a sample
-            sub(self.y_in, pred, y)
-            mul(y, self.have_y, y)
-            add(pred, y, y)
-            if first:
-                x2h.fill(0.0)
-            else:
-                sub(y, ym, x2h)
-                div(x2h, self.c_T, x2h)
-            np.copyto(ym, y)
+            self._position(x2h, first, tmp[1], x2h)
+            np.copyto(ym, tmp[1])
             sub(self.x3_in, self.x3h, x3m)
             mul(x3m, self.have_x3, x3m)
             add(self.x3h, x3m, x3m)
@@ -281,16 +286,7 @@ class NumpyStep:
         first = self.block.item(0, S_FIRST) != 0.0
         ym, v_raw, e, dx3 = self.tmp
         vf = self.vf
-        mul(vf, T, ym)
-        add(self.ym, ym, ym)  # y predicted without a sample
-        sub(self.y_in, ym, v_raw)
-        mul(v_raw, self.have_y, v_raw)
-        add(ym, v_raw, ym)
-        if first:
-            v_raw.fill(0.0)
-        else:
-            sub(ym, self.ym, v_raw)
-            div(v_raw, T, v_raw)
+        self._position(vf, first, ym, v_raw)
         sub(v_raw, vf, v_raw)
         mul(v_raw, 1.0 - g[G_EWD], v_raw)
         add(vf, v_raw, vf)
