@@ -59,45 +59,6 @@ def _valve_term(x3, u, g):
 
 
 @njit
-def step_law(ym, x1d, x1d_dot, x2h, x3m, xe1h, xe2h, f2u_prev, a1f, a2f, xi1, xi2, xi3,
-             first, g):
-    """The part of one period that is linear in its signals (eq. 21-34 up to the division
-    by f2, the latency predictor, the compensation xi), for one axis; ``g`` its gain row.
-
-    Scalars in the kernel; the numpy step runs ``.py_func`` on unit vectors to get the same
-    equations as a matrix. Inputs: ym [m], x1d [m], x1d_dot [m/s], x2h [m/s], x3m [m/s^2],
-    xe1h, xe2h (already times the disturbance-compensation flag), f2u_prev = f2(x3, u_prev)
-    u_prev [m/s^3], filter states a1f, a2f and xi1..xi3 at t_k; ``first``: the filters
-    start at their inputs. Returns (x2p, x3p, e1, e2, e3, alpha1, alpha2, a1f+, a2f+,
-    a1f', a2f', num, xi1+, xi2+, xi3+), num = f2 u of (34).
-    """
-    T = g[G_T]
-    Bm = g[G_BM]
-    theta1 = g[G_THETA1]
-    # latency predictor: x2, x3 carried to t_k + D, when the command takes effect,
-    # under the previous command that holds the valve until then
-    D = g[G_LAT]
-    x2p = x2h + D * (x3m - Bm * x2h + xe1h)  # (11) without innovation
-    x3p = x3m + D * (f2u_prev - theta1 * x2h + xe2h)  # (14)
-    e1 = ym - x1d  # (22)
-    alpha1 = alpha1_law(e1, x1d_dot, g[G_K1])  # (26)
-    if first:
-        a1f = alpha1
-    a1f_next, a1f_dot = filter_advance(alpha1, a1f, g[G_EF1], T)  # (21)
-    e2 = x2p - 0.5 * (a1f + a1f_next)  # (22), alpha1f at mid-period
-    alpha2 = alpha2_law(e1, e2, x2p, xe1h, a1f_dot, g[G_K2], Bm)  # (30)
-    if first:
-        a2f = alpha2
-    a2f_next, a2f_dot = filter_advance(alpha2, a2f, g[G_EF2], T)  # (21)
-    e3 = x3p - 0.5 * (a2f + a2f_next)  # (22), alpha2f at mid-period
-    num = u_numerator(e2, e3, x2p, xe2h, a2f_dot, g[G_K3], theta1)  # (34)
-    xi1, xi2, xi3 = xi_advance(xi1, xi2, xi3, alpha1, a1f, alpha2, a2f,
-                               g[G_K1], g[G_K2], g[G_K3], g[G_EK1], g[G_EK2], g[G_EK3])  # (24, 28, 32)
-    return (x2p, x3p, e1, e2, e3, alpha1, alpha2, a1f_next, a2f_next, a1f_dot, a2f_dot, num,
-            xi1, xi2, xi3)
-
-
-@njit
 def cf_step(block):
     """One period of the command-filtered controller on every axis (eq. 11-34).
 
@@ -136,9 +97,22 @@ def cf_step(block):
         D = g[G_LAT]
         uprev = 0.0 if first else s[S_U]
         f2u_prev = _valve_term(x3m, uprev, g)
-        (x2p, x3p, e1, e2, e3, alpha1, alpha2, a1f_next, a2f_next, a1f_dot, a2f_dot, num,
-         xi1, xi2, xi3) = step_law(ym, s[S_X1D_IN], s[S_X1DD_IN], x2h, x3m, xe1h, xe2h, f2u_prev,
-                                   s[S_A1F], s[S_A2F], s[S_XI1], s[S_XI2], s[S_XI3], first, g)
+        # latency predictor: x2, x3 carried to t_k + D, when the command takes effect,
+        # under the previous command that holds the valve until then
+        x2p = x2h + D * (x3m - Bm * x2h + xe1h)  # (11) without innovation
+        x3p = x3m + D * (f2u_prev - theta1 * x2h + xe2h)  # (14)
+        e1 = ym - s[S_X1D_IN]  # (22)
+        alpha1 = alpha1_law(e1, s[S_X1DD_IN], g[G_K1])  # (26)
+        a1f = alpha1 if first else s[S_A1F]
+        a1f_next, a1f_dot = filter_advance(alpha1, a1f, g[G_EF1], T)  # (21)
+        e2 = x2p - 0.5 * (a1f + a1f_next)  # (22), alpha1f at mid-period
+        alpha2 = alpha2_law(e1, e2, x2p, xe1h, a1f_dot, g[G_K2], Bm)  # (30)
+        a2f = alpha2 if first else s[S_A2F]
+        a2f_next, a2f_dot = filter_advance(alpha2, a2f, g[G_EF2], T)  # (21)
+        e3 = x3p - 0.5 * (a2f + a2f_next)  # (22), alpha2f at mid-period
+        num = u_numerator(e2, e3, x2p, xe2h, a2f_dot, g[G_K3], theta1)  # (34)
+        xi1, xi2, xi3 = xi_advance(s[S_XI1], s[S_XI2], s[S_XI3], alpha1, a1f, alpha2, a2f,
+                                   g[G_K1], g[G_K2], g[G_K3], g[G_EK1], g[G_EK2], g[G_EK3])  # (24, 28, 32)
         gain = _f2(x3p, 1.0 if num >= 0.0 else -1.0, g)
         u = num / (gain if gain > F2_FLOOR else F2_FLOOR)
         umax = p[P_UMAX]

@@ -10,8 +10,8 @@ step is written for few calls, each on a contiguous range of block columns (see
 - the part of the period that is linear in its signals, the latency predictor, errors (22)
   through the numerator of (34) with both command filters (21), the compensation xi (24, 28,
   32) and the observer drifts, is one matrix per axis (its nominal model and gains are
-  constants): one product a step. The matrices are built once by running the kernel's own
-  :func:`~ehs_rt.control.kernel.step_law` (``.py_func``) on unit vectors;
+  constants): one product a step. :func:`law_matrix` builds them once by running those
+  equations, written here a second time and independently of the kernel, on unit vectors;
 - the observer (11, 14) is one matrix over its estimates, innovations, drifts and valve
   term, whose five bandwidth entries follow w1, w2 (12) and are rewritten when they change;
 - the nonlinear parts (f2 of eq. 6 with its square root, the division of (34), saturation,
@@ -31,10 +31,11 @@ import math
 import numpy as np
 
 from ehs_rt.control.gains import (G_BM, G_D11, G_D12, G_D21, G_D22, G_D31, G_D32, G_DISTCOMP,
-                                  G_DP0, G_EWD, G_F2C, G_KD, G_KFF, G_KI, G_KP, G_KX3, G_LAT,
+                                  G_DP0, G_EF1, G_EF2, G_EK1, G_EK2, G_EK3, G_EWD, G_F2C, G_K1,
+                                  G_K2, G_K3, G_KD, G_KFF, G_KI, G_KP, G_KX3, G_LAT,
                                   G_OMEGA01, G_OMEGA02, G_PLX, G_T, G_TC, G_THETA1, G_UFF, G_UMIN,
                                   G_VELFREE, NG)
-from ehs_rt.control.kernel import F2_FLOOR, KIND_PID, step_law
+from ehs_rt.control.kernel import F2_FLOOR, KIND_PID
 from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_ALPHA2, S_E1,
                                   S_E2, S_E3, S_E3O, S_EY, S_F2U, S_F2UP, S_FIRST, S_GX2,
                                   S_GX3, S_HAVE_X3, S_HAVE_Y, S_INT, S_NUM, S_OMEGA1,
@@ -43,7 +44,6 @@ from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_
                                   S_XE2H, S_XI1, S_XI2, S_XI3, S_Y_IN, S_YM)
 from ehs_rt.physics.params import P_UMAX
 
-_law = step_law.py_func
 add, sub, mul, div = np.add, np.subtract, np.multiply, np.divide
 
 # Column ranges of the two matrix products (see ehs_rt.control.state).
@@ -57,26 +57,45 @@ def law_matrix(g: np.ndarray, first: bool) -> np.ndarray:
     """(20, 22) matrix M of one axis with ``block[i, LAW_OUT] = block[i, LAW_IN] @ M``.
 
     ``g`` is the axis's packed gain row (gains and nominal-model constants). Each input is
-    a unit vector; :func:`~ehs_rt.control.kernel.step_law` and the drifts of (11), (14) run
-    on them give each output's coefficients. ``first``: the filters start at their inputs.
-    The valve-term column ``S_F2U`` comes out 0 (it is not linear: the step writes it).
+    a unit vector and the equations below, run on them, give each output's coefficients:
+    the drifts of (11), (14), the latency predictor, the errors (22), the laws (26, 30, 34)
+    up to the division by f2, the exact filters (21) and xi (24, 28, 32). ``first``: the
+    filters start at their inputs. The valve-term column ``S_F2U`` comes out 0 (it is not
+    linear in the inputs: the step writes it).
     """
     cols = range(LAW_IN.start, LAW_IN.stop)
     v = dict(zip(cols, np.eye(len(cols))))
-    dc = g[G_DISTCOMP]
-    x2h, x3m = v[S_X2H], v[S_X3M]
-    (x2p, x3p, e1, e2, e3, alpha1, alpha2, a1f, a2f, a1f_dot, a2f_dot, num,
-     xi1, xi2, xi3) = _law(v[S_YM], v[S_X1D_IN], v[S_X1DD_IN], x2h, x3m, v[S_XE1H] * dc,
-                           v[S_XE2H] * dc, v[S_F2UP], v[S_A1F], v[S_A2F], v[S_XI1], v[S_XI2],
-                           v[S_XI3], first, g)
-    out = {S_GX2: x3m - g[G_BM] * x2h + v[S_XE1H],  # (11), x3 + f1(x2^) + xe1^
-           S_GX3: -g[G_THETA1] * x2h + v[S_XE2H],  # (14), f3(x2^) + xe2^
-           S_F2U: 0.0 * x2h, S_A1F: a1f, S_A2F: a2f, S_XI1: xi1, S_XI2: xi2, S_XI3: xi3,
-           S_YM: v[S_YM], S_X3M: x3m, S_X3P: x3p, S_X2P: x2p,
-           S_Q1: g[G_BM] * x2p - v[S_XE1H] * dc,  # -f1(x2p) - xe1^ of (30)
-           S_Q2: g[G_THETA1] * x2p - v[S_XE2H] * dc,  # -f3(x2p) - xe2^ of (34)
-           S_E1: e1, S_E2: e2, S_E3: e3, S_ALPHA1: alpha1, S_ALPHA2: alpha2,
-           S_A1FD: a1f_dot, S_A2FD: a2f_dot, S_NUM: num}
+    T, D, dc = g[G_T], g[G_LAT], g[G_DISTCOMP]
+    f1, f3 = -g[G_BM] * v[S_X2H], -g[G_THETA1] * v[S_X2H]  # f1(x2^), f3(x2^) (6)
+    xe1, xe2 = dc * v[S_XE1H], dc * v[S_XE2H]  # compensated disturbances
+    drift2 = v[S_X3M] + f1 + v[S_XE1H]  # x2^' without innovation (11)
+    drift3 = f3 + v[S_XE2H]  # x3^' without innovation and valve term (14)
+    x2p = v[S_X2H] + D * (drift2 + (xe1 - v[S_XE1H]))  # predicted to t_k + D
+    x3p = v[S_X3M] + D * (drift3 + (xe2 - v[S_XE2H]) + v[S_F2UP])
+    q1 = g[G_BM] * x2p - xe1  # -f1(x2p) - xe1^ (30)
+    q2 = g[G_THETA1] * x2p - xe2  # -f3(x2p) - xe2^ (34)
+    e1 = v[S_YM] - v[S_X1D_IN]  # (22)
+    alpha1 = v[S_X1DD_IN] - g[G_K1] * e1  # (26)
+    af1 = alpha1 if first else v[S_A1F]
+    af1_next = alpha1 + (af1 - alpha1) * g[G_EF1]  # (21), exact
+    af1_dot = (af1_next - af1) / T
+    e2 = x2p - (af1 + af1_next) / 2.0  # (22) at mid-period
+    alpha2 = q1 + af1_dot - e1 - g[G_K2] * e2  # (30)
+    af2 = alpha2 if first else v[S_A2F]
+    af2_next = alpha2 + (af2 - alpha2) * g[G_EF2]  # (21), exact
+    af2_dot = (af2_next - af2) / T
+    e3 = x3p - (af2 + af2_next) / 2.0  # (22) at mid-period
+    num = q2 + af2_dot - e2 - g[G_K3] * e3  # (34): f2 u
+    xi1, xi2, xi3 = v[S_XI1], v[S_XI2], v[S_XI3]
+    drive = ((af1 - alpha1) + xi2, (af2 - alpha2) - xi1 + xi3, -xi2)  # (24, 28, 32)
+    xi_next = [x * E + d * (1.0 - E) / k for x, d, E, k in
+               zip((xi1, xi2, xi3), drive, (g[G_EK1], g[G_EK2], g[G_EK3]),
+                   (g[G_K1], g[G_K2], g[G_K3]))]  # exact over the period, drive held
+    out = {S_GX2: drift2, S_GX3: drift3, S_F2U: 0.0 * e1, S_A1F: af1_next, S_A2F: af2_next,
+           S_XI1: xi_next[0], S_XI2: xi_next[1], S_XI3: xi_next[2], S_YM: v[S_YM],
+           S_X3M: v[S_X3M], S_X3P: x3p, S_X2P: x2p, S_Q1: q1, S_Q2: q2, S_E1: e1, S_E2: e2,
+           S_E3: e3, S_ALPHA1: alpha1, S_ALPHA2: alpha2, S_A1FD: af1_dot, S_A2FD: af2_dot,
+           S_NUM: num}
     return np.stack([out[c] for c in range(LAW_OUT.start, LAW_OUT.stop)], axis=1)
 
 
