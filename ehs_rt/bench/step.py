@@ -94,14 +94,17 @@ def time_steps(name: str, n_axes: int, backend: str, steps: int) -> dict[str, fl
 
 
 def np_add_us(n: int = 20000) -> float:
-    """Median [us] of one ``np.add(a, b, a)`` on one-element arrays (the calibration)."""
+    """Median [us] of one ``np.add(a, b)`` on one-element arrays (the calibration; the same
+    statement as ``python -m timeit -s "import numpy as np; a=np.zeros(1); b=np.zeros(1)"
+    "np.add(a, b)"``)."""
     a, b = np.zeros(1), np.zeros(1)
+    add = np.add
     clock = time.perf_counter_ns
     dt = np.empty(n // 10)
     for k in range(dt.size):
         t0 = clock()
         for _ in range(10):
-            np.add(a, b, a)
+            add(a, b)
         dt[k] = (clock() - t0) / 10
     return float(np.median(dt)) * 1e-3
 
@@ -129,8 +132,8 @@ def run(args: argparse.Namespace) -> int:
                   f"{r['call_median_us']:>8.2f} {r['call_p99_us']:>8.2f}")
     cal.append(np_add_us())
     out["calibration"] = {"np_add_us": [round(c, 3) for c in cal]}
-    print(f"calibration: one np.add on one-element arrays {cal[0]:.2f} us before, "
-          f"{cal[1]:.2f} us after (idle machine ~0.5 us)")
+    print(f"calibration: np.add(a, b) on one-element arrays {cal[0]:.2f} us before, "
+          f"{cal[1]:.2f} us after (the issue's figures assumed ~0.5 us)")
     if args.json:
         try:
             Path(args.json).write_text(json.dumps(out, indent=2) + "\n")

@@ -150,7 +150,8 @@ class NumpyStep:
                          for first in (False, True))  # (n, 20, 22) each
         self.obs = observer_matrix(self.T)
         self.w = (math.nan, math.nan)
-        self.tmp = np.zeros((4, n))  # scratch rows
+        self.r = np.zeros((7, n))  # scratch rows
+        self.p = np.zeros((2, n, 2))  # scratch pairs
         self.f2 = np.zeros((n, 2))  # f2 at (x3m, x3p)
         self.f2_x3m, self.gain = self.f2[:, 0], self.f2[:, 1]
         # scalars as 0-d arrays: a Python float operand costs a numpy call ~0.5 us more
@@ -200,7 +201,11 @@ class NumpyStep:
         self.k1_2, self.k0_2 = np.repeat(self.k1[:, None], 2, 1), np.repeat(self.k0[:, None], 2, 1)
         self.lo, self.lo_2 = np.zeros(n), np.zeros((n, 2))
         self.lo_2[:, 1] = F2_FLOOR ** 2
-        self.umin, self.umax, self.uff = c(NS + G_UMIN), c(NS + NG + P_UMAX), c(NS + G_UFF)
+        self.umin, self.umax = c(NS + G_UMIN), c(NS + NG + P_UMAX)
+        self.kff_uff = g[:, G_KFF] * g[:, G_UFF]  # PID feed-forward volts per m/s
+        self.c_ewd1 = np.array(1.0 - g0[G_EWD])
+        self.inside = np.zeros(n)  # 1.0 where the PID command is not saturated
+        self.c_pid = tuple(np.array(g0[c]) for c in (G_KP, G_KI, G_KD, G_KX3))
 
     def __call__(self) -> None:
         if self.kind == KIND_PID:
@@ -210,74 +215,79 @@ class NumpyStep:
 
     @staticmethod
     def _f2(k1: np.ndarray, k0: np.ndarray, lo: np.ndarray, x3: np.ndarray, sign: np.ndarray,
-            out: np.ndarray) -> None:
+            out: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
         """out = f2(x3, s(sign)) = sqrt(max(k0 - s(sign) k1 x3, lo)) [m/s^3 per V] of eq. (6),
         k0 = F2C^2 (Ps - Pr), k1 = F2C^2 m/A (> 0) per axis, ``lo`` 0 or F2_FLOOR^2
         (s(v) = +1 for v >= 0, else -1; copysign gives -1 for v = -0.0, where only the
-        product f2 u = 0 is used)."""
-        np.copysign(k1, sign, out)
-        mul(out, x3, out)
-        sub(k0, out, out)
-        np.maximum(out, lo, out=out)
-        np.sqrt(out, out)
+        product f2 u = 0 is used). ``a``, ``b``: scratch shaped like ``out``."""
+        np.copysign(k1, sign, a)
+        mul(a, x3, b)
+        sub(k0, b, a)
+        np.maximum(a, lo, out=b)
+        np.sqrt(b, out)
 
     def _position(self, v: np.ndarray, first: bool, y: np.ndarray, diff: np.ndarray) -> None:
         """y = the sampled position, or ym + v T without a sample (ym the last one used, v
         [m/s] the last velocity); diff = (y - ym) / T, 0 on the first step. ``diff`` may
-        be ``v``."""
-        mul(v, self.c_T, y)
-        add(self.ym, y, y)  # y predicted without a sample
-        sub(self.y_in, y, diff)
-        mul(diff, self.have_y, diff)
-        add(y, diff, y)
+        be ``v``; ``y`` must not be a scratch row 5, 6."""
+        a, b = self.r[5], self.r[6]
+        mul(v, self.c_T, a)
+        add(self.ym, a, b)  # y predicted without a sample
+        sub(self.y_in, b, a)
+        mul(a, self.have_y, diff)
+        add(b, diff, y)
         if first:
             diff.fill(0.0)
         else:
-            sub(y, self.ym, diff)
-            div(diff, self.c_T, diff)
+            sub(y, self.ym, a)
+            div(a, self.c_T, diff)
+
+    # No numpy call below writes over one of its inputs: for one-element arrays that costs
+    # twice a call with a separate output (numpy 2.4 here), so the scratch rows alternate.
 
     def _cf(self) -> None:
         """Numpy twin of :func:`ehs_rt.control.kernel.cf_step`."""
         b = self.block
         first = b.item(0, S_FIRST) != 0.0
-        tmp = self.tmp
+        r0, r1, r2, r3, r4 = self.r[:5]
+        p0, p1 = self.p
         ym, x3m, x2h, u = self.ym, self.x3m, self.x2h, self.u
         if self.velfree:  # signals as used: the sample, or the estimate without one
-            inn = self.inn
-            sub(self.yx_in, self.x1h_x3h, inn)
-            mul(inn, self.have, inn)
-            add(self.x1h_x3h, inn, self.ym_x3m)
+            sub(self.yx_in, self.x1h_x3h, p0)
+            mul(p0, self.have, self.inn)
+            add(self.x1h_x3h, self.inn, self.ym_x3m)
         else:  # CFTC: backward difference of the measured position
-            self._position(x2h, first, tmp[1], x2h)
-            np.copyto(ym, tmp[1])
-            sub(self.x3_in, self.x3h, x3m)
-            mul(x3m, self.have_x3, x3m)
-            add(self.x3h, x3m, x3m)
+            self._position(x2h, first, r0, x2h)
+            np.copyto(ym, r0)
+            sub(self.x3_in, self.x3h, r1)
+            mul(r1, self.have_x3, r2)
+            add(self.x3h, r2, x3m)
         f2u_prev = self.f2up
         if self.D > 0.0:  # the valve term of the previous command, for the predictor
             if first:
                 f2u_prev.fill(0.0)
             else:
-                self._f2(self.k1, self.k0, self.lo, x3m, u, f2u_prev)
-                mul(f2u_prev, u, f2u_prev)
+                self._f2(self.k1, self.k0, self.lo, x3m, u, r0, r1, r2)
+                mul(r0, u, f2u_prev)
 
         # predictor, law up to the division by f2, filters, xi, drifts: one product
         self.law_prod(*self.law_args[first])
 
         # u = num / f2(x3p, s(num)), floored and saturated (34); f2(x3m, s(u)) alongside
-        f2 = self.f2
-        self._f2(self.k1_2, self.k0_2, self.lo_2, self.s_x3m_x3p, self.s_num_col, f2)
-        div(self.s_num, self.gain, u)
-        np.maximum(u, self.umin, out=u)
-        np.minimum(u, self.umax, out=u)
+        self._f2(self.k1_2, self.k0_2, self.lo_2, self.s_x3m_x3p, self.s_num_col, self.f2, p0, p1)
+        div(self.s_num, self.gain, r0)
+        np.maximum(r0, self.umin, out=r1)
+        np.minimum(r1, self.umax, out=u)
 
         if self.velfree:
-            f2u = self.s_f2u
-            mul(self.f2_x3m, u, f2u)  # the valve term f2(x3, u) u (5)
+            f2u = self.s_f2u  # the valve term f2(x3, u) u (5) as the valve sees it
             if self.D > 0.0 and not first:  # the previous command holds the valve to t_k + D
-                mul(f2u, self.c_lag1, f2u)
-                mul(f2u_prev, self.c_lag, tmp[1])
-                add(tmp[1], f2u, f2u)
+                mul(self.f2_x3m, u, r0)
+                mul(r0, self.c_lag1, r1)
+                mul(f2u_prev, self.c_lag, r2)
+                add(r2, r1, f2u)
+            else:
+                mul(self.f2_x3m, u, f2u)
             np.copyto(self.law_out, self.law_scr)
             o01, d11, d21, d31, o02, d12, d22, d32, tc = self.schedule
             t = b.item(0, S_T)
@@ -296,40 +306,50 @@ class NumpyStep:
             np.copyto(self.x3h, x3m)
         if first:
             self.first.fill(0.0)
-        add(self.t, self.c_T, self.t)
+        add(self.t, self.c_T, r4)
+        np.copyto(self.t, r4)
 
     def _pid(self) -> None:
-        """Numpy twin of :func:`ehs_rt.control.kernel.pid_step`."""
-        g = self.gains
-        T = self.T
+        """Numpy twin of :func:`ehs_rt.control.kernel.pid_step` (same order of operations)."""
         first = self.block.item(0, S_FIRST) != 0.0
-        ym, v_raw, e, dx3 = self.tmp
-        vf = self.vf
-        self._position(vf, first, ym, v_raw)
-        sub(v_raw, vf, v_raw)
-        mul(v_raw, 1.0 - g[G_EWD], v_raw)
-        add(vf, v_raw, vf)
+        ym, v, e, t1, a = self.r[:5]
+        vf, x3m, u, integ = self.vf, self.x3h, self.u, self.int
+        self._position(vf, first, ym, v)  # y used and its backward difference
+        sub(v, vf, t1)
+        mul(t1, self.c_ewd1, a)
+        add(vf, a, t1)
+        np.copyto(vf, t1)  # first-order filter at omega_d
         sub(self.x1d, ym, e)
-        x3m = self.x3h
-        sub(self.x3_in, x3m, dx3)
-        mul(dx3, self.have_x3, dx3)
-        add(x3m, dx3, x3m)
-        u = self.u
-        mul(self.uff, g[G_KFF] * self.x1dd, u)
-        u += g[G_KP] * e + g[G_KI] * self.int + g[G_KD] * (self.x1dd - vf)
-        u -= g[G_KX3] * x3m
-        inside = (u <= self.umax) & (u >= self.umin)
-        np.maximum(u, self.umin, out=u)
-        np.minimum(u, self.umax, out=u)
-        self.int += np.where(inside, e * T, 0.0)  # conditional integration
+        sub(self.x3_in, x3m, t1)
+        mul(t1, self.have_x3, a)
+        add(x3m, a, t1)
+        np.copyto(x3m, t1)  # x3 used: the sample, or the last one
+        kp, ki, kd, kx3 = self.c_pid
+        mul(self.kff_uff, self.x1dd, a)  # velocity feed-forward
+        mul(e, kp, t1)
+        add(a, t1, v)
+        mul(integ, ki, t1)
+        add(v, t1, a)
+        sub(self.x1dd, vf, t1)
+        mul(t1, kd, v)
+        add(a, v, t1)
+        mul(x3m, kx3, a)
+        sub(t1, a, v)  # v: the command before saturation
+        np.maximum(v, self.umin, out=a)
+        np.minimum(a, self.umax, out=u)
+        np.equal(v, u, self.inside)  # not saturated: integrate (conditional integration)
+        mul(e, self.c_T, t1)
+        mul(t1, self.inside, a)
+        add(integ, a, t1)
+        np.copyto(integ, t1)
         np.copyto(self.x1h, ym)
         np.copyto(self.x2h, vf)
         np.negative(e, self.e1)
         np.copyto(self.ym, ym)
         if first:
             self.first.fill(0.0)
-        add(self.t, self.c_T, self.t)
-
+        add(self.t, self.c_T, a)
+        np.copyto(self.t, a)
 
 
 def cf_step_numpy(block: np.ndarray) -> None:
