@@ -158,6 +158,8 @@ def summary(result: LoopResult, loop: ControlLoop, extra: Mapping[str, Any] | No
         "missed_cycles": result.stats.missed_cycles,
         "rx_rejects": result.rejects,
         "predicted_cycles": loop.sv.predicted,
+        "skip_predicted": loop.skip_predicted,
+        "valve_fault_code": valve_fault_name(loop),
         "late_frames": loop.late_frames,
         "tx_errors": loop.tx_errors,
         "rx_errors": loop.rx_errors,
@@ -172,6 +174,14 @@ def summary(result: LoopResult, loop: ControlLoop, extra: Mapping[str, Any] | No
     return d
 
 
+def valve_fault_name(loop: ControlLoop) -> str:
+    """The valve's last reported ``Valve_Status.FaultCode`` by its DBC name (e.g.
+    COMMAND_WATCHDOG after a stall past its command watchdog, SPOOL_STUCK)."""
+    code = int(loop.sv.valve_code)
+    spec = loop.c_vstat.signals[loop.i_vcode]
+    return spec.choices.get(code, str(code))
+
+
 def summary_text(d: Mapping[str, Any]) -> str:
     """A short table of a run's figures."""
     def f(x: Any) -> str:
@@ -183,13 +193,16 @@ def summary_text(d: Mapping[str, Any]) -> str:
     st = d["stats"]
     rows = [
         ("cycles", f(d["cycles"])),
-        ("final state", f"{d['state']} (faults {d['faults']}, last {d['last_fault']})"),
+        ("final state", f"{d['state']} (faults {d['faults']}, last {d['last_fault']}"
+                        + (f", valve {d['valve_fault_code']})" if d.get("valve_fault_code",
+                                                                      "NONE") != "NONE" else ")")),
         ("e1 RMS [m]", f(d["rms"])),
         ("e1 RMS after 3 s [m]", f(d["rms_after_3s"])),
         ("e1 max |.| [m]", f(d["max_abs"])),
         ("overruns", f"{d['overruns']} (missed {d['missed_cycles']})"),
         ("rx rejects", f(d["rx_rejects"])),
         ("predicted cycles", f(d["predicted_cycles"])),
+        ("predicted skipped deadlines", f(d.get("skip_predicted"))),
         ("cycle p50/p99/max [us]", "/".join(us(st["cycle_us"][q]) for q in ("p50", "p99", "max"))),
         ("SYNC->command p50/p99 [us]", "/".join(us(st["s2c_us"][q]) for q in ("p50", "p99"))),
         ("late sensor frames", f(d.get("late_frames"))),

@@ -33,6 +33,7 @@ from typing import Any, Callable, Protocol, Sequence
 import can
 import numpy as np
 
+from ehs_rt.control.state import S_UPREV
 from ehs_rt.physics.params import PlantParams
 from ehs_rt.runtime.clock import monotonic_ns, next_deadline, sleep_until_ns
 from ehs_rt.runtime.settings import DaemonSettings
@@ -46,6 +47,9 @@ VALVE_FULL_SCALE_V = 10.0
 LATE_SPAN = 32
 #: NMT states of the controller's heartbeat
 NMT_OPERATIONAL, NMT_PRE_OPERATIONAL = 5, 127
+#: most prediction-only steps run for one skip; a longer stall (0.2 s at 1 kHz) has long
+#: tripped the valve's command watchdog and the valve-status timeout
+PREDICT_MAX = 200
 
 #: columns of every recorded cycle, in order (units: s, m, m/s, m/s^2, Pa, V, us)
 COLUMNS = (
@@ -85,6 +89,7 @@ class Controller(Protocol):
 
     t: float
     u: np.ndarray
+    state: np.ndarray  #: (n_axes, NS) state columns of ehs_rt.control.state (S_UPREV: last command)
     x2_hat: np.ndarray
     xe1_hat: np.ndarray
     x3_hat: np.ndarray
@@ -250,13 +255,22 @@ class ControlLoop:
         self.n_active = 0
         self._ref_by_cycles = lp.reference_time == "cycle"
         # deadline time: the sensors sample when SYNC reaches them, i.e. when this loop
-        # sends it, which is t_k plus a wake-up / drain / send delay that varies by tens of
-        # us cycle to cycle; at up to 0.7 m/s each us is ~0.5 um of position, so the
-        # reference is taken at that instant (control time), not at t_k
+        # sends it, which is t_k plus a wake-up / drain / send delay dt that varies by tens
+        # to hundreds of us cycle to cycle; at up to 0.7 m/s each us is ~0.5 um of
+        # position. The controller's discrete model (observers, filters) lives on the t_k
+        # grid: the measured position is carried back to t_k (y - dt x2^) and the
+        # reference taken at t_k; the recorded reference and e1 are at the sample instant
+        # (x1d + dt x1d'). The trajectory's t = 0 is the ACTIVE cycle's sample instant.
         self._ref_at_sync = not self._ref_by_cycles and not self.cyclic
         self._sync_s_per_ns = 1e-9 / lp.time_scale
         self._sync_late_ns = 0          #: SYNC(k) handed to the bus at t_k + this
         self._sync_late_active_ns = 0   #: the same at the ACTIVE cycle (reference t = 0)
+        # a plant that moves with the wall clock (reference_time = "deadline"): a skipped
+        # deadline is a period the plant moved on; the controller runs a prediction-only
+        # step for it, so its time base (observers, command filters, gain schedule) stays
+        # on the plant's; a lockstep plant ("cycle") waits for the next SYNC instead
+        self._wall_plant = not self._ref_by_cycles
+        self.skip_predicted = 0         #: prediction-only steps run for skipped deadlines
         self.ref_offset = 0.0
         self.k = 0
         self.k_end = 0
@@ -442,15 +456,16 @@ class ControlLoop:
             return None
 
     def _reference(self, k: int) -> tuple[float, float]:
-        """Reference of cycle k (only in ACTIVE): trajectory time counted from ACTIVE and
-        offset to start at the measured position, or the rate-limited setpoint."""
+        """Reference of deadline k on the controller's grid (only in ACTIVE): trajectory
+        time counted from ACTIVE (from its sample instant, see __init__) and offset to
+        start at the measured position, or the rate-limited setpoint."""
         ref = self.reference
         if self.following_setpoints:
             ref.advance()
             return ref.x1d, ref.x1d_dot
         x1d, x1d_dot = self._ref_table.at(self._i_active(k))
-        if self._ref_at_sync:  # at the sample instant (see __init__); |dt| < P typically
-            x1d += (self._sync_late_ns - self._sync_late_active_ns) * self._sync_s_per_ns * x1d_dot
+        if self._ref_at_sync:
+            x1d -= self._sync_late_active_ns * self._sync_s_per_ns * x1d_dot
         return x1d + self.ref_offset, x1d_dot
 
     def _i_active(self, k: int) -> int:
@@ -481,10 +496,51 @@ class ControlLoop:
             x1d0, _ = self.reference.evaluate(0.0)
             self.ref_offset = self.y - x1d0
 
+    def _skipped(self, k: int, first: int, missed: int, resume: int | None = None) -> None:
+        """Overrun of cycle ``k``: the deadlines ``first .. first + missed - 1`` ran no
+        cycle. Counted, and for a plant that moved on meanwhile the controller is advanced
+        over them (:meth:`_predict`)."""
+        self.consecutive_overruns += 1
+        self.stats.record_overrun(k, k * self.T, missed, resume_index=resume)
+        if self._wall_plant and self.sv.state == State.ACTIVE:
+            self._predict(first, missed)
+
+    def _predict(self, i0: int, n: int) -> None:
+        """Prediction-only controller steps for the skipped deadlines ``i0 .. i0 + n - 1``
+        (at most :data:`PREDICT_MAX`): no innovation (``have_y = have_x3 = False``), the
+        command filters and the gain schedule advance one T each, and the command the
+        plant kept seeing meanwhile, the last one sent, stays the controller's previous
+        command (the computed ones were never sent)."""
+        hy, hx = self._have_y, self._have_x3
+        hy[0] = hx[0] = False
+        ctrl = self.ctrl
+        state = ctrl.state
+        u_sent = self._u
+        n = min(n, PREDICT_MAX)
+        for i in range(i0, i0 + n):
+            x1d, x1d_dot = self._reference(i)
+            self._x1d[0] = x1d
+            self._x1d_dot[0] = x1d_dot
+            ctrl.step(self._y, self._x3, self._x1d, self._x1d_dot, hy, hx)
+            state[0, S_UPREV] = u_sent
+        ctrl.u[0] = u_sent
+        self.skip_predicted += n
+
     def cycle(self, k: int, deadline_ns: int) -> None:
-        """Run cycle ``k`` whose deadline is ``deadline_ns`` (wakes, works, records)."""
+        """Run cycle ``k`` whose deadline is ``deadline_ns`` (wakes, works, records).
+
+        With a plant on the wall clock (``reference_time = "deadline"``) a wake-up a whole
+        period or more late runs as the cycle of the last deadline passed (``self.k``
+        says which): the ones in between are skipped (counted, predicted over)."""
         sv = self.sv
         late_ns = sleep_until_ns(deadline_ns)
+        if late_ns >= self.P and self._wall_plant:
+            m = late_ns // self.P
+            self._skipped(k, k, m, resume=k + m)
+            k += m
+            deadline_ns += m * self.P
+            late_ns -= m * self.P
+            self.k = k
         t_wake = monotonic_ns()
         if not self.cyclic:
             self._drain(k)
@@ -526,6 +582,13 @@ class ControlLoop:
             self._x3[0] = self.x3
             self._x1d[0] = x1d
             self._x1d_dot[0] = x1d_dot
+            if self._ref_at_sync:
+                # the sensors sampled dt after t_k; the controller's discrete model lives on
+                # the t_k grid, so the position goes to it with the velocity estimate
+                # (recorded and e1: the reference at the sample instant)
+                dt = self._sync_late_ns * self._sync_s_per_ns
+                self._y[0] = self.y - dt * float(self.ctrl.x2_hat[0])
+                x1d += dt * x1d_dot
             if self.cyclic:  # a fresh but already used sample is not an innovation
                 self._have_y[0] = self._new_y
                 self._have_x3[0] = self._new_p
@@ -660,10 +723,10 @@ class ControlLoop:
         while not stop.is_set() and (end_k is None or (self.cycles if by_cycles else k) < end_k):
             self.k = k
             self.cycle(k, t0 + k * P)
+            k = self.k  # a cycle that woke periods late ran as a later one
             k_next, missed = next_deadline(t0, P, k, monotonic_ns())
             if missed:
-                self.consecutive_overruns += 1
-                self.stats.record_overrun(k, k * self.T, missed)
+                self._skipped(k, k + 1, missed)
             else:
                 self.consecutive_overruns = 0
             k = k_next
