@@ -170,3 +170,50 @@ def test_late_answers_are_late_frames_not_protection_errors():
     assert rig.loop.sv.state == State.ACTIVE
     late = d["k"] > marks["slow"] + 2
     assert d["have_y"][late].mean() < 0.5  # the cycles predicted over the late answers
+
+
+@pytest.mark.parametrize("reference_time", ["deadline", "cycle"])
+def test_skipped_deadlines_keep_the_controller_on_the_plants_time(reference_time):
+    """A plant on the wall clock (reference_time = "deadline") moved on during skipped
+    deadlines: the loop runs one prediction-only step for each, so the controller's
+    schedule time counts deadlines since ACTIVE, and the command it keeps as the previous
+    one is the last one sent (the predicted ones never went out). A lockstep plant
+    ("cycle") advances one period per SYNC: no prediction steps there."""
+    from ehs_rt.control.state import S_UPREV
+
+    TS = 5.0
+    P = 1e-3 * TS
+    ctrl = SlowSteps(2.5 * P, {30, 60, 90})
+    rig = ScriptedRig({"loop": {"time_scale": TS, "stats_interval_s": 0,
+                                "reference_time": reference_time},
+                       "safety": {"ready_cycles": 5, "max_missing": 50,
+                                  "valve_status_timeout_s": 100.0, "overrun_budget": 100}},
+                      controller=ctrl)
+    res = rig.run(max_cycles=150)
+    d = rig.close()
+    loop = rig.loop
+    assert loop.sv.state == State.ACTIVE
+    active = d["state"] == int(State.ACTIVE)
+    k = d["k"].astype(int)
+    missed_active = int(np.sum(np.diff(k[active]) - 1))
+    assert missed_active >= 6  # each slow step skipped 2-3 deadlines
+    n_active = int(active.sum())
+    T = loop.T
+    if reference_time == "deadline":
+        assert loop.skip_predicted == missed_active
+        # one step per deadline since ACTIVE, run or skipped
+        assert ctrl.inner.t == pytest.approx((k[-1] - k[active][0] + 1) * T, abs=1e-9)
+    else:
+        assert loop.skip_predicted == 0
+        assert ctrl.inner.t == pytest.approx(n_active * T, abs=1e-9)
+    assert res.stats.missed_cycles >= missed_active
+    # a prediction-only step: no innovation, time advances, and the previous command the
+    # controller keeps is the one sent last (the computed ones never went out)
+    t_before, u_sent = ctrl.inner.t, loop._u
+    x1h_before = float(ctrl.inner.x1_hat[0])
+    loop._predict(loop.k + 1, 3)
+    assert ctrl.inner.t == pytest.approx(t_before + 3 * T, abs=1e-12)
+    assert ctrl.inner.state[0, S_UPREV] == u_sent and ctrl.inner.u[0] == u_sent
+    # the position estimate moved by prediction (x2^ over 3 T), not onto a measurement
+    assert float(ctrl.inner.x1_hat[0]) == pytest.approx(
+        x1h_before + 3 * T * float(ctrl.inner.x2_hat[0]), abs=5e-5)
