@@ -288,6 +288,8 @@ class ControlLoop:
         self._last_word = int(ControlWord.DISABLED)
         self._e1 = 0.0
         self._u = 0.0
+        self._u_before = 0.0            #: the command sent before the last one [V]
+        self._t_cmd_ns = 0              #: when the last command went out
 
     # ---- codecs ------------------------------------------------------------------------
     def _bind_codecs(self, codecs: Any) -> None:
@@ -508,21 +510,26 @@ class ControlLoop:
     def _predict(self, i0: int, n: int) -> None:
         """Prediction-only controller steps for the skipped deadlines ``i0 .. i0 + n - 1``
         (at most :data:`PREDICT_MAX`): no innovation (``have_y = have_x3 = False``), the
-        command filters and the gain schedule advance one T each, and the command the
-        plant kept seeing meanwhile, the last one sent, stays the controller's previous
-        command (the computed ones were never sent)."""
+        command filters and the gain schedule advance one T each, and the controller's
+        previous command is the one the plant held in that period: the last one sent, or
+        the one before it for the periods that began before it went out (a stall between
+        SYNC and the command). The computed commands were never sent."""
         hy, hx = self._have_y, self._have_x3
         hy[0] = hx[0] = False
         ctrl = self.ctrl
         state = ctrl.state
         u_sent = self._u
+        u_before, t_cmd = self._u_before, self._t_cmd_ns
+        t_i = self.t0_ns + i0 * self.P
         n = min(n, PREDICT_MAX)
         for i in range(i0, i0 + n):
             x1d, x1d_dot = self._reference(i)
             self._x1d[0] = x1d
             self._x1d_dot[0] = x1d_dot
+            state[0, S_UPREV] = u_sent if t_cmd <= t_i else u_before
             ctrl.step(self._y, self._x3, self._x1d, self._x1d_dot, hy, hx)
-            state[0, S_UPREV] = u_sent
+            t_i += self.P
+        state[0, S_UPREV] = u_sent
         ctrl.u[0] = u_sent
         self.skip_predicted += n
 
@@ -613,7 +620,9 @@ class ControlLoop:
         self._send(self.c_cmd, "cmd")
         t_cmd = monotonic_ns()
         self._last_word = word
+        self._u_before = self._u
         self._u = u if live else 0.0
+        self._t_cmd_ns = t_cmd
 
         if k % self.status_every == 0:
             self._send_status()
