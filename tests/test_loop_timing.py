@@ -41,6 +41,23 @@ class SlowSteps:
         return self.inner.step(*args)
 
 
+TS = 5.0          #: time scale of the slow-step rigs (5 ms wall-clock cycles)
+P = 1e-3 * TS     #: their wall-clock period [s]
+
+
+def _slow_step_rig(delay_periods: float, slow_steps: set[int], reference_time: str = "deadline",
+                   max_missing: int = 50) -> tuple[ScriptedRig, SlowSteps]:
+    """A rig at time scale TS whose controller sleeps ``delay_periods`` P on the listed
+    steps (budgets wide open: the overruns are the point)."""
+    ctrl = SlowSteps(delay_periods * P, slow_steps)
+    rig = ScriptedRig({"loop": {"time_scale": TS, "stats_interval_s": 0,
+                                "reference_time": reference_time},
+                       "safety": {"ready_cycles": 5, "max_missing": max_missing,
+                                  "valve_status_timeout_s": 100.0, "overrun_budget": 100}},
+                      controller=ctrl)
+    return rig, ctrl
+
+
 def test_no_drift_over_5_s():
     """Deadlines are t_0 + k P: after 5 s the cycle index is elapsed / P within one cycle,
     and every deadline was either run or counted as missed."""
@@ -61,14 +78,8 @@ def test_no_drift_over_5_s():
 
 
 def test_slow_steps_are_counted_and_skipped_without_a_burst():
-    TS = 5.0
-    P = 1e-3 * TS
     slow = {40, 80, 120}
-    ctrl = SlowSteps(3.5 * P, slow)
-    rig = ScriptedRig({"loop": {"time_scale": TS, "stats_interval_s": 0, "reference_time": "deadline"},
-                       "safety": {"ready_cycles": 5, "max_missing": 50,
-                                  "valve_status_timeout_s": 100.0, "overrun_budget": 100}},
-                      controller=ctrl)
+    rig, _ = _slow_step_rig(3.5, slow)
     res = rig.run(max_cycles=260)
     d = rig.close()
     st = res.stats
@@ -148,14 +159,7 @@ def test_a_cycle_allocates_no_arrays():
 def test_late_answers_are_late_frames_not_protection_errors():
     """Answers that arrive after the window (a slow node), also across skipped deadlines,
     are counted as late and predicted over; the E2E reject count stays 0."""
-    TS = 5.0
-    P = 1e-3 * TS
-    ctrl = SlowSteps(2.5 * P, {30, 60, 90})
-    rig = ScriptedRig({"loop": {"time_scale": TS, "stats_interval_s": 0,
-                                "reference_time": "deadline"},
-                       "safety": {"ready_cycles": 5, "max_missing": 1000,
-                                  "valve_status_timeout_s": 100.0, "overrun_budget": 100}},
-                      controller=ctrl)
+    rig, _ = _slow_step_rig(2.5, {30, 60, 90}, max_missing=1000)
     marks = {}
 
     def hook(loop, nodes):
@@ -181,14 +185,7 @@ def test_skipped_deadlines_keep_the_controller_on_the_plants_time(reference_time
     ("cycle") advances one period per SYNC: no prediction steps there."""
     from ehs_rt.control.state import S_UPREV
 
-    TS = 5.0
-    P = 1e-3 * TS
-    ctrl = SlowSteps(2.5 * P, {30, 60, 90})
-    rig = ScriptedRig({"loop": {"time_scale": TS, "stats_interval_s": 0,
-                                "reference_time": reference_time},
-                       "safety": {"ready_cycles": 5, "max_missing": 50,
-                                  "valve_status_timeout_s": 100.0, "overrun_budget": 100}},
-                      controller=ctrl)
+    rig, ctrl = _slow_step_rig(2.5, {30, 60, 90}, reference_time)
     res = rig.run(max_cycles=150)
     d = rig.close()
     loop = rig.loop
