@@ -15,7 +15,10 @@ time scale; the control law always steps with its nominal T):
    is detected in); every ``status_every`` cycles Controller_Status and
    Controller_Estimates, every 100 ms the heartbeat;
 5. one row into the recorder, one sample of each timing series into the statistics;
-6. if t_{k+1} has passed: count the overrun and skip to the first future deadline.
+6. if t_{k+1} has passed: count the overrun and skip to the first future deadline (a
+   wake-up whole periods late runs as the cycle of the last deadline passed); with a plant
+   on the wall clock the controller runs a prediction-only step for each skipped deadline
+   (:meth:`ControlLoop._predict`), so its time base stays the plant's.
 
 Nothing here logs, allocates arrays or calls cantools per cycle: frames are the CAN layer's
 precompiled codecs with preallocated messages, the controller steps preallocated arrays,
