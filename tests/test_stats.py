@@ -175,3 +175,16 @@ def test_record_cycle_allocates_nothing() -> None:
     grown = sum(d.size_diff for d in after.compare_to(before, "filename") if d.size_diff > 0)
     assert grown < 4096, f"record_cycle grew memory by {grown} bytes"
     assert s.cycles == 1 + 200 * 64
+
+
+def test_a_late_wake_widens_the_gap_of_the_overrun_before_it():
+    """A wake-up periods late after an overrun's skip is the same gap in the cycle
+    indices (one overrun event); after a cycle that ran on time it is a new one."""
+    ls = LoopStats(1e-3)
+    ls.record_overrun(10, 0.010, 2)              # 11, 12 missed; the loop resumes at 13
+    assert not ls.record_late_wake(13, 0.013, 3)  # 13 woke 3 periods late: runs as 16
+    assert (ls.overruns, ls.missed_cycles, ls.longest_miss_run) == (1, 5, 5)
+    assert ls.last_overrun_cycle == 10
+    assert ls.record_late_wake(20, 0.020, 1)     # 16..19 ran, 20 late: runs as 21
+    assert (ls.overruns, ls.missed_cycles, ls.longest_miss_run) == (2, 6, 5)
+    assert ls.last_overrun_cycle == 19 and ls.current_miss_run == 1

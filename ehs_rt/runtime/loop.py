@@ -501,12 +501,9 @@ class ControlLoop:
             x1d0, _ = self.reference.evaluate(0.0)
             self.ref_offset = self.y - x1d0
 
-    def _skipped(self, k: int, first: int, missed: int, resume: int | None = None) -> None:
-        """Overrun of cycle ``k``: the deadlines ``first .. first + missed - 1`` ran no
-        cycle. Counted, and for a plant that moved on meanwhile the controller is advanced
-        over them (:meth:`_predict`)."""
-        self.consecutive_overruns += 1
-        self.stats.record_overrun(k, k * self.T, missed, resume_index=resume)
+    def _skipped(self, first: int, missed: int) -> None:
+        """The deadlines ``first .. first + missed - 1`` ran no cycle: for a plant that moved
+        on meanwhile the controller is advanced over them (:meth:`_predict`)."""
         if self._wall_plant and self.sv.state == State.ACTIVE:
             self._predict(first, missed)
 
@@ -546,7 +543,9 @@ class ControlLoop:
         late_ns = sleep_until_ns(deadline_ns)
         if late_ns >= self.P and self._wall_plant:
             m = late_ns // self.P
-            self._skipped(k, k, m, resume=k + m)
+            if self.stats.record_late_wake(k, k * self.T, m):
+                self.consecutive_overruns += 1
+            self._skipped(k, m)
             k += m
             deadline_ns += m * self.P
             late_ns -= m * self.P
@@ -738,7 +737,9 @@ class ControlLoop:
             k = self.k  # a cycle that woke periods late ran as a later one
             k_next, missed = next_deadline(t0, P, k, monotonic_ns())
             if missed:
-                self._skipped(k, k + 1, missed)
+                self.consecutive_overruns += 1
+                self.stats.record_overrun(k, k * self.T, missed)
+                self._skipped(k + 1, missed)
             else:
                 self.consecutive_overruns = 0
             k = k_next

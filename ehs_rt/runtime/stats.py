@@ -310,16 +310,12 @@ class LoopStats:
         _add5(self._counts, self._edges, self._acc, wake_late_us, rx_wait_us, compute_us,
               s2c_us, cycle_us)
 
-    def record_overrun(self, cycle_index: int, t_s: float, missed_cycles: int,
-                       resume_index: int | None = None) -> None:
+    def record_overrun(self, cycle_index: int, t_s: float, missed_cycles: int) -> None:
         """Cycle ``cycle_index`` (at loop time ``t_s`` [s]) ended after the next deadline and
         the loop skips ``missed_cycles`` (>= 1) deadlines to the next future one.
 
-        ``resume_index``: the cycle that runs next (default ``cycle_index + missed_cycles
-        + 1``); a cycle that woke ``m`` periods late runs as ``cycle_index + m`` (the
-        deadlines ``cycle_index .. cycle_index + m - 1`` are the missed ones).
-        A run continues when this overrun's cycle is the one the previous overrun resumed
-        at (``cycle_index == previous + previous_missed + 1`` by default).
+        A run continues when this overrun's cycle is the first one after the previous
+        overrun's skip (``cycle_index == previous + previous_missed + 1``).
         """
         self.overruns += 1
         self.missed_cycles += missed_cycles
@@ -331,8 +327,30 @@ class LoopStats:
             self.longest_miss_run = self.current_miss_run
         self.last_overrun_cycle = cycle_index
         self.last_overrun_t_s = t_s
-        self._next_after_overrun = (cycle_index + missed_cycles + 1 if resume_index is None
-                                    else resume_index)
+        self._next_after_overrun = cycle_index + missed_cycles + 1
+
+    def record_late_wake(self, cycle_index: int, t_s: float, missed_cycles: int) -> bool:
+        """Cycle ``cycle_index`` woke ``missed_cycles`` (>= 1) periods late: it runs as cycle
+        ``cycle_index + missed_cycles`` and the deadlines before that are missed.
+
+        If no cycle ran since the previous overrun's skip (``cycle_index`` is where that one
+        resumed), this widens that overrun's gap: one gap in the cycle indices stays one
+        overrun event. Otherwise it is a new overrun event, of the cycle before
+        (``cycle_index - 1``, the last one run). Returns True for a new event.
+        """
+        new = cycle_index != self._next_after_overrun
+        if new:
+            self.overruns += 1
+            self.current_miss_run = missed_cycles
+            self.last_overrun_cycle = cycle_index - 1
+            self.last_overrun_t_s = t_s
+        else:
+            self.current_miss_run += missed_cycles
+        self.missed_cycles += missed_cycles
+        if self.current_miss_run > self.longest_miss_run:
+            self.longest_miss_run = self.current_miss_run
+        self._next_after_overrun = cycle_index + missed_cycles
+        return new
 
     # --- reporting (outside the cycle's critical part) ------------------------------------
     @property
