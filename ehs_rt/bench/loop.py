@@ -84,7 +84,11 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc") -> dict[str, A
             late_before = loop.late_frames
             t = monotonic_ns()
             for _ in range(n_cycles):
-                t = (monotonic_ns() if spacing_ns == 0 else t + spacing_ns)
+                # after a wake: 1 ms after the previous deadline, but never already a period
+                # past (a stalled machine): the loop would run that cycle as a later one,
+                # and the answers queued here are for cycle k
+                t = (monotonic_ns() if spacing_ns == 0
+                     else max(t + spacing_ns, monotonic_ns() - spacing_ns // 2))
                 one(k, t)
                 k += 1
             st = loop.stats
