@@ -329,6 +329,29 @@ class LoopStats:
         self.last_overrun_t_s = t_s
         self._next_after_overrun = cycle_index + missed_cycles + 1
 
+    def record_late_wake(self, cycle_index: int, t_s: float, missed_cycles: int) -> bool:
+        """Cycle ``cycle_index`` woke ``missed_cycles`` (>= 1) periods late: it runs as cycle
+        ``cycle_index + missed_cycles`` and the deadlines before that are missed.
+
+        If no cycle ran since the previous overrun's skip (``cycle_index`` is where that one
+        resumed), this widens that overrun's gap: one gap in the cycle indices stays one
+        overrun event. Otherwise it is a new overrun event, of the cycle before
+        (``cycle_index - 1``, the last one run). Returns True for a new event.
+        """
+        new = cycle_index != self._next_after_overrun
+        if new:
+            self.overruns += 1
+            self.current_miss_run = missed_cycles
+            self.last_overrun_cycle = cycle_index - 1
+            self.last_overrun_t_s = t_s
+        else:
+            self.current_miss_run += missed_cycles
+        self.missed_cycles += missed_cycles
+        if self.current_miss_run > self.longest_miss_run:
+            self.longest_miss_run = self.current_miss_run
+        self._next_after_overrun = cycle_index + missed_cycles
+        return new
+
     # --- reporting (outside the cycle's critical part) ------------------------------------
     @property
     def cycles(self) -> int:
