@@ -183,8 +183,6 @@ def test_skipped_deadlines_keep_the_controller_on_the_plants_time(reference_time
     schedule time counts deadlines since ACTIVE, and the command it keeps as the previous
     one is the last one sent (the predicted ones never went out). A lockstep plant
     ("cycle") advances one period per SYNC: no prediction steps there."""
-    from ehs_rt.control.state import S_UPREV
-
     rig, ctrl = _slow_step_rig(2.5, {30, 60, 90}, reference_time)
     res = rig.run(max_cycles=150)
     d = rig.close()
@@ -210,7 +208,7 @@ def test_skipped_deadlines_keep_the_controller_on_the_plants_time(reference_time
     x1h_before = float(ctrl.inner.x1_hat[0])
     loop._predict(loop.k + 1, 3)
     assert ctrl.inner.t == pytest.approx(t_before + 3 * T, abs=1e-12)
-    assert ctrl.inner.state[0, S_UPREV] == u_sent and ctrl.inner.u[0] == u_sent
+    assert ctrl.inner.u[0] == u_sent
     # the position estimate moved by prediction (x2^ over 3 T), not onto a measurement
     assert float(ctrl.inner.x1_hat[0]) == pytest.approx(
         x1h_before + 3 * T * float(ctrl.inner.x2_hat[0]), abs=5e-5)

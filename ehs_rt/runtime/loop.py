@@ -36,7 +36,6 @@ from typing import Any, Callable, Protocol, Sequence
 import can
 import numpy as np
 
-from ehs_rt.control.state import S_UPREV
 from ehs_rt.physics.params import PlantParams
 from ehs_rt.runtime.clock import monotonic_ns, next_deadline, sleep_until_ns
 from ehs_rt.runtime.settings import DaemonSettings
@@ -92,7 +91,6 @@ class Controller(Protocol):
 
     t: float
     u: np.ndarray
-    state: np.ndarray  #: (n_axes, NS) state columns of ehs_rt.control.state (S_UPREV: last command)
     x2_hat: np.ndarray
     xe1_hat: np.ndarray
     x3_hat: np.ndarray
@@ -517,7 +515,6 @@ class ControlLoop:
         hy, hx = self._have_y, self._have_x3
         hy[0] = hx[0] = False
         ctrl = self.ctrl
-        state = ctrl.state
         u_sent = self._u
         u_before, t_cmd = self._u_before, self._t_cmd_ns
         t_i = self.t0_ns + i0 * self.P
@@ -526,10 +523,9 @@ class ControlLoop:
             x1d, x1d_dot = self._reference(i)
             self._x1d[0] = x1d
             self._x1d_dot[0] = x1d_dot
-            state[0, S_UPREV] = u_sent if t_cmd <= t_i else u_before
+            ctrl.u[0] = u_sent if t_cmd <= t_i else u_before  # the step's previous command
             ctrl.step(self._y, self._x3, self._x1d, self._x1d_dot, hy, hx)
             t_i += self.P
-        state[0, S_UPREV] = u_sent
         ctrl.u[0] = u_sent
         self.skip_predicted += n
 
