@@ -37,11 +37,20 @@ def test_time_scale_stretches_wall_clock_not_the_law():
     ({"setpoint": {"max_velocity": 0}}, "[setpoint] max_velocity"),
     ({"plnat": {"m": 1}}, "unknown table [plnat]"),
     ({"loop": 3}, "[loop] must be a table"),
+    ({"loop": {"spin_us": -5}}, "[loop] spin_us = -5.0 is out of range"),
+    ({"loop": {"spin_us": 1000}}, "[loop] spin_us = 1000 must be below the wall-clock period (1000 us)"),
 ])
 def test_bad_values_name_key_and_range(doc, needle):
     with pytest.raises(ConfigError) as exc:
         settings_from_dict(doc, "axis.toml")
     assert needle in str(exc.value)
+
+
+def test_spin_is_bounded_by_the_wall_clock_period():
+    """The busy-wait before a deadline must leave the thread a sleep in every cycle; a
+    time-scaled cycle is longer, so it allows a longer spin."""
+    assert settings_from_dict({}).loop.spin_ns == 100_000
+    assert settings_from_dict({"loop": {"time_scale": 2, "spin_us": 1500}}).loop.spin_ns == 1_500_000
 
 
 def test_control_and_emulator_tables_are_accepted(tmp_path):

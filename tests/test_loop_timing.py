@@ -100,6 +100,26 @@ def test_slow_steps_are_counted_and_skipped_without_a_burst():
     assert st.longest_miss_run >= 3
 
 
+def test_the_loop_wakes_with_the_configured_spin(monkeypatch):
+    """[loop] spin_us reaches every deadline sleep of the loop (the knob that trades CPU
+    for wake-up precision on hosts with late timer wake-ups)."""
+    from ehs_rt.runtime import clock, loop as loop_mod
+
+    spins = []
+
+    def sleep_until_ns(deadline_ns, spin_ns=clock.DEFAULT_SPIN_NS, ts=None):
+        spins.append(spin_ns)
+        return clock.sleep_until_ns(deadline_ns, spin_ns, ts)
+
+    monkeypatch.setattr(loop_mod, "sleep_until_ns", sleep_until_ns)
+    rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0, "spin_us": 1234.0},
+                       "safety": {"valve_status_timeout_s": 100.0}})
+    res = rig.run(max_cycles=30)
+    rig.close()
+    assert res.cycles == 30 and len(spins) == 30
+    assert set(spins) == {1_234_000}
+
+
 def test_stats_percentiles_agree_with_the_raw_samples():
     rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0, "reference_time": "deadline"},
                        "safety": {"max_missing": 1000, "valve_status_timeout_s": 100.0}})
@@ -205,10 +225,12 @@ def test_skipped_deadlines_keep_the_controller_on_the_plants_time(reference_time
     # a prediction-only step: no innovation, time advances, and the previous command the
     # controller keeps is the one sent last (the computed ones never went out)
     t_before, u_sent = ctrl.inner.t, loop._u
-    x1h_before = float(ctrl.inner.x1_hat[0])
+    x1h_before, x2h_before = float(ctrl.inner.x1_hat[0]), float(ctrl.inner.x2_hat[0])
     loop._predict(loop.k + 1, 3)
     assert ctrl.inner.t == pytest.approx(t_before + 3 * T, abs=1e-12)
     assert ctrl.inner.u[0] == u_sent
-    # the position estimate moved by prediction (x2^ over 3 T), not onto a measurement
-    assert float(ctrl.inner.x1_hat[0]) == pytest.approx(
-        x1h_before + 3 * T * float(ctrl.inner.x2_hat[0]), abs=5e-5)
+    # the position estimate moved by prediction (x2^ integrated over 3 T), not onto a
+    # measurement: the step lies within 3 T times the x2^ it started and ended with
+    x2h_after = float(ctrl.inner.x2_hat[0])
+    assert float(ctrl.inner.x1_hat[0]) - x1h_before == pytest.approx(
+        1.5 * T * (x2h_before + x2h_after), abs=1.5 * T * abs(x2h_after - x2h_before) + 1e-7)

@@ -216,6 +216,7 @@ class ControlLoop:
         self.T = lp.period_s
         self.P = lp.wall_period_ns
         self.window = lp.window_ns
+        self.spin_ns = lp.spin_ns
         self.cyclic = lp.mode == "cyclic"
         self.stale = max(1, int(math.ceil(lp.stale_periods)))
         self.status_every = lp.status_every
@@ -536,7 +537,7 @@ class ControlLoop:
         period or more late runs as the cycle of the last deadline passed (``self.k``
         says which): the ones in between are skipped (counted, predicted over)."""
         sv = self.sv
-        late_ns = sleep_until_ns(deadline_ns)
+        late_ns = sleep_until_ns(deadline_ns, self.spin_ns)
         if late_ns >= self.P and self._wall_plant:
             m = late_ns // self.P
             if self.stats.record_late_wake(k, k * self.T, m):

@@ -58,9 +58,18 @@ class LoopSettings:
     warn_interval_s: float = param(1.0, "s", ge=0, doc="overrun warnings at most this often")
     record_capacity: int = param(65536, "cycles", ge=16,
                                  doc="recorder ring size (flushed by a non-RT thread)")
+    spin_us: float = param(100.0, "us", ge=0,
+                           doc="wake this long before each deadline and busy-wait the rest "
+                               "(0 = pure sleep); more spin trades CPU for wake-up precision "
+                               "on hosts whose timer wake-ups are late (VMs)")
 
     def __post_init__(self) -> None:
         validate(self, "loop")
+        if self.spin_us * 1e3 >= self.wall_period_ns:
+            raise ConfigError(
+                f"[loop] spin_us = {self.spin_us:g} must be below the wall-clock period "
+                f"({self.wall_period_ns / 1e3:g} us): a loop that never sleeps is throttled "
+                "under SCHED_FIFO")
 
     @property
     def period_s(self) -> float:
@@ -71,6 +80,11 @@ class LoopSettings:
     def wall_period_ns(self) -> int:
         """Wall-clock cycle [ns]: T stretched by ``time_scale``."""
         return int(round(1e9 * self.time_scale / self.rate_hz))
+
+    @property
+    def spin_ns(self) -> int:
+        """Busy-wait before each deadline [ns]."""
+        return int(round(self.spin_us * 1e3))
 
     @property
     def window_ns(self) -> int:
