@@ -29,11 +29,16 @@ except ImportError as exc:  # pragma: no cover - exercised in a subprocess test
 
 
 def njit(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """``numba.njit(cache=True, fastmath=False)`` or the function itself without numba.
+    """``numba.njit(cache=True, error_model="numpy")`` or the function itself without numba.
+
+    ``error_model="numpy"``: a float division by zero gives inf/nan as in numpy instead of
+    a check and a ZeroDivisionError on every division (the kernels guard their divisors;
+    the supervisor catches non-finite values). It cut the 64-axis step from ~10.6 to ~8 us
+    with bit-identical results. No fastmath: results stay IEEE-exact.
 
     The plain function stays reachable as ``kernel.py_func`` in both cases.
     """
     if HAVE_NUMBA:
-        return _numba.njit(cache=True)(fn)
+        return _numba.njit(cache=True, error_model="numpy")(fn)
     fn.py_func = fn  # type: ignore[attr-defined]
     return fn
