@@ -58,9 +58,7 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc") -> dict[str, A
                                   "max_missing": 1000, "overrun_budget": 10**6}},
                       controller=controller, start_nodes=False)
     loop, node_bus = rig.loop, rig.node_bus
-    primed = _PrimedBus(loop.bus)
-    loop.bus = primed
-    answers = _Answers(load_codecs())
+    loop.bus = _PrimedBus(loop.bus, _Answers(load_codecs()))
     out: dict[str, Any] = {"controller": controller, "cycles": n_cycles}
     try:
         loop.warm_up()
@@ -68,7 +66,6 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc") -> dict[str, A
         k = 0
 
         def one(k: int, deadline: int) -> None:
-            primed.pending = answers.frames(k)  # arrive the instant SYNC(k) is sent
             loop.cycle(k, deadline)
             while node_bus.recv(0.0) is not None:  # the other end's queue, outside timing
                 pass
@@ -108,27 +105,29 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc") -> dict[str, A
 
 
 class _PrimedBus:
-    """The loop's bus; the frames in ``pending`` enter its receive queue the moment SYNC is
-    sent (python-can's virtual bus keeps one ``queue`` per bus object)."""
+    """The loop's bus; the answers to SYNC(k) enter its receive queue the moment SYNC is
+    sent (python-can's virtual bus keeps one ``queue`` per bus object). They are chosen by
+    the counter SYNC carries, so a cycle the loop runs as a later one (a wake-up a period
+    late on a stalled machine) still gets its own answers."""
 
-    def __init__(self, bus: Any) -> None:
+    def __init__(self, bus: Any, answers: "_Answers") -> None:
         self.bus = bus
-        self.pending: list[Any] = []
+        self.answers = answers
 
     def send(self, msg: Any, timeout: float | None = None) -> None:
         self.bus.send(msg, timeout)
-        if msg.arbitration_id == 0x080 and self.pending:
+        if msg.arbitration_id == 0x080:
             put = self.bus.queue.put
-            for m in self.pending:
+            for m in self.answers.by_counter[msg.data[0]]:
                 put(m)
-            self.pending = []
 
     def recv(self, timeout: float | None = None) -> Any:
         return self.bus.recv(timeout)
 
 
 class _Answers:
-    """LVDT(k) and Pressure(k) as the sensor nodes would send them (packed outside timing)."""
+    """LVDT(k) and Pressure(k) as the sensor nodes would send them, packed once for every
+    counter value (outside timing): ``by_counter[k & 0xFF]``."""
 
     def __init__(self, codecs: Any) -> None:
         import can
@@ -139,6 +138,7 @@ class _Answers:
         v = self.pres.values
         v[self.pres.index("P_A")], v[self.pres.index("P_B")] = 3.6e6, 3.4e6
         v[self.pres.index("P_S")] = 7e6
+        self.by_counter = [self.frames(c) for c in range(256)]
 
     def frames(self, k: int) -> list[Any]:
         out = []
