@@ -147,6 +147,15 @@ def _daemon(nodes, vcan0: str, out: Path, duration: float, time_scale: float = T
                             "--candump", str(out / "run.log")], out)
 
 
+def _start_active(nodes, channel: str, out: Path, watch: "BusWatch") -> tuple[Node, Node]:
+    """Emulator and a long-running daemon (at twice the time scale) on ``channel``, once the
+    daemon reports ACTIVE: the start of the tests that then break one side."""
+    plant = _plant(nodes, channel, out)
+    daemon = _daemon(nodes, channel, out, duration=600.0, time_scale=2 * TIME_SCALE)
+    watch.wait_for("Controller_Status", START_TIMEOUT, State="ACTIVE")
+    return plant, daemon
+
+
 def _frames(log: Path) -> list[tuple[int, bytes]]:
     """(id, data) of every frame of a candump -L log, in order."""
     out = []
@@ -264,9 +273,7 @@ def test_daemon_and_emulator_close_the_loop_over_vcan0(vcan0, nodes, run_dir):
 def test_killing_the_emulator_puts_the_daemon_in_its_safe_state(vcan0, nodes, run_dir):
     watch = BusWatch(vcan0, ["Controller_Status", "Valve_Command"])
     try:
-        plant = _plant(nodes, vcan0, run_dir)
-        daemon = _daemon(nodes, vcan0, run_dir, duration=600.0, time_scale=2 * TIME_SCALE)
-        watch.wait_for("Controller_Status", START_TIMEOUT, State="ACTIVE")
+        plant, daemon = _start_active(nodes, vcan0, run_dir, watch)
         plant.proc.kill()
         plant.proc.wait()
         status = watch.wait_for("Controller_Status", 300, State="FAULT")
@@ -300,9 +307,7 @@ def test_killing_the_emulator_puts_the_daemon_in_its_safe_state(vcan0, nodes, ru
 def test_killing_the_daemon_drives_the_valve_to_fail_safe(vcan0, nodes, run_dir):
     watch = BusWatch(vcan0, ["Controller_Status", "Valve_Status"])
     try:
-        plant = _plant(nodes, vcan0, run_dir)
-        daemon = _daemon(nodes, vcan0, run_dir, duration=600.0, time_scale=2 * TIME_SCALE)
-        watch.wait_for("Controller_Status", START_TIMEOUT, State="ACTIVE")
+        plant, daemon = _start_active(nodes, vcan0, run_dir, watch)
         watch.wait_for("Valve_Status", 120, DeviceState="ACTIVE")
         daemon.proc.kill()  # no shutdown command: the controller just vanishes
         daemon.proc.wait()
@@ -323,10 +328,7 @@ def test_interface_down_mid_run_faults_the_daemon_without_a_hang(scratch_vcan, i
                                                                  run_dir):
     watch = BusWatch(scratch_vcan, ["Controller_Status"])
     try:
-        plant = _plant(nodes, scratch_vcan, run_dir)
-        daemon = _daemon(nodes, scratch_vcan, run_dir, duration=600.0,
-                         time_scale=2 * TIME_SCALE)
-        watch.wait_for("Controller_Status", START_TIMEOUT, State="ACTIVE")
+        plant, daemon = _start_active(nodes, scratch_vcan, run_dir, watch)
     finally:
         watch.close()
     ip("link", "set", scratch_vcan, "down")
