@@ -36,8 +36,8 @@ class NanController:
     def reset(self, y0, x3_0):
         self.inner.reset(y0, x3_0)
 
-    def step(self, *args):
-        u = self.inner.step(*args)
+    def step_in_place(self):
+        u = self.inner.step_in_place()
         if self.poison:
             u[0] = math.nan
         return u
@@ -51,12 +51,12 @@ class SlowController(NanController):
         self.delay_s = delay_s
         self.slow = False
 
-    def step(self, *args):
+    def step_in_place(self):
         import time
 
         if self.slow:
             time.sleep(self.delay_s)
-        return self.inner.step(*args)
+        return self.inner.step_in_place()
 
 
 def _config(safe_state: str, **safety) -> dict:

@@ -34,11 +34,11 @@ class SlowSteps:
     def reset(self, y0, x3_0):
         self.inner.reset(y0, x3_0)
 
-    def step(self, *args):
+    def step_in_place(self):
         self.n += 1
         if self.n in self.slow_steps:
             time.sleep(self.delay_s)
-        return self.inner.step(*args)
+        return self.inner.step_in_place()
 
 
 TS = 5.0          #: time scale of the slow-step rigs (5 ms wall-clock cycles)

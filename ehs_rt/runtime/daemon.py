@@ -237,8 +237,6 @@ def install_signals(loop: ControlLoop) -> Callable[[], None]:
 
 def run_daemon(args: Any) -> int:
     """``ehs-rt run``: see :mod:`ehs_rt.cli.run` for the flags."""
-    import can
-
     from ehs_rt.can import (FrameValidator, bus_from_args, check_bus_load, effective_bitrate,
                             load_codecs, resolve_config)
     from ehs_rt.runtime.recorder import Recorder

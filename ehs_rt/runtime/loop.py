@@ -96,11 +96,18 @@ class Controller(Protocol):
     x3_hat: np.ndarray
     xe2_hat: np.ndarray
     e1: np.ndarray
+    #: input columns the step reads (views, (n_axes,)): y [m], x3 [m/s^2], x1d [m],
+    #: x1d' [m/s], have flags (1.0 / 0.0)
+    y_in: np.ndarray
+    x3_in: np.ndarray
+    x1d_in: np.ndarray
+    x1d_dot_in: np.ndarray
+    have_y_in: np.ndarray
+    have_x3_in: np.ndarray
 
     def reset(self, y0: np.ndarray, x3_0: np.ndarray) -> None: ...
 
-    def step(self, y: np.ndarray, x3: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,
-             have_y: np.ndarray, have_x3: np.ndarray) -> np.ndarray: ...
+    def step_in_place(self) -> np.ndarray: ...
 
 
 class Sink(Protocol):
@@ -161,26 +168,29 @@ class ErrorMetrics:
 class ChunkedReference:
     """A trajectory's samples on the cycle grid, computed ``chunk`` cycles at a time with
     one vectorised ``sample`` call (about 1 us per cycle less than a scalar ``evaluate``,
-    and no per-cycle arrays); a jump out of the chunk (skipped deadlines) refills it."""
+    and no per-cycle arrays). The loop calls :meth:`fill` for the next cycle after its
+    command went out, so a refill (70-130 us every ``chunk`` cycles) stays off the
+    sample-to-command path; :meth:`at` refills itself only after a jump out of the chunk
+    (skipped deadlines)."""
 
     def __init__(self, reference: Any, T: float, chunk: int = 1024) -> None:
         self.reference = reference
         self.T = T
         self.chunk = chunk
-        self.base = -chunk - 1
-        self.x = np.zeros(chunk)
-        self.v = np.zeros(chunk)
         self._i = np.arange(chunk, dtype=float)
+        self.base = 0
+        self.x, self.v = reference.sample(self._i * T)
+
+    def fill(self, i: int) -> None:
+        """Make sure control time i T is in the chunk (a refill starts the chunk at i)."""
+        if not 0 <= i - self.base < self.chunk:
+            self.base = i
+            self.x, self.v = self.reference.sample((i + self._i) * self.T)
 
     def at(self, i: int) -> tuple[float, float]:
         """x1d [m], x1d' [m/s] at control time i T."""
+        self.fill(i)
         j = i - self.base
-        if j < 0 or j >= self.chunk:
-            self.base = i
-            x, v = self.reference.sample((i + self._i) * self.T)
-            self.x[:] = x
-            self.v[:] = v
-            j = 0
         return float(self.x[j]), float(self.v[j])
 
 
@@ -237,13 +247,10 @@ class ControlLoop:
         self._x3_per_pa = self.model.A / self.model.m
         self._hold_pct = settings.safety.hold_setpoint
         self._spool_per_volt = 100.0 / VALVE_FULL_SCALE_V
-        # controller inputs, preallocated (one axis)
-        self._y = np.zeros(1)
-        self._x3 = np.zeros(1)
-        self._x1d = np.zeros(1)
-        self._x1d_dot = np.zeros(1)
-        self._have_y = np.zeros(1, dtype=bool)
-        self._have_x3 = np.zeros(1, dtype=bool)
+        # controller inputs: the controller's own input columns (one axis), written in place
+        c = controller
+        self._y, self._x3, self._x1d, self._x1d_dot = c.y_in, c.x3_in, c.x1d_in, c.x1d_dot_in
+        self._have_y, self._have_x3 = c.have_y_in, c.have_x3_in
         self._bind_codecs(codecs)
         # latest valid samples
         self.y = 0.0
@@ -285,7 +292,6 @@ class ControlLoop:
         self._recent_syncs = [-1] * LATE_SPAN
         self._recent_i = 0
         self.rx_errors = 0             #: receive errors
-        self._new_y = self._new_p = False  # cyclic mode: a sample arrived in this cycle
         self._reset_flag = False
         self._last_word = int(ControlWord.DISABLED)
         self._e1 = 0.0
@@ -428,9 +434,7 @@ class ControlLoop:
             if msg is None:
                 break
             self._handle(msg, k, monotonic_ns())
-        # innovation only with a sample new in this cycle; stale (missing) after ``stale``
-        self._new_y = self.y_cycle == k
-        self._new_p = self.p_cycle == k
+        # stale (missing) after ``stale`` cycles
         return (k - self.y_cycle) < self.stale, (k - self.p_cycle) < self.stale
 
     # ---- the cycle ---------------------------------------------------------------------
@@ -525,7 +529,7 @@ class ControlLoop:
             self._x1d[0] = x1d
             self._x1d_dot[0] = x1d_dot
             ctrl.u[0] = u_sent if t_cmd <= t_i else u_before  # the step's previous command
-            ctrl.step(self._y, self._x3, self._x1d, self._x1d_dot, hy, hx)
+            ctrl.step_in_place()
             t_i += self.P
         ctrl.u[0] = u_sent
         self.skip_predicted += n
@@ -596,13 +600,12 @@ class ControlLoop:
                 self._y[0] = self.y - dt * float(self.ctrl.x2_hat[0])
                 x1d += dt * x1d_dot
             if self.cyclic:  # a fresh but already used sample is not an innovation
-                self._have_y[0] = self._new_y
-                self._have_x3[0] = self._new_p
+                self._have_y[0] = self.y_cycle == k
+                self._have_x3[0] = self.p_cycle == k
             else:
                 self._have_y[0] = have_y
                 self._have_x3[0] = have_p
-            u = float(self.ctrl.step(self._y, self._x3, self._x1d, self._x1d_dot,
-                                     self._have_y, self._have_x3)[0])
+            u = float(self.ctrl.step_in_place()[0])
             finite = math.isfinite(u) and math.isfinite(float(self.ctrl.x2_hat[0])) \
                 and math.isfinite(float(self.ctrl.xe2_hat[0]))
             sv.check_step(k, finite)
@@ -622,6 +625,8 @@ class ControlLoop:
         self._u_before = self._u
         self._u = u if live else 0.0
         self._t_cmd_ns = t_cmd
+        if self._ref_table is not None and sv.state == State.ACTIVE:
+            self._ref_table.fill(self._i_active(k) + 1)  # next cycle's, off the s2c path
 
         if k % self.status_every == 0:
             self._send_status()
@@ -697,7 +702,7 @@ class ControlLoop:
         into a scratch LoopStats, a pack of every frame the loop sends, the reference."""
         self._y[0] = self._x3[0] = 0.0
         self._have_y[0] = self._have_x3[0] = True
-        self.ctrl.step(self._y, self._x3, self._x1d, self._x1d_dot, self._have_y, self._have_x3)
+        self.ctrl.step_in_place()
         self.ctrl.reset(self._y, self._x3)
         LoopStats(self.stats.period_s).record_cycle(0.0, 0.0, 0.0, 0.0, 0.0)
         for c in (self.c_sync, self.c_cmd, self.c_status, self.c_est, self.c_hb):
