@@ -336,21 +336,18 @@ class LoopStats:
         If no cycle ran since the previous overrun's skip (``cycle_index`` is where that one
         resumed), this widens that overrun's gap: one gap in the cycle indices stays one
         overrun event. Otherwise it is a new overrun event, of the cycle before
-        (``cycle_index - 1``, the last one run). Returns True for a new event.
+        (``cycle_index - 1``, the last one run: :meth:`record_overrun`). Returns True for a
+        new event.
         """
-        new = cycle_index != self._next_after_overrun
-        if new:
-            self.overruns += 1
-            self.current_miss_run = missed_cycles
-            self.last_overrun_cycle = cycle_index - 1
-            self.last_overrun_t_s = t_s
-        else:
-            self.current_miss_run += missed_cycles
+        if cycle_index != self._next_after_overrun:
+            self.record_overrun(cycle_index - 1, t_s, missed_cycles)
+            return True
         self.missed_cycles += missed_cycles
+        self.current_miss_run += missed_cycles
         if self.current_miss_run > self.longest_miss_run:
             self.longest_miss_run = self.current_miss_run
-        self._next_after_overrun = cycle_index + missed_cycles
-        return new
+        self._next_after_overrun += missed_cycles
+        return False
 
     # --- reporting (outside the cycle's critical part) ------------------------------------
     @property
