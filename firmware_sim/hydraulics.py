@@ -20,7 +20,7 @@ import numpy as np
 from ehs_rt._jit import njit
 from ehs_rt.physics import Plant
 from ehs_rt.physics.params import P_UMAX
-from ehs_rt.physics.plant import rk4_advance
+from ehs_rt.physics.plant import n_substeps, rk4_advance
 
 
 @njit
@@ -58,12 +58,6 @@ def lag_step(e0: float, v0: float, h: float, wn: float, zeta: float):
 # stuck (1.0: the spool does not move), plant input u [V]; and of the kernel's scalar block
 SP_POS, SP_VEL, SP_SET, SP_STUCK, SP_U = range(5)
 K_T0, K_DT, K_HMAX, K_WN, K_ZETA, K_UMAX, K_IDEAL = range(7)
-
-
-@njit
-def n_substeps(dt: float, max_substep: float) -> int:
-    """RK4 sub-steps for ``dt`` [s], as ``ehs_rt.physics.Plant.advance`` chooses them."""
-    return max(1, math.ceil(dt / max_substep - 1e-9))
 
 
 @njit

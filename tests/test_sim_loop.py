@@ -51,8 +51,10 @@ class _Constant:
         z = np.zeros(1)
         self.x1_hat = self.x2_hat = self.xe1_hat = self.x3_hat = self.xe2_hat = z
         self.omega1 = self.omega2 = z
+        self.y_in, self.x3_in, self.x1d_in, self.x1d_dot_in, self.have_y_in, self.have_x3_in = (
+            np.zeros(1) for _ in range(6))
 
-    def step(self, *args):
+    def step_in_place(self):
         return self.u
 
 

@@ -156,13 +156,12 @@ class Controller:
         hy = self._true if have_y is None else have_y
         hx = self._true if have_x3 is None else have_x3
         if self._load is None:
-            s = self.state
-            s[:, S_Y_IN] = y
-            s[:, S_X3_IN] = x3
-            s[:, S_X1D_IN] = x1d
-            s[:, S_X1DD_IN] = x1d_dot
-            s[:, S_HAVE_Y] = hy
-            s[:, S_HAVE_X3] = hx
+            self.y_in[:] = y
+            self.x3_in[:] = x3
+            self.x1d_in[:] = x1d
+            self.x1d_dot_in[:] = x1d_dot
+            self.have_y_in[:] = hy
+            self.have_x3_in[:] = hx
             self._run()
             return self.u
         try:
@@ -193,11 +192,10 @@ def _entry_point(kernel, args: tuple):
     type dispatch (~0.5 us of a ~1.5 us call). ``args`` (scratch copies) compile or load it
     from the cache. Arguments of other types raise TypeError before anything runs, and
     :meth:`Controller.step` then falls back to the dispatcher."""
+    import numba
+
     kernel(*args)
-    for sig, overload in kernel.overloads.items():
-        if all(getattr(a, "layout", "C") == "C" for a in sig):
-            return overload.entry_point
-    return kernel
+    return kernel.overloads[tuple(numba.typeof(a) for a in args)].entry_point
 
 
 def make_controller(name: str, n_axes: int = 1, T: float = 1e-3,

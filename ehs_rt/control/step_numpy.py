@@ -145,7 +145,6 @@ class NumpyStep:
         self.lag = min(self.D / self.T, 1.0)
         self.schedule = tuple(float(g0[c]) for c in (G_OMEGA01, G_D11, G_D21, G_D31,
                                                      G_OMEGA02, G_D12, G_D22, G_D32, G_TC))
-        self.gains = g0.copy()
         self.law = tuple(np.stack([law_matrix(g[i], first) for i in range(n)])
                          for first in (False, True))  # (n, 20, 22) each
         self.obs = observer_matrix(self.T)
@@ -249,7 +248,7 @@ class NumpyStep:
         """Numpy twin of :func:`ehs_rt.control.kernel.cf_step`."""
         b = self.block
         first = b.item(0, S_FIRST) != 0.0
-        r0, r1, r2, r3, r4 = self.r[:5]
+        r0, r1, r2, _, r4 = self.r[:5]
         p0, p1 = self.p
         ym, x3m, x2h, u = self.ym, self.x3m, self.x2h, self.u
         if self.velfree:  # signals as used: the sample, or the estimate without one
@@ -350,19 +349,3 @@ class NumpyStep:
             self.first.fill(0.0)
         add(self.t, self.c_T, a)
         np.copyto(self.t, a)
-
-
-def cf_step_numpy(block: np.ndarray) -> None:
-    """Numpy twin of :func:`ehs_rt.control.kernel.cf_step` (builds its views each call:
-    for repeated steps keep a :class:`NumpyStep`)."""
-    NumpyStep(0, block)()
-
-
-def pid_step_numpy(block: np.ndarray) -> None:
-    """Numpy twin of :func:`ehs_rt.control.kernel.pid_step` (see :func:`cf_step_numpy`)."""
-    NumpyStep(KIND_PID, block)()
-
-
-def control_step_numpy(kind: int, block: np.ndarray) -> None:
-    """Numpy twin of :func:`ehs_rt.control.kernel.control_step`."""
-    NumpyStep(kind, block)()

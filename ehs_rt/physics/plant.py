@@ -25,6 +25,13 @@ from ehs_rt.physics.params import (
 
 
 @njit
+def n_substeps(dt: float, max_substep: float) -> int:
+    """RK4 sub-steps for ``dt`` [s] of at most ``max_substep`` [s] each (at least one); the
+    one rule of the offline sim, :class:`Plant` and the emulator, so they split alike."""
+    return max(1, math.ceil(dt / max_substep - 1e-9))
+
+
+@njit
 def _derivative(x1: float, x2: float, x3: float, u: float, t: float, p: np.ndarray, d: np.ndarray):
     """Right-hand side of eq. (5) with the section-4 disturbances. Returns (x1', x2', x3')."""
     d1 = d[0] / p[P_M] * math.sin(d[1] * t)  # d1 = Delta1 / m
@@ -105,8 +112,8 @@ class Plant:
         """Integrate ``dt`` seconds with ``u`` [V] held (already limited by the caller)."""
         if dt <= 0.0:
             return
-        n_sub = max(1, math.ceil(dt / self.max_substep - 1e-9))
-        rk4_advance(self.x, u, self.t, dt, n_sub, self.params, self.dist)
+        rk4_advance(self.x, u, self.t, dt, n_substeps(dt, self.max_substep), self.params,
+                    self.dist)
         self.t += dt
 
     def true_disturbances(self) -> np.ndarray:

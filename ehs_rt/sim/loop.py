@@ -19,7 +19,7 @@ from ehs_rt.control.kernel import control_step
 from ehs_rt.control.state import (NS, S_HAVE_X3, S_HAVE_Y, S_OMEGA1, S_OMEGA2, S_U, S_X1D_IN,
                                   S_X1DD_IN, S_X1H, S_X2H, S_X3_IN, S_X3H, S_XE1H, S_XE2H,
                                   S_Y_IN)
-from ehs_rt.physics.plant import disturbances, rk4_advance
+from ehs_rt.physics.plant import disturbances, n_substeps, rk4_advance
 
 # Channels of the record array (n_steps, n_axes, NREC), all at the sample times t_k.
 (R_X1, R_X2, R_X3, R_XE1, R_XE2, R_Y, R_U, R_X1H, R_X2H, R_XE1H, R_X3H, R_XE2H,
@@ -39,19 +39,13 @@ def delay_split(latency: float, T: float) -> tuple[int, float]:
 
 
 @njit
-def _substeps(dt, max_substep):
-    n = int(math.ceil(dt / max_substep - 1e-9))
-    return n if n > 1 else 1
-
-
-@njit
-def _record(rec, k, x, y, cstate, d):
+def _record(rec, k, x, cstate, d):
     """True state, disturbances, measurement and the estimates the step at t_k uses."""
     for i in range(x.shape[0]):
         r = rec[k, i]
         r[0], r[1], r[2], r[3], r[4] = x[i, 0], x[i, 1], x[i, 2], d[i, 0], d[i, 1]
-        r[5] = y[i]
         s = cstate[i]
+        r[5] = s[S_Y_IN]
         r[7], r[8], r[9], r[10], r[11] = s[S_X1H], s[S_X2H], s[S_XE1H], s[S_X3H], s[S_XE2H]
         r[12], r[13] = s[S_OMEGA1], s[S_OMEGA2]
 
@@ -63,25 +57,23 @@ def run_loop(kind, block, T, x, pparams, dist, max_substep, noise, x1d, x1d_dot,
     n_steps = noise.shape[0]
     na = x.shape[0]
     hist = np.zeros((delay_n + 2, na))
-    y = np.zeros(na)
     u = block[:, S_U]
     cstate = block[:, :NS]
+    cstate[:, S_HAVE_Y] = 1.0  # every sample arrives (the kernel never writes the flags)
+    cstate[:, S_HAVE_X3] = 1.0
     ua = np.zeros(na)
     d = np.zeros((na, 2))
     L = delay_n + 2
     for k in range(n_steps):
         t = k * T
         for i in range(na):
-            y[i] = x[i, 0] + noise[k]
             s = cstate[i]
-            s[S_Y_IN] = y[i]
+            s[S_Y_IN] = x[i, 0] + noise[k]
             s[S_X3_IN] = x[i, 2]
             s[S_X1D_IN] = x1d[k]
             s[S_X1DD_IN] = x1d_dot[k]
-            s[S_HAVE_Y] = 1.0
-            s[S_HAVE_X3] = 1.0
         disturbances(x, t, pparams, dist, d)
-        _record(rec, k, x, y, cstate, d)
+        _record(rec, k, x, cstate, d)
         control_step(kind, block)
         for i in range(na):
             rec[k, i, R_U] = u[i]
@@ -90,35 +82,41 @@ def run_loop(kind, block, T, x, pparams, dist, max_substep, noise, x1d, x1d_dot,
             j = k - delay_n - 1
             for i in range(na):
                 ua[i] = hist[j % L, i] if j >= 0 else 0.0
-            rk4_advance(x, ua, t, delay_r, _substeps(delay_r, max_substep), pparams, dist)
+            rk4_advance(x, ua, t, delay_r, n_substeps(delay_r, max_substep), pparams, dist)
         j = k - delay_n
         for i in range(na):
             ua[i] = hist[j % L, i] if j >= 0 else 0.0
         rest = T - delay_r
-        rk4_advance(x, ua, t + delay_r, rest, _substeps(rest, max_substep), pparams, dist)
+        rk4_advance(x, ua, t + delay_r, rest, n_substeps(rest, max_substep), pparams, dist)
 
 
 def run_loop_python(ctrl, plant, noise: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,
                     latency: float, rec: np.ndarray) -> None:
-    """:func:`run_loop` written with ``ctrl.step`` and ``plant.advance`` (any backend)."""
+    """:func:`run_loop` written with ``ctrl.step_in_place`` and ``plant.advance`` (any
+    backend)."""
     T = ctrl.T
     n, r = delay_split(latency, T)
     na = ctrl.n_axes
     hist = np.zeros((n + 2, na))
     L = n + 2
     zero = np.zeros(na)
+    ctrl.have_y_in.fill(1.0)  # every sample arrives
+    ctrl.have_x3_in.fill(1.0)
     for k in range(noise.shape[0]):
         t = k * T
-        y = plant.x[:, 0] + noise[k]
+        np.add(plant.x[:, 0], noise[k], out=ctrl.y_in)
         d = plant.true_disturbances()
         rec[k, :, R_X1:R_X3 + 1] = plant.x
         rec[k, :, R_XE1], rec[k, :, R_XE2] = d[:, 0], d[:, 1]
-        rec[k, :, R_Y] = y
+        rec[k, :, R_Y] = ctrl.y_in
         for ch, arr in ((R_X1H, ctrl.x1_hat), (R_X2H, ctrl.x2_hat), (R_XE1H, ctrl.xe1_hat),
                         (R_X3H, ctrl.x3_hat), (R_XE2H, ctrl.xe2_hat),
                         (R_OMEGA1, ctrl.omega1), (R_OMEGA2, ctrl.omega2)):
             rec[k, :, ch] = arr
-        u = ctrl.step(y, plant.x[:, 2].copy(), np.full(na, x1d[k]), np.full(na, x1d_dot[k]))
+        ctrl.x3_in[:] = plant.x[:, 2]
+        ctrl.x1d_in.fill(x1d[k])
+        ctrl.x1d_dot_in.fill(x1d_dot[k])
+        u = ctrl.step_in_place()
         rec[k, :, R_U] = u
         hist[k % L] = u
         if r > 0.0:
