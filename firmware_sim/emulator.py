@@ -200,17 +200,6 @@ class Emulator:
         node's 100 Hz Valve_Status, the heartbeats: other nodes' own schedules)."""
         self.stats.frames_in += 1
         fid = msg.arbitration_id
-        if fid == self.sync_id and not (msg.is_extended_id or msg.is_remote_frame
-                                        or msg.is_error_frame):
-            cpu_start = time.thread_time_ns()
-            t_start = time.perf_counter_ns()
-            handled = self._on_sync(msg, now)
-            t_end = time.perf_counter_ns()
-            cpu_end = time.thread_time_ns()
-            if handled:
-                self.stats.add_work((t_end - t_start) * 1e-3, (cpu_end - cpu_start) * 1e-3)
-            self.tick(now)
-            return
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
             if fid in self.rx_ids:
                 self.stats.reject(Reject.FRAME.name)
@@ -218,6 +207,14 @@ class Emulator:
                     self.valve.rejected()
             else:
                 self.stats.ignored += 1
+        elif fid == self.sync_id:
+            cpu_start = time.thread_time_ns()
+            t_start = time.perf_counter_ns()
+            handled = self._on_sync(msg, now)
+            t_end = time.perf_counter_ns()
+            cpu_end = time.thread_time_ns()
+            if handled:
+                self.stats.add_work((t_end - t_start) * 1e-3, (cpu_end - cpu_start) * 1e-3)
         elif fid == self.cmd_id:
             self._on_command(msg, now)
         elif fid == self.estop_id:
@@ -445,9 +442,10 @@ class Emulator:
         if now >= self._next_cyclic:
             row = self._trace_row()
             status = self.sensors.sample((now - self._t0) - self.plant.t, self._cyclic_counter, row)
+            changes = self.hydraulics.changes
             t = self.plant.t
             valve.monitor(t)
-            if row >= 0:
+            if row >= 0 and self.hydraulics.changes != changes:  # the spool moved after the sample
                 self.sensors.retrace_spool(row)
             self._send_sensors(self._cyclic_counter, t, now, status)
             self._cyclic_counter = (self._cyclic_counter + 1) & 0xFF

@@ -26,7 +26,7 @@ import numpy as np
 
 from ehs_rt._jit import njit
 from ehs_rt.can.codec import COUNTER, CRC, Codec
-from ehs_rt.can.crc import CRC8_TABLE, INIT, XOR_OUT, data_id
+from ehs_rt.can.crc import CRC8_TABLE, XOR_OUT, crc8_j1850, data_id
 
 _new_message = can.Message.__new__
 
@@ -97,10 +97,9 @@ def frame_table(codecs: tuple[Codec, ...], sources: tuple[Mapping[str, int], ...
         unknown = set(src) - set(codec.signal_names)
         if unknown:
             raise ValueError(f"{codec.name} has no signal {sorted(unknown)[0]!r}")
-        crc = INIT
-        for b in data_id(codec.frame_id):
-            crc = CRC8_TABLE[crc ^ b]
-        tab[f, 0, H_NSIG], tab[f, 0, H_SEED] = len(codec.signals), crc
+        # the CRC register after the data id (crc8_j1850 undoes its final XOR)
+        seed = crc8_j1850(data_id(codec.frame_id)) ^ XOR_OUT
+        tab[f, 0, H_NSIG], tab[f, 0, H_SEED] = len(codec.signals), seed
         for j, s in enumerate(codec.signals, start=1):
             if s.name == CRC:
                 where = SRC_CRC

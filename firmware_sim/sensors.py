@@ -45,9 +45,6 @@ IO_N = 15
 TRACE_COLUMNS = ("t", "x1", "x2", "x3", "u", "spool_pct", "y", "counter")
 TR_T, TR_X1, TR_X2, TR_X3, TR_U, TR_SPOOL, TR_Y, TR_COUNTER = range(8)
 
-#: the physics' chamber model, compiled for the kernel (it is plain Python there)
-_chamber_pressures = njit(chamber_pressures)
-
 #: frames of the kernel (rows of its pack table) and where their signals come from
 FRAME_LVDT, FRAME_PRESSURE = 0, 1
 LVDT_SOURCES: Mapping[str, int] = {"Position": IO_Y, "SensorFault": IO_SF, "OutOfRange": IO_OOR}
@@ -77,7 +74,7 @@ def advance_and_sample(x: np.ndarray, spool: np.ndarray, k: np.ndarray, params: 
     io[IO_OOR] = 1.0 if oor else 0.0
     io[IO_SF] = 0.0
     # pressures: P_A, P_B of x3 = A P_L / m, P_S the supply; a transducer reads >= 0 Pa
-    pa, pb = _chamber_pressures(x[0, 2], params[0])
+    pa, pb = chamber_pressures(x[0, 2], params[0])
     pa += io[IO_NOISE_PA]
     pb += io[IO_NOISE_PB]
     ps = params[0, P_PS] + io[IO_NOISE_PS]

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from ehs_rt._jit import njit
-from ehs_rt.runtime.stats import Histogram, _add, bin_edges
+from ehs_rt.runtime.stats import _N_ACC, Histogram, _add, bin_edges
 
 _HI_US, _BIN_US = 10_000.0, 1.0
 
@@ -40,7 +40,7 @@ class EmulatorStats:
         n = len(bin_edges(_HI_US, _BIN_US))
         self._counts = np.zeros((2, n), np.int64)
         self._edges = np.zeros((2, n))
-        self._acc = np.zeros((2, 10))
+        self._acc = np.zeros((2, _N_ACC))
         rows = [dict(counts=self._counts[i], edges=self._edges[i], acc=self._acc[i]) for i in (0, 1)]
         #: emulator work per SYNC [us]: integrate + sample + pack + send
         self.work = Histogram(hi_us=_HI_US, bin_us=_BIN_US, **rows[0])

@@ -53,6 +53,7 @@ def load_pressure(x3: float, p: np.ndarray) -> float:
     return p[P_M] * x3 / p[P_A]
 
 
+@njit
 def chamber_pressures(x3: float, p: np.ndarray) -> tuple[float, float]:
     """Chamber pressures (P_A, P_B) [Pa] of a symmetric cylinder with load pressure P_L.
 

@@ -55,10 +55,6 @@ class LoopbackResult:
     setup: ControlSetup
     extra: dict[str, Any] = field(default_factory=dict)
 
-    def true_e1(self) -> tuple[np.ndarray, np.ndarray]:
-        """(t since ACTIVE [s], x1 - x1d [m]) over the ACTIVE cycles, x1 from the emulator."""
-        return _true_error(self.data, self.trace)
-
 
 def _aligned_x1(data: Mapping[str, np.ndarray], trace: np.ndarray) -> np.ndarray | None:
     """The emulator's true x1 for each recorded cycle (one SYNC per cycle), or None."""
@@ -73,12 +69,9 @@ def _aligned_x1(data: Mapping[str, np.ndarray], trace: np.ndarray) -> np.ndarray
     return x1
 
 
-def _true_error(data: Mapping[str, np.ndarray], trace: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    x1 = _aligned_x1(data, trace)
-    active = data["state"] == 2
-    if x1 is None:
-        return np.zeros(0), np.zeros(0)
-    active &= np.isfinite(x1)
+def _true_error(data: Mapping[str, np.ndarray], x1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t since ACTIVE [s], x1 - x1d [m]) over the ACTIVE cycles with a true x1 [m]."""
+    active = (data["state"] == 2) & np.isfinite(x1)
     if not active.any():
         return np.zeros(0), np.zeros(0)
     t = data["t"][active] - data["t"][active][0]
@@ -106,12 +99,11 @@ class SynchronousEmulatorBus:
     handles it and keeps no reference): not through the virtual bus, whose deep copy of a
     plain ``can.Message`` (~10 us) and the emulator-side receive (~5 us) would add to every
     cycle only because both nodes share a process. The emulator's frames still reach the
-    loop over the virtual bus (``emulator_bus``)."""
+    loop over the virtual bus (the emulator's own bus object, on the same channel)."""
 
-    def __init__(self, bus: Any, emulator: Any, emulator_bus: Any) -> None:
+    def __init__(self, bus: Any, emulator: Any) -> None:
         self.bus = bus
         self.emulator = emulator
-        self.emulator_bus = emulator_bus
 
     def send(self, msg: Any, timeout: float | None = None) -> None:
         # the instant the loop hands the frame over (a SYNC: the sensors' sample instant)
@@ -236,7 +228,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     warm_up_emulator(Emulator, load_codecs(dbc), lp.period_s)
     recorder = Recorder(record_path, COLUMNS, capacity=max(n_cycles + 16, 1024))
     validator = FrameValidator(codecs, expected=expected_frames(settings))
-    loop_bus = SynchronousEmulatorBus(bus, emu, emu_bus) if synchronous else bus
+    loop_bus = SynchronousEmulatorBus(bus, emu) if synchronous else bus
     loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder)
     if on_cycle is not None:
         _wrap_cycle(loop, lambda: on_cycle(loop, emu))
@@ -275,12 +267,10 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         for name, col in (("x2", 2), ("x3_true", 3)):
             data[name] = np.full(n, np.nan)
             data[name][:m] = trace[:m, col]
-    t, e = _true_error(data, trace) if x1 is not None else (np.zeros(0), np.zeros(0))
-    true_m = _metrics(t, e)
     d = summary(result, loop)
     d["measured"] = {k: d[k] for k in ("rms", "max_abs", "rms_after_3s")}
     if x1 is not None:  # the emulator's true position (else the LVDT's figures stay)
-        d.update(true_m)
+        d.update(_metrics(*_true_error(data, x1)))
     d["e1_source"] = "true x1 (emulator)" if x1 is not None else "measured y (LVDT)"
     d.update({
         "controller": controller, "case": case if setup.reference_name.startswith("paper")
