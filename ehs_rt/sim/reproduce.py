@@ -45,16 +45,16 @@ def _figures(runs: dict[tuple[int, str], SimResult], out: Path) -> list[Path]:
     x3 = ([("x3", "true"), ("x3_hat", "AESO x3^")], "x3 [m/s^2]", "second-order AESO: x3")
     xe2 = ([("xe2", "true d2"), ("xe2_hat", "AESO xe2^")], "xe2 [m/s^3]", "second-order AESO: xe2")
     u = ([("u", "u")], "u [V]", "control input of CFVFTC-ADC")
-    tracking = ([("x1", "x1 (true)")], "position [m]", "CFVFTC-ADC tracking")
     # paper: case 1 Figs 4-11 (tracking, x1, x2, xe1, x3, xe2, u, e1), case 2 Figs 12-17
-    layout = {1: (4, (tracking, x1, x2, xe1, x3, xe2, u)), 2: (12, (tracking, x2, xe1, xe2, u))}
+    layout = {1: (4, (x1, x2, xe1, x3, xe2, u)), 2: (12, (x2, xe1, xe2, u))}
     files = []
     for case, (fig_no, seq) in layout.items():
         r = runs[case, "cfvftc-adc"]
+        files.append(plots.plot_tracking(r, out / f"fig{fig_no:02d}_case{case}_tracking.png"))
+        fig_no += 1
         for names, ylabel, title in seq:
-            path = out / f"fig{fig_no:02d}_case{case}_{names[0][0] if names is not tracking[0] else 'tracking'}.png"
-            files.append(plots.plot_tracking(r, path) if names is tracking[0] else
-                         plots.plot_signals(r, names, ylabel, f"case {case}: {title}", path))
+            files.append(plots.plot_signals(r, names, ylabel, f"case {case}: {title}",
+                                            out / f"fig{fig_no:02d}_case{case}_{names[0][0]}.png"))
             fig_no += 1
         files.append(plots.plot_e1_comparison([runs[case, n] for n in NAMES],
                                               out / f"fig{fig_no:02d}_case{case}_e1_comparison.png"))
