@@ -123,6 +123,18 @@ def test_reproduce_tables_only(tmp_path, capsys):
     assert "[6/6]" in out  # progress
 
 
+def test_reproduce_figures_are_numbered_as_the_papers(tmp_path, capsys):
+    assert main(["reproduce", "--out", str(tmp_path), "--no-latency"]) == 0
+    names = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert names == [
+        "fig04_case1_tracking.png", "fig05_case1_x1.png", "fig06_case1_x2.png",
+        "fig07_case1_xe1.png", "fig08_case1_x3.png", "fig09_case1_xe2.png",
+        "fig10_case1_u.png", "fig11_case1_e1_comparison.png", "fig12_case2_tracking.png",
+        "fig13_case2_x2.png", "fig14_case2_xe1.png", "fig15_case2_xe2.png",
+        "fig16_case2_u.png", "fig17_case2_e1_comparison.png", "fig18_aeso_gains.png"]
+    assert all((tmp_path / n).stat().st_size > 10_000 for n in names)  # drawn, not empty
+
+
 def test_numpy_path_without_numba_says_so_once():
     code = ("import logging; logging.basicConfig(); "
             "from ehs_rt.control import make_controller; from ehs_rt.sim import simulate; "
