@@ -110,67 +110,71 @@ def run(args: argparse.Namespace) -> int:
         stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    emu = None
-    section = None
+    # the handlers stay until run returns: a SIGINT/SIGTERM while the emulator shuts down
+    # (after an error, say) ends the run the same way instead of killing the process
     try:
-        emu = Emulator(bus, config=cfg, plant_params=plant, disturbance=dist, faults=faults,
-                       codecs=codecs)
-        load = getattr(report, "fraction", None)
-        print(f"ehs-plant: {cfg.mode} on {getattr(bus, 'channel_info', bus)}, period "
-              f"{cfg.period_s * 1e3:g} ms"
-              + (f", bus load {100 * load:.1f} % at {bitrate / 1e6:g} Mbit/s" if load is not None else "")
-              + (f", faults: {', '.join(f.spec for f in faults)}" if faults else ""),
-              flush=True)
-        for line in apply_rt(rt):  # this thread; the emulator thread inherits the settings
-            if line.startswith("warning") or rt.any_privileged or rt.cpu is not None:
-                print(f"ehs-plant: {line}", flush=True)
-        section = rt_section()
-        section.__enter__()  # gc frozen and off while serving the bus
-        emu.start()
-        end = time.monotonic() + args.duration if args.duration else None
-        next_line = time.monotonic() + 1.0
-        while not stop.is_set():
-            now = time.monotonic()
-            if end is not None and now >= end:
-                break
-            if emu.error is not None:
-                break
-            wait = min(next_line - now, (end - now) if end is not None else 1.0)
-            stop.wait(max(wait, 0.0))
-            if time.monotonic() >= next_line:
-                if not args.quiet:
-                    print(emu.status_line(), flush=True)
-                next_line += 1.0
+        emu = None
+        section = None
+        try:
+            emu = Emulator(bus, config=cfg, plant_params=plant, disturbance=dist, faults=faults,
+                           codecs=codecs)
+            load = getattr(report, "fraction", None)
+            print(f"ehs-plant: {cfg.mode} on {getattr(bus, 'channel_info', bus)}, period "
+                  f"{cfg.period_s * 1e3:g} ms"
+                  + (f", bus load {100 * load:.1f} % at {bitrate / 1e6:g} Mbit/s" if load is not None else "")
+                  + (f", faults: {', '.join(f.spec for f in faults)}" if faults else ""),
+                  flush=True)
+            for line in apply_rt(rt):  # this thread; the emulator thread inherits the settings
+                if line.startswith("warning") or rt.any_privileged or rt.cpu is not None:
+                    print(f"ehs-plant: {line}", flush=True)
+            section = rt_section()
+            section.__enter__()  # gc frozen and off while serving the bus
+            emu.start()
+            end = time.monotonic() + args.duration if args.duration else None
+            next_line = time.monotonic() + 1.0
+            while not stop.is_set():
+                now = time.monotonic()
+                if end is not None and now >= end:
+                    break
+                if emu.error is not None:
+                    break
+                wait = min(next_line - now, (end - now) if end is not None else 1.0)
+                stop.wait(max(wait, 0.0))
+                if time.monotonic() >= next_line:
+                    if not args.quiet:
+                        print(emu.status_line(), flush=True)
+                    next_line += 1.0
+        finally:
+            if emu is not None:
+                emu.stop()
+            if section is not None:
+                section.__exit__(None, None, None)
+            bus.shutdown()
+        if emu.error is not None:
+            print(f"ehs-plant: error: emulator stopped: {emu.error}", file=sys.stderr)
+            return 1
+        stats = emu.stats.as_dict()
+        if args.stats:
+            w = stats["work_us"]
+            print(f"ehs-plant: {stats['syncs']} SYNCs, {stats['commands']} commands, frames "
+                  f"in/out {stats['frames_in']}/{stats['frames_out']}, rejects {stats['rejects']}, "
+                  f"tx errors {stats['tx_errors']}, dropped by faults {stats['dropped']}")
+            if w["count"]:
+                c = stats["work_cpu_us"]
+                print(f"ehs-plant: work per SYNC (integrate + sample + pack + send) over "
+                      f"{w['count']}: min {w['min']:.1f} p50 {w['p50']:.0f} p99 {w['p99']:.0f} "
+                      f"p99.9 {w['p999']:.0f} max {w['max']:.1f} us (thread CPU time p50 "
+                      f"{c['p50']:.0f} p99 {c['p99']:.0f} us)")
+        if args.json:
+            out = {"mode": cfg.mode, "period_s": cfg.period_s, "t": emu.t,
+                   "x": emu.plant.x[0].tolist(), "valve_state": emu.valve.state.name,
+                   "valve_fault": emu.valve.fault_code.name, **stats}
+            Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+        print(f"ehs-plant: stopped at t = {emu.t:.3f} s, valve {emu.valve.state.name}", flush=True)
+        return 0
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-        if emu is not None:
-            emu.stop()
-        if section is not None:
-            section.__exit__(None, None, None)
-        bus.shutdown()
-    if emu.error is not None:
-        print(f"ehs-plant: error: emulator stopped: {emu.error}", file=sys.stderr)
-        return 1
-    stats = emu.stats.as_dict()
-    if args.stats:
-        w = stats["work_us"]
-        print(f"ehs-plant: {stats['syncs']} SYNCs, {stats['commands']} commands, frames "
-              f"in/out {stats['frames_in']}/{stats['frames_out']}, rejects {stats['rejects']}, "
-              f"tx errors {stats['tx_errors']}, dropped by faults {stats['dropped']}")
-        if w["count"]:
-            c = stats["work_cpu_us"]
-            print(f"ehs-plant: work per SYNC (integrate + sample + pack + send) over "
-                  f"{w['count']}: min {w['min']:.1f} p50 {w['p50']:.0f} p99 {w['p99']:.0f} "
-                  f"p99.9 {w['p999']:.0f} max {w['max']:.1f} us (thread CPU time p50 "
-                  f"{c['p50']:.0f} p99 {c['p99']:.0f} us)")
-    if args.json:
-        out = {"mode": cfg.mode, "period_s": cfg.period_s, "t": emu.t,
-               "x": emu.plant.x[0].tolist(), "valve_state": emu.valve.state.name,
-               "valve_fault": emu.valve.fault_code.name, **stats}
-        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
-    print(f"ehs-plant: stopped at t = {emu.t:.3f} s, valve {emu.valve.state.name}", flush=True)
-    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

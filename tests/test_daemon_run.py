@@ -203,3 +203,23 @@ def test_codecs_are_loaded_from_the_given_dbc(tmp_path, capsys):
     r = _run_cli(capsys, "run", "-i", "virtual", "-c", "x", "--dbc", str(bad), "--duration", "1")
     assert r.returncode == 2 and "big-endian" in r.stderr and "Traceback" not in r.stderr
     assert load_codecs()["Valve_Command"].frame_id == 0x220
+
+
+def test_a_signal_during_shutdown_does_not_kill_the_daemon(tmp_path):
+    """A second SIGTERM while the daemon shuts down (recorder flush) is handled: the
+    recording and the summary JSON are still written, the exit code is the run's."""
+    rec, js = tmp_path / "run.npz", tmp_path / "run.json"
+    code = ("import os, signal, sys\n"
+            "from ehs_rt.runtime import recorder\n"
+            "close = recorder.Recorder.close\n"
+            "def close_and_signal(self):\n"
+            "    os.kill(os.getpid(), signal.SIGTERM)\n"
+            "    close(self)\n"
+            "recorder.Recorder.close = close_and_signal\n" + RIG)
+    proc = subprocess.run(
+        [sys.executable, "-c", code, f"late-sig-{os.getpid()}", "--time-scale", "5",
+         "--duration", "0.5", "--record", str(rec), "--json", str(js),
+         "--config", str(_cfg(tmp_path))],
+        cwd=ROOT, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert json.loads(js.read_text())["cycles"] > 0 and rec.exists()

@@ -171,3 +171,23 @@ def test_bench_plant_bad_duration_exits_2(capsys):
     from ehs_rt.cli import main as ehs_rt_main
     assert ehs_rt_main(["bench", "plant", "--duration", "-1"]) == 2
     assert "--duration -1.0 must be > 0" in capsys.readouterr().err
+
+
+def test_a_signal_during_shutdown_does_not_kill_ehs_plant(tmp_path):
+    """A SIGTERM that arrives while the emulator shuts down (a second Ctrl-C, or a
+    supervisor's SIGTERM after the emulator stopped on a bus error) is still handled: the
+    run ends as it would have, with its summary and JSON, not killed by the signal."""
+    js = tmp_path / "plant.json"
+    code = ("import os, signal, sys\n"
+            "from firmware_sim import cli, emulator\n"
+            "stop = emulator.Emulator.stop\n"
+            "def stop_and_signal(self):\n"
+            "    os.kill(os.getpid(), signal.SIGTERM)\n"
+            "    stop(self)\n"
+            "emulator.Emulator.stop = stop_and_signal\n"
+            f"sys.exit(cli.main(['-i', 'virtual', '-c', 'late-sig', '--duration', '0.3', "
+            f"'--json', {str(js)!r}]))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=REPO, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "ehs-plant: stopped at t = " in proc.stdout and js.exists()

@@ -11,6 +11,7 @@ shutdown (DISABLED on the bus, recorder flushed, summary printed).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import signal
@@ -263,46 +264,48 @@ def run_daemon(args: Any) -> int:
     iface = resolve_config(args.interface, args.channel, getattr(args, "bitrate", None))
     receive_ids = (codecs.ids(RECEIVE_MESSAGES) if iface.get("interface") == "socketcan"
                    else None)
-    recorder = None
-    if args.record:
-        recorder = Recorder(args.record, COLUMNS, capacity=settings.loop.record_capacity)
-    bus = bus_from_args(args, receive_ids=receive_ids)
-    dump_bus = notifier = None
-    try:
-        if args.candump:
-            dump_bus = bus_from_args(args, receive_ids=None)
-            notifier = CandumpWriter(dump_bus, args.candump)
-        validator = FrameValidator(codecs, expected=expected_frames(settings))
-        loop = build_loop(bus, codecs, validator, settings, setup, sink=recorder)
-        print(f"ehs-rt run: {setup.controller} at {settings.loop.rate_hz:g} Hz "
-              f"(wall-clock cycle {settings.loop.wall_period_ns / 1e6:g} ms), reference "
-              f"{setup.reference_name}, {settings.loop.mode} mode; Ctrl-C or SIGTERM stops, "
-              f"SIGUSR1 resets a fault", file=sys.stderr, flush=True)
-        restore = install_signals(loop)
-        reporter = Reporter(loop)
+    # the signal handlers stay until the summary is written: a second SIGINT/SIGTERM while
+    # the recorder flushes or the summary is written does not kill the process
+    with contextlib.ExitStack() as on_exit:
+        recorder = None
+        if args.record:
+            recorder = Recorder(args.record, COLUMNS, capacity=settings.loop.record_capacity)
+        bus = bus_from_args(args, receive_ids=receive_ids)
+        dump_bus = notifier = None
         try:
-            for line in apply_rt(rt):
-                print(f"rt: {line}", file=sys.stderr)
-            reporter.start()
-            with rt_section():
-                result = loop.run(duration_s=args.duration)
+            if args.candump:
+                dump_bus = bus_from_args(args, receive_ids=None)
+                notifier = CandumpWriter(dump_bus, args.candump)
+            validator = FrameValidator(codecs, expected=expected_frames(settings))
+            loop = build_loop(bus, codecs, validator, settings, setup, sink=recorder)
+            print(f"ehs-rt run: {setup.controller} at {settings.loop.rate_hz:g} Hz "
+                  f"(wall-clock cycle {settings.loop.wall_period_ns / 1e6:g} ms), reference "
+                  f"{setup.reference_name}, {settings.loop.mode} mode; Ctrl-C or SIGTERM stops, "
+                  f"SIGUSR1 resets a fault", file=sys.stderr, flush=True)
+            on_exit.callback(install_signals(loop))
+            reporter = Reporter(loop)
+            try:
+                for line in apply_rt(rt):
+                    print(f"rt: {line}", file=sys.stderr)
+                reporter.start()
+                with rt_section():
+                    result = loop.run(duration_s=args.duration)
+            finally:
+                loop.shutdown_command()
+                reporter.stop()
         finally:
-            loop.shutdown_command()
-            reporter.stop()
-            restore()
-    finally:
-        if notifier is not None:
-            notifier.stop()  # drains what is queued (the shutdown commands), closes the log
-        if dump_bus is not None:
-            dump_bus.shutdown()
-        bus.shutdown()
-        if recorder is not None:
-            recorder.close()
-    d = summary(result, loop, {"recorded": recorder.count if recorder else None})
-    print(summary_text(d), file=sys.stderr)
-    if args.json:
-        Path(args.json).write_text(json.dumps(d, indent=2))
-    return 1 if result.state == State.FAULT else 0
+            if notifier is not None:
+                notifier.stop()  # drains what is queued (the shutdown commands), closes the log
+            if dump_bus is not None:
+                dump_bus.shutdown()
+            bus.shutdown()
+            if recorder is not None:
+                recorder.close()
+        d = summary(result, loop, {"recorded": recorder.count if recorder else None})
+        print(summary_text(d), file=sys.stderr)
+        if args.json:
+            Path(args.json).write_text(json.dumps(d, indent=2))
+        return 1 if result.state == State.FAULT else 0
 
 
 class CandumpWriter:
