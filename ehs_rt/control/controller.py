@@ -30,9 +30,10 @@ from ehs_rt.control.state import (N_INPUTS, NB, NS, S_A1F, S_A1FD, S_A2F, S_A2FD
                                   S_E1, S_E2, S_E3, S_FIRST, S_HAVE_X3, S_HAVE_Y, S_OMEGA1,
                                   S_OMEGA2, S_T, S_U, S_X1D_IN, S_X1DD_IN, S_X1H, S_X2H,
                                   S_X3_IN, S_X3H, S_XE1H, S_XE2H, S_XI1, S_XI2, S_XI3,
-                                  S_Y_IN, S_YM)
+                                  S_Y_IN, S_YM, S_XV, S_ALPHA3, S_E4)
 from ehs_rt.control.step_numpy import NumpyStep
 from ehs_rt.physics.params import PlantParams, pack_params
+from ehs_rt.physics.valve import ValveParams
 
 log = logging.getLogger("ehs_rt.control")
 
@@ -77,8 +78,10 @@ class Controller:
     """
 
     def __init__(self, name: str, n_axes: int, T: float, model: PlantParams | list[PlantParams],
-                 gains: ControllerGains, backend: str) -> None:
+                 gains: ControllerGains, backend: str,
+                 valve: ValveParams | list[ValveParams] | None = None) -> None:
         self.name = name
+        self.valve = valve if valve is not None else ValveParams(spool_model="ideal")
         self.spec = CONTROLLERS[name]
         self.n_axes = n_axes
         self.T = T
@@ -91,7 +94,7 @@ class Controller:
         self.block[:, NS:NS + NG] = pack_gains(gains, T, self.spec.velocity_free,
                                                self.spec.adaptive,
                                                self.spec.disturbance_compensation,
-                                               self.block[:, NS + NG:])
+                                               self.block[:, NS + NG:], self.valve)
         self.state = self.block[:, :NS]
         self.packed_gains = self.block[:, NS:NS + NG]
         self.params = self.block[:, NS + NG:]
@@ -109,6 +112,8 @@ class Controller:
         self.xi1, self.xi2, self.xi3 = col((slice(None), S_XI1)), col((slice(None), S_XI2)), col((slice(None), S_XI3))
         self.e1, self.e2, self.e3 = col((slice(None), S_E1)), col((slice(None), S_E2)), col((slice(None), S_E3))
         self.omega1, self.omega2 = col((slice(None), S_OMEGA1)), col((slice(None), S_OMEGA2))
+        self.xv_hat, self.alpha3 = col((slice(None), S_XV)), col((slice(None), S_ALPHA3))
+        self.e4 = col((slice(None), S_E4))
         self._true = np.ones(n_axes, dtype=np.bool_)
         if backend == "numba":
             kernel = pid_step if self._kind == KIND_PID else cf_step
@@ -200,12 +205,14 @@ def _entry_point(kernel, args: tuple):
 
 def make_controller(name: str, n_axes: int = 1, T: float = 1e-3,
                     model: PlantParams | list[PlantParams] | None = None,
-                    gains: ControllerGains | None = None, backend: str = "auto") -> Controller:
+                    gains: ControllerGains | None = None, backend: str = "auto",
+                    valve: ValveParams | list[ValveParams] | None = None) -> Controller:
     """Build a named controller (see :data:`CONTROLLERS`) and check its sample rate.
 
     :param T: sample period [s].
     :param model: the controller's nominal plant parameters (default Table 1).
     :param gains: None gives the shipped, latency-robust defaults ``ControllerGains()``.
+    :param valve: the nominal valve the controller compensates (None: the paper's static valve).
     :param backend: ``"auto"`` (numba if importable), ``"numba"`` or ``"numpy"``.
     :raises ConfigError: unknown name or backend, bad n_axes or T, unstable observer rate.
     """
@@ -229,7 +236,9 @@ def make_controller(name: str, n_axes: int = 1, T: float = 1e-3,
     model = model if model is not None else PlantParams()
     if isinstance(model, list) and len(model) != n_axes:
         raise ConfigError(f"{len(model)} model parameter sets for n_axes = {n_axes}")
+    if isinstance(valve, list) and len(valve) != n_axes:
+        raise ConfigError(f"{len(valve)} nominal valves for n_axes = {n_axes}")
     ctrl = Controller(name, n_axes, T, model, gains if gains is not None else ControllerGains(),
-                      backend)
+                      backend, valve)
     ctrl.validate_rate()
     return ctrl

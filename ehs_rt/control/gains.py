@@ -17,17 +17,27 @@ import numpy as np
 
 from ehs_rt.config import ConfigError, param, validate
 from ehs_rt.physics.params import P_A, P_B, P_BETA, P_KT, P_M, P_PR, P_PS, P_UMAX, P_VT
+from ehs_rt.physics.valve import ValveParams, lag_coefficients
 
 # Column indices of the packed gain row (n_axes, NG) the kernels read.
 (G_K1, G_K2, G_K3, G_OMEGA01, G_OMEGA02, G_TAU1, G_TAU2,
  G_D11, G_D21, G_D31, G_D12, G_D22, G_D32, G_TC, G_VELFREE, G_DISTCOMP,
  G_KP, G_KI, G_KD, G_KFF, G_WD, G_LAT, G_T, G_KX3,
  G_EF1, G_EF2, G_EK1, G_EK2, G_EK3, G_EWD,
- G_BM, G_THETA1, G_F2C, G_PLX, G_DP0, G_UFF, G_UMIN) = range(37)
-NG = 37
+ G_K4, G_EF3, G_CROSS, G_LOOK,
+ G_BM, G_THETA1, G_F2C, G_PLX, G_DP0, G_UFF, G_UMIN,
+ G_SPOOL, G_TV, G_H1, G_H2,
+ G_S1A11, G_S1A12, G_S1A21, G_S1A22, G_S1M1, G_S1M2,
+ G_S2A11, G_S2A12, G_S2A21, G_S2A22, G_S2M1, G_S2M2) = range(57)
+NG = 57
 # G_E*: per-period decays exp(-rate T); G_BM..G_UMIN: constants of the nominal model
 # (B/m, theta1, 4 beta_e kt A/(m Vt), m/A, Ps - Pr, A/(kt sqrt(Ps - Pr)), -u_max),
 # precomputed. G_BM, G_THETA1 are adjacent: the numpy step uses them as one pair.
+# G_SPOOL..: the nominal valve (1.0: second-order spool, 0.0: the paper's static valve),
+# its equivalent delay Tv = 2 zeta / wn [s], the two segments of a period the spool moves
+# under one command (h1 = min(D, T) under the previous, h2 = T - h1 under the new one) and
+# each segment's exact transition of the lag, (e, e')(h) = A (e, e')(0) with e = xv - u,
+# and mean (1/h) int e = M1 e(0) + M2 e'(0) (:func:`spool_segment`).
 
 
 @dataclass(frozen=True)
@@ -65,6 +75,14 @@ class ControllerGains:
     kff: float = param(1.0, "", ge=0, doc="PID velocity feed-forward, fraction of A/(kt sqrt(Ps-Pr))")
     omega_d: float = param(300.0, "rad/s", gt=0, doc="PID derivative filter bandwidth")
     kx3: float = param(0.01, "V s^2/m", ge=0, doc="PID load-pressure feedback (damping), per unit x3")
+    k4: float = param(100.0, "1/s", gt=0,
+                      doc="spool position error gain (step 4, second-order nominal valve only)")
+    tau3: float = param(3000.0, "1/s", gt=0,
+                        doc="command filter of the desired spool position alpha3 (21)")
+    spool_coupling: float = param(0.0, "", ge=0, le=1,
+                                  doc="weight of the cross term f2 e3 in step 4 (1: full cancellation)")
+    lookahead: float = param(0.0, "s", ge=0, lt=0.1,
+                             doc="reference and measured position taken this far ahead of t_k")
 
     def __post_init__(self) -> None:
         validate(self, "controller")
@@ -89,11 +107,13 @@ def paper_gains() -> ControllerGains:
 
 
 def pack_gains(g: ControllerGains, T: float, velocity_free: bool, adaptive: bool,
-               disturbance_compensation: bool, model: np.ndarray) -> np.ndarray:
+               disturbance_compensation: bool, model: np.ndarray,
+               valve: ValveParams | list[ValveParams] | None = None) -> np.ndarray:
     """Pack gains into the (n_axes, NG) float64 array the kernels read.
 
     ``adaptive`` False uses the constant LESO bandwidths (sigma = 1); ``model`` is the packed
-    nominal plant (n_axes, NP) whose constants are precomputed here.
+    nominal plant (n_axes, NP) whose constants are precomputed here; ``valve`` the nominal
+    valve (one, or one per axis; None: the paper's static valve).
     """
     row = np.zeros(NG)
     row[G_K1], row[G_K2], row[G_K3] = g.k1, g.k2, g.k3
@@ -115,6 +135,8 @@ def pack_gains(g: ControllerGains, T: float, velocity_free: bool, adaptive: bool
     row[G_EF1], row[G_EF2] = np.exp(-g.tau1 * T), np.exp(-g.tau2 * T)  # (21)
     row[G_EK1], row[G_EK2], row[G_EK3] = np.exp(-g.k1 * T), np.exp(-g.k2 * T), np.exp(-g.k3 * T)
     row[G_EWD] = np.exp(-g.omega_d * T)
+    row[G_K4], row[G_EF3] = g.k4, np.exp(-g.tau3 * T)  # (21) for alpha3
+    row[G_CROSS], row[G_LOOK] = g.spool_coupling, g.lookahead
     out = np.tile(row, (model.shape[0], 1))
     m, A, beta, Vt = model[:, P_M], model[:, P_A], model[:, P_BETA], model[:, P_VT]
     out[:, G_BM] = model[:, P_B] / m  # f1 = -(B/m) x2 (6)
@@ -124,4 +146,29 @@ def pack_gains(g: ControllerGains, T: float, velocity_free: bool, adaptive: bool
     out[:, G_DP0] = model[:, P_PS] - model[:, P_PR]
     out[:, G_UFF] = A / (model[:, P_KT] * np.sqrt(out[:, G_DP0]))  # valve volts per m/s
     out[:, G_UMIN] = -model[:, P_UMAX]
+    valves = valve if isinstance(valve, list) else [valve] * model.shape[0]
+    if len(valves) != model.shape[0]:
+        raise ConfigError(f"{len(valves)} nominal valves for n_axes = {model.shape[0]}")
+    h1 = min(g.latency, T)
+    for i, v in enumerate(valves):
+        out[i, G_H1], out[i, G_H2] = h1, T - h1
+        if v is None or v.ideal:
+            continue
+        out[i, G_SPOOL], out[i, G_TV] = 1.0, v.equivalent_delay_s
+        out[i, G_S1A11:G_S1M2 + 1] = spool_segment(h1, v.wn, v.damping)
+        out[i, G_S2A11:G_S2M2 + 1] = spool_segment(T - h1, v.wn, v.damping)
     return np.ascontiguousarray(out)
+
+
+def spool_segment(h: float, wn: float, zeta: float) -> tuple[float, ...]:
+    """(a11, a12, a21, a22, m1, m2) of the nominal spool lag xv'' = wn^2 (u - xv) - 2 zeta
+    wn xv' over ``h`` [s] with u held, in e = xv - u: (e, e')(h) = A (e, e')(0) exactly, and
+    the mean of e over the segment (1/h) int_0^h e = m1 e(0) + m2 e'(0) (from wn^2 e =
+    -e'' - 2 zeta wn e'); h = 0 gives the identity and the value at the start."""
+    if h <= 0.0:
+        return 1.0, 0.0, 0.0, 1.0, 1.0, 0.0
+    a11, a12, a21, a22 = lag_coefficients.py_func(h, wn, zeta)
+    k = 1.0 / (wn * wn * h)
+    m1 = -(a21 + 2.0 * zeta * wn * (a11 - 1.0)) * k
+    m2 = -((a22 - 1.0) + 2.0 * zeta * wn * a12) * k
+    return a11, a12, a21, a22, m1, m2

@@ -22,7 +22,9 @@ from ehs_rt.control.aeso import aeso_advance
 from ehs_rt.control.command_filter import filter_advance
 from ehs_rt.control.compensation import xi_advance
 from ehs_rt.control.gains import (G_D11, G_D12, G_D21, G_D22, G_D31, G_D32, G_DISTCOMP,
-                                  G_BM, G_DP0, G_F2C, G_PLX, G_EF1, G_EF2, G_EK1, G_EK2, G_EK3, G_EWD, G_THETA1, G_UFF,
+                                  G_BM, G_CROSS, G_DP0, G_EF3, G_F2C, G_PLX, G_EF1, G_EF2, G_EK1,
+                                  G_EK2, G_EK3, G_EWD, G_K4, G_LOOK, G_S1A11, G_S2A11, G_SPOOL,
+                                  G_THETA1, G_TV, G_UFF,
                                   G_K1, G_K2, G_K3, G_KD, G_KX3, G_KFF, G_KI, G_KP, G_LAT,
                                   G_OMEGA01, G_OMEGA02, G_T, G_TC,
                                   G_VELFREE, NG)
@@ -33,7 +35,8 @@ from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_
                                   S_HAVE_Y, S_INT, S_NUM, S_OMEGA1, S_OMEGA2, S_Q1, S_Q2, S_T,
                                   S_U, S_VF, S_X1D_IN, S_X1DD_IN, S_X1H, S_X2H, S_X2P, S_X3_IN,
                                   S_X3H, S_X3M, S_X3P, S_XE1H, S_XE2H, S_XI1, S_XI2, S_XI3,
-                                  S_Y_IN, S_YM)
+                                  S_Y_IN, S_YM, S_X1DD_PREV, S_R1, S_R1D, S_XV, S_XVD, S_XVP,
+                                  S_ALPHA3, S_A3F, S_A3FD, S_E4)
 from ehs_rt.physics.params import P_UMAX
 
 #: Floor of f2 [m/s^3 per V] in the division of eq. (34): at (or beyond) the supply pressure
@@ -56,6 +59,17 @@ def _f2(x3, su, g):
 def _valve_term(x3, u, g):
     """f2(x3, u) u [m/s^3] (eq. 5)."""
     return _f2(x3, 1.0 if u >= 0.0 else -1.0, g) * u
+
+
+@njit
+def spool_segment_advance(xv, xvd, u, g, c):
+    """The nominal spool lag over one segment of the period with ``u`` [V] held, from
+    (xv [V], xv' [V/s]); ``c`` is the segment's first gain column (``G_S1A11`` or
+    ``G_S2A11``: its exact transition and mean). Returns (xv, xv', mean xv) [V, V/s, V]."""
+    e0 = xv - u
+    e = g[c] * e0 + g[c + 1] * xvd
+    v = g[c + 2] * e0 + g[c + 3] * xvd
+    return u + e, v, u + g[c + 4] * e0 + g[c + 5] * xvd
 
 
 @njit
@@ -96,13 +110,28 @@ def cf_step(block):
         xe2h = s[S_XE2H] * dc
         D = g[G_LAT]
         uprev = 0.0 if first else s[S_U]
-        f2u_prev = _valve_term(x3m, uprev, g)
+        spool = g[G_SPOOL] != 0.0
+        if spool:  # the spool under the previous command until t_k + D
+            xvp, xvdp, xv1 = spool_segment_advance(s[S_XV], s[S_XVD], uprev, g, G_S1A11)
+            f2u_prev = _valve_term(x3m, xv1, g)
+        else:
+            xvp = xvdp = xv1 = 0.0
+            f2u_prev = _valve_term(x3m, uprev, g)
+        xv2 = 0.0
         # latency predictor: x2, x3 carried to t_k + D, when the command takes effect,
         # under the previous command that holds the valve until then
         x2p = x2h + D * (x3m - Bm * x2h + xe1h)  # (11) without innovation
         x3p = x3m + D * (f2u_prev - theta1 * x2h + xe2h)  # (14)
-        e1 = ym - s[S_X1D_IN]  # (22)
-        alpha1 = alpha1_law(e1, s[S_X1DD_IN], g[G_K1])  # (26)
+        r1, r1d = s[S_X1D_IN], s[S_X1DD_IN]
+        x1p = ym
+        look = g[G_LOOK]
+        if look > 0.0:  # reference and position carried to t_k + lookahead
+            acc = 0.0 if first else (r1d - s[S_X1DD_PREV]) / T
+            r1 = r1 + look * (r1d + 0.5 * look * acc)
+            r1d = r1d + look * acc
+            x1p = ym + look * x2h
+        e1 = x1p - r1  # (22)
+        alpha1 = alpha1_law(e1, r1d, g[G_K1])  # (26)
         a1f = alpha1 if first else s[S_A1F]
         a1f_next, a1f_dot = filter_advance(alpha1, a1f, g[G_EF1], T)  # (21)
         e2 = x2p - 0.5 * (a1f + a1f_next)  # (22), alpha1f at mid-period
@@ -114,12 +143,29 @@ def cf_step(block):
         xi1, xi2, xi3 = xi_advance(s[S_XI1], s[S_XI2], s[S_XI3], alpha1, a1f, alpha2, a2f,
                                    g[G_K1], g[G_K2], g[G_K3], g[G_EK1], g[G_EK2], g[G_EK3])  # (24, 28, 32)
         gain = _f2(x3p, 1.0 if num >= 0.0 else -1.0, g)
-        u = num / (gain if gain > F2_FLOOR else F2_FLOOR)
+        gain = gain if gain > F2_FLOOR else F2_FLOOR
+        u = num / gain  # alpha3: the spool position wanted
         umax = p[P_UMAX]
         if u > umax:
             u = umax
         elif u < -umax:
             u = -umax
+        if spool:  # step 4: the command that brings the spool (lag Tv) to alpha3
+            alpha3 = u
+            a3f = alpha3 if first else s[S_A3F]
+            a3f_next, a3f_dot = filter_advance(alpha3, a3f, g[G_EF3], T)  # (21)
+            e4 = xvp - 0.5 * (a3f + a3f_next)
+            Tv = g[G_TV]
+            u = xvp + Tv * (a3f_dot - g[G_K4] * e4 - g[G_CROSS] * gain * e3)
+            if u > umax:
+                u = umax
+            elif u < -umax:
+                u = -umax
+            s[S_ALPHA3], s[S_A3F], s[S_A3FD], s[S_E4] = alpha3, a3f_next, a3f_dot, e4
+            s[S_XVP] = xvp
+            # the spool from t_k + D to t_{k+1} under the new command
+            xv, xvd, xv2 = spool_segment_advance(xvp, xvdp, u, g, G_S2A11)
+            s[S_XV], s[S_XVD] = xv, xvd
 
         s[S_GX2] = x3m - Bm * x2h + s[S_XE1H]  # (11), the drift of x2^
         s[S_GX3] = -theta1 * x2h + s[S_XE2H]  # (14), the drift of x3^ but the valve term
@@ -132,10 +178,13 @@ def cf_step(block):
                 w1 = g[G_OMEGA01] * sigma(t, g[G_D11], g[G_D21], g[G_D31], g[G_TC])  # (12)
                 w2 = g[G_OMEGA02] * sigma(t, g[G_D12], g[G_D22], g[G_D32], g[G_TC])  # (12)
                 last = key
-            f2u = _valve_term(x3m, u, g)
-            if D > 0.0 and not first:  # the previous command holds the valve until t_k + D
-                lag = D / T if D < T else 1.0
-                f2u = lag * f2u_prev + (1.0 - lag) * f2u
+            lag = D / T if D < T else 1.0
+            if spool:  # the valve term as the spool delivers it, segment by segment
+                f2u = lag * f2u_prev + (1.0 - lag) * _valve_term(x3m, xv2, g)
+            else:
+                f2u = _valve_term(x3m, u, g)
+                if D > 0.0 and not first:  # the previous command holds the valve to t_k + D
+                    f2u = lag * f2u_prev + (1.0 - lag) * f2u
             ey = s[S_Y_IN] - s[S_X1H] if have_y else 0.0
             e3o = s[S_X3_IN] - s[S_X3H] if have_x3 else 0.0
             s[S_EY], s[S_E3O], s[S_F2U] = ey, e3o, f2u
@@ -155,6 +204,7 @@ def cf_step(block):
         s[S_Q1] = Bm * x2p - xe1h  # -f1(x2p) - xe1^ of (30)
         s[S_Q2] = theta1 * x2p - xe2h  # -f3(x2p) - xe2^ of (34)
         s[S_NUM] = num
+        s[S_R1], s[S_R1D], s[S_X1DD_PREV] = r1, r1d, s[S_X1DD_IN]
         s[S_U] = u
         s[S_FIRST] = 0.0
         s[S_T] = t + T

@@ -10,31 +10,38 @@ allocates nothing and always shows the latest step.
 The order groups what the pure-numpy step evaluates together (one numpy call on a
 contiguous column range instead of one per column, see :mod:`ehs_rt.control.step_numpy`):
 the innovation pairs; the inputs of the linear part of the step (``S_X1D_IN`` to ``S_X3M``:
-predictor, law and xi, eq. 21-34) and its outputs (``S_GX2`` to ``S_NUM``), overlapping in
-the states they advance; the observer's inputs (``S_X1H`` to ``S_F2U``) starting with its
-five estimates (eq. 11, 14). The numba kernels index single columns and do not care.
+predictor, reference look-ahead, law and xi, eq. 21-34) and its outputs (``S_GX2`` to
+``S_R1D``), overlapping in the states they advance; the observer's inputs (``S_X1H`` to ``S_F2U``) starting with its
+five estimates (eq. 11, 14); the spool step (``S_XV`` on, only with a second-order nominal
+valve) is elementwise in both paths. The numba kernels index single columns and do not care.
 """
 
 (S_HAVE_Y, S_HAVE_X3,                     # inputs: 1.0 = fresh sample, 0.0 = predict only
  S_Y_IN, S_X3_IN,                         # inputs: y [m], x3 [m/s^2] measured
  S_X1D_IN, S_X1DD_IN,                     # inputs: x1d [m], x1d' [m/s]; law inputs from here
- S_F2UP,                                  # f2(x3, u_prev) u_prev [m/s^3] (predictor, D > 0)
+ S_F2UP,                                  # valve term f2 xv [m/s^3] over [t_k, t_k + D) (predictor)
  S_X1H, S_X3H, S_X2H, S_XE1H, S_XE2H,     # observer estimates (eq. 11, 14); its inputs from here
  S_EY, S_E3O,                             # innovations y - x1^, x3 - x3^ (0 without a sample)
  S_GX2, S_GX3,                            # drifts x3 + f1 + xe1^, f3 + xe2^ (eq. 11, 14); law outputs
- S_F2U,                                   # f2 u [m/s^3] as the valve sees it over the period (5)
+ S_F2U,                                   # f2 xv [m/s^3] as the valve delivers it over the period (5)
  S_A1F, S_A2F,                            # command filter outputs (eq. 21)
+ S_X1DD_PREV,                             # x1d' [m/s] of the previous step (reference look-ahead)
  S_XI1, S_XI2, S_XI3,                     # compensation (eq. 24, 28, 32)
  S_YM, S_X3M,                             # y and x3 as used at t_k (measured or predicted)
  S_X3P, S_X2P,                            # x3, x2 predicted to t_k + D (latency predictor)
  S_Q1, S_Q2,                              # -f1(x2p) - xe1^, -f3(x2p) - xe2^ (eq. 30, 34)
  S_E1, S_E2, S_E3,                        # errors (eq. 22)
  S_ALPHA1, S_ALPHA2, S_A1FD, S_A2FD,      # virtual controls and filter derivatives
- S_NUM,                                   # f2 u before the division (eq. 34)
+ S_NUM,                                   # f2 alpha3 before the division (eq. 34)
+ S_R1, S_R1D,                             # x1d, x1d' looked ahead to t_k + lookahead; law outputs to here
  S_OMEGA1, S_OMEGA2,                      # observer bandwidths w1, w2 (eq. 12)
  S_U, S_FIRST, S_T,                       # command (also the previous one), start flag, time
- S_INT, S_VF) = range(43)                 # PID integrator and filtered velocity
-NS = 43
+ S_INT, S_VF,                             # PID integrator and filtered velocity
+ S_XV, S_XVD,                             # spool estimate xv^ [V], xv^' [V/s] at t_k (nominal lag)
+ S_XVP,                                   # xv^ predicted to t_k + D [V]
+ S_ALPHA3, S_A3F, S_A3FD,                 # desired spool position alpha3 = (34), filtered, derivative
+ S_E4) = range(53)                        # spool error xv^(t_k + D) - alpha3f (step 4)
+NS = 53
 #: The six inputs a caller writes before a step: columns 0 .. N_INPUTS - 1.
 INPUTS = (S_Y_IN, S_X3_IN, S_X1D_IN, S_X1DD_IN, S_HAVE_Y, S_HAVE_X3)
 N_INPUTS = 6

@@ -30,10 +30,11 @@ import math
 
 import numpy as np
 
-from ehs_rt.control.gains import (G_BM, G_D11, G_D12, G_D21, G_D22, G_D31, G_D32, G_DISTCOMP,
-                                  G_DP0, G_EF1, G_EF2, G_EK1, G_EK2, G_EK3, G_EWD, G_F2C, G_K1,
-                                  G_K2, G_K3, G_KD, G_KFF, G_KI, G_KP, G_KX3, G_LAT,
-                                  G_OMEGA01, G_OMEGA02, G_PLX, G_T, G_TC, G_THETA1, G_UFF, G_UMIN,
+from ehs_rt.control.gains import (G_BM, G_CROSS, G_D11, G_D12, G_D21, G_D22, G_D31, G_D32,
+                                  G_DISTCOMP, G_DP0, G_EF1, G_EF2, G_EF3, G_EK1, G_EK2, G_EK3,
+                                  G_EWD, G_F2C, G_K1, G_K2, G_K3, G_K4, G_KD, G_KFF, G_KI, G_KP,
+                                  G_KX3, G_LAT, G_LOOK, G_OMEGA01, G_OMEGA02, G_PLX, G_S1A11,
+                                  G_S2A11, G_SPOOL, G_T, G_TC, G_THETA1, G_TV, G_UFF, G_UMIN,
                                   G_VELFREE, NG)
 from ehs_rt.control.kernel import F2_FLOOR, KIND_PID
 from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_ALPHA2, S_E1,
@@ -41,20 +42,21 @@ from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_
                                   S_GX3, S_HAVE_X3, S_HAVE_Y, S_INT, S_NUM, S_OMEGA1,
                                   S_OMEGA2, S_Q1, S_Q2, S_T, S_U, S_VF, S_X1D_IN, S_X1DD_IN,
                                   S_X1H, S_X2H, S_X2P, S_X3_IN, S_X3H, S_X3M, S_X3P, S_XE1H,
-                                  S_XE2H, S_XI1, S_XI2, S_XI3, S_Y_IN, S_YM)
+                                  S_XE2H, S_XI1, S_XI2, S_XI3, S_Y_IN, S_YM, S_X1DD_PREV, S_R1,
+                                  S_R1D, S_XV, S_XVD, S_XVP, S_ALPHA3, S_A3F, S_A3FD, S_E4)
 from ehs_rt.physics.params import P_UMAX
 
 add, sub, mul, div = np.add, np.subtract, np.multiply, np.divide
 
 # Column ranges of the two matrix products (see ehs_rt.control.state).
 LAW_IN = slice(S_X1D_IN, S_X3M + 1)   # x1d, x1d', f2u_prev, the observer's, filters, xi, ym, x3m
-LAW_OUT = slice(S_GX2, S_NUM + 1)     # drifts, (f2u), filters+, xi+, ym, x3m, x2p, x3p, q, e, ...
+LAW_OUT = slice(S_GX2, S_R1D + 1)     # drifts, (f2u), filters+, xi+, ym, x3m, x2p, x3p, q, e, ...
 OBS_IN = slice(S_X1H, S_F2U + 1)      # x1^, x3^, x2^, xe1^, xe2^, ey, e3o, drifts, f2u
 OBS_OUT = slice(S_X1H, S_XE2H + 1)
 
 
 def law_matrix(g: np.ndarray, first: bool) -> np.ndarray:
-    """(20, 22) matrix M of one axis with ``block[i, LAW_OUT] = block[i, LAW_IN] @ M``.
+    """(21, 25) matrix M of one axis with ``block[i, LAW_OUT] = block[i, LAW_IN] @ M``.
 
     ``g`` is the axis's packed gain row (gains and nominal-model constants). Each input is
     a unit vector and the equations below, run on them, give each output's coefficients:
@@ -74,8 +76,12 @@ def law_matrix(g: np.ndarray, first: bool) -> np.ndarray:
     x3p = v[S_X3M] + D * (drift3 + (xe2 - v[S_XE2H]) + v[S_F2UP])
     q1 = g[G_BM] * x2p - xe1  # -f1(x2p) - xe1^ (30)
     q2 = g[G_THETA1] * x2p - xe2  # -f3(x2p) - xe2^ (34)
-    e1 = v[S_YM] - v[S_X1D_IN]  # (22)
-    alpha1 = v[S_X1DD_IN] - g[G_K1] * e1  # (26)
+    look = g[G_LOOK]  # reference and position carried to t_k + look
+    acc = 0.0 * v[S_X1DD_IN] if first else (v[S_X1DD_IN] - v[S_X1DD_PREV]) / T
+    r1 = v[S_X1D_IN] + look * (v[S_X1DD_IN] + 0.5 * look * acc)
+    r1d = v[S_X1DD_IN] + look * acc
+    e1 = v[S_YM] + look * v[S_X2H] - r1  # (22)
+    alpha1 = r1d - g[G_K1] * e1  # (26)
     af1 = alpha1 if first else v[S_A1F]
     af1_next = alpha1 + (af1 - alpha1) * g[G_EF1]  # (21), exact
     af1_dot = (af1_next - af1) / T
@@ -95,7 +101,7 @@ def law_matrix(g: np.ndarray, first: bool) -> np.ndarray:
            S_XI1: xi_next[0], S_XI2: xi_next[1], S_XI3: xi_next[2], S_YM: v[S_YM],
            S_X3M: v[S_X3M], S_X3P: x3p, S_X2P: x2p, S_Q1: q1, S_Q2: q2, S_E1: e1, S_E2: e2,
            S_E3: e3, S_ALPHA1: alpha1, S_ALPHA2: alpha2, S_A1FD: af1_dot, S_A2FD: af2_dot,
-           S_NUM: num}
+           S_NUM: num, S_X1DD_PREV: v[S_X1DD_IN], S_R1: r1, S_R1D: r1d}
     return np.stack([out[c] for c in range(LAW_OUT.start, LAW_OUT.stop)], axis=1)
 
 
@@ -193,6 +199,8 @@ class NumpyStep:
         self.s_x3m_x3p = self.law_scr[:, S_X3M - o:S_X3P - o + 1]
         self.s_num, self.s_num_col = self.law_scr[:, S_NUM - o], self.law_scr[:, S_NUM - o:S_NUM - o + 1]
         self.s_f2u = self.law_scr[:, S_F2U - o]
+        self.s_e3 = self.law_scr[:, S_E3 - o]
+        self.xvdp, self.xv1, self.xv2 = np.zeros(n), np.zeros(n), np.zeros(n)
         # f2 = F2C sqrt(DP0 - s(u) PLX x3) (6) as sqrt(k0 - s(u) k1 x3): per axis, and for
         # the pair (x3m, x3p) whose second member, the divisor of (34), is floored
         f2c2 = b[:, NS + G_F2C] ** 2
@@ -205,6 +213,20 @@ class NumpyStep:
         self.c_ewd1 = np.array(1.0 - g0[G_EWD])
         self.inside = np.zeros(n)  # 1.0 where the PID command is not saturated
         self.c_pid = tuple(np.array(g0[c]) for c in (G_KP, G_KI, G_KD, G_KX3))
+        # step 4 (second-order nominal valve): the spool lag's segments as column views
+        self.spool = bool(g0[G_SPOOL] != 0.0)
+        if self.spool and np.any(g[:, G_SPOOL] == 0.0):
+            raise ValueError("the numpy step needs the same nominal valve model on all axes")
+        self.seg1 = tuple(c(NS + G_S1A11 + j) for j in range(6))
+        self.seg2 = tuple(c(NS + G_S2A11 + j) for j in range(6))
+        self.xv, self.xvd, self.xvp = c(S_XV), c(S_XVD), c(S_XVP)
+        self.alpha3, self.a3f, self.a3fd, self.e4 = c(S_ALPHA3), c(S_A3F), c(S_A3FD), c(S_E4)
+        self.c_ef3 = np.array(g0[G_EF3])
+        self.c_tv = np.array(g0[G_TV])
+        self.c_k4, self.c_cross = np.array(g0[G_K4]), np.array(g0[G_CROSS])
+        self.sp = np.zeros((8, n))  # spool scratch rows
+        self.f2s = np.zeros(n)  # f2 of a spool position
+        self.zero = np.zeros(n)
 
     def __call__(self) -> None:
         if self.kind == KIND_PID:
@@ -241,6 +263,61 @@ class NumpyStep:
             sub(y, self.ym, a)
             div(a, self.c_T, diff)
 
+    def _segment(self, seg: tuple[np.ndarray, ...], xv: np.ndarray, xvd: np.ndarray,
+                 u: np.ndarray, xv_out: np.ndarray, xvd_out: np.ndarray,
+                 mean_out: np.ndarray) -> None:
+        """The nominal spool lag over one segment with ``u`` [V] held (see
+        :func:`ehs_rt.control.gains.spool_segment`): e = xv - u, (e, e')+ = A (e, e'),
+        mean = u + m1 e + m2 e'. Outputs must not be inputs."""
+        a11, a12, a21, a22, m1, m2 = seg
+        e0, a, b = self.sp[0], self.sp[1], self.sp[2]
+        sub(xv, u, e0)
+        mul(a11, e0, a)
+        mul(a12, xvd, b)
+        add(a, b, self.sp[3])
+        add(u, self.sp[3], xv_out)  # xv+
+        mul(a21, e0, a)
+        mul(a22, xvd, b)
+        add(a, b, xvd_out)  # xv'+
+        mul(m1, e0, a)
+        mul(m2, xvd, b)
+        add(a, b, self.sp[3])
+        add(u, self.sp[3], mean_out)  # the segment's mean position
+
+    def _spool_term(self, x3: np.ndarray, xv: np.ndarray, out: np.ndarray) -> None:
+        """out = f2(x3, s(xv)) xv [m/s^3]: the valve term of a spool position xv [V] (5)."""
+        self._f2(self.k1, self.k0, self.lo, x3, xv, self.f2s, self.sp[4], self.sp[5])
+        mul(self.f2s, xv, out)
+
+    def _spool_step(self, first: bool) -> None:
+        """Step 4: ``u`` holds alpha3 (the saturated (34)); the command that brings the
+        spool, predicted to t_k + D in ``xvp``, to alpha3f, then the spool over the rest of
+        the period (kernel: the ``spool`` branch of ``cf_step``)."""
+        u, a3, a3f = self.u, self.alpha3, self.a3f
+        a, b, c = self.sp[5], self.sp[6], self.sp[7]
+        np.copyto(a3, u)
+        if first:
+            np.copyto(a3f, a3)
+        sub(a3f, a3, a)
+        mul(a, self.c_ef3, b)
+        add(a3, b, c)  # alpha3f+ (21), exact
+        sub(c, a3f, a)
+        div(a, self.c_T, self.a3fd)
+        add(a3f, c, a)
+        mul(a, 0.5, b)
+        sub(self.xvp, b, self.e4)  # e4 = xv^(t_k + D) - alpha3f at mid-period
+        np.copyto(a3f, c)
+        mul(self.e4, self.c_k4, a)
+        sub(self.a3fd, a, b)
+        mul(self.gain, self.s_e3, a)
+        mul(a, self.c_cross, c)
+        sub(b, c, a)
+        mul(a, self.c_tv, b)
+        add(self.xvp, b, a)
+        np.maximum(a, self.umin, out=b)
+        np.minimum(b, self.umax, out=u)
+        self._segment(self.seg2, self.xvp, self.xvdp, u, self.xv, self.xvd, self.xv2)
+
     # No numpy call below writes over one of its inputs: for one-element arrays that costs
     # twice a call with a separate output (numpy 2.4 here), so the scratch rows alternate.
 
@@ -262,7 +339,12 @@ class NumpyStep:
             mul(r1, self.have_x3, r2)
             add(self.x3h, r2, x3m)
         f2u_prev = self.f2up
-        if self.D > 0.0:  # the valve term of the previous command, for the predictor
+        if self.spool:  # the spool under the previous command until t_k + D
+            self._segment(self.seg1, self.xv, self.xvd, self.zero if first else u,
+                          self.xvp, self.xvdp, self.xv1)
+            if self.D > 0.0:
+                self._spool_term(x3m, self.xv1, f2u_prev)
+        elif self.D > 0.0:  # the valve term of the previous command, for the predictor
             if first:
                 f2u_prev.fill(0.0)
             else:
@@ -277,10 +359,20 @@ class NumpyStep:
         div(self.s_num, self.gain, r0)
         np.maximum(r0, self.umin, out=r1)
         np.minimum(r1, self.umax, out=u)
+        if self.spool:
+            self._spool_step(first)
 
         if self.velfree:
             f2u = self.s_f2u  # the valve term f2(x3, u) u (5) as the valve sees it
-            if self.D > 0.0 and not first:  # the previous command holds the valve to t_k + D
+            if self.spool:  # as the spool delivers it, segment by segment
+                self._spool_term(x3m, self.xv2, r0)
+                mul(r0, self.c_lag1, r1)
+                if self.D > 0.0:
+                    mul(f2u_prev, self.c_lag, r2)
+                    add(r2, r1, f2u)
+                else:
+                    np.copyto(f2u, r1)
+            elif self.D > 0.0 and not first:  # the previous command holds the valve to t_k + D
                 mul(self.f2_x3m, u, r0)
                 mul(r0, self.c_lag1, r1)
                 mul(f2u_prev, self.c_lag, r2)
