@@ -141,6 +141,9 @@ def from_table(cls: type[T], table: Mapping[str, Any] | None, section: str, **ov
         default = f.default if f.default is not dataclasses.MISSING else None
         kwargs[name] = _coerce(name, value, default, section)
     kwargs.update(overrides)
+    for name, value in kwargs.items():  # here, to name this table (the class names its own)
+        if name in fields:
+            _check_value(name, value, fields[name].metadata, section)
     try:
         return cls(**kwargs)
     except ConfigError:

@@ -9,8 +9,9 @@ plant the emulator integrates), so one file describes the rig for both programs:
     mode = "lockstep"    # or "realtime"
     period_s = 1e-3      # lockstep: simulated time per SYNC
     latency_s = 4e-4     # lockstep: Valve_Command(k) acts at t_k + latency_s
-    [valve]
-    natural_frequency_hz = 5000.0
+    [valve]              # the spool (as ehs-rt sim) and the valve-driver node
+    spool_model = "second_order"   # or "ideal"
+    natural_frequency_hz = 150.0
     damping = 0.7
     failsafe_pct = 0.0
     [sensors]
@@ -29,26 +30,24 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ehs_rt.config import ConfigError, from_table, param, validate
-from ehs_rt.physics import DisturbanceParams, PlantParams
+from ehs_rt.physics import DisturbanceParams, PlantParams, ValveParams
+from ehs_rt.physics.valve import VALVE_KEYS
 
 #: TOML tables this package reads (besides ``[plant]`` and ``[disturbance]``)
 TABLES = ("emulator", "valve", "sensors")
 
 
 @dataclass(frozen=True)
-class ValveConfig:
-    """The valve-driver node (G761 behind a CAN bridge, CiA 408 meaning): ``[valve]``.
+class ValveConfig(ValveParams):
+    """``[valve]``: the valve's spool (the :class:`ehs_rt.physics.ValveParams` keys, the
+    model ``ehs-rt sim`` uses) and its driver node (G761 behind a CAN bridge, CiA 408
+    meaning): fail-safe position, command watchdog, status period, spool monitor.
 
-    The spool is a second-order lag x'' = wn^2 (r - x) - 2 zeta wn x' from the setpoint r
-    [%] to the spool position x [%] (100 % = u_max V at the plant). Its equivalent delay at
-    low frequency is 2 zeta / wn (45 us for the defaults), small against the 1 ms period,
-    so the default matches the paper's static proportional valve; ``spool_model = "ideal"``
-    is exactly the paper's (spool = setpoint). A real G761 is nearer 150 Hz.
+    The spool defaults to a G761-class valve: a second-order lag of 150 Hz, zeta 0.7 (its
+    equivalent delay 2 zeta / wn is 1.5 ms); ``spool_model = "ideal"`` is the paper's
+    static valve (spool = setpoint).
     """
 
-    spool_model: str = param("second_order", choices=("second_order", "ideal"))
-    natural_frequency_hz: float = param(5000.0, "Hz", gt=0, le=1e6)
-    damping: float = param(0.7, "", gt=0, le=2.0)
     failsafe_pct: float = param(0.0, "%", ge=-100, le=100,
                                 doc="spool position in INIT, DISABLED, FAULT_DISABLED")
     watchdog_s: float = param(0.01, "s", ge=0, doc="realtime: max gap between valid commands; 0 = off")
@@ -59,8 +58,9 @@ class ValveConfig:
     deviation_time_s: float = param(0.01, "s", ge=0, doc="spool monitor: time over the limit -> SPOOL_STUCK; 0 = off")
     counter_check: bool = param(True, doc="reject a Valve_Command that repeats the last counter")
 
-    def __post_init__(self) -> None:
-        validate(self, "valve")
+
+#: the node's own ``[valve]`` keys (the rest are the spool's)
+NODE_KEYS = tuple(k for k in ValveConfig.__dataclass_fields__ if k not in VALVE_KEYS)
 
 
 @dataclass(frozen=True)

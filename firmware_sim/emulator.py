@@ -18,6 +18,7 @@ synchronously (:meth:`Emulator.handle` per frame, :meth:`Emulator.tick` for time
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import random
@@ -81,10 +82,9 @@ class Emulator:
         self.lockstep = cfg.mode == "lockstep"
         self.period = cfg.period_s
         self.latency = cfg.latency_s
-        self.plant = Plant(plant_params, disturbance, max_substep=cfg.max_substep_s)
         vcfg = cfg.valve
-        self.hydraulics = Hydraulics(self.plant, vcfg.spool_model, vcfg.natural_frequency_hz,
-                                     vcfg.damping, vcfg.failsafe_pct)
+        self.plant = Plant(plant_params, disturbance, max_substep=cfg.max_substep_s, valve=vcfg)
+        self.hydraulics = Hydraulics(self.plant, vcfg.failsafe_pct)
         rnd = random.Random(cfg.seed)
         nprng = np.random.default_rng(cfg.seed)
         groups = split_faults(faults)
@@ -146,11 +146,12 @@ class Emulator:
 
     def _warm_up(self, plant_params: PlantParams | None, disturbance: DisturbanceParams | None) -> None:
         """Compile (or load from numba's cache) every kernel now, not on the first SYNC."""
-        scratch = Plant(plant_params, disturbance, max_substep=self.config.max_substep_s)
         codecs = self.codecs
         for model in ("second_order", "ideal"):
-            hyd = Hydraulics(scratch, model, self.config.valve.natural_frequency_hz,
-                             self.config.valve.damping)
+            valve = dataclasses.replace(self.config.valve, spool_model=model)
+            scratch = Plant(plant_params, disturbance, max_substep=self.config.max_substep_s,
+                            valve=valve)
+            hyd = Hydraulics(scratch)
             hyd.set_setpoint(1.0)
             hyd.advance(self.config.max_substep_s)
             sensors = Sensors(self.config.sensors, NodeFaults((), random.Random(0)),

@@ -22,11 +22,12 @@ from ehs_rt._jit import njit
 from ehs_rt.can.codec import Codec
 from ehs_rt.physics import chamber_pressures
 from ehs_rt.physics.noise import paper_noise_value
-from ehs_rt.physics.params import P_PS
+from ehs_rt.physics.params import P_PS, P_UMAX
+from ehs_rt.physics.valve import XV
 from firmware_sim.config import SensorConfig
 from firmware_sim.faults import NodeFaults
 from firmware_sim.frames import frame_table, pack_frame
-from firmware_sim.hydraulics import K_DT, K_T0, SP_POS, SP_U, Hydraulics, advance_hydraulics
+from firmware_sim.hydraulics import CMD_PLANT, K_DT, K_T0, Hydraulics, advance_hydraulics
 
 _BLOCK = 4096  # white-noise samples drawn at a time (refilled in place)
 
@@ -52,14 +53,15 @@ PRESSURE_SOURCES: Mapping[str, int] = {"P_A": IO_PA, "P_B": IO_PB, "P_S": IO_PS}
 
 
 @njit
-def advance_and_sample(x: np.ndarray, spool: np.ndarray, k: np.ndarray, params: np.ndarray,
-                       dist: np.ndarray, io: np.ndarray, tab: np.ndarray, lvdt_buf: np.ndarray,
-                       pressure_buf: np.ndarray, trace: np.ndarray) -> int:
+def advance_and_sample(x: np.ndarray, spool: np.ndarray, cmd: np.ndarray, k: np.ndarray,
+                       params: np.ndarray, valve: np.ndarray, dist: np.ndarray, io: np.ndarray,
+                       tab: np.ndarray, lvdt_buf: np.ndarray, pressure_buf: np.ndarray,
+                       trace: np.ndarray) -> int:
     """Advance the hydraulics as ``k`` says (:func:`advance_hydraulics`), sample axis 0 into
     ``io``, pack both frames and write the trace row ``io[IO_ROW]``. Returns the frames the
     kernel could not pack (bit 0 LVDT_Position, bit 1 Pressure: a value outside its
     field), for the codec to pack."""
-    advance_hydraulics(x, spool, k, params, dist)
+    advance_hydraulics(x, spool, cmd, k, params, valve, dist)
     t = k[K_T0] + k[K_DT] if k[K_DT] > 0.0 else k[K_T0]  # as the caller's plant.t
     case = int(io[IO_NOISE_CASE])
     noise = paper_noise_value(case, t) if case != 0 else io[IO_NOISE_Y]
@@ -86,7 +88,8 @@ def advance_and_sample(x: np.ndarray, spool: np.ndarray, k: np.ndarray, params: 
     if row >= 0:
         r = trace[row]
         r[TR_T], r[TR_X1], r[TR_X2], r[TR_X3] = t, x[0, 0], x[0, 1], x[0, 2]
-        r[TR_U], r[TR_SPOOL], r[TR_Y], r[TR_COUNTER] = spool[0, SP_U], spool[0, SP_POS], y, counter
+        r[TR_U], r[TR_Y], r[TR_COUNTER] = cmd[CMD_PLANT, 0], y, counter
+        r[TR_SPOOL] = spool[0, XV] * 100.0 / params[0, P_UMAX]
     status = 0
     if not pack_frame(lvdt_buf, tab, FRAME_LVDT, io, counter):
         status |= 1
@@ -238,7 +241,7 @@ class Sensors:
         """Rewrite u and the spool position of trace row ``row`` (after the valve moved the
         spool between the sample and the end of the SYNC: a fault, in the ideal model)."""
         r, state = self.trace[row], self.hydraulics
-        r[TR_U], r[TR_SPOOL] = state.u[0], state.spool[0, 0]
+        r[TR_U], r[TR_SPOOL] = state.u[0], state.spool_pct
 
     def to_codec(self, frame: int) -> Codec:
         """Copy frame ``frame``'s measured values into its codec's ``values`` (for packing

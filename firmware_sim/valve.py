@@ -136,7 +136,7 @@ class ValveNode:
         if limit_time <= 0:
             return
         if (self.dsm.state in _MONITORED
-                and abs(self.hyd.setpoint[0] - self.hyd.spool[0, 0]) > self.cfg.deviation_limit_pct):
+                and abs(self.hyd.setpoint_pct - self.hyd.spool_pct) > self.cfg.deviation_limit_pct):
             if math.isnan(self._dev_since):
                 self._dev_since = t
             elif t - self._dev_since >= limit_time:

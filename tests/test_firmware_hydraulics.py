@@ -1,38 +1,20 @@
-"""Spool dynamics and their coupling to the paper's plant."""
+"""The valve node's axis: setpoint in %, spool reported in %, stuck spool, over the
+physics valve (tests/test_physics_valve.py tests the model itself)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from ehs_rt.physics import Plant, PlantParams
-from firmware_sim.hydraulics import Hydraulics, lag_step
+from ehs_rt.physics import Plant, PlantParams, ValveParams
+from firmware_sim.hydraulics import Hydraulics
 
-
-def _rk4_lag(e0, v0, h, wn, zeta, n=20000):
-    """Reference: the lag and its integral by fine RK4."""
-    def f(s):
-        e, v, _ = s
-        return np.array([v, -wn * wn * e - 2 * zeta * wn * v, e])
-    s = np.array([e0, v0, 0.0])
-    dt = h / n
-    for _ in range(n):
-        k1 = f(s); k2 = f(s + dt / 2 * k1); k3 = f(s + dt / 2 * k2); k4 = f(s + dt * k3)
-        s = s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return s
-
-
-@pytest.mark.parametrize("zeta", [0.3, 0.7, 1.0, 1.6])
-def test_lag_step_is_the_exact_solution(zeta):
-    wn = 2 * math.pi * 800
-    got = lag_step(1.5, -200.0, 7e-4, wn, zeta)
-    ref = _rk4_lag(1.5, -200.0, 7e-4, wn, zeta)
-    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
+IDEAL = ValveParams(spool_model="ideal")
 
 
 def test_spool_step_response_reaches_setpoint_with_second_order_overshoot():
-    plant = Plant()
-    hyd = Hydraulics(plant, "second_order", natural_frequency_hz=200.0, damping=0.5)
+    plant = Plant(valve=ValveParams(natural_frequency_hz=200.0, damping=0.5))
+    hyd = Hydraulics(plant)
     hyd.set_setpoint(50.0)
     peak = 0.0
     for _ in range(200):
@@ -45,10 +27,10 @@ def test_spool_step_response_reaches_setpoint_with_second_order_overshoot():
 
 
 def test_fast_spool_plant_matches_ideal_valve_within_its_small_equivalent_delay():
-    """Default spool (5 kHz, zeta 0.7) vs the paper's static valve: the plant trajectories
-    differ by about the lag's equivalent delay 2 zeta / wn = 45 us of motion."""
-    fast, ideal = Plant(), Plant()
-    hf, hi = Hydraulics(fast), Hydraulics(ideal, "ideal")
+    """A 5 kHz spool (zeta 0.7) vs the paper's static valve: the plant trajectories differ
+    by about the lag's equivalent delay 2 zeta / wn = 45 us of motion."""
+    fast, ideal = Plant(valve=ValveParams(natural_frequency_hz=5000.0)), Plant(valve=IDEAL)
+    hf, hi = Hydraulics(fast), Hydraulics(ideal)
     for k in range(2000):
         u_pct = 20.0 * math.sin(2 * math.pi * 2.0 * k * 1e-3)
         hf.set_setpoint(u_pct)
@@ -61,8 +43,8 @@ def test_fast_spool_plant_matches_ideal_valve_within_its_small_equivalent_delay(
 
 
 def test_ideal_spool_is_plant_advance_with_u_held():
-    a, b = Plant(), Plant()
-    h = Hydraulics(a, "ideal")
+    a, b = Plant(valve=IDEAL), Plant(valve=IDEAL)
+    h = Hydraulics(a)
     for k in range(300):
         pct = 37.0 * math.cos(0.01 * k)
         h.set_setpoint(pct)
@@ -72,8 +54,8 @@ def test_ideal_spool_is_plant_advance_with_u_held():
 
 
 def test_stuck_spool_ignores_setpoint_and_frees_again():
-    plant = Plant()
-    h = Hydraulics(plant, "second_order", natural_frequency_hz=1000.0)
+    plant = Plant(valve=ValveParams(natural_frequency_hz=1000.0))
+    h = Hydraulics(plant)
     h.set_setpoint(30.0)
     h.advance(0.01)
     h.set_stuck(True)
@@ -86,19 +68,19 @@ def test_stuck_spool_ignores_setpoint_and_frees_again():
     assert h.spool_pct == pytest.approx(-80.0, abs=1e-3)
 
 
-def test_default_spool_costs_nothing_in_the_closed_loop():
-    """The default 5 kHz spool keeps the paper's static-valve assumption: with the shipped
-    gains and the lockstep latency split (0.4 ms) the tracking error equals the ideal
-    valve's to 1 % (docs/firmware_sim.md: a 300 Hz spool, nearer a real G761, drives the
-    same loop into a saturated limit cycle once the observer gain has risen, t > 2 s)."""
+def test_a_5khz_spool_costs_nothing_in_the_closed_loop():
+    """A 5 kHz spool keeps the paper's static-valve assumption: with the paper's controller
+    structure and the lockstep latency split (0.4 ms) the tracking error equals the ideal
+    valve's to 1 % (a G761-class 150 Hz spool is what issue 10's controller is for)."""
     from ehs_rt.control import make_controller
     from ehs_rt.physics.noise import paper_noise
     from ehs_rt.reference import paper_reference
 
     def rms(model, fn, dur=2.5, T=1e-3, L=4e-4):
-        ref, plant = paper_reference(1), Plant()
-        hyd = Hydraulics(plant, model, fn, 0.7)
-        ctrl = make_controller("cfvftc-adc", T=T)
+        ref = paper_reference(1)
+        plant = Plant(valve=ValveParams(spool_model=model, natural_frequency_hz=fn))
+        hyd = Hydraulics(plant)
+        ctrl = make_controller("cfvftc-adc", T=T, valve=plant.valve_obj)
         n = int(round(dur / T))
         t = np.arange(n) * T
         x1d, x1d_dot = ref.sample(t)

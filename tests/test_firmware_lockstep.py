@@ -35,14 +35,20 @@ def _quantised_pct(codecs, pct):
     return c.values[c.index("SpoolSetpoint")]
 
 
-def test_lockstep_trajectory_equals_offline_plant_over_the_virtual_bus(buses):
+@pytest.mark.parametrize("valve", [
+    ValveConfig(spool_model="ideal"),
+    ValveConfig(),  # the default 150 Hz spool
+    ValveConfig(natural_frequency_hz=90.0, damping=0.5, stroke_limit_pct=40.0,
+                slew_limit_pct_per_ms=3.0),
+], ids=["ideal", "second_order", "limited"])
+def test_lockstep_trajectory_equals_offline_plant_over_the_virtual_bus(buses, valve):
     """Acceptance: scripted SYNC/command sequence through the emulator's own thread; its
-    true state at each sample equals Plant integrated offline with [t_k, t_k + L) on the old
-    command and [t_k + L, t_k+1) on command k (1e-9 relative, before quantisation)."""
+    true state and spool at each sample equal Plant (the offline sim's valve and plant)
+    integrated offline with [t_k, t_k + L) on the old command and [t_k + L, t_k+1) on
+    command k (1e-9 relative, before quantisation)."""
     plant_params = PlantParams(m=35.0, B=100.0)  # not the defaults: [plant] really reaches it
     dist = DisturbanceParams(d1_amplitude=150.0, d1_frequency=3.0)
-    cfg = EmulatorConfig(mode="lockstep", period_s=T, latency_s=L,
-                         valve=ValveConfig(spool_model="ideal"),
+    cfg = EmulatorConfig(mode="lockstep", period_s=T, latency_s=L, valve=valve,
                          sensors=SensorConfig(noise="none"))
     emu_bus, ctl_bus = buses
     codecs = load_codecs()
@@ -68,11 +74,13 @@ def test_lockstep_trajectory_equals_offline_plant_over_the_virtual_bus(buses):
     trace = emu.trace_array()
     assert trace.shape[0] == n + 1
 
-    offline = Plant(plant_params, dist)
+    offline = Plant(plant_params, dist, valve=valve)
     u_old = np.zeros(1)
     ref = np.zeros((n + 1, 3))
+    spool_pct = np.zeros(n + 1)
     for k in range(n + 1):
         ref[k] = offline.x[0]
+        spool_pct[k] = offline.spool[0, 0] * 100.0 / plant_params.u_max
         if k == n:
             break
         u_new = np.array([_quantised_pct(codecs, commands[k]) * plant_params.u_max / 100.0])
@@ -84,6 +92,9 @@ def test_lockstep_trajectory_equals_offline_plant_over_the_virtual_bus(buses):
         scale = np.max(np.abs(ref[:, j]))
         assert scale > 0
         np.testing.assert_allclose(trace[:, col], ref[:, j], rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(trace[:, 5], spool_pct, rtol=0, atol=1e-9 * 100.0)
+    if valve.ideal:  # bit for bit: the sim and the emulator run the same integrator
+        np.testing.assert_array_equal(trace[:, 1:4], ref)
     # the plant really moved, and the bus carried it quantised to 10 nm
     assert np.max(np.abs(ref[:, 0])) > 1e-3
     np.testing.assert_allclose(lvdt, ref[:n, 0], rtol=0, atol=0.5e-8 + 1e-15)
@@ -98,7 +109,7 @@ def _drive(emu, ctl, k, now, cw=None, pct=0.0, hold=0.0, counter=None):
 
 
 def test_watchdog_ten_cycles_to_fault_disabled_latched_until_r_bit(buses):
-    cfg = EmulatorConfig(mode="lockstep", valve=ValveConfig(failsafe_pct=-5.0))
+    cfg = EmulatorConfig(mode="lockstep", valve=ValveConfig(failsafe_pct=-5.0, spool_model="ideal"))
     emu_bus, ctl_bus = buses
     emu = Emulator(emu_bus, config=cfg)
     ctl = ScriptedController(ctl_bus)

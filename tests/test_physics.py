@@ -6,8 +6,11 @@ import numpy as np
 import pytest
 
 from ehs_rt.config import ConfigError
-from ehs_rt.physics import DisturbanceParams, Plant, PlantParams, chamber_pressures, f2, pack_params
+from ehs_rt.physics import (DisturbanceParams, Plant, PlantParams, ValveParams, chamber_pressures,
+                            f2, pack_params)
 from ehs_rt.physics.plant import rk4_advance
+
+IDEAL = ValveParams(spool_model="ideal")  # the paper's static valve: RK4 of eq. (5) alone
 
 
 def test_table1_derived_constants_match_equations_md():
@@ -31,7 +34,7 @@ def test_rk4_substep_convergence():
 
     (Inputs that drive |P_L| to the supply pressure make sqrt(Ps - s P_L) non-smooth and
     cost RK4 its order; the closed loop stays far from that.)"""
-    coarse, fine = Plant(max_substep=1e-4), Plant(max_substep=1e-5)
+    coarse, fine = Plant(max_substep=1e-4, valve=IDEAL), Plant(max_substep=1e-5, valve=IDEAL)
     for k in range(2000):
         u = np.array([0.8 * math.sin(2 * math.pi * 1.3 * k * 1e-3)])
         coarse.advance(1e-3, u)

@@ -31,6 +31,7 @@ import numpy as np
 from ehs_rt._jit import HAVE_NUMBA
 from ehs_rt.config import ConfigError
 from ehs_rt.control import CONTROLLERS, make_controller
+from ehs_rt.sim.config import axis_config
 
 HELP = "us per controller step (median, p99) for 1, 8, 64 axes, numba and numpy paths"
 AXES = (1, 8, 64)
@@ -51,7 +52,9 @@ def _stats(dt_ns: np.ndarray, key: str) -> dict[str, float]:
 def time_steps(name: str, n_axes: int, backend: str, steps: int) -> dict[str, float]:
     """Median and p99 wall time [us] of ``steps`` steps, three ways (see the module doc):
     keys ``median_us``/``p99_us`` (step), ``write_step_*`` and ``call_*``."""
-    ctrl = make_controller(name, n_axes=n_axes, backend=backend)
+    axis = axis_config({})  # the default axis: Table 1, shipped gains, default valve
+    ctrl = make_controller(name, n_axes=n_axes, model=axis.model, gains=axis.gains,
+                           backend=backend, valve=axis.model_valve)
     t = np.arange(steps + WARM_UP) * 1e-3
     yk = 0.1 * np.sin(np.pi * t)
     vk = 0.1 * np.pi * np.cos(np.pi * t)

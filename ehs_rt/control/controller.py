@@ -33,6 +33,7 @@ from ehs_rt.control.state import (N_INPUTS, NB, NS, S_A1F, S_A1FD, S_A2F, S_A2FD
                                   S_Y_IN, S_YM)
 from ehs_rt.control.step_numpy import NumpyStep
 from ehs_rt.physics.params import PlantParams, pack_params
+from ehs_rt.physics.valve import ValveParams
 
 log = logging.getLogger("ehs_rt.control")
 
@@ -77,8 +78,11 @@ class Controller:
     """
 
     def __init__(self, name: str, n_axes: int, T: float, model: PlantParams | list[PlantParams],
-                 gains: ControllerGains, backend: str) -> None:
+                 gains: ControllerGains, backend: str,
+                 valve: ValveParams | list[ValveParams] | None = None) -> None:
         self.name = name
+        #: the nominal servo valve the controller assumes (``[model]``'s valve keys)
+        self.valve = valve if valve is not None else ValveParams()
         self.spec = CONTROLLERS[name]
         self.n_axes = n_axes
         self.T = T
@@ -200,11 +204,14 @@ def _entry_point(kernel, args: tuple):
 
 def make_controller(name: str, n_axes: int = 1, T: float = 1e-3,
                     model: PlantParams | list[PlantParams] | None = None,
-                    gains: ControllerGains | None = None, backend: str = "auto") -> Controller:
+                    gains: ControllerGains | None = None, backend: str = "auto",
+                    valve: ValveParams | list[ValveParams] | None = None) -> Controller:
     """Build a named controller (see :data:`CONTROLLERS`) and check its sample rate.
 
     :param T: sample period [s].
     :param model: the controller's nominal plant parameters (default Table 1).
+    :param valve: the controller's nominal servo valve (default ``ValveParams()``, the
+        150 Hz second-order spool), kept as ``ctrl.valve``.
     :param gains: None gives the shipped, latency-robust defaults ``ControllerGains()``.
     :param backend: ``"auto"`` (numba if importable), ``"numba"`` or ``"numpy"``.
     :raises ConfigError: unknown name or backend, bad n_axes or T, unstable observer rate.
@@ -229,7 +236,9 @@ def make_controller(name: str, n_axes: int = 1, T: float = 1e-3,
     model = model if model is not None else PlantParams()
     if isinstance(model, list) and len(model) != n_axes:
         raise ConfigError(f"{len(model)} model parameter sets for n_axes = {n_axes}")
+    if isinstance(valve, list) and len(valve) != n_axes:
+        raise ConfigError(f"{len(valve)} valve parameter sets for n_axes = {n_axes}")
     ctrl = Controller(name, n_axes, T, model, gains if gains is not None else ControllerGains(),
-                      backend)
+                      backend, valve)
     ctrl.validate_rate()
     return ctrl

@@ -82,7 +82,8 @@ def build_loop(bus: Any, codecs: Any, validator: Any, settings: DaemonSettings,
                probe: Callable | None = None, stats: Any = None) -> ControlLoop:
     """A ready-to-run loop on ``bus`` (the controller is built and its rate checked)."""
     ctrl = make_controller(setup.controller, n_axes=1, T=settings.loop.period_s,
-                           model=setup.axis.model, gains=setup.axis.gains)
+                           model=setup.axis.model, gains=setup.axis.gains,
+                           valve=setup.axis.model_valve)
     return ControlLoop(bus, codecs, validator, ctrl, setup.reference, settings,
                        setup.axis.model, sink=sink, extra_columns=extra_columns, probe=probe,
                        stats=stats)

@@ -19,6 +19,7 @@ Example::
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import os
@@ -212,6 +213,9 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     if seed is not None:
         emu_overrides["seed"] = seed
     emu_cfg = load_emulator_config(raw, **emu_overrides)
+    # the emulator's spool is the axis's true valve (the ideal one for --gains paper)
+    emu_cfg = emu_cfg.replace(valve=dataclasses.replace(emu_cfg.valve,
+                                                        **setup.axis.valve.as_dict()))
     plant, disturbance = load_plant_config(raw)
     parsed = [parse_fault(f) if isinstance(f, str) else f for f in faults]
     codecs = load_codecs(dbc)

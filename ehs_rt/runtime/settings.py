@@ -159,8 +159,9 @@ class SetpointSettings:
 DAEMON_TABLES = ("loop", "safety", "limits", "setpoint")
 #: tables read by the control core's loaders (ehs_rt.sim.config)
 CONTROL_TABLES = AXIS_TABLES
-#: tables the emulator reads (accepted so one file can serve ehs-plant and ehs-rt demo)
-EMULATOR_TABLES = ("emulator", "valve", "sensors")
+#: tables only the emulator reads (accepted so one file can serve ehs-plant and ehs-rt
+#: demo; ``[valve]`` is an axis table: the true spool and the emulator's valve node)
+EMULATOR_TABLES = ("emulator", "sensors")
 ALL_TABLES = DAEMON_TABLES + CONTROL_TABLES + EMULATOR_TABLES
 
 

@@ -1,8 +1,11 @@
-"""The offline closed loop: sampled controller, RK4 plant, sensor noise, bus latency.
+"""The offline closed loop: sampled controller, servo valve and RK4 plant, sensor noise,
+bus latency.
 
 Latency D (the emulator models it the same way): the command computed from the samples at
-t_k takes effect at t_k + D and is held until t_{k+1} + D, so with D = n T + r the plant
-runs [t_k, t_k + r) on u_{k-n-1} and [t_k + r, t_{k+1}) on u_{k-n} (u = 0 before the first).
+t_k becomes the spool's input at t_k + D and is held until t_{k+1} + D, so with
+D = n T + r the valve and plant run [t_k, t_k + r) on u_{k-n-1} and [t_k + r, t_{k+1}) on
+u_{k-n} (u = 0 before the first); :func:`ehs_rt.physics.valve.advance_valve` moves spool
+and plant together.
 :func:`run_loop` is one compiled function (about 1 us a step); :func:`run_loop_python`
 does the same with ``Controller.step`` and ``Plant.advance`` (the numpy path, and the
 cross-check of the compiled loop).
@@ -19,14 +22,16 @@ from ehs_rt.control.kernel import control_step
 from ehs_rt.control.state import (NS, S_HAVE_X3, S_HAVE_Y, S_OMEGA1, S_OMEGA2, S_U, S_X1D_IN,
                                   S_X1DD_IN, S_X1H, S_X2H, S_X3_IN, S_X3H, S_XE1H, S_XE2H,
                                   S_Y_IN)
-from ehs_rt.physics.plant import disturbances, n_substeps, rk4_advance
+from ehs_rt.physics.integrator import disturbances, n_substeps
+from ehs_rt.physics.valve import XV, advance_valve
 
-# Channels of the record array (n_steps, n_axes, NREC), all at the sample times t_k.
+# Channels of the record array (n_steps, n_axes, NREC), all at the sample times t_k
+# (xv: the spool position [V]).
 (R_X1, R_X2, R_X3, R_XE1, R_XE2, R_Y, R_U, R_X1H, R_X2H, R_XE1H, R_X3H, R_XE2H,
- R_OMEGA1, R_OMEGA2) = range(14)
-NREC = 14
+ R_OMEGA1, R_OMEGA2, R_XV) = range(15)
+NREC = 15
 CHANNELS = ("x1", "x2", "x3", "xe1", "xe2", "y", "u", "x1_hat", "x2_hat", "xe1_hat",
-            "x3_hat", "xe2_hat", "omega1", "omega2")
+            "x3_hat", "xe2_hat", "omega1", "omega2", "xv")
 
 
 def delay_split(latency: float, T: float) -> tuple[int, float]:
@@ -39,8 +44,8 @@ def delay_split(latency: float, T: float) -> tuple[int, float]:
 
 
 @njit
-def _record(rec, k, x, cstate, d):
-    """True state, disturbances, measurement and the estimates the step at t_k uses."""
+def _record(rec, k, x, spool, cstate, d):
+    """True state, spool, disturbances, measurement and the estimates the step at t_k uses."""
     for i in range(x.shape[0]):
         r = rec[k, i]
         r[0], r[1], r[2], r[3], r[4] = x[i, 0], x[i, 1], x[i, 2], d[i, 0], d[i, 1]
@@ -48,12 +53,16 @@ def _record(rec, k, x, cstate, d):
         r[5] = s[S_Y_IN]
         r[7], r[8], r[9], r[10], r[11] = s[S_X1H], s[S_X2H], s[S_XE1H], s[S_X3H], s[S_XE2H]
         r[12], r[13] = s[S_OMEGA1], s[S_OMEGA2]
+        r[R_XV] = spool[i, XV]
 
 
 @njit
-def run_loop(kind, block, T, x, pparams, dist, max_substep, noise, x1d, x1d_dot, delay_n,
-             delay_r, rec):
-    """Run ``noise.shape[0]`` periods; writes ``rec`` (estimates as used at each t_k)."""
+def run_loop(kind, block, T, x, spool, pparams, vparams, dist, max_substep, noise, x1d,
+             x1d_dot, delay_n, delay_r, rec):
+    """Run ``noise.shape[0]`` periods; writes ``rec`` (estimates as used at each t_k).
+
+    ``x`` (n_axes, 3) and ``spool`` (n_axes, 2) are the plant's and valve's state
+    (:class:`ehs_rt.physics.plant.Plant`), ``vparams`` the packed valve."""
     n_steps = noise.shape[0]
     na = x.shape[0]
     hist = np.zeros((delay_n + 2, na))
@@ -62,6 +71,7 @@ def run_loop(kind, block, T, x, pparams, dist, max_substep, noise, x1d, x1d_dot,
     cstate[:, S_HAVE_Y] = 1.0  # every sample arrives (the kernel never writes the flags)
     cstate[:, S_HAVE_X3] = 1.0
     ua = np.zeros(na)
+    u_plant = np.zeros(na)
     d = np.zeros((na, 2))
     L = delay_n + 2
     for k in range(n_steps):
@@ -73,7 +83,7 @@ def run_loop(kind, block, T, x, pparams, dist, max_substep, noise, x1d, x1d_dot,
             s[S_X1D_IN] = x1d[k]
             s[S_X1DD_IN] = x1d_dot[k]
         disturbances(x, t, pparams, dist, d)
-        _record(rec, k, x, cstate, d)
+        _record(rec, k, x, spool, cstate, d)
         control_step(kind, block)
         for i in range(na):
             rec[k, i, R_U] = u[i]
@@ -82,12 +92,14 @@ def run_loop(kind, block, T, x, pparams, dist, max_substep, noise, x1d, x1d_dot,
             j = k - delay_n - 1
             for i in range(na):
                 ua[i] = hist[j % L, i] if j >= 0 else 0.0
-            rk4_advance(x, ua, t, delay_r, n_substeps(delay_r, max_substep), pparams, dist)
+            advance_valve(x, spool, ua, t, delay_r, n_substeps(delay_r, max_substep), pparams,
+                          vparams, dist, u_plant)
         j = k - delay_n
         for i in range(na):
             ua[i] = hist[j % L, i] if j >= 0 else 0.0
         rest = T - delay_r
-        rk4_advance(x, ua, t + delay_r, rest, n_substeps(rest, max_substep), pparams, dist)
+        advance_valve(x, spool, ua, t + delay_r, rest, n_substeps(rest, max_substep), pparams,
+                      vparams, dist, u_plant)
 
 
 def run_loop_python(ctrl, plant, noise: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,
@@ -109,6 +121,7 @@ def run_loop_python(ctrl, plant, noise: np.ndarray, x1d: np.ndarray, x1d_dot: np
         rec[k, :, R_X1:R_X3 + 1] = plant.x
         rec[k, :, R_XE1], rec[k, :, R_XE2] = d[:, 0], d[:, 1]
         rec[k, :, R_Y] = ctrl.y_in
+        rec[k, :, R_XV] = plant.spool[:, XV]
         for ch, arr in ((R_X1H, ctrl.x1_hat), (R_X2H, ctrl.x2_hat), (R_XE1H, ctrl.xe1_hat),
                         (R_X3H, ctrl.x3_hat), (R_XE2H, ctrl.xe2_hat),
                         (R_OMEGA1, ctrl.omega1), (R_OMEGA2, ctrl.omega2)):

@@ -62,10 +62,10 @@ class SimResult:
 
 def _warm_up(args: tuple, n: int, r: float) -> None:
     """Load (or compile) the loop kernel on throw-away copies, outside the timed run."""
-    kind, block, T, x, params, dist, h = args
+    kind, block, T, x, spool, params, valve, dist, h = args
     z = np.zeros(1)
-    run_loop(kind, block.copy(), T, x.copy(), params, dist, h, z, z, z, n, r,
-             np.zeros((1, x.shape[0], NREC)))
+    run_loop(kind, block.copy(), T, x.copy(), spool.copy(), params, valve, dist, h, z, z, z,
+             n, r, np.zeros((1, x.shape[0], NREC)))
 
 
 def noise_signal(case: int, t: np.ndarray, enabled: bool = True) -> np.ndarray:
@@ -103,8 +103,8 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     ref = reference or config.trajectory or paper_reference(case)
     T = 1.0 / rate
     ctrl = make_controller(controller, n_axes=1, T=T, model=config.model, gains=gains,
-                           backend=backend)
-    plant = Plant(config.plant, config.disturbance)
+                           backend=backend, valve=config.model_valve)
+    plant = Plant(config.plant, config.disturbance, valve=config.valve)
     n_steps = int(round(duration * rate))
     t = np.arange(n_steps) * T
     x1d, x1d_dot = ref.sample(t)
@@ -118,7 +118,8 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     rec = np.zeros((n_steps, 1, NREC))
     if ctrl.backend == "numba" and not python_loop:
         n, r = delay_split(latency, T)
-        args = (ctrl._kind, ctrl.block, T, plant.x, plant.params, plant.dist, plant.max_substep)
+        args = (ctrl._kind, ctrl.block, T, plant.x, plant.spool, plant.params, plant.valve,
+                plant.dist, plant.max_substep)
         _warm_up(args, n, r)
         t0 = time.perf_counter()
         run_loop(*args, nz, x1d, x1d_dot, n, r, rec)
