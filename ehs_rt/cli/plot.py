@@ -8,7 +8,7 @@ file                content                                                     
 tracking.png        reference x1d, measured y and (emulator) true x1 [mm]        t, x1d, y | x1
 e1.png              tracking error y - x1d and x1 - x1d [um], RMS after 3 s      t, x1d, y | e1, x1
 estimates.png       x2_hat, xe1_hat, x3_hat (vs measured x3), xe2_hat            t, *_hat
-u.png               valve command u [V] with the +-10 V limits                   t, u
+u.png               valve command u [V], +-10 V limits, reported spool position  t, u | spool_pct
 timing.png          histograms of wake lateness, rx wait, compute, s2c, cycle    *_us
 state.png           supervisor state, latched fault and overruns on the time axis  t, state | fault
 ==================  ===========================================================  ===================
@@ -161,11 +161,15 @@ def _fig_u(plt, d, out: Path) -> Path:
     t = d["t"]
     fig, ax = plt.subplots(figsize=(10, 4))
     _shade_active(ax, d)
-    ax.plot(t, d["u"], color="tab:green", lw=0.8, label="u")
+    ax.plot(t, d["u"], color="tab:green", lw=0.8, label="u (command)")
+    if "spool_pct" in d:  # Valve_Status at 100 Hz: held between reports
+        ax.step(t, d["spool_pct"] * U_MAX_V / 100.0, where="post", color="tab:purple",
+                lw=0.8, label="spool (Valve_Status)")
+        ax.legend(loc="upper right")
     for s in (-U_MAX_V, U_MAX_V):
         ax.axhline(s, color="tab:red", ls="--", lw=0.8)
     sat = np.mean(np.abs(d["u"]) >= U_MAX_V * 0.999) * 100
-    ax.set(xlabel="t [s]", ylabel="u [V]",
+    ax.set(xlabel="t [s]", ylabel="u, spool [V]",
            title=f"Valve command (saturated {sat:.2f} % of cycles)")
     ax.grid(alpha=0.3)
     return _save(fig, out / "u.png")

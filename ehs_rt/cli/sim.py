@@ -5,6 +5,7 @@ Examples:
   ehs-rt sim --case 2 --controller cftc --rate 2000 --duration 5
   ehs-rt sim --case 1 --gains paper --latency-us 400        # the paper's gains on the bus
   ehs-rt sim --config examples/axis.toml --plot out/sim
+  ehs-rt sim --case 1 --config ideal.toml      # ideal.toml: [valve] spool_model = "ideal"
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated seconds (default 20 for case 1, 10 for case 2)")
     p.add_argument("--config", metavar="FILE",
-                   help="TOML with [plant] [model] [disturbance] [trajectory] [controller]")
+                   help="TOML with [plant] [valve] [model] [disturbance] [trajectory] [controller]")
     p.add_argument("--latency-us", type=float, default=0.0, metavar="D",
                    help="the command of the samples at t_k acts at t_k + D (default 0)")
     p.add_argument("--gains", choices=("default", "paper"), default="default",
@@ -53,7 +54,12 @@ def run(args: argparse.Namespace) -> int:
           f"latency {args.latency_us:g} us  gains {args.gains}")
     for key in ("mean", "median", "rms", "max_abs", "rms_after_3s"):
         print(f"  {key:<13} {m[key]: .4e} m" if m[key] == m[key] else f"  {key:<13} -")
-    print(f"  {'du_rms':<13} {m['du_rms']: .4e} V    saturated {100 * m['saturated_fraction']:.1f} %")
+    print(f"  {'du_rms':<13} {m['du_rms']: .4e} V    after 1 s {m['du_rms_after_1s']: .4e} V    "
+          f"saturated {100 * m['saturated_fraction']:.1f} %")
+    v = res.valve
+    print(f"  valve         {v.spool_model}" + ("" if v.ideal else
+          f" {v.natural_frequency_hz:g} Hz, zeta {v.damping:g} (equivalent delay "
+          f"{v.equivalent_delay_s * 1e3:.2f} ms)"))
     print(f"  simulated {res.duration_s:g} s: loop {res.loop_s:.3f} s "
           f"({res.duration_s / res.loop_s:.0f}x real time), {wall:.2f} s in total")
     if not m["finite"]:

@@ -82,6 +82,8 @@ COLUMNS = (
     "cycle_us",
     "rejects",      # frames rejected by the validator since start
     "overruns",     # overrun events since start
+    "spool_pct",    # spool position the valve last reported (Valve_Status SpoolActual,
+                    # 100 Hz) [% of rated stroke, 100 % = 10 V]; NaN before the first
 )
 _C = {name: i for i, name in enumerate(COLUMNS)}
 
@@ -258,6 +260,7 @@ class ControlLoop:
         self.p_b = 0.0
         self.x3 = 0.0
         self.out_of_range = False
+        self.spool_pct = math.nan  # last Valve_Status SpoolActual [%]
         self.y_cycle = -(10**9)
         self.p_cycle = -(10**9)
         self.k_active = 0
@@ -323,6 +326,7 @@ class ControlLoop:
         self.i_hold = self.c_cmd.index("HoldSetpoint")
         self.i_vstate = self.c_vstat.index("DeviceState")
         self.i_vcode = self.c_vstat.index("FaultCode")
+        self.i_vspool = self.c_vstat.index("SpoolActual")
         self.i_st_state = self.c_status.index("State")
         self.i_st_fault = self.c_status.index("FaultCode")
         self.i_st_e1 = self.c_status.index("TrackingError")
@@ -392,6 +396,7 @@ class ControlLoop:
         if fid == self.id_vstat:
             v = codec.values
             self.sv.valve_status(k, int(v[self.i_vstate]), int(v[self.i_vcode]))
+            self.spool_pct = float(v[self.i_vspool])
         elif fid == self.id_estop:
             self.sv.estop(k, int(codec.values[self.i_estop]))
         elif fid == self.id_set and self.following_setpoints:
@@ -695,6 +700,7 @@ class ControlLoop:
         r[23] = cyc_us
         r[24] = rejects
         r[25] = self.stats.overruns
+        r[26] = self.spool_pct
 
     def warm_up(self) -> None:
         """Run every code path of the cycle once before t_0, so no first cycle pays for

@@ -55,8 +55,11 @@ def plot_run(res: SimResult, out_dir: str | Path, prefix: str = "") -> list[Path
     axes[-1].set_xlabel("t [s]")
     files.append(_save(fig, out / f"{pre}estimates.png"))
     fig, ax = plt.subplots(figsize=(8, 3.5))
-    ax.plot(t, res.channel("u"))
-    ax.set(xlabel="t [s]", ylabel="u [V]", title=f"{res.controller}, case {res.case}: control input")
+    ax.plot(t, res.channel("u"), label="u (command)")
+    ax.plot(t, res.channel("xv"), "--", label="xv (spool)")
+    ax.set(xlabel="t [s]", ylabel="u, xv [V]",
+           title=f"{res.controller}, case {res.case}: control input and spool position")
+    ax.legend(loc="upper right")
     files.append(_save(fig, out / f"{pre}u.png"))
     return files
 

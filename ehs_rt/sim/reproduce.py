@@ -1,5 +1,8 @@
 """The paper's section 4 reproduced: three controllers x two cases, Tables 2/3 side by
-side with the paper's values, Figs 4-18, and the latency robustness of the shipped gains."""
+side with the paper's values, Figs 4-18, and the latency robustness of the shipped gains.
+
+Every run uses the paper's static valve (``spool_model = "ideal"``, true and nominal):
+this is the paper's setup, not the default axis."""
 
 from __future__ import annotations
 
@@ -8,6 +11,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ehs_rt.control import ControllerGains, paper_gains
+from ehs_rt.sim.config import AxisConfig, axis_config
 from ehs_rt.sim.run import SimResult, simulate
 
 NAMES = ("cfvftc-adc", "cftc", "cfvftc-dc")  # the paper's table order
@@ -21,6 +25,11 @@ PAPER = {
 LATENCIES_MS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 
 
+def paper_axis() -> AxisConfig:
+    """The default axis with the paper's static valve (true and nominal)."""
+    return axis_config({"valve": {"spool_model": "ideal"}})
+
+
 def latency_table(gains: ControllerGains, cases=(1, 2), latencies_ms=LATENCIES_MS,
                   progress: Callable[[str], None] = lambda s: None) -> dict:
     """{case: [(latency_s, rms, du_rms, saturated_fraction)]} for cfvftc-adc at 1 kHz."""
@@ -28,7 +37,8 @@ def latency_table(gains: ControllerGains, cases=(1, 2), latencies_ms=LATENCIES_M
     for case in cases:
         rows = []
         for d in latencies_ms:
-            m = simulate("cfvftc-adc", case=case, latency=d * 1e-3, gains=gains).metrics
+            m = simulate("cfvftc-adc", case=case, latency=d * 1e-3, gains=gains,
+                         config=paper_axis()).metrics
             rows.append((d * 1e-3, m["rms"], m["du_rms"], m["saturated_fraction"]))
             progress(f"  latency {d:.1f} ms case {case}: RMS {m['rms']:.3e} m, du_rms {m['du_rms']:.3f} V")
         out[case] = rows
@@ -76,10 +86,11 @@ def reproduce(out_dir: str | Path, progress: Callable[[str], None] = print,
         for name in NAMES:
             i += 1
             progress(f"[{i}/{total}] case {case} {name} (paper gains, 1 kHz, no latency)")
-            runs[case, name] = simulate(name, case=case, gains=paper_gains())
-            shipped[case, name] = simulate(name, case=case)
+            runs[case, name] = simulate(name, case=case, gains=paper_gains(), config=paper_axis())
+            shipped[case, name] = simulate(name, case=case, config=paper_axis())
     lines = ["# Reproduction of Zhao et al. 2025, section 4", "",
-             "1 kHz controller, RK4 plant, the paper's sensor noise and disturbances, e1 = x1 - x1d "
+             "1 kHz controller, RK4 plant behind the paper's static valve (`spool_model = \"ideal\"`), "
+             "the paper's sensor noise and disturbances, e1 = x1 - x1d "
              "(true position) over 20 s (case 1) and 10 s (case 2). *ours* uses the paper's gains; "
              "*shipped* the latency-robust defaults (`ControllerGains()`), both without latency.", ""]
     result: dict = {"tables": {}, "latency": {}}

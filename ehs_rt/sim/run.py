@@ -17,6 +17,7 @@ from ehs_rt.control import make_controller
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.physics.noise import paper_noise
 from ehs_rt.physics.plant import Plant
+from ehs_rt.physics.valve import ValveParams
 from ehs_rt.reference import Reference, paper_reference
 from ehs_rt.sim.config import AxisConfig, axis_config
 from ehs_rt.sim.loop import CHANNELS, NREC, R_X1, R_U, delay_split, run_loop, run_loop_python
@@ -38,10 +39,11 @@ class SimResult:
     t: np.ndarray
     x1d: np.ndarray
     x1d_dot: np.ndarray
-    rec: np.ndarray  # (n_steps, n_axes, NREC), channels ehs_rt.sim.loop.CHANNELS
+    rec: np.ndarray  # (n_steps, n_axes, NREC), channels ehs_rt.sim.loop.CHANNELS (xv: spool [V])
     u_max: float
     loop_s: float = 0.0  # wall time of the closed loop itself [s] (JIT load excluded)
     metrics: dict[str, float] = field(default_factory=dict)
+    valve: ValveParams = field(default_factory=ValveParams)  # the true valve
 
     def channel(self, name: str, axis: int = 0) -> np.ndarray:
         """One recorded channel (see ``ehs_rt.sim.loop.CHANNELS``) of one axis."""
@@ -57,7 +59,8 @@ class SimResult:
         metrics = {k: (None if isinstance(v, float) and v != v else v)  # NaN -> null
                    for k, v in self.metrics.items()}
         return {"case": self.case, "controller": self.controller, "rate_hz": self.rate_hz,
-                "duration_s": self.duration_s, "latency_us": self.latency_s * 1e6, **metrics}
+                "duration_s": self.duration_s, "latency_us": self.latency_s * 1e6, **metrics,
+                "valve": self.valve.as_dict()}
 
 
 def _warm_up(args: tuple, n: int, r: float) -> None:
@@ -128,9 +131,9 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
         run_loop_python(ctrl, plant, nz, x1d, x1d_dot, latency, rec)
     loop_s = time.perf_counter() - t0
     res = SimResult(case, controller, rate, duration, latency, t, x1d, x1d_dot, rec,
-                    config.model.u_max, loop_s=loop_s)
+                    config.model.u_max, loop_s=loop_s, valve=config.valve)
     e1 = res.e1
     res.metrics = tracking_metrics(t, e1)
-    res.metrics.update(limit_cycle_index(rec[:, 0, R_U], config.model.u_max))
+    res.metrics.update(limit_cycle_index(rec[:, 0, R_U], config.model.u_max, t))
     res.metrics["finite"] = bool(np.all(np.isfinite(rec)))
     return res
