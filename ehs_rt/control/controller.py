@@ -81,7 +81,8 @@ class Controller:
                  gains: ControllerGains, backend: str,
                  valve: ValveParams | list[ValveParams] | None = None) -> None:
         self.name = name
-        self.valve = valve if valve is not None else ValveParams(spool_model="ideal")
+        #: the nominal servo valve the controller assumes (``[model]``'s valve keys)
+        self.valve = valve if valve is not None else ValveParams()
         self.spec = CONTROLLERS[name]
         self.n_axes = n_axes
         self.T = T
@@ -211,8 +212,9 @@ def make_controller(name: str, n_axes: int = 1, T: float = 1e-3,
 
     :param T: sample period [s].
     :param model: the controller's nominal plant parameters (default Table 1).
+    :param valve: the controller's nominal servo valve (default ``ValveParams()``, the
+        150 Hz second-order spool), kept as ``ctrl.valve``.
     :param gains: None gives the shipped, latency-robust defaults ``ControllerGains()``.
-    :param valve: the nominal valve the controller compensates (None: the paper's static valve).
     :param backend: ``"auto"`` (numba if importable), ``"numba"`` or ``"numpy"``.
     :raises ConfigError: unknown name or backend, bad n_axes or T, unstable observer rate.
     """
@@ -237,7 +239,7 @@ def make_controller(name: str, n_axes: int = 1, T: float = 1e-3,
     if isinstance(model, list) and len(model) != n_axes:
         raise ConfigError(f"{len(model)} model parameter sets for n_axes = {n_axes}")
     if isinstance(valve, list) and len(valve) != n_axes:
-        raise ConfigError(f"{len(valve)} nominal valves for n_axes = {n_axes}")
+        raise ConfigError(f"{len(valve)} valve parameter sets for n_axes = {n_axes}")
     ctrl = Controller(name, n_axes, T, model, gains if gains is not None else ControllerGains(),
                       backend, valve)
     ctrl.validate_rate()
