@@ -22,7 +22,7 @@ import numpy as np
 from ehs_rt._jit import HAVE_NUMBA
 from ehs_rt.config import ConfigError
 from ehs_rt.control.aeso import check_observer_rate
-from ehs_rt.control.gains import ControllerGains, pack_gains
+from ehs_rt.control.gains import ControllerGains, design_gains, pack_gains
 from ehs_rt.control.gains import NG
 from ehs_rt.control.kernel import KIND_CF, KIND_PID, cf_step, load_and_step, pid_step
 from ehs_rt.control.schedule import sigma_max
@@ -214,7 +214,7 @@ def make_controller(name: str, n_axes: int = 1, T: float = 1e-3,
     :param model: the controller's nominal plant parameters (default Table 1).
     :param valve: the controller's nominal servo valve (default ``ValveParams()``, the
         150 Hz second-order spool), kept as ``ctrl.valve``.
-    :param gains: None gives the shipped, latency-robust defaults ``ControllerGains()``.
+    :param gains: None gives the shipped gains for the nominal valve (``design_gains``).
     :param backend: ``"auto"`` (numba if importable), ``"numba"`` or ``"numpy"``.
     :raises ConfigError: unknown name or backend, bad n_axes or T, unstable observer rate.
     """
@@ -240,7 +240,8 @@ def make_controller(name: str, n_axes: int = 1, T: float = 1e-3,
         raise ConfigError(f"{len(model)} model parameter sets for n_axes = {n_axes}")
     if isinstance(valve, list) and len(valve) != n_axes:
         raise ConfigError(f"{len(valve)} valve parameter sets for n_axes = {n_axes}")
-    ctrl = Controller(name, n_axes, T, model, gains if gains is not None else ControllerGains(),
-                      backend, valve)
+    if gains is None:
+        gains = design_gains(valve[0] if isinstance(valve, list) else valve)
+    ctrl = Controller(name, n_axes, T, model, gains, backend, valve)
     ctrl.validate_rate()
     return ctrl

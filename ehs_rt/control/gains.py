@@ -83,6 +83,9 @@ class ControllerGains:
                                   doc="weight of the cross term f2 e3 in step 4 (1: full cancellation)")
     lookahead: float = param(0.0, "s", ge=0, lt=0.1,
                              doc="reference and measured position taken this far ahead of t_k")
+    spool_model_scale: float = param(1.0, "", gt=0, le=2.0,
+                                     doc="step 4 models the spool at this fraction of the "
+                                         "nominal natural frequency (< 1: robust to a slower one)")
 
     def __post_init__(self) -> None:
         validate(self, "controller")
@@ -96,6 +99,41 @@ class ControllerGains:
     def with_overrides(self, **kw: float) -> "ControllerGains":
         """A copy with some gains replaced (validated)."""
         return replace(self, **kw)
+
+
+#: The outer loop of the valve-aware design (step 4 on): found by a robust search at the
+#: design point (150 Hz, zeta 0.7 nominal spool, 0.4 ms) over the uncertainty set of
+#: docs/control.md ("The valve and the horizon"); w1 = omega01 sigma1 rises 100 -> 235 rad/s.
+SPOOL_OUTER = {"k1": 260.0, "k2": 125.0, "k3": 42.0, "omega01": 100.0, "delta11": 0.675,
+               "delta31": 1.675, "tau1": 2250.0, "tau2": 2250.0}
+#: step 4 designs for a spool this much slower than the nominal one: a real spool slower
+#: than the model destabilises the loop, a faster one does not
+SPOOL_MODEL_SCALE = 0.87
+#: k4 and tau3 in units of the designed-for spool's equivalent delay Tv = 2 zeta / wn
+K4_TV, TAU3_TV = 5.46, 6.3
+#: bus latency the valve-aware design assumes when ``[controller] latency`` is not given [s]
+SPOOL_LATENCY = 0.4e-3
+
+
+def design_gains(valve: ValveParams | None = None, latency: float | None = None
+                 ) -> ControllerGains:
+    """The shipped gains for a nominal valve and an assumed bus latency [s].
+
+    The paper's static valve (``spool_model = "ideal"``) gets ``ControllerGains()``: the
+    paper's structure, latency predictor, early schedule (step 4 off). A second-order
+    spool (natural frequency wn, damping zeta) gets step 4 on, with
+    Tv = 2 zeta / (SPOOL_MODEL_SCALE wn), k4 = K4_TV / Tv, tau3 = TAU3_TV / Tv, the
+    predictor horizon and the reference look-ahead both the latency (default
+    :data:`SPOOL_LATENCY`), and the outer loop :data:`SPOOL_OUTER` (docs/control.md).
+    """
+    valve = valve if valve is not None else ValveParams()
+    if valve.ideal:
+        base = ControllerGains()
+        return base if latency is None else replace(base, latency=latency)
+    D = SPOOL_LATENCY if latency is None else latency
+    tv = 2.0 * valve.damping / (SPOOL_MODEL_SCALE * valve.wn)
+    return ControllerGains(**SPOOL_OUTER, k4=K4_TV / tv, tau3=TAU3_TV / tv,
+                           spool_model_scale=SPOOL_MODEL_SCALE, latency=D, lookahead=D)
 
 
 def paper_gains() -> ControllerGains:
@@ -154,9 +192,10 @@ def pack_gains(g: ControllerGains, T: float, velocity_free: bool, adaptive: bool
         out[i, G_H1], out[i, G_H2] = h1, T - h1
         if v is None or v.ideal:
             continue
-        out[i, G_SPOOL], out[i, G_TV] = 1.0, v.equivalent_delay_s
-        out[i, G_S1A11:G_S1M2 + 1] = spool_segment(h1, v.wn, v.damping)
-        out[i, G_S2A11:G_S2M2 + 1] = spool_segment(T - h1, v.wn, v.damping)
+        wn = v.wn * g.spool_model_scale  # the spool step 4 designs for
+        out[i, G_SPOOL], out[i, G_TV] = 1.0, 2.0 * v.damping / wn
+        out[i, G_S1A11:G_S1M2 + 1] = spool_segment(h1, wn, v.damping)
+        out[i, G_S2A11:G_S2M2 + 1] = spool_segment(T - h1, wn, v.damping)
     return np.ascontiguousarray(out)
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ehs_rt.config import ConfigError, from_table, load_toml
-from ehs_rt.control.gains import ControllerGains, paper_gains
+from ehs_rt.control.gains import ControllerGains, design_gains, paper_gains
 from ehs_rt.physics.params import DisturbanceParams, PlantParams
 from ehs_rt.physics.valve import VALVE_KEYS, ValveParams
 from ehs_rt.reference import Reference, make_reference
@@ -109,8 +109,13 @@ def axis_config(config: Mapping[str, Any], base_dir: str | Path | None = None,
         if nominal:
             model_valve = from_table(ValveParams, {**valve.as_dict(), **nominal}, "model")
     dist = from_table(DisturbanceParams, _table(config, "disturbance"), "disturbance")
-    base = paper_gains() if gains == "paper" else ControllerGains()
     ctrl_t = _table(config, "controller") or {}
+    if gains == "paper":
+        base = paper_gains()
+    else:  # derived from the nominal valve and the latency the file assumes (if it is valid)
+        lat = ctrl_t.get("latency")
+        ok = isinstance(lat, (int, float)) and not isinstance(lat, bool) and 0 <= lat < 0.1
+        base = design_gains(model_valve, float(lat) if ok else None)
     merged = {**{k: getattr(base, k) for k in base.__dataclass_fields__}, **ctrl_t}
     gain_obj = from_table(ControllerGains, merged, "controller")
     traj_t = _table(config, "trajectory")

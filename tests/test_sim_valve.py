@@ -1,0 +1,99 @@
+"""The shipped controller on the real valve (a 150 Hz, zeta 0.7 G761-class spool) at 1 kHz
+with 0.4 ms of bus latency: accurate, smooth, and robust over the uncertainty set of
+docs/control.md ("The valve and the horizon"); the paper's static valve keeps today's design."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ehs_rt.control import ControllerGains, design_gains
+from ehs_rt.physics.valve import ValveParams
+from ehs_rt.sim import axis_config, simulate
+
+LATENCY = 0.4e-3
+PAPER_RMS = {1: 4.315e-6, 2: 8.065e-6}  # the paper's Table 2 / 3, ideal valve
+
+
+def run(case: int, cfg: dict | None = None, latency: float = LATENCY):
+    """One 1 kHz sim of the shipped controller on the axis ``cfg`` (TOML tables as dicts)."""
+    return simulate("cfvftc-adc", case=case, latency=latency, config=axis_config(cfg or {}))
+
+
+def late_saturation(res, after: float = 0.5) -> float:
+    """Share of samples at the +-u_max limit after ``after`` seconds."""
+    u = res.channel("u")[res.t >= after]
+    return float(np.mean(np.abs(u) >= res.u_max * (1.0 - 1e-9)))
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return {case: run(case) for case in (1, 2)}
+
+
+@pytest.mark.parametrize("case, limit", [(1, 4.3e-6), (2, 5.5e-6)])
+def test_default_axis_beats_the_paper_on_the_real_valve(nominal, case, limit):
+    m = nominal[case].metrics
+    assert nominal[case].valve == ValveParams()  # the default is the 150 Hz spool
+    assert m["finite"]
+    assert m["rms"] <= limit, m["rms"]
+    assert m["du_rms_after_1s"] <= 0.01, m["du_rms_after_1s"]
+    assert m["saturated_fraction"] <= 0.01
+
+
+#: each alone, then all at once (slow and fast); the nominal model stays the default
+CORNERS = {
+    "spool 105 Hz": {"valve": {"natural_frequency_hz": 105.0}},
+    "spool 195 Hz": {"valve": {"natural_frequency_hz": 195.0}},
+    "zeta 0.5": {"valve": {"damping": 0.5}},
+    "zeta 0.9": {"valve": {"damping": 0.9}},
+    "latency 0.2 ms": {"latency": 0.2e-3},
+    "latency 0.8 ms": {"latency": 0.8e-3},
+    "mass +20 %": {"plant": {"m": 48.0}},
+    "leakage x3": {"plant": {"Ct": 21e-12}},
+    "d1 x2": {"disturbance": {"d1_amplitude": 400.0}},
+    "all, slow": {"valve": {"natural_frequency_hz": 105.0, "damping": 0.5}, "latency": 0.8e-3,
+                  "plant": {"m": 48.0, "Ct": 21e-12}, "disturbance": {"d1_amplitude": 400.0}},
+    "all, fast": {"valve": {"natural_frequency_hz": 195.0, "damping": 0.9}, "latency": 0.2e-3,
+                  "plant": {"m": 48.0, "Ct": 21e-12}, "disturbance": {"d1_amplitude": 400.0}},
+}
+
+
+@pytest.mark.parametrize("name", list(CORNERS))
+@pytest.mark.parametrize("case", [1, 2])
+def test_robust_over_the_uncertainty_set(nominal, name, case):
+    """No limit cycle and RMS <= 2.5x nominal in every corner (the true plant changes, the
+    controller's [model] stays at the defaults)."""
+    spec = dict(CORNERS[name])
+    latency = spec.pop("latency", LATENCY)
+    cfg = {table: dict(keys) for table, keys in spec.items()}
+    cfg["model"] = {"natural_frequency_hz": 150.0, "damping": 0.7, "m": 40.0, "Ct": 7e-12}
+    res = run(case, cfg, latency)
+    m = res.metrics
+    assert m["finite"], name
+    assert m["du_rms_after_1s"] <= 0.02, (name, m["du_rms_after_1s"])
+    assert late_saturation(res) == 0.0, name
+    assert m["rms"] <= 2.5 * nominal[case].metrics["rms"], (name, m["rms"])
+
+
+@pytest.mark.parametrize("case", [1, 2])
+def test_ideal_valve_gets_the_design_that_beats_the_paper(case):
+    m = run(case, {"valve": {"spool_model": "ideal"}}).metrics
+    assert m["rms"] <= PAPER_RMS[case], m["rms"]
+    assert m["du_rms_after_1s"] <= 0.01
+
+
+def test_paper_setup_is_one_switch_away():
+    cfg = axis_config({}, gains="paper")
+    assert cfg.valve.ideal and cfg.model_valve.ideal
+    assert cfg.gains.latency == 0.0 and cfg.gains.k2 == 500.0
+
+
+def test_shipped_gains_follow_the_nominal_valve():
+    assert design_gains(ValveParams(spool_model="ideal")) == ControllerGains()
+    slow, fast = design_gains(ValveParams()), design_gains(ValveParams(natural_frequency_hz=250.0))
+    assert slow != ControllerGains() and slow != fast
+    assert axis_config({}).gains == slow
+    assert axis_config({"model": {"natural_frequency_hz": 250.0}}).gains == fast
+    # a [controller] key still overrides the derived value
+    assert axis_config({"controller": {"k1": 123.0}}).gains.k1 == 123.0
