@@ -13,6 +13,7 @@ from ehs_rt.control.state import S_U
 from ehs_rt.control.step_numpy import NumpyStep
 from ehs_rt.physics import Plant, PlantParams
 from ehs_rt.physics.noise import paper_noise
+from ehs_rt.physics.valve import ValveParams
 from ehs_rt.reference import paper_reference
 
 N_STEPS = 10_000
@@ -27,11 +28,13 @@ def test_numba_matches_numpy_over_1e4_steps(name, gains, n_steps):
     for the proposed controller, 3000 for the others to keep the file fast)."""
     N_STEPS = n_steps
     g = paper_gains() if gains == "paper" else None
+    valve = ValveParams(spool_model="ideal") if gains == "paper" else ValveParams()  # the
+    # paper's setup is its static valve; the shipped gains run the spool step on the default
     n = 3
-    a = make_controller(name, n_axes=n, gains=g, backend="numba")
-    b = make_controller(name, n_axes=n, gains=g, backend="numpy")
+    a = make_controller(name, n_axes=n, gains=g, backend="numba", valve=valve)
+    b = make_controller(name, n_axes=n, gains=g, backend="numpy", valve=valve)
     assert a.backend == "numba" and b.backend == "numpy"
-    pa, pb = Plant(n_axes=n), Plant(n_axes=n)
+    pa, pb = Plant(n_axes=n, valve=valve), Plant(n_axes=n, valve=valve)
     t = np.arange(N_STEPS) * 1e-3
     x1d, x1dd = paper_reference(1).sample(t)
     rng = np.random.default_rng(7)
