@@ -14,13 +14,13 @@ import numpy as np
 
 from ehs_rt._jit import njit
 from ehs_rt.physics import Plant
-from ehs_rt.physics.integrator import n_substeps, rk4_advance
+from ehs_rt.physics.integrator import n_substeps, rk4_axis
 from ehs_rt.physics.params import P_UMAX
 from ehs_rt.physics.valve import V_IDEAL, V_STROKE, XV, XV_DOT, advance_valve
 
-# rows of the command block (3, n_axes): commanded u [V] (the setpoint), stuck (1.0: the
-# spool does not move), plant input [V] during the last sub-step; and the scalar block
-CMD_U, CMD_STUCK, CMD_PLANT = range(3)
+# rows of the command block (2, n_axes): commanded u [V] (the setpoint), stuck (1.0: the
+# spool does not move); and of the scalar block
+CMD_U, CMD_STUCK = range(2)
 K_T0, K_DT, K_HMAX = range(3)
 
 
@@ -37,14 +37,14 @@ def advance_hydraulics(x: np.ndarray, spool: np.ndarray, cmd: np.ndarray, k: np.
     if dt <= 0.0:
         return
     n_sub = n_substeps(dt, k[K_HMAX])
-    u_plant = cmd[CMD_PLANT]
     if cmd[CMD_STUCK, 0] != 0.0:
+        h = dt / n_sub
         for i in range(x.shape[0]):
             spool[i, XV_DOT] = 0.0
-            u_plant[i] = spool[i, XV]
-        rk4_advance(x, u_plant, k[K_T0], dt, n_sub, params, dist)
+            xv = spool[i, XV]
+            rk4_axis(x, i, xv, xv, xv, k[K_T0], h, n_sub, params[i], dist[i])
     else:
-        advance_valve(x, spool, cmd[CMD_U], k[K_T0], dt, n_sub, params, valve, dist, u_plant)
+        advance_valve(x, spool, cmd[CMD_U], k[K_T0], dt, n_sub, params, valve, dist)
 
 
 class Hydraulics:
@@ -61,15 +61,15 @@ class Hydraulics:
         self.ideal = bool(plant.valve[0, V_IDEAL])
         self.u_max = float(plant.params[0, P_UMAX])
         self._stroke = float(plant.valve[0, V_STROKE]) * self.u_max
-        self._cmd = np.zeros((3, plant.n_axes))
+        self._cmd = np.zeros((2, plant.n_axes))
         #: commanded spool input [V], view (n_axes,) (the setpoint in volts)
         self.command = self._cmd[CMD_U]
         #: spool held where it is (fault injection ``valve:stuck``), view (n_axes,): 1.0 stuck
         self.stuck = self._cmd[CMD_STUCK]
-        #: plant input during the last sub-step [V], view (n_axes,)
-        self.u = self._cmd[CMD_PLANT]
         #: spool state (n_axes, 2): position [V], velocity [V/s] (``plant.spool``)
         self.spool = plant.spool
+        #: the plant's valve input [V] = the spool position, view (n_axes,)
+        self.u = plant.spool[:, XV]
         self.command[:] = self._volts(initial_pct)
         self._place(self._clamp(self.command[0]))
         self._k = np.zeros(3)
@@ -87,10 +87,9 @@ class Hydraulics:
         return min(max(volts, -self._stroke), self._stroke)
 
     def _place(self, volts: float) -> None:
-        """Spool of axis 0 at ``volts`` [V], at rest, and the plant fed with it."""
+        """Spool of axis 0 at ``volts`` [V], at rest."""
         self.spool[0, XV] = volts
         self.spool[0, XV_DOT] = 0.0
-        self.u[0] = volts
 
     @property
     def spool_pct(self) -> float:

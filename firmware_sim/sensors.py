@@ -27,7 +27,7 @@ from ehs_rt.physics.valve import XV
 from firmware_sim.config import SensorConfig
 from firmware_sim.faults import NodeFaults
 from firmware_sim.frames import frame_table, pack_frame
-from firmware_sim.hydraulics import CMD_PLANT, K_DT, K_T0, Hydraulics, advance_hydraulics
+from firmware_sim.hydraulics import K_DT, K_T0, Hydraulics, advance_hydraulics
 
 _BLOCK = 4096  # white-noise samples drawn at a time (refilled in place)
 
@@ -88,7 +88,7 @@ def advance_and_sample(x: np.ndarray, spool: np.ndarray, cmd: np.ndarray, k: np.
     if row >= 0:
         r = trace[row]
         r[TR_T], r[TR_X1], r[TR_X2], r[TR_X3] = t, x[0, 0], x[0, 1], x[0, 2]
-        r[TR_U], r[TR_Y], r[TR_COUNTER] = cmd[CMD_PLANT, 0], y, counter
+        r[TR_U], r[TR_Y], r[TR_COUNTER] = spool[0, XV], y, counter
         r[TR_SPOOL] = spool[0, XV] * 100.0 / params[0, P_UMAX]
     status = 0
     if not pack_frame(lvdt_buf, tab, FRAME_LVDT, io, counter):

@@ -35,18 +35,19 @@ def _derivative(x1: float, x2: float, x3: float, u: float, t: float, p: np.ndarr
 
 
 @njit
-def rk4_axis(x: np.ndarray, i: int, ui: float, t0: float, h: float, n_sub: int,
-             p: np.ndarray, d: np.ndarray) -> None:
+def rk4_axis(x: np.ndarray, i: int, u0: float, um: float, u1: float, t0: float, h: float,
+             n_sub: int, p: np.ndarray, d: np.ndarray) -> None:
     """Advance axis ``i`` of ``x`` (n_axes, 3) in place from ``t0`` by ``n_sub`` classical
-    RK4 sub-steps of ``h`` [s] with the valve input ``ui`` [V] held (``p``, ``d``: the
-    axis's packed plant and disturbance rows)."""
+    RK4 sub-steps of ``h`` [s] (``p``, ``d``: the axis's packed plant and disturbance
+    rows). The valve input [V] at each sub-step's start, middle and end is ``u0``, ``um``,
+    ``u1`` (the stages' times; with ``n_sub > 1`` all three are one held value)."""
     a, b, c = x[i, 0], x[i, 1], x[i, 2]
     t = t0
     for _ in range(n_sub):
-        k1a, k1b, k1c = _derivative(a, b, c, ui, t, p, d)
-        k2a, k2b, k2c = _derivative(a + 0.5 * h * k1a, b + 0.5 * h * k1b, c + 0.5 * h * k1c, ui, t + 0.5 * h, p, d)
-        k3a, k3b, k3c = _derivative(a + 0.5 * h * k2a, b + 0.5 * h * k2b, c + 0.5 * h * k2c, ui, t + 0.5 * h, p, d)
-        k4a, k4b, k4c = _derivative(a + h * k3a, b + h * k3b, c + h * k3c, ui, t + h, p, d)
+        k1a, k1b, k1c = _derivative(a, b, c, u0, t, p, d)
+        k2a, k2b, k2c = _derivative(a + 0.5 * h * k1a, b + 0.5 * h * k1b, c + 0.5 * h * k1c, um, t + 0.5 * h, p, d)
+        k3a, k3b, k3c = _derivative(a + 0.5 * h * k2a, b + 0.5 * h * k2b, c + 0.5 * h * k2c, um, t + 0.5 * h, p, d)
+        k4a, k4b, k4c = _derivative(a + h * k3a, b + h * k3b, c + h * k3c, u1, t + h, p, d)
         a += h / 6.0 * (k1a + 2.0 * k2a + 2.0 * k3a + k4a)
         b += h / 6.0 * (k1b + 2.0 * k2b + 2.0 * k3b + k4b)
         c += h / 6.0 * (k1c + 2.0 * k2c + 2.0 * k3c + k4c)
@@ -63,7 +64,8 @@ def rk4_advance(x: np.ndarray, u: np.ndarray, t0: float, dt: float, n_sub: int,
     """
     h = dt / n_sub
     for i in range(x.shape[0]):
-        rk4_axis(x, i, u[i], t0, h, n_sub, params[i], dist[i])
+        ui = u[i]
+        rk4_axis(x, i, ui, ui, ui, t0, h, n_sub, params[i], dist[i])
 
 
 @njit

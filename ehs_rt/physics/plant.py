@@ -51,8 +51,6 @@ class Plant:
         self.x = np.zeros((n_axes, 3))
         #: spool state (n_axes, 2): xv [V], xv' [V/s]
         self.spool = np.zeros((n_axes, 2))
-        #: the plant's valve input during the last sub-step [V] (the spool's mean), (n_axes,)
-        self.u_plant = np.zeros(n_axes)
         self.t = 0.0
         self._d = np.zeros((n_axes, 2))
 
@@ -63,7 +61,6 @@ class Plant:
         self.x[:] = 0.0 if x0 is None else x0
         self.spool[:, 0] = xv0
         self.spool[:, 1] = 0.0
-        self.u_plant[:] = self.spool[:, 0]
         self.t = t0
 
     def advance(self, dt: float, u: np.ndarray) -> None:
@@ -72,7 +69,7 @@ class Plant:
         if dt <= 0.0:
             return
         advance_valve(self.x, self.spool, u, self.t, dt, n_substeps(dt, self.max_substep),
-                      self.params, self.valve, self.dist, self.u_plant)
+                      self.params, self.valve, self.dist)
         self.t += dt
 
     def true_disturbances(self) -> np.ndarray:

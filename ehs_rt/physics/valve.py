@@ -17,9 +17,9 @@ delay of the lag is 2 zeta / wn (1.5 ms for the default 150 Hz, zeta 0.7).
 Kernels take the parameters packed into ``(n_axes, NV)`` float64 (:func:`pack_valve`,
 columns ``V_*``) and the spool state ``(n_axes, 2)``: xv [V], xv' [V/s] (columns ``XV``,
 ``XV_DOT``). :func:`advance_valve` moves the plant and the spool together over one held
-command; the lag is integrated exactly (closed form) over each RK4 sub-step and the plant
-sees the spool's exact mean over that sub-step. For an ideal valve it is the plant's RK4
-integrator with u held, bit for bit.
+command; the lag is integrated exactly (closed form) over each RK4 sub-step and the plant's
+RK4 stages see the spool position at their own times. For an ideal valve it is the plant's
+RK4 integrator with u held, bit for bit.
 """
 
 from __future__ import annotations
@@ -147,16 +147,16 @@ def lag_step(e0: float, v0: float, h: float, wn: float, zeta: float):
 
 @njit
 def advance_valve(x: np.ndarray, spool: np.ndarray, u: np.ndarray, t0: float, dt: float,
-                  n_sub: int, params: np.ndarray, valve: np.ndarray, dist: np.ndarray,
-                  u_plant: np.ndarray) -> None:
+                  n_sub: int, params: np.ndarray, valve: np.ndarray, dist: np.ndarray) -> None:
     """Advance plant ``x`` (n_axes, 3) and ``spool`` (n_axes, 2: xv [V], xv' [V/s]) in place
     from ``t0`` by ``dt`` [s] with the command ``u`` (n_axes,) [V] held, in ``n_sub``
-    RK4 sub-steps (:func:`ehs_rt.physics.plant.n_substeps`).
+    RK4 sub-steps (:func:`ehs_rt.physics.integrator.n_substeps`).
 
-    Second-order axes: the lag is stepped exactly over each sub-step, then rate- and
-    stroke-limited; the plant's RK4 sub-step sees the spool's exact mean over it. Ideal
-    axes: xv = u limited to the stroke, the plant's RK4 with it held. ``u_plant``
-    (n_axes,) receives the plant input of the last sub-step [V].
+    Second-order axes: the lag is solved exactly over each sub-step (closed form, u held)
+    and rate- and stroke-limited; the plant's RK4 stages see the spool position at their
+    own times (start, middle, end of the sub-step), so the coupled system keeps RK4's
+    order. Ideal axes: xv = u limited to the stroke, the plant's RK4 with it held (bit for
+    bit :func:`ehs_rt.physics.integrator.rk4_advance` when |u| is within the stroke).
     """
     h = dt / n_sub
     for i in range(x.shape[0]):
@@ -170,39 +170,33 @@ def advance_valve(x: np.ndarray, spool: np.ndarray, u: np.ndarray, t0: float, dt
             xv = min(max(ui, -xmax), xmax)
             spool[i, XV] = xv
             spool[i, XV_DOT] = 0.0
-            u_plant[i] = xv
-            rk4_axis(x, i, xv, t0, h, n_sub, p, d)
+            rk4_axis(x, i, xv, xv, xv, t0, h, n_sub, p, d)
             continue
         wn, zeta = v[V_WN], v[V_ZETA]
         vmax = v[V_SLEW] * rated
         a11, a12, a21, a22 = lag_coefficients(h, wn, zeta)  # one h for every sub-step
-        k_int = 2.0 * zeta * wn
-        inv = 1.0 / (wn * wn * h)
+        b11, b12, _, _ = lag_coefficients(0.5 * h, wn, zeta)  # to the middle stage
         pos, vel = spool[i, XV], spool[i, XV_DOT]
-        mean = pos
         t = t0
         for _ in range(n_sub):
             e0 = pos - ui
-            e1 = a11 * e0 + a12 * vel
+            mid = ui + b11 * e0 + b12 * vel
+            end = ui + a11 * e0 + a12 * vel
             v1 = a21 * e0 + a22 * vel
-            mean = ui - ((v1 - vel) + k_int * (e1 - e0)) * inv  # exact mean over h
-            new = ui + e1
             if vmax > 0.0:
                 step = vmax * h
-                if abs(new - pos) > step:  # the spool runs at its speed limit
-                    sgn = 1.0 if new > pos else -1.0
-                    new = pos + sgn * step
-                    mean = pos + 0.5 * sgn * step
-                    v1 = sgn * vmax
+                if abs(end - pos) > step:  # the spool runs at its speed limit
+                    sgn = 1.0 if end > pos else -1.0
+                    mid, end, v1 = pos + 0.5 * sgn * step, pos + sgn * step, sgn * vmax
                 else:
+                    mid = min(max(mid, pos - 0.5 * step), pos + 0.5 * step)
                     v1 = min(max(v1, -vmax), vmax)
-            if new > xmax or new < -xmax:  # at the stop
-                new = xmax if new > 0.0 else -xmax
+            mid = min(max(mid, -xmax), xmax)
+            if end > xmax or end < -xmax:  # at the stop
+                end = xmax if end > 0.0 else -xmax
                 v1 = 0.0
-            mean = min(max(mean, -xmax), xmax)
-            pos, vel = new, v1
-            rk4_axis(x, i, mean, t, h, 1, p, d)
+            rk4_axis(x, i, pos, mid, end, t, h, 1, p, d)
+            pos, vel = end, v1
             t += h
         spool[i, XV] = pos
         spool[i, XV_DOT] = vel
-        u_plant[i] = mean

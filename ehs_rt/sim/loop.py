@@ -71,7 +71,6 @@ def run_loop(kind, block, T, x, spool, pparams, vparams, dist, max_substep, nois
     cstate[:, S_HAVE_Y] = 1.0  # every sample arrives (the kernel never writes the flags)
     cstate[:, S_HAVE_X3] = 1.0
     ua = np.zeros(na)
-    u_plant = np.zeros(na)
     d = np.zeros((na, 2))
     L = delay_n + 2
     for k in range(n_steps):
@@ -93,13 +92,13 @@ def run_loop(kind, block, T, x, spool, pparams, vparams, dist, max_substep, nois
             for i in range(na):
                 ua[i] = hist[j % L, i] if j >= 0 else 0.0
             advance_valve(x, spool, ua, t, delay_r, n_substeps(delay_r, max_substep), pparams,
-                          vparams, dist, u_plant)
+                          vparams, dist)
         j = k - delay_n
         for i in range(na):
             ua[i] = hist[j % L, i] if j >= 0 else 0.0
         rest = T - delay_r
         advance_valve(x, spool, ua, t + delay_r, rest, n_substeps(rest, max_substep), pparams,
-                      vparams, dist, u_plant)
+                      vparams, dist)
 
 
 def run_loop_python(ctrl, plant, noise: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,
