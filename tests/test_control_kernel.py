@@ -11,11 +11,13 @@ import pytest
 from ehs_rt.control import CONTROLLERS, make_controller, paper_gains
 from ehs_rt.control.state import S_U
 from ehs_rt.control.step_numpy import NumpyStep
-from ehs_rt.physics import Plant, PlantParams
+from ehs_rt.physics import Plant, PlantParams, ValveParams
 from ehs_rt.physics.noise import paper_noise
 from ehs_rt.reference import paper_reference
 
 N_STEPS = 10_000
+#: the paper's static valve: these tests compare step paths, not tracking on a slow spool
+IDEAL = ValveParams(spool_model="ideal")
 
 
 @pytest.mark.parametrize("name, gains, n_steps",
@@ -28,10 +30,10 @@ def test_numba_matches_numpy_over_1e4_steps(name, gains, n_steps):
     N_STEPS = n_steps
     g = paper_gains() if gains == "paper" else None
     n = 3
-    a = make_controller(name, n_axes=n, gains=g, backend="numba")
-    b = make_controller(name, n_axes=n, gains=g, backend="numpy")
+    a = make_controller(name, n_axes=n, gains=g, backend="numba", valve=IDEAL)
+    b = make_controller(name, n_axes=n, gains=g, backend="numpy", valve=IDEAL)
     assert a.backend == "numba" and b.backend == "numpy"
-    pa, pb = Plant(n_axes=n), Plant(n_axes=n)
+    pa, pb = Plant(n_axes=n, valve=IDEAL), Plant(n_axes=n, valve=IDEAL)
     t = np.arange(N_STEPS) * 1e-3
     x1d, x1dd = paper_reference(1).sample(t)
     rng = np.random.default_rng(7)
@@ -67,9 +69,9 @@ def test_numba_matches_numpy_over_1e4_steps(name, gains, n_steps):
 def test_numba_matches_numpy_with_a_nominal_model_per_axis(name):
     """The nominal model may differ per axis (the gains may not on the numpy path)."""
     models = [PlantParams(), PlantParams(m=60.0, B=120.0), PlantParams(Vt=3e-3, Ps=8e6)]
-    a = make_controller(name, n_axes=3, model=models, backend="numba")
-    b = make_controller(name, n_axes=3, model=models, backend="numpy")
-    pa, pb = Plant(models), Plant(models)
+    a = make_controller(name, n_axes=3, model=models, backend="numba", valve=IDEAL)
+    b = make_controller(name, n_axes=3, model=models, backend="numpy", valve=IDEAL)
+    pa, pb = Plant(models, valve=IDEAL), Plant(models, valve=IDEAL)
     x1d, x1dd = paper_reference(2).sample(np.arange(2000) * 1e-3)
     du = 0.0
     size = np.zeros_like(b.state)

@@ -15,6 +15,10 @@ jittered by up to 0.4 ms, and stalls that skip deadlines (late wake-ups and over
 
 ``--lockstep`` (emulator driven in the loop's thread) is deterministic: no fault, within
 2x of the offline sim, on any machine.
+
+All on the paper's static valve (``[valve] spool_model = "ideal"``): these are about the
+demo and the loop's timing; on the default 150 Hz valve the shipped gains limit-cycle
+until issue 10's controller lands.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import json
 import pytest
 
 from ehs_rt.cli import main
+from ehs_rt.sim.config import axis_config
 from ehs_rt.sim.run import simulate
 
 DURATION = 6.0
@@ -36,16 +41,21 @@ MISSED_OK = 0.10
 #: this VM, leaves the plant open-loop that long and costs an excursion of 1e-4 m, up to
 #: ~4x; without the prediction over skipped deadlines runs were 50-600x off)
 RMS_FACTOR = 10.0
+IDEAL = {"valve": {"spool_model": "ideal"}}
 
 
 @pytest.fixture(scope="module")
 def sim():
-    return simulate("cfvftc-adc", case=1, rate=1000.0, duration=DURATION)
+    return simulate("cfvftc-adc", case=1, rate=1000.0, duration=DURATION,
+                    config=axis_config(IDEAL))
 
 
 def _demo(tmp_path, capsys, *extra: str) -> tuple[int, dict, str]:
     js = tmp_path / "demo.json"
-    rc = main(["demo", "--duration", str(DURATION), "--json", str(js), *extra])
+    cfg = tmp_path / "ideal.toml"
+    cfg.write_text('[valve]\nspool_model = "ideal"\n')
+    rc = main(["demo", "--duration", str(DURATION), "--json", str(js), "--config", str(cfg),
+               *extra])
     out = capsys.readouterr()
     return rc, json.loads(js.read_text()), out.out + out.err
 
@@ -167,7 +177,7 @@ def test_real_time_tracks_with_a_jittered_sync_instant(monkeypatch):
     import ehs_rt.runtime.loopback as loopback
 
     _virtual_clock(monkeypatch, jitter_us=400.0)
-    res = loopback.run_loopback(2.0, mode="realtime", synchronous=True)
+    res = loopback.run_loopback(2.0, mode="realtime", synchronous=True, config=IDEAL)
     d = res.summary
     assert d["faults"] == 0 and d["overruns"] == 0, (d["faults"], d["overruns"])
     saturated = _saturated(res)
@@ -198,7 +208,8 @@ def test_real_time_tracks_across_skipped_deadlines(monkeypatch):
             stalled.append(loop.k)
             clock[0] += int(stall_ms * 1e6)  # the cycle's work took 2.5 periods more
 
-    res = loopback.run_loopback(3.0, mode="realtime", synchronous=True, on_cycle=on_cycle)
+    res = loopback.run_loopback(3.0, mode="realtime", synchronous=True, on_cycle=on_cycle,
+                                config=IDEAL)
     d, loop = res.summary, res.loop
     assert d["faults"] == 0, (d["last_fault"], d["valve_fault_code"])
     assert len(stalled) >= 25

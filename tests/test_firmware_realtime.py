@@ -42,7 +42,7 @@ def test_command_takes_effect_at_its_reception_instant(rig):
     emu.handle(ctl.sync_message(1), t0 + 1e-3)
     emu.handle(ctl.command_message(7, -25.0, counter=1), t0 + 1.55e-3)  # exact in counts
     emu.handle(ctl.sync_message(2), t0 + 2e-3)
-    ref = Plant()
+    ref = Plant(valve=IDEAL)
     for dt, pct in ((3.3e-4, 0.0), (1e-3 - 3.3e-4, 50.0), (5.5e-4, 50.0), (4.5e-4, -25.0)):
         ref.advance(dt, np.array([pct * 10.0 / 100.0]))
     np.testing.assert_allclose(emu.plant.x, ref.x, rtol=1e-9, atol=1e-15)

@@ -20,15 +20,20 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_sim_json_and_plots(tmp_path, capsys):
     out = tmp_path / "out.json"
+    cfg = tmp_path / "ideal.toml"  # the paper's valve: a smooth run with today's gains
+    cfg.write_text('[valve]\nspool_model = "ideal"\n')
     rc = main(["sim", "--case", "2", "--controller", "cfvftc-adc", "--duration", "4",
-               "--latency-us", "400", "--json", str(out), "--plot", str(tmp_path / "p")])
+               "--latency-us", "400", "--json", str(out), "--plot", str(tmp_path / "p"),
+               "--config", str(cfg)])
     assert rc == 0
     data = json.loads(out.read_text())
     for key in ("case", "controller", "rate_hz", "duration_s", "mean", "median", "rms",
-                "max_abs", "rms_after_3s"):
+                "max_abs", "rms_after_3s", "du_rms", "du_rms_after_1s", "valve"):
         assert key in data
     assert data["case"] == 2 and data["duration_s"] == 4.0 and data["rate_hz"] == 1000.0
     assert 0 < data["rms"] < 1e-4
+    assert 0 < data["du_rms_after_1s"] < 0.05  # smooth: no limit cycle
+    assert data["valve"]["spool_model"] == "ideal"
     pngs = sorted(p.name for p in (tmp_path / "p").glob("*.png"))
     assert len(pngs) == 4 and all(p.startswith("case2_cfvftc-adc_") for p in pngs)
     assert "real time" in capsys.readouterr().out
@@ -46,7 +51,8 @@ def test_model_table_defaults_to_plant_and_other_tables_pass():
     assert cfg.model.m == 44.0 and cfg.plant.m == 44.0
     cfg = axis_config({"plant": {"m": 44.0}, "model": {"m": 40.0}}, gains="paper")
     assert cfg.model.m == 40.0 and cfg.gains.k2 == 500.0 and cfg.gains.latency == 0.0
-    assert set(AXIS_TABLES) == {"plant", "model", "disturbance", "trajectory", "controller"}
+    assert set(AXIS_TABLES) == {"plant", "valve", "model", "disturbance", "trajectory",
+                                "controller"}
 
 
 def _run(argv, tmp_path, capsys):
@@ -62,6 +68,17 @@ def _run(argv, tmp_path, capsys):
     ("[plant\nm = 40\n", ["not valid TOML", "line 1"]),
     ("[trajectory]\nkind = 'zigzag'\n", ["[trajectory] kind", "case1"]),
     ("[controller]\ndelta11 = 3.0\n", ["delta11", "delta31"]),
+    ("[model]\nm = -40\n", ["[model] m", "> 0"]),
+    ("[valve]\nnatural_frequency_hz = 0\n", ["[valve] natural_frequency_hz", "> 0", "Hz"]),
+    ("[valve]\nnatural_frequency_hz = -150.0\n", ["[valve] natural_frequency_hz", "> 0"]),
+    ("[valve]\ndamping = 0.0\n", ["[valve] damping", "> 0"]),
+    ("[valve]\ndamping = -0.7\n", ["[valve] damping", "> 0"]),
+    ("[valve]\nspool_model = 'linear'\n", ["[valve] spool_model", "'second_order', 'ideal'"]),
+    ("[model]\nspool_model = 'linear'\n", ["[model] spool_model", "'second_order', 'ideal'"]),
+    ("[model]\ndamping = 0\n", ["[model] damping", "> 0"]),
+    ("[valve]\nnatural_frequncy_hz = 100.0\n", ["[valve] unknown key 'natural_frequncy_hz'",
+                                                "natural_frequency_hz", "watchdog_s"]),
+    ("[model]\nwatchdog_s = 0.02\n", ["[model] unknown key 'watchdog_s'", "damping", "Ct"]),
 ])
 def test_bad_config_exits_2_naming_the_key(tmp_path, capsys, toml, words):
     cfg = tmp_path / "axis.toml"

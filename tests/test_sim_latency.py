@@ -1,21 +1,30 @@
 """Bus latency: the shipped gains stay stable and smooth for 0-0.6 ms at 1 kHz; the
-paper's gains fall into a +-10 V limit cycle from 0.2-0.3 ms (equations.md)."""
+paper's gains fall into a +-10 V limit cycle from 0.2-0.3 ms. On the paper's static valve
+(the README's latency table); the default 150 Hz valve is issue 10's."""
 
 from __future__ import annotations
 
 import pytest
 
 from ehs_rt.control import paper_gains
-from ehs_rt.sim import simulate
+from ehs_rt.sim import axis_config, simulate
+from ehs_rt.sim.reproduce import paper_axis
 
 LATENCIES_MS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+#: issue 10: the shipped gains limit-cycle on the default 150 Hz valve until the
+#: valve-aware controller lands (strict: an XPASS says it has, re-enable the test)
+DEFAULT_VALVE_LIMIT_CYCLES = pytest.mark.xfail(
+    strict=True, reason="issue 10: shipped gains limit-cycle on the default 150 Hz valve")
 
 
+@pytest.mark.parametrize("valve", ["ideal", pytest.param("second_order",
+                                                         marks=DEFAULT_VALVE_LIMIT_CYCLES)])
 @pytest.mark.parametrize("case", [1, 2])
-def test_shipped_gains_survive_0_to_0_6_ms(case):
-    base = simulate("cfvftc-adc", case=case).metrics["rms"]
+def test_shipped_gains_survive_0_to_0_6_ms(case, valve):
+    cfg = axis_config({"valve": {"spool_model": valve}})
+    base = simulate("cfvftc-adc", case=case, config=cfg).metrics["rms"]
     for d in LATENCIES_MS:
-        m = simulate("cfvftc-adc", case=case, latency=d * 1e-3).metrics
+        m = simulate("cfvftc-adc", case=case, latency=d * 1e-3, config=cfg).metrics
         assert m["finite"]
         assert m["saturated_fraction"] == 0.0, d  # u never rides the limit
         assert m["du_rms"] < 0.1, d  # no limit cycle in u (one is several volts)
@@ -25,18 +34,22 @@ def test_shipped_gains_survive_0_to_0_6_ms(case):
 
 def test_shipped_gains_beat_the_paper_gains_without_latency_too():
     for case in (1, 2):
-        ours = simulate("cfvftc-adc", case=case).metrics["rms"]
-        paper = simulate("cfvftc-adc", case=case, gains=paper_gains()).metrics["rms"]
+        ours = simulate("cfvftc-adc", case=case, config=paper_axis()).metrics["rms"]
+        paper = simulate("cfvftc-adc", case=case, gains=paper_gains(),
+                         config=paper_axis()).metrics["rms"]
         assert ours < 0.5 * paper
 
 
 def test_paper_gains_limit_cycle_at_0_4_ms():
-    m = simulate("cfvftc-adc", case=1, latency=0.4e-3, gains=paper_gains()).metrics
+    m = simulate("cfvftc-adc", case=1, latency=0.4e-3, gains=paper_gains(),
+                 config=paper_axis()).metrics
     assert m["du_rms"] > 1.0  # bang-bang between the limits
     assert m["rms"] > 1e-4
 
 
 def test_latency_changes_the_plant_input_timing():
-    a = simulate("cfvftc-adc", case=1, duration=2.0, latency=0.0, gains=paper_gains())
-    b = simulate("cfvftc-adc", case=1, duration=2.0, latency=0.25e-3, gains=paper_gains())
+    a = simulate("cfvftc-adc", case=1, duration=2.0, latency=0.0, gains=paper_gains(),
+                 config=paper_axis())
+    b = simulate("cfvftc-adc", case=1, duration=2.0, latency=0.25e-3, gains=paper_gains(),
+                 config=paper_axis())
     assert a.metrics["rms"] != b.metrics["rms"]

@@ -9,13 +9,14 @@ import pytest
 from ehs_rt.control import make_controller
 from ehs_rt.physics import DisturbanceParams, Plant, PlantParams
 from ehs_rt.sim import simulate
-from ehs_rt.sim.loop import NREC, delay_split, run_loop_python
+from ehs_rt.sim.loop import NREC, R_XV, delay_split, run_loop_python
+from ehs_rt.sim.reproduce import paper_axis
 
 
 @pytest.mark.parametrize("latency", [0.0, 0.35e-3, 1.4e-3])
 def test_compiled_loop_equals_python_loop(latency):
-    """Same controller kernel, both loops: equal to 1e-9 (the loops keep time differently;
-    1.4 ms, beyond the assumed 0.6 ms, is a +-10 V limit cycle)."""
+    """Same controller kernel, both loops, the default 150 Hz valve: equal to 1e-9 (the
+    loops keep time differently; on this valve the shipped gains limit-cycle at +-10 V)."""
     a = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numba")
     b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numba",
                  python_loop=True)
@@ -27,8 +28,11 @@ def test_compiled_loop_equals_numpy_controller_loop(latency):
     """The numpy step in the Python loop against the numba kernel in the compiled loop, on
     the stable loops (the numpy step sums in another order, so a limit cycle would amplify
     its rounding differences)."""
-    a = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numba")
-    b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numpy")
+    cfg = paper_axis()  # the static valve: a loop that is stable with today's gains
+    a = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numba",
+                 config=cfg)
+    b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numpy",
+                 config=cfg)
     assert np.max(np.abs(a.rec - b.rec) / (np.max(np.abs(b.rec), axis=0) + 1e-30)) < 1e-9
 
 
@@ -67,6 +71,8 @@ def test_command_acts_after_the_latency():
     run_loop_python(_Constant(), plant, zeros, zeros, zeros, 1.6e-3, rec)
     assert rec[0, 0, 2] == 0.0 and rec[1, 0, 2] == 0.0  # t = 0, 1 ms: still no flow
     assert rec[2, 0, 2] > 0.0  # t = 2 ms: the command acted from 1.6 ms
+    # the spool (channel xv): still at 0 V at 1 ms, on its way to 1 V at 2 ms (150 Hz lag)
+    assert rec[1, 0, R_XV] == 0.0 and 0.0 < rec[2, 0, R_XV] < 0.1
 
 
 def test_many_axes_share_one_kernel_call():

@@ -1,4 +1,5 @@
-"""The paper's section 4 at 1 kHz: ranking, RMS against the independent check, rate."""
+"""The paper's section 4 at 1 kHz (the paper's static valve): ranking, RMS against the
+independent check, rate."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import pytest
 
 from ehs_rt.control import paper_gains
 from ehs_rt.sim import simulate
+from ehs_rt.sim.reproduce import paper_axis
 
 NAMES = ("cfvftc-adc", "cfvftc-dc", "cftc")
 
@@ -17,7 +19,8 @@ def runs():
         g = paper_gains() if gains == "paper" else None
         for case in (1, 2):
             for name in NAMES:
-                out[gains, case, name] = simulate(name, case=case, gains=g).metrics
+                out[gains, case, name] = simulate(name, case=case, gains=g,
+                                                  config=paper_axis()).metrics
     return out
 
 
@@ -44,7 +47,9 @@ def test_runs_are_smooth_and_unsaturated(runs):
 
 @pytest.mark.parametrize("case", [1, 2])
 def test_1khz_tracks_within_10_percent_of_20khz(case):
-    slow = simulate("cfvftc-adc", case=case, rate=1000.0, gains=paper_gains(), noise=False)
-    fast = simulate("cfvftc-adc", case=case, rate=20000.0, gains=paper_gains(), noise=False)
+    slow = simulate("cfvftc-adc", case=case, rate=1000.0, gains=paper_gains(), noise=False,
+                    config=paper_axis())
+    fast = simulate("cfvftc-adc", case=case, rate=20000.0, gains=paper_gains(), noise=False,
+                    config=paper_axis())
     assert slow.metrics["rms"] == pytest.approx(fast.metrics["rms"], rel=0.10)
     assert fast.metrics["rms"] < 2e-5
