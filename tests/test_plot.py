@@ -116,3 +116,19 @@ def test_help_has_examples() -> None:
     plot_cli.add_parser(sub)
     text = sub.choices["plot"].format_help()
     assert "ehs-rt plot run.npz" in text and "--out" in text
+
+
+def test_u_figure_draws_the_spool_position_the_valve_reported(tmp_path):
+    """``spool_pct`` (Valve_Status, 100 Hz, NaN before the first report) goes into u.png
+    with the command; a recording without it still plots."""
+    cols = ("t", "state", "u")
+    d = recording(None, cols)
+    spool = np.full(d["t"].size, np.nan)
+    spool[20::10] = 10.0 * d["u"][19:-1:10]  # % of the rated stroke: 10 % per volt
+    spool = np.array([spool[i] if np.isfinite(spool[i]) else spool[max(i - (i - 20) % 10, 0)]
+                      for i in range(spool.size)])
+    with_spool, _ = plot_cli.plot_recording({**d, "spool_pct": spool}, tmp_path / "a")
+    without, _ = plot_cli.plot_recording(d, tmp_path / "b")
+    a = next(p for p in with_spool if p.name == "u.png").read_bytes()
+    b = next(p for p in without if p.name == "u.png").read_bytes()
+    assert a != b

@@ -128,9 +128,18 @@ def run_dir(artifacts_dir, request) -> Path:
     return path
 
 
+#: both processes run the paper's static valve: these tests are about the two processes on
+#: the bus (on the default 150 Hz valve the shipped gains limit-cycle until issue 10's
+#: controller lands)
+IDEAL_VALVE = '[valve]\nspool_model = "ideal"\n'
+
+
 def _plant(nodes, vcan0: str, out: Path):
+    config = out / "plant.toml"
+    config.write_text(IDEAL_VALVE)
     plant = nodes("ehs-plant", ["ehs-plant", "-i", "socketcan", "-c", vcan0, "--mode",
-                                "lockstep", "--json", str(out / "plant.json"), "--stats"], out)
+                                "lockstep", "--config", str(config),
+                                "--json", str(out / "plant.json"), "--stats"], out)
     plant.wait_for_output(r"ehs-plant: lockstep on", START_TIMEOUT)  # built and warmed up
     return plant
 
@@ -139,7 +148,7 @@ def _daemon(nodes, vcan0: str, out: Path, duration: float, time_scale: float = T
     # the sensor window in wall clock (a fraction of the stretched period) is widened for
     # the slow guest; the control law, its period and the plant's lockstep are unchanged
     config = out / "axis.toml"
-    config.write_text("[loop]\nsample_window = 0.8\n")
+    config.write_text("[loop]\nsample_window = 0.8\n" + IDEAL_VALVE)
     return nodes("ehs-rt", ["ehs-rt", "run", "-i", "socketcan", "-c", vcan0, "--config",
                             str(config),
                             "--duration", str(duration), "--time-scale", f"{time_scale:g}",
