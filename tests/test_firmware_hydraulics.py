@@ -102,3 +102,31 @@ def test_a_5khz_spool_costs_nothing_in_the_closed_loop():
     fast = rms("second_order", 5000.0)
     assert fast == pytest.approx(ideal, rel=0.01)
     assert fast != ideal  # a different valve really ran
+
+
+def test_advancing_the_valve_allocates_nothing():
+    """The emulator's per-SYNC path through the valve (setpoint, two advances) and
+    Plant.advance: no growth over 2000 calls beyond Python's small-object noise."""
+    import tracemalloc
+
+    plant = Plant()
+    hyd = Hydraulics(plant)
+    offline = Plant(valve=ValveParams(slew_limit_pct_per_ms=5.0))
+    u = np.zeros(1)
+    for k in range(50):  # load the kernels
+        hyd.set_setpoint(10.0)
+        hyd.advance(4e-4)
+        offline.advance(1e-3, u)
+    tracemalloc.start()
+    start = tracemalloc.take_snapshot()
+    for k in range(2000):
+        hyd.set_setpoint(20.0 * math.sin(0.01 * k))
+        hyd.advance(4e-4)
+        hyd.advance(6e-4)
+        u[0] = 2.0 * math.cos(0.01 * k)
+        offline.advance(1e-3, u)
+    end = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(s.size_diff for s in end.compare_to(start, "filename")
+                if "hydraulics.py" in str(s.traceback) or "physics" in str(s.traceback))
+    assert grown < 2000, grown  # one 1-element array per call would be ~200 kB
