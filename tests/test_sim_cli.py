@@ -13,6 +13,7 @@ import pytest
 from ehs_rt.cli import main
 from ehs_rt.config import ConfigError
 from ehs_rt.control import ControllerGains, make_controller
+from ehs_rt.physics import ValveParams
 from ehs_rt.sim import AXIS_TABLES, axis_config, load_axis_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,6 +44,13 @@ def test_example_config_loads_and_equals_the_defaults():
     cfg = load_axis_config(ROOT / "examples" / "axis.toml")
     assert cfg.gains == ControllerGains()
     assert cfg.model == cfg.plant
+    assert cfg.valve == cfg.model_valve == ValveParams()
+    from ehs_rt.config import load_toml
+    from firmware_sim.config import ValveConfig, load_emulator_config
+    # every [valve] key is written out, the node's too, at its default
+    valve_t = load_toml(ROOT / "examples" / "axis.toml")["valve"]
+    assert set(valve_t) == set(ValveConfig.__dataclass_fields__)
+    assert load_emulator_config({"valve": valve_t}).valve == ValveConfig()
     assert cfg.trajectory is not None and cfg.trajectory.kind == "case1"
 
 
