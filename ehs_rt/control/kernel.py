@@ -23,7 +23,7 @@ from ehs_rt.control.command_filter import filter_advance
 from ehs_rt.control.compensation import xi_advance
 from ehs_rt.control.gains import (G_D11, G_D12, G_D21, G_D22, G_D31, G_D32, G_DISTCOMP,
                                   G_BM, G_CROSS, G_DP0, G_EF3, G_F2C, G_PLX, G_EF1, G_EF2, G_EK1,
-                                  G_EK2, G_EK3, G_EWD, G_K4, G_LOOK, G_S1A11, G_S2A11, G_SPOOL,
+                                  G_EK2, G_EK3, G_EWD, G_K4, G_RAMP, G_LOOK, G_S1A11, G_S2A11, G_SPOOL,
                                   G_THETA1, G_TV, G_UFF,
                                   G_K1, G_K2, G_K3, G_KD, G_KX3, G_KFF, G_KI, G_KP, G_LAT,
                                   G_OMEGA01, G_OMEGA02, G_T, G_TC,
@@ -157,6 +157,9 @@ def cf_step(block):
             e4 = xvp - 0.5 * (a3f + a3f_next)
             Tv = g[G_TV]
             u = xvp + Tv * (a3f_dot - g[G_K4] * e4 - g[G_CROSS] * gain * e3)
+            ramp = g[G_RAMP]
+            if t < ramp:  # faded in after a (re)start: no kick from the first errors
+                u = alpha3 + (t / ramp) * (u - alpha3)
             if u > umax:
                 u = umax
             elif u < -umax:

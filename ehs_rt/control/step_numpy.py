@@ -32,7 +32,7 @@ import numpy as np
 
 from ehs_rt.control.gains import (G_BM, G_CROSS, G_D11, G_D12, G_D21, G_D22, G_D31, G_D32,
                                   G_DISTCOMP, G_DP0, G_EF1, G_EF2, G_EF3, G_EK1, G_EK2, G_EK3,
-                                  G_EWD, G_F2C, G_K1, G_K2, G_K3, G_K4, G_KD, G_KFF, G_KI, G_KP,
+                                  G_EWD, G_F2C, G_K1, G_K2, G_K3, G_K4, G_KD, G_RAMP, G_KFF, G_KI, G_KP,
                                   G_KX3, G_LAT, G_LOOK, G_OMEGA01, G_OMEGA02, G_PLX, G_S1A11,
                                   G_S2A11, G_SPOOL, G_T, G_TC, G_THETA1, G_TV, G_UFF, G_UMIN,
                                   G_VELFREE, NG)
@@ -224,6 +224,7 @@ class NumpyStep:
         self.c_ef3 = np.array(g0[G_EF3])
         self.c_tv = np.array(g0[G_TV])
         self.c_k4, self.c_cross = np.array(g0[G_K4]), np.array(g0[G_CROSS])
+        self.ramp = float(g0[G_RAMP])
         self.sp = np.zeros((8, n))  # spool scratch rows
         self.f2s = np.zeros(n)  # f2 of a spool position
         self.zero = np.zeros(n)
@@ -314,6 +315,11 @@ class NumpyStep:
         sub(b, c, a)
         mul(a, self.c_tv, b)
         add(self.xvp, b, a)
+        t = self.block.item(0, S_T)
+        if t < self.ramp:  # faded in after a (re)start (kernel: the same)
+            sub(a, a3, b)
+            mul(b, t / self.ramp, c)
+            add(a3, c, a)
         np.maximum(a, self.umin, out=b)
         np.minimum(b, self.umax, out=u)
         self._segment(self.seg2, self.xvp, self.xvdp, u, self.xv, self.xvd, self.xv2)
