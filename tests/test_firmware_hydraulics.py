@@ -80,7 +80,7 @@ def test_a_5khz_spool_costs_nothing_in_the_closed_loop():
         ref = paper_reference(1)
         plant = Plant(valve=ValveParams(spool_model=model, natural_frequency_hz=fn))
         hyd = Hydraulics(plant)
-        ctrl = make_controller("cfvftc-adc", T=T, valve=plant.valve_obj)
+        ctrl = make_controller("cfvftc-adc", T=T, valve=IDEAL)  # the static-valve design
         n = int(round(dur / T))
         t = np.arange(n) * T
         x1d, x1d_dot = ref.sample(t)

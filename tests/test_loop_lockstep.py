@@ -2,8 +2,8 @@
 bus tracks within 1.2x of the offline simulation with the same rate and latency (so the
 DBC's quantisation and the start-up are the only differences: both run the same valve
 model), and 10 % random loss of LVDT frames is bridged by the observer's prediction: no
-fault, RMS within 2x of the lossless run. On the paper's static valve; the default 150 Hz
-valve is issue 10's (marked xfail until its controller lands).
+fault, RMS within 2x of the lossless run. On the paper's static valve and on the default
+150 Hz spool with the shipped, valve-aware controller.
 
 The emulator is driven in the loop's thread (``synchronous``): every SYNC is answered
 before the loop receives, so the machine's load cannot turn into missing samples; the
@@ -24,10 +24,6 @@ LATENCY = 0.4e-3   # the emulator's lockstep default, and the sim's --latency-us
 SAFETY = {"overrun_budget": 100000, "valve_status_timeout_s": 100.0}
 CFG = {"safety": SAFETY, "valve": {"spool_model": "ideal"}}
 DEFAULT_VALVE = {"safety": SAFETY}
-#: issue 10: the shipped gains limit-cycle on the default 150 Hz valve until the
-#: valve-aware controller lands (strict: an XPASS says it has, re-enable the test)
-DEFAULT_VALVE_LIMIT_CYCLES = pytest.mark.xfail(
-    strict=True, reason="issue 10: shipped gains limit-cycle on the default 150 Hz valve")
 
 
 def _runs(cfg):
@@ -51,7 +47,6 @@ def test_lockstep_tracks_like_the_offline_sim(ideal_runs):
     _tracks_like_the_offline_sim(*ideal_runs)
 
 
-@DEFAULT_VALVE_LIMIT_CYCLES
 def test_lockstep_tracks_like_the_offline_sim_on_the_default_valve():
     _tracks_like_the_offline_sim(*_runs(DEFAULT_VALVE))
 

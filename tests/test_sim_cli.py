@@ -12,7 +12,7 @@ import pytest
 
 from ehs_rt.cli import main
 from ehs_rt.config import ConfigError
-from ehs_rt.control import ControllerGains, make_controller
+from ehs_rt.control import design_gains, make_controller
 from ehs_rt.physics import ValveParams
 from ehs_rt.sim import AXIS_TABLES, axis_config, load_axis_config
 
@@ -42,7 +42,7 @@ def test_sim_json_and_plots(tmp_path, capsys):
 
 def test_example_config_loads_and_equals_the_defaults():
     cfg = load_axis_config(ROOT / "examples" / "axis.toml")
-    assert cfg.gains == ControllerGains()
+    assert cfg.gains == design_gains(ValveParams())  # derived from the default valve
     assert cfg.model == cfg.plant
     assert cfg.valve == cfg.model_valve == ValveParams()
     from ehs_rt.config import load_toml
@@ -99,7 +99,7 @@ def test_bad_config_exits_2_naming_the_key(tmp_path, capsys, toml, words):
 
 
 @pytest.mark.parametrize("argv, words", [
-    (["--rate", "100"], ["w1", "200", "rate > 200 Hz"]),
+    (["--rate", "100"], ["w1", "235", "rate > 235 Hz"]),
     (["--rate", "-3"], ["--rate", "valid"]),
     (["--duration", "-1"], ["--duration", "valid"]),
     (["--latency-us", "-5"], ["--latency-us", "valid"]),

@@ -1,6 +1,7 @@
 """Bus latency: the shipped gains stay stable and smooth for 0-0.6 ms at 1 kHz; the
 paper's gains fall into a +-10 V limit cycle from 0.2-0.3 ms. On the paper's static valve
-(the README's latency table); the default 150 Hz valve is issue 10's."""
+(the README's latency table); the valve-aware design on the default 150 Hz spool from 0 to
+0.8 ms."""
 
 from __future__ import annotations
 
@@ -11,17 +12,12 @@ from ehs_rt.sim import axis_config, simulate
 from ehs_rt.sim.reproduce import paper_axis
 
 LATENCIES_MS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
-#: issue 10: the shipped gains limit-cycle on the default 150 Hz valve until the
-#: valve-aware controller lands (strict: an XPASS says it has, re-enable the test)
-DEFAULT_VALVE_LIMIT_CYCLES = pytest.mark.xfail(
-    strict=True, reason="issue 10: shipped gains limit-cycle on the default 150 Hz valve")
 
 
-@pytest.mark.parametrize("valve", ["ideal", pytest.param("second_order",
-                                                         marks=DEFAULT_VALVE_LIMIT_CYCLES)])
 @pytest.mark.parametrize("case", [1, 2])
-def test_shipped_gains_survive_0_to_0_6_ms(case, valve):
-    cfg = axis_config({"valve": {"spool_model": valve}})
+def test_shipped_gains_survive_0_to_0_6_ms(case):
+    """The static-valve design (predictor D = 0.6 ms) on the paper's static valve."""
+    cfg = axis_config({"valve": {"spool_model": "ideal"}})
     base = simulate("cfvftc-adc", case=case, config=cfg).metrics["rms"]
     for d in LATENCIES_MS:
         m = simulate("cfvftc-adc", case=case, latency=d * 1e-3, config=cfg).metrics
@@ -30,6 +26,19 @@ def test_shipped_gains_survive_0_to_0_6_ms(case, valve):
         assert m["du_rms"] < 0.1, d  # no limit cycle in u (one is several volts)
         assert m["rms"] < 1.05 * base, d
         assert m["rms"] < (4.315e-6 if case == 1 else 8.065e-6), d  # the paper's Table 2/3
+
+
+@pytest.mark.parametrize("case", [1, 2])
+def test_valve_design_survives_0_to_0_8_ms(case):
+    """The valve-aware design (predictor and look-ahead at 0.4 ms) on the default 150 Hz
+    spool: smooth and within 5 % of its 0.4 ms figure from 0 to 0.8 ms."""
+    base = simulate("cfvftc-adc", case=case, latency=0.4e-3).metrics["rms"]
+    for d in LATENCIES_MS + (0.7, 0.8):
+        m = simulate("cfvftc-adc", case=case, latency=d * 1e-3).metrics
+        assert m["finite"] and m["saturated_fraction"] == 0.0, d
+        assert m["du_rms"] < 0.1, d
+        assert m["du_rms_after_1s"] < 0.01, d
+        assert m["rms"] < 1.05 * base, d
 
 
 def test_shipped_gains_beat_the_paper_gains_without_latency_too():

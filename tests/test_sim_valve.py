@@ -89,11 +89,45 @@ def test_paper_setup_is_one_switch_away():
     assert cfg.gains.latency == 0.0 and cfg.gains.k2 == 500.0
 
 
+@pytest.mark.parametrize("hz", [250.0, 1000.0, 5000.0])
+def test_faster_valves_get_a_design_that_holds(hz):
+    """250 Hz to 5 kHz, the true spool 0.7x and 1.3x the nominal: accurate and smooth."""
+    for true_hz in (0.7 * hz, 1.3 * hz):
+        cfg = {"valve": {"natural_frequency_hz": true_hz}, "model": {"natural_frequency_hz": hz}}
+        for case, limit in ((1, 4.3e-6), (2, 5.5e-6)):
+            m = run(case, cfg).metrics
+            assert m["rms"] <= limit and m["du_rms_after_1s"] <= 0.01, (hz, true_hz, case, m)
+
+
 def test_shipped_gains_follow_the_nominal_valve():
     assert design_gains(ValveParams(spool_model="ideal")) == ControllerGains()
-    slow, fast = design_gains(ValveParams()), design_gains(ValveParams(natural_frequency_hz=250.0))
-    assert slow != ControllerGains() and slow != fast
-    assert axis_config({}).gains == slow
-    assert axis_config({"model": {"natural_frequency_hz": 250.0}}).gains == fast
+    shipped = design_gains(ValveParams())
+    assert shipped != ControllerGains() and shipped.spool_model_scale == 0.87
+    # a spool faster than 1 kHz is modelled as a 1 kHz one
+    assert design_gains(ValveParams(natural_frequency_hz=2000.0)).spool_model_scale == 0.5
+    # predictor horizon and look-ahead follow the assumed latency
+    slow_bus = design_gains(ValveParams(), latency=0.7e-3)
+    assert slow_bus.latency == slow_bus.lookahead == 0.7e-3
+    assert axis_config({}).gains == shipped
+    assert axis_config({"controller": {"latency": 0.7e-3}}).gains == slow_bus
+    assert axis_config({"model": {"natural_frequency_hz": 2000.0}}).gains.spool_model_scale == 0.5
     # a [controller] key still overrides the derived value
     assert axis_config({"controller": {"k1": 123.0}}).gains.k1 == 123.0
+
+
+def test_the_controller_models_the_nominal_spool():
+    """Step 4's spool model (Tv, exact segments) comes from the nominal valve's wn and
+    zeta: a 250 Hz nominal valve packs a shorter Tv than the 150 Hz one."""
+    from ehs_rt.control import make_controller
+    from ehs_rt.control.gains import G_S2A11, G_SPOOL, G_TV
+    from ehs_rt.control.state import NS
+
+    def packed(hz):
+        return make_controller("cfvftc-adc", valve=ValveParams(natural_frequency_hz=hz)).block[0, NS:]
+
+    a, b = packed(150.0), packed(250.0)
+    assert a[G_SPOOL] == b[G_SPOOL] == 1.0
+    assert a[G_TV] == pytest.approx(2 * 0.7 / (2 * np.pi * 150.0 * 0.87))
+    assert b[G_TV] == pytest.approx(a[G_TV] * 150.0 / 250.0)
+    assert a[G_S2A11] != b[G_S2A11]
+    assert make_controller("cfvftc-adc", valve=ValveParams(spool_model="ideal")).block[0, NS + G_SPOOL] == 0.0

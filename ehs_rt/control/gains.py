@@ -108,34 +108,39 @@ class ControllerGains:
 #: docs/control.md ("The valve and the horizon"); w1 = omega01 sigma1 rises 100 -> 235 rad/s.
 SPOOL_OUTER = {"k1": 260.0, "k2": 125.0, "k3": 42.0, "omega01": 100.0, "delta11": 0.675,
                "delta31": 1.675, "tau1": 2250.0, "tau2": 2250.0}
-#: step 4 designs for a spool this much slower than the nominal one: a real spool slower
-#: than the model destabilises the loop, a faster one does not
-SPOOL_MODEL_SCALE = 0.87
-#: k4 and tau3 in units of the designed-for spool's equivalent delay Tv = 2 zeta / wn
-K4_TV, TAU3_TV = 5.46, 6.3
+#: step 4 designs for a spool this much slower than the nominal one (a real spool slower
+#: than the model destabilises the loop, a faster one does not) and for one no faster than
+#: SPOOL_MODEL_MAX_HZ (a faster spool settles within a period: modelled as that one)
+SPOOL_MODEL_SCALE, SPOOL_MODEL_MAX_HZ = 0.87, 1000.0
+#: step 4's gain and the bandwidth of its command filter [1/s] at the 1 kHz loop: per
+#: period k4 T = 3.2, tau3 T = 3.7 (twice k4 makes the spool model's own loop ring)
+SPOOL_K4, SPOOL_TAU3 = 3200.0, 3700.0
 #: bus latency the valve-aware design assumes when ``[controller] latency`` is not given [s]
 SPOOL_LATENCY = 0.4e-3
 
 
 def design_gains(valve: ValveParams | None = None, latency: float | None = None
                  ) -> ControllerGains:
-    """The shipped gains for a nominal valve and an assumed bus latency [s].
+    """The shipped gains of the 1 kHz loop for a nominal valve and a bus latency [s].
 
     The paper's static valve (``spool_model = "ideal"``) gets ``ControllerGains()``: the
-    paper's structure, latency predictor, early schedule (step 4 off). A second-order
-    spool (natural frequency wn, damping zeta) gets step 4 on, with
-    Tv = 2 zeta / (SPOOL_MODEL_SCALE wn), k4 = K4_TV / Tv, tau3 = TAU3_TV / Tv, the
-    predictor horizon and the reference look-ahead both the latency (default
-    :data:`SPOOL_LATENCY`), and the outer loop :data:`SPOOL_OUTER` (docs/control.md).
+    paper's structure, latency predictor, early schedule, step 4 off. A second-order spool
+    gets step 4 on, modelling the spool at f_m = min(SPOOL_MODEL_SCALE f_n,
+    SPOOL_MODEL_MAX_HZ) (its natural frequency f_n, damping zeta: Tv = 2 zeta / (2 pi f_m)),
+    ``SPOOL_K4``, ``SPOOL_TAU3``, the predictor horizon and the reference look-ahead both
+    the latency (default :data:`SPOOL_LATENCY`) and the outer loop :data:`SPOOL_OUTER`; all
+    of it robust from 105 to 1000 Hz of true spool (docs/control.md, "The valve and the
+    horizon").
     """
     valve = valve if valve is not None else ValveParams()
     if valve.ideal:
         base = ControllerGains()
         return base if latency is None else replace(base, latency=latency)
     D = SPOOL_LATENCY if latency is None else latency
-    tv = 2.0 * valve.damping / (SPOOL_MODEL_SCALE * valve.wn)
-    return ControllerGains(**SPOOL_OUTER, k4=K4_TV / tv, tau3=TAU3_TV / tv,
-                           spool_model_scale=SPOOL_MODEL_SCALE, latency=D, lookahead=D)
+    f_model = min(SPOOL_MODEL_SCALE * valve.natural_frequency_hz, SPOOL_MODEL_MAX_HZ)
+    return ControllerGains(**SPOOL_OUTER, k4=SPOOL_K4, tau3=SPOOL_TAU3,
+                           spool_model_scale=f_model / valve.natural_frequency_hz,
+                           latency=D, lookahead=D)
 
 
 def paper_gains() -> ControllerGains:
