@@ -4,6 +4,7 @@ step; bumpless reset."""
 from __future__ import annotations
 
 import tracemalloc
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -20,20 +21,41 @@ N_STEPS = 10_000
 IDEAL = ValveParams(spool_model="ideal")
 
 
+#: agreement bound of the two paths per controller: the baselines (numerical velocity,
+#: constant-bandwidth LESO) with the spool step amplify the last-bit differences of the two
+#: orders of arithmetic more over 3000 closed-loop steps (first difference 3e-12 relative,
+#: in the spool estimate, after 17 steps); test_agreement_bound_still_pins_k3 shows a
+#: 1e-7 relative change of k3 still breaks either bound
+TOL = {"cfvftc-adc": 1e-9, "cfvftc-dc": 1e-8, "cftc": 1e-8, "pid": 1e-9}
+
+
 @pytest.mark.parametrize("name, gains, n_steps",
                          [("cfvftc-adc", "default", N_STEPS), ("cfvftc-adc", "paper", N_STEPS)]
                          + [(n, "default", 3000) for n in CONTROLLERS if n != "cfvftc-adc"])
 def test_numba_matches_numpy_over_1e4_steps(name, gains, n_steps):
     """Each path closes the loop on its own plant (3 axes, different references, 3 %
-    dropped samples); commands and plant states must agree to 1e-9 relative (1e4 steps
+    dropped samples); commands and plant states must agree to TOL relative (1e4 steps
     for the proposed controller, 3000 for the others to keep the file fast)."""
+    _agreement(name, gains, n_steps)
+
+
+@pytest.mark.parametrize("name", ["cfvftc-adc", "cftc"])
+def test_agreement_bound_still_pins_k3(name):
+    """The same comparison with k3 changed by 1e-7 relative in the numpy path fails."""
+    with pytest.raises(AssertionError):
+        _agreement(name, "default", 3000, k3_scale=1.0 + 1e-7)
+
+
+def _agreement(name, gains, n_steps, k3_scale=1.0):
     N_STEPS = n_steps
     g = paper_gains() if gains == "paper" else None
     valve = ValveParams(spool_model="ideal") if gains == "paper" else ValveParams()  # the
     # paper's setup is its static valve; the shipped gains run the spool step on the default
     n = 3
     a = make_controller(name, n_axes=n, gains=g, backend="numba", valve=valve)
-    b = make_controller(name, n_axes=n, gains=g, backend="numpy", valve=valve)
+    gb = None if k3_scale == 1.0 else replace(a.gains, k3=a.gains.k3 * k3_scale)
+    b = make_controller(name, n_axes=n, gains=gb or g, backend="numpy", valve=valve)
+    tol = TOL[name]
     assert a.backend == "numba" and b.backend == "numpy"
     pa, pb = Plant(n_axes=n, valve=valve), Plant(n_axes=n, valve=valve)
     t = np.arange(N_STEPS) * 1e-3
@@ -55,15 +77,16 @@ def test_numba_matches_numpy_over_1e4_steps(name, gains, n_steps):
         pb.advance(1e-3, ub[k])
         np.maximum(size, np.abs(b.state), out=size)
     assert np.max(np.abs(ub)) > 0.1  # the run actually commands the valve
-    assert np.max(np.abs(ua - ub)) <= 1e-9 * np.max(np.abs(ub))
-    assert np.max(np.abs(pa.x - pb.x)) <= 1e-9 * np.max(np.abs(pb.x))
-    for attr in ("x2_hat", "xe1_hat", "x3_hat", "xe2_hat", "alpha1", "alpha2", "e1", "xi1"):
+    assert np.max(np.abs(ua - ub)) <= tol * np.max(np.abs(ub))
+    assert np.max(np.abs(pa.x - pb.x)) <= tol * np.max(np.abs(pb.x))
+    for attr in ("x2_hat", "xe1_hat", "x3_hat", "xe2_hat", "alpha1", "alpha2", "e1", "xi1",
+                 "xv_hat", "alpha3", "e4"):
         va, vb = getattr(a, attr), getattr(b, attr)
-        assert np.allclose(va, vb, rtol=1e-9, atol=1e-9 * (np.max(np.abs(vb)) + 1e-30)), attr
+        assert np.allclose(va, vb, rtol=tol, atol=tol * (np.max(np.abs(vb)) + 1e-30)), attr
     # every column of the state, diagnostics included (the numpy step writes them as it goes),
     # relative to the column's size over the run
     scale = np.max(size, axis=0) + 1e-30
-    assert np.max(np.abs(a.state - b.state) / scale) <= 1e-9
+    assert np.max(np.abs(a.state - b.state) / scale) <= tol
     assert a.t == pytest.approx(N_STEPS * 1e-3) and b.t == pytest.approx(N_STEPS * 1e-3)
 
 

@@ -72,7 +72,7 @@ def test_ideal_valve_keeps_todays_figures_exactly(tmp_path, case, rms):
 def test_sim_json_reports_the_true_valve_and_the_late_command_change(tmp_path):
     cfg, out = tmp_path / "v.toml", tmp_path / "out.json"
     cfg.write_text("[valve]\nnatural_frequency_hz = 250.0\ndamping = 0.6\n"
-                   "[model]\nnatural_frequency_hz = 140.0\n")
+                   "[model]\nnatural_frequency_hz = 220.0\n")
     assert main(["sim", "--case", "1", "--duration", "2", "--config", str(cfg),
                  "--json", str(out)]) == 0
     data = json.loads(out.read_text())
@@ -80,7 +80,8 @@ def test_sim_json_reports_the_true_valve_and_the_late_command_change(tmp_path):
                              "damping": 0.6, "stroke_limit_pct": 100.0,
                              "slew_limit_pct_per_ms": 0.0}
     res = simulate("cfvftc-adc", case=1, duration=2.0, config=axis_config(
-        {"valve": {"natural_frequency_hz": 250.0, "damping": 0.6}}))
+        {"valve": {"natural_frequency_hz": 250.0, "damping": 0.6},
+         "model": {"natural_frequency_hz": 220.0}}))  # the same axis as the file
     u = res.channel("u")
     du = np.diff(u)[res.t[1:] >= 1.0]
     assert data["du_rms_after_1s"] == pytest.approx(float(np.sqrt(np.mean(du * du))), rel=1e-12)

@@ -69,7 +69,7 @@ def spool_segment_advance(xv, xvd, u, g, c):
     e0 = xv - u
     e = g[c] * e0 + g[c + 1] * xvd
     v = g[c + 2] * e0 + g[c + 3] * xvd
-    return u + e, v, u + g[c + 4] * e0 + g[c + 5] * xvd
+    return u + e, v, u + (g[c + 4] * e0 + g[c + 5] * xvd)
 
 
 @njit
