@@ -1,0 +1,208 @@
+"""What the loop puts on the bus, decoded with cantools straight from the DBC (not the
+loop's own codecs), against what it recorded in the same cycle:
+
+- Valve_Command: spool percent = clip(10 u, +-100) (u in V, 10 V = 100 % of the G761
+  input), the control word and the hold setpoint of the row;
+- x3 = A (P_A - P_B) / m from the Pressure frame the loop took in that cycle;
+- Controller_Status: state, fault code, e1 saturated to the signal's range, overruns;
+  sent in the cycles k = 0 mod ``status_every`` (the DBC's 10 ms at 1 kHz);
+- Controller_Estimates: the observer's estimates, saturated symmetrically to +-the
+  signal's maximum;
+- the controller heartbeat: NMT state (5 in ACTIVE, 127 otherwise), every 100 ms of wall
+  clock (the DBC's GenMsgCycleTime) = every 20th deadline at time scale 5.
+
+The rig's LVDT stays at 0 while paper case 1 moves away, so one run has small and
+saturated tracking errors and commands; the pressures change every cycle so a sample
+matched to the wrong cycle shows; a valve fault at the end covers FAULT. Nothing here
+depends on timing: a deadline a loaded machine skips is simply a cycle without a row.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import cantools
+import numpy as np
+import pytest
+
+from ehs_rt.can.codec import DEFAULT_DBC
+from ehs_rt.runtime.responder import ScriptedRig
+from ehs_rt.runtime.supervisor import Fault, State
+
+TS = 5.0                 #: time scale: 5 ms wall-clock cycles at 1 kHz
+RATE_HZ = 1000.0
+DB = cantools.database.load_file(str(DEFAULT_DBC))
+ID = {name: DB.get_message_by_name(name).frame_id for name in
+      ("SYNC", "Valve_Command", "Pressure", "Controller_Status", "Controller_Estimates",
+       "Heartbeat_Controller")}
+
+
+class Tap:
+    """The loop's bus, logging every frame it sends and receives, in order."""
+
+    def __init__(self, bus: Any) -> None:
+        self.bus = bus
+        self.log: list[tuple[str, int, bytes]] = []
+
+    def send(self, msg: Any, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+        self.log.append(("tx", msg.arbitration_id, bytes(msg.data)))
+
+    def recv(self, timeout: float | None = None) -> Any:
+        msg = self.bus.recv(timeout)
+        if msg is not None:
+            self.log.append(("rx", msg.arbitration_id, bytes(msg.data)))
+        return msg
+
+
+@dataclass
+class Cycle:
+    """The frames between SYNC(k) and the next SYNC, decoded (one cycle of the loop)."""
+
+    sync: int
+    tx: dict[int, list[dict]] = field(default_factory=dict)
+    rx: dict[int, list[dict]] = field(default_factory=dict)
+
+
+def _decode(fid: int, data: bytes) -> dict:
+    return DB.decode_message(fid, data, decode_choices=False, scaling=True)
+
+
+def _cycles(log: list[tuple[str, int, bytes]]) -> list[Cycle]:
+    out: list[Cycle] = []
+    for way, fid, data in log:
+        if way == "tx" and fid == ID["SYNC"]:
+            out.append(Cycle(sync=data[0]))
+        elif out:
+            side = out[-1].tx if way == "tx" else out[-1].rx
+            side.setdefault(fid, []).append(_decode(fid, data))
+    return out
+
+
+@pytest.fixture(scope="module")
+def run() -> tuple[dict, list[Cycle], ScriptedRig, dict]:
+    rig = ScriptedRig({"loop": {"time_scale": TS, "rate_hz": RATE_HZ, "stats_interval_s": 0},
+                       "safety": {"ready_cycles": 5, "max_missing": 1000,
+                                  "valve_status_timeout_s": 100.0, "overrun_budget": 10**6}},
+                      p_a=3.6e6, p_b=3.4e6)
+    tap = Tap(rig.loop.bus)
+    rig.loop.bus = tap
+    marks: dict[str, int] = {}
+
+    def hook(loop, nodes):
+        nodes.p_a = 3.6e6 + 5e3 * (loop.cycles % 37)   # a new pressure every cycle
+        if loop.sv.state == State.ACTIVE and "active" not in marks:
+            marks["active"] = loop.cycles
+        if "active" in marks and loop.cycles >= marks["active"] + 320 and "fault" not in marks:
+            marks["fault"] = loop.cycles
+            nodes.valve_fault = 3
+        if "fault" in marks and loop.cycles >= marks["fault"] + 40:
+            loop.stop()
+
+    rig.run(max_cycles=3000, hook=hook)
+    data = rig.close()
+    cycles = _cycles(tap.log)
+    assert len(cycles) == len(data["k"])  # one SYNC per recorded cycle
+    assert "fault" in marks, marks
+    return data, cycles, rig, marks
+
+
+def test_every_cycle_sends_sync_k_and_one_valve_command(run):
+    data, cycles, _, _ = run
+    k = data["k"].astype(int)
+    assert [c.sync for c in cycles] == list(k & 0xFF)
+    # the last cycle's segment also holds the shutdown commands
+    assert all(len(c.tx.get(ID["Valve_Command"], [])) == 1 for c in cycles[:-1])
+
+
+def test_valve_command_is_ten_percent_per_volt_of_the_recorded_u(run):
+    data, cycles, rig, _ = run
+    lsb = 100.0 / 16384  # 16384 counts = 100 %
+    u = data["u"]
+    for i, c in enumerate(cycles):
+        cmd = c.tx[ID["Valve_Command"]][0]
+        assert cmd["SpoolSetpoint"] == pytest.approx(np.clip(10.0 * u[i], -100.0, 100.0),
+                                                     abs=0.5 * lsb + 1e-9), (i, u[i])
+        assert cmd["ControlWord"] == data["control_word"][i]
+        assert cmd["HoldSetpoint"] == pytest.approx(rig.settings.safety.hold_setpoint,
+                                                    abs=0.5 * lsb)
+    active = data["state"] == int(State.ACTIVE)
+    # the run covers commands inside the range and saturated ones
+    assert np.sum(active & (np.abs(u) > 0.5) & (np.abs(u) < 9.5)) >= 5
+    assert np.sum(active & (np.abs(u) >= 10.0 - 1e-9)) >= 5
+
+
+def test_x3_is_a_times_the_load_pressure_over_m_from_the_frame_of_the_cycle(run):
+    data, cycles, rig, _ = run
+    model = rig.setup.axis.model
+    matched = 0
+    for i, c in enumerate(cycles):
+        if not data["have_p"][i]:
+            continue
+        own = [f for f in c.rx.get(ID["Pressure"], []) if f["Counter"] == c.sync]
+        assert own, f"cycle {i}: have_p without Pressure({c.sync})"
+        p_a, p_b = own[-1]["P_A"], own[-1]["P_B"]
+        assert (data["p_a"][i], data["p_b"][i]) == (p_a, p_b)
+        assert data["x3"][i] == pytest.approx(model.A * (p_a - p_b) / model.m, rel=1e-12)
+        matched += 1
+    assert matched >= 0.5 * len(cycles)
+    assert len(set(data["x3"][data["have_p"] == 1])) > 10  # the pressures did change
+    # Table 1: A / m = 2e-4 / 40 = 5e-6 m^2/kg, 0.2 MPa of load pressure = 1 m/s^2
+    assert model.A / model.m == pytest.approx(5e-6, rel=1e-12)
+
+
+def test_controller_status_carries_state_fault_saturated_e1_and_overruns(run):
+    data, cycles, rig, marks = run
+    every = rig.settings.loop.status_every
+    # the DBC's cycle time of Controller_Status (10 ms) at the nominal 1 kHz
+    assert every == DB.get_message_by_name("Controller_Status").cycle_time * RATE_HZ / 1000
+    k = data["k"].astype(int)
+    lsb = 1e-7
+    lo, hi = -0.0032768, 0.0032767
+    n_in = n_sat = n_fault = 0
+    for i, c in enumerate(cycles):
+        status = c.tx.get(ID["Controller_Status"], [])
+        assert len(status) == (1 if k[i] % every == 0 else 0), (i, k[i])
+        if not status:
+            continue
+        s = status[0]
+        state = int(data["state"][i])
+        assert s["State"] == state
+        assert s["FaultCode"] == (data["fault"][i] if state == int(State.FAULT) else 0)
+        assert s["Overruns"] == min(data["overruns"][i], 65535)
+        e1 = data["e1"][i]
+        assert s["TrackingError"] == pytest.approx(min(max(e1, lo), hi), abs=0.5 * lsb + 1e-12)
+        n_in += state == int(State.ACTIVE) and 1e-5 < abs(e1) < 3e-3
+        n_sat += abs(e1) > 4e-3
+        n_fault += s["FaultCode"] == int(Fault.VALVE_FAULT)
+        est = c.tx[ID["Controller_Estimates"]][0]
+        assert est["x2_hat"] == pytest.approx(np.clip(data["x2_hat"][i], -3.2767, 3.2767),
+                                              abs=0.5e-4 + 1e-12)
+        assert est["xe1_hat"] == pytest.approx(np.clip(data["xe1_hat"][i], -32.767, 32.767),
+                                               abs=0.5e-3 + 1e-12)
+        assert est["xe2_hat"] == pytest.approx(np.clip(data["xe2_hat"][i], -327.67, 327.67),
+                                               abs=0.5e-2 + 1e-12)
+    assert n_in >= 3 and n_sat >= 3 and n_fault >= 1, (n_in, n_sat, n_fault)
+    # the loop saturates before packing: no frame took the codec's slow, saturating path
+    loop = rig.loop
+    assert [c.saturated for c in (loop.c_cmd, loop.c_status, loop.c_est, loop.c_hb)] == [0] * 4
+
+
+def test_heartbeat_every_100_ms_with_the_nmt_state(run):
+    data, cycles, _, _ = run
+    period_ms = DB.get_message_by_name("Heartbeat_Controller").cycle_time
+    assert period_ms == 100
+    every = round(period_ms / (1000.0 / RATE_HZ * TS))  # 100 ms / 5 ms = 20 deadlines
+    assert every == 20
+    k = data["k"].astype(int)
+    sent = []
+    for i, c in enumerate(cycles):
+        hb = c.tx.get(ID["Heartbeat_Controller"], [])
+        assert len(hb) == (1 if k[i] % every == 0 else 0), (i, k[i])
+        if hb:
+            sent.append(k[i])
+            active = data["state"][i] == int(State.ACTIVE)
+            assert hb[0]["NMTState"] == (5 if active else 127)
+    assert len(sent) >= 10
+    assert set(np.diff(sent)) <= set(range(every, 10**6, every))  # whole periods apart
