@@ -50,6 +50,12 @@ def _demo(tmp_path, capsys, *extra: str) -> tuple[int, dict, str]:
     return rc, json.loads(js.read_text()), out.out + out.err
 
 
+#: a run whose emulator thread answered more than this fraction of the cycles past their
+#: window was starved of the GIL: its accuracy says nothing about the loop
+LATE_OK = 0.01
+
+
+@pytest.mark.timing
 @pytest.mark.parametrize("thread", [False, True], ids=["in-loop-emulator", "emulator-thread"])
 def test_demo_real_time(tmp_path, capsys, sim, thread):
     plots = tmp_path / "plots"
@@ -82,23 +88,25 @@ def test_demo_real_time(tmp_path, capsys, sim, thread):
             starved = (st["cycle_us"]["max"] >= 10e3 or d["overruns"] > 0
                        or d["late_frames"] > 0)
             assert starved, (d["last_fault"], d["overruns"], d["late_frames"])
-        print(f"demo faulted {d['last_fault']} on a starved machine (valve "
-              f"{d['valve_fault_code']}, longest miss run {st['longest_miss_run']}, "
-              f"{d['overruns']} overruns, {d['late_frames']} late frames)")
-        return
+        pytest.skip(f"accuracy not checkable: the demo faulted {d['last_fault']} on a "
+                    f"starved machine (valve {d['valve_fault_code']}, longest miss run "
+                    f"{st['longest_miss_run']}, {d['overruns']} overruns, "
+                    f"{d['late_frames']} late frames)")
     assert rc == 0 and d["state"] == "ACTIVE"
     # missed deadlines are predicted over (the controller's time base stays the plant's)
     # and every sample is carried back to its t_k: a run that missed no more than
     # MISSED_OK of its deadlines (this machine at its usual load: 1-6 %) is held to
     # RMS_FACTOR x the offline sim. Beyond that (other work saturating both vCPUs: 15-27 %
     # missed, in bursts) the shipped gains, which tolerate up to 0.7 ms of sample-to-
-    # command delay, can fall into a limit cycle: that run reports what it got.
+    # command delay, can fall into a limit cycle: that run is skipped with its figures.
     assert d["skip_predicted"] <= d["missed_cycles"]
     missed = d["missed_cycles"] / (d["cycles"] + d["missed_cycles"])
-    if thread or missed > MISSED_OK:
-        print(f"demo real time: {missed:.1%} of the deadlines missed, e1 RMS after 3 s "
-              f"{d['rms_after_3s']} m (sim {sim.metrics['rms_after_3s']:.3g} m)")
-        return
+    late = d["late_frames"] / d["cycles"]
+    if missed > MISSED_OK or late > LATE_OK:
+        pytest.skip(f"accuracy not checkable: this machine missed {missed:.1%} of the "
+                    f"deadlines (> {MISSED_OK:.0%}) or answered {late:.1%} of the cycles "
+                    f"late (> {LATE_OK:.0%}); e1 RMS after 3 s {d['rms_after_3s']} m "
+                    f"(sim {sim.metrics['rms_after_3s']:.3g} m)")
     ratio = d["rms_after_3s"] / sim.metrics["rms_after_3s"]
     print(f"demo real time: {missed:.1%} of the deadlines missed, e1 RMS after 3 s "
           f"{ratio:.2f}x the offline sim (acceptance: 2x)")

@@ -17,10 +17,11 @@ def test_bench_loop_reports_both_modes(tmp_path, capsys):
     for mode in ("back_to_back", "after_wake"):
         r = d[mode]
         assert r["late_frames"] == 0  # every answer was taken in its own cycle
-        for series in ("cycle_us", "compute_us", "s2c_us"):
+        # ... and every cycle took both of its samples: what is timed is the work on
+        # answers that were there when SYNC went out, never a receive timeout
+        assert r["missing_samples"] == 0
+        for series in ("cycle_us", "compute_us", "s2c_us", "rx_wait_us"):
             assert 0 < r[series]["median"] <= r[series]["p99"] <= r[series]["max"]
-        # the receive never waited: the answers were there when SYNC went out
-        assert r["rx_wait_us"]["median"] < r["cycle_us"]["median"]
     assert "after_wake" in out and "back_to_back" in out
     assert d["mean_abs_u"] > 0  # the controller did step
 

@@ -79,29 +79,36 @@ INJECT = {
 def _run_fault(kind: str, safe_state: str, rig: ScriptedRig, inject, clear, reset,
                tick=None) -> None:
     """Run: ACTIVE for 20 cycles, inject, 25 cycles later clear the cause, 5 cycles later
-    reset, then run until ACTIVE again."""
-    marks: dict[str, int] = {}
+    reset, then run until ACTIVE again. Counted in cycles run (rows), not deadlines: a
+    deadline a loaded machine skips is no row, so the latched stretch is 30 rows on any
+    machine."""
+    marks: dict[str, int] = {}  # row index of each event
+    k_of: dict[str, int] = {}   # its cycle index k
 
     def hook(loop, nodes):
         if tick is not None:
             tick(loop, nodes)
-        k = loop.k
+        row = loop.cycles - 1  # this cycle's row
         sv = loop.sv
+
+        def mark(name: str) -> None:
+            marks[name], k_of[name] = row, loop.k
+
         if sv.state == State.ACTIVE and "active" not in marks:
-            marks["active"] = k
-        if "active" in marks and k >= marks["active"] + 20 and "inject" not in marks:
-            marks["inject"] = k
+            mark("active")
+        if "active" in marks and row >= marks["active"] + 20 and "inject" not in marks:
+            mark("inject")
             inject(loop, nodes)
         if sv.state == State.FAULT and "fault" not in marks:
-            marks["fault"] = k
-        if "fault" in marks and k >= marks["fault"] + 25 and "clear" not in marks:
-            marks["clear"] = k
+            mark("fault")
+        if "fault" in marks and row >= marks["fault"] + 25 and "clear" not in marks:
+            mark("clear")
             clear(loop, nodes)  # the cause goes away; the fault stays latched
-        if "clear" in marks and k >= marks["clear"] + 5 and "reset" not in marks:
-            marks["reset"] = k
+        if "clear" in marks and row >= marks["clear"] + 5 and "reset" not in marks:
+            mark("reset")
             reset(loop, nodes)
         if "reset" in marks and sv.state == State.ACTIVE and "again" not in marks:
-            marks["again"] = k
+            mark("again")
             loop.stop()
 
     rig.run(max_cycles=1000, hook=hook)
@@ -110,21 +117,22 @@ def _run_fault(kind: str, safe_state: str, rig: ScriptedRig, inject, clear, rese
     assert "fault" in marks, f"{kind}: no fault; marks {marks}"
     assert sv.last_fault == Fault[kind], f"expected {kind}, got {Fault(sv.last_fault).name}"
     # the cycle the fault was detected in already commanded the safe state on the bus
-    k_det = marks["fault"]
+    k_det = k_of["fault"]
+    assert data["k"][marks["fault"]] == k_det
     cmds = [c for c in rig.nodes.commands if c[0] == (k_det & 0xFF)]
     assert cmds, f"no Valve_Command after SYNC({k_det})"
     assert cmds[-1][1] == SAFE[safe_state], (kind, cmds[-1])  # (-1: counters wrap at 256)
     if safe_state == "hold":
         assert cmds[-1][3] == 0.0  # hold setpoint
-    # latched until the reset: every recorded cycle from detection to reset is FAULT + safe
+    # latched until the reset: every row from detection to the reset's is FAULT + safe
     assert "reset" in marks, f"{kind}: run ended before the reset; marks {marks}"
-    k = data["k"]
-    latched = (k >= k_det) & (k < marks["reset"])
-    assert latched.sum() >= 10  # (deadlines a loaded machine skipped are not rows)
+    latched = slice(marks["fault"], marks["reset"] + 1)
+    assert marks["reset"] - marks["fault"] == 30
     assert np.all(data["state"][latched] == int(State.FAULT))
     assert np.all(data["fault"][latched] == int(Fault[kind]))
     assert np.all(data["control_word"][latched] == SAFE[safe_state])
     assert np.all(data["u"][latched] == 0.0)
+    assert data["state"][marks["fault"] - 1] != int(State.FAULT)  # it was detected there
     # after the reset the loop closes again (READY -> ACTIVE, bumpless: e1 starts at 0)
     assert "again" in marks, f"{kind}: not ACTIVE again after reset; marks {marks}"
     assert sv.state == State.ACTIVE and sv.fault_count == 1

@@ -1,5 +1,6 @@
 """Bus latency: the shipped gains stay stable and smooth for 0-0.6 ms at 1 kHz; the
-paper's gains fall into a +-10 V limit cycle from 0.2-0.3 ms (equations.md)."""
+paper's gains fall into a +-10 V limit cycle from 0.2-0.3 ms (docs/control.md, "Latency
+robustness"); the delayed command acts on the plant exactly when the delay model says."""
 
 from __future__ import annotations
 
@@ -36,7 +37,31 @@ def test_paper_gains_limit_cycle_at_0_4_ms():
     assert m["rms"] > 1e-4
 
 
-def test_latency_changes_the_plant_input_timing():
-    a = simulate("cfvftc-adc", case=1, duration=2.0, latency=0.0, gains=paper_gains())
-    b = simulate("cfvftc-adc", case=1, duration=2.0, latency=0.25e-3, gains=paper_gains())
-    assert a.metrics["rms"] != b.metrics["rms"]
+@pytest.mark.parametrize("latency", [0.25e-3, 1.25e-3])
+def test_the_command_of_t_k_acts_from_t_k_plus_d(latency):
+    """D = n T + r: the plant runs [t_k, t_k + r) on u_{k-n-1} and [t_k + r, t_{k+1}) on
+    u_{k-n}. Replaying the recorded commands that way on a fresh plant from each recorded
+    state reproduces the next recorded state; the command of t_k applied at once does not."""
+    import numpy as np
+
+    from ehs_rt.physics import Plant
+    from ehs_rt.sim.loop import R_U, R_X1, R_X3
+
+    T = 1e-3
+    res = simulate("cfvftc-adc", case=1, duration=0.5, latency=latency, gains=paper_gains())
+    x, u = res.rec[:, 0, R_X1:R_X3 + 1], res.rec[:, 0, R_U]
+    n = int(latency // T + 1e-9)
+    r = latency - n * T
+    plant = Plant()
+    worst = wrong = 0.0
+    for k in range(n + 1, len(u) - 1, 7):
+        plant.reset(x[k][None, :].copy(), t0=k * T)
+        plant.advance(r, u[k - n - 1:k - n])
+        plant.advance(T - r, u[k - n:k - n + 1])
+        scale = np.abs(x[k + 1] - x[k]) + 1e-12
+        worst = max(worst, float(np.max(np.abs(plant.x[0] - x[k + 1]) / scale)))
+        plant.reset(x[k][None, :].copy(), t0=k * T)
+        plant.advance(T, u[k:k + 1])  # no latency
+        wrong = max(wrong, float(np.max(np.abs(plant.x[0] - x[k + 1]) / scale)))
+    assert worst < 1e-6, worst
+    assert wrong > 1e-2, wrong

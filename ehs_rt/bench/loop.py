@@ -76,9 +76,11 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc") -> dict[str, A
             k += 1
         if loop.sv.state != State.ACTIVE:
             raise RuntimeError(f"loop did not reach ACTIVE ({loop.sv.state.name})")
+        rows: dict[str, tuple[int, int]] = {}
         for mode, spacing_ns in (("back_to_back", 0), ("after_wake", 1_000_000)):
             loop.stats = LoopStats(1e-3)
             late_before = loop.late_frames
+            first_row = loop.cycles
             t = monotonic_ns()
             for _ in range(n_cycles):
                 # after a wake: 1 ms after the previous deadline, but never already a period
@@ -96,11 +98,17 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc") -> dict[str, A
                 res[name] = {"median": p50, "p99": p99, "max": h.max}
             res["overruns"] = st.overruns
             res["late_frames"] = int(loop.late_frames - late_before)
+            rows[mode] = (first_row, loop.cycles)
             out[mode] = res
         out["state"] = loop.sv.state.name
         out["mean_abs_u"] = float(np.abs(loop.ctrl.u).mean())
     finally:
-        rig.close()
+        data = rig.close()
+    for mode, (a, b) in rows.items():
+        # cycles without both samples of their own SYNC (the answers are queued at SYNC:
+        # any is a loop that did not take what was there)
+        both = (data["have_y"][a:b] != 0) & (data["have_p"][a:b] != 0)
+        out[mode]["missing_samples"] = int(np.sum(~both))
     return out
 
 
