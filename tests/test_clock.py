@@ -11,6 +11,8 @@ from ehs_rt.runtime import clock
 from ehs_rt.runtime.clock import monotonic_ns, next_deadline, sleep_until_ns
 
 MS = 1_000_000
+#: the clock itself can only be tested on the real clock
+pytestmark = pytest.mark.timing
 
 
 def test_wakes_at_or_after_the_deadline_and_reports_the_lateness() -> None:

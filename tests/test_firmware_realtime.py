@@ -152,6 +152,7 @@ def test_out_of_range_position_is_flagged_and_clamped(rig):
     assert ctl.received["LVDT_Position"][0]["OutOfRange"] == 0
 
 
+@pytest.mark.timing
 def test_thread_answers_every_sync_and_follows_the_wall_clock(rig):
     # a generous watchdog: this machine's 2 shared cores give the script gaps of 15+ ms
     emu, ctl = rig(valve=ValveConfig(watchdog_s=0.3))

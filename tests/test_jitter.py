@@ -60,6 +60,7 @@ def _exact(xs: np.ndarray, q: float) -> float:
     return float(s[max(1, math.ceil(q / 100.0 * len(s) - 1e-9)) - 1])
 
 
+@pytest.mark.timing
 def test_no_drift_cycles_match_elapsed_time(run) -> None:
     res, _ = run
     stats, k = res.stats, res.data["k"]

@@ -58,6 +58,7 @@ def _slow_step_rig(delay_periods: float, slow_steps: set[int], reference_time: s
     return rig, ctrl
 
 
+@pytest.mark.timing
 def test_no_drift_over_5_s():
     """Deadlines are t_0 + k P: after 5 s the cycle index is elapsed / P within one cycle,
     and every deadline was either run or counted as missed."""
