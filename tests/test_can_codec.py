@@ -19,7 +19,7 @@ CODECS = load_codecs()
 DB = cantools.database.load_file(str(DEFAULT_DBC), strict=True)
 NAMES = list(CODECS)
 
-#: the frame table of DESIGN.md section 2 (name -> id)
+#: the frame table of docs/design.md, "Frames" (name -> id)
 FRAME_TABLE = {
     "EStop": 0x010, "SYNC": 0x080, "LVDT_Position": 0x190, "Pressure": 0x191,
     "Valve_Command": 0x220, "Valve_Status": 0x1A0, "Controller_Status": 0x181,

@@ -10,7 +10,7 @@ from ehs_rt.physics import DisturbanceParams, Plant, PlantParams, chamber_pressu
 from ehs_rt.physics.plant import rk4_advance
 
 
-def test_table1_derived_constants_match_equations_md():
+def test_table1_derived_constants_match_the_paper():
     p = PlantParams()
     row = pack_params(p)[0]
     assert p.theta1 == pytest.approx(400.0)

@@ -1,8 +1,8 @@
 """``ehs-rt run``: the controller daemon on a CAN bus.
 
 Closes the loop on the axis: every period it sends SYNC, collects the LVDT and pressure
-frames, runs one control step and sends the valve command (DESIGN.md §3); the safety
-supervisor latches faults and commands the valve's safe state (§4). Statistics print once
+frames, runs one control step and sends the valve command (docs/design.md); the safety
+supervisor latches faults and commands the valve's safe state. Statistics print once
 a second and at exit. SIGINT/SIGTERM: DISABLED on the bus, recording flushed, summary,
 exit 0. SIGUSR1 (or an EStop RESET frame) resets a latched fault.
 

@@ -5,7 +5,7 @@ solution alpha_f+ = alpha + (alpha_f - alpha) exp(-tau T). Explicit Euler instea
 pole at 1 - tau T, which is -1 for tau = 2000 at 1 kHz (a 500 Hz oscillation).
 The derivative the control law uses is the one consistent with that update,
 (alpha_f+ - alpha_f) / T: the continuous formula tau (alpha - alpha_f) overestimates it
-2.3x at 1 kHz and drives u into a limit cycle (``equations.md``).
+2.3x at 1 kHz and drives u into a limit cycle (docs/control.md, eq. 21).
 
 The errors e2, e3 (eq. 22) take the filter output at mid-period, (alpha_f(t_k) +
 alpha_f(t_k + T)) / 2: for a ramp the discrete filter then lags its input by 0.66 T,

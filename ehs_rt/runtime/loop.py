@@ -1,4 +1,4 @@
-"""The SYNC-driven fixed-rate control loop (DESIGN §3).
+"""The SYNC-driven fixed-rate control loop (docs/design.md, "The cycle").
 
 Cycle k, wall-clock deadline ``t_k = t_0 + k P`` on CLOCK_MONOTONIC (``P`` = T times the
 time scale; the control law always steps with its nominal T):
@@ -195,7 +195,7 @@ class ChunkedReference:
 
 
 class ControlLoop:
-    """One controller node on one bus: the cycle of DESIGN §3 around a controller.
+    """One controller node on one bus: the cycle of docs/design.md around a controller.
 
     :param bus: a python-can bus (receive filters set by the CAN layer).
     :param codecs: the CAN layer's precompiled codecs by message name.

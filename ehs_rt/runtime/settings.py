@@ -36,7 +36,7 @@ from ehs_rt.sim.config import AXIS_TABLES
 
 @dataclass(frozen=True)
 class LoopSettings:
-    """``[loop]``: rate, sample window, mode and pacing of the fixed-rate loop (DESIGN §3)."""
+    """``[loop]``: rate, sample window, mode and pacing of the fixed-rate loop (docs/design.md)."""
 
     rate_hz: float = param(1000.0, "Hz", ge=1, le=10000, doc="control rate 1/T")
     sample_window: float = param(0.4, "periods", gt=0, lt=1,
@@ -94,7 +94,7 @@ class LoopSettings:
 
 @dataclass(frozen=True)
 class SafetySettings:
-    """``[safety]``: fault budgets, the safe command, start-up and reset behaviour (DESIGN §4)."""
+    """``[safety]``: fault budgets, the safe command, start-up and reset behaviour (docs/design.md)."""
 
     max_missing: int = param(3, "cycles", ge=0, le=1000,
                              doc="consecutive cycles predicted without a sample, then SENSOR_TIMEOUT")

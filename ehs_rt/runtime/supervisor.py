@@ -1,6 +1,6 @@
 """The safety supervisor: controller states, fault detection, the valve command to send.
 
-States (DESIGN §4, ``Controller_Status.State`` of the DBC)::
+States (docs/design.md, "Safety"; ``Controller_Status.State`` of the DBC)::
 
     INIT --sensors fresh, valve healthy--> READY --auto start / start()--> ACTIVE
       ^                                     |  ^                             |
