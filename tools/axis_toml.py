@@ -1,0 +1,184 @@
+"""Write ``examples/axis.toml``: every key of every table, generated from the dataclasses.
+
+    python tools/axis_toml.py > examples/axis.toml
+
+The tables are found, not listed: the generator runs the loaders of every program that
+reads an axis file (the daemon's settings, the control core's axis configuration, the
+emulator's) on a document that has every table of ``ALL_TABLES``, and records which
+dataclass each ``from_table`` call builds for which table. A table added to a loader
+appears after one run of the command above; a table name without a dataclass is an
+error. Every key is written with its default and a comment: unit, meaning, valid range.
+``tests/test_axis_toml.py`` keeps the file in sync.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import sys
+import textwrap
+from collections.abc import Iterator
+from typing import Any
+
+from ehs_rt import config as config_mod
+
+HEADER = """\
+# ehs-rt axis configuration: every table of every program that reads an axis file
+# (ehs-rt sim / run / demo, ehs-plant), every key with its default, unit and valid range.
+# Every key and every table is optional. Generated from the configuration dataclasses:
+#   python tools/axis_toml.py > examples/axis.toml
+#
+#   ehs-rt sim --config examples/axis.toml --controller cfvftc-adc --latency-us 400
+"""
+
+#: tables whose presence changes behaviour: written commented out, with the reason
+COMMENTED_TABLES = {
+    "model": "the controller's nominal plant; absent: the same as [plant] (uncomment to "
+             "study model mismatch)",
+}
+#: keys whose absence has a meaning of its own: written commented out, with it
+COMMENTED_KEYS = {
+    ("loop", "reference_time"): "absent: \"cycle\" when time_scale > 1, else \"deadline\"",
+    ("safety", "overrun_budget"): "absent in ehs-rt demo --lockstep: no budget (the plant "
+                                  "waits for SYNC)",
+}
+#: [trajectory] is one of several kinds; the first is written, the others commented out
+TRAJECTORY = "trajectory"
+
+
+@contextlib.contextmanager
+def _recording() -> Iterator[list[tuple[str, type]]]:
+    """While active, every ``from_table(cls, table, section)`` call made by a loaded
+    module of ehs_rt or firmware_sim is recorded as ``(section, cls)``."""
+    original = config_mod.from_table
+    seen: list[tuple[str, type]] = []
+
+    def from_table(cls, table, section, **overrides):
+        seen.append((section, cls))
+        return original(cls, table, section, **overrides)
+
+    patched = [m for name, m in list(sys.modules.items())
+               if name.split(".")[0] in ("ehs_rt", "firmware_sim")
+               and getattr(m, "from_table", None) is original]
+    for m in patched:
+        m.from_table = from_table
+    try:
+        yield seen
+    finally:
+        for m in patched:
+            m.from_table = original
+
+
+def discover() -> dict[str, list[type]]:
+    """Table name -> the dataclasses the loaders build for it, in ``ALL_TABLES`` order."""
+    from ehs_rt.reference import KINDS, make_reference
+    from ehs_rt.runtime.settings import ALL_TABLES, settings_from_dict
+    from ehs_rt.sim.config import axis_config
+    from firmware_sim.config import load_emulator_config, load_plant_config
+
+    doc: dict[str, Any] = {name: {} for name in ALL_TABLES if name != TRAJECTORY}
+    with _recording() as seen:
+        settings_from_dict(doc, "generator")
+        axis_config(doc)
+        load_emulator_config(doc)
+        load_plant_config(doc)
+        for kind in KINDS:
+            with contextlib.suppress(config_mod.ConfigError):  # csv: needs a file
+                make_reference({"kind": kind})
+    tables: dict[str, list[type]] = {name: [] for name in ALL_TABLES}
+    for section, cls in seen:
+        if section not in tables:
+            raise config_mod.ConfigError(f"[{section}] is read but not in ALL_TABLES")
+        if cls not in tables[section]:
+            tables[section].append(cls)
+    missing = [name for name, classes in tables.items() if not classes]
+    if missing:
+        raise config_mod.ConfigError(f"no dataclass found for table(s) {missing}")
+    return tables
+
+
+def toml_value(value: Any) -> str:
+    """A default as TOML (floats keep a decimal point or exponent, so they stay floats)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        text = f"{value:g}"
+        if float(text) != value:
+            text = repr(value)
+        if "e" in text:  # 1e+07 -> 1e7, 9.25e-08 -> 9.25e-8
+            mantissa, exponent = text.split("e")
+            return f"{mantissa}e{int(exponent)}"
+        return text if any(c in text for c in ".n") else text + ".0"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, str):
+        return json.dumps(value)
+    return str(value)
+
+
+def _comment(meta: dict) -> str:
+    unit = meta.get("unit") or ""
+    parts = [p for p in (unit, meta.get("doc") or "") if p]
+    rng = config_mod.describe_range(meta)
+    single = len(meta.get("choices") or ()) == 1
+    if rng and not single and rng != f"any finite number {unit}".strip():
+        parts.append("valid: " + rng)
+    return ", ".join(parts)
+
+
+WIDTH = 100   #: line length of the generated file
+KEY_COL = 32  #: comments start after this column
+
+
+def table_lines(name: str, cls: type, *, commented: bool = False) -> list[str]:
+    """``[name]`` and one ``key = default  # comment`` line per field of ``cls``."""
+    doc = (cls.__doc__ or "").strip().splitlines()[0].replace("``", "")
+    head = f"[{name}]"
+    lines = [f"# {head}" if commented else head, f"# {doc}"]
+    for f in dataclasses.fields(cls):
+        if not f.init or f.default is dataclasses.MISSING:
+            continue  # nested tables (their own [table]) and computed fields
+        line = f"{f.name} = {toml_value(f.default)}"
+        why = COMMENTED_KEYS.get((name, f.name))
+        if commented or why:
+            line = "# " + line
+        note = _comment(dict(f.metadata))
+        if why:
+            note = f"{note}; {why}" if note else why
+        if not note:
+            lines.append(line)
+            continue
+        wrapped = textwrap.wrap(note, WIDTH - KEY_COL - 7) or [""]
+        lines.append(f"{line:<{KEY_COL}s} # {wrapped[0]}")
+        lines += [f"{'':<{KEY_COL}s} #   {more}" for more in wrapped[1:]]
+    return lines
+
+
+def render() -> str:
+    out = [HEADER]
+    for name, classes in discover().items():
+        if name == TRAJECTORY:
+            first, *others = classes
+            out += table_lines(name, first)
+            for cls in others:
+                out += ["# or:"] + ["# " + ln if not ln.startswith("#") else ln
+                                    for ln in table_lines(name, cls)[2:]]
+        elif name in COMMENTED_TABLES:
+            head, *rest = table_lines(name, classes[0], commented=True)
+            out += [head] + [f"# {ln}" for ln in textwrap.wrap(COMMENTED_TABLES[name],
+                                                                WIDTH - 2)] + rest
+        else:
+            for cls in classes:
+                out += table_lines(name, cls)
+        out.append("")
+    return "\n".join(out).rstrip("\n") + "\n"
+
+
+def main() -> int:
+    sys.stdout.write(render())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
