@@ -33,8 +33,9 @@ def njit(fn: Callable[..., Any]) -> Callable[..., Any]:
 
     ``error_model="numpy"``: a float division by zero gives inf/nan as in numpy instead of
     a check and a ZeroDivisionError on every division (the kernels guard their divisors;
-    the supervisor catches non-finite values). It cut the 64-axis step from ~10.6 to ~8 us
-    with bit-identical results. No fastmath: results stay IEEE-exact.
+    the supervisor catches non-finite values). It makes the many-axis step markedly faster
+    with bit-identical results (the figures: docs/control.md, "Performance"). No fastmath:
+    results stay IEEE-exact.
 
     The plain function stays reachable as ``kernel.py_func`` in both cases.
     """

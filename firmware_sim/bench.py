@@ -12,13 +12,14 @@ their own wall-clock timers right after it and are not part of the figure.
 ``emu.handle(frame, now)``, so the figure is the emulator's work right after a wake-up,
 with nothing else competing for the GIL (as ``ehs-plant`` in its own process).
 ``--driver back-to-back``: the same frames without sleeping, the clock advanced by T per
-cycle: the warm figure (code right after a wake-up runs about 3x slower).
+cycle: the warm figure (code right after a wake-up runs slower: cold caches, a CPU that
+clocked down; the two side by side in docs/firmware_sim.md).
 ``--driver thread``: the emulator serves the bus in its own thread (``emu.start()``) and a
 scripted controller in the main thread talks to it, as in ``ehs-rt demo``; the figure then
 includes waiting for the GIL held by the other thread.
-On the virtual bus each send deep-copies the frame per receiver (the emulator's frames
-copy in about 2 us, a plain ``can.Message`` in about 10 us); on socketcan a send is a
-syscall.
+On the virtual bus each send deep-copies the frame per receiver (the emulator's
+``TxFrame`` copies cheaply, a plain ``can.Message`` does not: docs/firmware_sim.md); on
+socketcan a send is a syscall.
 
 ``--spin-us N``: the inline driver wakes N us before each frame and busy-waits the rest
 (default 100); with N >= the period the thread never gives up its CPU, as on a CPU reserved

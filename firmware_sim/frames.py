@@ -2,11 +2,12 @@
 numba kernel from a table derived from the codecs.
 
 python-can's ``virtual`` bus hands every receiver ``copy.deepcopy(msg)``. For a plain
-``can.Message`` that costs about 10 us (``Message.__deepcopy__`` deep-copies the
-``bytearray`` payload through ``__reduce_ex__`` and rebuilds the message through its
-keyword constructor). :class:`TxFrame` is a ``can.Message`` whose ``__deepcopy__`` builds
-the same copy directly (about 0.7 us): a new message with every attribute and its own
-``bytearray`` copy of the payload. The bus, its API and the frame are unchanged.
+``can.Message`` that is slow (``Message.__deepcopy__`` deep-copies the ``bytearray``
+payload through ``__reduce_ex__`` and rebuilds the message through its keyword
+constructor). :class:`TxFrame` is a ``can.Message`` whose ``__deepcopy__`` builds the same
+copy directly, several times faster (figures: docs/firmware_sim.md): a new message with
+every attribute and its own ``bytearray`` copy of the payload. The bus, its API and the
+frame are unchanged.
 
 :func:`frame_table` turns a codec's signal list (``ehs_rt.can.Codec.signals``, from the
 DBC) into a float table, and :func:`pack_frame` (njit) packs physical values into the

@@ -10,9 +10,9 @@ For 1, 8 and 64 axes on case-1 signals, three timings per path, median and p99 e
 - ``step(...)``: ``Controller.step(y, x3, x1d, x1d_dot, have_y, have_x3)`` with arrays,
   which copies them into the block (the call of the array API).
 
-Each timing includes one ``perf_counter_ns`` pair (~0.1-0.2 us). A calibration line gives
-what one ``np.add`` on one-element arrays costs during the same run: the machine's load
-moves every figure, the numpy path's most.
+Each timing includes one ``perf_counter_ns`` pair (a fraction of a microsecond). A
+calibration line gives what one ``np.add`` on one-element arrays costs during the same run:
+the machine's load moves every figure, the numpy path's most.
 
 Examples:
   ehs-rt bench step

@@ -341,7 +341,8 @@ class Codec:
             return "_c" if s.length == 8 else f"(_c & {(1 << s.length) - 1})"
         if s.integer:
             return f"_v[{i}]"
-        # float(): a numpy scalar would otherwise make every operation 10x slower
+        # float(): arithmetic on a numpy scalar goes through numpy's dispatch, many times
+        # slower than on a Python float
         num = f"_f(_v[{i}])" if s.offset == 0 else f"(_f(_v[{i}]) - {s.offset!r})"
         return f"({num} / {s.scale!r}).__round__()"
 

@@ -9,7 +9,8 @@ cycle k-1 took.
 
 The spin is bounded by ``spin_ns`` (the caller's choice, default 100 us) and never covers a
 whole period: under SCHED_FIFO a thread that never sleeps is throttled by the kernel
-(``sched_rt_runtime_us``) and then stalls for 40-50 ms.
+(``sched_rt_runtime_us``) and then stalls for the rest of ``sched_rt_period_us``
+(docs/realtime.md).
 
 If libc has no ``clock_nanosleep`` (not Linux/glibc/musl), the sleep falls back to
 ``time.sleep`` of the remaining time; :data:`SLEEP_BACKEND` says which one is in use.

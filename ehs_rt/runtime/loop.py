@@ -167,11 +167,11 @@ class ErrorMetrics:
 
 class ChunkedReference:
     """A trajectory's samples on the cycle grid, computed ``chunk`` cycles at a time with
-    one vectorised ``sample`` call (about 1 us per cycle less than a scalar ``evaluate``,
-    and no per-cycle arrays). The loop calls :meth:`fill` for the next cycle after its
-    command went out, so a refill (70-130 us every ``chunk`` cycles) stays off the
-    sample-to-command path; :meth:`at` refills itself only after a jump out of the chunk
-    (skipped deadlines)."""
+    one vectorised ``sample`` call (a table look-up per cycle costs a fraction of a scalar
+    ``evaluate``, and no per-cycle arrays; figures in docs/daemon.md). The loop calls
+    :meth:`fill` for the next cycle after its command went out, so a refill (the one
+    expensive call, every ``chunk`` cycles) stays off the sample-to-command path;
+    :meth:`at` refills itself only after a jump out of the chunk (skipped deadlines)."""
 
     def __init__(self, reference: Any, T: float, chunk: int = 1024) -> None:
         self.reference = reference

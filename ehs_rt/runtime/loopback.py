@@ -91,14 +91,14 @@ class SynchronousEmulatorBus:
     loop sends is handed to the emulator at once, so its answers are queued before the
     loop starts receiving. No thread scheduling between the two nodes: deterministic in
     lockstep, and in real time the emulator sees each frame at its true send time, without
-    the GIL hand-offs that a second thread costs (0.1-1 ms each on a loaded 2-core
-    machine, enough to miss the sample window).
+    the GIL hand-offs that a second thread costs (on a loaded machine long enough to miss
+    the sample window: docs/daemon.md, ``--emulator-thread``).
 
     The loop and the emulator are the only nodes on their private virtual channel, so the
     loop's frames go straight to :meth:`Emulator.handle` (which reads a frame while it
     handles it and keeps no reference): not through the virtual bus, whose deep copy of a
-    plain ``can.Message`` (~10 us) and the emulator-side receive (~5 us) would add to every
-    cycle only because both nodes share a process. The emulator's frames still reach the
+    plain ``can.Message`` and the emulator-side receive would add to every cycle only
+    because both nodes share a process (docs/firmware_sim.md has the copy's cost). The emulator's frames still reach the
     loop over the virtual bus (the emulator's own bus object, on the same channel)."""
 
     def __init__(self, bus: Any, emulator: Any) -> None:
