@@ -9,12 +9,14 @@ loop's own codecs), against what it recorded in the same cycle:
 - Controller_Estimates: the observer's estimates, saturated symmetrically to +-the
   signal's maximum;
 - the controller heartbeat: NMT state (5 in ACTIVE, 127 otherwise), every 100 ms of wall
-  clock (the DBC's GenMsgCycleTime) = every 20th deadline at time scale 5.
+  clock (the DBC's GenMsgCycleTime) = every 50th deadline at time scale 2.
 
 The rig's LVDT stays at 0 while paper case 1 moves away, so one run has small and
 saturated tracking errors and commands; the pressures change every cycle so a sample
 matched to the wrong cycle shows; a valve fault at the end covers FAULT. Nothing here
 depends on timing: a deadline a loaded machine skips is simply a cycle without a row.
+Each test runs its own rig (under a second), so a test reaches the loop's code itself
+(mutation testing selects the tests per function they reach).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from ehs_rt.can.codec import DEFAULT_DBC
 from ehs_rt.runtime.responder import ScriptedRig
 from ehs_rt.runtime.supervisor import Fault, State
 
-TS = 5.0                 #: time scale: 5 ms wall-clock cycles at 1 kHz
+TS = 2.0                 #: time scale: 2 ms wall-clock cycles at 1 kHz
 RATE_HZ = 1000.0
 DB = cantools.database.load_file(str(DEFAULT_DBC))
 ID = {name: DB.get_message_by_name(name).frame_id for name in
@@ -80,7 +82,7 @@ def _cycles(log: list[tuple[str, int, bytes]]) -> list[Cycle]:
     return out
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def run() -> tuple[dict, list[Cycle], ScriptedRig, dict]:
     rig = ScriptedRig({"loop": {"time_scale": TS, "rate_hz": RATE_HZ, "stats_interval_s": 0},
                        "safety": {"ready_cycles": 5, "max_missing": 1000,
@@ -94,7 +96,7 @@ def run() -> tuple[dict, list[Cycle], ScriptedRig, dict]:
         nodes.p_a = 3.6e6 + 5e3 * (loop.cycles % 37)   # a new pressure every cycle
         if loop.sv.state == State.ACTIVE and "active" not in marks:
             marks["active"] = loop.cycles
-        if "active" in marks and loop.cycles >= marks["active"] + 320 and "fault" not in marks:
+        if "active" in marks and loop.cycles >= marks["active"] + 400 and "fault" not in marks:
             marks["fault"] = loop.cycles
             nodes.valve_fault = 3
         if "fault" in marks and loop.cycles >= marks["fault"] + 40:
@@ -193,8 +195,8 @@ def test_heartbeat_every_100_ms_with_the_nmt_state(run):
     data, cycles, _, _ = run
     period_ms = DB.get_message_by_name("Heartbeat_Controller").cycle_time
     assert period_ms == 100
-    every = round(period_ms / (1000.0 / RATE_HZ * TS))  # 100 ms / 5 ms = 20 deadlines
-    assert every == 20
+    every = round(period_ms / (1000.0 / RATE_HZ * TS))  # 100 ms / 2 ms = 50 deadlines
+    assert every == 50
     k = data["k"].astype(int)
     sent = []
     for i, c in enumerate(cycles):
@@ -204,5 +206,27 @@ def test_heartbeat_every_100_ms_with_the_nmt_state(run):
             sent.append(k[i])
             active = data["state"][i] == int(State.ACTIVE)
             assert hb[0]["NMTState"] == (5 if active else 127)
-    assert len(sent) >= 10
+    assert len(sent) >= 7
     assert set(np.diff(sent)) <= set(range(every, 10**6, every))  # whole periods apart
+
+
+def test_the_row_is_the_cycle_that_ran(run):
+    """The recorded row against itself and the cycle: e1 = y - x1d in ACTIVE, u = 0 outside
+    it, control time = cycles run x T (a lockstep-style stretched loop), the timing series
+    consistent (SYNC-to-command = receive + compute, inside the cycle), the counters."""
+    data, cycles, rig, _ = run
+    T = 1.0 / RATE_HZ
+    active = data["state"] == int(State.ACTIVE)
+    assert np.allclose(data["e1"][active], data["y"][active] - data["x1d"][active],
+                       rtol=0, atol=1e-15)
+    assert np.all(data["u"][~active] == 0.0)
+    assert np.any(data["x1d_dot"][active] != 0.0)
+    assert np.array_equal(data["t"], np.arange(len(cycles)) * T)
+    k = data["k"].astype(int)
+    assert np.all(np.diff(k) >= 1)
+    s2c, rx, comp = data["s2c_us"], data["rx_wait_us"], data["compute_us"]
+    assert np.allclose(s2c, rx + comp, rtol=1e-9, atol=1e-6)
+    assert np.all((rx >= 0) & (comp > 0) & (data["wake_late_us"] >= 0))
+    assert np.all(data["cycle_us"] >= s2c)
+    assert np.all(np.diff(data["overruns"]) >= 0) and np.all(np.diff(data["rejects"]) >= 0)
+    assert data["overruns"][-1] == rig.loop.stats.overruns
