@@ -45,6 +45,8 @@ COMMENTED_KEYS = {
 }
 #: [trajectory] is one of several kinds; the first is written, the others commented out
 TRAJECTORY = "trajectory"
+#: the daemon's own kind: no keys, the limits are in [setpoint]
+SETPOINT_KIND = '# kind = "setpoint"              # follow Setpoint frames (limits: [setpoint])'
 
 
 @contextlib.contextmanager
@@ -164,6 +166,7 @@ def render() -> str:
             for cls in others:
                 out += ["# or:"] + ["# " + ln if not ln.startswith("#") else ln
                                     for ln in table_lines(name, cls)[2:]]
+            out += ["# or (ehs-rt run, demo):", SETPOINT_KIND]
         elif name in COMMENTED_TABLES:
             head, *rest = table_lines(name, classes[0], commented=True)
             out += [head] + [f"# {ln}" for ln in textwrap.wrap(COMMENTED_TABLES[name],
