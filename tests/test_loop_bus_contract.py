@@ -229,4 +229,10 @@ def test_the_row_is_the_cycle_that_ran(run):
     assert np.all((rx >= 0) & (comp > 0) & (data["wake_late_us"] >= 0))
     assert np.all(data["cycle_us"] >= s2c)
     assert np.all(np.diff(data["overruns"]) >= 0) and np.all(np.diff(data["rejects"]) >= 0)
-    assert data["overruns"][-1] == rig.loop.stats.overruns
+    loop = rig.loop
+    assert data["overruns"][-1] == loop.stats.overruns
+    # a clean run on the virtual bus: nothing refused, no reset asked, nothing predicted
+    # over (the loop counts cycles, not deadlines: reference_time = "cycle" at time scale 2)
+    assert (loop.tx_errors, loop.rx_errors, loop.reset_requests, loop.skip_predicted) == \
+        (0, 0, 0, 0)
+    assert loop.stats.period_s == pytest.approx(TS / RATE_HZ)  # the wall-clock period
