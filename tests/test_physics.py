@@ -13,7 +13,7 @@ from ehs_rt.physics.plant import rk4_advance
 IDEAL = ValveParams(spool_model="ideal")  # the paper's static valve: RK4 of eq. (5) alone
 
 
-def test_table1_derived_constants_match_equations_md():
+def test_table1_derived_constants_match_the_paper():
     p = PlantParams()
     row = pack_params(p)[0]
     assert p.theta1 == pytest.approx(400.0)

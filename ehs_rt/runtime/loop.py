@@ -1,4 +1,4 @@
-"""The SYNC-driven fixed-rate control loop (DESIGN §3).
+"""The SYNC-driven fixed-rate control loop (docs/design.md, "The cycle").
 
 Cycle k, wall-clock deadline ``t_k = t_0 + k P`` on CLOCK_MONOTONIC (``P`` = T times the
 time scale; the control law always steps with its nominal T):
@@ -169,11 +169,11 @@ class ErrorMetrics:
 
 class ChunkedReference:
     """A trajectory's samples on the cycle grid, computed ``chunk`` cycles at a time with
-    one vectorised ``sample`` call (about 1 us per cycle less than a scalar ``evaluate``,
-    and no per-cycle arrays). The loop calls :meth:`fill` for the next cycle after its
-    command went out, so a refill (70-130 us every ``chunk`` cycles) stays off the
-    sample-to-command path; :meth:`at` refills itself only after a jump out of the chunk
-    (skipped deadlines)."""
+    one vectorised ``sample`` call (a table look-up per cycle costs a fraction of a scalar
+    ``evaluate``, and no per-cycle arrays; figures in docs/daemon.md). The loop calls
+    :meth:`fill` for the next cycle after its command went out, so a refill (the one
+    expensive call, every ``chunk`` cycles) stays off the sample-to-command path;
+    :meth:`at` refills itself only after a jump out of the chunk (skipped deadlines)."""
 
     def __init__(self, reference: Any, T: float, chunk: int = 1024) -> None:
         self.reference = reference
@@ -197,7 +197,7 @@ class ChunkedReference:
 
 
 class ControlLoop:
-    """One controller node on one bus: the cycle of DESIGN §3 around a controller.
+    """One controller node on one bus: the cycle of docs/design.md around a controller.
 
     :param bus: a python-can bus (receive filters set by the CAN layer).
     :param codecs: the CAN layer's precompiled codecs by message name.
