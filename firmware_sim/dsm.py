@@ -24,21 +24,8 @@ R edge (or an EStop RESET) clears the fault; the valve then takes the requested 
 
 from __future__ import annotations
 
-from enum import IntEnum
-
 from ehs_rt.can.cia408 import DeviceState
-
-
-class FaultCode(IntEnum):
-    """``Valve_Status.FaultCode``: the latched fault (first one wins)."""
-
-    NONE = 0
-    COMMAND_WATCHDOG = 1  # no Valve_Command for the watchdog time
-    COMMAND_E2E = 2  # commands kept arriving in that time, but none was valid
-    SPOOL_STUCK = 3  # spool monitor: |setpoint - actual| over the limit for too long
-    ESTOP = 4  # EStop STOP frame
-    INTERNAL = 5
-
+from ehs_rt.can.cia408 import ValveFaultCode as FaultCode  # Valve_Status.FaultCode
 
 #: control-word bits
 CW_D, CW_H, CW_M, CW_R = 1, 2, 4, 8

@@ -221,9 +221,10 @@ def test_killing_the_emulator_is_a_sensor_timeout_within_max_missing():
     # killed after cycle k: the next MISSING cycles run are predicted, the one after is the
     # fault (sooner if samples of the cycles before were already missing)
     d = res.data
-    run_between = np.sum((d["k"] > kill["k"]) & (d["k"] <= sv.fault_cycle))
+    k_fault = res.loop.faults[-1].k  # (sv.fault_cycle counts cycles run: a lockstep plant)
+    run_between = np.sum((d["k"] > kill["k"]) & (d["k"] <= k_fault))
     assert 1 <= run_between <= MISSING + 1
-    after = d["k"] >= sv.fault_cycle
+    after = d["k"] >= k_fault
     assert np.all(d["control_word"][after] == int(ControlWord.HOLD))
 
 

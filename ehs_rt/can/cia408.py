@@ -30,3 +30,14 @@ class ControlWord(IntEnum):
     DISABLED_RESET = 9
     HOLD_RESET = 11
     ACTIVE_RESET = 15
+
+
+class ValveFaultCode(IntEnum):
+    """The valve's latched fault, ``Valve_Status.FaultCode`` (first one wins)."""
+
+    NONE = 0
+    COMMAND_WATCHDOG = 1  # no valid Valve_Command for the watchdog time
+    COMMAND_E2E = 2  # commands kept arriving in that time, but none was valid
+    SPOOL_STUCK = 3  # spool monitor: |setpoint - actual| over the limit for too long
+    ESTOP = 4  # EStop STOP frame
+    INTERNAL = 5

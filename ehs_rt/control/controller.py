@@ -126,11 +126,12 @@ class Controller:
         """Schedule time [s] since :meth:`reset`; advances T per step."""
         return float(self.state[0, S_T])
 
-    def reset(self, y0: np.ndarray, x3_0: np.ndarray) -> None:
+    def reset(self, y0: np.ndarray, x3_0: np.ndarray, t0: float = 0.0) -> None:
         """Bumpless start from measured y0 [m] and x3_0 [m/s^2] (arrays (n_axes,)).
 
         Observers are seeded from the measurements (x2^ = xe1^ = xe2^ = 0), the command
-        filters start at their inputs on the first step, xi = 0, schedule time t = 0.
+        filters start at their inputs on the first step, xi = 0, schedule time t = ``t0``
+        [s] (0: the gain schedule starts again; a return to ACTIVE mid-run keeps its t).
         The input columns (``y_in`` ... ``have_x3_in``) are left as they are.
         """
         self.state[:, N_INPUTS:] = 0.0
@@ -138,6 +139,7 @@ class Controller:
         self.state[:, S_YM] = y0
         self.state[:, S_X3H] = x3_0
         self.state[:, S_FIRST] = 1.0
+        self.state[:, S_T] = t0
 
     def step_in_place(self) -> np.ndarray:
         """One sample period on the inputs already written into ``y_in`` ... ``have_x3_in``:

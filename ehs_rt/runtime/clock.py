@@ -32,6 +32,7 @@ import errno
 import logging
 import threading
 import time
+from typing import Callable
 
 log = logging.getLogger("ehs_rt.runtime.clock")
 
@@ -124,6 +125,39 @@ def sleep_until_ns(deadline_ns: int, spin_ns: int = DEFAULT_SPIN_NS, ts=None) ->
 def new_timespec():
     """A preallocated timespec pointer for :func:`sleep_until_ns` (``ts=``)."""
     return ctypes.pointer(_Timespec())
+
+
+class VirtualClock:
+    """A clock that moves only when read or slept on, for deterministic timing tests: the
+    loop takes its ``monotonic_ns`` and ``sleep_until_ns`` (``ControlLoop(...,
+    monotonic_ns=c.monotonic_ns, sleep_until_ns=c.sleep_until_ns)``).
+
+    :param read_ns: every reading advances the clock this much (work takes time).
+    :param lateness_ns: ``n -> ns``: how late the n-th sleep (from 1) wakes after its
+        deadline (None: on time).
+    :meth:`advance` moves it by hand, e.g. from an ``on_cycle`` hook to stall a cycle.
+    """
+
+    def __init__(self, start_ns: int = 10**12, read_ns: int = 1000,
+                 lateness_ns: Callable[[int], int] | None = None) -> None:
+        self.now_ns = start_ns
+        self.read_ns = read_ns
+        self.lateness_ns = lateness_ns
+        self.sleeps = 0
+
+    def monotonic_ns(self) -> int:
+        self.now_ns += self.read_ns
+        return self.now_ns
+
+    def sleep_until_ns(self, deadline_ns: int, spin_ns: int = 0, ts=None) -> int:  # noqa: ARG002
+        self.sleeps += 1
+        late = 0 if self.lateness_ns is None else int(self.lateness_ns(self.sleeps))
+        self.now_ns = max(self.now_ns, deadline_ns + late)
+        return self.now_ns - deadline_ns
+
+    def advance(self, ns: int) -> None:
+        """Move the clock forward by ``ns`` (a stall)."""
+        self.now_ns += int(ns)
 
 
 def next_deadline(t0_ns: int, period_ns: int, k: int, now_ns: int) -> tuple[int, int]:

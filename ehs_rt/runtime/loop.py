@@ -38,10 +38,12 @@ import numpy as np
 
 from ehs_rt.physics.params import PlantParams
 from ehs_rt.runtime.clock import monotonic_ns, next_deadline, sleep_until_ns
+from ehs_rt.runtime.events import STALL_BLAME_S, FaultEvent, Recovery, StallTable
+from ehs_rt.runtime.rejoin import Rejoin
 from ehs_rt.runtime.settings import DaemonSettings
 from ehs_rt.runtime.setpoint import SetpointReference
 from ehs_rt.runtime.stats import LoopStats
-from ehs_rt.runtime.supervisor import ControlWord, State, Supervisor
+from ehs_rt.runtime.supervisor import ControlWord, State, Supervisor, valve_code_name
 
 #: the G761's signal-conditioned input: 16384 counts = 100 % = +10 V
 VALVE_FULL_SCALE_V = 10.0
@@ -208,13 +210,29 @@ class ControlLoop:
     :param sink: receives one row (:data:`COLUMNS` + ``extra_columns``) per cycle.
     :param probe: called after each cycle with the row's extra part (a view) to fill
         ``extra_columns`` (e.g. the emulator's true plant state in a loopback test).
+    :param monotonic_ns: the loop's clock [ns] (default: CLOCK_MONOTONIC,
+        :func:`ehs_rt.runtime.clock.monotonic_ns`); a test passes a virtual one.
+    :param sleep_until_ns: ``(deadline_ns, spin_ns) -> lateness_ns``, the absolute-deadline
+        sleep on that clock (default :func:`ehs_rt.runtime.clock.sleep_until_ns`).
+    :param on_cycle: called with the loop after every cycle, in the loop's thread (a test
+        or harness hook: stop the loop, stall the clock, inject a fault at some cycle).
+    :param valve_watchdog_s: the valve's command watchdog [s], only to explain a fault
+        after a stall (None: not known).
     """
 
     def __init__(self, bus: Any, codecs: Any, validator: Any, controller: Controller,
                  reference: Any, settings: DaemonSettings, model: PlantParams | None = None,
                  *, stats: LoopStats | None = None, sink: Sink | None = None,
                  extra_columns: Sequence[str] = (), probe: Callable[[np.ndarray], None] | None = None,
-                 metrics_after_s: float = 3.0) -> None:
+                 metrics_after_s: float = 3.0, monotonic_ns: Callable[[], int] | None = None,
+                 sleep_until_ns: Callable[[int, int], int] | None = None,
+                 on_cycle: Callable[[ControlLoop], None] | None = None,
+                 valve_watchdog_s: float | None = None) -> None:
+        # the clock: the module's (the real one, or what an older test patched in) unless given
+        self._now = monotonic_ns if monotonic_ns is not None else _module_clock()[0]
+        self._sleep = sleep_until_ns if sleep_until_ns is not None else _module_clock()[1]
+        self.on_cycle = on_cycle
+        self.valve_watchdog_s = valve_watchdog_s
         self.bus = bus
         self.codecs = codecs
         self.validator = validator
@@ -298,6 +316,18 @@ class ControlLoop:
         self._u = 0.0
         self._u_before = 0.0            #: the command sent before the last one [V]
         self._t_cmd_ns = 0              #: when the last command went out
+        # stalls (gaps between commands), faults and recoveries, for the run's summary
+        self.stalls = StallTable(lp.stall_ms)
+        self._stall_ns = int(round(lp.stall_ms * 1e6))
+        self._cmd_k = 0                 #: deadline index of the last command sent
+        self._cmd_t = 0.0               #: its control time [s]
+        self.faults: list[FaultEvent] = []
+        self.recoveries: list[Recovery] = []
+        self._blame_cycles = max(1, int(round(STALL_BLAME_S / self.T)))
+        self.overrun_risks = 0          #: runs of overruns that reached half the budget
+        self._overrun_risk_at = max(1, settings.safety.overrun_budget // 2)
+        self._n = 0                     #: the supervisor's time of this cycle (see cycle)
+        self.rejoin = Rejoin(self.model, self.T, self._hold_pct / self._spool_per_volt)
 
     # ---- codecs ------------------------------------------------------------------------
     def _bind_codecs(self, codecs: Any) -> None:
@@ -391,9 +421,9 @@ class ControlLoop:
             return 0
         if fid == self.id_vstat:
             v = codec.values
-            self.sv.valve_status(k, int(v[self.i_vstate]), int(v[self.i_vcode]))
+            self.sv.valve_status(self._n, int(v[self.i_vstate]), int(v[self.i_vcode]))
         elif fid == self.id_estop:
-            self.sv.estop(k, int(codec.values[self.i_estop]))
+            self.sv.estop(self._n, int(codec.values[self.i_estop]))
         elif fid == self.id_set and self.following_setpoints:
             v = codec.values
             self.reference.receive(k, float(v[self.i_set_pos]), float(v[self.i_set_vel]))
@@ -401,25 +431,25 @@ class ControlLoop:
 
     def _drain(self, k: int) -> None:
         """Handle what was queued before SYNC(k): status, EStop, Setpoint, late answers."""
-        recv = self._rx
+        recv, now = self._rx, self._now
         while True:
             msg = recv(0.0)
             if msg is None:
                 return
-            self._handle(msg, k, monotonic_ns(), before_sync=True)
+            self._handle(msg, k, now(), before_sync=True)
 
     def _collect_sync(self, k: int, window_end_ns: int) -> tuple[bool, bool]:
         """Receive until both samples of cycle k are in or the window closes (what is
         already queued when it has closed is still taken)."""
         have_y = have_p = False
-        recv = self._rx
+        recv, now = self._rx, self._now
         while not (have_y and have_p):
-            remaining = window_end_ns - monotonic_ns()
+            remaining = window_end_ns - now()
             # past the window (e.g. a late wake-up) frames already queued still count
             msg = recv(remaining * 1e-9 if remaining > 0 else 0.0)
             if msg is None:
                 break
-            got = self._handle(msg, k, monotonic_ns())
+            got = self._handle(msg, k, now())
             if got == 1:
                 have_y = True
             elif got == 2:
@@ -428,12 +458,12 @@ class ControlLoop:
 
     def _collect_cyclic(self, k: int) -> tuple[bool, bool]:
         """Take what is queued (newest valid sample wins); stale after ``stale`` cycles."""
-        recv = self._rx
+        recv, now = self._rx, self._now
         while True:
             msg = recv(0.0)
             if msg is None:
                 break
-            self._handle(msg, k, monotonic_ns())
+            self._handle(msg, k, now())
         # stale (missing) after ``stale`` cycles
         return (k - self.y_cycle) < self.stale, (k - self.p_cycle) < self.stale
 
@@ -471,9 +501,12 @@ class ControlLoop:
         if self.following_setpoints:
             ref.advance()
             return ref.x1d, ref.x1d_dot
-        x1d, x1d_dot = self._ref_table.at(self._i_active(k))
+        i = self._i_active(k)
+        x1d, x1d_dot = self._ref_table.at(i)
         if self._ref_at_sync:
             x1d -= self._sync_late_active_ns * self._sync_s_per_ns * x1d_dot
+        if self.rejoin.left:  # after an automatic reset (ehs_rt.runtime.rejoin)
+            return self.rejoin.add(i, x1d + self.ref_offset, x1d_dot)
         return x1d + self.ref_offset, x1d_dot
 
     def _i_active(self, k: int) -> int:
@@ -481,6 +514,10 @@ class ControlLoop:
         if self._ref_by_cycles:
             return self.cycles - self.n_active
         return k - self.k_active
+
+    def _t_active_row(self, k: int) -> float:
+        """Control time of cycle k as the recording's ``t`` [s]."""
+        return (self.cycles if self._ref_by_cycles else k) * self.T
 
     def _t_active(self, k: int) -> float:
         """Control time since ACTIVE [s]: deadlines x T (a real plant moves on during
@@ -490,7 +527,11 @@ class ControlLoop:
 
     def _activate(self, k: int) -> None:
         """Bumpless start: observers seeded from the measured state, reference offset so it
-        starts at the measured position, gain schedule time from now."""
+        starts at the measured position, gain schedule time from now. After an automatic
+        reset: :meth:`_recover` instead."""
+        if self.sv.auto_resets > len(self.recoveries) and self.faults:
+            self._recover(k)
+            return
         self._y[0] = self.y
         self._x3[0] = self.x3
         self.ctrl.reset(self._y, self._x3)
@@ -503,6 +544,28 @@ class ControlLoop:
         else:
             x1d0, _ = self.reference.evaluate(0.0)
             self.ref_offset = self.y - x1d0
+
+    def _recover(self, k: int) -> None:
+        """ACTIVE again after an automatic reset: the observers seeded from the measured
+        state as an equilibrium under the held command, the gain schedule's time and the
+        trajectory going on in the run's time, with an offset that starts at the axis and
+        decays (:mod:`ehs_rt.runtime.rejoin`); the recovery is logged."""
+        fault = self.faults[-1]
+        self.recoveries.append(Recovery(self._t_active_row(k), fault, self.cycles - fault.cycle))
+        v = self.rejoin.velocity()
+        # the position on the controller's t_k grid (see "deadline time" in __init__)
+        y = self.y - self._sync_late_ns * self._sync_s_per_ns * v if self._ref_at_sync else self.y
+        self._y[0] = y
+        self._x3[0] = self.x3
+        self.ctrl.reset(self._y, self._x3, self.ctrl.t)
+        self.rejoin.seed(self.ctrl, v, self.x3)
+        if self.following_setpoints:
+            self.reference.start(k, self.y)
+            return
+        self.rejoin.left = 0
+        x1d, x1d_dot = self._reference(k)
+        x1d_ddot = (self._reference(k + 1)[1] - x1d_dot) / self.T
+        self.rejoin.start(self._i_active(k), y, v, x1d, x1d_dot, x1d_ddot)
 
     def _skipped(self, first: int, missed: int) -> None:
         """The deadlines ``first .. first + missed - 1`` ran no cycle: for a plant that moved
@@ -541,47 +604,54 @@ class ControlLoop:
         period or more late runs as the cycle of the last deadline passed (``self.k``
         says which): the ones in between are skipped (counted, predicted over)."""
         sv = self.sv
-        late_ns = sleep_until_ns(deadline_ns, self.spin_ns)
+        now = self._now
+        late_ns = self._sleep(deadline_ns, self.spin_ns)
         if late_ns >= self.P and self._wall_plant:
             m = late_ns // self.P
             if self.stats.record_late_wake(k, k * self.T, m):
-                self.consecutive_overruns += 1
+                self._overran()
             self._skipped(k, m)
             k += m
             deadline_ns += m * self.P
             late_ns -= m * self.P
             self.k = k
-        t_wake = monotonic_ns()
+        # the supervisor's time: deadlines for a plant on the wall clock, cycles run for a
+        # lockstep plant (it advances one period per SYNC: a stall is no time for it)
+        n = self._n = k if self._wall_plant else self.cycles
+        t_wake = now()
         if not self.cyclic:
             self._drain(k)
         self.c_sync.pack(k & 0xFF)
-        self._sync_late_ns = monotonic_ns() - deadline_ns  # the sample instant
+        self._sync_late_ns = now() - deadline_ns  # the sample instant
         self._tx(self.c_sync.msg)
         i = self._recent_i  # the counters of the last SYNCs sent (skipped deadlines send none)
         self._recent_syncs[i] = k & 0xFF
         self._recent_i = (i + 1) % LATE_SPAN
-        t_sync = monotonic_ns()
+        t_sync = now()
         if self.cyclic:
             have_y, have_p = self._collect_cyclic(k)
         else:
             have_y, have_p = self._collect_sync(k, deadline_ns + self.window)
-        t_rx = monotonic_ns()
+        t_rx = now()
+        if self.y_cycle == k:  # a fresh position, at its plant time (for a recovery's seed)
+            self.rejoin.sample(self.y, (deadline_ns - self.t0_ns + self._sync_late_ns)
+                               * self._sync_s_per_ns if self._wall_plant else self.cycles * self.T)
 
         # supervisor: samples, limits, rejects, requests, transitions
         rejects = self.validator.rejected_total
-        sv.sensors(k, have_y, have_p)
+        sv.sensors(n, have_y, have_p)
         if self.y_cycle > -(10**9) and self.p_cycle > -(10**9):
-            sv.check_measurements(k, self.y, self.p_a, self.p_b, self.out_of_range)
-        sv.rejects(k, rejects - self._rejects_seen)
+            sv.check_measurements(n, self.y, self.p_a, self.p_b, self.out_of_range)
+        sv.rejects(n, rejects - self._rejects_seen)
         self._rejects_seen = rejects
         if self._reset_flag:
             self._reset_flag = False
             self.reset_requests += 1
             sv.request_reset()
-        sv.overruns(k, self.consecutive_overruns)
+        sv.overruns(n, self.consecutive_overruns)
         if self.following_setpoints and sv.state == State.ACTIVE and self.reference.timed_out(k):
-            sv.setpoint_timeout(k)
-        if sv.update(k):
+            sv.setpoint_timeout(n)
+        if sv.update(n):
             self._activate(k)
 
         u = 0.0
@@ -608,23 +678,31 @@ class ControlLoop:
             u = float(self.ctrl.step_in_place()[0])
             finite = math.isfinite(u) and math.isfinite(float(self.ctrl.x2_hat[0])) \
                 and math.isfinite(float(self.ctrl.xe2_hat[0]))
-            sv.check_step(k, finite)
+            sv.check_step(n, finite)
             self._e1 = self.y - x1d
             if sv.state == State.ACTIVE:
                 self.metrics.add(self._t_active(k), self._e1)
             else:
                 u = 0.0
-        word, live = sv.command(k)
+        word, live = sv.command(n)
         v = self.c_cmd.values
         v[self.i_word] = word
         v[self.i_spool] = min(max(u * self._spool_per_volt, -100.0), 100.0) if live else 0.0
         v[self.i_hold] = self._hold_pct
         self._send(self.c_cmd, "cmd")
-        t_cmd = monotonic_ns()
+        t_cmd = now()
+        t_ctrl = (self.cycles if self._ref_by_cycles else k) * self.T  # the row's t
+        if t_cmd - self._t_cmd_ns > self._stall_ns and self.cycles:
+            self.stalls.add(self._cmd_t, (t_cmd - self._t_cmd_ns) * 1e-6, k - self._cmd_k - 1,
+                            self.cycles)
+        if sv.fault_count != len(self.faults):
+            self._log_fault(k, t_ctrl)
         self._last_word = word
         self._u_before = self._u
         self._u = u if live else 0.0
         self._t_cmd_ns = t_cmd
+        self._cmd_k = k
+        self._cmd_t = t_ctrl
         if self._ref_table is not None and sv.state == State.ACTIVE:
             self._ref_table.fill(self._i_active(k) + 1)  # next cycle's, off the s2c path
 
@@ -635,7 +713,7 @@ class ControlLoop:
                 else NMT_PRE_OPERATIONAL
             self._send(self.c_hb, None)
 
-        t_end = monotonic_ns()
+        t_end = now()
         wake_us = late_ns * 1e-3
         rx_us = (t_rx - t_sync) * 1e-3
         comp_us = (t_cmd - t_rx) * 1e-3
@@ -649,6 +727,21 @@ class ControlLoop:
                 self.probe(self._extra)
             self.sink.append(self.row)
         self.cycles += 1
+        if self.on_cycle is not None:
+            self.on_cycle(self)
+
+    def _overran(self) -> None:
+        """One more overrun in a row (the OVERRUN_BUDGET count; half of it: at risk)."""
+        self.consecutive_overruns += 1
+        if self.consecutive_overruns == self._overrun_risk_at:
+            self.overrun_risks += 1
+
+    def _log_fault(self, k: int, t_s: float) -> None:
+        """The supervisor latched a fault in this cycle: log it with the stall it follows."""
+        sv = self.sv
+        self.faults.append(FaultEvent(
+            t_s, k, self.cycles, sv.last_fault.name, valve_code_name(sv.valve_code),
+            self.stalls.blamed(self.cycles, self._blame_cycles), self.valve_watchdog_s))
 
     def _send_status(self) -> None:
         sv = self.sv
@@ -669,7 +762,7 @@ class ControlLoop:
                   s2c_us, cyc_us, rejects) -> None:
         r = self.row
         c = self.ctrl
-        r[0] = (self.cycles if self._ref_by_cycles else k) * self.T
+        r[0] = self._t_active_row(k)
         r[1] = k
         r[2] = int(self.sv.state)
         r[3] = int(self.sv.fault)
@@ -709,7 +802,7 @@ class ControlLoop:
             c.pack(0)
         if not self.following_setpoints:
             self._ref_table.at(0)
-        monotonic_ns()
+        self._now()
 
     # ---- the run -----------------------------------------------------------------------
     def run(self, duration_s: float | None = None, max_cycles: int | None = None) -> LoopResult:
@@ -727,7 +820,8 @@ class ControlLoop:
         if max_cycles is not None:
             end_k = max_cycles if end_k is None else min(end_k, max_cycles)
         P = self.P
-        self.t0_ns = t0 = monotonic_ns() + P
+        now = self._now
+        self.t0_ns = t0 = now() + P
         k = 0
         stop = self.stop_event
         # duration in control time: deadlines, or cycles run when the plant's time is the
@@ -737,16 +831,16 @@ class ControlLoop:
             self.k = k
             self.cycle(k, t0 + k * P)
             k = self.k  # a cycle that woke periods late ran as a later one
-            k_next, missed = next_deadline(t0, P, k, monotonic_ns())
+            k_next, missed = next_deadline(t0, P, k, now())
             if missed:
-                self.consecutive_overruns += 1
+                self._overran()
                 self.stats.record_overrun(k, k * self.T, missed)
                 self._skipped(k + 1, missed)
             else:
                 self.consecutive_overruns = 0
             k = k_next
         self.k_end = k  # the first deadline not run: deadlines covered = k_end
-        elapsed = (monotonic_ns() - t0) * 1e-9
+        elapsed = (now() - t0) * 1e-9
         return self.result(elapsed)
 
     def shutdown_command(self, repeats: int = 3) -> None:
@@ -765,6 +859,11 @@ class ControlLoop:
                           fault_count=sv.fault_count, last_fault=int(sv.last_fault),
                           rejects=int(self.validator.rejected_total), stats=self.stats,
                           elapsed_s=elapsed_s, metrics=self.metrics.as_dict())
+
+
+def _module_clock() -> tuple[Callable[[], int], Callable[[int, int], int]]:
+    """This module's ``monotonic_ns`` and ``sleep_until_ns`` as they are now."""
+    return monotonic_ns, sleep_until_ns
 
 
 def _clip(x: float, lim: float) -> float:

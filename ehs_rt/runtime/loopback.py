@@ -101,13 +101,14 @@ class SynchronousEmulatorBus:
     cycle only because both nodes share a process. The emulator's frames still reach the
     loop over the virtual bus (the emulator's own bus object, on the same channel)."""
 
-    def __init__(self, bus: Any, emulator: Any) -> None:
+    def __init__(self, bus: Any, emulator: Any, now_s: Callable[[], float] | None = None) -> None:
         self.bus = bus
         self.emulator = emulator
+        self.now_s = now_s or time.monotonic  #: the loop's clock [s]
 
     def send(self, msg: Any, timeout: float | None = None) -> None:
         # the instant the loop hands the frame over (a SYNC: the sensors' sample instant)
-        self.emulator.handle(msg, time.monotonic())
+        self.emulator.handle(msg, self.now_s())
 
     def recv(self, timeout: float | None = None) -> Any:
         return self.bus.recv(timeout)
@@ -149,7 +150,8 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
                  latency_s: float | None = None, seed: int | None = None,
                  synchronous: bool = False, stop_on_signals: bool = False,
                  on_cycle: Callable[[ControlLoop, Any], None] | None = None,
-                 progress: Callable[[str], None] | None = None) -> LoopbackResult:
+                 progress: Callable[[str], None] | None = None,
+                 clock: Any = None) -> LoopbackResult:
     """Run controller + emulator for ``duration_s`` seconds of control time.
 
     :param rate_hz: control rate (overrides ``[loop] rate_hz``; None keeps the file's).
@@ -169,7 +171,12 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         and the two share the interpreter's GIL.
     :param on_cycle: test hook called in the loop thread after every cycle with
         ``(loop, emulator)`` (e.g. to kill the emulator or send an EStop at some cycle).
-    :param progress: called with a line once a second (the reporter's statistics line).
+    :param progress: called with the reporter's lines (statistics once a second, state
+        changes, faults, recoveries, warnings).
+    :param clock: the loop's clock, an object with ``monotonic_ns()`` and
+        ``sleep_until_ns(deadline_ns, spin_ns)`` (e.g.
+        :class:`ehs_rt.runtime.clock.VirtualClock`); the synchronous emulator reads it too.
+        None: the real clock.
     :param stop_on_signals: SIGINT/SIGTERM end the run after the current cycle (the result
         is complete), SIGUSR1 resets a latched fault (``ehs-rt demo``; main thread only).
     :raises ConfigError: bad configuration, fault spec or DBC.
@@ -228,10 +235,16 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     warm_up_emulator(Emulator, load_codecs(dbc), lp.period_s)
     recorder = Recorder(record_path, COLUMNS, capacity=max(n_cycles + 16, 1024))
     validator = FrameValidator(codecs, expected=expected_frames(settings))
-    loop_bus = SynchronousEmulatorBus(bus, emu) if synchronous else bus
-    loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder)
-    if on_cycle is not None:
-        _wrap_cycle(loop, lambda: on_cycle(loop, emu))
+    clock_kw: dict[str, Any] = {}
+    now_s = None
+    if clock is not None:
+        clock_kw = {"monotonic_ns": clock.monotonic_ns, "sleep_until_ns": clock.sleep_until_ns}
+        now_s = lambda: clock.monotonic_ns() * 1e-9  # noqa: E731
+    loop_bus = SynchronousEmulatorBus(bus, emu, now_s) if synchronous else bus
+    hook = None if on_cycle is None else (lambda lp: on_cycle(lp, emu))
+    loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder,
+                      on_cycle=hook, valve_watchdog_s=emu_cfg.valve.watchdog_s or None,
+                      **clock_kw)
     restore = install_signals(loop) if stop_on_signals else None
     reporter = None
     if progress is not None:
@@ -284,16 +297,3 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         "rt": list(applied),
     })
     return LoopbackResult(result, loop.stats, d, data, trace, loop, emu, setup)
-
-
-def _wrap_cycle(loop: ControlLoop, hook: Callable[[], None]) -> None:
-    """Call ``hook`` after every cycle (test hook; the production loop has none)."""
-    inner = loop.cycle
-
-    def cycle(k: int, deadline_ns: int) -> None:
-        inner(k, deadline_ns)
-        hook()
-
-    loop.cycle = cycle  # type: ignore[method-assign]
-
-

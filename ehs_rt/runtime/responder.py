@@ -237,14 +237,8 @@ class ScriptedRig:
             hook: Any = None) -> Any:
         """Run the loop; ``hook(loop, nodes)`` after every cycle (in the loop thread)."""
         if hook is not None:
-            inner = self.loop.cycle
-            loop, nodes = self.loop, self.nodes
-
-            def cycle(k: int, deadline_ns: int) -> None:
-                inner(k, deadline_ns)
-                hook(loop, nodes)
-
-            self.loop.cycle = cycle  # type: ignore[method-assign]
+            nodes = self.nodes
+            self.loop.on_cycle = lambda loop: hook(loop, nodes)
         try:
             return self.loop.run(duration_s=duration_s, max_cycles=max_cycles)
         finally:

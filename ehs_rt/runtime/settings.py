@@ -62,6 +62,10 @@ class LoopSettings:
                            doc="wake this long before each deadline and busy-wait the rest "
                                "(0 = pure sleep); more spin trades CPU for wake-up precision "
                                "on hosts whose timer wake-ups are late (VMs)")
+    stall_ms: float = param(5.0, "ms", gt=0,
+                            doc="a gap between two valve commands longer than this is a "
+                                "stall of this process: listed in the summary and the JSON, "
+                                "named by the faults that follow it")
 
     def __post_init__(self) -> None:
         validate(self, "loop")
@@ -115,6 +119,12 @@ class SafetySettings:
     valve_status_timeout_s: float = param(0.1, "s", gt=0,
                                           doc="no Valve_Status for this long (control time, cycles x T) in ACTIVE: VALVE_FAULT")
     require_valve_status: bool = param(True, doc="READY needs a healthy Valve_Status")
+    auto_reset: bool = param(False, doc="reset a latched fault by itself once its cause has "
+                                        "cleared (never after ESTOP, a stroke or pressure "
+                                        "limit or NON_FINITE); on in ehs-rt demo")
+    auto_reset_per_minute: int = param(3, "resets", ge=1, le=100,
+                                       doc="auto_reset: at most this many in any 60 s of "
+                                           "control time; the next fault stays latched")
 
     def __post_init__(self) -> None:
         validate(self, "safety")

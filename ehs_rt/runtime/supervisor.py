@@ -12,7 +12,19 @@ safe command (HOLD with the hold setpoint, or DISABLED) is what :meth:`Superviso
 returns from that cycle on; the loop asks for the command after the checks of the cycle,
 so the safe command goes out in the same cycle as the detection.
 
-Pure and O(1) per cycle: no I/O, no clock (times are cycle numbers), no allocation.
+With ``[safety] auto_reset`` a latched fault of :data:`AUTO_RESETTABLE` is reset by the
+supervisor itself once its cause has cleared (sensors fresh for ``ready_cycles``, a
+Valve_Status since the fault with a fault code of :data:`RESETTABLE_VALVE_CODES`, no
+overrun in the last cycle, the reject bucket at half its budget or less): the same path
+as an operator's reset (R-bit pulse, READY, HOLD for ``arm_cycles``, ACTIVE), at most
+``auto_reset_per_minute`` times in any 60 s; beyond that, and after an ESTOP, a stroke or
+pressure limit, a non-finite step or a valve fault code that needs an operator, the
+fault stays latched until an operator's reset (:attr:`Supervisor.keep_latched` says why).
+
+Pure and O(1) per cycle: no I/O, no clock, no allocation. Times are cycle numbers in the
+time base of the plant the supervisor watches: the deadline index for a plant that moves
+with the wall clock, the count of cycles run for a lockstep plant (one period per SYNC,
+so a stall of the controller is no time at all for it); every timeout counts in them.
 """
 
 from __future__ import annotations
@@ -21,6 +33,7 @@ from enum import IntEnum
 
 from ehs_rt.can.cia408 import ControlWord
 from ehs_rt.can.cia408 import DeviceState as ValveState
+from ehs_rt.can.cia408 import ValveFaultCode
 from ehs_rt.runtime.settings import LimitsSettings, SafetySettings
 
 
@@ -28,6 +41,8 @@ from ehs_rt.runtime.settings import LimitsSettings, SafetySettings
 _PULSE_SETTLE = 3
 #: in INIT, a valve that still reports a latched fault gets another R pulse this often
 _REPULSE_CYCLES = 100
+#: ``auto_reset_per_minute`` counts the automatic resets in this much control time [s]
+RESET_WINDOW_S = 60.0
 
 
 class State(IntEnum):
@@ -52,6 +67,24 @@ class Fault(IntEnum):
     NON_FINITE = 7
     SETPOINT_TIMEOUT = 8
     ESTOP = 9
+
+
+#: faults ``[safety] auto_reset`` may reset once their cause has cleared; the others
+#: (ESTOP, STROKE_LIMIT, PRESSURE_LIMIT, NON_FINITE, SETPOINT_TIMEOUT) need an operator
+AUTO_RESETTABLE = frozenset({Fault.SENSOR_TIMEOUT, Fault.E2E_BUDGET, Fault.VALVE_FAULT,
+                             Fault.OVERRUN_BUDGET})
+#: valve fault codes an automatic R-bit pulse may clear: its command watchdog (the
+#: controller was silent or garbled); SPOOL_STUCK, ESTOP, INTERNAL need an operator
+RESETTABLE_VALVE_CODES = frozenset({ValveFaultCode.NONE, ValveFaultCode.COMMAND_WATCHDOG,
+                                    ValveFaultCode.COMMAND_E2E})
+
+
+def valve_code_name(code: int) -> str:
+    """``Valve_Status.FaultCode`` by its DBC name (the number if it has none)."""
+    try:
+        return ValveFaultCode(code).name
+    except ValueError:
+        return str(code)
 
 
 class EStopCommand(IntEnum):
@@ -90,6 +123,13 @@ class Supervisor:
         self.valve_seen_cycle = -1     #: cycle of the last Valve_Status
         self.reset_cycle = 0           #: cycle of the last reset pulse (R bit)
         self.arm_left = 0              #: HOLD cycles left before ACTIVE
+        self.auto_resets = 0           #: latched faults reset by auto_reset since start
+        self.keep_latched = ""         #: why the latched fault waits for an operator ("": it may not)
+        self._overrun_run = 0          #: consecutive overruns, as last reported
+        n_resets = safety.auto_reset_per_minute
+        self._reset_log = [-(10**15)] * n_resets  #: cycles of the last automatic resets (ring)
+        self._reset_i = 0
+        self._reset_window = int(round(RESET_WINDOW_S / cycle_s))
         self._reset_requested = False
         self._start_requested = safety.auto_start
         self._valve_timeout_cycles = max(1, int(round(safety.valve_status_timeout_s / cycle_s)))
@@ -108,7 +148,12 @@ class Supervisor:
 
     # ---- per-cycle inputs -----------------------------------------------------------------
     def trip(self, fault: Fault, k: int) -> bool:
-        """Latch ``fault`` (first one wins). Returns True if this call entered FAULT."""
+        """Latch ``fault`` (first one wins). Returns True if this call entered FAULT.
+
+        A fault outside :data:`AUTO_RESETTABLE` keeps the latch for an operator, also when
+        it comes while another fault is latched (an EStop during a valve fault)."""
+        if fault not in AUTO_RESETTABLE and not self.keep_latched:
+            self.keep_latched = f"{fault.name} is never reset automatically"
         if self.state == State.FAULT:
             return False
         self.state = State.FAULT
@@ -135,8 +180,9 @@ class Supervisor:
 
     def check_measurements(self, k: int, y: float, pa: float, pb: float,
                            out_of_range: bool = False) -> None:
-        """Stroke and pressure limits on the latest valid samples (READY and ACTIVE)."""
-        if self.state not in (State.READY, State.ACTIVE):
+        """Stroke and pressure limits on the latest valid samples (READY and ACTIVE; in
+        FAULT a violation keeps the latch for an operator)."""
+        if self.state == State.INIT:
             return
         lim = self.limits
         if out_of_range or not (lim.stroke_min <= y <= lim.stroke_max):
@@ -149,7 +195,11 @@ class Supervisor:
         self.valve_device = device_state
         self.valve_code = fault_code
         self.valve_seen_cycle = k
-        if self.state in (State.READY, State.ACTIVE) and k > self.reset_cycle + _PULSE_SETTLE and (
+        if self.state == State.INIT or k <= self.reset_cycle + _PULSE_SETTLE:
+            return
+        if fault_code not in RESETTABLE_VALVE_CODES and not self.keep_latched:
+            self.keep_latched = f"the valve reports {valve_code_name(fault_code)}"
+        if self.state != State.FAULT and (
             fault_code != 0 or device_state in (ValveState.FAULT_HOLD, ValveState.FAULT_DISABLED)
         ):
             self.trip(Fault.VALVE_FAULT, k)
@@ -170,6 +220,7 @@ class Supervisor:
 
     def overruns(self, k: int, consecutive: int) -> None:
         """Consecutive missed deadlines; over ``overrun_budget`` in ACTIVE: OVERRUN_BUDGET."""
+        self._overrun_run = consecutive
         if consecutive > self.safety.overrun_budget and self.state == State.ACTIVE:
             self.trip(Fault.OVERRUN_BUDGET, k)
 
@@ -197,10 +248,19 @@ class Supervisor:
         if st == State.FAULT:
             if self._reset_requested:
                 self._reset_requested = False
-                self.state = State.READY
-                self.fault = Fault.NONE
-                self._pulse_pending = True
+                self._leave_fault()
                 self.reject_bucket = 0.0  # the operator acknowledged the rejects too
+            elif self.safety.auto_reset and self._cause_cleared(k):
+                oldest = self._reset_log[self._reset_i]
+                if k - oldest < self._reset_window:
+                    n = len(self._reset_log)
+                    self.keep_latched = (f"{n} automatic reset{'s' if n > 1 else ''} in the "
+                                         f"last {RESET_WINDOW_S:g} s")
+                    return False
+                self._reset_log[self._reset_i] = k
+                self._reset_i = (self._reset_i + 1) % len(self._reset_log)
+                self.auto_resets += 1
+                self._leave_fault()
             return False
         self._reset_requested = False
         if st == State.ACTIVE:
@@ -227,6 +287,27 @@ class Supervisor:
             return False
         self.state = State.ACTIVE
         return True
+
+    def _leave_fault(self) -> None:
+        """FAULT -> READY: the R-bit pulse is next, then HOLD and ACTIVE as at start-up."""
+        self.state = State.READY
+        self.fault = Fault.NONE
+        self.keep_latched = ""
+        self._pulse_pending = True
+
+    def _cause_cleared(self, k: int) -> bool:
+        """May the latched fault be reset without an operator (``auto_reset``)? Its kind is
+        resettable and nothing since asked for an operator; the sensors are fresh again
+        (``ready_cycles``); the valve reported since the fault, recently, with a code a
+        pulse may clear; no overrun in the last cycle; the reject bucket at half or less."""
+        if self.keep_latched or self.fresh < self.safety.ready_cycles:
+            return False
+        if self.safety.require_valve_status and not (
+                self.valve_seen_cycle >= self.fault_cycle
+                and k - self.valve_seen_cycle <= self._valve_timeout_cycles
+                and self.valve_code in RESETTABLE_VALVE_CODES):
+            return False
+        return self._overrun_run == 0 and self.reject_bucket <= 0.5 * self.safety.e2e_budget
 
     def command(self, k: int) -> tuple[int, bool]:
         """Valve control word for cycle ``k`` and whether the spool setpoint is live (ACTIVE).
