@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import re
 import sys
 
 from ehs_rt import __version__
@@ -27,21 +28,55 @@ COMMANDS = {
 }
 
 
+EPILOG = """\
+exit codes: 0 success, 1 a run that completed but failed its goal (e.g. it ended in FAULT),
+2 bad input (usage, configuration, missing file or interface), 130 interrupted.
+'ehs-rt COMMAND --help' describes each command, with examples."""
+
+#: Sphinx roles (:func:`x`, :class:`~a.b.C`) in the docstrings that --help shows
+_ROLE = re.compile(r":[a-z]+:`(~?)([^`]+)`")
+
+
 class UsageError(Exception):
     """Bad command-line input found after parsing; printed as one line, exit 2."""
+
+
+def plain(text: str | None) -> str | None:
+    """A docstring as --help prints it: no reStructuredText markup (double backquotes,
+    roles such as :func:, a literal block's '::')."""
+    if not text:
+        return text
+    text = _ROLE.sub(lambda m: m.group(2).rsplit(".", 1)[-1] if m.group(1) else m.group(2), text)
+    return re.sub(r"::$", ":", text.replace("``", ""), flags=re.M)
+
+
+def plain_help(parser: argparse.ArgumentParser) -> None:
+    """:func:`plain` on the description, epilog and every option's help of ``parser`` and
+    of its subcommands, recursively (the docstrings stay as Sphinx reads them)."""
+    parser.description = plain(parser.description)
+    parser.epilog = plain(parser.epilog)
+    for action in parser._actions:
+        action.help = plain(action.help)
+        if isinstance(action, argparse._SubParsersAction):
+            for choice in action._choices_actions:
+                choice.help = plain(choice.help)
+            for sub in set(action.choices.values()):
+                plain_help(sub)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ehs-rt",
         description="Real-time velocity-free tracking control of an electrohydraulic servo "
-        "axis over CAN (command-filtered backstepping with a cascaded adaptive ESO).",
+        "axis over CAN\n(command-filtered backstepping with a cascaded adaptive ESO).",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"ehs-rt {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in COMMANDS.values():
         importlib.import_module(module).add_parser(sub)
+    plain_help(parser)
     return parser
 
 

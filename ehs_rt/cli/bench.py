@@ -19,7 +19,7 @@ BENCHMARKS = {
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("bench", help="benchmarks: step, codec, loop, jitter",
+    parser = sub.add_parser("bench", help="benchmarks: " + ", ".join(BENCHMARKS),
                             description=__doc__)
     bsub = parser.add_subparsers(dest="bench", required=True, metavar="BENCHMARK")
     for name, module in BENCHMARKS.items():

@@ -1,5 +1,5 @@
-"""``ehs-rt demo``: the controller and the plant emulator in one process, in real time, on
-python-can's ``virtual`` bus: the whole product on any machine, no CAN hardware.
+"""ehs-rt demo: the controller and the plant emulator in one process, in real time, on
+python-can's virtual bus: the whole product on any machine, no CAN hardware.
 
 The controller daemon's loop (SYNC, sensor frames, control step, valve command, safety
 supervisor, statistics) runs in the main thread on absolute 1 ms deadlines; the emulator
@@ -7,9 +7,18 @@ supervisor, statistics) runs in the main thread on absolute 1 ms deadlines; the 
 wall clock and handles each frame at the instant the loop sends it, in the loop's thread
 (no GIL hand-offs between two threads of one interpreter, which on a busy machine push
 sensor answers past the sample window). --emulator-thread gives it a thread of its own,
-as a separate node would have. Paper
-case 1 by default. Prints a short table (e1 RMS and max, overruns, faults, frames) and,
-with --plot, writes PNGs of the recording.
+as a separate node would have. Paper case 1 by default.
+
+On a shared machine the process is sometimes not scheduled for tens of milliseconds (a
+stall). A stall longer than the valve's 10 ms command watchdog faults the valve, as it
+would on a rig; the demo names the stall in the fault's line, and resets the fault by
+itself once its cause has cleared ([safety] auto_reset, on here, off for ehs-rt run; at
+most 3 a minute; never after an EStop, a stroke or pressure limit or a non-finite step).
+--lockstep runs a plant that advances one period per SYNC: deterministic under any load.
+
+Prints one statistics line a second, faults, recoveries and warnings as they happen,
+then a table (e1 RMS and max, overruns, stalls, faults and how each ended, frames); with
+--plot, PNGs of the recording.
 
 examples:
   ehs-rt demo                                  # 10 s of paper case 1
@@ -23,7 +32,8 @@ examples:
 
 Ctrl-C (SIGINT) or SIGTERM ends the run early with the same table; SIGUSR1 resets a fault.
 
-exit codes: 0 no fault, 1 the run faulted, 2 bad input.
+exit codes: 0 the run ended ACTIVE (recovered faults are listed), 1 it ended in FAULT (or
+never reached ACTIVE), 2 bad input.
 """
 
 from __future__ import annotations
@@ -59,7 +69,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ehs_rt.config import ConfigError
+    from ehs_rt.config import ConfigError, load_toml
     from ehs_rt.runtime.daemon import summary_text
     from ehs_rt.runtime.loopback import run_loopback
     from ehs_rt.runtime.rt import rt_options_from_args
@@ -67,8 +77,12 @@ def _run(args: argparse.Namespace) -> int:
     if not (args.duration > 0):
         raise ConfigError(f"--duration {args.duration!r} is invalid; valid: > 0 s")
     rt = rt_options_from_args(args)
+    raw = load_toml(args.config)
+    safety = raw.get("safety")
+    if safety is None or isinstance(safety, dict):  # (a non-table is refused by the loader)
+        raw["safety"] = {"auto_reset": True, **(safety or {})}  # the demo rides through stalls
     res = run_loopback(
-        args.duration, rate_hz=args.rate, rt=rt, config_path=args.config,
+        args.duration, rate_hz=args.rate, rt=rt, config=raw, config_path=args.config,
         controller=args.controller, gains=args.gains, case=args.case,
         faults=args.fault, mode="lockstep" if args.lockstep else "realtime",
         synchronous=args.lockstep or not args.emulator_thread,
@@ -89,4 +103,4 @@ def _run(args: argparse.Namespace) -> int:
         written, _skipped = plot_recording(res.data, args.plot)
         for path in written:
             print(f"wrote {path}")
-    return 1 if d["faults"] else 0
+    return 0 if d["state"] == "ACTIVE" else 1

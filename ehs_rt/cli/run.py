@@ -1,10 +1,13 @@
-"""``ehs-rt run``: the controller daemon on a CAN bus.
+"""ehs-rt run: the controller daemon on a CAN bus.
 
 Closes the loop on the axis: every period it sends SYNC, collects the LVDT and pressure
-frames, runs one control step and sends the valve command (DESIGN.md §3); the safety
-supervisor latches faults and commands the valve's safe state (§4). Statistics print once
-a second and at exit. SIGINT/SIGTERM: DISABLED on the bus, recording flushed, summary,
-exit 0. SIGUSR1 (or an EStop RESET frame) resets a latched fault.
+frames, runs one control step and sends the valve command (docs/daemon.md, "The cycle");
+the safety supervisor latches faults and commands the valve's safe state ("Safety
+supervisor"). Statistics print once a second and at exit; a fault names the stall of this
+process it follows, if any. SIGINT/SIGTERM: DISABLED on the bus, recording flushed,
+summary. SIGUSR1 (or an EStop RESET frame) resets a latched fault; [safety] auto_reset =
+true lets the supervisor reset a watchdog, sensor, overrun or reject fault by itself once
+its cause has cleared (off by default here).
 
 examples:
   ehs-rt run -i socketcan -c vcan0                      # defaults: 1 kHz, paper case 1
@@ -14,8 +17,8 @@ examples:
   sudo ehs-rt run -i socketcan -c can0 --rt-priority 80 --cpu 1 --mlock
   kill -USR1 $(pidof -s ehs-rt)                         # reset a latched fault
 
-exit codes: 0 stopped cleanly, 1 stopped while in FAULT, 2 bad input (flag, config, DBC,
-interface), 130 interrupted before the loop started.
+exit codes: 0 stopped while not in FAULT (recovered faults are listed), 1 stopped while in
+FAULT, 2 bad input (flag, config, DBC, interface), 130 interrupted before the loop started.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``ehs-rt sim``: offline closed loop (plant + sampled controller + sensor noise), no CAN.
+"""ehs-rt sim: offline closed loop (plant + sampled controller + sensor noise), no CAN.
 
 Examples:
   ehs-rt sim --case 1 --controller cfvftc-adc --json out.json
@@ -14,9 +14,9 @@ import json
 import time
 from pathlib import Path
 
-from ehs_rt.config import ConfigError
+from ehs_rt.config import ConfigError, check_sections, load_toml
 from ehs_rt.control import CONTROLLERS
-from ehs_rt.sim import load_axis_config, simulate
+from ehs_rt.sim import axis_config, simulate
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -43,7 +43,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = load_axis_config(args.config, gains=args.gains)
+    from ehs_rt.runtime.settings import ALL_TABLES
+
+    raw = load_toml(args.config)
+    # one file describes the rig for sim, run, demo and ehs-plant: a table none of them
+    # reads is a typo (e.g. [contoller]), refused as they refuse it
+    check_sections(raw, ALL_TABLES, args.config or "defaults")
+    cfg = axis_config(raw, Path(args.config).parent if args.config else None, args.gains)
     t0 = time.perf_counter()
     res = simulate(args.controller, case=args.case, rate=args.rate, duration=args.duration,
                    latency=args.latency_us * 1e-6, config=cfg, noise=not args.no_noise)

@@ -108,9 +108,12 @@ def valve_watchdog_s(raw: Mapping[str, Any]) -> float | None:
 
 
 class Reporter(threading.Thread):
-    """Non-RT thread: state changes and faults as they happen (polled every 50 ms), one
-    statistics line every ``stats_interval_s`` and overrun warnings at most once per
-    ``warn_interval_s``. Reads the loop's counters; never touches the bus."""
+    """Non-RT thread (polls every 50 ms): faults as they latch, named with the stall they
+    follow; recoveries; state changes; one statistics line every ``stats_interval_s``
+    (overruns and stalls are in it); and a warning, at most once per
+    ``warn_interval_s``, only when a budget is at risk: half the overrun budget in a row,
+    a stall longer than the valve's command watchdog, the reject bucket over half its
+    budget, bus errors. Reads the loop's counters; never touches the bus."""
 
     def __init__(self, loop: ControlLoop, out: Callable[[str], None] | None = None) -> None:
         super().__init__(name="ehs-reporter", daemon=True)
@@ -118,6 +121,10 @@ class Reporter(threading.Thread):
         self.out = out or (lambda line: print(line, file=sys.stderr, flush=True))
         self._halt = threading.Event()
         self.lines = 0
+        self._seen = {"faults": 0, "recoveries": 0, "risks": 0, "stalls": 0, "errors": 0}
+        self._kept = ""
+        self._bucket_high = False
+        self._next_warn = 0.0
 
     def stop(self) -> None:
         self._halt.set()
@@ -128,41 +135,79 @@ class Reporter(threading.Thread):
         lp = self.loop.settings.loop
         sv = self.loop.sv
         last_state = sv.state
-        last_faults = 0
-        warned_overruns = 0
         next_stats = time.monotonic() + lp.stats_interval_s
-        next_warn = 0.0
-        last_errors = 0
-        next_err = 0.0
         while not self._halt.wait(0.05):
             now = time.monotonic()
+            self._events()
             state = sv.state
-            if sv.fault_count != last_faults:
-                last_faults = sv.fault_count
-                self.out(f"FAULT {Fault(sv.last_fault).name} at cycle {sv.fault_cycle} "
-                         f"(safe command: {sv.safety.safe_state.upper()}; latched until "
-                         f"reset: EStop RESET frame or SIGUSR1)")
             if state != last_state:
                 self.out(f"state {last_state.name} -> {state.name} at cycle {self.loop.k}")
                 last_state = state
-            errs = self.loop.tx_errors + self.loop.rx_errors
-            if errs > last_errors and now >= next_err:
-                self.out(f"warning: bus errors: {self.loop.tx_errors} send, "
-                         f"{self.loop.rx_errors} receive (ENOBUFS or interface down?)")
-                last_errors = errs
-                next_err = now + 1.0
-            stats = self.loop.stats
-            if stats.overruns > warned_overruns and now >= next_warn and lp.warn_interval_s > 0:
-                self.out(f"warning: {stats.overruns - warned_overruns} overrun(s) "
-                         f"(missed {stats.missed_cycles} deadlines in total, longest run "
-                         f"{stats.longest_miss_run}, last at cycle {stats.last_overrun_cycle})")
-                warned_overruns = stats.overruns
-                next_warn = now + lp.warn_interval_s
+            if now >= self._next_warn:
+                warning = self._warning()
+                if warning:
+                    self.out(f"warning: {warning}")
+                    self._next_warn = now + lp.warn_interval_s
             if lp.stats_interval_s > 0 and now >= next_stats:
                 next_stats = now + lp.stats_interval_s
-                self.out(f"{state.name} | {stats.summary_line()} | rejects "
-                         f"{self.loop.validator.rejected_total}")
+                self.out(f"{state.name} | {self.loop.stats.summary_line()} | stalls "
+                         f"{self.loop.stalls.total} | rejects {self.loop.validator.rejected_total}")
                 self.lines += 1
+
+    def _events(self) -> None:
+        """Faults, recoveries and a latch that waits for an operator, as they happen."""
+        loop, sv, seen = self.loop, self.loop.sv, self._seen
+        while seen["faults"] < len(loop.faults):
+            ev = loop.faults[seen["faults"]]
+            seen["faults"] += 1
+            self.out(f"FAULT {ev.text()} at cycle {ev.k} (safe command: "
+                     f"{sv.safety.safe_state.upper()}; {latch_text(sv)})")
+        while seen["recoveries"] < len(loop.recoveries):
+            self.out(f"recovered from {loop.recoveries[seen['recoveries']].text()}")
+            seen["recoveries"] += 1
+        if sv.keep_latched != self._kept:
+            self._kept = sv.keep_latched
+            if self._kept and sv.safety.auto_reset and sv.state == State.FAULT:
+                self.out(f"FAULT stays latched: {self._kept}; reset: EStop RESET frame or "
+                         f"SIGUSR1")
+
+    def _warning(self) -> str:
+        """The first budget at risk since the last look ('' if none)."""
+        loop, seen = self.loop, self._seen
+        safety = loop.sv.safety
+        if loop.overrun_risks > seen["risks"]:
+            seen["risks"] = loop.overrun_risks
+            return (f"{loop._overrun_risk_at} overruns in a row (OVERRUN_BUDGET after "
+                    f"{safety.overrun_budget}; longest run of missed deadlines "
+                    f"{loop.stats.longest_miss_run})")
+        stall = loop.stalls.last
+        if loop.stalls.total > seen["stalls"]:
+            seen["stalls"] = loop.stalls.total
+            watchdog = loop.valve_watchdog_s
+            if stall is not None and watchdog and stall.length_ms > watchdog * 1e3:
+                return (f"{stall.text()}, longer than the valve's {watchdog * 1e3:g} ms "
+                        f"command watchdog ({stall.skipped} deadlines skipped)")
+        high = loop.sv.reject_bucket > 0.5 * safety.e2e_budget
+        if high and not self._bucket_high:
+            self._bucket_high = True
+            return (f"rejected frames: {loop.sv.reject_bucket:.0f} in the bucket, E2E_BUDGET "
+                    f"above {safety.e2e_budget}")
+        self._bucket_high = high
+        errs = loop.tx_errors + loop.rx_errors
+        if errs > seen["errors"]:
+            seen["errors"] = errs
+            return (f"bus errors: {loop.tx_errors} send, {loop.rx_errors} receive (ENOBUFS "
+                    f"or interface down?)")
+        return ""
+
+
+def latch_text(sv: Any) -> str:
+    """What ends a latched fault: the operator's reset, or auto_reset and its limits."""
+    if not sv.safety.auto_reset:
+        return "latched until reset: EStop RESET frame or SIGUSR1"
+    if sv.keep_latched:
+        return f"latched until reset ({sv.keep_latched}): EStop RESET frame or SIGUSR1"
+    return "auto_reset: reset once its cause has cleared"
 
 
 def summary(result: LoopResult, loop: ControlLoop, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -187,10 +232,27 @@ def summary(result: LoopResult, loop: ControlLoop, extra: Mapping[str, Any] | No
         "max_abs": m["max_abs"],
         "rms_after_3s": m["rms_after_3s"],
         "active_cycles": m["active_cycles"],
+        "auto_reset": loop.sv.safety.auto_reset,
+        "stall_ms": loop.stalls.threshold_ms,
+        "stalls_total": loop.stalls.total,
+        "stalls": [st.as_dict() for st in loop.stalls.stalls()],
+        "fault_events": [_fault_dict(ev, loop) for ev in loop.faults],
+        "recoveries": [r.as_dict() for r in loop.recoveries],
+        "latched_because": (loop.sv.keep_latched or ("auto_reset is off"
+                            if not loop.sv.safety.auto_reset else "its cause has not cleared"))
+                           if result.state == State.FAULT else None,
         "stats": result.stats.as_dict(),
     }
     if extra:
         d.update(extra)
+    return d
+
+
+def _fault_dict(ev: Any, loop: ControlLoop) -> dict[str, Any]:
+    """A fault event with the recovery that ended it (None: reset by hand or latched)."""
+    d = ev.as_dict()
+    rec = next((r for r in loop.recoveries if r.fault is ev), None)
+    d["recovered"] = None if rec is None else {"t_s": round(rec.t_s, 6), "cycles": rec.cycles}
     return d
 
 
@@ -216,6 +278,7 @@ def summary_text(d: Mapping[str, Any]) -> str:
         ("final state", f"{d['state']} (faults {d['faults']}, last {d['last_fault']}"
                         + (f", valve {d['valve_fault_code']})" if d.get("valve_fault_code",
                                                                       "NONE") != "NONE" else ")")),
+        *_event_rows(d),
         ("e1 RMS [m]", f(d["rms"])),
         ("e1 RMS after 3 s [m]", f(d["rms_after_3s"])),
         ("e1 max |.| [m]", f(d["max_abs"])),
@@ -227,11 +290,40 @@ def summary_text(d: Mapping[str, Any]) -> str:
         ("SYNC->command p50/p99 [us]", "/".join(us(st["s2c_us"][q]) for q in ("p50", "p99"))),
         ("late sensor frames", f(d.get("late_frames"))),
     ]
+    if "stalls_total" in d:  # after the overruns
+        longest = max(d["stalls"], key=lambda s: s["length_ms"], default=None)
+        rows.insert([r[0] for r in rows].index("overruns") + 1, (
+            f"stalls > {d['stall_ms']:g} ms", "none" if longest is None else
+            f"{d['stalls_total']} (longest {longest['length_ms']:.1f} ms at t = "
+            f"{longest['t_s']:.3f} s, {longest['skipped']} deadlines skipped)"))
     for key in ("frames_tx", "frames_rx"):
         if key in d:
             rows.append((key.replace("_", " "), f(d[key])))
     w = max(len(r[0]) for r in rows)
     return "\n".join(f"  {a:<{w}}  {b}" for a, b in rows)
+
+
+#: fault lines listed in the summary table (the JSON has them all)
+MAX_FAULT_ROWS = 6
+
+
+def _event_rows(d: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """One row per fault of the run: what it was, the stall it followed, how it ended."""
+    rows = []
+    events = d.get("fault_events", ())
+    for i, ev in enumerate(events[:MAX_FAULT_ROWS]):
+        rec = ev.get("recovered")
+        if rec is not None:
+            ending = f"recovered in {rec['cycles']} cycles (ACTIVE again at t = {rec['t_s']:.3f} s)"
+        elif i < len(events) - 1:
+            ending = "reset"
+        else:
+            ending = "latched" + (f" ({d['latched_because']})" if d.get("latched_because")
+                                  else "")
+        rows.append((f"fault {i + 1}", f"{ev['text']}; {ending}"))
+    if len(events) > MAX_FAULT_ROWS:
+        rows.append(("", f"... {len(events) - MAX_FAULT_ROWS} more (JSON: fault_events)"))
+    return rows
 
 
 def install_signals(loop: ControlLoop) -> Callable[[], None]:
