@@ -1,0 +1,118 @@
+"""tools/demo, tools/test and tools/_venv.sh, run against a stand-in interpreter.
+
+The scripts are copied into a temporary tree next to a fake ``python3`` (it creates the
+virtual environment's ``bin/python``, prints what this machine's pip prints: warnings
+about ignored locations, a setuptools BuildBackendWarning, progress) and a fake
+``tools/vcan-vm`` that cannot start (exit 125), so what is checked is the scripts' own
+logic: one line per set-up phase with pip's noise in the log it names, no warning on the
+terminal, at most 15 lines before the run starts; and tools/test failing when the vcan
+suite did not run, unless the developer opted out with EHS_SKIP_VCAN=1 (said loudly).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import stat
+import subprocess
+import textwrap
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+FAKE_PYTHON = textwrap.dedent("""\
+    #!/usr/bin/env bash
+    # a stand-in interpreter: venv creates bin/python (this script), pip is noisy
+    case "$1 $2" in
+        "-m venv")
+            mkdir -p "$3/bin" && cp "$0" "$3/bin/python" && cp "$0" "$3/bin/python3"
+            printf '#!/usr/bin/env bash\\necho "RUN ehs-rt $*"\\n' > "$3/bin/ehs-rt"
+            chmod +x "$3/bin/ehs-rt" ;;
+        "-m pip")
+            echo "WARNING: Location 'file:///opt/wheels' is ignored: it is neither a file nor a directory." >&2
+            echo "Collecting numpy"; echo "Installing collected packages: numpy"
+            echo "SetuptoolsDeprecationWarning / BuildBackendWarning: Editable installation" >&2
+            echo "Successfully installed numpy" ;;
+        "-m ehs_rt") echo "ehs-rt demo: warm-up" ;;
+        "-m pytest") echo "pytest $*"; exit "${FAKE_PYTEST_RC:-0}" ;;
+        "- ") exit 1 ;;   # tools/test's vcan0 probe (a script on stdin): no vcan0 here
+        *) echo "fake python: $*" ;;
+    esac
+    """)
+
+
+def _executable(path: Path, text: str) -> None:
+    path.write_text(text)
+    path.chmod(path.stat().st_mode | stat.S_IXUSR | stat.S_IXGRP | stat.S_IXOTH)
+
+
+@pytest.fixture
+def tree(tmp_path: Path) -> Path:
+    """A copy of the scripts with pyproject.toml, the fake python and a vcan-vm that
+    cannot boot."""
+    tools = tmp_path / "tools"
+    tools.mkdir()
+    for name in ("demo", "test", "_venv.sh"):
+        shutil.copy2(ROOT / "tools" / name, tools / name)
+    shutil.copy2(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
+    _executable(tools / "vcan-vm", "#!/usr/bin/env bash\necho 'tools/vcan-vm: error: "
+                                   "no qemu' >&2\nexit 125\n")
+    _executable(tmp_path / "fake-python3", FAKE_PYTHON)
+    return tmp_path
+
+
+def _run(tree: Path, script: str, *args: str, **env: str) -> subprocess.CompletedProcess:
+    e = {k: v for k, v in os.environ.items() if k not in ("CI", "EHS_SKIP_VCAN", "EHS_VENV")}
+    e.update(PYTHON=str(tree / "fake-python3"), **env)
+    return subprocess.run(["bash", str(tree / "tools" / script), *args], cwd=tree, env=e,
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_first_demo_run_prints_one_line_per_phase_and_no_pip_warning(tree):
+    res = _run(tree, "demo", "--duration", "2")
+    assert res.returncode == 0, res.stderr
+    before_run = res.stderr.splitlines()
+    assert "RUN ehs-rt demo --duration 2" in res.stdout
+    assert len(before_run) <= 15, before_run
+    assert not any("WARNING" in line or "Warning" in line for line in before_run), before_run
+    log = tree / ".venv" / "ehs-rt-setup.log"
+    assert f"the log: {log}" in before_run[0]
+    phases = before_run[1:]
+    assert [p.split(" ... ")[1].split(" (")[0] for p in phases] == ["done"] * 4, phases
+    assert any("installing ehs-rt" in p for p in phases)
+    # pip's own output is kept, in the log
+    text = log.read_text()
+    assert "WARNING: Location 'file:///opt/wheels' is ignored" in text
+    assert "BuildBackendWarning" in text and "Successfully installed" in text
+    # the second run sets nothing up
+    again = _run(tree, "demo")
+    assert again.returncode == 0 and again.stderr == "", again.stderr
+
+
+def test_a_failed_phase_shows_the_end_of_the_log_and_fails(tree):
+    fake = tree / "fake-python3"
+    fake.write_text(fake.read_text().replace('echo "Successfully installed numpy" ;;',
+                                             'echo "ERROR: no matching numpy" >&2; exit 7 ;;'))
+    res = _run(tree, "demo")
+    assert res.returncode == 7
+    assert "FAILED (exit 7)" in res.stderr and "ERROR: no matching numpy" in res.stderr
+    assert "RUN" not in res.stdout
+
+
+def test_tools_test_fails_when_the_vcan_suite_could_not_run(tree):
+    res = _run(tree, "test")
+    assert res.returncode != 0
+    assert "== host suite: passed" in res.stdout
+    assert "== vcan suite: NOT RUN" in res.stderr and "EHS_SKIP_VCAN=1" in res.stderr
+
+
+def test_tools_test_opt_out_passes_on_the_host_suite_and_says_so(tree):
+    res = _run(tree, "test", EHS_SKIP_VCAN="1")
+    assert res.returncode == 0, res.stderr
+    assert "== vcan suite: NOT RUN (EHS_SKIP_VCAN=1)" in res.stderr
+    failed = _run(tree, "test", EHS_SKIP_VCAN="1", FAKE_PYTEST_RC="1")
+    assert failed.returncode != 0  # the opt-out never hides a failing host suite
+    ci = _run(tree, "test", EHS_SKIP_VCAN="1", CI="true")
+    assert ci.returncode != 0 and "NOT RUN: no vcan0" in ci.stderr  # refused in CI
