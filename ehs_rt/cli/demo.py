@@ -100,7 +100,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.plot:
         from ehs_rt.cli.plot import plot_recording
 
-        written, _skipped = plot_recording(res.data, args.plot)
+        written, _skipped = plot_recording(res.data, args.plot, stalls=d["stalls"])
         for path in written:
             print(f"wrote {path}")
     return 0 if d["state"] == "ACTIVE" else 1

@@ -1,4 +1,4 @@
-"""``ehs-rt plot``: a recording (``--record`` of ``ehs-rt run`` / ``demo``) into PNG figures.
+"""ehs-rt plot: a recording (--record of ehs-rt run / demo) into PNG figures.
 
 Figures (each only when its columns are in the recording; the rest are listed as skipped):
 
@@ -6,14 +6,21 @@ Figures (each only when its columns are in the recording; the rest are listed as
 file                content                                                      columns
 ==================  ===========================================================  ===================
 tracking.png        reference x1d, measured y and (emulator) true x1 [mm]        t, x1d, y | x1
-e1.png              tracking error y - x1d and x1 - x1d [um], RMS after 3 s      t, x1d, y | e1, x1
+e1.png              tracking error y - x1d and x1 - x1d [um], the whole run and  t, x1d, y | e1, x1
+                    from 3 s of closed loop on, RMS over the cycles each shows
 estimates.png       x2_hat, xe1_hat, x3_hat (vs measured x3), xe2_hat            t, *_hat
 u.png               valve command u [V] with the +-10 V limits                   t, u
 timing.png          histograms of wake lateness, rx wait, compute, s2c, cycle    *_us
 state.png           supervisor state, latched fault and overruns on the time axis  t, state | fault
 ==================  ===========================================================  ===================
 
-Examples::
+The reference and the tracking error are drawn only where the loop was ACTIVE (gaps after
+a fault, not a fall to 0). Stalls of the process (gaps between valve commands longer than
+5 ms) are shaded red in e1.png and state.png, and a fault that follows one says so; the
+stalls come from the run's own table (``ehs-rt demo --plot``) or, for a file, are
+estimated from its k and timing columns.
+
+Examples:
 
     ehs-rt run -i socketcan -c vcan0 --duration 20 --record run.npz
     ehs-rt plot run.npz                  # PNGs into run_plots/
@@ -28,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ehs_rt.plotstyle import legend_outside
+from ehs_rt.runtime.events import STALL_BLAME_S, stalls_from_recording
 from ehs_rt.runtime.recorder import Recorder, RecordingError
 
 #: timing series of a recording, in plotting order, with their labels
@@ -64,6 +73,31 @@ def _active_mask(d: Mapping[str, np.ndarray]) -> np.ndarray:
     return np.isin(d["state"], list(active))
 
 
+def _closed_loop(d: Mapping[str, np.ndarray], values: np.ndarray) -> np.ndarray:
+    """``values`` where the loop was ACTIVE, NaN elsewhere (a gap in the line)."""
+    return np.where(_active_mask(d), values, np.nan)
+
+
+def _mark_stalls(ax, stalls: Sequence[Mapping[str, float]], label: bool = True,
+                 most: int = 4) -> None:
+    """Stalls as red spans (t_s to t_s + length); the ``most`` longest labelled in ms."""
+    for s in stalls:
+        ax.axvspan(s["t_s"], s["t_s"] + s["length_ms"] * 1e-3, color="tab:red", alpha=0.3,
+                   lw=0, zorder=0.5)
+    if not label:
+        return
+    for s in sorted(stalls, key=lambda s: -s["length_ms"])[:most]:
+        ax.text(s["t_s"], 0.02, f" {s['length_ms']:.0f} ms stall", color="tab:red",
+                fontsize=7, rotation=90, va="bottom", transform=ax.get_xaxis_transform())
+
+
+def _stall_before(stalls: Sequence[Mapping[str, float]], t: float) -> Mapping[str, float] | None:
+    """The stall a fault at ``t`` follows (ended at most STALL_BLAME_S before it)."""
+    before = [s for s in stalls
+              if s["t_s"] <= t <= s["t_s"] + s["length_ms"] * 1e-3 + STALL_BLAME_S]
+    return before[-1] if before else None
+
+
 def _shade_active(ax, d: Mapping[str, np.ndarray]) -> None:
     """Grey background where the loop was not ACTIVE (INIT, READY, FAULT)."""
     if "state" not in d or len(d["t"]) < 2:
@@ -77,28 +111,18 @@ def _shade_active(ax, d: Mapping[str, np.ndarray]) -> None:
         ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.9", lw=0, zorder=0)
 
 
-def _rms_after(t: np.ndarray, e: np.ndarray, mask: np.ndarray, t_from: float) -> float:
-    sel = mask & np.isfinite(e)
-    if sel.any():
-        t_active0 = t[sel][0]
-        sel &= t >= t_active0 + t_from
-    return float(np.sqrt(np.mean(e[sel] ** 2))) if sel.any() else float("nan")
-
-
-def _rms_label(t: np.ndarray, e: np.ndarray, mask: np.ndarray) -> str:
-    """'RMS after 3 s: 4.3 um' (in closed loop), or the whole run's RMS if shorter."""
-    rms = _rms_after(t, e, mask, 3.0)
-    if np.isfinite(rms):
-        return f"RMS after 3 s: {rms * 1e6:.3g} um"
-    rms = _rms_after(t, e, mask, 0.0)
-    return f"RMS: {rms * 1e6:.3g} um" if np.isfinite(rms) else "no closed-loop samples"
+def _rms_shown(e: np.ndarray) -> str:
+    """'RMS 4.3 um' over the finite samples of ``e`` [m] (what the panel draws)."""
+    ok = e[np.isfinite(e)]
+    return f"RMS {np.sqrt(np.mean(ok * ok)) * 1e6:.3g} um" if ok.size else "no closed-loop samples"
 
 
 def _fig_tracking(plt, d, out: Path) -> Path:
     t = d["t"]
     fig, ax = plt.subplots(figsize=(10, 4.5))
     _shade_active(ax, d)
-    ax.plot(t, d["x1d"] * 1e3, color="k", lw=1.2, label="reference $x_{1d}$")
+    ax.plot(t, _closed_loop(d, d["x1d"]) * 1e3, color="k", lw=1.2,
+            label="reference $x_{1d}$ (in closed loop)")
     ax.plot(t, d["y"] * 1e3, color="tab:blue", lw=1.0, alpha=0.8, label="measured $y$ (LVDT)")
     if "x1" in d:
         ax.plot(t, d["x1"] * 1e3, color="tab:orange", lw=1.0, ls="--",
@@ -106,31 +130,44 @@ def _fig_tracking(plt, d, out: Path) -> Path:
     ax.set(xlabel="t [s]", ylabel="position [mm]",
            title="Position tracking (grey: not in closed loop)")
     ax.grid(alpha=0.3)
-    ax.legend(loc="best")
+    legend_outside(ax)
     return _save(fig, out / "tracking.png")
 
 
-def _fig_e1(plt, d, out: Path) -> Path:
+def _fig_e1(plt, d, out: Path, stalls: Sequence[Mapping[str, float]]) -> Path:
+    """The tracking error in closed loop: the whole run, and from 3 s after the first
+    ACTIVE cycle on (the window of the summary's rms_after_3s) when the run has it. Each
+    panel's y range holds every sample it draws, and its legend's RMS is over them."""
     t = d["t"]
     mask = _active_mask(d)
-    e_meas = d["e1"] if "e1" in d else d["y"] - d["x1d"]
-    e_meas = np.where(mask, e_meas, np.nan)
-    fig, ax = plt.subplots(figsize=(10, 4.5))
-    _shade_active(ax, d)
-    ax.plot(t, e_meas * 1e6, color="tab:blue", lw=0.8,
-            label=f"$y - x_{{1d}}$ ({_rms_label(t, e_meas, mask)})")
+    series = [("$y - x_{1d}$", _closed_loop(d, d["e1"] if "e1" in d else d["y"] - d["x1d"]),
+               "tab:blue")]
     if "x1" in d:
-        e_true = np.where(mask, d["x1"] - d["x1d"], np.nan)
-        ax.plot(t, e_true * 1e6, color="tab:orange", lw=0.8,
-                label=f"$x_1 - x_{{1d}}$ true ({_rms_label(t, e_true, mask)})")
-    finite = e_meas[np.isfinite(e_meas)]
-    if finite.size:  # zoom past the start-up transient: 99.5 % of the samples in view
-        lim = float(np.percentile(np.abs(finite), 99.5)) * 1e6 * 1.3
+        series.append(("$x_1 - x_{1d}$ true", _closed_loop(d, d["x1"] - d["x1d"]), "tab:orange"))
+    panels = [("whole run", np.ones(len(t), bool))]
+    if mask.any():
+        late = t >= t[mask][0] + 3.0
+        if (late & mask).any():
+            panels.append(("from 3 s of closed loop on", late))
+    fig, axes = plt.subplots(len(panels), 1, figsize=(10, 3.4 * len(panels) + 0.8),
+                             squeeze=False)
+    for ax, (title, sel) in zip(axes[:, 0], panels):
+        _shade_active(ax, d)
+        lim = 0.0
+        for label, e, color in series:
+            shown = np.where(sel, e, np.nan)
+            ax.plot(t[sel], shown[sel] * 1e6, color=color, lw=0.8,
+                    label=f"{label} ({_rms_shown(shown)})")
+            if np.isfinite(shown).any():
+                lim = max(lim, float(np.nanmax(np.abs(shown))) * 1e6 * 1.05)
         if lim > 0:
             ax.set_ylim(-lim, lim)
-    ax.set(xlabel="t [s]", ylabel="$e_1$ [um]", title="Tracking error (closed loop only)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper right")
+        ax.set_xlim(t[sel][0], t[sel][-1])
+        _mark_stalls(ax, stalls)
+        ax.set(ylabel="$e_1$ [um]", title=f"Tracking error in closed loop: {title}")
+        ax.grid(alpha=0.3)
+        legend_outside(ax)
+    axes[-1, 0].set_xlabel("t [s]")
     return _save(fig, out / "e1.png")
 
 
@@ -151,7 +188,7 @@ def _fig_estimates(plt, d, out: Path) -> Path:
         ax.plot(t, d[est] * scale, color="tab:blue", lw=0.9, label="estimate")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
+        legend_outside(ax)
     axes[0, 0].set_title("Observer estimates")
     axes[-1, 0].set_xlabel("t [s]")
     return _save(fig, out / "estimates.png")
@@ -255,13 +292,13 @@ def _fig_timing(plt, d, out: Path, period_us: float | None) -> Path:
         if period_us and col in ("cycle_us", "s2c_us") and v.max() > 0.5 * period_us:
             ax.axvline(period_us, color="tab:red", lw=1.0, label=f"period {period_us:g} us")
         ax.set_ylabel("cycles")
-        ax.legend(loc="upper left", fontsize=8)
+        legend_outside(ax)
     axes[0, 0].set_title(f"Loop timing ({len(d['t'])} cycles)")
     axes[-1, 0].set_xlabel("us")
     return _save(fig, out / "timing.png")
 
 
-def _fig_state(plt, d, out: Path) -> Path:
+def _fig_state(plt, d, out: Path, stalls: Sequence[Mapping[str, float]]) -> Path:
     t = d["t"]
     states = _names("State", {0: "INIT", 1: "READY", 2: "ACTIVE", 3: "FAULT"})
     faults = _names("Fault", {0: "NONE"})
@@ -272,15 +309,18 @@ def _fig_state(plt, d, out: Path) -> Path:
     ax.step(t, d["state"], where="post", color="tab:purple", lw=1.2)
     ax.set_yticks(sorted(states), [states[k] for k in sorted(states)])
     ax.set_ylim(min(states) - 0.5, max(states) + 0.5)
-    ax.set_title("Supervisor state and faults")
+    ax.set_title("Supervisor state and faults (red spans: stalls of the process)")
     ax.grid(alpha=0.3)
+    _mark_stalls(ax, stalls, label=False)
     if "fault" in d:
         f = d["fault"].astype(int)
         starts = np.flatnonzero((f != 0) & (np.r_[0, f[:-1]] != f))
         for i in starts:
+            stall = _stall_before(stalls, float(t[i]))
+            after = "" if stall is None else f"\nafter a {stall['length_ms']:.1f} ms stall"
             ax.axvline(t[i], color="tab:red", lw=1.0)
-            ax.text(t[i], 0.5, f" {faults.get(int(f[i]), str(f[i]))}", color="tab:red",
-                    fontsize=8, rotation=90, va="center",
+            ax.text(t[i], 0.04, f"{faults.get(int(f[i]), str(f[i]))}{after}", color="tab:red",
+                    fontsize=7, rotation=90, va="bottom", ha="right",
                     transform=ax.get_xaxis_transform())
     if has_over:
         ax2 = axes[1, 0]
@@ -289,7 +329,7 @@ def _fig_state(plt, d, out: Path) -> Path:
                 ax2.step(t, d[col], where="post", color=color, label=f"{col} (cumulative)")
         ax2.set_ylabel("count")
         ax2.grid(alpha=0.3)
-        ax2.legend(loc="upper left", fontsize=8)
+        legend_outside(ax2)
     axes[-1, 0].set_xlabel("t [s]")
     return _save(fig, out / "state.png")
 
@@ -304,9 +344,13 @@ def _save(fig, path: Path) -> Path:
 
 
 def plot_recording(data: Mapping[str, np.ndarray], out_dir: str | Path,
-                   period_us: float | None = None) -> tuple[list[Path], list[str]]:
+                   period_us: float | None = None,
+                   stalls: Sequence[Mapping[str, float]] | None = None,
+                   ) -> tuple[list[Path], list[str]]:
     """Write the PNGs of a recording into ``out_dir`` (created).
 
+    :param stalls: the run's stalls (``{"t_s", "length_ms", "skipped"}``, as in the
+        demo's JSON); None estimates them from the recording.
     :returns: (files written, one note per figure skipped for missing columns).
     :raises RecordingError: without a ``t`` column or without any rows.
     """
@@ -322,16 +366,18 @@ def plot_recording(data: Mapping[str, np.ndarray], out_dir: str | Path,
     if period_us is None and n > 1:
         dt = np.diff(d["t"])
         period_us = float(np.median(dt)) * 1e6 if np.all(dt > 0) else None
+    if stalls is None:
+        stalls = stalls_from_recording(d)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     plt = _pyplot()
     figures: list[tuple[str, Sequence[str], object]] = [
         ("tracking", ("x1d", "y"), lambda: _fig_tracking(plt, d, out)),
-        ("e1", ("x1d", "y"), lambda: _fig_e1(plt, d, out)),
+        ("e1", ("x1d", "y"), lambda: _fig_e1(plt, d, out, stalls)),
         ("estimates", (), lambda: _fig_estimates(plt, d, out)),
         ("u", ("u",), lambda: _fig_u(plt, d, out)),
         ("timing", (), lambda: _fig_timing(plt, d, out, period_us)),
-        ("state", ("state",), lambda: _fig_state(plt, d, out)),
+        ("state", ("state",), lambda: _fig_state(plt, d, out, stalls)),
     ]
     written: list[Path] = []
     skipped: list[str] = []

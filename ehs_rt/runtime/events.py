@@ -17,7 +17,7 @@ x T with ``reference_time = "cycle"``), so they line up with the plots.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -150,3 +150,28 @@ class Recovery:
                 "valve_fault_code": self.fault.valve_code,
                 "stall": None if self.fault.stall is None else self.fault.stall.as_dict(),
                 "cycles": self.cycles, "text": self.text()}
+
+
+def stalls_from_recording(data: Mapping[str, np.ndarray], threshold_ms: float = 5.0
+                          ) -> list[dict[str, Any]]:
+    """Stalls estimated from a recording's columns (``ehs-rt plot`` of a file; a run's
+    summary has the loop's own table): the gap between two rows' commands is their
+    deadlines apart (``k``) times T (the ``t`` step of consecutive rows) plus the change
+    of wake lateness + SYNC-to-command delay. In control time: a ``--time-scale`` run's
+    stalls come out divided by its scale."""
+    if "k" not in data or "t" not in data or len(data["k"]) < 2:
+        return []
+    k = np.asarray(data["k"], float)
+    t = np.asarray(data["t"], float)
+    dk = np.diff(k)
+    dt = np.diff(t)
+    steps = dt[(dk == 1) & (dt > 0)]
+    if steps.size == 0:
+        return []
+    T = float(np.median(steps))
+    gap_ms = dk * T * 1e3
+    if "wake_late_us" in data and "s2c_us" in data:
+        lag = (np.asarray(data["wake_late_us"], float) + np.asarray(data["s2c_us"], float)) * 1e-3
+        gap_ms = gap_ms + np.nan_to_num(np.diff(lag))
+    return [{"t_s": float(t[i]), "length_ms": float(gap_ms[i]), "skipped": int(dk[i] - 1)}
+            for i in np.flatnonzero(gap_ms > threshold_ms)]
