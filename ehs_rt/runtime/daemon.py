@@ -153,6 +153,7 @@ class Reporter(threading.Thread):
                 self.out(f"{state.name} | {self.loop.stats.summary_line()} | stalls "
                          f"{self.loop.stalls.total} | rejects {self.loop.validator.rejected_total}")
                 self.lines += 1
+        self._events()  # what the last cycles latched or recovered, before the summary
 
     def _events(self) -> None:
         """Faults, recoveries and a latch that waits for an operator, as they happen."""

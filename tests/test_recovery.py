@@ -1,0 +1,175 @@
+"""Host stalls through the whole loop, on the injected virtual clock (deterministic):
+lockstep rides any stall, a real-time stall past the valve's watchdog is a fault that
+names it, ``[safety] auto_reset`` brings the loop back bumplessly within the documented
+cycles, at most ``auto_reset_per_minute`` times.
+
+The clock is :class:`ehs_rt.runtime.clock.VirtualClock` handed to the loop (no module is
+patched): every reading costs 1 us, every wake-up lands 0-150 us after its deadline, and
+a test's ``on_cycle`` hook advances it to stall the process after a given cycle.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from ehs_rt.runtime.clock import VirtualClock
+from ehs_rt.runtime.daemon import summary_text
+from ehs_rt.runtime.loopback import run_loopback
+from ehs_rt.runtime.supervisor import State
+
+#: documented bound (docs/daemon.md, "auto_reset"): ACTIVE again at most this many cycles
+#: after the fault once its cause has cleared: the R-bit pulse, the next Valve_Status (10
+#: cycles at 1 kHz), _PULSE_SETTLE, arm_cycles of HOLD
+RECOVERY_CYCLES = 20
+#: the largest command step allowed at re-activation [V]
+BUMP_V = 0.5
+STALL_NS = 21_300_000  # a 21.3 ms freeze, as this VM's hypervisor does now and then
+
+
+def _run(duration: float, stalls: dict[int, int], mode: str = "realtime", **safety):
+    """Run with the virtual clock; ``stalls``: {cycles run: ns} to stall after that cycle."""
+    clock = VirtualClock(lateness_ns=lambda n: (n * 7919) % 150_000)
+
+    def hook(loop, emulator):
+        ns = stalls.get(loop.cycles)
+        if ns:
+            clock.advance(ns)
+
+    lines: list[str] = []
+    res = run_loopback(duration, mode=mode, synchronous=True, clock=clock, on_cycle=hook,
+                       config={"safety": safety} if safety else None, progress=lines.append)
+    return res, lines
+
+
+def _activations(res) -> np.ndarray:
+    """Row indices of the first ACTIVE cycle of each closed-loop stretch."""
+    active = res.data["state"] == int(State.ACTIVE)
+    return np.flatnonzero(active[1:] & ~active[:-1]) + 1
+
+
+def test_lockstep_rides_a_300_deadline_stall_identically():
+    """A lockstep plant advances one period per SYNC: a 300-deadline stall of the loop is
+    no time for it. Every timeout counts cycles run, so no fault, and the run is the
+    same, cycle for cycle, as one without the stall. (Counting deadlines, the supervisor
+    took the 300 ms without a Valve_Status as VALVE_FAULT.)"""
+    quiet, _ = _run(3.0, {}, mode="lockstep")
+    res, _ = _run(3.0, {1500: 300 * 1_000_000}, mode="lockstep")
+    d = res.summary
+    assert d["faults"] == 0 and d["state"] == "ACTIVE", (d["last_fault"], d["fault_events"])
+    assert d["missed_cycles"] == 300 and d["cycles"] == 3000
+    e_quiet = quiet.data["x1"] - quiet.data["x1d"]
+    e_stall = res.data["x1"] - res.data["x1d"]
+    assert np.array_equal(e_quiet, e_stall)
+    assert d["rms_after_3s"] == quiet.summary["rms_after_3s"] or d["rms"] == quiet.summary["rms"]
+    (stall,) = d["stalls"]
+    assert stall["skipped"] == 300 and 300.0 <= stall["length_ms"] < 302.0
+    assert stall["t_s"] == pytest.approx(1.499)  # control time of the cycle before it
+
+
+def test_a_stall_past_the_watchdog_is_a_fault_that_names_it():
+    """auto_reset off (ehs-rt run's default): a 21.3 ms stall in real time trips the
+    valve's 10 ms command watchdog; the fault latches and every report names the stall."""
+    res, lines = _run(3.0, {2000: STALL_NS})
+    d = res.summary
+    assert d["state"] == "FAULT" and d["faults"] == 1
+    (ev,) = d["fault_events"]
+    text = ("VALVE_FAULT / COMMAND_WATCHDOG after a 22.0 ms stall of this process at "
+            "t = 1.999 s (the valve's watchdog is 10 ms)")
+    assert ev["text"] == text and ev["recovered"] is None
+    assert ev["stall"] == {"t_s": 1.999, "length_ms": pytest.approx(22.0, abs=0.1),
+                           "skipped": 21}
+    assert d["stalls"] == [ev["stall"]] and d["latched_because"] == "auto_reset is off"
+    table = re.sub(r" +", " ", summary_text(d))  # the table's columns as single spaces
+    assert f" fault 1 {text}; latched (auto_reset is off)\n" in table
+    assert " stalls > 5 ms 1 (longest 22.0 ms at t = 1.999 s, 21 deadlines skipped)\n" in table
+    assert any(line.startswith(f"FAULT {text} at cycle ") for line in lines), lines
+    assert ("warning: a 22.0 ms stall of this process at t = 1.999 s, longer than the "
+            "valve's 10 ms command watchdog (21 deadlines skipped)") in lines, lines
+    assert json.loads(json.dumps(d))["stalls"] == d["stalls"]  # JSON-able as written
+
+
+@pytest.mark.parametrize("at", [2000, 3500, 4700], ids=["rising", "falling", "fast"])
+def test_auto_reset_recovers_bumplessly_within_the_documented_cycles(at):
+    """auto_reset on: the watchdog fault is reset once the valve reports again, and the
+    loop is ACTIVE again within RECOVERY_CYCLES; the first command after the return is
+    the held one to within BUMP_V (the axis coasted on its oil column meanwhile, at up to
+    0.7 m/s), nothing saturates after it and the trajectory goes on where it was."""
+    res, lines = _run(6.0, {at: STALL_NS}, auto_reset=True)
+    d = res.summary
+    assert d["state"] == "ACTIVE" and d["faults"] == 1, d["fault_events"]
+    (rec,) = d["recoveries"]
+    assert rec["cycles"] <= RECOVERY_CYCLES
+    assert d["fault_events"][0]["recovered"] == {"t_s": rec["t_s"], "cycles": rec["cycles"]}
+    first, again = _activations(res)
+    u = res.data["u"]
+    assert abs(u[again] - u[again - 1]) <= BUMP_V, (u[again - 1], u[again])
+    assert np.max(np.abs(u[again:again + 200])) < 9.9  # no saturation after the return
+    # the reference goes on in the run's time (no restart at 0): its velocity is the
+    # trajectory's, not the start's 0
+    assert abs(res.data["x1d_dot"][again]) > 0.1
+    e1 = (res.data["x1"] - res.data["x1d"])[again:]
+    assert np.max(np.abs(e1[:400])) < 1.5e-4 and np.max(np.abs(e1[400:])) < 2e-5
+    assert any(line.startswith("recovered from VALVE_FAULT / COMMAND_WATCHDOG after a "
+                               "22.0 ms stall") for line in lines), lines
+
+
+def test_more_faults_in_a_minute_than_allowed_stay_latched():
+    """auto_reset_per_minute = 3: stalls at 1, 2, 3 and 4 s: three recoveries, the fourth
+    fault stays latched and says why."""
+    res, lines = _run(5.0, {1000: STALL_NS, 2000: STALL_NS, 3000: STALL_NS, 4000: STALL_NS},
+                      auto_reset=True, auto_reset_per_minute=3)
+    d = res.summary
+    assert d["state"] == "FAULT" and d["faults"] == 4
+    assert len(d["recoveries"]) == 3
+    assert [ev["recovered"] is None for ev in d["fault_events"]] == [False] * 3 + [True]
+    assert d["latched_because"] == "3 automatic resets in the last 60 s"
+    assert any("FAULT stays latched: 3 automatic resets in the last 60 s" in line
+               for line in lines), lines
+
+
+def test_healthy_overruns_are_in_the_statistics_line_not_warnings():
+    """Every 97th cycle overruns by 2.5 periods (no budget at risk): no warning line, the
+    overruns are counted in the once-a-second line."""
+    clock = VirtualClock(lateness_ns=lambda n: (n * 7919) % 150_000)
+
+    def hook(loop, emulator):
+        if loop.k % 97 == 0:
+            clock.advance(2_500_000)
+
+    lines: list[str] = []
+    res = run_loopback(3.0, synchronous=True, clock=clock, on_cycle=hook,
+                       config={"loop": {"stats_interval_s": 0.001}}, progress=lines.append)
+    assert res.summary["overruns"] >= 25 and res.summary["faults"] == 0
+    assert not [line for line in lines if line.startswith("warning")], lines
+    stats = [line for line in lines if line.startswith("ACTIVE | cycles")]
+    assert stats and " overruns " in stats[-1] and " | stalls 0 | " in stats[-1]
+
+
+def test_a_run_of_overruns_at_half_the_budget_is_a_warning():
+    clock = VirtualClock()
+
+    def hook(loop, emulator):
+        if 1000 <= loop.cycles < 1006:  # six cycles in a row end past the next deadline
+            clock.advance(1_500_000)
+
+    lines: list[str] = []
+    res = run_loopback(2.0, synchronous=True, clock=clock, on_cycle=hook,
+                       progress=lines.append)
+    assert res.loop.overrun_risks == 1 and res.summary["faults"] == 0
+    assert any(line.startswith("warning: 5 overruns in a row (OVERRUN_BUDGET after 10")
+               for line in lines), lines
+
+
+def test_stalls_estimated_from_a_recording_match_the_loops_table():
+    from ehs_rt.runtime.events import stalls_from_recording
+
+    res, _ = _run(3.0, {1000: STALL_NS, 2200: 7_000_000})
+    est = stalls_from_recording(res.data)
+    assert [s["skipped"] for s in est] == [s["skipped"] for s in res.summary["stalls"]]
+    for a, b in zip(est, res.summary["stalls"]):
+        assert a["t_s"] == pytest.approx(b["t_s"]) and a["length_ms"] == pytest.approx(
+            b["length_ms"], abs=0.2)
