@@ -173,3 +173,17 @@ def test_stalls_estimated_from_a_recording_match_the_loops_table():
     for a, b in zip(est, res.summary["stalls"]):
         assert a["t_s"] == pytest.approx(b["t_s"]) and a["length_ms"] == pytest.approx(
             b["length_ms"], abs=0.2)
+
+
+def test_a_fault_names_the_longest_recent_stall_not_a_shorter_later_one():
+    from ehs_rt.runtime.events import StallTable
+
+    table = StallTable(5.0, capacity=4)
+    table.add(1.000, 12.0, 11, cycle=1000)   # trips a 10 ms watchdog
+    table.add(1.005, 6.0, 5, cycle=1006)     # a shorter one before the valve reports
+    assert table.blamed(1010, 100).length_ms == 12.0
+    assert table.blamed(1200, 100) is None    # too long after either
+    for i in range(5):                        # full: the shortest kept gives way
+        table.add(2.0 + i, 7.0 + i, 6, cycle=2000 + 10 * i)
+    assert sorted(s.length_ms for s in table.stalls()) == [9.0, 10.0, 11.0, 12.0]
+    assert table.total == 7 and table.last.length_ms == 11.0

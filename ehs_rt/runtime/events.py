@@ -4,8 +4,8 @@ A *stall* is a gap between two Valve_Commands the loop sent that is longer than
 ``[loop] stall_ms``: the time this process was away (not scheduled, frozen by the host) or
 busy, the time the valve went without a command. :class:`StallTable` keeps the longest
 ones of a run in preallocated arrays (O(1) per stall outside a full table, nothing per
-cycle). A fault detected within :data:`STALL_BLAME_S` after a stall ended names it
-(:func:`fault_text`)::
+cycle). A fault detected within :data:`STALL_BLAME_S` after a stall ended names it (the
+longest such stall; :meth:`FaultEvent.text`)::
 
     VALVE_FAULT / COMMAND_WATCHDOG after a 21.3 ms stall of this process at t = 4.312 s
     (the valve's watchdog is 10 ms)
@@ -23,8 +23,10 @@ import numpy as np
 
 #: a fault detected at most this long (control time) after a stall ended names the stall
 STALL_BLAME_S = 0.1
-#: stalls a run keeps (the longest; the count of all of them is kept too)
-STALL_CAPACITY = 64
+#: stalls a run keeps (the longest; the count of all of them is kept too): a 10 s demo
+#: on this 2-vCPU VM with a busy loop on one core and other work on the other had up to
+#: 385 stalls over 5 ms, 64 of them over 10 ms
+STALL_CAPACITY = 512
 
 
 @dataclass(frozen=True)
@@ -93,12 +95,21 @@ class StallTable:
                      int(self._cycle[i]))
 
     def blamed(self, cycle: int, window_cycles: int) -> Stall | None:
-        """The stall a fault detected in ``cycle`` (count of cycles run) follows: the most
-        recent one that ended at most ``window_cycles`` before it, or None."""
-        last = self.last
-        if last is not None and last.cycle <= cycle <= last.cycle + window_cycles:
-            return last
-        return None
+        """The stall a fault detected in ``cycle`` (count of cycles run) follows: the
+        longest that ended at most ``window_cycles`` before it (a valve's watchdog fault
+        is reported up to a status period after the stall that tripped it, and a shorter
+        stall may come in between), or None. Called on a fault, not per cycle."""
+        ends = self._cycle[: self.n]
+        near = np.flatnonzero((ends <= cycle) & (ends >= cycle - window_cycles))
+        best = self.last
+        if best is not None and not best.cycle <= cycle <= best.cycle + window_cycles:
+            best = None
+        if near.size:
+            i = int(near[np.argmax(self._len[near])])
+            if best is None or self._len[i] > best.length_ms:
+                best = Stall(float(self._t[i]), float(self._len[i]), int(self._skipped[i]),
+                             int(self._cycle[i]))
+        return best
 
 
 @dataclass(frozen=True)
