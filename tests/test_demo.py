@@ -70,12 +70,14 @@ def test_demo_real_time(tmp_path, capsys, sim, thread):
             # the valve's 10 ms command watchdog, i.e. 9 or more deadlines in a row missed
             # (the hypervisor freezes this VM for 10-25 ms now and then; cyclictest at
             # SCHED_FIFO sees it too), or more than 10 overrunning cycles in a row
-            if d["last_fault"] == "OVERRUN_BUDGET":
-                assert d["overruns"] > 10, d["overruns"]
-            else:
-                assert (d["last_fault"], d["valve_fault_code"]) == ("VALVE_FAULT",
-                                                                    "COMMAND_WATCHDOG")
-                assert st["longest_miss_run"] >= 9, st["longest_miss_run"]
+            # (the demo's auto_reset may have recovered from them: each is in fault_events)
+            for ev in d["fault_events"]:
+                if ev["fault"] == "OVERRUN_BUDGET":
+                    assert d["overruns"] > 10, d["overruns"]
+                else:  # named with the stall past the watchdog that caused it
+                    assert (ev["fault"], ev["valve_fault_code"]) == ("VALVE_FAULT",
+                                                                     "COMMAND_WATCHDOG"), ev
+                    assert ev["stall"] is not None and ev["stall"]["length_ms"] > 9.5, ev
         else:
             # evidence from the run itself: missed deadlines, or answers past the window
             # (the emulator thread was starved; its wall-clock watchdog sees the gaps too)

@@ -335,8 +335,12 @@ def _fig_state(plt, d, out: Path, stalls: Sequence[Mapping[str, float]]) -> Path
 
 
 def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    import warnings
+
+    with warnings.catch_warnings():  # a wide legend right of the axes: bbox_inches keeps it
+        warnings.simplefilter("ignore", UserWarning)
+        fig.tight_layout()
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     import matplotlib.pyplot as plt
 
     plt.close(fig)
