@@ -320,7 +320,10 @@ class ControlLoop:
         self.stalls = StallTable(lp.stall_ms)
         self._stall_ns = int(round(lp.stall_ms * 1e6))
         self._cmd_k = 0                 #: deadline index of the last command sent
-        self._cmd_t = 0.0               #: its control time [s]
+        self._cmd_n = 0                 #: cycles run before it
+        # the last two fresh positions [m] and their plant times [ns x time scale]
+        self._y_prev = self._y_last = 0.0
+        self._yt_prev = self._yt_last = 0
         self.faults: list[FaultEvent] = []
         self.recoveries: list[Recovery] = []
         self._blame_cycles = max(1, int(round(STALL_BLAME_S / self.T)))
@@ -552,7 +555,8 @@ class ControlLoop:
         decays (:mod:`ehs_rt.runtime.rejoin`); the recovery is logged."""
         fault = self.faults[-1]
         self.recoveries.append(Recovery(self._t_active_row(k), fault, self.cycles - fault.cycle))
-        v = self.rejoin.velocity()
+        v = self.rejoin.velocity(self._y_prev, self._yt_prev * self._sync_s_per_ns,
+                                 self._y_last, self._yt_last * self._sync_s_per_ns)
         # the position on the controller's t_k grid (see "deadline time" in __init__)
         y = self.y - self._sync_late_ns * self._sync_s_per_ns * v if self._ref_at_sync else self.y
         self._y[0] = y
@@ -633,9 +637,11 @@ class ControlLoop:
         else:
             have_y, have_p = self._collect_sync(k, deadline_ns + self.window)
         t_rx = now()
-        if self.y_cycle == k:  # a fresh position, at its plant time (for a recovery's seed)
-            self.rejoin.sample(self.y, (deadline_ns - self.t0_ns + self._sync_late_ns)
-                               * self._sync_s_per_ns if self._wall_plant else self.cycles * self.T)
+        if self.y_cycle == k:  # a fresh position and its plant time [ns x time scale]
+            self._y_prev, self._yt_prev = self._y_last, self._yt_last  # (a recovery's seed)
+            self._y_last = self.y
+            self._yt_last = deadline_ns + self._sync_late_ns if self._wall_plant \
+                else self.cycles * self.P
 
         # supervisor: samples, limits, rejects, requests, transitions
         rejects = self.validator.rejected_total
@@ -691,18 +697,16 @@ class ControlLoop:
         v[self.i_hold] = self._hold_pct
         self._send(self.c_cmd, "cmd")
         t_cmd = now()
-        t_ctrl = (self.cycles if self._ref_by_cycles else k) * self.T  # the row's t
         if t_cmd - self._t_cmd_ns > self._stall_ns and self.cycles:
-            self.stalls.add(self._cmd_t, (t_cmd - self._t_cmd_ns) * 1e-6, k - self._cmd_k - 1,
-                            self.cycles)
+            self._stalled(k, t_cmd)
         if sv.fault_count != len(self.faults):
-            self._log_fault(k, t_ctrl)
+            self._log_fault(k)
         self._last_word = word
         self._u_before = self._u
         self._u = u if live else 0.0
         self._t_cmd_ns = t_cmd
         self._cmd_k = k
-        self._cmd_t = t_ctrl
+        self._cmd_n = self.cycles
         if self._ref_table is not None and sv.state == State.ACTIVE:
             self._ref_table.fill(self._i_active(k) + 1)  # next cycle's, off the s2c path
 
@@ -736,12 +740,20 @@ class ControlLoop:
         if self.consecutive_overruns == self._overrun_risk_at:
             self.overrun_risks += 1
 
-    def _log_fault(self, k: int, t_s: float) -> None:
+    def _stalled(self, k: int, t_cmd_ns: int) -> None:
+        """The valve went longer than stall_ms without a command: into the stall table (from
+        the control time of the last command before the gap, the row's t)."""
+        t_s = (self._cmd_n if self._ref_by_cycles else self._cmd_k) * self.T
+        self.stalls.add(t_s, (t_cmd_ns - self._t_cmd_ns) * 1e-6, k - self._cmd_k - 1,
+                        self.cycles)
+
+    def _log_fault(self, k: int) -> None:
         """The supervisor latched a fault in this cycle: log it with the stall it follows."""
         sv = self.sv
         self.faults.append(FaultEvent(
-            t_s, k, self.cycles, sv.last_fault.name, valve_code_name(sv.valve_code),
-            self.stalls.blamed(self.cycles, self._blame_cycles), self.valve_watchdog_s))
+            self._t_active_row(k), k, self.cycles, sv.last_fault.name,
+            valve_code_name(sv.valve_code), self.stalls.blamed(self.cycles, self._blame_cycles),
+            self.valve_watchdog_s))
 
     def _send_status(self) -> None:
         sv = self.sv
@@ -762,7 +774,7 @@ class ControlLoop:
                   s2c_us, cyc_us, rejects) -> None:
         r = self.row
         c = self.ctrl
-        r[0] = self._t_active_row(k)
+        r[0] = (self.cycles if self._ref_by_cycles else k) * self.T
         r[1] = k
         r[2] = int(self.sv.state)
         r[3] = int(self.sv.fault)

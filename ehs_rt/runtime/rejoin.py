@@ -33,7 +33,7 @@ REJOIN_TAU_S = 0.1
 
 
 class Rejoin:
-    """Velocity from the last two position samples, the equilibrium seed and the decaying
+    """The velocity of two position samples, the equilibrium seed and the decaying
     reference offset of one axis (no allocation per cycle).
 
     :param model: the controller's nominal plant (Bm = B/m, theta1, f2).
@@ -50,20 +50,16 @@ class Rejoin:
         self.T = T
         self.tau = tau_s
         self._n_decay = int(math.ceil(10.0 * tau_s / T))
-        self.y_prev = self.t_prev = self.y_last = self.t_last = math.nan
         self.left = 0          #: cycles the offset lasts (0: no rejoin running)
         self.i0 = 0            #: trajectory index the rejoin started at
         self.a = self.b = self.c = 0.0  #: delta(t) = (a + b t + c t^2) exp(-t / tau)
 
-    def sample(self, y: float, t_s: float) -> None:
-        """A fresh position sample ``y`` [m] taken at plant time ``t_s`` [s]."""
-        self.y_prev, self.t_prev = self.y_last, self.t_last
-        self.y_last, self.t_last = y, t_s
-
-    def velocity(self) -> float:
-        """(y_last - y_prev) / their time apart [m/s]; 0 without two samples."""
-        dt = self.t_last - self.t_prev
-        v = (self.y_last - self.y_prev) / dt if dt > 0.0 else 0.0
+    @staticmethod
+    def velocity(y_prev: float, t_prev: float, y_last: float, t_last: float) -> float:
+        """The velocity of two position samples [m] at plant times [s] (the loop keeps the
+        last two fresh ones); 0 without two samples."""
+        dt = t_last - t_prev
+        v = (y_last - y_prev) / dt if dt > 0.0 and t_prev > 0.0 else 0.0
         return v if math.isfinite(v) else 0.0
 
     def seed(self, ctrl, v: float, x3: float) -> None:
