@@ -131,3 +131,18 @@ def test_the_controller_models_the_nominal_spool():
     assert b[G_TV] == pytest.approx(a[G_TV] * 150.0 / 250.0)
     assert a[G_S2A11] != b[G_S2A11]
     assert make_controller("cfvftc-adc", valve=ValveParams(spool_model="ideal")).block[0, NS + G_SPOOL] == 0.0
+
+
+def test_step_4_fades_in_after_every_reset_whatever_the_schedule_time():
+    """A return to ACTIVE keeps the gain-schedule time (t0 > 0): the fade-in counts from
+    the reset, so the first command after it is alpha3 itself, not step 4's full gain."""
+    from ehs_rt.control import make_controller
+
+    ctrl = make_controller("cfvftc-adc")
+    for t0 in (0.0, 5.0):
+        ctrl.reset(np.array([0.01]), np.array([0.0]), t0=t0)
+        ctrl.step(np.array([0.0101]), np.array([0.3]), np.array([0.01]), np.array([0.05]))
+        assert ctrl.u[0] == ctrl.alpha3[0] and ctrl.t == pytest.approx(t0 + 1e-3)
+        for _ in range(100):  # 0.1 s > spool_ramp: step 4 at full gain
+            ctrl.step(np.array([0.0101]), np.array([0.3]), np.array([0.01]), np.array([0.05]))
+        assert ctrl.u[0] != ctrl.alpha3[0]

@@ -84,7 +84,7 @@ class ControllerGains:
     lookahead: float = param(0.0, "s", ge=0, lt=0.1,
                              doc="reference and measured position taken this far ahead of t_k")
     spool_ramp: float = param(0.05, "s", ge=0,
-                              doc="step 4 fades in over this time after a (re)start")
+                              doc="step 4 fades in over this time after each reset")
     spool_model_scale: float = param(1.0, "", gt=0, le=2.0,
                                      doc="step 4 models the spool at this fraction of the "
                                          "nominal natural frequency (< 1: robust to a slower one)")

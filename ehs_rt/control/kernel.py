@@ -36,7 +36,7 @@ from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_
                                   S_U, S_VF, S_X1D_IN, S_X1DD_IN, S_X1H, S_X2H, S_X2P, S_X3_IN,
                                   S_X3H, S_X3M, S_X3P, S_XE1H, S_XE2H, S_XI1, S_XI2, S_XI3,
                                   S_Y_IN, S_YM, S_X1DD_PREV, S_R1, S_R1D, S_XV, S_XVD, S_XVP,
-                                  S_ALPHA3, S_A3F, S_A3FD, S_E4)
+                                  S_ALPHA3, S_A3F, S_A3FD, S_E4, S_TR)
 from ehs_rt.physics.params import P_UMAX
 
 #: Floor of f2 [m/s^3 per V] in the division of eq. (34): at (or beyond) the supply pressure
@@ -157,9 +157,9 @@ def cf_step(block):
             e4 = xvp - 0.5 * (a3f + a3f_next)
             Tv = g[G_TV]
             u = xvp + Tv * (a3f_dot - g[G_K4] * e4 - g[G_CROSS] * gain * e3)
-            ramp = g[G_RAMP]
-            if t < ramp:  # faded in after a (re)start: no kick from the first errors
-                u = alpha3 + (t / ramp) * (u - alpha3)
+            ramp, since = g[G_RAMP], s[S_TR]
+            if since < ramp:  # faded in after a (re)start: no kick from the first errors
+                u = alpha3 + (since / ramp) * (u - alpha3)
             if u > umax:
                 u = umax
             elif u < -umax:
@@ -211,6 +211,7 @@ def cf_step(block):
         s[S_U] = u
         s[S_FIRST] = 0.0
         s[S_T] = t + T
+        s[S_TR] = s[S_TR] + T
 
 
 @njit

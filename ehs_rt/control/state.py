@@ -40,8 +40,9 @@ valve) is elementwise in both paths. The numba kernels index single columns and 
  S_XV, S_XVD,                             # spool estimate xv^ [V], xv^' [V/s] at t_k (nominal lag)
  S_XVP,                                   # xv^ predicted to t_k + D [V]
  S_ALPHA3, S_A3F, S_A3FD,                 # desired spool position alpha3 = (34), filtered, derivative
- S_E4) = range(53)                        # spool error xv^(t_k + D) - alpha3f (step 4)
-NS = 53
+ S_E4,                                    # spool error xv^(t_k + D) - alpha3f (step 4)
+ S_TR) = range(54)                        # time since the last reset [s] (step 4's fade-in)
+NS = 54
 #: The six inputs a caller writes before a step: columns 0 .. N_INPUTS - 1.
 INPUTS = (S_Y_IN, S_X3_IN, S_X1D_IN, S_X1DD_IN, S_HAVE_Y, S_HAVE_X3)
 N_INPUTS = 6

@@ -43,7 +43,7 @@ from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_
                                   S_OMEGA2, S_Q1, S_Q2, S_T, S_U, S_VF, S_X1D_IN, S_X1DD_IN,
                                   S_X1H, S_X2H, S_X2P, S_X3_IN, S_X3H, S_X3M, S_X3P, S_XE1H,
                                   S_XE2H, S_XI1, S_XI2, S_XI3, S_Y_IN, S_YM, S_X1DD_PREV, S_R1,
-                                  S_R1D, S_XV, S_XVD, S_XVP, S_ALPHA3, S_A3F, S_A3FD, S_E4)
+                                  S_R1D, S_XV, S_XVD, S_XVP, S_ALPHA3, S_A3F, S_A3FD, S_E4, S_TR)
 from ehs_rt.physics.params import P_UMAX
 
 add, sub, mul, div = np.add, np.subtract, np.multiply, np.divide
@@ -178,7 +178,7 @@ class NumpyStep:
         self.x1h_x3h, self.x1h, self.x3h, self.x2h = r(S_X1H, S_X3H), c(S_X1H), c(S_X3H), c(S_X2H)
         self.inn = r(S_EY, S_E3O)
         self.omega1, self.omega2 = c(S_OMEGA1), c(S_OMEGA2)
-        self.t, self.first = c(S_T), c(S_FIRST)
+        self.t, self.first, self.since = c(S_T), c(S_FIRST), c(S_TR)
         self.vf, self.int, self.e1 = c(S_VF), c(S_INT), c(S_E1)  # PID
         # the products write scratch arrays, copied to the block when the step is done
         # with them; one axis: 1-D views and np.dot, the cheapest product numpy has
@@ -315,10 +315,10 @@ class NumpyStep:
         sub(b, c, a)
         mul(a, self.c_tv, b)
         add(self.xvp, b, a)
-        t = self.block.item(0, S_T)
-        if t < self.ramp:  # faded in after a (re)start (kernel: the same)
+        since = self.block.item(0, S_TR)
+        if since < self.ramp:  # faded in after a (re)start (kernel: the same)
             sub(a, a3, b)
-            mul(b, t / self.ramp, c)
+            mul(b, since / self.ramp, c)
             add(a3, c, a)
         np.maximum(a, self.umin, out=b)
         np.minimum(b, self.umax, out=u)
@@ -405,6 +405,8 @@ class NumpyStep:
             self.first.fill(0.0)
         add(self.t, self.c_T, r4)
         np.copyto(self.t, r4)
+        add(self.since, self.c_T, r4)
+        np.copyto(self.since, r4)
 
     def _pid(self) -> None:
         """Numpy twin of :func:`ehs_rt.control.kernel.pid_step` (same order of operations)."""
