@@ -190,3 +190,23 @@ def test_missing_samples_predict_without_innovation():
     assert ctrl.x1_hat[0] > 0.005
     assert abs(ctrl.x1_hat[1]) < 1e-4
     assert np.all(np.isfinite(ctrl.state))
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_a_held_period_keeps_the_command_and_moves_the_spool_estimate_under_it(backend):
+    """hold_in = 1.0 (a skipped deadline: nothing is sent): the step's command is the
+    previous one, and the spool estimate advances under that one, not under a command
+    the valve never got; both paths agree on it."""
+    a = make_controller("cfvftc-adc", backend=backend)
+    ref = make_controller("cfvftc-adc", backend=backend)
+    for c in (a, ref):
+        c.reset(np.array([0.0]), np.array([0.0]))
+        for k in range(80):
+            c.step(np.array([1e-5 * k]), np.array([0.5]), np.array([2e-5 * k]), np.array([0.02]))
+    u_before = float(a.u[0])
+    a.hold_in[0] = 1.0
+    a.step(np.array([8e-4]), np.array([0.5]), np.array([1.7e-3]), np.array([0.02]))
+    a.hold_in[0] = 0.0
+    assert a.u[0] == u_before
+    ref.step(np.array([8e-4]), np.array([0.5]), np.array([1.7e-3]), np.array([0.02]))
+    assert ref.u[0] != u_before and a.xv_hat[0] != ref.xv_hat[0]

@@ -30,7 +30,7 @@ from ehs_rt.control.state import (N_INPUTS, NB, NS, S_A1F, S_A1FD, S_A2F, S_A2FD
                                   S_E1, S_E2, S_E3, S_FIRST, S_HAVE_X3, S_HAVE_Y, S_OMEGA1,
                                   S_OMEGA2, S_T, S_U, S_X1D_IN, S_X1DD_IN, S_X1H, S_X2H,
                                   S_X3_IN, S_X3H, S_XE1H, S_XE2H, S_XI1, S_XI2, S_XI3,
-                                  S_Y_IN, S_YM, S_XV, S_ALPHA3, S_E4)
+                                  S_Y_IN, S_YM, S_XV, S_ALPHA3, S_E4, S_HOLD)
 from ehs_rt.control.step_numpy import NumpyStep
 from ehs_rt.physics.params import PlantParams, pack_params
 from ehs_rt.physics.valve import ValveParams
@@ -115,6 +115,8 @@ class Controller:
         self.omega1, self.omega2 = col((slice(None), S_OMEGA1)), col((slice(None), S_OMEGA2))
         self.xv_hat, self.alpha3 = col((slice(None), S_XV)), col((slice(None), S_ALPHA3))
         self.e4 = col((slice(None), S_E4))
+        #: 1.0: the next steps send no command (skipped deadlines): the valve keeps the last
+        self.hold_in = col((slice(None), S_HOLD))
         self._true = np.ones(n_axes, dtype=np.bool_)
         if backend == "numba":
             kernel = pid_step if self._kind == KIND_PID else cf_step

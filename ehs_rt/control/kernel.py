@@ -36,7 +36,7 @@ from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_
                                   S_U, S_VF, S_X1D_IN, S_X1DD_IN, S_X1H, S_X2H, S_X2P, S_X3_IN,
                                   S_X3H, S_X3M, S_X3P, S_XE1H, S_XE2H, S_XI1, S_XI2, S_XI3,
                                   S_Y_IN, S_YM, S_X1DD_PREV, S_R1, S_R1D, S_XV, S_XVD, S_XVP,
-                                  S_ALPHA3, S_A3F, S_A3FD, S_E4, S_TR)
+                                  S_ALPHA3, S_A3F, S_A3FD, S_E4, S_TR, S_HOLD)
 from ehs_rt.physics.params import P_UMAX
 
 #: Floor of f2 [m/s^3 per V] in the division of eq. (34): at (or beyond) the supply pressure
@@ -166,6 +166,9 @@ def cf_step(block):
                 u = -umax
             s[S_ALPHA3], s[S_A3F], s[S_A3FD], s[S_E4] = alpha3, a3f_next, a3f_dot, e4
             s[S_XVP] = xvp
+        if s[S_HOLD] != 0.0:  # no command goes out this period: the valve keeps the last
+            u = uprev
+        if spool:
             # the spool from t_k + D to t_{k+1} under the new command
             xv, xvd, xv2 = spool_segment_advance(xvp, xvdp, u, g, G_S2A11)
             s[S_XV], s[S_XVD] = xv, xvd

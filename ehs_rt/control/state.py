@@ -41,8 +41,9 @@ valve) is elementwise in both paths. The numba kernels index single columns and 
  S_XVP,                                   # xv^ predicted to t_k + D [V]
  S_ALPHA3, S_A3F, S_A3FD,                 # desired spool position alpha3 = (34), filtered, derivative
  S_E4,                                    # spool error xv^(t_k + D) - alpha3f (step 4)
- S_TR) = range(54)                        # time since the last reset [s] (step 4's fade-in)
-NS = 54
+ S_TR,                                    # time since the last reset [s] (step 4's fade-in)
+ S_HOLD) = range(55)                      # caller's flag: 1.0 = the valve holds the previous
+NS = 55                                   # command this period (a skipped deadline)
 #: The six inputs a caller writes before a step: columns 0 .. N_INPUTS - 1.
 INPUTS = (S_Y_IN, S_X3_IN, S_X1D_IN, S_X1DD_IN, S_HAVE_Y, S_HAVE_X3)
 N_INPUTS = 6

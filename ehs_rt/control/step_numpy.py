@@ -43,7 +43,7 @@ from ehs_rt.control.state import (NS, S_A1F, S_A1FD, S_A2F, S_A2FD, S_ALPHA1, S_
                                   S_OMEGA2, S_Q1, S_Q2, S_T, S_U, S_VF, S_X1D_IN, S_X1DD_IN,
                                   S_X1H, S_X2H, S_X2P, S_X3_IN, S_X3H, S_X3M, S_X3P, S_XE1H,
                                   S_XE2H, S_XI1, S_XI2, S_XI3, S_Y_IN, S_YM, S_X1DD_PREV, S_R1,
-                                  S_R1D, S_XV, S_XVD, S_XVP, S_ALPHA3, S_A3F, S_A3FD, S_E4, S_TR)
+                                  S_R1D, S_XV, S_XVD, S_XVP, S_ALPHA3, S_A3F, S_A3FD, S_E4, S_TR, S_HOLD)
 from ehs_rt.physics.params import P_UMAX
 
 add, sub, mul, div = np.add, np.subtract, np.multiply, np.divide
@@ -201,6 +201,7 @@ class NumpyStep:
         self.s_f2u = self.law_scr[:, S_F2U - o]
         self.s_e3 = self.law_scr[:, S_E3 - o]
         self.xvdp, self.xv1, self.xv2 = np.zeros(n), np.zeros(n), np.zeros(n)
+        self.uprev = np.zeros(n)  # the held command of a period without one (S_HOLD)
         # f2 = F2C sqrt(DP0 - s(u) PLX x3) (6) as sqrt(k0 - s(u) k1 x3): per axis, and for
         # the pair (x3m, x3p) whose second member, the divisor of (34), is floored
         f2c2 = b[:, NS + G_F2C] ** 2
@@ -322,7 +323,6 @@ class NumpyStep:
             add(a3, c, a)
         np.maximum(a, self.umin, out=b)
         np.minimum(b, self.umax, out=u)
-        self._segment(self.seg2, self.xvp, self.xvdp, u, self.xv, self.xvd, self.xv2)
 
     # No numpy call below writes over one of its inputs: for one-element arrays that costs
     # twice a call with a separate output (numpy 2.4 here), so the scratch rows alternate.
@@ -332,6 +332,12 @@ class NumpyStep:
         b = self.block
         first = b.item(0, S_FIRST) != 0.0
         r0, r1, r2, _, r4 = self.r[:5]
+        hold = b.item(0, S_HOLD) != 0.0
+        if hold:
+            if first:
+                self.uprev.fill(0.0)
+            else:
+                np.copyto(self.uprev, self.u)
         p0, p1 = self.p
         ym, x3m, x2h, u = self.ym, self.x3m, self.x2h, self.u
         if self.velfree:  # signals as used: the sample, or the estimate without one
@@ -367,6 +373,10 @@ class NumpyStep:
         np.minimum(r1, self.umax, out=u)
         if self.spool:
             self._spool_step(first)
+        if hold:  # no command goes out this period: the valve keeps the last one
+            np.copyto(u, self.uprev)
+        if self.spool:  # the spool from t_k + D to t_{k+1} under the command
+            self._segment(self.seg2, self.xvp, self.xvdp, u, self.xv, self.xvd, self.xv2)
 
         if self.velfree:
             f2u = self.s_f2u  # the valve term f2(x3, u) u (5) as the valve sees it

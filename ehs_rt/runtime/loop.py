@@ -601,7 +601,9 @@ class ControlLoop:
             self._x1d[0] = x1d
             self._x1d_dot[0] = x1d_dot
             ctrl.u[0] = u_sent if t_cmd <= t_i else u_before  # the step's previous command
+            ctrl.hold_in[0] = 1.0  # and it holds the valve: nothing is sent for this one
             ctrl.step_in_place()
+            ctrl.hold_in[0] = 0.0
             t_i += self.P
         ctrl.u[0] = u_sent
         self.skip_predicted += n

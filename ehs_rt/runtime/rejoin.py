@@ -28,8 +28,12 @@ import math
 from ehs_rt.physics.model import f2
 from ehs_rt.physics.params import PlantParams, pack_params
 
-#: time constant [s] of the rejoin offset's decay (it is gone after ten of them)
+#: time constant [s] of the rejoin offset's decay
 REJOIN_TAU_S = 0.1
+#: the offset ends once it and its rate are below these [m, m/s]: cutting it while it
+#: is larger steps the reference (a 23 um step at 10 tau drove the spool step into +-10 V
+#: and the valve's spool monitor into SPOOL_STUCK)
+REJOIN_END_M, REJOIN_END_M_S = 1e-10, 1e-9
 
 
 class Rejoin:
@@ -80,7 +84,21 @@ class Rejoin:
         self.a = y - x1d                                # delta(0)
         self.b = (v - x1d_dot) + self.a / tau           # delta'(0) = v - x1d'
         self.c = 0.5 * (-x1d_ddot + 2.0 * self.b / tau - self.a / tau**2)  # delta''(0) = -x1d''
-        self.left = self._n_decay
+        self.left = self._cycles_to_end()
+
+    def _cycles_to_end(self) -> int:
+        """Cycles until the offset and its rate are negligible (at least ten tau, at
+        most a hundred: exp(-100) of any offset a stall leaves is far below a nanometre)."""
+        tau, n = self.tau, self._n_decay
+        while n < 10 * self._n_decay:
+            t = n * self.T
+            e = math.exp(-t / tau)
+            poly = self.a + (self.b + self.c * t) * t
+            rate = (self.b + 2.0 * self.c * t - poly / tau) * e
+            if abs(poly * e) < REJOIN_END_M and abs(rate) < REJOIN_END_M_S:
+                break
+            n += max(1, self._n_decay // 10)
+        return n
 
     def add(self, i: int, x1d: float, x1d_dot: float) -> tuple[float, float]:
         """The reference at trajectory index ``i`` with the offset (while it runs)."""
