@@ -21,12 +21,9 @@ N_STEPS = 10_000
 IDEAL = ValveParams(spool_model="ideal")
 
 
-#: agreement bound of the two paths per controller: the baselines (numerical velocity,
-#: constant-bandwidth LESO) with the spool step amplify the last-bit differences of the two
-#: orders of arithmetic more over 3000 closed-loop steps (first difference 3e-12 relative,
-#: in the spool estimate, after 17 steps); test_agreement_bound_still_pins_k3 shows a
-#: 1e-7 relative change of k3 still breaks either bound
-TOL = {"cfvftc-adc": 1e-9, "cfvftc-dc": 1e-8, "cftc": 1e-8, "pid": 1e-9}
+#: agreement bound of the two paths per controller (test_agreement_bound_still_pins_k3
+#: shows a 1e-7 relative change of k3 breaks it)
+TOL = {"cfvftc-adc": 1e-9, "cfvftc-dc": 1e-9, "cftc": 1e-9, "pid": 1e-9}
 
 
 @pytest.mark.parametrize("name, gains, n_steps",
@@ -40,7 +37,7 @@ def test_numba_matches_numpy_over_1e4_steps(name, gains, n_steps):
 
 
 @pytest.mark.parametrize("name", ["cfvftc-adc", "cftc"])
-def test_agreement_bound_still_pins_k3(name):
+def test_agreement_bound_still_pins_k3(name):  # the spool step, and a static-valve one
     """The same comparison with k3 changed by 1e-7 relative in the numpy path fails."""
     with pytest.raises(AssertionError):
         _agreement(name, "default", 3000, k3_scale=1.0 + 1e-7)
@@ -49,8 +46,11 @@ def test_agreement_bound_still_pins_k3(name):
 def _agreement(name, gains, n_steps, k3_scale=1.0):
     N_STEPS = n_steps
     g = paper_gains() if gains == "paper" else None
-    valve = ValveParams(spool_model="ideal") if gains == "paper" else ValveParams()  # the
-    # paper's setup is its static valve; the shipped gains run the spool step on the default
+    # the paper's gains and its baselines on its static valve; the proposed controller's
+    # shipped gains run the spool step on the default valve (the baselines, designed for
+    # the static valve, run into the limits there: a chaotic run says nothing of the twin)
+    spool = gains == "default" and name == "cfvftc-adc"
+    valve = ValveParams() if spool else ValveParams(spool_model="ideal")
     n = 3
     a = make_controller(name, n_axes=n, gains=g, backend="numba", valve=valve)
     gb = None if k3_scale == 1.0 else replace(a.gains, k3=a.gains.k3 * k3_scale)

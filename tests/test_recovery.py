@@ -187,3 +187,17 @@ def test_a_fault_names_the_longest_recent_stall_not_a_shorter_later_one():
         table.add(2.0 + i, 7.0 + i, 6, cycle=2000 + 10 * i)
     assert sorted(s.length_ms for s in table.stalls()) == [9.0, 10.0, 11.0, 12.0]
     assert table.total == 7 and table.last.length_ms == 11.0
+
+
+@pytest.mark.parametrize("stalls", [{1500: 3_000_000}, {1500: 6_000_000},
+                                    {k: 4_000_000 for k in range(500, 2900, 23)}],
+                         ids=["one 3 ms", "one 6 ms", "4 ms every 23 cycles"])
+def test_stalls_shorter_than_the_watchdog_are_ridden_through_on_the_real_valve(stalls):
+    """The default 150 Hz spool and its valve-aware controller: the skipped deadlines are
+    held periods (the spool estimate moves under the command the valve holds) and step 4
+    corrects at most spool_authority from alpha3, so the returns are no kick into a limit
+    cycle or the valve's spool monitor (SPOOL_STUCK)."""
+    res, _ = _run(3.0, stalls)
+    assert res.summary["faults"] == 0 and res.summary["state"] == "ACTIVE", \
+        res.summary["fault_events"]
+    assert res.summary["rms"] < 2e-5

@@ -24,12 +24,12 @@ from ehs_rt.physics.valve import ValveParams, lag_coefficients
  G_D11, G_D21, G_D31, G_D12, G_D22, G_D32, G_TC, G_VELFREE, G_DISTCOMP,
  G_KP, G_KI, G_KD, G_KFF, G_WD, G_LAT, G_T, G_KX3,
  G_EF1, G_EF2, G_EK1, G_EK2, G_EK3, G_EWD,
- G_K4, G_EF3, G_CROSS, G_LOOK, G_RAMP,
+ G_K4, G_EF3, G_CROSS, G_LOOK, G_RAMP, G_AUTH,
  G_BM, G_THETA1, G_F2C, G_PLX, G_DP0, G_UFF, G_UMIN,
  G_SPOOL, G_TV, G_H1, G_H2,
  G_S1A11, G_S1A12, G_S1A21, G_S1A22, G_S1M1, G_S1M2,
- G_S2A11, G_S2A12, G_S2A21, G_S2A22, G_S2M1, G_S2M2) = range(58)
-NG = 58
+ G_S2A11, G_S2A12, G_S2A21, G_S2A22, G_S2M1, G_S2M2) = range(59)
+NG = 59
 # G_E*: per-period decays exp(-rate T); G_BM..G_UMIN: constants of the nominal model
 # (B/m, theta1, 4 beta_e kt A/(m Vt), m/A, Ps - Pr, A/(kt sqrt(Ps - Pr)), -u_max),
 # precomputed. G_BM, G_THETA1 are adjacent: the numpy step uses them as one pair.
@@ -85,6 +85,8 @@ class ControllerGains:
                              doc="reference and measured position taken this far ahead of t_k")
     spool_ramp: float = param(0.05, "s", ge=0,
                               doc="step 4 fades in over this time after each reset")
+    spool_authority: float = param(5.0, "V", gt=0,
+                                   doc="step 4 moves the command at most this far from alpha3")
     spool_model_scale: float = param(1.0, "", gt=0, le=2.0,
                                      doc="step 4 models the spool at this fraction of the "
                                          "nominal natural frequency (< 1: robust to a slower one)")
@@ -182,6 +184,7 @@ def pack_gains(g: ControllerGains, T: float, velocity_free: bool, adaptive: bool
     row[G_EWD] = np.exp(-g.omega_d * T)
     row[G_K4], row[G_EF3] = g.k4, np.exp(-g.tau3 * T)  # (21) for alpha3
     row[G_CROSS], row[G_LOOK], row[G_RAMP] = g.spool_coupling, g.lookahead, g.spool_ramp
+    row[G_AUTH] = g.spool_authority
     out = np.tile(row, (model.shape[0], 1))
     m, A, beta, Vt = model[:, P_M], model[:, P_A], model[:, P_BETA], model[:, P_VT]
     out[:, G_BM] = model[:, P_B] / m  # f1 = -(B/m) x2 (6)

@@ -23,7 +23,7 @@ from ehs_rt.control.command_filter import filter_advance
 from ehs_rt.control.compensation import xi_advance
 from ehs_rt.control.gains import (G_D11, G_D12, G_D21, G_D22, G_D31, G_D32, G_DISTCOMP,
                                   G_BM, G_CROSS, G_DP0, G_EF3, G_F2C, G_PLX, G_EF1, G_EF2, G_EK1,
-                                  G_EK2, G_EK3, G_EWD, G_K4, G_RAMP, G_LOOK, G_S1A11, G_S2A11, G_SPOOL,
+                                  G_EK2, G_EK3, G_EWD, G_K4, G_RAMP, G_AUTH, G_LOOK, G_S1A11, G_S2A11, G_SPOOL,
                                   G_THETA1, G_TV, G_UFF,
                                   G_K1, G_K2, G_K3, G_KD, G_KX3, G_KFF, G_KI, G_KP, G_LAT,
                                   G_OMEGA01, G_OMEGA02, G_T, G_TC,
@@ -160,6 +160,11 @@ def cf_step(block):
             ramp, since = g[G_RAMP], s[S_TR]
             if since < ramp:  # faded in after a (re)start: no kick from the first errors
                 u = alpha3 + (since / ramp) * (u - alpha3)
+            auth = g[G_AUTH]  # and never more than this from alpha3 (after a stall)
+            if u > alpha3 + auth:
+                u = alpha3 + auth
+            elif u < alpha3 - auth:
+                u = alpha3 - auth
             if u > umax:
                 u = umax
             elif u < -umax:

@@ -32,7 +32,7 @@ import numpy as np
 
 from ehs_rt.control.gains import (G_BM, G_CROSS, G_D11, G_D12, G_D21, G_D22, G_D31, G_D32,
                                   G_DISTCOMP, G_DP0, G_EF1, G_EF2, G_EF3, G_EK1, G_EK2, G_EK3,
-                                  G_EWD, G_F2C, G_K1, G_K2, G_K3, G_K4, G_KD, G_RAMP, G_KFF, G_KI, G_KP,
+                                  G_EWD, G_F2C, G_K1, G_K2, G_K3, G_K4, G_KD, G_RAMP, G_AUTH, G_KFF, G_KI, G_KP,
                                   G_KX3, G_LAT, G_LOOK, G_OMEGA01, G_OMEGA02, G_PLX, G_S1A11,
                                   G_S2A11, G_SPOOL, G_T, G_TC, G_THETA1, G_TV, G_UFF, G_UMIN,
                                   G_VELFREE, NG)
@@ -226,6 +226,7 @@ class NumpyStep:
         self.c_tv = np.array(g0[G_TV])
         self.c_k4, self.c_cross = np.array(g0[G_K4]), np.array(g0[G_CROSS])
         self.ramp = float(g0[G_RAMP])
+        self.c_auth = np.array(g0[G_AUTH])
         self.sp = np.zeros((8, n))  # spool scratch rows
         self.f2s = np.zeros(n)  # f2 of a spool position
         self.zero = np.zeros(n)
@@ -321,6 +322,10 @@ class NumpyStep:
             sub(a, a3, b)
             mul(b, since / self.ramp, c)
             add(a3, c, a)
+        add(a3, self.c_auth, b)  # never more than the authority from alpha3
+        np.minimum(a, b, out=c)
+        sub(a3, self.c_auth, b)
+        np.maximum(c, b, out=a)
         np.maximum(a, self.umin, out=b)
         np.minimum(b, self.umax, out=u)
 
