@@ -72,7 +72,7 @@ def _check_value(name: str, value: Any, meta: Mapping[str, Any], section: str) -
         return
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return  # strings, booleans, tuples: type is checked by from_table
-    if not math.isfinite(value):
+    if isinstance(value, float) and not math.isfinite(value):  # (an int is finite)
         raise ConfigError(f"{where} = {value!r} is not finite; valid: {describe_range(meta)}")
     bad = (
         (meta.get("gt") is not None and not value > meta["gt"])
@@ -81,7 +81,7 @@ def _check_value(name: str, value: Any, meta: Mapping[str, Any], section: str) -
         or (meta.get("le") is not None and not value <= meta["le"])
     )
     if bad:
-        raise ConfigError(f"{where} = {value!r} is out of range; valid: {describe_range(meta)}")
+        raise ConfigError(f"{where} = {_short(value)} is out of range; valid: {describe_range(meta)}")
 
 
 def validate(obj: Any, section: str = "") -> None:
@@ -93,8 +93,16 @@ def validate(obj: Any, section: str = "") -> None:
         _check_value(f.name, getattr(obj, f.name), f.metadata, section)
 
 
-def _coerce(name: str, value: Any, default: Any, section: str) -> Any:
+def _short(value: Any, limit: int = 40) -> str:
+    """``repr(value)``, shortened for an error line (a 400-digit integer is not a message)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 12]}...({len(text)} chars)"
+
+
+def _coerce(name: str, value: Any, default: Any, section: str,
+            meta: Mapping[str, Any] | None = None) -> Any:
     """Bring a TOML value to the type of the field's default (int -> float is allowed)."""
+    meta = meta or {}
     where = f"[{section}] {name}"
     if isinstance(default, bool):
         if not isinstance(value, bool):
@@ -103,7 +111,11 @@ def _coerce(name: str, value: Any, default: Any, section: str) -> Any:
     if isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} = {value!r} must be a number")
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError:  # an integer beyond the float range (about 1.8e308)
+            raise ConfigError(f"{where} = {_short(value)} is too large for a number; "
+                              f"valid: {describe_range(meta)}") from None
     if isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where} = {value!r} must be an integer")
@@ -126,9 +138,9 @@ def from_table(cls: type[T], table: Mapping[str, Any] | None, section: str, **ov
     :raises ConfigError: for an unknown key (listing the valid ones), a wrong type, or a
         value out of range.
     """
+    if table is not None and not isinstance(table, Mapping):
+        raise ConfigError(f"[{section}] must be a table, got {_short(table)}")
     table = dict(table or {})
-    if not isinstance(table, dict):
-        raise ConfigError(f"[{section}] must be a table")
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
     unknown = sorted(set(table) - set(fields))
     if unknown:
@@ -139,7 +151,7 @@ def from_table(cls: type[T], table: Mapping[str, Any] | None, section: str, **ov
     for name, value in table.items():
         f = fields[name]
         default = f.default if f.default is not dataclasses.MISSING else None
-        kwargs[name] = _coerce(name, value, default, section)
+        kwargs[name] = _coerce(name, value, default, section, f.metadata)
     kwargs.update(overrides)
     try:
         return cls(**kwargs)
@@ -167,6 +179,11 @@ def load_toml(path: str | Path | None) -> dict[str, Any]:
         raise ConfigError(f"config file {str(p)!r} is a directory, expected a TOML file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {str(p)!r} is not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:  # tomllib decodes the whole file as UTF-8 first
+        raise ConfigError(f"config file {str(p)!r} is not a TOML text file: byte "
+                          f"{exc.start} is not UTF-8 (a binary file?)") from None
+    except OSError as exc:
+        raise ConfigError(f"config file {str(p)!r} cannot be read: {exc.strerror}") from None
 
 
 def check_sections(config: Mapping[str, Any], allowed: tuple[str, ...], source: str) -> None:

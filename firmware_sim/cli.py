@@ -42,9 +42,10 @@ spool position, frames in/out, rejected frames, the emulator's work per SYNC
 
 def build_parser() -> argparse.ArgumentParser:
     from ehs_rt.can import add_bus_arguments
+    from ehs_rt.cli.args import OneLineParser
     from ehs_rt.runtime.rt import add_rt_arguments
 
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="ehs-plant",
         description="Emulated rig on the CAN bus: LVDT node, pressure node, G761 valve-driver "
         "node (CiA 408 device state machine, command watchdog) and the paper's hydraulic "
@@ -96,11 +97,11 @@ def _config(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from ehs_rt.can import bus_from_args, check_bus_load, effective_bitrate, load_codecs
     from ehs_rt.runtime.rt import apply_rt, rt_options_from_args, rt_section
-    from firmware_sim.emulator import RX_NAMES, Emulator
+    from firmware_sim.emulator import CODEC_NEEDS, RX_NAMES, Emulator
 
     cfg, plant, dist, faults = _config(args)
     rt = rt_options_from_args(args)
-    codecs = load_codecs(args.dbc)
+    codecs = load_codecs(args.dbc, CODEC_NEEDS, "ehs-plant")
     bitrate = effective_bitrate(args)
     report = check_bus_load(codecs, 1.0 / cfg.period_s, bitrate)
     bus = bus_from_args(args, receive_ids=codecs.ids(RX_NAMES))

@@ -43,6 +43,18 @@ log = logging.getLogger("firmware_sim")
 
 #: ids the emulator consumes (kernel receive filter on socketcan)
 RX_NAMES = ("SYNC", "Valve_Command", "EStop")
+#: messages and signals the emulator binds; a DBC is checked for them at start-up
+CODEC_NEEDS = {
+    "SYNC": ("Counter",),
+    "Valve_Command": ("ControlWord", "SpoolSetpoint", "HoldSetpoint"),
+    "EStop": ("Command",),
+    "LVDT_Position": ("Position", "SensorFault", "OutOfRange"),
+    "Pressure": ("P_A", "P_B", "P_S"),
+    "Valve_Status": ("DeviceState", "SpoolActual", "FaultCode", "CommandRejects"),
+    "Heartbeat_LVDT": ("NMTState",),
+    "Heartbeat_Pressure": ("NMTState",),
+    "Heartbeat_Valve": ("NMTState",),
+}
 
 #: NMT states of the heartbeat
 NMT_BOOTUP, NMT_OPERATIONAL = 0, 5
@@ -94,7 +106,7 @@ class Emulator:
         self.stats = EmulatorStats()
         self.error: BaseException | None = None
 
-        self.codecs = codecs if codecs is not None else load_codecs()
+        self.codecs = codecs if codecs is not None else load_codecs(needs=CODEC_NEEDS)
         c = self.codecs
         self._c_sync, self._c_cmd, self._c_estop = c["SYNC"], c["Valve_Command"], c["EStop"]
         self._c_lvdt, self._c_pres, self._c_status = c["LVDT_Position"], c["Pressure"], c["Valve_Status"]

@@ -99,7 +99,10 @@ def _time(text: str, what: str, spec: str) -> float:
         raise FaultSyntaxError(
             f"fault {spec!r}: {what} {text!r} is not a time; use seconds or a number with "
             "s/ms/us, e.g. 2, 0.5s, 300ms")
-    return float(m.group(1)) * _UNIT[m.group(2)]
+    value = float(m.group(1)) * _UNIT[m.group(2)]
+    if not math.isfinite(value):  # e.g. 1e400
+        raise FaultSyntaxError(f"fault {spec!r}: {what} {text!r} is not a finite time")
+    return value
 
 
 def parse_fault(spec: str) -> Fault:
@@ -133,6 +136,8 @@ def parse_fault(spec: str) -> Fault:
                 value = float(raw)
             except ValueError:
                 raise FaultSyntaxError(f"fault {spec!r}: value {raw!r} is not a number") from None
+            if not math.isfinite(value):  # nan, inf, 1e400: no kind takes them
+                raise FaultSyntaxError(f"fault {spec!r}: value {raw!r} is not a finite number")
             if kind in ("drop", "crc") and not 0.0 < value <= 1.0:
                 raise FaultSyntaxError(f"fault {spec!r}: probability {raw} must be in (0, 1]")
             if kind == "burst" and (value < 1 or value != int(value)):

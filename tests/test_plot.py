@@ -89,7 +89,8 @@ def test_timing_only_recording(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("content", "name", "message"), [
     (None, "missing.npz", "not found"),
-    (b"garbage", "bad.npz", "not a valid .npz recording"),
+    (b"garbage", "bad.npz", "is not an .npz archive"),
+    (b"PK\x03\x04 cut short", "cut.npz", "not a valid .npz recording"),
     (b"t,y\n1,zz\n", "bad.csv", "not numeric CSV"),
     (b"y,u\n1,2\n", "no_t.csv", "no 't' column"),
     (b"t,y\n", "empty.csv", "no rows"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import signal
 import subprocess
@@ -15,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ehs_rt.runtime.recfiles import header
 from ehs_rt.runtime.recorder import Recorder, RecordingError
 
 COLS = ("t", "x1d", "y", "u", "state")
@@ -182,8 +184,11 @@ def test_bad_paths_and_files_have_clear_errors(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="not found"):
         Recorder.load(tmp_path / "missing.npz")
     (tmp_path / "junk.npz").write_bytes(b"not a zip file")
-    with pytest.raises(RecordingError, match="not a valid .npz recording"):
+    with pytest.raises(RecordingError, match="is not an .npz archive"):
         Recorder.load(tmp_path / "junk.npz")
+    np.savez(tmp_path / "objects.npz", a=np.array([{"x": 1}], dtype=object))
+    with pytest.raises(RecordingError, match="not a valid .npz recording"):
+        Recorder.load(tmp_path / "objects.npz")
     (tmp_path / "bad.csv").write_text("t,y\n1,2\nfoo,3\n")
     with pytest.raises(RecordingError, match="not numeric CSV"):
         Recorder.load(tmp_path / "bad.csv")
@@ -192,3 +197,112 @@ def test_bad_paths_and_files_have_clear_errors(tmp_path: Path) -> None:
         Recorder.load(tmp_path / "short.csv")
     with pytest.raises(RecordingError, match="is a directory"):
         Recorder.load(tmp_path)
+    (tmp_path / "dir.npz").mkdir()
+    with pytest.raises(RecordingError, match="is a directory"):
+        Recorder(tmp_path / "dir.npz", COLS)
+    assert (tmp_path / "dir.npz").is_dir()  # not moved aside either
+
+
+# --- nothing lost: earlier recordings, crashes, full disks ---------------------------------
+
+def _record(path: Path, data: np.ndarray, **kw) -> Recorder:
+    rec = Recorder(path, COLS, capacity=4096, chunk=256, **kw)
+    feed(rec, data)
+    rec.close()
+    return rec
+
+
+def test_a_second_run_keeps_the_first_recording_byte_for_byte(tmp_path: Path) -> None:
+    path = tmp_path / "run.npz"
+    _record(path, rows(300))
+    first = path.read_bytes()
+    second = _record(path, rows(200))
+    assert second.kept == [(path, tmp_path / "run.1.npz")]
+    assert (tmp_path / "run.1.npz").read_bytes() == first
+    assert len(Recorder.load(tmp_path / "run.1.npz")["t"]) == 300
+    assert len(Recorder.load(path)["t"]) == 200 and second.complete
+    third = _record(path, rows(100))  # the next free number, never an older one
+    assert third.kept == [(path, tmp_path / "run.2.npz")]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.1.npz", "run.2.npz", "run.npz"]
+
+
+def test_a_crash_part_is_kept_readable_and_unchanged(tmp_path: Path) -> None:
+    path = tmp_path / "crash.csv"
+    proc = _spawn(path)
+    time.sleep(0.5)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate(timeout=30)
+    part = tmp_path / "crash.csv.part"
+    crashed = part.read_bytes()
+    rec = _record(path, rows(50))
+    assert rec.kept == [(part, tmp_path / "crash.1.csv.part")]
+    assert (tmp_path / "crash.1.csv.part").read_bytes() == crashed
+    got = Recorder.load(tmp_path / "crash.1.csv.part")
+    n = len(got["k"])
+    assert n > 20
+    np.testing.assert_array_equal(got["k"], np.arange(n))
+    assert len(Recorder.load(path)["t"]) == 50 and not part.exists()
+
+
+class FullDisk:
+    """A part file on a disk with ``room`` bytes left: a write takes what fits (a short
+    write, as the kernel does), the next one fails with ENOSPC."""
+
+    def __init__(self, path: Path, room: int) -> None:
+        self.fh = open(path, "xb", buffering=0)
+        self.room = room
+
+    def write(self, data) -> int:
+        if self.room <= 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        n = min(len(data), self.room)
+        self.room -= n
+        return self.fh.write(bytes(data[:n]))
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+def test_a_full_disk_stops_the_recording_not_the_producer(tmp_path: Path) -> None:
+    path = tmp_path / "full.npz"
+    width = 8 * len(COLS)
+    room = len(header(COLS)) + 37 * width + 11  # the header, 37 whole rows, part of a 38th
+    messages: list[str] = []
+    rec = Recorder(path, COLS, capacity=256, chunk=16, flush_s=0.01,
+                   on_error=messages.append, opener=lambda p: FullDisk(p, room))
+    data = rows(2000)
+    t0 = time.perf_counter()
+    feed(rec, data, pace_every=50)  # the producer never blocks nor sees the failure
+    assert time.perf_counter() - t0 < 5.0
+    rec.close()
+    rec.close()
+    assert len(messages) == 1 and "No space left on device" in messages[0], messages
+    assert rec.error == messages[0] and not rec.complete
+    assert rec.saved_path == tmp_path / "full.npz.part"
+    got = Recorder.load(rec.saved_path)  # the rows that fit, whole, first ones, in order
+    n = len(got["t"])
+    assert n == rec.count == 37
+    np.testing.assert_array_equal(got["t"], data[:n, 0])
+    assert rec.count + rec.unwritten + rec.dropped >= 2000 - 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["full.npz.part"]  # no temp file
+    assert rec.data()["t"].shape == (n,)
+
+
+def test_a_final_file_that_does_not_fit_leaves_the_part_and_no_temp(tmp_path: Path,
+                                                                    monkeypatch) -> None:
+    def savez_on_a_full_disk(file, **arrays):
+        Path(file).write_bytes(b"PK\x03\x04 half an archive")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(np, "savez", savez_on_a_full_disk)
+    rec = _record(tmp_path / "r.npz", rows(500))
+    assert "npz file could not be written (No space left on device)" in rec.error
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.npz.part"]
+    assert rec.count == 500
+    np.testing.assert_array_equal(Recorder.load(tmp_path / "r.npz.part")["t"], rows(500)[:, 0])
+
+
+def test_a_disk_full_before_the_first_row_is_refused_and_leaves_nothing(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match="No space left on device"):
+        Recorder(tmp_path / "r.npz", COLS, opener=lambda p: FullDisk(p, 10))
+    assert list(tmp_path.iterdir()) == []

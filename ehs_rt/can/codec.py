@@ -22,6 +22,7 @@ Example::
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 from collections.abc import Iterator, Mapping, Sequence
@@ -547,6 +548,12 @@ class Codecs(Mapping[str, Codec]):
         self.by_id: dict[int, Codec] = {}
         for m in db.messages:
             c = Codec(m)
+            other = self.by_id.get(c.frame_id)
+            if other is not None:  # cantools keeps both and warns; a receiver cannot tell
+                raise DbcError(f"DBC file {str(path)!r}: messages {other.name} and {c.name} "
+                               f"share the id 0x{c.frame_id:03X}; every id carries one message")
+            if c.name in self._by_name:
+                raise DbcError(f"DBC file {str(path)!r}: two messages are named {c.name}")
             self._by_name[c.name] = c
             self.by_id[c.frame_id] = c
 
@@ -563,6 +570,24 @@ class Codecs(Mapping[str, Codec]):
     def __len__(self) -> int:
         return len(self._by_name)
 
+    def require(self, needs: Mapping[str, Sequence[str]], who: str) -> None:
+        """Check that every message of ``needs`` is here with every signal listed for it.
+
+        :param needs: message name -> the signals the program reads or writes.
+        :param who: the program, for the message (e.g. ``"the controller"``).
+        :raises DbcError: naming the first missing message or signal and what the DBC has.
+        """
+        where = f"DBC file {str(self.path)!r}"
+        for name, signals in needs.items():
+            codec = self._by_name.get(name)
+            if codec is None:
+                raise DbcError(f"{where} has no message {name}, which {who} needs; it has: "
+                               + ", ".join(self._by_name))
+            missing = [s for s in signals if s not in codec.signal_names]
+            if missing:
+                raise DbcError(f"{where}: {name} has no signal {missing[0]}, which {who} "
+                               f"needs; it has: {', '.join(codec.signal_names)}")
+
     def ids(self, names: Sequence[str]) -> list[int]:
         """Frame ids of the named messages (e.g. for kernel receive filters)."""
         return [self[n].frame_id for n in names]
@@ -577,19 +602,31 @@ def load_dbc(path: str | Path | None = None) -> Any:
     if not p.is_file():
         raise DbcError(f"DBC file {str(p)!r} not found" if not p.exists()
                        else f"DBC path {str(p)!r} is not a file")
+    quiet = logging.getLogger("cantools")  # its warnings (e.g. two messages on one id)
+    level = quiet.level                    # become our one-line errors in Codecs
+    quiet.setLevel(logging.ERROR)
     try:
         return cantools.database.load_file(str(p), database_format="dbc", strict=True)
     except Exception as exc:  # cantools raises a variety of parse errors
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise DbcError(f"DBC file {str(p)!r} is invalid: {first}") from None
+    finally:
+        quiet.setLevel(level)
 
 
-def load_codecs(path: str | Path | None = None) -> Codecs:
+def load_codecs(path: str | Path | None = None,
+                needs: Mapping[str, Sequence[str]] | None = None, who: str = "this program"
+                ) -> Codecs:
     """Build a fresh set of fast codecs (own buffers) from the DBC at ``path``.
 
     Each call returns new codecs, so two nodes in one process never share buffers.
 
-    :raises DbcError: missing or invalid file, or a message that breaks the contract.
+    :param needs: message name -> signals the caller uses (:meth:`Codecs.require`).
+    :raises DbcError: missing or invalid file, two messages on one id, a message that
+        breaks the contract, or a message or signal of ``needs`` that is missing.
     """
     p = Path(path) if path is not None else DEFAULT_DBC
-    return Codecs(load_dbc(p), p)
+    codecs = Codecs(load_dbc(p), p)
+    if needs:
+        codecs.require(needs, who)
+    return codecs

@@ -129,6 +129,8 @@ class FrameValidator:
         self.rejected_total = 0
         #: frames accepted
         self.accepted = 0
+        #: intact frames of an earlier cycle (:meth:`feed_late`), neither accepted nor rejected
+        self.late = 0
         #: frames ignored because their id is not expected (or is a 29-bit id)
         self.unknown_ids = 0
         #: id of the last ignored frame (-1 if none)
@@ -183,6 +185,30 @@ class FrameValidator:
         if not t.ok and t.good_run >= self.valid_after and t.bucket <= 0.5 * self.budget:
             t.ok = True
         return c
+
+    def feed_late(self, msg: can.Message) -> bool:
+        """Check a frame that answers an earlier cycle (the caller knows: it was queued
+        before this cycle's SYNC, or carries a recent SYNC's counter) like any frame
+        except for its counter: frame type, DLC, CRC, signal ranges.
+
+        :returns: True if the frame is intact (a late answer: counted in ``late``, neither
+            accepted nor rejected; the caller uses none of it), False if it was rejected
+            (counted by reason, as :meth:`feed` does) or its id is not expected.
+        """
+        t = self._tracks.get(msg.arbitration_id)
+        if t is None or msg.is_extended_id:
+            self.unknown_ids += 1
+            self.last_unknown_id = msg.arbitration_id
+            return False
+        if msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
+            self._reject(t, _FRAME)
+            return False
+        r = t.codec.unpack(msg.data)  # any counter (base 0, span 255)
+        if r:
+            self._reject(t, r)
+            return False
+        self.late += 1
+        return True
 
     def _reject(self, t: _Track, reason: int) -> None:
         reason = Reject(reason)
@@ -239,6 +265,6 @@ class FrameValidator:
     def summary(self) -> dict[str, Any]:
         """All counters (JSON-ready)."""
         return {"accepted": self.accepted, "rejected": self.rejected_total,
-                "unknown_ids": self.unknown_ids,
+                "late": self.late, "unknown_ids": self.unknown_ids,
                 "rejects": {r.name: n for r, n in self.rejects.items()},
                 "messages": {n: self.stats(n) for n in self._by_name}}

@@ -13,6 +13,7 @@ import logging
 import sys
 
 from ehs_rt import __version__
+from ehs_rt.cli.args import OneLineParser
 from ehs_rt.config import ConfigError
 
 #: subcommand name -> module defining ``add_parser(subparsers)``
@@ -32,7 +33,7 @@ class UsageError(Exception):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="ehs-rt",
         description="Real-time velocity-free tracking control of an electrohydraulic servo "
         "axis over CAN (command-filtered backstepping with a cascaded adaptive ESO).",

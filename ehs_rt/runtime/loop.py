@@ -85,6 +85,21 @@ COLUMNS = (
 )
 _C = {name: i for i, name in enumerate(COLUMNS)}
 
+#: messages and signals the loop binds (:meth:`ControlLoop._bind_codecs`); the daemon
+#: checks a DBC for them at start-up (``load_codecs(path, CODEC_NEEDS)``)
+CODEC_NEEDS = {
+    "SYNC": ("Counter",),
+    "LVDT_Position": ("Position", "SensorFault", "OutOfRange"),
+    "Pressure": ("P_A", "P_B"),
+    "Valve_Command": ("ControlWord", "SpoolSetpoint", "HoldSetpoint"),
+    "Valve_Status": ("DeviceState", "FaultCode"),
+    "Controller_Status": ("State", "FaultCode", "TrackingError", "Overruns"),
+    "Controller_Estimates": ("x2_hat", "xe1_hat", "xe2_hat"),
+    "EStop": ("Command",),
+    "Setpoint": ("PositionRef", "VelocityRef"),
+    "Heartbeat_Controller": ("NMTState",),
+}
+
 
 class Controller(Protocol):
     """What the loop needs from a controller of :mod:`ehs_rt.control` (one axis used)."""
@@ -365,8 +380,10 @@ class ControlLoop:
             elif before_sync or (len(msg.data) == 8 and msg.data[6] != (k & 0xFF)
                                  and msg.data[6] in self._recent_syncs):
                 # queued before SYNC(k) went out, or the answer to one of the last SYNCs:
-                # a late frame (the loop or the node was slow), not a protection error
-                self.late_frames += 1
+                # a late frame (the loop or the node was slow), not a protection error;
+                # but only an intact one (type, DLC, CRC, range): junk is a reject
+                if self.validator.feed_late(msg):
+                    self.late_frames += 1
                 return 0
             else:
                 codec = self.validator.feed(msg, now, expected_counter=k & 0xFF)

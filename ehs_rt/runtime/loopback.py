@@ -31,7 +31,7 @@ import numpy as np
 
 from ehs_rt.config import ConfigError, load_toml
 from ehs_rt.runtime.daemon import ControlSetup, build_loop, control_setup, expected_frames, summary
-from ehs_rt.runtime.loop import COLUMNS, ControlLoop, LoopResult
+from ehs_rt.runtime.loop import CODEC_NEEDS, COLUMNS, ControlLoop, LoopResult
 from ehs_rt.runtime.settings import settings_from_dict
 from ehs_rt.runtime.stats import LoopStats
 
@@ -181,6 +181,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.rt import apply_rt, rt_section
     from firmware_sim.config import load_emulator_config, load_plant_config
+    from firmware_sim.emulator import CODEC_NEEDS as EMULATOR_NEEDS
     from firmware_sim.emulator import Emulator
     from firmware_sim.faults import parse_fault
 
@@ -214,8 +215,8 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     emu_cfg = load_emulator_config(raw, **emu_overrides)
     plant, disturbance = load_plant_config(raw)
     parsed = [parse_fault(f) if isinstance(f, str) else f for f in faults]
-    codecs = load_codecs(dbc)
-    emu_codecs = load_codecs(dbc)
+    codecs = load_codecs(dbc, CODEC_NEEDS, "the controller")
+    emu_codecs = load_codecs(dbc, EMULATOR_NEEDS, "the plant emulator")
 
     channel = f"ehs-loopback-{os.getpid()}-{next(_channels)}"
     # no receive filters: python-can filters a virtual bus in software, and a filtered

@@ -4,8 +4,8 @@ The control loop calls :meth:`Recorder.append` once per cycle with a 1-D float64
 row is copied into a preallocated ``(capacity, n_columns)`` ring (one numpy slice
 assignment, no allocation, no lock, no I/O). A non-RT writer thread polls the ring and
 appends whole chunks of raw rows to ``PATH.part`` (a small header, then float64 rows) with
-plain ``write`` calls, which release the GIL. :meth:`close` drains the rest, joins the
-writer and converts the part file into the requested format:
+plain unbuffered ``write`` calls, which release the GIL. :meth:`close` drains the rest,
+joins the writer and converts the part file into the requested format:
 
 - ``.npz``: one array per column (``np.load(path)["x1"]``);
 - ``.csv``: a header line with the column names, then one row per cycle (``%.17g``: exact);
@@ -13,8 +13,18 @@ writer and converts the part file into the requested format:
 
 The formats are only written at close (after the loop has stopped), so the writer thread
 never runs a Python-level formatting loop that would keep the GIL from the loop thread.
-If the process dies without ``close`` (SIGKILL, power), ``PATH.part`` keeps everything
-the writer had flushed; :meth:`Recorder.load` reads part files too.
+
+Nothing is lost or overwritten:
+
+- an existing ``PATH`` or ``PATH.part`` (a crash's) is moved aside under the next free
+  number before the run starts (:func:`ehs_rt.runtime.recfiles.keep_earlier`; listed in
+  :attr:`Recorder.kept`), and the new part file is created exclusively;
+- if the process dies without ``close`` (SIGKILL, power), ``PATH.part`` keeps everything
+  the writer had written; :meth:`Recorder.load` reads part files too;
+- a write that fails (disk full, unwritable) stops the recording, not the loop: the
+  reason is in :attr:`Recorder.error`, ``on_error`` is called once (from the writer
+  thread), the rows written so far stay in ``PATH.part``, and :meth:`close` neither raises
+  nor leaves a temporary file; the same when the final file does not fit.
 
 If the writer falls a whole ring behind (a stalled disk), new rows are dropped and
 counted in :attr:`dropped` rather than blocking the loop.
@@ -32,36 +42,28 @@ Example::
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import threading
 import time
-import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ehs_rt.config import ConfigError
+from ehs_rt.runtime.recfiles import (FORMATS, PART_SUFFIX, RecordingError, format_of, header,
+                                     keep_earlier, load_recording, part_of, part_rows,
+                                     read_part, write_csv)
+
+__all__ = ["FORMATS", "PART_SUFFIX", "Recorder", "RecordingError"]
 
 log = logging.getLogger("ehs_rt.runtime.recorder")
 
-FORMATS = (".npz", ".csv")
-PART_SUFFIX = ".part"
-_MAGIC = b"EHSREC1\n"
 
-
-class RecordingError(ConfigError):
-    """A recording path or file is unusable; the message says which and why."""
-
-
-def _format_of(path: Path) -> str:
-    suffix = path.suffix.lower()
-    if suffix not in FORMATS:
-        raise RecordingError(f"recording file {str(path)!r}: unknown format {suffix or '(none)'!r};"
-                             f" valid: {', '.join(FORMATS)}")
-    return suffix
+def _open_new(path: Path) -> Any:
+    """The part file: created exclusively (never truncates), unbuffered."""
+    return open(path, "xb", buffering=0)
 
 
 class Recorder:
@@ -73,11 +75,19 @@ class Recorder:
     :param chunk: rows per write (at most half the ring); the writer also writes a
         partial chunk every ``flush_s`` seconds so a crash loses little.
     :param flush_s: longest time rows wait in the ring before the writer writes them.
-    :raises RecordingError: unknown format, duplicate columns, or a folder that is missing.
+    :param on_error: called once, from the writer thread, with a one-line message when a
+        write first fails (the loop goes on; the recording stops there).
+    :param opener: opens the part file for writing (default: exclusive create,
+        unbuffered); tests inject a file that fails.
+    :raises RecordingError: unknown format, duplicate columns, a folder that is missing,
+        an earlier recording that cannot be moved aside, or a part file that cannot be
+        started (e.g. a disk already full).
     """
 
     def __init__(self, path: str | os.PathLike | None, columns: Sequence[str], *,
-                 capacity: int = 2**16, chunk: int = 1024, flush_s: float = 0.25) -> None:
+                 capacity: int = 2**16, chunk: int = 1024, flush_s: float = 0.25,
+                 on_error: Callable[[str], None] | None = None,
+                 opener: Callable[[Path], Any] | None = None) -> None:
         self.columns = tuple(columns)
         if not self.columns or len(set(self.columns)) != len(self.columns):
             raise RecordingError(f"recorder columns must be unique and non-empty: {columns!r}")
@@ -86,36 +96,57 @@ class Recorder:
                                  f"got capacity={capacity}, chunk={chunk}")
         chunk = min(chunk, capacity // 2)  # the writer must start before the ring is full
         self.path = None if path is None else Path(path)
-        self.format = None if self.path is None else _format_of(self.path)
+        self.format = None if self.path is None else format_of(self.path)
         self.capacity = int(capacity)
         self.chunk = int(chunk)
         self.flush_s = float(flush_s)
+        self.on_error = on_error
         self._ring = np.zeros((self.capacity, len(self.columns)))
         self._head = 0          # rows appended (written only by the producer)
         self._tail = 0          # rows taken out by the writer (written only by the writer)
         self.dropped = 0        # rows lost because the ring was full
+        #: rows not written because a write had failed before (disk full, ...)
+        self.unwritten = 0
+        #: earlier files moved aside before this run: [(old path, new path), ...]
+        self.kept: list[tuple[Path, Path]] = []
+        #: why the recording is incomplete (first failure), None while it is not
+        self.error: str | None = None
         self._closed = False
         self._closer = 0        # thread ident running close()
         self._final_count: int | None = None
         self._done = threading.Event()  # close() finished: the file is complete
         self._stop = False
-        self._error: BaseException | None = None
         self._chunks: list[np.ndarray] = []  # memory-only mode
-        self._part = None
+        self._part: Any = None
+        self._header = header(self.columns)
+        self.part_path: Path | None = None
         if self.path is not None:
-            self.part_path = self.path.with_name(self.path.name + PART_SUFFIX)
-            try:
-                self._part = open(self.part_path, "wb")
-            except OSError as exc:
+            if self.path.is_dir():
+                raise RecordingError(f"recording {str(self.path)!r} is a directory, "
+                                     "expected a .npz or .csv file")
+            if not self.path.parent.is_dir():
                 raise RecordingError(f"cannot write recording {str(self.path)!r}: "
-                                     f"{exc.strerror}") from None
-            header = json.dumps({"columns": self.columns}).encode()
-            self._part.write(_MAGIC + len(header).to_bytes(4, "little") + header)
-            self._part.flush()
-        else:
-            self.part_path = None
+                                     f"no folder {str(self.path.parent)!r}")
+            self.kept = keep_earlier(self.path)
+            self.part_path = part_of(self.path)
+            self._start_part(opener or _open_new)
         self._thread = threading.Thread(target=self._writer, name="ehs-recorder", daemon=True)
         self._thread.start()
+
+    def _start_part(self, opener: Callable[[Path], Any]) -> None:
+        assert self.part_path is not None
+        try:
+            self._part = opener(self.part_path)
+        except OSError as exc:
+            raise RecordingError(f"cannot write recording {str(self.path)!r}: "
+                                 f"{exc.strerror}") from None
+        try:
+            self._write(memoryview(self._header))
+        except OSError as exc:  # nothing recorded yet: leave nothing behind
+            self._close_part()
+            self.part_path.unlink(missing_ok=True)
+            raise RecordingError(f"cannot write recording {str(self.path)!r}: "
+                                 f"{exc.strerror}") from None
 
     # --- hot path -------------------------------------------------------------------------
     def append(self, row: np.ndarray) -> None:
@@ -134,6 +165,19 @@ class Recorder:
         """Rows recorded (appended and not dropped): after close, the rows in the file."""
         return self._head if self._final_count is None else self._final_count
 
+    @property
+    def complete(self) -> bool:
+        """No write failed (so far; after close: the final file holds every row)."""
+        return self.error is None
+
+    @property
+    def saved_path(self) -> Path | None:
+        """Where the rows are after close: the final file, or the part file when the
+        recording is incomplete (None in memory-only mode)."""
+        if self.path is None:
+            return None
+        return self.path if self.error is None else self.part_path
+
     # --- writer thread ----------------------------------------------------------------------
     def _writer(self) -> None:
         poll = min(0.02, self.flush_s)
@@ -150,8 +194,8 @@ class Recorder:
                 if stopping:
                     return
                 time.sleep(poll)
-        except BaseException as exc:  # a full disk must not kill the loop; close() reports it
-            self._error = exc
+        except BaseException as exc:  # never the loop's problem; close() reports it
+            self._fail(f"the writer stopped: {exc!r}")
 
     def _drain(self, n: int) -> None:
         """Hand ``n`` rows from the tail to the sink, then free them (advance the tail)."""
@@ -165,9 +209,39 @@ class Recorder:
     def _sink(self, rows: np.ndarray) -> None:
         if self._part is None:
             self._chunks.append(rows.copy())
+        elif self.error is not None:
+            self.unwritten += len(rows)  # the recording stopped at the failed write
         else:
-            self._part.write(rows.data)  # a C-contiguous block of rows; releases the GIL
-            self._part.flush()
+            try:
+                self._write(memoryview(rows).cast("B"))  # C-contiguous rows; no GIL held
+            except OSError as exc:
+                self.unwritten += len(rows)
+                self._fail(f"write failed ({exc.strerror or exc}) after "
+                           f"{self._rows_on_disk()} rows")
+
+    def _write(self, data: memoryview) -> None:
+        """Write all of ``data`` (an unbuffered write may take only part of it)."""
+        while data:
+            n = self._part.write(data)
+            if not n:
+                raise OSError(0, "the file took no bytes")
+            data = data[n:]
+
+    def _rows_on_disk(self) -> int:
+        assert self.part_path is not None
+        return part_rows(self.part_path, len(self.columns), len(self._header))
+
+    def _fail(self, reason: str) -> None:
+        """The first failure is the one reported (and ``on_error`` called once)."""
+        if self.error is not None:
+            return
+        kept = f"; the rows so far are kept in {str(self.part_path)!r}" if self.part_path else ""
+        self.error = f"recording {str(self.path)!r}: {reason}{kept}"
+        if self.on_error is not None:
+            try:
+                self.on_error(self.error)
+            except Exception:  # noqa: BLE001 - a reporting callback must not stop the writer
+                log.exception("recorder: on_error callback failed")
 
     # --- shutdown -------------------------------------------------------------------------
     def close(self) -> None:
@@ -175,7 +249,8 @@ class Recorder:
 
         Safe from a signal handler and from ``finally`` both (the second call returns
         at once, or waits until the first one finished when it runs in another thread).
-        :raises RecordingError: if the writer failed (disk full, ...), with the reason.
+        Never raises for a failed write: :attr:`error` says what happened, the rows
+        written stay in the part file (:attr:`saved_path`), no temporary file is left.
         """
         if self._closed:
             if threading.get_ident() != self._closer:  # same thread: a signal handler
@@ -188,26 +263,41 @@ class Recorder:
         self._final_count = self._tail  # a row being appended while we closed is not in
         try:
             if self._part is not None:
-                self._part.close()
-                if self._error is None:
+                self._close_part()
+                if self.error is None:
                     self._finish_file()
+                if self.error is not None:
+                    self._final_count = self._rows_on_disk()
         finally:
             self._done.set()
         if self.dropped:
             log.warning("recorder: %d rows dropped (writer fell %d rows behind)",
                         self.dropped, self.capacity)
-        if self._error is not None:
-            raise RecordingError(f"recording {str(self.path)!r} incomplete: {self._error}")
+
+    def _close_part(self) -> None:
+        try:
+            self._part.close()
+        except OSError as exc:
+            self._fail(f"closing the part file failed ({exc.strerror or exc})")
 
     def _finish_file(self) -> None:
+        """The part file into the final format, through a temporary file that is renamed
+        (or removed, when it does not fit: the part file then stays)."""
         assert self.path is not None and self.part_path is not None
-        data = _read_part(self.part_path)
         tmp = self.path.with_name(self.path.name + ".tmp" + self.path.suffix)
-        if self.format == ".npz":
-            np.savez(tmp, **data)
-        else:
-            _write_csv(tmp, self.columns, data)
-        os.replace(tmp, self.path)
+        try:
+            data = read_part(self.part_path)
+            if self.format == ".npz":
+                np.savez(tmp, **data)
+            else:
+                write_csv(tmp, self.columns, data)
+            self.kept += keep_earlier(self.path, part=False)  # appeared during the run
+            os.replace(tmp, self.path)
+        except (OSError, RecordingError) as exc:
+            tmp.unlink(missing_ok=True)
+            why = getattr(exc, "strerror", None) or str(exc)
+            self._fail(f"the {self.format} file could not be written ({why})")
+            return
         self.part_path.unlink()
 
     def __enter__(self) -> Recorder:
@@ -218,16 +308,16 @@ class Recorder:
 
     # --- reading --------------------------------------------------------------------------
     def data(self) -> dict[str, np.ndarray]:
-        """The recorded columns (memory-only mode, or a file-backed recorder after close)."""
+        """The recorded columns (memory-only mode, or a file-backed recorder after close:
+        read from :attr:`saved_path`)."""
+        if not self._closed:
+            raise RecordingError("Recorder.data() needs close() first")
         if self._part is None:
-            if not self._closed:
-                raise RecordingError("Recorder.data() needs close() first")
             rows = (np.concatenate(self._chunks) if self._chunks
                     else np.zeros((0, len(self.columns))))
             return {c: rows[:, i].copy() for i, c in enumerate(self.columns)}
-        if not self._closed:
-            raise RecordingError("Recorder.data() needs close() first")
-        return Recorder.load(self.path)
+        assert self.saved_path is not None
+        return Recorder.load(self.saved_path)
 
     @staticmethod
     def load(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -236,67 +326,4 @@ class Recorder:
         :raises FileNotFoundError: no such file.
         :raises RecordingError: not a recording (names the file and what is wrong).
         """
-        p = Path(path)
-        if not p.exists():
-            raise FileNotFoundError(f"recording {str(p)!r} not found")
-        if p.is_dir():
-            raise RecordingError(f"recording {str(p)!r} is a directory, expected a "
-                                 f".npz or .csv file")
-        suffix = p.suffix.lower()
-        try:
-            if suffix == PART_SUFFIX:
-                return _read_part(p)
-            if suffix == ".npz":
-                with np.load(p, allow_pickle=False) as z:
-                    return {k: np.asarray(z[k], dtype=float) for k in z.files}
-            if suffix == ".csv":
-                return _read_csv(p)
-        except RecordingError:
-            raise
-        except (OSError, ValueError, KeyError, EOFError) as exc:
-            raise RecordingError(f"recording {str(p)!r} is not a valid {suffix} recording: "
-                                 f"{exc}") from None
-        raise RecordingError(f"recording {str(p)!r}: unknown format {suffix or '(none)'!r}; "
-                             f"valid: .npz, .csv, {PART_SUFFIX}")
-
-
-def _read_part(path: Path) -> dict[str, np.ndarray]:
-    raw = path.read_bytes()
-    if not raw.startswith(_MAGIC):
-        raise RecordingError(f"recording {str(path)!r} is not a recorder part file")
-    n = int.from_bytes(raw[len(_MAGIC):len(_MAGIC) + 4], "little")
-    start = len(_MAGIC) + 4
-    columns = json.loads(raw[start:start + n])["columns"]
-    body = raw[start + n:]
-    width = 8 * len(columns)
-    rows = np.frombuffer(body[: len(body) - len(body) % width], dtype=np.float64)
-    rows = rows.reshape(-1, len(columns))
-    return {c: rows[:, i].copy() for i, c in enumerate(columns)}
-
-
-def _write_csv(path: Path, columns: Sequence[str], data: dict[str, np.ndarray]) -> None:
-    table = np.column_stack([data[c] for c in columns]) if columns else np.zeros((0, 0))
-    with open(path, "w", encoding="ascii") as fh:
-        fh.write(",".join(columns) + "\n")
-        np.savetxt(fh, table.reshape(-1, len(columns)), fmt="%.17g", delimiter=",")
-
-
-def _read_csv(path: Path) -> dict[str, np.ndarray]:
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        header = fh.readline().strip()
-        if not header:
-            raise RecordingError(f"recording {str(path)!r} is empty (no header line)")
-        columns = [c.strip() for c in header.split(",")]
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
-                table = np.loadtxt(fh, delimiter=",", ndmin=2)
-        except ValueError as exc:
-            raise RecordingError(f"recording {str(path)!r}: not numeric CSV after the "
-                                 f"header: {exc}") from None
-    if table.size == 0:
-        table = np.zeros((0, len(columns)))
-    if table.shape[1] != len(columns):
-        raise RecordingError(f"recording {str(path)!r}: {table.shape[1]} values per row but "
-                             f"{len(columns)} columns in the header")
-    return {c: table[:, i].copy() for i, c in enumerate(columns)}
+        return load_recording(path)
