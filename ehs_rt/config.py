@@ -57,7 +57,8 @@ def describe_range(meta: Mapping[str, Any]) -> str:
     parts = []
     for key, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
         if meta.get(key) is not None:
-            parts.append(f"{sym} {meta[key]:g}")
+            bound = meta[key]
+            parts.append(f"{sym} {bound}" if isinstance(bound, int) else f"{sym} {bound:g}")
     rng = " and ".join(parts) if parts else "any finite number"
     unit = meta.get("unit") or ""
     return f"{rng} {unit}".strip()

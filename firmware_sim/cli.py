@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import signal
 import sys
 import threading
@@ -77,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config(args: argparse.Namespace):
+    from ehs_rt.runtime.outputs import check_output_file
     from ehs_rt.runtime.settings import ALL_TABLES
     from firmware_sim.config import load_emulator_config, load_plant_config
 
@@ -86,6 +88,10 @@ def _config(args: argparse.Namespace):
                         ("--duration", args.duration)):
         if value is not None and not value > 0 and not (name == "--latency" and value == 0):
             raise ConfigError(f"{name} {value!r} must be > 0")
+    if args.duration is not None and not math.isfinite(args.duration):
+        raise ConfigError(f"--duration {args.duration!r} must be a finite number of seconds "
+                          "(without it the emulator runs until stopped)")
+    check_output_file("--json", args.json)
     cfg = load_emulator_config(raw, mode=args.mode, period_s=args.period,
                                latency_s=args.latency, seed=args.seed)
     base = str(Path(args.config).parent) if args.config else None

@@ -94,7 +94,8 @@ class EmulatorConfig:
     heartbeat_period_s: float = param(0.1, "s", gt=0)
     max_substep_s: float = param(1e-4, "s", gt=0, le=1e-3, doc="longest RK4 sub-step")
     seed: int = param(0, "", ge=0, doc="random faults and white noise")
-    trace_capacity: int = param(1 << 16, "samples", ge=0, doc="ring of true states per SYNC; 0 = off")
+    trace_capacity: int = param(1 << 16, "samples", ge=0, le=1 << 24,
+                                doc="ring of true states per SYNC (64 bytes each); 0 = off")
     valve: ValveConfig = field(default_factory=ValveConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
 
@@ -135,9 +136,11 @@ def load_plant_config(cfg: Mapping[str, Any], base_dir: str | None = None
     """The true plant and disturbance from ``[plant]`` and ``[disturbance]``.
 
     Read by the same loader as ``ehs-rt sim`` (``ehs_rt.sim.config.axis_config``), so the
-    axis tables of a shared file are validated the same way by both programs.
+    axis tables of a shared file are validated the same way by both programs; the
+    daemon's ``[trajectory] kind = "setpoint"`` is accepted (one file serves all programs).
     """
+    from ehs_rt.runtime.settings import split_setpoint_trajectory
     from ehs_rt.sim.config import axis_config
 
-    axis = axis_config(cfg, base_dir)
+    axis = axis_config(split_setpoint_trajectory(cfg)[0], base_dir)
     return axis.plant, axis.disturbance

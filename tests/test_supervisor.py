@@ -250,3 +250,49 @@ def test_init_reclaims_a_valve_that_latched_before_the_loop_closed():
             assert sv.state == State.INIT
     assert len(pulses) >= 3 and all(b - a >= 100 for a, b in zip(pulses, pulses[1:]))
     assert sv.state == State.ACTIVE and sv.fault_count == 0
+
+
+@pytest.mark.parametrize("reset_by", ["sigusr1", "estop"])
+def test_after_an_unclean_exit_the_valve_stays_disabled_until_a_reset(reset_by):
+    sv = make()  # auto_start = true
+    sv.block_start()
+    for k in range(500):  # sensors fresh, valve healthy: READY, but never further
+        word, live = healthy_cycle(sv, k)
+        assert word == ControlWord.DISABLED and not live, (k, word)  # not even the R pulse
+        assert sv.state in (State.INIT, State.READY)
+    assert sv.state == State.READY and sv.start_blocked
+    if reset_by == "estop":
+        sv.estop(500, EStopCommand.RESET)
+    else:
+        sv.request_reset()
+    words = [healthy_cycle(sv, k)[0] for k in range(500, 530)]
+    # the valve is claimed as at a normal start: the R pulse first, then HOLD, ACTIVE
+    assert words[0] == ControlWord.DISABLED_RESET
+    assert ControlWord.HOLD in words and sv.state == State.ACTIVE and not sv.start_blocked
+    assert words.index(ControlWord.HOLD) > 3  # a healthy Valve_Status after the pulse first
+
+
+def test_a_blocked_start_does_not_reclaim_a_latched_valve_by_itself():
+    sv = make()
+    sv.block_start()
+    for k in range(400):  # the valve's watchdog tripped when the last run died
+        sv.sensors(k, True, True)
+        if k % 10 == 0:
+            sv.valve_status(k, ValveState.FAULT_DISABLED, 1)
+        sv.update(k)
+        assert sv.command(k) == (int(ControlWord.DISABLED), False)
+    assert sv.state == State.INIT and sv.valve_code == 1  # the fault stays visible
+    sv.request_reset()
+    sv.update(400)
+    assert sv.command(400)[0] == ControlWord.DISABLED_RESET
+
+
+def test_a_fault_reset_also_lifts_the_start_block():
+    sv = make()
+    sv.block_start()
+    sv.estop(3, EStopCommand.STOP)
+    sv.update(3)
+    sv.request_reset()
+    sv.update(4)
+    assert sv.state == State.READY and not sv.start_blocked
+    assert run_to_active(sv, 5) < 60

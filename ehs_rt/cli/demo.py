@@ -22,16 +22,18 @@ examples:
   ehs-rt demo --config axis.toml --record demo.npz
 
 Ctrl-C (SIGINT) or SIGTERM ends the run early with the same table; SIGUSR1 resets a fault.
+A daemon file with [trajectory] kind = "setpoint" runs the paper case here (no supervisor
+sends Setpoint frames). An existing --record file is kept under the next free number.
 
-exit codes: 0 no fault, 1 the run faulted, 2 bad input.
+exit codes: 0 no fault, 1 the run faulted, 2 bad input (flag, config, output path), 4 no
+fault but the recording, --json or --plot could not be written in full (disk full,
+unwritable; a warning says which), 5 = 1 and 4.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
 from ehs_rt.cli.run import add_common_arguments
 
@@ -62,10 +64,15 @@ def _run(args: argparse.Namespace) -> int:
     from ehs_rt.config import ConfigError
     from ehs_rt.runtime.daemon import summary_text
     from ehs_rt.runtime.loopback import run_loopback
+    from ehs_rt.runtime.outputs import (EXIT_OUTPUT_LOST, check_output_dir, check_output_file,
+                                        write_json)
     from ehs_rt.runtime.rt import rt_options_from_args
 
     if not (args.duration > 0):
         raise ConfigError(f"--duration {args.duration!r} is invalid; valid: > 0 s")
+    check_output_file("--record", args.record)
+    check_output_file("--json", args.json)
+    check_output_dir("--plot", args.plot)
     rt = rt_options_from_args(args)
     res = run_loopback(
         args.duration, rate_hz=args.rate, rt=rt, config_path=args.config,
@@ -80,13 +87,22 @@ def _run(args: argparse.Namespace) -> int:
     print(f"ehs-rt demo: {d['controller']} on paper case {d['case']}, {d['duration_s']:g} s "
           f"at {d['rate_hz']:g} Hz, emulator {d['emulator_mode']}")
     print(summary_text(d))
+    rec = d.get("recording")
+    lost = bool(rec and not rec["complete"])
     if args.json:
-        Path(args.json).write_text(json.dumps(d, indent=2))
-        print(f"wrote {args.json}")
+        if write_json("--json", args.json, d, sys.stderr, "ehs-rt demo"):
+            print(f"wrote {args.json}")
+        else:
+            lost = True
     if args.plot:
         from ehs_rt.cli.plot import plot_recording
 
-        written, _skipped = plot_recording(res.data, args.plot)
+        try:
+            written, _skipped = plot_recording(res.data, args.plot)
+        except OSError as exc:
+            print(f"ehs-rt demo: warning: --plot {args.plot!r}: cannot write "
+                  f"({exc.strerror or exc})", file=sys.stderr)
+            written, lost = [], True
         for path in written:
             print(f"wrote {path}")
-    return 1 if d["faults"] else 0
+    return (1 if d["faults"] else 0) | (EXIT_OUTPUT_LOST if lost else 0)

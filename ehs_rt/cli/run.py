@@ -11,11 +11,25 @@ examples:
   ehs-rt run -i socketcan -c can0 --config axis.toml --record run.npz --candump run.log
   ehs-rt run -i socketcan -c vcan0 --duration 10 --json run.json
   ehs-rt run -i socketcan -c vcan0 --time-scale 5       # slow host: 1 ms law, 5 ms cycle
+  ehs-rt run -i socketcan -c can0 --record run.npz --run-marker running  # as the unit
   sudo ehs-rt run -i socketcan -c can0 --rt-priority 80 --cpu 1 --mlock
   kill -USR1 $(pidof -s ehs-rt)                         # reset a latched fault
 
+Nothing is lost: a --record or --candump file that exists (and a recording's .part that
+a crash left) is moved aside under the next free number (run.npz -> run.1.npz) and the
+line says so. A write that fails during the run (disk full, unwritable) prints one
+warning, stops that output and nothing else: the loop runs on, the summary is printed,
+--json falls back to one line of JSON on stderr, and the exit code says so (4, 5).
+
+After an unclean exit of the last run (its --record .part left behind, or the
+--run-marker file still there) the valve stays DISABLED until a reset (SIGUSR1 or an
+EStop RESET frame), even with [safety] auto_start; [safety] start_disabled_after_crash =
+false starts by itself.
+
 exit codes: 0 stopped cleanly, 1 stopped while in FAULT, 2 bad input (flag, config, DBC,
-interface), 130 interrupted before the loop started.
+interface, output path), 4 stopped cleanly but the recording, candump log or --json could
+not be written in full (disk full, unwritable: the summary and the warning say which),
+5 = 1 and 4 (stopped in FAULT, output incomplete), 130 interrupted before the loop started.
 """
 
 from __future__ import annotations
@@ -55,9 +69,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(p)
     add_common_arguments(p)
-    p.add_argument("--record", metavar="FILE", help="record every cycle (.npz or .csv)")
+    p.add_argument("--record", metavar="FILE", help="record every cycle (.npz or .csv); "
+                   "an existing FILE or FILE.part is kept under the next free number")
     p.add_argument("--candump", metavar="FILE", help="log the bus traffic through a second "
                    "bus object (can.Logger: .log is candump -L format, also .asc .blf .csv)")
+    p.add_argument("--run-marker", metavar="FILE", help="a file that exists while the "
+                   "daemon runs (removed at a clean exit); found at start-up, the last run "
+                   "ended uncleanly (see above)")
     p.set_defaults(func=_run)
 
 

@@ -12,8 +12,8 @@ shutdown (DISABLED on the bus, recorder flushed, summary printed).
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
+import math
 import signal
 import sys
 import threading
@@ -26,7 +26,7 @@ from ehs_rt.config import ConfigError
 from ehs_rt.control import make_controller
 from ehs_rt.reference import paper_reference
 from ehs_rt.runtime.loop import COLUMNS, ControlLoop, LoopResult
-from ehs_rt.runtime.settings import DaemonSettings
+from ehs_rt.runtime.settings import DaemonSettings, split_setpoint_trajectory
 from ehs_rt.runtime.setpoint import SetpointReference
 from ehs_rt.runtime.supervisor import Fault, State
 from ehs_rt.sim.config import AxisConfig, axis_config
@@ -49,25 +49,23 @@ class ControlSetup:
 
 def control_setup(settings: DaemonSettings, controller: str = "cfvftc-adc",
                   case: int | None = None, gains: str = "default",
-                  base_dir: str | Path | None = None) -> ControlSetup:
+                  base_dir: str | Path | None = None, setpoints: bool = True) -> ControlSetup:
     """Axis tables and the reference from the daemon's configuration.
 
     ``[trajectory] kind = "setpoint"`` follows Setpoint frames (``[setpoint]`` limits);
-    any other kind is the control core's :func:`ehs_rt.reference.make_reference`; without
-    a ``[trajectory]`` table the paper's ``case`` (default 1).
+    with ``setpoints=False`` (a run without a supervisor on the bus: ``ehs-rt demo``) the
+    paper's ``case`` instead. Any other kind is the control core's
+    :func:`ehs_rt.reference.make_reference`; without a ``[trajectory]`` table the paper's
+    ``case`` (default 1).
     """
-    raw = dict(settings.raw)
-    traj = raw.get("trajectory")
-    follow = isinstance(traj, dict) and traj.get("kind") == "setpoint"
-    if follow:
-        if set(traj) != {"kind"}:
-            extra = sorted(set(traj) - {"kind"})[0]
-            raise ConfigError(f"[trajectory] kind = 'setpoint' takes no other keys (got "
-                              f"{extra!r}); its limits are in [setpoint]")
-        raw.pop("trajectory")
+    raw, follow = split_setpoint_trajectory(settings.raw)
     axis = axis_config(raw, base_dir, gains)
     lp = settings.loop
-    if follow:
+    if follow and not setpoints:
+        ref, name = paper_reference(case or 1), (f"paper case {case or 1} (the file's "
+                                                  "[trajectory] follows Setpoint frames, "
+                                                  "which no supervisor sends here)")
+    elif follow:
         ref: Any = SetpointReference(settings.setpoint, lp.period_s, lp.period_s * lp.time_scale)
         name = "setpoint frames"
     elif axis.trajectory is not None:
@@ -115,9 +113,14 @@ class Reporter(threading.Thread):
         next_warn = 0.0
         last_errors = 0
         next_err = 0.0
+        blocked = sv.start_blocked
         while not self._halt.wait(0.05):
             now = time.monotonic()
             state = sv.state
+            if blocked and not sv.start_blocked:
+                blocked = False
+                self.out(f"reset at cycle {self.loop.k}: the valve is claimed and the loop "
+                         "may start")
             if sv.fault_count != last_faults:
                 last_faults = sv.fault_count
                 self.out(f"FAULT {Fault(sv.last_fault).name} at cycle {sv.fault_cycle} "
@@ -211,6 +214,11 @@ def summary_text(d: Mapping[str, Any]) -> str:
     for key in ("frames_tx", "frames_rx"):
         if key in d:
             rows.append((key.replace("_", " "), f(d[key])))
+    for key, what in (("recording", "rows"), ("candump", "frames")):
+        out = d.get(key)
+        if out:
+            state = "" if out["complete"] else "INCOMPLETE, "
+            rows.append((key, f"{out['path']} ({state}{out[what]} {what})"))
     w = max(len(r[0]) for r in rows)
     return "\n".join(f"  {a:<{w}}  {b}" for a, b in rows)
 
@@ -236,16 +244,26 @@ def install_signals(loop: ControlLoop) -> Callable[[], None]:
     return restore
 
 
+def _warn(line: str) -> None:
+    print(f"warning: {line}", file=sys.stderr, flush=True)
+
+
 def run_daemon(args: Any) -> int:
-    """``ehs-rt run``: see :mod:`ehs_rt.cli.run` for the flags."""
+    """``ehs-rt run``: see :mod:`ehs_rt.cli.run` for the flags and the exit codes."""
     from ehs_rt.can import (FrameValidator, bus_from_args, check_bus_load, effective_bitrate,
                             load_codecs, resolve_config)
+    from ehs_rt.runtime.candump import CandumpWriter, check_log_path
+    from ehs_rt.runtime.loop import CODEC_NEEDS
+    from ehs_rt.runtime.outputs import (EXIT_OUTPUT_LOST, check_output_file,
+                                        recording_summary, write_json)
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.rt import apply_rt, rt_options_from_args, rt_section
     from ehs_rt.runtime.settings import load_settings
+    from ehs_rt.runtime.unclean import RunMarker, last_run_unclean
 
-    if args.duration is not None and not args.duration > 0:
-        raise ConfigError(f"--duration {args.duration!r} is invalid; valid: > 0 s")
+    if args.duration is not None and not 0 < args.duration < math.inf:
+        raise ConfigError(f"--duration {args.duration!r} is invalid; valid: a finite "
+                          "number of seconds > 0 (without it the daemon runs until stopped)")
     overrides = {}
     if args.rate is not None:
         overrides["rate_hz"] = args.rate
@@ -255,33 +273,55 @@ def run_daemon(args: Any) -> int:
     base = Path(args.config).parent if args.config else None
     setup = control_setup(settings, args.controller, gains=args.gains, base_dir=base)
     rt = rt_options_from_args(args)
-    codecs = load_codecs(args.dbc)
+    codecs = load_codecs(args.dbc, CODEC_NEEDS, "the controller")
     check_bus_load(codecs, settings.loop.rate_hz / settings.loop.time_scale,
                    effective_bitrate(args))
+    for flag, path in (("--record", args.record), ("--candump", args.candump),
+                       ("--json", args.json), ("--run-marker", args.run_marker)):
+        check_output_file(flag, path)
+    if args.candump:
+        check_log_path(args.candump)
     # kernel receive filters on socketcan; elsewhere python-can filters in software, and a
     # filtered frame at the head of the queue ends a non-blocking recv(0) early, so the
     # loop (which ignores and counts foreign ids) gets everything
     iface = resolve_config(args.interface, args.channel, getattr(args, "bitrate", None))
     receive_ids = (codecs.ids(RECEIVE_MESSAGES) if iface.get("interface") == "socketcan"
                    else None)
+    unclean = last_run_unclean(args.record, args.run_marker)
     # the signal handlers stay until the summary is written: a second SIGINT/SIGTERM while
     # the recorder flushes or the summary is written does not kill the process
     with contextlib.ExitStack() as on_exit:
         recorder = None
         if args.record:
-            recorder = Recorder(args.record, COLUMNS, capacity=settings.loop.record_capacity)
+            recorder = Recorder(args.record, COLUMNS, capacity=settings.loop.record_capacity,
+                                on_error=lambda m: _warn(f"{m}; the loop goes on without "
+                                                         "recording"))
+            for old, new in recorder.kept:
+                print(f"ehs-rt run: kept the earlier {str(old)!r} as {str(new)!r}",
+                      file=sys.stderr)
+        marker = RunMarker(args.run_marker)
         bus = bus_from_args(args, receive_ids=receive_ids)
-        dump_bus = notifier = None
+        dump_bus = candump = None
         try:
             if args.candump:
                 dump_bus = bus_from_args(args, receive_ids=None)
-                notifier = CandumpWriter(dump_bus, args.candump)
+                candump = CandumpWriter(dump_bus, args.candump,
+                                        on_error=lambda m: _warn(f"{m}; the loop goes on"))
+                for old, new in candump.kept:
+                    print(f"ehs-rt run: kept the earlier {str(old)!r} as {str(new)!r}",
+                          file=sys.stderr)
             validator = FrameValidator(codecs, expected=expected_frames(settings))
             loop = build_loop(bus, codecs, validator, settings, setup, sink=recorder)
             print(f"ehs-rt run: {setup.controller} at {settings.loop.rate_hz:g} Hz "
                   f"(wall-clock cycle {settings.loop.wall_period_ns / 1e6:g} ms), reference "
                   f"{setup.reference_name}, {settings.loop.mode} mode; Ctrl-C or SIGTERM stops, "
                   f"SIGUSR1 resets a fault", file=sys.stderr, flush=True)
+            if unclean and settings.safety.start_disabled_after_crash:
+                loop.sv.block_start()
+                print(f"ehs-rt run: the last run ended uncleanly ({unclean}): the valve stays "
+                      "DISABLED until a reset (SIGUSR1 or an EStop RESET frame), auto_start "
+                      "or not ([safety] start_disabled_after_crash = false starts by itself)",
+                      file=sys.stderr, flush=True)
             on_exit.callback(install_signals(loop))
             reporter = Reporter(loop)
             try:
@@ -294,49 +334,28 @@ def run_daemon(args: Any) -> int:
                 loop.shutdown_command()
                 reporter.stop()
         finally:
-            if notifier is not None:
-                notifier.stop()  # drains what is queued (the shutdown commands), closes the log
+            if candump is not None:
+                candump.stop()  # writes what is queued (the shutdown commands), closes the log
             if dump_bus is not None:
                 dump_bus.shutdown()
             bus.shutdown()
             if recorder is not None:
                 recorder.close()
-        d = summary(result, loop, {"recorded": recorder.count if recorder else None})
-        print(summary_text(d), file=sys.stderr)
-        if args.json:
-            Path(args.json).write_text(json.dumps(d, indent=2))
-        return 1 if result.state == State.FAULT else 0
-
-
-class CandumpWriter:
-    """``--candump FILE``: every frame on a second bus object into ``can.Logger(FILE)``,
-    from a thread of its own (not the loop's). Unlike ``can.Notifier``, :meth:`stop`
-    first drains what is still queued, so the log ends with the shutdown commands."""
-
-    def __init__(self, bus: Any, path: str, poll_s: float = 0.1) -> None:
-        self.bus = bus
-        import can
-
-        self.writer = can.Logger(path)
-        self.poll_s = poll_s
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="ehs-candump", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        recv, write = self.bus.recv, self.writer
-        while True:
-            msg = recv(self.poll_s)
-            if msg is not None:
-                write(msg)
-            elif self._stop.is_set():
-                return  # stopped and nothing left to read
-
-    def stop(self, timeout: float = 5.0) -> None:
-        """Write what is queued, then close the log (idempotent)."""
-        self._stop.set()
-        self._thread.join(timeout)
-        self.writer.stop()
+        d = summary(result, loop, {"recorded": recorder.count if recorder else None,
+                                   "recording": recording_summary(recorder),
+                                   "candump": None if candump is None else {
+                                       "path": args.candump, "frames": candump.frames,
+                                       "complete": candump.complete,
+                                       "error": candump.error},
+                                   "unclean_start": unclean})
+        print(summary_text(d), file=sys.stderr, flush=True)
+        lost = [x.error for x in (recorder, candump) if x is not None and x.error]
+        if not write_json("--json", args.json, d, sys.stderr, "ehs-rt run"):
+            lost.append(f"--json {args.json!r}")
+        for what in lost:
+            print(f"ehs-rt run: incomplete output: {what}", file=sys.stderr)
+        marker.clear()  # a clean end: the next start is a normal one
+        return (1 if result.state == State.FAULT else 0) | (EXIT_OUTPUT_LOST if lost else 0)
 
 
 def expected_frames(settings: DaemonSettings) -> dict[str, float | None]:

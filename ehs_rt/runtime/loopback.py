@@ -32,6 +32,7 @@ import numpy as np
 from ehs_rt.config import ConfigError, load_toml
 from ehs_rt.runtime.daemon import ControlSetup, build_loop, control_setup, expected_frames, summary
 from ehs_rt.runtime.loop import CODEC_NEEDS, COLUMNS, ControlLoop, LoopResult
+from ehs_rt.runtime.outputs import recording_summary
 from ehs_rt.runtime.settings import settings_from_dict
 from ehs_rt.runtime.stats import LoopStats
 
@@ -169,7 +170,8 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         and the two share the interpreter's GIL.
     :param on_cycle: test hook called in the loop thread after every cycle with
         ``(loop, emulator)`` (e.g. to kill the emulator or send an EStop at some cycle).
-    :param progress: called with a line once a second (the reporter's statistics line).
+    :param progress: called with a line once a second (the reporter's statistics line),
+        and with the recorder's notes (earlier files kept, a write that failed).
     :param stop_on_signals: SIGINT/SIGTERM end the run after the current cycle (the result
         is complete), SIGUSR1 resets a latched fault (``ehs-rt demo``; main thread only).
     :raises ConfigError: bad configuration, fault spec or DBC.
@@ -203,11 +205,12 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         raw["safety"] = {**(raw.get("safety") or {}), "overrun_budget": 1_000_000_000}
     settings = settings_from_dict(raw, str(config_path or "config"), overrides)
     base = Path(config_path).parent if config_path else None
-    setup = control_setup(settings, controller, case=case, gains=gains, base_dir=base)
+    setup = control_setup(settings, controller, case=case, gains=gains, base_dir=base,
+                          setpoints=False)  # no supervisor here: a setpoint file runs a case
     lp = settings.loop
 
     n_cycles = int(round(duration_s * lp.rate_hz))
-    emu_overrides: dict[str, Any] = {"trace_capacity": n_cycles + 16}
+    emu_overrides: dict[str, Any] = {"trace_capacity": min(n_cycles + 16, 1 << 24)}
     if latency_s is not None:
         emu_overrides["latency_s"] = latency_s
     if seed is not None:
@@ -227,7 +230,12 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     emu = Emulator(emu_bus, config=emu_cfg, plant_params=plant, disturbance=disturbance,
                    mode=mode, period=lp.period_s, faults=parsed, codecs=emu_codecs)
     warm_up_emulator(Emulator, load_codecs(dbc), lp.period_s)
-    recorder = Recorder(record_path, COLUMNS, capacity=max(n_cycles + 16, 1024))
+    say = progress or (lambda line: None)
+    recorder = Recorder(record_path, COLUMNS, capacity=min(max(n_cycles + 16, 1024), 1 << 20),
+                        on_error=lambda m: say(f"warning: {m}; the loop goes on without "
+                                               "recording"))
+    for old, new in recorder.kept:
+        say(f"kept the earlier {str(old)!r} as {str(new)!r}")
     validator = FrameValidator(codecs, expected=expected_frames(settings))
     loop_bus = SynchronousEmulatorBus(bus, emu) if synchronous else bus
     loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder)
@@ -257,7 +265,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         recorder.close()
         bus.shutdown()
         emu_bus.shutdown()
-    data = recorder.data() if record_path is None else recorder.load(record_path)
+    data = recorder.data()  # from memory, the file, or what the part file kept
     trace = emu.trace_array()
     # the trace has one row per sensor sample: per SYNC, except with cyclic sensors
     x1 = _aligned_x1(data, trace) if emu_cfg.sensors.trigger == "sync" else None
@@ -268,7 +276,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         for name, col in (("x2", 2), ("x3_true", 3)):
             data[name] = np.full(n, np.nan)
             data[name][:m] = trace[:m, col]
-    d = summary(result, loop)
+    d = summary(result, loop, {"recording": recording_summary(recorder)})
     d["measured"] = {k: d[k] for k in ("rms", "max_abs", "rms_after_3s")}
     if x1 is not None:  # the emulator's true position (else the LVDT's figures stay)
         d.update(_metrics(*_true_error(data, x1)))

@@ -278,14 +278,21 @@ def add_rt_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def rt_options_from_args(args: argparse.Namespace) -> RtOptions:
-    """RtOptions from :func:`add_rt_arguments`'s flags (RtError names a bad value)."""
+    """RtOptions from :func:`add_rt_arguments`'s flags (RtError names a bad value, and a
+    ``--cpu`` this process may not run on, before anything starts)."""
     try:
-        return RtOptions(priority=args.rt_priority, cpu=args.cpu, mlock=args.mlock,
+        opts = RtOptions(priority=args.rt_priority, cpu=args.cpu, mlock=args.mlock,
                          best_effort=args.rt_best_effort, timer_slack_ns=args.timer_slack_ns)
     except RtError as exc:  # "[rt] priority = 0 is out of range; ..." -> the flag's name
         msg = str(exc).replace("[rt] priority =", "--rt-priority").replace(
             "[rt] cpu =", "--cpu").replace("[rt] timer_slack_ns =", "--timer-slack-ns")
         raise RtError(msg) from None
+    if opts.cpu is not None and not opts.best_effort:
+        allowed = sorted(os.sched_getaffinity(0))
+        if opts.cpu not in allowed:
+            raise RtError(f"--cpu {opts.cpu} is not available to this process; valid: "
+                          f"{', '.join(map(str, allowed))}; or pass --rt-best-effort")
+    return opts
 
 
 def _read_int(path: str) -> int | None:

@@ -56,8 +56,9 @@ class LoopSettings:
                               doc="Controller_Status / Controller_Estimates every N cycles")
     stats_interval_s: float = param(1.0, "s", ge=0, doc="one stats line this often (0 = off)")
     warn_interval_s: float = param(1.0, "s", ge=0, doc="overrun warnings at most this often")
-    record_capacity: int = param(65536, "cycles", ge=16,
-                                 doc="recorder ring size (flushed by a non-RT thread)")
+    record_capacity: int = param(65536, "cycles", ge=16, le=1 << 24,
+                                 doc="recorder ring size (flushed by a non-RT thread; "
+                                     "26 float64 columns: 208 bytes per cycle)")
     spin_us: float = param(100.0, "us", ge=0,
                            doc="wake this long before each deadline and busy-wait the rest "
                                "(0 = pure sleep); more spin trades CPU for wake-up precision "
@@ -115,6 +116,10 @@ class SafetySettings:
     valve_status_timeout_s: float = param(0.1, "s", gt=0,
                                           doc="no Valve_Status for this long (control time, cycles x T) in ACTIVE: VALVE_FAULT")
     require_valve_status: bool = param(True, doc="READY needs a healthy Valve_Status")
+    start_disabled_after_crash: bool = param(
+        True, doc="the last run ended uncleanly (its recording's .part left behind, or the "
+                  "--run-marker file): keep the valve DISABLED until a reset (EStop RESET, "
+                  "SIGUSR1), whatever auto_start says")
 
     def __post_init__(self) -> None:
         validate(self, "safety")
@@ -174,6 +179,25 @@ class DaemonSettings:
     setpoint: SetpointSettings
     raw: Mapping[str, Any]
     source: str = "defaults"
+
+
+def split_setpoint_trajectory(config: Mapping[str, Any]) -> tuple[dict[str, Any], bool]:
+    """``(config without [trajectory], True)`` for ``[trajectory] kind = "setpoint"`` (the
+    daemon follows Setpoint frames; the control core and the emulator have no such
+    trajectory), else ``(config, False)``.
+
+    :raises ConfigError: a setpoint trajectory with other keys (its limits are [setpoint]).
+    """
+    raw = dict(config)
+    traj = raw.get("trajectory")
+    if not (isinstance(traj, Mapping) and traj.get("kind") == "setpoint"):
+        return raw, False
+    if set(traj) != {"kind"}:
+        extra = sorted(set(traj) - {"kind"})[0]
+        raise ConfigError(f"[trajectory] kind = 'setpoint' takes no other keys (got "
+                          f"{extra!r}); its limits are in [setpoint]")
+    raw.pop("trajectory")
+    return raw, True
 
 
 def settings_from_dict(config: Mapping[str, Any], source: str = "config",

@@ -7,6 +7,10 @@ States (DESIGN §4, ``Controller_Status.State`` of the DBC)::
       +------------ sensors stale ----------+  +---- reset (EStop RESET, ----+--> FAULT (latched)
                                                       CLI) from FAULT
 
+After an unclean exit of the last run the daemon calls :meth:`Supervisor.block_start`: the
+valve stays DISABLED (no R pulse, no ACTIVE, whatever ``auto_start`` says) until a reset
+request (EStop RESET, SIGUSR1), which then starts it as a normal start-up does.
+
 Every fault latches FAULT with its code (``Controller_Status.FaultCode``) and the valve's
 safe command (HOLD with the hold setpoint, or DISABLED) is what :meth:`Supervisor.command`
 returns from that cycle on; the loop asks for the command after the checks of the cycle,
@@ -96,11 +100,21 @@ class Supervisor:
         self._leak = 1.0 / safety.e2e_leak_cycles
         self._safe_word = ControlWord.HOLD if safety.safe_state == "hold" else ControlWord.DISABLED
         self._pulse_pending = True     # claim the valve at start-up: clear a stale latch
+        #: the last run ended uncleanly: no R pulse, no ACTIVE until a reset (block_start)
+        self.start_blocked = False
 
     # ---- requests from outside the loop (CLI, signals, EStop RESET) -----------------------
     def request_reset(self) -> None:
         """Ask to leave FAULT for READY at the next :meth:`update` (EStop RESET or CLI)."""
         self._reset_requested = True
+
+    def block_start(self) -> None:
+        """Keep the valve DISABLED until a reset request (EStop RESET, SIGUSR1), whatever
+        ``auto_start`` says: the daemon calls this when the last run ended uncleanly. No
+        R pulse either, so a fault the valve latched meanwhile stays on the bus for the
+        operator to see; the reset then claims the valve as a normal start does."""
+        self.start_blocked = True
+        self._pulse_pending = False
 
     def request_start(self) -> None:
         """Ask READY -> ACTIVE (what ``auto_start`` does by itself)."""
@@ -200,7 +214,15 @@ class Supervisor:
                 self.state = State.READY
                 self.fault = Fault.NONE
                 self._pulse_pending = True
+                self.start_blocked = False
                 self.reject_bucket = 0.0  # the operator acknowledged the rejects too
+            return False
+        if self._reset_requested and self.start_blocked:
+            # the operator's go after an unclean exit: claim the valve (R pulse) first; READY
+            # and ACTIVE follow as at a normal start, after a healthy Valve_Status
+            self._reset_requested = False
+            self.start_blocked = False
+            self._pulse_pending = True
             return False
         self._reset_requested = False
         if st == State.ACTIVE:
@@ -218,7 +240,7 @@ class Supervisor:
             self.state = State.INIT
             self.arm_left = 0
             return False
-        if not ready or not self._start_requested:
+        if not ready or not self._start_requested or self.start_blocked:
             return False
         if self.arm_left == 0:
             self.arm_left = self.safety.arm_cycles + 1
@@ -240,7 +262,8 @@ class Supervisor:
             return int(ControlWord.ACTIVE), True
         if st == State.FAULT:
             return int(self._safe_word), False
-        if (st == State.INIT and k - self.reset_cycle >= _REPULSE_CYCLES
+        if (st == State.INIT and not self.start_blocked
+                and k - self.reset_cycle >= _REPULSE_CYCLES
                 and self.valve_seen_cycle > self.reset_cycle + _PULSE_SETTLE
                 and not self._valve_healthy(k)):
             # INIT, valve still (or again) latched, e.g. its watchdog tripped while the
