@@ -278,13 +278,13 @@ def test_a_full_disk_stops_the_recording_not_the_producer(tmp_path: Path) -> Non
     rec.close()
     assert len(messages) == 1 and "No space left on device" in messages[0], messages
     assert rec.error == messages[0] and not rec.complete
-    assert rec.saved_path == tmp_path / "full.npz.part"
+    assert rec.saved_path == tmp_path / "full.npz.incomplete.part"
     got = Recorder.load(rec.saved_path)  # the rows that fit, whole, first ones, in order
     n = len(got["t"])
     assert n == rec.count == 37
     np.testing.assert_array_equal(got["t"], data[:n, 0])
     assert rec.count + rec.unwritten + rec.dropped >= 2000 - 1
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["full.npz.part"]  # no temp file
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["full.npz.incomplete.part"]  # no tmp
     assert rec.data()["t"].shape == (n,)
 
 
@@ -297,9 +297,9 @@ def test_a_final_file_that_does_not_fit_leaves_the_part_and_no_temp(tmp_path: Pa
     monkeypatch.setattr(np, "savez", savez_on_a_full_disk)
     rec = _record(tmp_path / "r.npz", rows(500))
     assert "npz file could not be written (No space left on device)" in rec.error
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.npz.part"]
-    assert rec.count == 500
-    np.testing.assert_array_equal(Recorder.load(tmp_path / "r.npz.part")["t"], rows(500)[:, 0])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.npz.incomplete.part"]
+    assert rec.count == 500 and rec.saved_path == tmp_path / "r.npz.incomplete.part"
+    np.testing.assert_array_equal(Recorder.load(rec.saved_path)["t"], rows(500)[:, 0])
 
 
 def test_a_disk_full_before_the_first_row_is_refused_and_leaves_nothing(tmp_path: Path) -> None:

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from ehs_rt.config import ConfigError
+from ehs_rt.runtime.recfiles import remove_quietly
 
 #: added to a run's exit code (0 clean / 1 FAULT) when its recording, candump log or JSON
 #: could not be written in full: 4 = clean run, output incomplete; 5 = FAULT, and output
@@ -72,7 +73,7 @@ def write_json(flag: str, path: str | os.PathLike | None, figures: Mapping[str, 
         os.replace(tmp, p)
         return True
     except OSError as exc:
-        tmp.unlink(missing_ok=True)
+        remove_quietly(tmp)
         print(f"{prog}: warning: {flag} {str(p)!r}: cannot write ({exc.strerror or exc}); "
               "the figures follow as one line of JSON", file=err)
         print(json.dumps(figures, separators=(",", ":")), file=err, flush=True)

@@ -61,6 +61,14 @@ def header(columns: Sequence[str]) -> bytes:
     return MAGIC + len(text).to_bytes(4, "little") + text
 
 
+def remove_quietly(path: Path) -> None:
+    """Remove ``path`` if it is there; a failure to (a read-only folder) is not an error."""
+    try:
+        path.unlink(missing_ok=True)
+    except OSError:
+        pass
+
+
 def _numbered(path: Path, n: int) -> Path:
     return path.with_name(f"{path.stem}.{n}{path.suffix}")
 
@@ -99,11 +107,11 @@ def keep_earlier(path: Path, *, final: bool = True, part: bool = True) -> list[t
             break
         except FileExistsError:
             for t in reserved:
-                t.unlink()
+                remove_quietly(t)
             n += 1
         except OSError as exc:
             for t in reserved:
-                t.unlink()
+                remove_quietly(t)
             raise RecordingError(f"cannot keep the earlier recording {str(present[0])!r}: "
                                  f"{exc.strerror} (refusing to overwrite it)") from None
     moved = []
@@ -111,7 +119,7 @@ def keep_earlier(path: Path, *, final: bool = True, part: bool = True) -> list[t
         try:
             os.replace(old, new)  # onto the empty reservation: a rename, same bytes
         except OSError as exc:
-            new.unlink(missing_ok=True)
+            remove_quietly(new)
             raise RecordingError(f"cannot keep the earlier recording {str(old)!r}: "
                                  f"{exc.strerror} (refusing to overwrite it)") from None
         moved.append((old, new))

@@ -23,8 +23,10 @@ Nothing is lost or overwritten:
   the writer had written; :meth:`Recorder.load` reads part files too;
 - a write that fails (disk full, unwritable) stops the recording, not the loop: the
   reason is in :attr:`Recorder.error`, ``on_error`` is called once (from the writer
-  thread), the rows written so far stay in ``PATH.part``, and :meth:`close` neither raises
-  nor leaves a temporary file; the same when the final file does not fit.
+  thread), and :meth:`close` neither raises nor leaves a temporary file; the rows written
+  so far end up in ``PATH.incomplete.part`` (:attr:`Recorder.saved_path`; a ``.part`` left
+  as it was would read as a crash at the next start). The same when the final file does
+  not fit.
 
 If the writer falls a whole ring behind (a stalled disk), new rows are dropped and
 counted in :attr:`dropped` rather than blocking the loop.
@@ -54,7 +56,7 @@ import numpy as np
 
 from ehs_rt.runtime.recfiles import (FORMATS, PART_SUFFIX, RecordingError, format_of, header,
                                      keep_earlier, load_recording, part_of, part_rows,
-                                     read_part, write_csv)
+                                     read_part, remove_quietly, write_csv)
 
 __all__ = ["FORMATS", "PART_SUFFIX", "Recorder", "RecordingError"]
 
@@ -144,7 +146,7 @@ class Recorder:
             self._write(memoryview(self._header))
         except OSError as exc:  # nothing recorded yet: leave nothing behind
             self._close_part()
-            self.part_path.unlink(missing_ok=True)
+            remove_quietly(self.part_path)
             raise RecordingError(f"cannot write recording {str(self.path)!r}: "
                                  f"{exc.strerror}") from None
 
@@ -235,7 +237,7 @@ class Recorder:
         """The first failure is the one reported (and ``on_error`` called once)."""
         if self.error is not None:
             return
-        kept = f"; the rows so far are kept in {str(self.part_path)!r}" if self.part_path else ""
+        kept = "; the rows written so far are kept" if self.part_path else ""
         self.error = f"recording {str(self.path)!r}: {reason}{kept}"
         if self.on_error is not None:
             try:
@@ -268,6 +270,7 @@ class Recorder:
                     self._finish_file()
                 if self.error is not None:
                     self._final_count = self._rows_on_disk()
+                    self._set_aside_incomplete()
         finally:
             self._done.set()
         if self.dropped:
@@ -279,6 +282,19 @@ class Recorder:
             self._part.close()
         except OSError as exc:
             self._fail(f"closing the part file failed ({exc.strerror or exc})")
+
+    def _set_aside_incomplete(self) -> None:
+        """A clean end with an incomplete recording: ``PATH.part`` becomes
+        ``PATH.incomplete.part`` (still a part file: ``ehs-rt plot`` reads it), so that
+        the next start does not take it for the trace of a crash."""
+        assert self.path is not None and self.part_path is not None
+        target = self.path.with_name(self.path.name + ".incomplete" + PART_SUFFIX)
+        try:
+            self.kept += keep_earlier(target, part=False)
+            os.replace(self.part_path, target)
+        except (OSError, RecordingError):
+            return  # it stays a .part: the next start then holds the valve until a reset
+        self.part_path = target
 
     def _finish_file(self) -> None:
         """The part file into the final format, through a temporary file that is renamed
@@ -294,11 +310,11 @@ class Recorder:
             self.kept += keep_earlier(self.path, part=False)  # appeared during the run
             os.replace(tmp, self.path)
         except (OSError, RecordingError) as exc:
-            tmp.unlink(missing_ok=True)
+            remove_quietly(tmp)
             why = getattr(exc, "strerror", None) or str(exc)
             self._fail(f"the {self.format} file could not be written ({why})")
             return
-        self.part_path.unlink()
+        remove_quietly(self.part_path)  # (left behind, it reads as clean: the final file is there)
 
     def __enter__(self) -> Recorder:
         return self
