@@ -91,3 +91,124 @@ def test_candump_screen_format_decodes_with_cantools() -> None:
         hexbytes = " ".join(f"{b:02X}" for b in c.data)
         lines.append(f"  vcan0  {c.frame_id:03X}   [{c.length}]  {hexbytes}")
     _check(_decode("\n".join(lines) + "\n"), codecs)
+
+
+# --- the daemon's --candump thread (ehs_rt.runtime.candump) ---------------------------------
+
+class Chatter:
+    """A node that never falls silent (a real-time emulator's 100 Hz Valve_Status): one
+    frame every ``period_s`` until stopped."""
+
+    def __init__(self, channel: str, period_s: float = 0.002) -> None:
+        import threading
+
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.period_s = period_s
+        self.sent = 0
+        self._halt = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._halt.wait(self.period_s):
+            self.bus.send(can.Message(arbitration_id=0x1A0, is_extended_id=False,
+                                      data=bytes(8)))
+            self.sent += 1
+
+    def stop(self) -> None:
+        self._halt.set()
+        self._thread.join()
+        self.bus.shutdown()
+
+
+def _thread_errors(monkeypatch) -> list:
+    import threading
+
+    errors: list = []
+    monkeypatch.setattr(threading, "excepthook", lambda args: errors.append(args.exc_value))
+    return errors
+
+
+def test_candump_stops_promptly_on_a_bus_that_never_falls_silent(tmp_path, virtual_channel,
+                                                                 monkeypatch) -> None:
+    import time
+
+    from ehs_rt.runtime.candump import CandumpWriter
+
+    errors = _thread_errors(monkeypatch)
+    chatter = Chatter(virtual_channel)
+    dump_bus = can.Bus(interface="virtual", channel=virtual_channel)
+    sender = can.Bus(interface="virtual", channel=virtual_channel)
+    try:
+        writer = CandumpWriter(dump_bus, str(tmp_path / "run.log"), drain_s=0.3)
+        time.sleep(0.3)
+        sender.send(can.Message(arbitration_id=0x220, is_extended_id=False, data=bytes(8)))
+        t0 = time.monotonic()
+        writer.stop()  # the frame sent just before (the shutdown command) is in the log
+        took = time.monotonic() - t0
+        alive = writer._thread.is_alive()
+        dump_bus.shutdown()  # the bus goes away only after the thread has ended
+    finally:
+        chatter.stop()
+        sender.shutdown()
+    assert not alive and took < 2.0, took
+    assert errors == []
+    lines = (tmp_path / "run.log").read_text().splitlines()
+    assert any(" 220#" in line for line in lines)
+    assert writer.frames == len(lines) > 50 and writer.complete
+
+
+def test_candump_on_a_full_disk_warns_once_and_keeps_going(tmp_path, virtual_channel,
+                                                           monkeypatch) -> None:
+    import errno
+    import os
+    import time
+
+    from ehs_rt.runtime.candump import CandumpWriter
+
+    errors = _thread_errors(monkeypatch)
+    chatter = Chatter(virtual_channel)
+    dump_bus = can.Bus(interface="virtual", channel=virtual_channel)
+    warnings: list[str] = []
+    try:
+        writer = CandumpWriter(dump_bus, str(tmp_path / "run.log"), on_error=warnings.append)
+        time.sleep(0.2)
+        real = writer.writer.on_message_received
+        calls = {"n": 0}
+
+        def full(msg):
+            calls["n"] += 1
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        writer.writer.on_message_received = full
+        time.sleep(0.3)
+        assert writer._thread.is_alive()  # still reading (and dropping) the bus
+        writer.writer.on_message_received = real
+        writer.stop()
+        dump_bus.shutdown()
+    finally:
+        chatter.stop()
+    assert errors == [] and calls["n"] == 1  # one failed write, then it stops writing
+    assert len(warnings) == 1 and "No space left on device" in warnings[0]
+    assert not writer.complete and writer.error == warnings[0]
+
+
+def test_candump_refuses_a_format_python_can_cannot_write(tmp_path, virtual_channel) -> None:
+    import pytest
+
+    from ehs_rt.config import ConfigError
+    from ehs_rt.runtime.candump import CandumpWriter, check_log_path
+
+    with pytest.raises(ConfigError, match=r"--candump '.*x\.weird': python-can writes no "
+                                          r"'\.weird' log; valid suffixes: .*\.log"):
+        check_log_path(str(tmp_path / "x.weird"))
+    check_log_path(str(tmp_path / "x.log.gz"))  # compressed text formats are fine
+    (tmp_path / "old.log").write_text("(1.0) vcan0 080#00 R\n")
+    bus = can.Bus(interface="virtual", channel=virtual_channel)
+    try:
+        writer = CandumpWriter(bus, str(tmp_path / "old.log"))
+        writer.stop()
+    finally:
+        bus.shutdown()
+    assert writer.kept == [(tmp_path / "old.log", tmp_path / "old.1.log")]
+    assert (tmp_path / "old.1.log").read_text() == "(1.0) vcan0 080#00 R\n"

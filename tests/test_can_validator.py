@@ -199,3 +199,21 @@ def test_fuzz_100k_random_frames_never_raise_and_counters_add_up(tx) -> None:
     assert per_message == v.rejected_total
     assert all(v.rejects[r] > 0 for r in REASONS)  # the fuzz reached every reason
     assert v.accepted > 1000
+
+
+def test_a_late_answer_is_checked_like_any_frame_but_its_counter(tx, v) -> None:
+    lvdt = tx["LVDT_Position"]
+    good = frame(lvdt, 7, Position=0.5)
+    assert v.feed_late(good) is True  # intact: a late answer, neither accepted nor rejected
+    assert (v.late, v.accepted, v.rejected_total) == (1, 0, 0)
+    junk = can.Message(arbitration_id=lvdt.frame_id, is_extended_id=False,
+                       data=bytes(good.data[:7]) + bytes([good.data[7] ^ 0x55]))
+    assert v.feed_late(junk) is False  # a bad CRC on a sensor id is a reject, not "late"
+    short = can.Message(arbitration_id=lvdt.frame_id, is_extended_id=False, data=b"\x01\x02")
+    assert v.feed_late(short) is False
+    remote = can.Message(arbitration_id=lvdt.frame_id, is_extended_id=False,
+                         is_remote_frame=True, dlc=8)
+    assert v.feed_late(remote) is False
+    assert v.rejects[Reject.CRC] == 1 and v.rejects[Reject.DLC] == 1
+    assert v.rejects[Reject.FRAME] == 1 and v.late == 1
+    assert v.summary()["late"] == 1

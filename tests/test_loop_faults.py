@@ -253,3 +253,31 @@ def test_bus_errors_are_counted_not_raised():
     rig.close()
     assert rig.loop.tx_errors >= 4
     assert rig.loop.sv.last_fault == Fault.SENSOR_TIMEOUT
+
+
+def test_junk_on_a_sensor_id_is_a_reject_not_a_late_frame():
+    """A frame with a sensor's id that is not this cycle's answer is a late answer only
+    when it is intact: the CRC is checked first, junk counts as a reject (E2E budget)."""
+    import can
+
+    from ehs_rt.can import Reject, load_codecs
+
+    rig = ScriptedRig(_config("hold"), start_nodes=False)
+    try:
+        loop = rig.loop
+        lvdt = load_codecs()["LVDT_Position"]
+        lvdt.set(Position=0.01)
+        lvdt.pack(3)  # the answer to SYNC(3), seen in cycle 4
+        old = can.Message(arbitration_id=lvdt.frame_id, is_extended_id=False,
+                          data=bytes(lvdt.data))
+        junk = can.Message(arbitration_id=lvdt.frame_id, is_extended_id=False,
+                           data=bytes(lvdt.data[:7]) + bytes([lvdt.data[7] ^ 0xA5]))
+        loop._recent_syncs[0] = 3
+        for queued_before_sync in (True, False):
+            assert loop._handle(old, 4, 0, before_sync=queued_before_sync) == 0
+            assert loop._handle(junk, 4, 0, before_sync=queued_before_sync) == 0
+        assert loop.late_frames == 2
+        assert rig.validator.rejects[Reject.CRC] == 2 and rig.validator.rejected_total == 2
+        assert loop.y_cycle < 0  # neither one was used as a sample
+    finally:
+        rig.close()
