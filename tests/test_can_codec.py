@@ -314,3 +314,32 @@ def test_decimal_limits_keep_the_raw_extremes(tmp_path) -> None:
     c.pack(0)
     assert c.saturated == 1 and c.unpack(c.data) == Reject.OK
     assert c.values[0] == 32767 * 0.1
+
+
+def test_two_messages_on_one_id_are_refused(tmp_path, caplog) -> None:
+    text = DBC_HEAD + ('BO_ 400 A1: 2 A\n SG_ X : 0|16@1+ (1,0) [0|65535] "" B\n\n'
+                       'BO_ 400 A2: 2 A\n SG_ Y : 0|16@1+ (1,0) [0|65535] "" B\n')
+    with pytest.raises(DbcError, match=r"messages A1 and A2 share the id 0x190; every id "
+                                       r"carries one message"):
+        load_codecs(_write(tmp_path, text))
+    assert not [r for r in caplog.records if r.name.startswith("cantools")]  # one line only
+
+
+def test_a_dbc_without_what_a_program_needs_is_refused_by_name(tmp_path) -> None:
+    from ehs_rt.runtime.loop import CODEC_NEEDS
+    from firmware_sim.emulator import CODEC_NEEDS as EMULATOR_NEEDS
+
+    src = DEFAULT_DBC.read_text()
+    load_codecs(DEFAULT_DBC, CODEC_NEEDS, "the controller")  # the shipped contract has all
+    load_codecs(DEFAULT_DBC, EMULATOR_NEEDS, "the emulator")
+    block = src.index("BO_ 400 ")  # the LVDT_Position block ends at the next blank line
+    no_lvdt = src[:block] + src[src.index("\n\n", block) + 2:]
+    no_lvdt = "\n".join(line for line in no_lvdt.splitlines()
+                        if not (line.startswith(("CM_ ", "BA_ ", "VAL_ ")) and " 400 " in line))
+    with pytest.raises(DbcError, match="has no message LVDT_Position, which the controller "
+                                       "needs; it has: EStop, SYNC, Pressure"):
+        load_codecs(_write(tmp_path, no_lvdt), CODEC_NEEDS, "the controller")
+    renamed = src.replace("SG_ P_S ", "SG_ P_Supply ")
+    load_codecs(_write(tmp_path, renamed), CODEC_NEEDS, "the controller")  # it reads no P_S
+    with pytest.raises(DbcError, match="Pressure has no signal P_S, which the emulator needs"):
+        load_codecs(_write(tmp_path, renamed), EMULATOR_NEEDS, "the emulator")

@@ -47,6 +47,14 @@ def _table(config: Mapping[str, Any], name: str) -> dict[str, Any] | None:
     return value
 
 
+def _model(table: Mapping[str, Any]) -> PlantParams:
+    """``[model]``: PlantParams validates itself as ``[plant]``; its errors name ``[model]``."""
+    try:
+        return from_table(PlantParams, table, "model")
+    except ConfigError as exc:
+        raise ConfigError(str(exc).replace("[plant]", "[model]")) from None
+
+
 def axis_config(config: Mapping[str, Any], base_dir: str | Path | None = None,
                 gains: str = "default") -> AxisConfig:
     """Build an :class:`AxisConfig` from a parsed TOML mapping.
@@ -60,7 +68,7 @@ def axis_config(config: Mapping[str, Any], base_dir: str | Path | None = None,
     plant_t = _table(config, "plant")
     plant = from_table(PlantParams, plant_t, "plant")
     model_t = _table(config, "model")
-    model = plant if model_t is None else from_table(PlantParams, model_t, "model")
+    model = plant if model_t is None else _model(model_t)
     dist = from_table(DisturbanceParams, _table(config, "disturbance"), "disturbance")
     base = paper_gains() if gains == "paper" else ControllerGains()
     ctrl_t = _table(config, "controller") or {}
