@@ -216,3 +216,19 @@ def test_real_time_tracks_across_skipped_deadlines(monkeypatch):
     for ks in stalled:
         after |= (k > ks) & (k <= ks + 20)
     assert np.max(np.abs(e1[after])) < 3e-5, np.max(np.abs(e1[after]))
+
+
+def test_demo_runs_the_paper_case_from_a_file_that_follows_setpoints(tmp_path):
+    """The daemon's file with [trajectory] kind = "setpoint" serves the demo too: with no
+    supervisor on its bus it runs the paper case instead (said in the summary), rather
+    than refusing the file or faulting with SETPOINT_TIMEOUT."""
+    from ehs_rt.runtime.loopback import run_loopback
+
+    res = run_loopback(0.6, config={"trajectory": {"kind": "setpoint"},
+                                    "safety": {"ready_cycles": 5}},
+                       mode="lockstep", synchronous=True)
+    d = res.summary
+    assert d["faults"] == 0 and d["state"] == "ACTIVE", d["last_fault"]
+    assert d["case"] == 1
+    assert d["reference"].startswith("paper case 1 (the file's [trajectory] follows Setpoint")
+    assert abs(res.data["x1d"][res.data["state"] == 2]).max() > 0  # a moving reference

@@ -191,3 +191,17 @@ def test_a_signal_during_shutdown_does_not_kill_ehs_plant(tmp_path):
                           cwd=REPO, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "ehs-plant: stopped at t = " in proc.stdout and js.exists()
+
+
+def test_a_daemon_file_following_setpoints_serves_the_emulator_too(tmp_path):
+    """One file for every program: ehs-plant reads the plant of a file whose
+    [trajectory] is the daemon's kind = "setpoint" (and still checks the rest of it)."""
+    path = tmp_path / "axis.toml"
+    path.write_text('[trajectory]\nkind = "setpoint"\n[setpoint]\nmax_velocity = 0.2\n'
+                    '[plant]\nm = 44.0\n[emulator]\nmode = "lockstep"\n')
+    args = cli.build_parser().parse_args(["-i", "virtual", "-c", "x", "--config", str(path)])
+    cfg, plant, _dist, _faults = cli._config(args)
+    assert plant.m == 44.0 and cfg.mode == "lockstep"
+    path.write_text('[trajectory]\nkind = "setpoint"\nperiod = 3\n')
+    with pytest.raises(ConfigError, match="takes no other keys"):
+        cli._config(args)

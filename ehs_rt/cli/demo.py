@@ -84,7 +84,7 @@ def _run(args: argparse.Namespace) -> int:
         stop_on_signals=True,
     )
     d = res.summary
-    print(f"ehs-rt demo: {d['controller']} on paper case {d['case']}, {d['duration_s']:g} s "
+    print(f"ehs-rt demo: {d['controller']} on {d['reference']}, {d['duration_s']:g} s "
           f"at {d['rate_hz']:g} Hz, emulator {d['emulator_mode']}")
     print(summary_text(d))
     rec = d.get("recording")

@@ -283,7 +283,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     d["e1_source"] = "true x1 (emulator)" if x1 is not None else "measured y (LVDT)"
     d.update({
         "controller": controller, "case": case if setup.reference_name.startswith("paper")
-        else setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,
+        else setup.reference_name, "reference": setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,
         "time_scale": lp.time_scale, "emulator_mode": mode,
         "emulator_latency_us": emu_cfg.latency_s * 1e6 if mode == "lockstep" else None,
         "emulator_thread": not synchronous,
