@@ -193,3 +193,21 @@ def test_sync_answers_status_every_ten_cycles_and_heartbeats(buses):
     p = r["Pressure"][0]
     assert p["P_A"] == pytest.approx(3.5e6) and p["P_B"] == pytest.approx(3.5e6)
     assert p["P_S"] == pytest.approx(7e6)
+
+
+@pytest.mark.parametrize("check", [True, False])
+def test_the_valve_rejects_only_a_repeated_command_counter(buses, check):
+    """docs/can.md "Counters": a gap, a jump and a restart at 0 are accepted (the newest
+    command counts; loss is the watchdog's business), a repeat is rejected; and
+    [valve] counter_check = false accepts the repeat too."""
+    emu_bus, ctl_bus = buses
+    emu = Emulator(emu_bus, config=EmulatorConfig(mode="realtime",
+                                                  valve=ValveConfig(counter_check=check)))
+    ctl = ScriptedController(ctl_bus)
+    counters = [200, 201, 203, 250, 0, 0, 1]  # first any, gap, jump, restart, repeat, +1
+    for i, n in enumerate(counters):
+        emu.handle(ctl.command_message(3, 0.0, 10.0 + i, counter=n), 0.001 * i)
+    rejected = {"COUNTER": 1} if check else {}
+    assert emu.stats.rejects == rejected
+    assert emu.stats.commands == len(counters) - (1 if check else 0)
+    assert emu.valve.hold_setpoint == pytest.approx(16.0, abs=0.01)  # the last one applied
