@@ -223,3 +223,17 @@ def test_json_that_cannot_be_written_goes_to_stderr(tmp_path, capsys):
     assert write_json("--json", tmp_path / "ok.json", figures, sys.stderr, "ehs-rt run")
     assert json.loads((tmp_path / "ok.json").read_text()) == figures
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "ok.json"]  # no .tmp
+
+
+def test_the_systemd_unit_runs_flags_that_exist_and_documents_the_restart():
+    from ehs_rt.cli import build_parser
+
+    unit = (ROOT / "tools" / "ehs-rt.service").read_text()
+    start = unit.index("ExecStart=")
+    line = unit[start:unit.index("\n", unit.index("--record", start))]
+    argv = line.replace("\\\n", " ").split()[1:]  # without ExecStart=/path/to/ehs-rt
+    args = build_parser().parse_args(argv)
+    assert args.record and args.run_marker and args.command == "run"
+    assert "Restart=on-failure" in unit
+    for needle in ("SIGUSR1", "start_disabled_after_crash", "DISABLED", "run.N.npz.part"):
+        assert needle in unit, needle
