@@ -10,7 +10,10 @@ time scale adapts to the speed of the machine (a calibration loop) unless
 Checked: the loop closes (ACTIVE, no fault, zero CRC/counter rejects on both sides), the
 daemon's candump log holds SYNC, sensor and command frames with valid E2E and decodes
 with ``python -m cantools decode``; killing the emulator faults the daemon into its safe
-command; killing the daemon drives the valve node to its fail-safe state.
+command (SENSOR_TIMEOUT within max_missing + 2 SYNCs); killing the daemon drives the valve
+node to its fail-safe state within its watchdog (10 SYNCs, reported by the next
+Valve_Status); a daemon restarted after ``kill -9`` keeps the first recording byte for
+byte (it plots) and holds the valve DISABLED until SIGUSR1.
 """
 
 from __future__ import annotations
@@ -135,16 +138,17 @@ def _plant(nodes, vcan0: str, out: Path):
     return plant
 
 
-def _daemon(nodes, vcan0: str, out: Path, duration: float, time_scale: float = TIME_SCALE):
+def _daemon(nodes, vcan0: str, out: Path, duration: float, time_scale: float = TIME_SCALE,
+            name: str = "ehs-rt"):
     # the sensor window in wall clock (a fraction of the stretched period) is widened for
     # the slow guest; the control law, its period and the plant's lockstep are unchanged
     config = out / "axis.toml"
     config.write_text("[loop]\nsample_window = 0.8\n")
-    return nodes("ehs-rt", ["ehs-rt", "run", "-i", "socketcan", "-c", vcan0, "--config",
-                            str(config),
-                            "--duration", str(duration), "--time-scale", f"{time_scale:g}",
-                            "--json", str(out / "run.json"), "--record", str(out / "run.npz"),
-                            "--candump", str(out / "run.log")], out)
+    return nodes(name, ["ehs-rt", "run", "-i", "socketcan", "-c", vcan0, "--config",
+                        str(config),
+                        "--duration", str(duration), "--time-scale", f"{time_scale:g}",
+                        "--json", str(out / "run.json"), "--record", str(out / "run.npz"),
+                        "--candump", str(out / "run.log")], out)
 
 
 def _start_active(nodes, channel: str, out: Path, watch: "BusWatch") -> tuple[Node, Node]:
@@ -195,6 +199,43 @@ class BusWatch:
             if all(seen.get(k) == v for k, v in want.items()):
                 return seen
         pytest.fail(f"no {name} with {want} on the bus within {timeout:.0f} s (last: {seen})")
+
+    def drain(self) -> None:
+        """Forget what is queued (frames of a process that is gone)."""
+        while select.select([self.sock], [], [], 0)[0]:
+            self.sock.recv(_CAN_FRAME.size)
+
+    def frames(self, name: str, count: int, timeout: float) -> list[dict]:
+        """The next ``count`` frames of ``name``, decoded."""
+        got: list[dict] = []
+        deadline = time.monotonic() + timeout
+        while len(got) < count and (left := deadline - time.monotonic()) > 0:
+            if not select.select([self.sock], [], [], min(left, 1.0))[0]:
+                continue
+            fid, dlc, data = _CAN_FRAME.unpack(self.sock.recv(_CAN_FRAME.size))
+            if fid == ID[name]:
+                got.append(_decode(name, data[:dlc]))
+        if len(got) < count:
+            pytest.fail(f"only {len(got)} of {count} {name} frames within {timeout:.0f} s")
+        return got
+
+    def sync_step(self, counter: int, timeout: float) -> list[dict]:
+        """Send SYNC(counter) and read until its LVDT_Position answer: the Valve_Status
+        frames read meanwhile are those the emulator sent while handling the SYNC before
+        (it sends a SYNC's Valve_Status after its sensor frames). Needs LVDT_Position and
+        Valve_Status in the filter."""
+        self.send_sync(counter)
+        statuses = []
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            if not select.select([self.sock], [], [], min(left, 1.0))[0]:
+                continue
+            fid, dlc, data = _CAN_FRAME.unpack(self.sock.recv(_CAN_FRAME.size))
+            if fid == ID["Valve_Status"]:
+                statuses.append(_decode("Valve_Status", data[:dlc]))
+            elif fid == ID["LVDT_Position"] and data[6] == counter & 0xFF:
+                return statuses
+        pytest.fail(f"no LVDT_Position answer to SYNC({counter}) within {timeout:.0f} s")
 
     def send_sync(self, counter: int) -> None:
         self.sock.send(_CAN_FRAME.pack(ID["SYNC"], 1, bytes([counter & 0xFF]).ljust(8, b"\0")))
@@ -304,20 +345,30 @@ def test_killing_the_emulator_puts_the_daemon_in_its_safe_state(vcan0, nodes, ru
     assert set(after) <= {"HOLD", "DISABLED"} and after[-1] == "DISABLED", after[-10:]
 
 
+#: the emulator's defaults: [valve] watchdog_cycles, and Valve_Status every 10 SYNCs
+WATCHDOG_SYNCS, STATUS_EVERY = 10, 10
+
+
 def test_killing_the_daemon_drives_the_valve_to_fail_safe(vcan0, nodes, run_dir):
-    watch = BusWatch(vcan0, ["Controller_Status", "Valve_Status"])
+    watch = BusWatch(vcan0, ["Controller_Status", "Valve_Status", "LVDT_Position"])
     try:
         plant, daemon = _start_active(nodes, vcan0, run_dir, watch)
         watch.wait_for("Valve_Status", 120, DeviceState="ACTIVE")
         daemon.proc.kill()  # no shutdown command: the controller just vanishes
         daemon.proc.wait()
+        watch.drain()
         # lockstep: the emulator's clock is the SYNC; a supervisor (this test) keeps it
-        # ticking, and the valve's command watchdog (10 SYNCs without a command) fires
-        for k in range(40):
-            watch.send_sync(k)
-            time.sleep(0.02)
-        status = watch.wait_for("Valve_Status", 120, DeviceState="FAULT_DISABLED")
+        # ticking one SYNC at a time, and the valve's command watchdog (10 SYNCs without a
+        # command) fires; the next Valve_Status (every 10 SYNCs) reports it
+        seen = []
+        for k in range(3 * (WATCHDOG_SYNCS + STATUS_EVERY)):
+            seen += [(k - 1, st) for st in watch.sync_step(k, 120)]
+            if any(st["DeviceState"] == "FAULT_DISABLED" for _, st in seen):
+                break
+        at, status = next((k, st) for k, st in seen if st["DeviceState"] == "FAULT_DISABLED")
+        assert at < WATCHDOG_SYNCS + STATUS_EVERY, seen  # within its watchdog (+ report)
         assert status["FaultCode"] == "COMMAND_WATCHDOG"
+        assert abs(status["SpoolActual"]) < 0.1  # the fail-safe spool position (0 %)
     finally:
         watch.close()
     plant.proc.send_signal(signal.SIGTERM)
@@ -342,3 +393,45 @@ def test_interface_down_mid_run_faults_the_daemon_without_a_hang(scratch_vcan, i
     assert run["state"] == "FAULT" and run["last_fault"] == "SENSOR_TIMEOUT", run
     plant.proc.send_signal(signal.SIGTERM)
     assert plant.wait(120) in (0, 1), _log(plant.out)  # stops either way, no hang
+
+
+def test_a_restart_after_kill_9_keeps_the_recording_and_comes_up_disabled(vcan0, nodes,
+                                                                          run_dir):
+    from ehs_rt.runtime.recorder import Recorder
+
+    watch = BusWatch(vcan0, ["Controller_Status", "Valve_Command", "Valve_Status"])
+    try:
+        plant, daemon = _start_active(nodes, vcan0, run_dir, watch)
+        watch.frames("Valve_Command", 20, 600)  # ACTIVE for a while: rows on the disk
+        time.sleep(1.0)  # the recorder writes its part file every 0.25 s
+        daemon.proc.kill()  # SIGKILL: no shutdown command, no summary, the .part stays
+        daemon.proc.wait()
+        part = run_dir / "run.npz.part"
+        before = part.read_bytes()
+        assert len(Recorder.load(part)["k"]) > 0
+        watch.drain()
+        again = _daemon(nodes, vcan0, run_dir, duration=600.0, time_scale=2 * TIME_SCALE,
+                        name="ehs-rt-restarted")
+        again.wait_for_output(r"ended uncleanly", START_TIMEOUT)
+        # well past ready_cycles (20) + arming: DISABLED only, no R pulse, not ACTIVE
+        words = [f["ControlWord"] for f in watch.frames("Valve_Command", 60, RUN_TIMEOUT)]
+        assert set(words) == {"DISABLED"}, words
+        watch.wait_for("Valve_Status", 300, DeviceState="DISABLED")
+        status = watch.wait_for("Controller_Status", 300)
+        assert status["State"] in ("INIT", "READY"), status
+        again.proc.send_signal(signal.SIGUSR1)  # the operator's reset: now it starts
+        watch.wait_for("Controller_Status", START_TIMEOUT, State="ACTIVE")
+    finally:
+        watch.close()
+    again.proc.send_signal(signal.SIGTERM)
+    assert again.wait(RUN_TIMEOUT) == 0, _log(again.out)
+    kept = run_dir / "run.1.npz.part"
+    assert kept.read_bytes() == before  # the killed run's rows, byte for byte
+    assert len(Recorder.load(kept)["k"]) > 0
+    plot = subprocess.run([str(BIN / "ehs-rt"), "plot", str(kept), "--out",
+                           str(run_dir / "plots")], capture_output=True, text=True, timeout=900)
+    assert plot.returncode == 0, plot.stderr
+    run = json.loads((run_dir / "run.json").read_text())
+    assert "never finished" in run["unclean_start"] and run["state"] == "ACTIVE", run
+    plant.proc.send_signal(signal.SIGTERM)
+    assert plant.wait(120) == 0, _log(plant.out)
