@@ -268,7 +268,10 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     data = recorder.data()  # from memory, the file, or what the part file kept
     trace = emu.trace_array()
     # the trace has one row per sensor sample: per SYNC, except with cyclic sensors
-    x1 = _aligned_x1(data, trace) if emu_cfg.sensors.trigger == "sync" else None
+    # (an incomplete recording, a full disk: its rows are not the run; the loop's own
+    # figures from the LVDT frames cover every cycle)
+    x1 = (_aligned_x1(data, trace) if emu_cfg.sensors.trigger == "sync" and recorder.complete
+          else None)
     if x1 is not None:  # the plant's true state at each cycle's sample instant
         n = len(data["k"])
         m = min(n, trace.shape[0])
