@@ -42,6 +42,11 @@ BIN = Path(sys.executable).parent
 CODECS = load_codecs(DBC)
 ID = {name: c.frame_id for name, c in CODECS.items()}
 _CAN_FRAME = struct.Struct("=IB3x8s")
+#: the processes run this checkout's code, also where the venv's editable install points
+#: at another one (a second worktree of the repository)
+ENV = dict(os.environ, PYTHONUNBUFFERED="1",
+           PYTHONPATH=os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH"))
+                                      if p))
 #: wall-clock limits; generous because the VM is slow and CI machines are shared
 START_TIMEOUT = 900.0
 RUN_TIMEOUT = 1800.0
@@ -78,9 +83,8 @@ class Node:
         exe = BIN / args[0]
         assert exe.exists(), f"{exe} is missing: is the project installed in this venv?"
         self._fh = self.out.open("w")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen([str(exe), *args[1:]], stdout=self._fh,
-                                     stderr=subprocess.STDOUT, cwd=REPO, env=env)
+                                     stderr=subprocess.STDOUT, cwd=REPO, env=ENV)
 
     def wait_for_output(self, pattern: str, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -429,7 +433,8 @@ def test_a_restart_after_kill_9_keeps_the_recording_and_comes_up_disabled(vcan0,
     assert kept.read_bytes() == before  # the killed run's rows, byte for byte
     assert len(Recorder.load(kept)["k"]) > 0
     plot = subprocess.run([str(BIN / "ehs-rt"), "plot", str(kept), "--out",
-                           str(run_dir / "plots")], capture_output=True, text=True, timeout=900)
+                           str(run_dir / "plots")], capture_output=True, text=True, timeout=900,
+                          env=ENV)
     assert plot.returncode == 0, plot.stderr
     run = json.loads((run_dir / "run.json").read_text())
     assert "never finished" in run["unclean_start"] and run["state"] == "ACTIVE", run
