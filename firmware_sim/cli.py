@@ -43,7 +43,7 @@ spool position, frames in/out, rejected frames, the emulator's work per SYNC
 
 def build_parser() -> argparse.ArgumentParser:
     from ehs_rt.can import add_bus_arguments
-    from ehs_rt.cli.args import OneLineParser
+    from ehs_rt.usage import OneLineParser
     from ehs_rt.runtime.rt import add_rt_arguments
 
     p = OneLineParser(
@@ -78,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config(args: argparse.Namespace):
-    from ehs_rt.runtime.outputs import check_output_file
+    from ehs_rt.outputs import check_output_file
     from ehs_rt.runtime.settings import ALL_TABLES
     from firmware_sim.config import load_emulator_config, load_plant_config
 

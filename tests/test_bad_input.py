@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from ehs_rt.can import DEFAULT_DBC
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.physics.params import DisturbanceParams, PlantParams
+from ehs_rt.physics.valve import ValveParams
 from ehs_rt.runtime.settings import LimitsSettings, LoopSettings, SafetySettings, SetpointSettings
 from firmware_sim.config import EmulatorConfig, SensorConfig, ValveConfig
 from firmware_sim.faults import KINDS, TARGETS
@@ -119,12 +120,13 @@ def test_pinned_bad_inputs(name, prog, args, files, needle, tmp_path, capsys, ca
 
 # --- property tests ------------------------------------------------------------------------
 
-#: table -> (its dataclass, the program that validates it, that program's arguments)
+#: table -> the dataclasses whose keys it takes ([model]: the nominal plant and valve)
 TABLES = {
-    "loop": LoopSettings, "safety": SafetySettings, "limits": LimitsSettings,
-    "setpoint": SetpointSettings, "plant": PlantParams, "model": PlantParams,
-    "disturbance": DisturbanceParams, "controller": ControllerGains,
-    "emulator": EmulatorConfig, "valve": ValveConfig, "sensors": SensorConfig,
+    "loop": (LoopSettings,), "safety": (SafetySettings,), "limits": (LimitsSettings,),
+    "setpoint": (SetpointSettings,), "plant": (PlantParams,),
+    "model": (PlantParams, ValveParams), "disturbance": (DisturbanceParams,),
+    "controller": (ControllerGains,), "emulator": (EmulatorConfig,), "valve": (ValveConfig,),
+    "sensors": (SensorConfig,),
 }
 EMULATOR_TABLES = ("emulator", "valve", "sensors")
 
@@ -170,9 +172,13 @@ def _bad_values(f: dataclasses.Field) -> list:
     return out
 
 
-CASES = [(table, f.name, v) for table, cls in TABLES.items() for f in dataclasses.fields(cls)
-         if f.init and not dataclasses.is_dataclass(f.default) and f.default is not None
-         and f.default is not dataclasses.MISSING for v in _bad_values(f)]
+def _fields(table: str) -> list[dataclasses.Field]:
+    return [f for cls in TABLES[table] for f in dataclasses.fields(cls)
+            if f.init and not dataclasses.is_dataclass(f.default) and f.default is not None
+            and f.default is not dataclasses.MISSING]
+
+
+CASES = [(table, f.name, v) for table in TABLES for f in _fields(table) for v in _bad_values(f)]
 
 
 @st.composite
@@ -181,7 +187,7 @@ def bad_config(draw):
     table = draw(st.sampled_from(sorted(TABLES)))
     if kind == "unknown key":
         key = draw(st.from_regex(r"\A[a-z][a-z_]{0,12}\Z"))
-        names = {f.name for f in dataclasses.fields(TABLES[table])}
+        names = {f.name for f in _fields(table)}
         key = key if key not in names else key + "_typo"
         return table, key, f"[{table}]\n{key} = 1\n", f"unknown key {key!r}"
     if kind == "not a table":
@@ -299,10 +305,9 @@ def test_any_bad_flag_is_one_line_naming_it(case, tmp_path, capsys, caplog, monk
 
 def test_the_generators_cover_every_table_and_field():
     covered = {(t, k) for t, k, _ in CASES}
-    for table, cls in TABLES.items():
-        for f in dataclasses.fields(cls):
-            if f.init and not dataclasses.is_dataclass(f.default) \
-                    and f.default is not dataclasses.MISSING:
-                assert (table, f.name) in covered, (table, f.name)
+    for table in TABLES:
+        for f in _fields(table):
+            assert (table, f.name) in covered, (table, f.name)
+    assert {k for t, k, _ in CASES if t == "model"} >= {"m", "damping", "spool_model"}
     assert len(CASES) > 300
     assert Path(DEFAULT_DBC).exists()

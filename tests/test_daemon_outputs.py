@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ehs_rt.runtime.outputs import write_json
+from ehs_rt.outputs import write_json
 from ehs_rt.runtime.recorder import Recorder
 from ehs_rt.runtime.supervisor import ControlWord
 

@@ -15,6 +15,10 @@ jittered by up to 0.4 ms, and stalls that skip deadlines (late wake-ups and over
 
 ``--lockstep`` (emulator driven in the loop's thread) is deterministic: no fault, within
 2x of the offline sim, on any machine.
+
+All on the paper's static valve (``[valve] spool_model = "ideal"``): these are about the
+demo and the loop's timing; on the default 150 Hz valve the shipped gains limit-cycle
+until issue 10's controller lands.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import json
 import pytest
 
 from ehs_rt.cli import main
+from ehs_rt.sim.config import axis_config
 from ehs_rt.sim.run import simulate
 
 DURATION = 6.0
@@ -36,20 +41,31 @@ MISSED_OK = 0.10
 #: this VM, leaves the plant open-loop that long and costs an excursion of 1e-4 m, up to
 #: ~4x; without the prediction over skipped deadlines runs were 50-600x off)
 RMS_FACTOR = 10.0
+IDEAL = {"valve": {"spool_model": "ideal"}}
 
 
 @pytest.fixture(scope="module")
 def sim():
-    return simulate("cfvftc-adc", case=1, rate=1000.0, duration=DURATION)
+    return simulate("cfvftc-adc", case=1, rate=1000.0, duration=DURATION,
+                    config=axis_config(IDEAL))
 
 
 def _demo(tmp_path, capsys, *extra: str) -> tuple[int, dict, str]:
     js = tmp_path / "demo.json"
-    rc = main(["demo", "--duration", str(DURATION), "--json", str(js), *extra])
+    cfg = tmp_path / "ideal.toml"
+    cfg.write_text('[valve]\nspool_model = "ideal"\n')
+    rc = main(["demo", "--duration", str(DURATION), "--json", str(js), "--config", str(cfg),
+               *extra])
     out = capsys.readouterr()
     return rc, json.loads(js.read_text()), out.out + out.err
 
 
+#: a run whose emulator thread answered more than this fraction of the cycles past their
+#: window was starved of the GIL: its accuracy says nothing about the loop
+LATE_OK = 0.01
+
+
+@pytest.mark.timing
 @pytest.mark.parametrize("thread", [False, True], ids=["in-loop-emulator", "emulator-thread"])
 def test_demo_real_time(tmp_path, capsys, sim, thread):
     plots = tmp_path / "plots"
@@ -82,23 +98,25 @@ def test_demo_real_time(tmp_path, capsys, sim, thread):
             starved = (st["cycle_us"]["max"] >= 10e3 or d["overruns"] > 0
                        or d["late_frames"] > 0)
             assert starved, (d["last_fault"], d["overruns"], d["late_frames"])
-        print(f"demo faulted {d['last_fault']} on a starved machine (valve "
-              f"{d['valve_fault_code']}, longest miss run {st['longest_miss_run']}, "
-              f"{d['overruns']} overruns, {d['late_frames']} late frames)")
-        return
+        pytest.skip(f"accuracy not checkable: the demo faulted {d['last_fault']} on a "
+                    f"starved machine (valve {d['valve_fault_code']}, longest miss run "
+                    f"{st['longest_miss_run']}, {d['overruns']} overruns, "
+                    f"{d['late_frames']} late frames)")
     assert rc == 0 and d["state"] == "ACTIVE"
     # missed deadlines are predicted over (the controller's time base stays the plant's)
     # and every sample is carried back to its t_k: a run that missed no more than
     # MISSED_OK of its deadlines (this machine at its usual load: 1-6 %) is held to
     # RMS_FACTOR x the offline sim. Beyond that (other work saturating both vCPUs: 15-27 %
     # missed, in bursts) the shipped gains, which tolerate up to 0.7 ms of sample-to-
-    # command delay, can fall into a limit cycle: that run reports what it got.
+    # command delay, can fall into a limit cycle: that run is skipped with its figures.
     assert d["skip_predicted"] <= d["missed_cycles"]
     missed = d["missed_cycles"] / (d["cycles"] + d["missed_cycles"])
-    if thread or missed > MISSED_OK:
-        print(f"demo real time: {missed:.1%} of the deadlines missed, e1 RMS after 3 s "
-              f"{d['rms_after_3s']} m (sim {sim.metrics['rms_after_3s']:.3g} m)")
-        return
+    late = d["late_frames"] / d["cycles"]
+    if missed > MISSED_OK or late > LATE_OK:
+        pytest.skip(f"accuracy not checkable: this machine missed {missed:.1%} of the "
+                    f"deadlines (> {MISSED_OK:.0%}) or answered {late:.1%} of the cycles "
+                    f"late (> {LATE_OK:.0%}); e1 RMS after 3 s {d['rms_after_3s']} m "
+                    f"(sim {sim.metrics['rms_after_3s']:.3g} m)")
     ratio = d["rms_after_3s"] / sim.metrics["rms_after_3s"]
     print(f"demo real time: {missed:.1%} of the deadlines missed, e1 RMS after 3 s "
           f"{ratio:.2f}x the offline sim (acceptance: 2x)")
@@ -167,7 +185,7 @@ def test_real_time_tracks_with_a_jittered_sync_instant(monkeypatch):
     import ehs_rt.runtime.loopback as loopback
 
     _virtual_clock(monkeypatch, jitter_us=400.0)
-    res = loopback.run_loopback(2.0, mode="realtime", synchronous=True)
+    res = loopback.run_loopback(2.0, mode="realtime", synchronous=True, config=IDEAL)
     d = res.summary
     assert d["faults"] == 0 and d["overruns"] == 0, (d["faults"], d["overruns"])
     saturated = _saturated(res)
@@ -198,7 +216,8 @@ def test_real_time_tracks_across_skipped_deadlines(monkeypatch):
             stalled.append(loop.k)
             clock[0] += int(stall_ms * 1e6)  # the cycle's work took 2.5 periods more
 
-    res = loopback.run_loopback(3.0, mode="realtime", synchronous=True, on_cycle=on_cycle)
+    res = loopback.run_loopback(3.0, mode="realtime", synchronous=True, on_cycle=on_cycle,
+                                config=IDEAL)
     d, loop = res.summary, res.loop
     assert d["faults"] == 0, (d["last_fault"], d["valve_fault_code"])
     assert len(stalled) >= 25

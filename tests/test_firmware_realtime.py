@@ -42,7 +42,7 @@ def test_command_takes_effect_at_its_reception_instant(rig):
     emu.handle(ctl.sync_message(1), t0 + 1e-3)
     emu.handle(ctl.command_message(7, -25.0, counter=1), t0 + 1.55e-3)  # exact in counts
     emu.handle(ctl.sync_message(2), t0 + 2e-3)
-    ref = Plant()
+    ref = Plant(valve=IDEAL)
     for dt, pct in ((3.3e-4, 0.0), (1e-3 - 3.3e-4, 50.0), (5.5e-4, 50.0), (4.5e-4, -25.0)):
         ref.advance(dt, np.array([pct * 10.0 / 100.0]))
     np.testing.assert_allclose(emu.plant.x, ref.x, rtol=1e-9, atol=1e-15)
@@ -152,6 +152,7 @@ def test_out_of_range_position_is_flagged_and_clamped(rig):
     assert ctl.received["LVDT_Position"][0]["OutOfRange"] == 0
 
 
+@pytest.mark.timing
 def test_thread_answers_every_sync_and_follows_the_wall_clock(rig):
     # a generous watchdog: this machine's 2 shared cores give the script gaps of 15+ ms
     emu, ctl = rig(valve=ValveConfig(watchdog_s=0.3))

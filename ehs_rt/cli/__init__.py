@@ -13,7 +13,7 @@ import logging
 import sys
 
 from ehs_rt import __version__
-from ehs_rt.cli.args import OneLineParser
+from ehs_rt.usage import OneLineParser
 from ehs_rt.config import ConfigError
 
 #: subcommand name -> module defining ``add_parser(subparsers)``

@@ -26,10 +26,10 @@ from ehs_rt.config import ConfigError
 from ehs_rt.control import make_controller
 from ehs_rt.reference import paper_reference
 from ehs_rt.runtime.loop import COLUMNS, ControlLoop, LoopResult
-from ehs_rt.runtime.settings import DaemonSettings, split_setpoint_trajectory
+from ehs_rt.runtime.settings import DaemonSettings
 from ehs_rt.runtime.setpoint import SetpointReference
 from ehs_rt.runtime.supervisor import Fault, State
-from ehs_rt.sim.config import AxisConfig, axis_config
+from ehs_rt.sim.config import AxisConfig, axis_config, split_setpoint_trajectory
 
 log = logging.getLogger("ehs_rt.daemon")
 
@@ -80,7 +80,8 @@ def build_loop(bus: Any, codecs: Any, validator: Any, settings: DaemonSettings,
                probe: Callable | None = None, stats: Any = None) -> ControlLoop:
     """A ready-to-run loop on ``bus`` (the controller is built and its rate checked)."""
     ctrl = make_controller(setup.controller, n_axes=1, T=settings.loop.period_s,
-                           model=setup.axis.model, gains=setup.axis.gains)
+                           model=setup.axis.model, gains=setup.axis.gains,
+                           valve=setup.axis.model_valve)
     return ControlLoop(bus, codecs, validator, ctrl, setup.reference, settings,
                        setup.axis.model, sink=sink, extra_columns=extra_columns, probe=probe,
                        stats=stats)
@@ -254,8 +255,7 @@ def run_daemon(args: Any) -> int:
                             load_codecs, resolve_config)
     from ehs_rt.runtime.candump import CandumpWriter, check_log_path
     from ehs_rt.runtime.loop import CODEC_NEEDS
-    from ehs_rt.runtime.outputs import (EXIT_OUTPUT_LOST, check_output_file,
-                                        recording_summary, write_json)
+    from ehs_rt.outputs import EXIT_OUTPUT_LOST, check_output_file, write_json
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.rt import apply_rt, rt_options_from_args, rt_section
     from ehs_rt.runtime.settings import load_settings
@@ -342,7 +342,7 @@ def run_daemon(args: Any) -> int:
             if recorder is not None:
                 recorder.close()
         d = summary(result, loop, {"recorded": recorder.count if recorder else None,
-                                   "recording": recording_summary(recorder),
+                                   "recording": recorder.summary() if recorder else None,
                                    "candump": None if candump is None else {
                                        "path": args.candump, "frames": candump.frames,
                                        "complete": candump.complete,

@@ -1,4 +1,4 @@
-"""The SYNC-driven fixed-rate control loop (DESIGN §3).
+"""The SYNC-driven fixed-rate control loop (docs/design.md, "The cycle").
 
 Cycle k, wall-clock deadline ``t_k = t_0 + k P`` on CLOCK_MONOTONIC (``P`` = T times the
 time scale; the control law always steps with its nominal T):
@@ -82,6 +82,8 @@ COLUMNS = (
     "cycle_us",
     "rejects",      # frames rejected by the validator since start
     "overruns",     # overrun events since start
+    "spool_pct",    # spool position the valve last reported (Valve_Status SpoolActual,
+                    # 100 Hz) [% of rated stroke, 100 % = 10 V]; NaN before the first
 )
 _C = {name: i for i, name in enumerate(COLUMNS)}
 
@@ -182,11 +184,11 @@ class ErrorMetrics:
 
 class ChunkedReference:
     """A trajectory's samples on the cycle grid, computed ``chunk`` cycles at a time with
-    one vectorised ``sample`` call (about 1 us per cycle less than a scalar ``evaluate``,
-    and no per-cycle arrays). The loop calls :meth:`fill` for the next cycle after its
-    command went out, so a refill (70-130 us every ``chunk`` cycles) stays off the
-    sample-to-command path; :meth:`at` refills itself only after a jump out of the chunk
-    (skipped deadlines)."""
+    one vectorised ``sample`` call (a table look-up per cycle costs a fraction of a scalar
+    ``evaluate``, and no per-cycle arrays; figures in docs/daemon.md). The loop calls
+    :meth:`fill` for the next cycle after its command went out, so a refill (the one
+    expensive call, every ``chunk`` cycles) stays off the sample-to-command path;
+    :meth:`at` refills itself only after a jump out of the chunk (skipped deadlines)."""
 
     def __init__(self, reference: Any, T: float, chunk: int = 1024) -> None:
         self.reference = reference
@@ -210,7 +212,7 @@ class ChunkedReference:
 
 
 class ControlLoop:
-    """One controller node on one bus: the cycle of DESIGN §3 around a controller.
+    """One controller node on one bus: the cycle of docs/design.md around a controller.
 
     :param bus: a python-can bus (receive filters set by the CAN layer).
     :param codecs: the CAN layer's precompiled codecs by message name.
@@ -273,6 +275,7 @@ class ControlLoop:
         self.p_b = 0.0
         self.x3 = 0.0
         self.out_of_range = False
+        self.spool_pct = math.nan  # last Valve_Status SpoolActual [%]
         self.y_cycle = -(10**9)
         self.p_cycle = -(10**9)
         self.k_active = 0
@@ -338,6 +341,7 @@ class ControlLoop:
         self.i_hold = self.c_cmd.index("HoldSetpoint")
         self.i_vstate = self.c_vstat.index("DeviceState")
         self.i_vcode = self.c_vstat.index("FaultCode")
+        self.i_vspool = self.c_vstat.index("SpoolActual")
         self.i_st_state = self.c_status.index("State")
         self.i_st_fault = self.c_status.index("FaultCode")
         self.i_st_e1 = self.c_status.index("TrackingError")
@@ -409,6 +413,7 @@ class ControlLoop:
         if fid == self.id_vstat:
             v = codec.values
             self.sv.valve_status(k, int(v[self.i_vstate]), int(v[self.i_vcode]))
+            self.spool_pct = float(v[self.i_vspool])
         elif fid == self.id_estop:
             self.sv.estop(k, int(codec.values[self.i_estop]))
         elif fid == self.id_set and self.following_setpoints:
@@ -712,6 +717,7 @@ class ControlLoop:
         r[23] = cyc_us
         r[24] = rejects
         r[25] = self.stats.overruns
+        r[26] = self.spool_pct
 
     def warm_up(self) -> None:
         """Run every code path of the cycle once before t_0, so no first cycle pays for

@@ -19,6 +19,7 @@ Example::
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import os
@@ -32,7 +33,6 @@ import numpy as np
 from ehs_rt.config import ConfigError, load_toml
 from ehs_rt.runtime.daemon import ControlSetup, build_loop, control_setup, expected_frames, summary
 from ehs_rt.runtime.loop import CODEC_NEEDS, COLUMNS, ControlLoop, LoopResult
-from ehs_rt.runtime.outputs import recording_summary
 from ehs_rt.runtime.settings import settings_from_dict
 from ehs_rt.runtime.stats import LoopStats
 
@@ -92,14 +92,14 @@ class SynchronousEmulatorBus:
     loop sends is handed to the emulator at once, so its answers are queued before the
     loop starts receiving. No thread scheduling between the two nodes: deterministic in
     lockstep, and in real time the emulator sees each frame at its true send time, without
-    the GIL hand-offs that a second thread costs (0.1-1 ms each on a loaded 2-core
-    machine, enough to miss the sample window).
+    the GIL hand-offs that a second thread costs (on a loaded machine long enough to miss
+    the sample window: docs/daemon.md, ``--emulator-thread``).
 
     The loop and the emulator are the only nodes on their private virtual channel, so the
     loop's frames go straight to :meth:`Emulator.handle` (which reads a frame while it
     handles it and keeps no reference): not through the virtual bus, whose deep copy of a
-    plain ``can.Message`` (~10 us) and the emulator-side receive (~5 us) would add to every
-    cycle only because both nodes share a process. The emulator's frames still reach the
+    plain ``can.Message`` and the emulator-side receive would add to every cycle only
+    because both nodes share a process (docs/firmware_sim.md has the copy's cost). The emulator's frames still reach the
     loop over the virtual bus (the emulator's own bus object, on the same channel)."""
 
     def __init__(self, bus: Any, emulator: Any) -> None:
@@ -216,6 +216,9 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     if seed is not None:
         emu_overrides["seed"] = seed
     emu_cfg = load_emulator_config(raw, **emu_overrides)
+    # the emulator's spool is the axis's true valve (the ideal one for --gains paper)
+    emu_cfg = emu_cfg.replace(valve=dataclasses.replace(emu_cfg.valve,
+                                                        **setup.axis.valve.as_dict()))
     plant, disturbance = load_plant_config(raw)
     parsed = [parse_fault(f) if isinstance(f, str) else f for f in faults]
     codecs = load_codecs(dbc, CODEC_NEEDS, "the controller")
@@ -279,7 +282,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         for name, col in (("x2", 2), ("x3_true", 3)):
             data[name] = np.full(n, np.nan)
             data[name][:m] = trace[:m, col]
-    d = summary(result, loop, {"recording": recording_summary(recorder)})
+    d = summary(result, loop, {"recording": recorder.summary()})
     d["measured"] = {k: d[k] for k in ("rms", "max_abs", "rms_after_3s")}
     if x1 is not None:  # the emulator's true position (else the LVDT's figures stay)
         d.update(_metrics(*_true_error(data, x1)))

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ehs_rt.config import ConfigError
+from ehs_rt.outputs import remove_quietly
 
 FORMATS = (".npz", ".csv")
 PART_SUFFIX = ".part"
@@ -59,14 +60,6 @@ def header(columns: Sequence[str]) -> bytes:
     """The first bytes of a part file: magic, length of the JSON, the column names."""
     text = json.dumps({"columns": list(columns)}).encode()
     return MAGIC + len(text).to_bytes(4, "little") + text
-
-
-def remove_quietly(path: Path) -> None:
-    """Remove ``path`` if it is there; a failure to (a read-only folder) is not an error."""
-    try:
-        path.unlink(missing_ok=True)
-    except OSError:
-        pass
 
 
 def _numbered(path: Path, n: int) -> Path:

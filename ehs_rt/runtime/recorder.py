@@ -54,9 +54,10 @@ from typing import Any
 
 import numpy as np
 
+from ehs_rt.outputs import remove_quietly
 from ehs_rt.runtime.recfiles import (FORMATS, PART_SUFFIX, RecordingError, format_of, header,
                                      keep_earlier, load_recording, part_of, part_rows,
-                                     read_part, remove_quietly, write_csv)
+                                     read_part, write_csv)
 
 __all__ = ["FORMATS", "PART_SUFFIX", "Recorder", "RecordingError"]
 
@@ -171,6 +172,13 @@ class Recorder:
     def complete(self) -> bool:
         """No write failed (so far; after close: the final file holds every row)."""
         return self.error is None
+
+    def summary(self) -> dict[str, Any] | None:
+        """The recording's entry of a run's figures (None in memory-only mode)."""
+        if self.path is None:
+            return None
+        return {"path": str(self.saved_path), "rows": self.count, "complete": self.complete,
+                "error": self.error, "kept": [[str(a), str(b)] for a, b in self.kept]}
 
     @property
     def saved_path(self) -> Path | None:

@@ -36,7 +36,7 @@ from ehs_rt.sim.config import AXIS_TABLES
 
 @dataclass(frozen=True)
 class LoopSettings:
-    """``[loop]``: rate, sample window, mode and pacing of the fixed-rate loop (DESIGN §3)."""
+    """``[loop]``: rate, sample window, mode and pacing of the fixed-rate loop (docs/design.md)."""
 
     rate_hz: float = param(1000.0, "Hz", ge=1, le=10000, doc="control rate 1/T")
     sample_window: float = param(0.4, "periods", gt=0, lt=1,
@@ -95,7 +95,7 @@ class LoopSettings:
 
 @dataclass(frozen=True)
 class SafetySettings:
-    """``[safety]``: fault budgets, the safe command, start-up and reset behaviour (DESIGN §4)."""
+    """``[safety]``: fault budgets, the safe command, start-up and reset behaviour (docs/design.md)."""
 
     max_missing: int = param(3, "cycles", ge=0, le=1000,
                              doc="consecutive cycles predicted without a sample, then SENSOR_TIMEOUT")
@@ -164,8 +164,9 @@ class SetpointSettings:
 DAEMON_TABLES = ("loop", "safety", "limits", "setpoint")
 #: tables read by the control core's loaders (ehs_rt.sim.config)
 CONTROL_TABLES = AXIS_TABLES
-#: tables the emulator reads (accepted so one file can serve ehs-plant and ehs-rt demo)
-EMULATOR_TABLES = ("emulator", "valve", "sensors")
+#: tables only the emulator reads (accepted so one file can serve ehs-plant and ehs-rt
+#: demo; ``[valve]`` is an axis table: the true spool and the emulator's valve node)
+EMULATOR_TABLES = ("emulator", "sensors")
 ALL_TABLES = DAEMON_TABLES + CONTROL_TABLES + EMULATOR_TABLES
 
 
@@ -179,25 +180,6 @@ class DaemonSettings:
     setpoint: SetpointSettings
     raw: Mapping[str, Any]
     source: str = "defaults"
-
-
-def split_setpoint_trajectory(config: Mapping[str, Any]) -> tuple[dict[str, Any], bool]:
-    """``(config without [trajectory], True)`` for ``[trajectory] kind = "setpoint"`` (the
-    daemon follows Setpoint frames; the control core and the emulator have no such
-    trajectory), else ``(config, False)``.
-
-    :raises ConfigError: a setpoint trajectory with other keys (its limits are [setpoint]).
-    """
-    raw = dict(config)
-    traj = raw.get("trajectory")
-    if not (isinstance(traj, Mapping) and traj.get("kind") == "setpoint"):
-        return raw, False
-    if set(traj) != {"kind"}:
-        extra = sorted(set(traj) - {"kind"})[0]
-        raise ConfigError(f"[trajectory] kind = 'setpoint' takes no other keys (got "
-                          f"{extra!r}); its limits are in [setpoint]")
-    raw.pop("trajectory")
-    return raw, True
 
 
 def settings_from_dict(config: Mapping[str, Any], source: str = "config",

@@ -17,6 +17,7 @@ from ehs_rt.control import make_controller
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.physics.noise import paper_noise
 from ehs_rt.physics.plant import Plant
+from ehs_rt.physics.valve import ValveParams
 from ehs_rt.reference import Reference, paper_reference
 from ehs_rt.sim.config import AxisConfig, axis_config
 from ehs_rt.sim.loop import CHANNELS, NREC, R_X1, R_U, delay_split, run_loop, run_loop_python
@@ -38,10 +39,11 @@ class SimResult:
     t: np.ndarray
     x1d: np.ndarray
     x1d_dot: np.ndarray
-    rec: np.ndarray  # (n_steps, n_axes, NREC), channels ehs_rt.sim.loop.CHANNELS
+    rec: np.ndarray  # (n_steps, n_axes, NREC), channels ehs_rt.sim.loop.CHANNELS (xv: spool [V])
     u_max: float
     loop_s: float = 0.0  # wall time of the closed loop itself [s] (JIT load excluded)
     metrics: dict[str, float] = field(default_factory=dict)
+    valve: ValveParams = field(default_factory=ValveParams)  # the true valve
 
     def channel(self, name: str, axis: int = 0) -> np.ndarray:
         """One recorded channel (see ``ehs_rt.sim.loop.CHANNELS``) of one axis."""
@@ -57,15 +59,16 @@ class SimResult:
         metrics = {k: (None if isinstance(v, float) and v != v else v)  # NaN -> null
                    for k, v in self.metrics.items()}
         return {"case": self.case, "controller": self.controller, "rate_hz": self.rate_hz,
-                "duration_s": self.duration_s, "latency_us": self.latency_s * 1e6, **metrics}
+                "duration_s": self.duration_s, "latency_us": self.latency_s * 1e6, **metrics,
+                "valve": self.valve.as_dict()}
 
 
 def _warm_up(args: tuple, n: int, r: float) -> None:
     """Load (or compile) the loop kernel on throw-away copies, outside the timed run."""
-    kind, block, T, x, params, dist, h = args
+    kind, block, T, x, spool, params, valve, dist, h = args
     z = np.zeros(1)
-    run_loop(kind, block.copy(), T, x.copy(), params, dist, h, z, z, z, n, r,
-             np.zeros((1, x.shape[0], NREC)))
+    run_loop(kind, block.copy(), T, x.copy(), spool.copy(), params, valve, dist, h, z, z, z,
+             n, r, np.zeros((1, x.shape[0], NREC)))
 
 
 def noise_signal(case: int, t: np.ndarray, enabled: bool = True) -> np.ndarray:
@@ -103,8 +106,8 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     ref = reference or config.trajectory or paper_reference(case)
     T = 1.0 / rate
     ctrl = make_controller(controller, n_axes=1, T=T, model=config.model, gains=gains,
-                           backend=backend)
-    plant = Plant(config.plant, config.disturbance)
+                           backend=backend, valve=config.model_valve)
+    plant = Plant(config.plant, config.disturbance, valve=config.valve)
     n_steps = int(round(duration * rate))
     t = np.arange(n_steps) * T
     x1d, x1d_dot = ref.sample(t)
@@ -118,7 +121,8 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     rec = np.zeros((n_steps, 1, NREC))
     if ctrl.backend == "numba" and not python_loop:
         n, r = delay_split(latency, T)
-        args = (ctrl._kind, ctrl.block, T, plant.x, plant.params, plant.dist, plant.max_substep)
+        args = (ctrl._kind, ctrl.block, T, plant.x, plant.spool, plant.params, plant.valve,
+                plant.dist, plant.max_substep)
         _warm_up(args, n, r)
         t0 = time.perf_counter()
         run_loop(*args, nz, x1d, x1d_dot, n, r, rec)
@@ -127,9 +131,9 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
         run_loop_python(ctrl, plant, nz, x1d, x1d_dot, latency, rec)
     loop_s = time.perf_counter() - t0
     res = SimResult(case, controller, rate, duration, latency, t, x1d, x1d_dot, rec,
-                    config.model.u_max, loop_s=loop_s)
+                    config.model.u_max, loop_s=loop_s, valve=config.valve)
     e1 = res.e1
     res.metrics = tracking_metrics(t, e1)
-    res.metrics.update(limit_cycle_index(rec[:, 0, R_U], config.model.u_max))
+    res.metrics.update(limit_cycle_index(rec[:, 0, R_U], config.model.u_max, t))
     res.metrics["finite"] = bool(np.all(np.isfinite(rec)))
     return res

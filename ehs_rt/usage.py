@@ -1,4 +1,5 @@
-"""The argument parser of every command: a usage error is one line, exit 2.
+"""The argument parser of every command (``ehs-rt``, ``ehs-plant``): a usage error is one
+line, exit 2.
 
 argparse prints the whole usage block before its error; a mistyped flag would then scroll
 the one line that matters (which flag, which value, what is valid) off a journal. This

@@ -1,4 +1,5 @@
-"""What a run leaves on disk besides the bus: checked before it starts, reported after.
+"""What a program leaves on disk besides the bus: checked before it starts, reported after
+(``ehs-rt run``, ``ehs-rt demo``, ``ehs-plant``).
 
 Before the loop starts, every output path (``--record``, ``--candump``, ``--json``,
 ``--plot``) is checked (:func:`check_output_file`, :func:`check_output_dir`): a missing
@@ -18,11 +19,18 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from ehs_rt.config import ConfigError
-from ehs_rt.runtime.recfiles import remove_quietly
 
 #: added to a run's exit code (0 clean / 1 FAULT) when its recording, candump log or JSON
 #: could not be written in full: 4 = clean run, output incomplete; 5 = FAULT, and output
 EXIT_OUTPUT_LOST = 4
+
+
+def remove_quietly(path: Path) -> None:
+    """Remove ``path`` if it is there; a failure to (a read-only folder) is not an error."""
+    try:
+        path.unlink(missing_ok=True)
+    except OSError:
+        pass
 
 
 def check_output_file(flag: str, path: str | os.PathLike | None) -> None:
@@ -78,12 +86,3 @@ def write_json(flag: str, path: str | os.PathLike | None, figures: Mapping[str, 
               "the figures follow as one line of JSON", file=err)
         print(json.dumps(figures, separators=(",", ":")), file=err, flush=True)
         return False
-
-
-def recording_summary(recorder: Any) -> dict[str, Any] | None:
-    """The recording's entry of a run's figures (None without ``--record``)."""
-    if recorder is None or recorder.path is None:
-        return None
-    return {"path": str(recorder.saved_path), "rows": recorder.count,
-            "complete": recorder.complete, "error": recorder.error,
-            "kept": [[str(a), str(b)] for a, b in recorder.kept]}
