@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import signal
 import sys
 import threading
@@ -42,9 +43,10 @@ spool position, frames in/out, rejected frames, the emulator's work per SYNC
 
 def build_parser() -> argparse.ArgumentParser:
     from ehs_rt.can import add_bus_arguments
+    from ehs_rt.usage import OneLineParser
     from ehs_rt.runtime.rt import add_rt_arguments
 
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="ehs-plant",
         description="Emulated rig on the CAN bus: LVDT node, pressure node, G761 valve-driver "
         "node (CiA 408 device state machine, command watchdog) and the paper's hydraulic "
@@ -76,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config(args: argparse.Namespace):
+    from ehs_rt.outputs import check_output_file
     from ehs_rt.runtime.settings import ALL_TABLES
     from firmware_sim.config import load_emulator_config, load_plant_config
 
@@ -85,6 +88,10 @@ def _config(args: argparse.Namespace):
                         ("--duration", args.duration)):
         if value is not None and not value > 0 and not (name == "--latency" and value == 0):
             raise ConfigError(f"{name} {value!r} must be > 0")
+    if args.duration is not None and not math.isfinite(args.duration):
+        raise ConfigError(f"--duration {args.duration!r} must be a finite number of seconds "
+                          "(without it the emulator runs until stopped)")
+    check_output_file("--json", args.json)
     cfg = load_emulator_config(raw, mode=args.mode, period_s=args.period,
                                latency_s=args.latency, seed=args.seed)
     base = str(Path(args.config).parent) if args.config else None
@@ -96,11 +103,11 @@ def _config(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from ehs_rt.can import bus_from_args, check_bus_load, effective_bitrate, load_codecs
     from ehs_rt.runtime.rt import apply_rt, rt_options_from_args, rt_section
-    from firmware_sim.emulator import RX_NAMES, Emulator
+    from firmware_sim.emulator import CODEC_NEEDS, RX_NAMES, Emulator
 
     cfg, plant, dist, faults = _config(args)
     rt = rt_options_from_args(args)
-    codecs = load_codecs(args.dbc)
+    codecs = load_codecs(args.dbc, CODEC_NEEDS, "ehs-plant")
     bitrate = effective_bitrate(args)
     report = check_bus_load(codecs, 1.0 / cfg.period_s, bitrate)
     bus = bus_from_args(args, receive_ids=codecs.ids(RX_NAMES))

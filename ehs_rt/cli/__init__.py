@@ -14,6 +14,7 @@ import re
 import sys
 
 from ehs_rt import __version__
+from ehs_rt.usage import OneLineParser
 from ehs_rt.config import ConfigError
 
 #: subcommand name -> module defining ``add_parser(subparsers)``
@@ -65,7 +66,7 @@ def plain_help(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="ehs-rt",
         description="Real-time velocity-free tracking control of an electrohydraulic servo "
         "axis over CAN\n(command-filtered backstepping with a cascaded adaptive ESO).",

@@ -32,7 +32,7 @@ import numpy as np
 
 from ehs_rt.config import ConfigError, load_toml
 from ehs_rt.runtime.daemon import ControlSetup, build_loop, control_setup, expected_frames, summary
-from ehs_rt.runtime.loop import COLUMNS, ControlLoop, LoopResult
+from ehs_rt.runtime.loop import CODEC_NEEDS, COLUMNS, ControlLoop, LoopResult
 from ehs_rt.runtime.settings import settings_from_dict
 from ehs_rt.runtime.stats import LoopStats
 
@@ -173,7 +173,8 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     :param on_cycle: test hook called in the loop thread after every cycle with
         ``(loop, emulator)`` (e.g. to kill the emulator or send an EStop at some cycle).
     :param progress: called with the reporter's lines (statistics once a second, state
-        changes, faults, recoveries, warnings).
+        changes, faults, recoveries, warnings) and with the recorder's notes (earlier files
+        kept, a write that failed).
     :param clock: the loop's clock, an object with ``monotonic_ns()`` and
         ``sleep_until_ns(deadline_ns, spin_ns)`` (e.g.
         :class:`ehs_rt.runtime.clock.VirtualClock`); the synchronous emulator reads it too.
@@ -189,6 +190,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.rt import apply_rt, rt_section
     from firmware_sim.config import load_emulator_config, load_plant_config
+    from firmware_sim.emulator import CODEC_NEEDS as EMULATOR_NEEDS
     from firmware_sim.emulator import Emulator
     from firmware_sim.faults import parse_fault
 
@@ -210,11 +212,12 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         raw["safety"] = {**(raw.get("safety") or {}), "overrun_budget": 1_000_000_000}
     settings = settings_from_dict(raw, str(config_path or "config"), overrides)
     base = Path(config_path).parent if config_path else None
-    setup = control_setup(settings, controller, case=case, gains=gains, base_dir=base)
+    setup = control_setup(settings, controller, case=case, gains=gains, base_dir=base,
+                          setpoints=False)  # no supervisor here: a setpoint file runs a case
     lp = settings.loop
 
     n_cycles = int(round(duration_s * lp.rate_hz))
-    emu_overrides: dict[str, Any] = {"trace_capacity": n_cycles + 16}
+    emu_overrides: dict[str, Any] = {"trace_capacity": min(n_cycles + 16, 1 << 24)}
     if latency_s is not None:
         emu_overrides["latency_s"] = latency_s
     if seed is not None:
@@ -225,8 +228,8 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
                                                         **setup.axis.valve.as_dict()))
     plant, disturbance = load_plant_config(raw)
     parsed = [parse_fault(f) if isinstance(f, str) else f for f in faults]
-    codecs = load_codecs(dbc)
-    emu_codecs = load_codecs(dbc)
+    codecs = load_codecs(dbc, CODEC_NEEDS, "the controller")
+    emu_codecs = load_codecs(dbc, EMULATOR_NEEDS, "the plant emulator")
 
     channel = f"ehs-loopback-{os.getpid()}-{next(_channels)}"
     # no receive filters: python-can filters a virtual bus in software, and a filtered
@@ -237,7 +240,12 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     emu = Emulator(emu_bus, config=emu_cfg, plant_params=plant, disturbance=disturbance,
                    mode=mode, period=lp.period_s, faults=parsed, codecs=emu_codecs)
     warm_up_emulator(Emulator, load_codecs(dbc), lp.period_s)
-    recorder = Recorder(record_path, COLUMNS, capacity=max(n_cycles + 16, 1024))
+    say = progress or (lambda line: None)
+    recorder = Recorder(record_path, COLUMNS, capacity=min(max(n_cycles + 16, 1024), 1 << 20),
+                        on_error=lambda m: say(f"warning: {m}; the loop goes on without "
+                                               "recording"))
+    for old, new in recorder.kept:
+        say(f"kept the earlier {str(old)!r} as {str(new)!r}")
     validator = FrameValidator(codecs, expected=expected_frames(settings))
     clock_kw: dict[str, Any] = {}
     now_s = None
@@ -273,10 +281,13 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         recorder.close()
         bus.shutdown()
         emu_bus.shutdown()
-    data = recorder.data() if record_path is None else recorder.load(record_path)
+    data = recorder.data()  # from memory, the file, or what the part file kept
     trace = emu.trace_array()
     # the trace has one row per sensor sample: per SYNC, except with cyclic sensors
-    x1 = _aligned_x1(data, trace) if emu_cfg.sensors.trigger == "sync" else None
+    # (an incomplete recording, a full disk: its rows are not the run; the loop's own
+    # figures from the LVDT frames cover every cycle)
+    x1 = (_aligned_x1(data, trace) if emu_cfg.sensors.trigger == "sync" and recorder.complete
+          else None)
     if x1 is not None:  # the plant's true state at each cycle's sample instant
         n = len(data["k"])
         m = min(n, trace.shape[0])
@@ -284,14 +295,14 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         for name, col in (("x2", 2), ("x3_true", 3)):
             data[name] = np.full(n, np.nan)
             data[name][:m] = trace[:m, col]
-    d = summary(result, loop)
+    d = summary(result, loop, {"recording": recorder.summary()})
     d["measured"] = {k: d[k] for k in ("rms", "max_abs", "rms_after_3s")}
     if x1 is not None:  # the emulator's true position (else the LVDT's figures stay)
         d.update(_metrics(*_true_error(data, x1)))
     d["e1_source"] = "true x1 (emulator)" if x1 is not None else "measured y (LVDT)"
     d.update({
         "controller": controller, "case": case if setup.reference_name.startswith("paper")
-        else setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,
+        else setup.reference_name, "reference": setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,
         "time_scale": lp.time_scale, "emulator_mode": mode,
         "emulator_latency_us": emu_cfg.latency_s * 1e6 if mode == "lockstep" else None,
         "emulator_thread": not synchronous,

@@ -56,8 +56,9 @@ class LoopSettings:
                               doc="Controller_Status / Controller_Estimates every N cycles")
     stats_interval_s: float = param(1.0, "s", ge=0, doc="one stats line this often (0 = off)")
     warn_interval_s: float = param(1.0, "s", ge=0, doc="overrun warnings at most this often")
-    record_capacity: int = param(65536, "cycles", ge=16,
-                                 doc="recorder ring size (flushed by a non-RT thread)")
+    record_capacity: int = param(65536, "cycles", ge=16, le=1 << 24,
+                                 doc="recorder ring size (flushed by a non-RT thread; "
+                                     "26 float64 columns: 208 bytes per cycle)")
     spin_us: float = param(100.0, "us", ge=0,
                            doc="wake this long before each deadline and busy-wait the rest "
                                "(0 = pure sleep); more spin trades CPU for wake-up precision "
@@ -125,6 +126,10 @@ class SafetySettings:
     auto_reset_per_minute: int = param(3, "resets", ge=1, le=100,
                                        doc="auto_reset: at most this many in any 60 s of "
                                            "control time; the next fault stays latched")
+    start_disabled_after_crash: bool = param(
+        True, doc="the last run ended uncleanly (its recording's .part left behind, or the "
+                  "--run-marker file): keep the valve DISABLED until a reset (EStop RESET, "
+                  "SIGUSR1), whatever auto_start says")
 
     def __post_init__(self) -> None:
         validate(self, "safety")

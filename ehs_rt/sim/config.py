@@ -69,6 +69,14 @@ def _table(config: Mapping[str, Any], name: str) -> dict[str, Any] | None:
     return value
 
 
+def _model(table: Mapping[str, Any]) -> PlantParams:
+    """``[model]``: PlantParams validates itself as ``[plant]``; its errors name ``[model]``."""
+    try:
+        return from_table(PlantParams, table, "model")
+    except ConfigError as exc:
+        raise ConfigError(str(exc).replace("[plant]", "[model]")) from None
+
+
 def _check_keys(table: Mapping[str, Any], section: str, valid: tuple[str, ...]) -> None:
     unknown = sorted(set(table) - set(valid))
     if unknown:
@@ -78,6 +86,26 @@ def _check_keys(table: Mapping[str, Any], section: str, valid: tuple[str, ...]) 
 
 def _valve_keys(table: Mapping[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in table.items() if k in VALVE_KEYS}
+
+
+def split_setpoint_trajectory(config: Mapping[str, Any]) -> tuple[dict[str, Any], bool]:
+    """``(config without [trajectory], True)`` for ``[trajectory] kind = "setpoint"``, else
+    ``(config, False)``: the daemon follows Setpoint frames, a kind this loader (and so
+    the emulator, which reads the plant with it) has no trajectory for; one file serves
+    every program.
+
+    :raises ConfigError: a setpoint trajectory with other keys (its limits are [setpoint]).
+    """
+    raw = dict(config)
+    traj = raw.get("trajectory")
+    if not (isinstance(traj, Mapping) and traj.get("kind") == "setpoint"):
+        return raw, False
+    if set(traj) != {"kind"}:
+        extra = sorted(set(traj) - {"kind"})[0]
+        raise ConfigError(f"[trajectory] kind = 'setpoint' takes no other keys (got "
+                          f"{extra!r}); its limits are in [setpoint]")
+    raw.pop("trajectory")
+    return raw, True
 
 
 def axis_config(config: Mapping[str, Any], base_dir: str | Path | None = None,
@@ -103,8 +131,7 @@ def axis_config(config: Mapping[str, Any], base_dir: str | Path | None = None,
     model, model_valve = plant, valve
     if model_t is not None:
         _check_keys(model_t, "model", _PLANT_KEYS + VALVE_KEYS)
-        model = from_table(PlantParams, {k: v for k, v in model_t.items() if k in _PLANT_KEYS},
-                           "model")
+        model = _model({k: v for k, v in model_t.items() if k in _PLANT_KEYS})
         nominal = _valve_keys(model_t)
         if nominal:
             model_valve = from_table(ValveParams, {**valve.as_dict(), **nominal}, "model")
