@@ -58,7 +58,7 @@ class LoopSettings:
     warn_interval_s: float = param(1.0, "s", ge=0, doc="overrun warnings at most this often")
     record_capacity: int = param(65536, "cycles", ge=16, le=1 << 24,
                                  doc="recorder ring size (flushed by a non-RT thread; "
-                                     "26 float64 columns: 208 bytes per cycle)")
+                                     "8 bytes per recorded column and cycle)")
     spin_us: float = param(100.0, "us", ge=0,
                            doc="wake this long before each deadline and busy-wait the rest "
                                "(0 = pure sleep); more spin trades CPU for wake-up precision "
