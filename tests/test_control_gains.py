@@ -110,3 +110,23 @@ def test_the_step_filters_with_the_packed_pole(backend):
         assert ctrl.alpha2_f[0] == pytest.approx(a2 + (a2f - a2) * decay, rel=1e-9, abs=1e-12)
         seen += abs(a1f - a1) > 1e-6 * abs(a1) and abs(a2f - a2) > 1e-6 * abs(a2)
     assert seen > 30  # the filters had something to filter in most steps
+
+
+def test_return_pressure_enters_as_ps_minus_pr():
+    """With Pr = 1 MPa: Ps - Pr = 6e6 Pa, A/(kt sqrt(6e6)) = 0.8827 V s/m (by hand)."""
+    model = pack_params(PlantParams(Pr=1e6), 1)
+    row = pack_gains(ControllerGains(), T, True, True, True, model)[0]
+    assert row[G.G_DP0] == pytest.approx(6e6, rel=1e-12)
+    assert row[G.G_UFF] == pytest.approx(2e-4 / (9.25e-8 * 2449.489742783178), rel=1e-12)
+
+
+@pytest.mark.parametrize("k", ["1", "2"])
+def test_a_schedule_that_could_reach_zero_is_refused_by_name(k):
+    """sigma = delta1 tanh(.) + delta3 must stay > 0: delta1 = delta3 is refused too."""
+    from ehs_rt.config import ConfigError
+
+    with pytest.raises(ConfigError, match=rf"\[controller\] delta1{k} = 2\.5 must be below "
+                                          rf"delta3{k} = 2\.5"):
+        ControllerGains(**{f"delta1{k}": 2.5, f"delta3{k}": 2.5})
+    with pytest.raises(ConfigError, match=r"^\[controller\] k1 = -1\.0 is out of range"):
+        ControllerGains(k1=-1.0)

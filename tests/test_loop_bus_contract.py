@@ -11,9 +11,10 @@ loop's own codecs), against what it recorded in the same cycle:
 - the controller heartbeat: NMT state (5 in ACTIVE, 127 otherwise), every 100 ms of wall
   clock (the DBC's GenMsgCycleTime) = every 50th deadline at time scale 2.
 
-The rig's LVDT stays at 0 while paper case 1 moves away, so one run has small and
-saturated tracking errors and commands; the pressures change every cycle so a sample
-matched to the wrong cycle shows; a valve fault at the end covers FAULT. Nothing here
+The rig's LVDT stays at 0 while paper case 1 moves away, then jumps to 5 cm, so one run
+has small and saturated tracking errors of both signs and commands; the pressures change
+every cycle so a sample matched to the wrong cycle shows; three LVDT frames with a bad
+CRC are rejected; a valve fault at the end covers FAULT. Nothing here
 depends on timing: a deadline a loaded machine skips is simply a cycle without a row.
 Each test runs its own rig (under a second), so a test reaches the loop's code itself
 (mutation testing selects the tests per function they reach).
@@ -96,6 +97,11 @@ def run() -> tuple[dict, list[Cycle], ScriptedRig, dict]:
         nodes.p_a = 3.6e6 + 5e3 * (loop.cycles % 37)   # a new pressure every cycle
         if loop.sv.state == State.ACTIVE and "active" not in marks:
             marks["active"] = loop.cycles
+        if "active" in marks:
+            n = loop.cycles - marks["active"]
+            nodes.corrupt_lvdt = 100 <= n < 103           # three frames with a bad CRC
+            if n == 250:
+                nodes.y = 0.05    # the rod "jumps" 5 cm: e1 saturates the other way
         if "active" in marks and loop.cycles >= marks["active"] + 400 and "fault" not in marks:
             marks["fault"] = loop.cycles
             nodes.valve_fault = 3
@@ -116,6 +122,16 @@ def test_every_cycle_sends_sync_k_and_one_valve_command(run):
     assert [c.sync for c in cycles] == list(k & 0xFF)
     # the last cycle's segment also holds the shutdown commands
     assert all(len(c.tx.get(ID["Valve_Command"], [])) == 1 for c in cycles[:-1])
+
+
+@pytest.mark.parametrize("name", ["Valve_Command", "Controller_Status", "Controller_Estimates"])
+def test_the_controllers_frames_count_their_own_sends(name, run):
+    """Counter + 1 (mod 256) from each frame of a kind to the next, CRC valid (cantools
+    does not check it: the loop's own validator does, on a copy of the codecs)."""
+    _, cycles, _, _ = run
+    counters = [f["Counter"] for c in cycles for f in c.tx.get(ID[name], [])]
+    assert len(counters) > 30
+    assert all((b - a) % 256 == 1 for a, b in zip(counters, counters[1:])), counters[:20]
 
 
 def test_valve_command_is_ten_percent_per_volt_of_the_recorded_u(run):
@@ -162,7 +178,7 @@ def test_controller_status_carries_state_fault_saturated_e1_and_overruns(run):
     k = data["k"].astype(int)
     lsb = 1e-7
     lo, hi = -0.0032768, 0.0032767
-    n_in = n_sat = n_fault = 0
+    n_in = n_sat = n_sat_up = n_fault = 0
     for i, c in enumerate(cycles):
         status = c.tx.get(ID["Controller_Status"], [])
         assert len(status) == (1 if k[i] % every == 0 else 0), (i, k[i])
@@ -176,7 +192,8 @@ def test_controller_status_carries_state_fault_saturated_e1_and_overruns(run):
         e1 = data["e1"][i]
         assert s["TrackingError"] == pytest.approx(min(max(e1, lo), hi), abs=0.5 * lsb + 1e-12)
         n_in += state == int(State.ACTIVE) and 1e-5 < abs(e1) < 3e-3
-        n_sat += abs(e1) > 4e-3
+        n_sat += e1 < -4e-3
+        n_sat_up += e1 > 4e-3
         n_fault += s["FaultCode"] == int(Fault.VALVE_FAULT)
         est = c.tx[ID["Controller_Estimates"]][0]
         assert est["x2_hat"] == pytest.approx(np.clip(data["x2_hat"][i], -3.2767, 3.2767),
@@ -185,7 +202,8 @@ def test_controller_status_carries_state_fault_saturated_e1_and_overruns(run):
                                                abs=0.5e-3 + 1e-12)
         assert est["xe2_hat"] == pytest.approx(np.clip(data["xe2_hat"][i], -327.67, 327.67),
                                                abs=0.5e-2 + 1e-12)
-    assert n_in >= 3 and n_sat >= 3 and n_fault >= 1, (n_in, n_sat, n_fault)
+    assert n_in >= 3 and n_sat >= 3 and n_sat_up >= 3 and n_fault >= 1, \
+        (n_in, n_sat, n_sat_up, n_fault)
     # the loop saturates before packing: no frame took the codec's slow, saturating path
     loop = rig.loop
     assert [c.saturated for c in (loop.c_cmd, loop.c_status, loop.c_est, loop.c_hb)] == [0] * 4
@@ -220,17 +238,32 @@ def test_the_row_is_the_cycle_that_ran(run):
     assert np.allclose(data["e1"][active], data["y"][active] - data["x1d"][active],
                        rtol=0, atol=1e-15)
     assert np.all(data["u"][~active] == 0.0)
-    assert np.any(data["x1d_dot"][active] != 0.0)
+    for name in data:
+        assert np.all(np.isfinite(data[name])), name
+    # the recorded reference velocity is the reference's: x1d moves by it, one T a cycle
+    a = np.flatnonzero(active[:-1] & active[1:])
+    step = data["x1d"][a + 1] - data["x1d"][a]
+    mean_v = 0.5 * (data["x1d_dot"][a] + data["x1d_dot"][a + 1])
+    assert np.max(np.abs(step - mean_v * T)) < 1e-3 * np.max(np.abs(step)) + 1e-12
+    assert np.max(np.abs(data["x1d_dot"][active])) > 0.01
+    assert np.any(np.abs(data["y"] - 0.05) < 1e-8)  # the LVDT's jump is recorded
     assert np.array_equal(data["t"], np.arange(len(cycles)) * T)
     k = data["k"].astype(int)
     assert np.all(np.diff(k) >= 1)
     s2c, rx, comp = data["s2c_us"], data["rx_wait_us"], data["compute_us"]
     assert np.allclose(s2c, rx + comp, rtol=1e-9, atol=1e-6)
     assert np.all((rx >= 0) & (comp > 0) & (data["wake_late_us"] >= 0))
+    assert np.any(data["wake_late_us"] > 0)
     assert np.all(data["cycle_us"] >= s2c)
     assert np.all(np.diff(data["overruns"]) >= 0) and np.all(np.diff(data["rejects"]) >= 0)
     loop = rig.loop
     assert data["overruns"][-1] == loop.stats.overruns
+    assert data["rejects"][-1] == rig.validator.rejected_total >= 3  # the bad CRCs
+    # the last row (FAULT: the controller no longer steps) holds the controller's estimates
+    c = loop.ctrl
+    last = {n: data[n][-1] for n in ("x2_hat", "xe1_hat", "x3_hat", "xe2_hat")}
+    assert last == {"x2_hat": c.x2_hat[0], "xe1_hat": c.xe1_hat[0], "x3_hat": c.x3_hat[0],
+                    "xe2_hat": c.xe2_hat[0]}
     # a clean run on the virtual bus: nothing refused, no reset asked, nothing predicted
     # over (the loop counts cycles, not deadlines: reference_time = "cycle" at time scale 2)
     assert (loop.tx_errors, loop.rx_errors, loop.reset_requests, loop.skip_predicted) == \
