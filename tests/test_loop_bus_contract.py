@@ -239,6 +239,10 @@ def test_the_row_is_the_cycle_that_ran(run):
                        rtol=0, atol=1e-15)
     assert np.all(data["u"][~active] == 0.0)
     for name in data:
+        if name == "spool_pct":  # NaN until the first Valve_Status reports the spool
+            first = int(np.flatnonzero(np.isfinite(data[name]))[0])
+            assert first <= 12 and np.all(np.isfinite(data[name][first:])), name
+            continue
         assert np.all(np.isfinite(data[name])), name
     # the recorded reference velocity is the reference's: x1d moves by it, one T a cycle
     a = np.flatnonzero(active[:-1] & active[1:])
