@@ -24,6 +24,8 @@ COMMANDS = {
     "plot": "ehs_rt.cli.plot",
     "busload": "ehs_rt.cli.busload",
     "bench": "ehs_rt.cli.bench",
+    "identify": "ehs_rt.cli.identify",
+    "tune": "ehs_rt.cli.tune",
 }
 
 

@@ -79,11 +79,15 @@ def control_setup(settings: DaemonSettings, controller: str = "cfvftc-adc",
 
 def build_loop(bus: Any, codecs: Any, validator: Any, settings: DaemonSettings,
                setup: ControlSetup, *, sink: Any = None, extra_columns: Sequence[str] = (),
-               probe: Callable | None = None, stats: Any = None) -> ControlLoop:
-    """A ready-to-run loop on ``bus`` (the controller is built and its rate checked)."""
-    ctrl = make_controller(setup.controller, n_axes=1, T=settings.loop.period_s,
-                           model=setup.axis.model, gains=setup.axis.gains,
-                           valve=setup.axis.model_valve)
+               probe: Callable | None = None, stats: Any = None,
+               controller: Any = None) -> ControlLoop:
+    """A ready-to-run loop on ``bus`` (the controller is built and its rate checked).
+
+    ``controller``: an object of the loop's ``Controller`` protocol to run instead of the
+    one ``setup.controller`` names (e.g. the identification experiment's)."""
+    ctrl = controller if controller is not None else make_controller(
+        setup.controller, n_axes=1, T=settings.loop.period_s, model=setup.axis.model,
+        gains=setup.axis.gains, valve=setup.axis.model_valve)
     return ControlLoop(bus, codecs, validator, ctrl, setup.reference, settings,
                        setup.axis.model, sink=sink, extra_columns=extra_columns, probe=probe,
                        stats=stats)

@@ -143,7 +143,8 @@ def warm_up_emulator(emulator_cls: Any, codecs: Any, period: float) -> None:
 
 def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = None, *,
                  config: Mapping[str, Any] | None = None, config_path: str | Path | None = None,
-                 controller: str = "cfvftc-adc", gains: str = "default", case: int = 1,
+                 controller: str | Callable[[ControlSetup, Any], Any] = "cfvftc-adc",
+                 gains: str = "default", case: int = 1, reference: Any = None,
                  mode: str = "realtime", faults: Sequence[Any] = (),
                  time_scale: float | None = None, loop_overrides: Mapping[str, Any] | None = None,
                  record_path: str | Path | None = None, dbc: str | Path | None = None,
@@ -157,6 +158,10 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     :param rt: :class:`ehs_rt.runtime.rt.RtOptions` applied to the loop thread (None: none).
     :param config: a parsed TOML document (or ``config_path`` to read one): all tables of
         the daemon, the control core and the emulator.
+    :param controller: a controller's name, or a function ``(setup, settings)`` that
+        builds an object of the loop's ``Controller`` protocol (the identification
+        experiment's); ``controller.name`` then names it in the summary.
+    :param reference: the trajectory to follow instead of the configuration's.
     :param mode: emulator time mode, ``"realtime"`` or ``"lockstep"``.
     :param faults: emulator fault specs (strings as ``ehs-plant --fault``, or parsed).
     :param latency_s: lockstep command latency (overrides ``[emulator] latency_s``).
@@ -203,7 +208,13 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         raw["safety"] = {**(raw.get("safety") or {}), "overrun_budget": 1_000_000_000}
     settings = settings_from_dict(raw, str(config_path or "config"), overrides)
     base = Path(config_path).parent if config_path else None
-    setup = control_setup(settings, controller, case=case, gains=gains, base_dir=base)
+    by_name = isinstance(controller, str)
+    setup = control_setup(settings, controller if by_name else "custom", case=case,
+                          gains=gains, base_dir=base)
+    if reference is not None:
+        setup = dataclasses.replace(setup, reference=reference,
+                                    reference_name=getattr(reference, "kind", "custom"))
+    ctrl = None if by_name else controller(setup, settings)
     lp = settings.loop
 
     n_cycles = int(round(duration_s * lp.rate_hz))
@@ -233,7 +244,8 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     recorder = Recorder(record_path, COLUMNS, capacity=max(n_cycles + 16, 1024))
     validator = FrameValidator(codecs, expected=expected_frames(settings))
     loop_bus = SynchronousEmulatorBus(bus, emu) if synchronous else bus
-    loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder)
+    loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder,
+                      controller=ctrl)
     if on_cycle is not None:
         _wrap_cycle(loop, lambda: on_cycle(loop, emu))
     restore = install_signals(loop) if stop_on_signals else None
@@ -277,7 +289,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         d.update(_metrics(*_true_error(data, x1)))
     d["e1_source"] = "true x1 (emulator)" if x1 is not None else "measured y (LVDT)"
     d.update({
-        "controller": controller, "case": case if setup.reference_name.startswith("paper")
+        "controller": controller if by_name else ctrl.name, "case": case if setup.reference_name.startswith("paper")
         else setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,
         "time_scale": lp.time_scale, "emulator_mode": mode,
         "emulator_latency_us": emu_cfg.latency_s * 1e6 if mode == "lockstep" else None,

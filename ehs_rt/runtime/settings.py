@@ -162,7 +162,10 @@ CONTROL_TABLES = AXIS_TABLES
 #: tables only the emulator reads (accepted so one file can serve ehs-plant and ehs-rt
 #: demo; ``[valve]`` is an axis table: the true spool and the emulator's valve node)
 EMULATOR_TABLES = ("emulator", "sensors")
-ALL_TABLES = DAEMON_TABLES + CONTROL_TABLES + EMULATOR_TABLES
+#: tables of the commissioning commands (``ehs-rt identify``, ``ehs-rt tune``), accepted
+#: so that their output files serve every program as they are
+COMMISSION_TABLES = ("identify", "tune")
+ALL_TABLES = DAEMON_TABLES + CONTROL_TABLES + EMULATOR_TABLES + COMMISSION_TABLES
 
 
 @dataclass(frozen=True)

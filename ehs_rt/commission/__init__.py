@@ -1,0 +1,15 @@
+"""Commissioning a rig: the excitation experiment and the model fit (``ehs-rt identify``),
+and the robust gain search over an uncertainty set (``ehs-rt tune``).
+
+- :mod:`~ehs_rt.commission.excitation`: the ``[identify]`` table, the excitation signal
+  (chirp, PRBS) and the experiment's controller (a conservative PID plus the signal);
+- :mod:`~ehs_rt.commission.experiment`: that controller through the real control loop,
+  against a bus or the in-process emulator, recorded;
+- :mod:`~ehs_rt.commission.recording`: the columns of a recording the fit may use;
+- :mod:`~ehs_rt.commission.fitmodel`, :mod:`~ehs_rt.commission.fit`: the model of what
+  crossed the bus and its least-squares fit (equation error, then output error);
+- :mod:`~ehs_rt.commission.axisfile`: writing a complete axis TOML file;
+- :mod:`~ehs_rt.commission.uncertainty`: the ``[tune]`` table and its corners;
+- :mod:`~ehs_rt.commission.tune`: the Optuna study over the batched simulation
+  (:mod:`ehs_rt.sim.batch`).
+"""

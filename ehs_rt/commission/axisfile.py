@@ -1,0 +1,59 @@
+"""Writing a complete axis TOML file (``identify --out``, ``tune --out``).
+
+The standard library reads TOML but does not write it; the axis tables hold only numbers,
+strings, booleans and flat arrays, which :func:`dumps` writes so that ``tomllib`` reads
+back exactly the same values (floats with ``repr``: shortest round-trip form).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from ehs_rt.config import ConfigError
+
+#: tables first, in this order; the rest follow in the order given
+ORDER = ("plant", "valve", "model", "disturbance", "trajectory", "controller", "tune")
+
+
+def _value(key: str, v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise ConfigError(f"{key} = {v!r}: not finite, cannot be written to TOML")
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string: the same escapes
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value(key, x) for x in v) + "]"
+    raise ConfigError(f"{key} = {v!r}: a {type(v).__name__} cannot be written to TOML")
+
+
+def dumps(tables: Mapping[str, Mapping[str, Any]], header: str = "") -> str:
+    """The TOML text of ``{table: {key: value}}`` with ``header`` as leading comments."""
+    lines = [f"# {ln}".rstrip() for ln in header.splitlines()]
+    names = [n for n in ORDER if n in tables] + [n for n in tables if n not in ORDER]
+    for name in names:
+        table = tables[name]
+        if not isinstance(table, Mapping):
+            raise ConfigError(f"[{name}] must be a table to be written")
+        lines += ["", f"[{name}]"]
+        lines += [f"{k} = {_value(f'[{name}] {k}', v)}" for k, v in table.items()]
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def write_axis_file(path: str | Path, tables: Mapping[str, Mapping[str, Any]],
+                    header: str = "") -> Path:
+    """Write ``tables`` to ``path``. :raises ConfigError: the file cannot be written."""
+    p = Path(path)
+    try:
+        p.write_text(dumps(tables, header))
+    except OSError as exc:
+        raise ConfigError(f"--out {str(p)!r}: cannot write ({exc.strerror})") from None
+    return p
