@@ -28,8 +28,11 @@ except ImportError as exc:  # pragma: no cover - exercised in a subprocess test
     log.warning("numba not available (%s): using the pure-numpy/Python path", exc)
 
 
-def njit(fn: Callable[..., Any]) -> Callable[..., Any]:
+def njit(fn: Callable[..., Any] | None = None, *, nogil: bool = False) -> Any:
     """``numba.njit(cache=True, error_model="numpy")`` or the function itself without numba.
+
+    ``@njit(nogil=True)`` releases the GIL for the whole call (the kernels it calls run
+    inside it): threads then run such kernels in parallel (the batched simulation).
 
     ``error_model="numpy"``: a float division by zero gives inf/nan as in numpy instead of
     a check and a ZeroDivisionError on every division (the kernels guard their divisors;
@@ -38,7 +41,9 @@ def njit(fn: Callable[..., Any]) -> Callable[..., Any]:
 
     The plain function stays reachable as ``kernel.py_func`` in both cases.
     """
+    if fn is None:
+        return lambda f: njit(f, nogil=nogil)
     if HAVE_NUMBA:
-        return _numba.njit(cache=True, error_model="numpy")(fn)
+        return _numba.njit(cache=True, error_model="numpy", nogil=nogil)(fn)
     fn.py_func = fn  # type: ignore[attr-defined]
     return fn

@@ -15,11 +15,12 @@ BENCHMARKS = {
     "loop": "ehs_rt.bench.loop",
     "jitter": "ehs_rt.bench.jitter",
     "plant": "firmware_sim.bench",
+    "sim": "ehs_rt.bench.sim",
 }
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("bench", help="benchmarks: step, codec, loop, jitter",
+    parser = sub.add_parser("bench", help="benchmarks: step, codec, loop, jitter, plant, sim",
                             description=__doc__)
     bsub = parser.add_subparsers(dest="bench", required=True, metavar="BENCHMARK")
     for name, module in BENCHMARKS.items():

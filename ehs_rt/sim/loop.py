@@ -57,6 +57,40 @@ def _record(rec, k, x, spool, cstate, d):
 
 
 @njit
+def write_inputs(cstate, x, y_noise, x1d, x1d_dot):
+    """The controller's inputs of every axis at t_k: y = x1 + noise [m], x3 [m/s^2] (the
+    true values: every sample arrives), x1d [m], x1d' [m/s]."""
+    for i in range(x.shape[0]):
+        s = cstate[i]
+        s[S_Y_IN] = x[i, 0] + y_noise
+        s[S_X3_IN] = x[i, 2]
+        s[S_X1D_IN] = x1d
+        s[S_X1DD_IN] = x1d_dot
+
+
+@njit
+def hold_period(x, spool, hist, k, t, T, delay_n, delay_r, ua, u_plant, pparams, vparams,
+                dist, max_substep):
+    """Valve and plant over [t_k, t_k + T) under the delayed commands: ``hist`` (L, n_axes)
+    holds command k at row k mod L (L >= delay_n + 2); u = 0 before the first; ``ua``
+    (n_axes,) is scratch."""
+    L = hist.shape[0]
+    na = x.shape[0]
+    if delay_r > 0.0:
+        j = k - delay_n - 1
+        for i in range(na):
+            ua[i] = hist[j % L, i] if j >= 0 else 0.0
+        advance_valve(x, spool, ua, t, delay_r, n_substeps(delay_r, max_substep), pparams,
+                      vparams, dist, u_plant)
+    j = k - delay_n
+    for i in range(na):
+        ua[i] = hist[j % L, i] if j >= 0 else 0.0
+    rest = T - delay_r
+    advance_valve(x, spool, ua, t + delay_r, rest, n_substeps(rest, max_substep), pparams,
+                  vparams, dist, u_plant)
+
+
+@njit
 def run_loop(kind, block, T, x, spool, pparams, vparams, dist, max_substep, noise, x1d,
              x1d_dot, delay_n, delay_r, rec):
     """Run ``noise.shape[0]`` periods; writes ``rec`` (estimates as used at each t_k).
@@ -76,30 +110,15 @@ def run_loop(kind, block, T, x, spool, pparams, vparams, dist, max_substep, nois
     L = delay_n + 2
     for k in range(n_steps):
         t = k * T
-        for i in range(na):
-            s = cstate[i]
-            s[S_Y_IN] = x[i, 0] + noise[k]
-            s[S_X3_IN] = x[i, 2]
-            s[S_X1D_IN] = x1d[k]
-            s[S_X1DD_IN] = x1d_dot[k]
+        write_inputs(cstate, x, noise[k], x1d[k], x1d_dot[k])
         disturbances(x, t, pparams, dist, d)
         _record(rec, k, x, spool, cstate, d)
         control_step(kind, block)
         for i in range(na):
             rec[k, i, R_U] = u[i]
             hist[k % L, i] = u[i]
-        if delay_r > 0.0:
-            j = k - delay_n - 1
-            for i in range(na):
-                ua[i] = hist[j % L, i] if j >= 0 else 0.0
-            advance_valve(x, spool, ua, t, delay_r, n_substeps(delay_r, max_substep), pparams,
-                          vparams, dist, u_plant)
-        j = k - delay_n
-        for i in range(na):
-            ua[i] = hist[j % L, i] if j >= 0 else 0.0
-        rest = T - delay_r
-        advance_valve(x, spool, ua, t + delay_r, rest, n_substeps(rest, max_substep), pparams,
-                      vparams, dist, u_plant)
+        hold_period(x, spool, hist, k, t, T, delay_n, delay_r, ua, u_plant, pparams, vparams,
+                    dist, max_substep)
 
 
 def run_loop_python(ctrl, plant, noise: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,

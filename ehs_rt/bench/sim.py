@@ -1,0 +1,75 @@
+"""``ehs-rt bench sim``: simulations per second of the batched offline simulation.
+
+Each simulation is a 20 s paper case-1 run at 1 kHz (20000 periods: controller step,
+valve and RK4 plant, 0.5 ms latency) of one gain set on one plant, as ``ehs-rt tune``
+runs them: ``--candidates`` gain sets (the default axis's gains, k1 spread by +-20 %) on
+``--corners`` plants (mass 1.0 .. 1.2x) in one batch (:mod:`ehs_rt.sim.batch`), its
+kernel calls split over ``--threads`` threads (the kernel releases the GIL). For
+comparison, one ``simulate()`` of the same run through the single-axis loop is timed too.
+The machine's load moves every figure: the line says the load average.
+
+Examples:
+  ehs-rt bench sim
+  ehs-rt bench sim --candidates 64 --threads 2 --json sim.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ehs_rt.config import ConfigError
+from ehs_rt.sim import axis_config, simulate
+from ehs_rt.sim.batch import BatchSim, Corner
+
+HELP = "batched offline simulation: sims/s of 20 s case-1 runs at 1 kHz"
+LATENCY_S = 0.5e-3
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--candidates", type=int, default=32, help="gain sets (default 32)")
+    parser.add_argument("--corners", type=int, default=2, help="plants per gain set (default 2)")
+    parser.add_argument("--threads", type=int, default=2, help="kernel calls in parallel (default 2)")
+    parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    for name in ("candidates", "corners", "threads"):
+        v = getattr(args, name)
+        if not 1 <= v <= 4096:
+            raise ConfigError(f"--{name} {v!r} is invalid; valid: 1 to 4096")
+    axis = axis_config({})
+    corners = [Corner(f"mass x{f:g}", dataclasses.replace(axis.plant, m=axis.plant.m * f),
+                      axis.valve, LATENCY_S, axis.disturbance)
+               for f in np.linspace(1.0, 1.2, args.corners)]
+    batch = BatchSim("cfvftc-adc", axis.model, axis.model_valve, corners, case=1)
+    gains = [dataclasses.replace(axis.gains, k1=axis.gains.k1 * f)
+             for f in np.linspace(0.8, 1.2, args.candidates)]
+    batch.run(gains[:1])  # load (or compile) the kernel
+    t0 = time.perf_counter()
+    res = batch.run(gains, threads=args.threads)
+    wall = time.perf_counter() - t0
+    single = simulate("cfvftc-adc", case=1, latency=LATENCY_S, config=axis)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    out = {"sims": res.sims, "seconds": wall, "sims_per_s": res.sims / wall,
+           "ms_per_sim_per_thread": 1e3 * wall * args.threads / res.sims,
+           "threads": args.threads, "candidates": args.candidates, "corners": args.corners,
+           "single_loop_s": single.loop_s, "single_sims_per_s": 1.0 / single.loop_s,
+           "load_average_1min": load}
+    print(f"batched sim: {res.sims} runs of 20 s case 1 at 1 kHz ({args.candidates} gain sets x "
+          f"{args.corners} plants) in {wall:.2f} s on {args.threads} thread(s): "
+          f"{out['sims_per_s']:.1f} sims/s ({out['ms_per_sim_per_thread']:.1f} ms a run per thread)")
+    print(f"one run through the single-axis loop (simulate): {single.loop_s * 1e3:.1f} ms "
+          f"({out['single_sims_per_s']:.1f} sims/s); load average {load:.2f}")
+    if args.json:
+        try:
+            Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+        except OSError as exc:
+            raise ConfigError(f"--json {args.json!r}: cannot write ({exc.strerror})") from None
+    return 0
