@@ -179,13 +179,15 @@ class Objective:
 
     def screen(self) -> list[dict[str, float]]:
         """The first trials of a new study: the start gains with the predictor's latency
-        x SCREEN_LATENCY and the loop gains (k1; k2, k3, k4 together) x SCREEN_LOOP, those
-        of them that are searched (within their ranges): a slow valve wants more latency
-        and less loop gain than a start designed for a fast one, and the search should know
+        (and the reference's look-ahead, the same) x SCREEN_LATENCY of the nominal latency
+        and the loop gains (k1; k2, k3, k4 together) x SCREEN_LOOP, those of them that are
+        searched (within their ranges): a slow valve wants more latency and look-ahead and
+        less loop gain than a start designed for a fast one, and the search should know
         where the smooth region lies before it models it."""
         out = []
         for fd, f1, f2 in itertools.product(SCREEN_LATENCY, *SCREEN_LOOP):
-            kw = {"latency": self.latency * fd, "k1": self.start.k1 * f1}
+            kw = {"latency": self.latency * fd, "lookahead": self.latency * fd,
+                  "k1": self.start.k1 * f1}
             kw.update({k: getattr(self.start, k) * f2 for k in ("k2", "k3", "k4")})
             values = self.start_values(apply(self.start, {k: v for k, v in kw.items()
                                                           if k in self.space}))
