@@ -27,6 +27,8 @@ from ehs_rt.runtime.supervisor import Fault, State
 #: control time [s] the loop gets on top of ``duration_s`` to reach ACTIVE (sensors fresh,
 #: valve healthy, arming: about 25 periods at 1 kHz)
 START_MARGIN_S = 0.25
+#: the supervisor's Valve_Status timeout [s] in the lockstep experiment (see there)
+LOCKSTEP_STATUS_S = 3600.0
 
 
 @dataclass
@@ -56,7 +58,7 @@ def fault_message(loop: Any, limits: LimitsSettings, safe_state: str) -> str:
     and the limits, the safe command that went out, what to change."""
     sv = loop.sv
     name = Fault(sv.last_fault).name
-    t_active = (sv.fault_cycle - loop.k_active) * loop.T
+    t_active = (loop.cycles - loop.n_active) * loop.T  # the cycles run in ACTIVE
     return (f"the experiment tripped {name} at cycle {sv.fault_cycle} ({t_active:.3f} s after "
             f"ACTIVE; y = {loop.y:.4f} m, P_A = {loop.p_a / 1e6:.3f} MPa, P_B = "
             f"{loop.p_b / 1e6:.3f} MPa; [limits] stroke {limits.stroke_min:g} .. "
@@ -95,6 +97,13 @@ def emulated_experiment(raw: Mapping[str, Any], settings: IdentifySettings, *,
         if _done(loop):
             loop.stop()
 
+    raw = dict(raw)
+    if "valve_status_timeout_s" not in (raw.get("safety") or {}):
+        # lockstep: the emulator's Valve_Status comes every 10 SYNCs whatever the wall
+        # clock, while the supervisor counts deadlines; a loop that skips deadlines on a
+        # busy machine would see a silent valve that is not (the emulator's own command
+        # watchdog counts SYNCs and stays armed)
+        raw["safety"] = {**(raw.get("safety") or {}), "valve_status_timeout_s": LOCKSTEP_STATUS_S}
     res = run_loopback(settings.duration_s + START_MARGIN_S, rate_hz=None, config=raw,
                        config_path=config_path, controller=make, reference=Hold(),
                        mode="lockstep", synchronous=True, record_path=record_path,

@@ -18,7 +18,7 @@ Example::
     [tune]
     trials = 1000                # this run's trials (split over its worker processes)
     workers = 2                  # processes on this machine
-    timeout_s = 150              # s, this worker stops starting trials after it
+    timeout_s = 140              # s, no trial starts after it
     objective = "nominal"        # or "worst": the score of the worst corner
     spool_frequency = [0.7, 1.3] # x nominal natural frequency
     latency = [0.5, 1.5]         # x nominal latency (latency_s, else [controller] latency)
@@ -60,7 +60,7 @@ class TuneSettings:
     """``[tune]`` (see the module doc)."""
 
     trials: int = param(1000, "trials", ge=1, le=100000, doc="trials this run (all its workers)")
-    timeout_s: float = param(150.0, "s", ge=0, doc="no new trial after this long (0: none)")
+    timeout_s: float = param(140.0, "s", ge=0, doc="no new trial after this long (0: none)")
     workers: int = param(2, "processes", ge=1, le=64,
                          doc="worker processes on this machine sharing the study")
     sampler: str = param("tpe", choices=("tpe", "cmaes", "random"), doc="Optuna sampler")
@@ -96,7 +96,8 @@ def _check_range(name: str, rng: Any, positive: bool) -> tuple[float, float]:
     where = f"[tune] {name}"
     if (not isinstance(rng, (tuple, list)) or len(rng) != 2
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rng)):
-        raise ConfigError(f"{where} = {rng!r} must be an array of two numbers [lo, hi]")
+        shown = list(rng) if isinstance(rng, tuple) else rng  # as the TOML array it was
+        raise ConfigError(f"{where} = {shown!r} must be an array of two numbers [lo, hi]")
     lo, hi = float(rng[0]), float(rng[1])
     if not (math.isfinite(lo) and math.isfinite(hi)) or lo < 0 or (positive and lo <= 0) or lo > hi:
         need = "> 0" if positive else ">= 0"

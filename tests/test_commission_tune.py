@@ -1,0 +1,268 @@
+"""``ehs-rt tune``: the [tune] table and its corners, the study in its storage (resumed,
+shared by two worker processes on one journal file, refused for another objective), the
+output every program takes, bad input; and the acceptance: identify then tune on a rig
+away from the paper."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehs_rt.cli import main
+from ehs_rt.commission.tune import Objective, Progress
+from ehs_rt.commission.uncertainty import apply, corners, search_space, tune_settings
+from ehs_rt.config import ConfigError
+from ehs_rt.control.gains import ControllerGains
+from ehs_rt.sim import axis_config, simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: a small, fast axis for the study tests: the paper's static valve, on which the shipped
+#: gains are smooth at their 0.6 ms latency; one corner (mass and leakage up), 2 gains
+SMALL = """
+[valve]
+spool_model = "ideal"
+[tune]
+spool_frequency = [1.0, 1.0]
+latency = [1.0, 1.0]
+mass = [1.2, 1.2]
+leakage = [3.0, 3.0]
+search = ["k1", "k2"]
+workers = 1
+timeout_s = 0
+"""
+
+
+def _axis_file(tmp_path: Path, text: str = SMALL, name: str = "axis.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _one_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
+# ---- [tune] -----------------------------------------------------------------------------
+def test_the_default_uncertainty_set_is_the_nominal_model_and_16_vertices():
+    axis = axis_config({})
+    s, ranges = tune_settings({})
+    cs = corners(s, axis.model, axis.model_valve, 5e-4, axis.disturbance)
+    assert len(cs) == 17 and cs[0].name == "nominal" and cs[0].latency == 5e-4
+    # the hardest vertex first: slowest spool, longest latency, heaviest, least leakage
+    assert cs[1].name == "spool x0.7 latency x1.5 mass x1.2 leakage x1"
+    assert cs[1].valve.natural_frequency_hz == pytest.approx(105.0)
+    assert cs[1].latency == pytest.approx(7.5e-4) and cs[1].plant.m == pytest.approx(48.0)
+    assert {c.plant.Ct for c in cs[1:]} == {7e-12, 7e-12 * 3.0}
+    assert len({c.name for c in cs}) == 17
+
+
+def test_the_search_space_and_its_groups():
+    s, ranges = tune_settings({"tune": {"search": ["k1", "tau", "sigma_max", "lookahead"],
+                                        "range_k1": [50.0, 300.0]}})
+    start = ControllerGains()
+    space = search_space(s, ranges, start)
+    assert space["k1"] == (50.0, 300.0, True)
+    assert space["tau"] == (start.tau1 / 4, start.tau1 * 4, True)
+    assert space["sigma_max"] == (0.25, 4.0, True) and space["lookahead"] == (0.0, 3e-3, False)
+    g = apply(start, {"tau": 900.0, "sigma_max": 2.0})
+    assert g.tau1 == g.tau2 == 900.0
+    assert (g.delta11, g.delta31, g.delta12, g.delta32) == (3.0, 5.0, 2.0, 4.0)
+
+
+@pytest.mark.parametrize("table, words", [
+    ({"trails": 5}, "[tune] unknown key 'trails'; valid keys:"),
+    ({"mass": [-0.2, 1.2]}, "[tune] mass = [-0.2, 1.2] is invalid; valid: > 0 and lo <= hi"),
+    ({"leakage": [3.0, 1.0]}, "[tune] leakage = [3, 1] is invalid"),
+    ({"latency": [0.5]}, "[tune] latency = [0.5] must be an array of two numbers"),
+    ({"range_k1": [-1.0, 5.0]}, "[tune] range_k1 = [-1, 5] is invalid"),
+    ({"range_kk": [1.0, 5.0]}, "[tune] unknown key 'range_kk'"),
+    ({"search": ["k1", "k9"]}, "[tune] search: unknown gain 'k9'"),
+    ({"trials": 0}, "[tune] trials = 0 is out of range"),
+    ({"sampler": "grid"}, "[tune] sampler = 'grid' is invalid"),
+])
+def test_bad_tune_tables_name_the_key(table, words):
+    with pytest.raises(ConfigError) as exc:
+        tune_settings({"tune": table})
+    assert words in str(exc.value)
+
+
+def test_bad_tune_input_exits_2_with_one_line(tmp_path, capsys):
+    cfg = _axis_file(tmp_path, SMALL + "foo = 1\n")
+    assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t.toml")]) == 2
+    assert "[tune] unknown key 'foo'" in _one_line(capsys)
+    cfg = _axis_file(tmp_path, SMALL.replace("mass = [1.0, 1.0]", "mass = [-1.0, 1.0]"))
+    assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t.toml")]) == 2
+    assert "[tune] mass = [-1, 1] is invalid" in _one_line(capsys)
+    cfg = _axis_file(tmp_path)
+    assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t.toml"),
+                 "--trials", "0"]) == 2
+    assert _one_line(capsys).endswith("--trials = 0 is out of range; valid: >= 1 and <= 100000 trials")
+    assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "no" / "t.toml")]) == 2
+    assert "does not exist" in _one_line(capsys)
+
+
+@pytest.mark.parametrize("url, words", [
+    ("sqlite:////nonexistent-dir-ehs/study.db", "unable to open database file"),
+    ("journal:", "journal: needs a file name"),
+    ("nosuchdb://host/x", "cannot be opened"),
+])
+def test_a_storage_that_cannot_be_opened_exits_2_with_one_line(tmp_path, capsys, url, words):
+    cfg = _axis_file(tmp_path)
+    assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t.toml"),
+                 "--storage", url]) == 2
+    line = _one_line(capsys)
+    assert line.startswith(f"ehs-rt tune: error: --storage {url!r} cannot be opened")
+    assert words in line
+
+
+def test_the_progress_line_says_trials_best_and_eta():
+    out = io.StringIO()
+    p = Progress(10, 0.0, out=out, every_s=0.0)
+    p.update(4, 5.1e-6)
+    p.update(10, 4.2e-6, final=True)
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 2 and "4/10 trials" in lines[0] and "best 5.100e-06 m" in lines[0]
+    assert "ETA" in lines[0] and "10/10 trials" in lines[1] and "4.200e-06" in lines[1]
+
+
+# ---- the study -----------------------------------------------------------------------
+def _trials_in(url: str) -> int:
+    import optuna
+
+    from ehs_rt.commission.tune import open_storage
+
+    return len(optuna.load_study(study_name="ehs-rt-tune", storage=open_storage(url, None)).trials)
+
+
+@pytest.mark.slow
+def test_tune_writes_an_axis_file_every_program_takes_and_a_second_run_continues(
+        tmp_path, capsys, virtual_channel):
+    cfg = _axis_file(tmp_path)
+    out, js = tmp_path / "tuned.toml", tmp_path / "tune.json"
+    assert main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "4",
+                 "--json", str(js), "--plot", str(tmp_path / "p"), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "start case 1" in text and "tuned smooth" in text and "nominal" in text
+    doc = json.loads(js.read_text())
+    assert set(doc["best"]) == {"score", "rms_case1", "rms_case2"}
+    assert doc["trials"] == 4 and doc["sims"] > 0 and doc["seconds"] > 0
+    assert doc["best"]["score"] == pytest.approx(
+        np.sqrt(doc["best"]["rms_case1"] * doc["best"]["rms_case2"]), rel=1e-9)
+    tables = tomllib.loads(out.read_text())
+    assert set(tables["controller"]) == set(ControllerGains.__dataclass_fields__)
+    assert tables["valve"] == {"spool_model": "ideal"} and "latency_s" in tables["tune"]
+    gains = axis_config(tables).gains
+    assert gains.k1 == tables["controller"]["k1"]
+    assert sorted(x.name for x in (tmp_path / "p").glob("*.png")) == ["tune_case1.png",
+                                                                      "tune_case2.png"]
+    # the tuned file as it is: sim, demo (lockstep), run (on a bus with nobody else)
+    assert main(["sim", "--case", "2", "--duration", "2", "--config", str(out)]) == 0
+    assert main(["demo", "--lockstep", "--duration", "0.5", "--config", str(out)]) == 0
+    assert main(["run", "-i", "virtual", "-c", virtual_channel, "--duration", "0.1",
+                 "--config", str(out)]) == 0
+    capsys.readouterr()
+    # a second run with the same --out continues the study in tuned.optuna.db
+    assert main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "3",
+                 "--quiet"]) == 0
+    assert "the study has 7 trials" in capsys.readouterr().out
+    assert _trials_in(f"sqlite:///{tmp_path / 'tuned.optuna.db'}") == 7
+
+
+@pytest.mark.slow
+def test_a_study_made_for_another_objective_is_refused(tmp_path, capsys):
+    cfg = _axis_file(tmp_path)
+    out = tmp_path / "tuned.toml"
+    assert main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "2", "--quiet"]) == 0
+    capsys.readouterr()
+    other = _axis_file(tmp_path, SMALL.replace('["k1", "k2"]', '["k1", "k3"]'), "other.toml")
+    assert main(["tune", "--config", str(other), "--out", str(out), "--trials", "2"]) == 2
+    line = _one_line(capsys)
+    assert "study 'ehs-rt-tune'" in line and "another axis or [tune] setting" in line
+    assert main(["tune", "--config", str(other), "--out", str(out), "--trials", "2",
+                 "--study", "second", "--quiet"]) == 0
+
+
+@pytest.mark.slow
+def test_two_worker_processes_share_one_journal_study(tmp_path):
+    cfg = _axis_file(tmp_path)
+    journal = tmp_path / "study.log"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    procs = [subprocess.Popen([sys.executable, "-m", "ehs_rt", "tune", "--config", str(cfg),
+                               "--out", str(tmp_path / f"w{i}.toml"), "--storage",
+                               f"journal:{journal}", "--trials", "4", "--quiet"],
+                              cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for i in range(2)]
+    results = [p.communicate(timeout=600) for p in procs]
+    for p, (o, e) in zip(procs, results):
+        assert p.returncode == 0, o + e
+    assert _trials_in(f"journal:{journal}") == 8
+    assert any("the study has 8 trials" in o for o, _ in results)
+
+
+@pytest.mark.slow
+def test_nothing_smooth_exits_1_and_writes_nothing(tmp_path, capsys):
+    cfg = _axis_file(tmp_path, SMALL + "du_rms_max = 1e-9\n")
+    out = tmp_path / "tuned.toml"
+    assert main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "2", "--quiet"]) == 1
+    assert "no candidate was smooth in every corner" in capsys.readouterr().err
+    assert not out.exists()
+
+
+#: gains the search found smooth in every corner around the acceptance rig's model
+ROBUST = {"k1": 248.8, "k2": 128.8, "k3": 127.2, "k4": 35.1, "omega01": 67.2, "tau": 3299.0,
+          "sigma_max": 0.8676, "lookahead": 2.3e-3, "latency": 2.2e-3}
+
+
+def test_an_objective_sees_the_start_gains_limit_cycle_on_a_slow_valve():
+    axis = axis_config({"plant": {"m": 46.0, "Ct": 2.03e-11, "kt": 8.7875e-8},
+                        "valve": {"natural_frequency_hz": 170.0, "damping": 0.65},
+                        "controller": {"latency": 5e-4}})
+    s, ranges = tune_settings({})
+    obj = Objective(axis, s, ranges)
+    ev = obj.nominal(axis.gains, stop_dead=False)
+    assert not ev.smooth.all() and ev.violation(s.du_rms_max) > 0
+    assert obj.score(ev) == 1.0  # INFEASIBLE
+    ev = obj.everywhere(apply(axis.gains, ROBUST))
+    assert ev.smooth.all() and ev.violation(s.du_rms_max) == 0.0
+    assert obj.score(ev) == pytest.approx(float(np.sqrt(ev.rms[0, 0] * ev.rms[0, 1])))
+
+
+# ---- the acceptance ----------------------------------------------------------------------
+RIG = (Path(__file__).parent / "test_commission_identify.py").read_text().split('RIG = """')[1].split('"""')[0]
+
+
+@pytest.mark.slow
+def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, capsys):
+    """identify --emulate, then tune with its default settings (within 3 minutes), on the
+    acceptance rig: the tuned gains track case 1 <= 6e-6 m and case 2 <= 7e-6 m there,
+    smoothly, where the start gains limit-cycle."""
+    import time
+
+    rig = tmp_path / "rig.toml"
+    rig.write_text(RIG)
+    ident, tuned = tmp_path / "identified.toml", tmp_path / "tuned.toml"
+    assert main(["identify", "--emulate", "--config", str(rig), "--out", str(ident)]) == 0
+    t0 = time.perf_counter()
+    assert main(["tune", "--config", str(ident), "--out", str(tuned), "--quiet"]) == 0
+    seconds = time.perf_counter() - t0
+    capsys.readouterr()
+    true_rig = axis_config(tomllib.loads(rig.read_text()))  # [plant] and [valve]: the truth
+    gains = axis_config(tomllib.loads(tuned.read_text())).gains
+    for case, limit in ((1, 6e-6), (2, 7e-6)):
+        res = simulate("cfvftc-adc", case=case, latency=5e-4, config=true_rig, gains=gains)
+        assert res.metrics["rms"] <= limit, (case, res.metrics["rms"])
+        assert res.metrics["du_rms_after_1s"] <= 0.02
+        shipped = simulate("cfvftc-adc", case=case, latency=5e-4, config=true_rig)
+        assert shipped.metrics["du_rms_after_1s"] > 1.0  # the start gains limit-cycle there
+    assert seconds <= 180.0
