@@ -4,7 +4,6 @@ the bus carries it, and a recording it cannot use is refused with one line."""
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -189,3 +188,24 @@ def test_pressures_that_do_not_follow_the_valve_are_refused():
             "p_b": np.full(n, 3.5e6), "u": rng.normal(0, 1, n)}
     with pytest.raises(ConfigError, match="do not follow the valve command"):
         fit_recording(samples_from_recording(data, 10.0), PlantParams(), ValveParams())
+
+
+@pytest.mark.parametrize("plant, valve, latency", [
+    (PlantParams(m=20.0, Ct=7e-12 * 0.3), ValveParams(natural_frequency_hz=300.0, damping=0.5), 0.0),
+    (PlantParams(m=100.0, Ct=7e-12 * 5.0), ValveParams(natural_frequency_hz=50.0, damping=0.9), 2e-3),
+    (PlantParams(m=100.0, B=0.0, Ct=7e-12 * 0.3), ValveParams(natural_frequency_hz=300.0), 2e-3),
+    (PlantParams(m=20.0, Ct=7e-12 * 5.0, beta_e=8e8), ValveParams(natural_frequency_hz=50.0), 0.0),
+], ids=["light-tight-fast", "heavy-leaky-slow-late", "heavy-tight-no-friction-late",
+        "light-leaky-stiff-slow"])
+def test_the_experiment_s_position_loop_holds_plausible_rigs(plant, valve, latency):
+    """The conservative PID with the excitation on top, on rigs far from the nominal model
+    it was set for: stable (the position stays about inside the stroke guard's band, the
+    load pressure well inside the supply) and still holding at the end (a leaky rig with
+    an offset: the integral is slow on purpose; ki = 40 V/(m s) diverges on the heavy,
+    late rigs)."""
+    s = IdentifySettings()
+    data = _offline_experiment(plant, valve, latency, s, PlantParams())
+    y, pl = data["y"], data["p_a"] - data["p_b"]
+    assert np.all(np.isfinite(y)) and np.max(np.abs(y)) < 1.1 * s.band_m
+    assert np.max(np.abs(pl)) < 0.8 * plant.Ps
+    assert np.max(np.abs(y[-500:])) < s.band_m

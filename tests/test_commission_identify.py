@@ -5,8 +5,6 @@ tripped limit, bad input."""
 from __future__ import annotations
 
 import json
-import math
-import threading
 import time
 import tomllib
 from pathlib import Path

@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 
+from ehs_rt.commission.axisfile import write_json
 from ehs_rt.config import ConfigError
 from ehs_rt.sim import axis_config, simulate
 from ehs_rt.sim.batch import BatchSim, Corner
@@ -68,8 +67,5 @@ def run(args: argparse.Namespace) -> int:
     print(f"one run through the single-axis loop (simulate): {single.loop_s * 1e3:.1f} ms "
           f"({out['single_sims_per_s']:.1f} sims/s); load average {load:.2f}")
     if args.json:
-        try:
-            Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
-        except OSError as exc:
-            raise ConfigError(f"--json {args.json!r}: cannot write ({exc.strerror})") from None
+        write_json(args.json, out)
     return 0

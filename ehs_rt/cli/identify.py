@@ -24,7 +24,6 @@ exit codes: 0 fitted, 1 the experiment tripped a fault (nothing fitted), 2 bad i
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -57,10 +56,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ehs_rt.commission.axisfile import write_axis_file
+    from ehs_rt.commission.axisfile import write_axis_file, write_json
     from ehs_rt.commission.identify import (identified_tables, identify_bus, identify_emulated,
                                             identify_recording, table_text)
-    from ehs_rt.config import ConfigError, load_toml
+    from ehs_rt.config import load_toml
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.settings import settings_from_dict
 
@@ -88,11 +87,7 @@ def _run(args: argparse.Namespace) -> int:
           f"from {res.source} in {fit.fit['seconds']:.1f} s")
     print(table_text(res))
     if args.json:
-        try:
-            Path(args.json).write_text(json.dumps(fit.as_json(), indent=2) + "\n")
-        except OSError as exc:
-            raise ConfigError(f"--json {args.json!r}: cannot write ({exc.strerror})") from None
-        print(f"wrote {args.json}")
+        print(f"wrote {write_json(args.json, fit.as_json())}")
     if args.out:
         header = (f"ehs-rt identify: [model] fitted to {res.source}\n"
                   "(95 % intervals: ehs-rt identify --json); the other tables as in the input")

@@ -4,10 +4,12 @@ uncertainty set around the axis file's nominal model ([model], e.g. from ehs-rt 
 Each candidate runs the paper's two trajectories (or the file's [trajectory]) in the
 batched offline simulation, on the nominal model and on every corner of the uncertainty
 set ([tune]: spool frequency 0.7-1.3x, latency 0.5-1.5x, mass 1-1.2x, leakage 1-3x by
-default); its score is sqrt(RMS1 RMS2) of e1 (the worst corner's by default), and it
-counts only if it is smooth in every corner (no saturation after 0.5 s, RMS of the
-command's change after 1 s <= 0.02 V). Optuna searches ([tune] sampler: TPE by default)
-with trials in worker processes; the study lives in FILE.optuna.db next to --out (a
+default); its score is sqrt(RMS1 RMS2) of e1 on the nominal model ([tune] objective =
+"worst": of the worst corner), and it counts only if it is smooth in every corner (no
+saturation after 0.5 s, RMS of the command's change after 1 s <= 0.02 V). Optuna
+searches ([tune] sampler: TPE by default) in [tune] workers processes (2); the default
+budget ([tune] trials, timeout_s = 140 s) ends within 3 minutes on a 2-core machine. The
+study lives in FILE.optuna.db next to --out (a
 second run continues it) or in --storage (an RDB URL or journal:FILE shared by workers
 on several machines). At the end: the best gains against the file's own on the nominal
 model and every corner, and --out, a complete axis file ([controller] = the tuned gains)
@@ -26,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -75,7 +76,7 @@ def _settings(raw: dict, args: argparse.Namespace):
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ehs_rt.commission.axisfile import write_axis_file
+    from ehs_rt.commission.axisfile import write_axis_file, write_json
     from ehs_rt.commission.tune import (STUDY, Objective, Progress, compare, open_storage,
                                         run_study, storage_url, table_text)
     from ehs_rt.config import ConfigError, load_toml
@@ -134,11 +135,7 @@ def _run(args: argparse.Namespace) -> int:
                "feasible": outcome.feasible, "sims": outcome.sims, "seconds": outcome.seconds,
                "gains": dataclasses.asdict(outcome.best_gains), "corners": rows,
                "objective": settings.objective, "study": args.study, "storage": where}
-        try:
-            Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
-        except OSError as exc:
-            raise ConfigError(f"--json {args.json!r}: cannot write ({exc.strerror})") from None
-        print(f"wrote {args.json}")
+        print(f"wrote {write_json(args.json, doc)}")
     if args.plot:
         from ehs_rt.commission.plots import plot_tracking
         from ehs_rt.sim import simulate

@@ -1,4 +1,5 @@
-"""Writing a complete axis TOML file (``identify --out``, ``tune --out``).
+"""Writing a complete axis TOML file (``identify --out``, ``tune --out``) and the
+commands' other output files.
 
 The standard library reads TOML but does not write it; the axis tables hold only numbers,
 strings, booleans and flat arrays, which :func:`dumps` writes so that ``tomllib`` reads
@@ -48,12 +49,23 @@ def dumps(tables: Mapping[str, Mapping[str, Any]], header: str = "") -> str:
     return "\n".join(lines).lstrip("\n") + "\n"
 
 
-def write_axis_file(path: str | Path, tables: Mapping[str, Mapping[str, Any]],
-                    header: str = "") -> Path:
-    """Write ``tables`` to ``path``. :raises ConfigError: the file cannot be written."""
+def write_output(path: str | Path, text: str, flag: str) -> Path:
+    """Write an output file of a command. :raises ConfigError: naming ``flag`` (e.g.
+    ``--json``), the path and why it cannot be written."""
     p = Path(path)
     try:
-        p.write_text(dumps(tables, header))
+        p.write_text(text)
     except OSError as exc:
-        raise ConfigError(f"--out {str(p)!r}: cannot write ({exc.strerror})") from None
+        raise ConfigError(f"{flag} {str(p)!r}: cannot write ({exc.strerror})") from None
     return p
+
+
+def write_json(path: str | Path, doc: Any, flag: str = "--json") -> Path:
+    """``doc`` as indented JSON (see :func:`write_output`)."""
+    return write_output(path, json.dumps(doc, indent=2) + "\n", flag)
+
+
+def write_axis_file(path: str | Path, tables: Mapping[str, Mapping[str, Any]],
+                    header: str = "") -> Path:
+    """Write ``tables`` to ``path`` (``--out``). :raises ConfigError: it cannot be written."""
+    return write_output(path, dumps(tables, header), "--out")

@@ -4,12 +4,17 @@ A candidate (the start gains with the searched ones set) is simulated on the pap
 trajectories (or the file's ``[trajectory]``) with their sensor noise, on the nominal
 model and on every corner of the uncertainty set (:mod:`~ehs_rt.commission.uncertainty`),
 by :class:`ehs_rt.sim.batch.BatchSim`. Its score is sqrt(RMS1 RMS2) of e1 (one RMS with a
-``[trajectory]``): of the worst corner (``objective = "worst"``) or of the nominal model.
-It counts only if it is smooth everywhere (ran to the end, no saturated command after
+``[trajectory]``) on the nominal model (``objective = "worst"``: of the worst corner). It
+counts only if it is smooth everywhere (ran to the end, no saturated command after
 ``saturation_after_s``, RMS of u[k] - u[k-1] after 1 s at most ``du_rms_max``), which
-Optuna sees as a constraint. The nominal model runs first: a candidate that is not smooth
-there fails at once, one whose nominal score is already no better than the best score
-so far is pruned (the worst corner can only be worse); the corners run after that.
+Optuna sees as a constraint, graded by how far from smooth it was. The nominal model and
+the hardest corner run first: a candidate that is not smooth there fails at once, one
+whose score is already no better than the best so far is pruned (the other corners can
+only make it worse); the other corners run after that.
+
+A new study starts with structured trials in this process (a screen of the predictor
+latency and the loop gains, then a step either side of the best of them in every searched
+gain); the sampler then runs the rest over ``[tune] workers`` processes sharing the study.
 
 The study lives in Optuna's storage: an SQLite file next to the output by default, so a
 second ``tune`` continues it; any RDB URL or ``journal:FILE`` (Optuna's journal storage)
@@ -231,7 +236,8 @@ class Objective:
                           first.sims + rest.sims, first.error or rest.error)
 
     def score(self, ev: Evaluation) -> float:
-        """The objective's value of a complete evaluation (inf if not smooth everywhere)."""
+        """The objective's value of a complete evaluation (:data:`INFEASIBLE` if it is not
+        smooth everywhere)."""
         if ev.error or not ev.smooth.all():
             return INFEASIBLE
         s = ev.scores()
