@@ -91,6 +91,8 @@ def discover() -> dict[str, list[type]]:
     from ehs_rt.reference import KINDS, make_reference
     from ehs_rt.runtime.settings import ALL_TABLES, settings_from_dict
     from ehs_rt.sim.config import axis_config
+    from ehs_rt.commission.experiment import identify_settings
+    from ehs_rt.commission.uncertainty import tune_settings
     from firmware_sim.config import load_emulator_config, load_plant_config
 
     doc: dict[str, Any] = {name: {} for name in ALL_TABLES if name != TRAJECTORY}
@@ -100,6 +102,8 @@ def discover() -> dict[str, list[type]]:
         axis_config({"model": {"spool_model": "second_order"}})  # [model]'s valve keys
         load_emulator_config(doc)
         load_plant_config(doc)
+        identify_settings(doc)
+        tune_settings(doc)
         for kind in KINDS:
             with contextlib.suppress(config_mod.ConfigError):  # csv: needs a file
                 make_reference({"kind": kind})

@@ -15,6 +15,7 @@ BENCHMARKS = {
     "loop": "ehs_rt.bench.loop",
     "jitter": "ehs_rt.bench.jitter",
     "plant": "firmware_sim.bench",
+    "sim": "ehs_rt.bench.sim",
 }
 
 

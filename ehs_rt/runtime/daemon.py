@@ -76,15 +76,18 @@ def control_setup(settings: DaemonSettings, controller: str = "cfvftc-adc",
 
 
 def build_loop(bus: Any, codecs: Any, validator: Any, settings: DaemonSettings,
-               setup: ControlSetup, *, sink: Any = None, **loop_options: Any) -> ControlLoop:
+               setup: ControlSetup, *, sink: Any = None, controller: Any = None,
+               **loop_options: Any) -> ControlLoop:
     """A ready-to-run loop on ``bus`` (the controller is built and its rate checked).
 
+    ``controller``: an object of the loop's ``Controller`` protocol to run instead of the
+    one ``setup.controller`` names (e.g. the identification experiment's).
     ``loop_options``: the keyword arguments of :class:`ControlLoop` (``extra_columns``,
     ``probe``, ``stats``, ``monotonic_ns``, ``sleep_until_ns``, ``on_cycle``, ...);
     ``valve_watchdog_s`` defaults to :func:`valve_watchdog_s` of the configuration."""
-    ctrl = make_controller(setup.controller, n_axes=1, T=settings.loop.period_s,
-                           model=setup.axis.model, gains=setup.axis.gains,
-                           valve=setup.axis.model_valve)
+    ctrl = controller if controller is not None else make_controller(
+        setup.controller, n_axes=1, T=settings.loop.period_s, model=setup.axis.model,
+        gains=setup.axis.gains, valve=setup.axis.model_valve)
     loop_options.setdefault("valve_watchdog_s", valve_watchdog_s(settings.raw))
     return ControlLoop(bus, codecs, validator, ctrl, setup.reference, settings,
                        setup.axis.model, sink=sink, **loop_options)
