@@ -20,25 +20,9 @@ from ehs_rt.physics.params import PlantParams
 from ehs_rt.runtime.recorder import Recorder
 from ehs_rt.runtime.supervisor import ControlWord, State
 
-#: the acceptance rig: away from the paper in every identified parameter; the nominal
-#: [model] is the paper's (the fit must not find it in [plant])
-RIG = """
-[plant]
-m = 46.0
-Ct = 2.03e-11
-kt = 8.7875e-08
-[valve]
-natural_frequency_hz = 170.0
-damping = 0.65
-[model]
-m = 40.0
-Ct = 7e-12
-kt = 9.25e-8
-natural_frequency_hz = 150.0
-damping = 0.7
-[emulator]
-latency_s = 5e-4
-"""
+#: the acceptance rig (examples/rig.toml): away from the paper in every identified
+#: parameter; its nominal [model] is the paper's (the fit must not find it in [plant])
+RIG = (Path(__file__).resolve().parents[1] / "examples" / "rig.toml").read_text()
 TRUE = {"m": 46.0, "kt": 8.7875e-8, "beta_e": 200e6, "Ct": 2.03e-11,
         "natural_frequency_hz": 170.0, "damping": 0.65, "latency_s": 5e-4}
 T = 1e-3

@@ -99,16 +99,21 @@ def test_bad_tune_tables_name_the_key(table, words):
 
 def test_bad_tune_input_exits_2_with_one_line(tmp_path, capsys):
     cfg = _axis_file(tmp_path, SMALL + "foo = 1\n")
-    assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t.toml")]) == 2
+    assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t.toml"),
+                 "--trials", "1"]) == 2
     assert "[tune] unknown key 'foo'" in _one_line(capsys)
-    cfg = _axis_file(tmp_path, SMALL.replace("mass = [1.0, 1.0]", "mass = [-1.0, 1.0]"))
-    assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t.toml")]) == 2
-    assert "[tune] mass = [-1, 1] is invalid" in _one_line(capsys)
+    negative = SMALL.replace("mass = [1.2, 1.2]", "mass = [-1.0, 1.2]")
+    assert negative != SMALL
+    cfg = _axis_file(tmp_path, negative)
+    assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t.toml"),
+                 "--trials", "1"]) == 2
+    assert "[tune] mass = [-1, 1.2] is invalid" in _one_line(capsys)
     cfg = _axis_file(tmp_path)
     assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t.toml"),
                  "--trials", "0"]) == 2
     assert _one_line(capsys).endswith("--trials = 0 is out of range; valid: >= 1 and <= 100000 trials")
-    assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "no" / "t.toml")]) == 2
+    assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "no" / "t.toml"),
+                 "--trials", "1"]) == 2
     assert "does not exist" in _one_line(capsys)
 
 
@@ -120,7 +125,7 @@ def test_bad_tune_input_exits_2_with_one_line(tmp_path, capsys):
 def test_a_storage_that_cannot_be_opened_exits_2_with_one_line(tmp_path, capsys, url, words):
     cfg = _axis_file(tmp_path)
     assert main(["tune", "--config", str(cfg), "--out", str(tmp_path / "t.toml"),
-                 "--storage", url]) == 2
+                 "--storage", url, "--trials", "1"]) == 2
     line = _one_line(capsys)
     assert line.startswith(f"ehs-rt tune: error: --storage {url!r} cannot be opened")
     assert words in line
@@ -239,7 +244,7 @@ def test_an_objective_sees_the_start_gains_limit_cycle_on_a_slow_valve():
 
 
 # ---- the acceptance ----------------------------------------------------------------------
-RIG = (Path(__file__).parent / "test_commission_identify.py").read_text().split('RIG = """')[1].split('"""')[0]
+RIG = (ROOT / "examples" / "rig.toml").read_text()
 
 
 @pytest.mark.slow
