@@ -5,6 +5,8 @@ away from the paper."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import io
 import json
 import os
@@ -235,10 +237,12 @@ def test_an_objective_sees_the_start_gains_limit_cycle_on_a_slow_valve():
                         "controller": {"latency": 5e-4}})
     s, ranges = tune_settings({})
     obj = Objective(axis, s, ranges)
-    ev = obj.nominal(axis.gains, stop_dead=False)
+    # the static-valve design (the shipped gains before the valve-aware controller)
+    static = replace(ControllerGains(), latency=axis.gains.latency)
+    ev = obj.nominal(static, stop_dead=False)
     assert not ev.smooth.all() and ev.violation(s.du_rms_max) > 0
     assert obj.score(ev) == 1.0  # INFEASIBLE
-    ev = obj.everywhere(apply(axis.gains, ROBUST))
+    ev = obj.everywhere(apply(static, ROBUST))
     assert ev.smooth.all() and ev.violation(s.du_rms_max) == 0.0
     assert obj.score(ev) == pytest.approx(float(np.sqrt(ev.rms[0, 0] * ev.rms[0, 1])))
 
@@ -268,6 +272,8 @@ def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, ca
         res = simulate("cfvftc-adc", case=case, latency=5e-4, config=true_rig, gains=gains)
         assert res.metrics["rms"] <= limit, (case, res.metrics["rms"])
         assert res.metrics["du_rms_after_1s"] <= 0.02
-        shipped = simulate("cfvftc-adc", case=case, latency=5e-4, config=true_rig)
-        assert shipped.metrics["du_rms_after_1s"] > 1.0  # the start gains limit-cycle there
+        # the static-valve design (the shipped gains before the valve-aware controller)
+        static = axis_config({**tomllib.loads(rig.read_text()), "model": {"spool_model": "ideal"}})
+        old = simulate("cfvftc-adc", case=case, latency=5e-4, config=static)
+        assert old.metrics["du_rms_after_1s"] > 1.0  # limit-cycles there
     assert seconds <= 180.0

@@ -336,7 +336,10 @@ class ControlLoop:
         self._t_cmd_ns = 0              #: when the last command went out
         # stalls (gaps between commands), faults and recoveries, for the run's summary
         self.stalls = StallTable(lp.stall_ms)
-        self._stall_ns = int(round(lp.stall_ms * 1e6))
+        # stall_ms is plant time: on the wall clock it is time_scale times longer (at time
+        # scale 100 every 100 ms period would otherwise be a "stall")
+        self._wall_per_plant = self.P / (self.T * 1e9)
+        self._stall_ns = int(round(lp.stall_ms * 1e6 * self._wall_per_plant))
         self._cmd_k = 0                 #: deadline index of the last command sent
         self._cmd_n = 0                 #: cycles run before it
         # the last two fresh positions [m] and their plant times [ns x time scale]
@@ -768,8 +771,8 @@ class ControlLoop:
         """The valve went longer than stall_ms without a command: into the stall table (from
         the control time of the last command before the gap, the row's t)."""
         t_s = (self._cmd_n if self._ref_by_cycles else self._cmd_k) * self.T
-        self.stalls.add(t_s, (t_cmd_ns - self._t_cmd_ns) * 1e-6, k - self._cmd_k - 1,
-                        self.cycles)
+        self.stalls.add(t_s, (t_cmd_ns - self._t_cmd_ns) * 1e-6 / self._wall_per_plant,
+                        k - self._cmd_k - 1, self.cycles)
 
     def _log_fault(self, k: int) -> None:
         """The supervisor latched a fault in this cycle: log it with the stall it follows."""
