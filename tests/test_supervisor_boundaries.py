@@ -207,3 +207,63 @@ def test_the_valve_counts_as_healthy_only_after_the_pulse_settled():
     sv.sensors(r + 4, True, True)
     sv.update(r + 4)
     assert sv.state == State.READY
+
+
+def _reset_to_active(sv: Supervisor, k: int) -> int:
+    """EStop RESET, then healthy cycles until ACTIVE again; returns the next cycle."""
+    sv.request_reset()
+    for k in range(k, k + 300):
+        sv.sensors(k, True, True)
+        if k % 10 == 0:
+            sv.valve_status(k, ValveState.DISABLED if sv.state != State.ACTIVE
+                            else ValveState.ACTIVE, 0)
+        sv.update(k)
+        sv.command(k)
+        if sv.state == State.ACTIVE:
+            return k + 1
+    raise AssertionError(f"not ACTIVE again: {sv.state.name}")
+
+
+def test_a_reset_clears_the_bucket_and_faults_are_counted():
+    sv, k = _active(e2e_budget=2)
+    sv.rejects(k, 3)
+    assert sv.fault == Fault.E2E_BUDGET and sv.reject_bucket > 2
+    sv.request_reset()
+    assert sv.update(k + 1) is False
+    assert (sv.state, sv.reject_bucket, sv.fault) == (State.READY, 0.0, Fault.NONE)
+    k = _reset_to_active(sv, k + 2)
+    sv.trip(Fault.ESTOP, k)
+    assert sv.fault_count == 2 and sv.last_fault == Fault.ESTOP
+
+
+def test_a_reset_request_outside_fault_is_dropped():
+    """A RESET while ACTIVE must not pre-acknowledge the next fault."""
+    sv, k = _active()
+    sv.request_reset()
+    sv.update(k)
+    sv.trip(Fault.STROKE_LIMIT, k + 1)
+    for i in range(2, 10):
+        assert sv.update(k + i) is False
+    assert sv.state == State.FAULT
+
+
+def test_ready_falls_back_to_init_without_going_active():
+    sv = Supervisor(SafetySettings(ready_cycles=2, max_missing=0, arm_cycles=3),
+                    LimitsSettings(), T)
+    sv.valve_status(10, ValveState.DISABLED, 0)
+    for k in range(11, 14):
+        sv.sensors(k, True, True)
+        assert sv.update(k) is False
+    assert sv.state == State.READY and sv.arm_left > 0  # arming
+    sv.sensors(14, False, True)
+    assert sv.update(14) is False
+    assert (sv.state, sv.arm_left) == (State.INIT, 0)
+
+
+def test_without_valve_status_required_the_valve_counts_as_healthy():
+    sv = Supervisor(SafetySettings(ready_cycles=2, require_valve_status=False),
+                    LimitsSettings(), T)
+    for k in range(1, 4):
+        sv.sensors(k, True, True)
+        sv.update(k)
+    assert sv.state == State.READY  # no Valve_Status ever seen
