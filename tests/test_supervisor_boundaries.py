@@ -13,11 +13,9 @@ from ehs_rt.runtime.supervisor import ControlWord, Fault, State, Supervisor, Val
 T = 1e-3
 
 
-def _active(**safety) -> tuple[Supervisor, int]:
-    """A supervisor taken to ACTIVE by healthy cycles; returns it and the next cycle."""
-    safety = {"ready_cycles": 5, "arm_cycles": 2, **safety}
-    sv = Supervisor(SafetySettings(**safety), LimitsSettings(), T)
-    for k in range(200):
+def _until_active(sv: Supervisor, k0: int) -> int:
+    """Healthy cycles from ``k0`` until ACTIVE; returns the next cycle."""
+    for k in range(k0, k0 + 300):
         sv.sensors(k, True, True)
         if k % 10 == 0:
             sv.valve_status(k, ValveState.DISABLED if sv.state != State.ACTIVE
@@ -25,8 +23,15 @@ def _active(**safety) -> tuple[Supervisor, int]:
         sv.update(k)
         sv.command(k)
         if sv.state == State.ACTIVE:
-            return sv, k + 1
+            return k + 1
     raise AssertionError(f"never ACTIVE: {sv.state.name}")
+
+
+def _active(**safety) -> tuple[Supervisor, int]:
+    """A supervisor taken to ACTIVE by healthy cycles; returns it and the next cycle."""
+    safety = {"ready_cycles": 5, "arm_cycles": 2, **safety}
+    sv = Supervisor(SafetySettings(**safety), LimitsSettings(), T)
+    return sv, _until_active(sv, 0)
 
 
 def test_only_active_makes_the_spool_setpoint_live():
@@ -130,13 +135,15 @@ def test_overrun_budget_consecutive_overruns_are_tolerated_one_more_trips():
     assert sv.fault == Fault.OVERRUN_BUDGET
 
 
-def test_valve_status_timeout_is_its_seconds_in_cycles():
-    """0.1 s at 1 ms: 100 cycles after the last Valve_Status is still fine, 101 trips."""
-    sv, k = _active(valve_status_timeout_s=0.1)
+@pytest.mark.parametrize("timeout_s, cycles", [(0.1, 100), (T, 1)])
+def test_valve_status_timeout_is_its_seconds_in_cycles(timeout_s, cycles):
+    """0.1 s at 1 ms: 100 cycles after the last Valve_Status is still fine, 101 trips;
+    a one-period timeout is one cycle."""
+    sv, k = _active(valve_status_timeout_s=timeout_s)
     sv.valve_status(k, ValveState.ACTIVE, 0)
-    sv.update(k + 100)
+    sv.update(k + cycles)
     assert sv.state == State.ACTIVE
-    sv.update(k + 101)
+    sv.update(k + cycles + 1)
     assert sv.fault == Fault.VALVE_FAULT
 
 
@@ -164,13 +171,10 @@ def test_ready_stays_ready_through_max_missing_cycles():
         sv.sensors(k, True, True)
         sv.update(k)
         k += 1
-    for i in range(3):
+    for i in range(4):  # three missing cycles are within the budget, the fourth is not
         sv.sensors(k + i, False, True)
         sv.update(k + i)
-        assert sv.state == State.READY, i
-    sv.sensors(k + 3, False, True)
-    sv.update(k + 3)
-    assert sv.state == State.INIT
+        assert sv.state == (State.READY if i < 3 else State.INIT), i
 
 
 def test_a_partly_drained_bucket_keeps_its_fraction():
@@ -179,15 +183,6 @@ def test_a_partly_drained_bucket_keeps_its_fraction():
     assert sv.reject_bucket == pytest.approx(0.75)
     sv.rejects(k + 1, 0)
     assert sv.reject_bucket == pytest.approx(0.5)
-
-
-def test_a_one_cycle_valve_status_timeout():
-    sv, k = _active(valve_status_timeout_s=T)
-    sv.valve_status(k, ValveState.ACTIVE, 0)
-    sv.update(k + 1)
-    assert sv.state == State.ACTIVE
-    sv.update(k + 2)
-    assert sv.fault == Fault.VALVE_FAULT
 
 
 def test_the_valve_counts_as_healthy_only_after_the_pulse_settled():
@@ -199,29 +194,11 @@ def test_the_valve_counts_as_healthy_only_after_the_pulse_settled():
         sv.command(k)
         k += 1
     r = sv.reset_cycle
-    sv.valve_status(r + 3, ValveState.DISABLED, 0)
-    sv.sensors(r + 3, True, True)
-    sv.update(r + 3)
-    assert sv.state == State.INIT
-    sv.valve_status(r + 4, ValveState.DISABLED, 0)
-    sv.sensors(r + 4, True, True)
-    sv.update(r + 4)
-    assert sv.state == State.READY
-
-
-def _reset_to_active(sv: Supervisor, k: int) -> int:
-    """EStop RESET, then healthy cycles until ACTIVE again; returns the next cycle."""
-    sv.request_reset()
-    for k in range(k, k + 300):
-        sv.sensors(k, True, True)
-        if k % 10 == 0:
-            sv.valve_status(k, ValveState.DISABLED if sv.state != State.ACTIVE
-                            else ValveState.ACTIVE, 0)
-        sv.update(k)
-        sv.command(k)
-        if sv.state == State.ACTIVE:
-            return k + 1
-    raise AssertionError(f"not ACTIVE again: {sv.state.name}")
+    for c, expect in ((r + 3, State.INIT), (r + 4, State.READY)):
+        sv.valve_status(c, ValveState.DISABLED, 0)
+        sv.sensors(c, True, True)
+        sv.update(c)
+        assert sv.state == expect, c - r
 
 
 def test_a_reset_clears_the_bucket_and_faults_are_counted():
@@ -231,7 +208,7 @@ def test_a_reset_clears_the_bucket_and_faults_are_counted():
     sv.request_reset()
     assert sv.update(k + 1) is False
     assert (sv.state, sv.reject_bucket, sv.fault) == (State.READY, 0.0, Fault.NONE)
-    k = _reset_to_active(sv, k + 2)
+    k = _until_active(sv, k + 2)
     sv.trip(Fault.ESTOP, k)
     assert sv.fault_count == 2 and sv.last_fault == Fault.ESTOP
 
