@@ -137,12 +137,9 @@ class FrameValidator:
         self.last_unknown_id = -1
 
     # -- the per-frame path ---------------------------------------------------------------
-    def feed(self, msg: can.Message, now: float, expected_counter: int | None = None
-             ) -> Codec | None:
-        """Validate and decode one received frame at time ``now`` (s, the caller's clock).
-
-        :returns: the codec (its ``values`` hold the frame) if accepted, else ``None``.
-        """
+    def _data_track(self, msg: can.Message):
+        """The track of a classic data frame with an expected 11-bit id, else None (an
+        unknown id or a wrong frame type, counted as such)."""
         t = self._tracks.get(msg.arbitration_id)
         if t is None or msg.is_extended_id:
             self.unknown_ids += 1
@@ -150,6 +147,17 @@ class FrameValidator:
             return None
         if msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
             self._reject(t, _FRAME)
+            return None
+        return t
+
+    def feed(self, msg: can.Message, now: float, expected_counter: int | None = None
+             ) -> Codec | None:
+        """Validate and decode one received frame at time ``now`` (s, the caller's clock).
+
+        :returns: the codec (its ``values`` hold the frame) if accepted, else ``None``.
+        """
+        t = self._data_track(msg)
+        if t is None:
             return None
         c = t.codec
         if expected_counter is not None:
@@ -195,13 +203,8 @@ class FrameValidator:
             accepted nor rejected; the caller uses none of it), False if it was rejected
             (counted by reason, as :meth:`feed` does) or its id is not expected.
         """
-        t = self._tracks.get(msg.arbitration_id)
-        if t is None or msg.is_extended_id:
-            self.unknown_ids += 1
-            self.last_unknown_id = msg.arbitration_id
-            return False
-        if msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
-            self._reject(t, _FRAME)
+        t = self._data_track(msg)
+        if t is None:
             return False
         r = t.codec.unpack(msg.data)  # any counter (base 0, span 255)
         if r:
