@@ -73,19 +73,20 @@ def plot_fit(series: Mapping[str, np.ndarray], out_dir: str | Path) -> list[Path
 
 def plot_tracking(runs: Sequence[tuple[str, int, np.ndarray, np.ndarray]],
                   out_dir: str | Path) -> list[Path]:
-    """``tune_case1.png``, ``tune_case2.png``: e1 [um] of each ``(label, case, t, e1)``."""
+    """``tune_case1.png``, ``tune_case2.png``: e1 [um] of each ``(label, case, t, e1)``,
+    one panel per label (a limit cycle would flatten the other's trace)."""
     d = _figure_dir(out_dir)
     written = []
     for case in sorted({r[1] for r in runs}):
-        plt, fig, ax = _axes(1)
-        for label, c, t, e1 in runs:
-            if c == case:
-                ax[0].plot(t, e1 * 1e6, lw=0.8, label=label)
-        ax[0].set_ylabel("e1 = x1 - x1d [um]")
-        ax[0].set_xlabel("t [s]")
-        ax[0].set_title(f"paper case {case} on the nominal model")
-        ax[0].grid(alpha=0.3)
-        ax[0].legend(fontsize=8)
+        mine = [r for r in runs if r[1] == case]
+        plt, fig, ax = _axes(len(mine))
+        for a, (label, _, t, e1) in zip(ax, mine):
+            a.plot(t, e1 * 1e6, lw=0.8)
+            a.set_ylabel("e1 [um]")
+            a.set_title(f"{label} gains, paper case {case} on the nominal model "
+                        f"(RMS {np.sqrt(np.mean(e1 * e1)):.3e} m)", fontsize=9)
+            a.grid(alpha=0.3)
+        ax[-1].set_xlabel("t [s]")
         fig.tight_layout()
         path = d / f"tune_case{case}.png"
         fig.savefig(path, dpi=110)
