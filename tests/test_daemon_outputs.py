@@ -20,23 +20,15 @@ import pytest
 from ehs_rt.outputs import write_json
 from ehs_rt.runtime.recorder import Recorder
 from ehs_rt.runtime.supervisor import ControlWord
+from test_daemon_run import RIG as RUN_RIG
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# `ehs-rt run` on a virtual channel whose other end is the scripted nodes in a thread of
-# the same process; at the end the last three control words the valve node received
-RIG = """
-import sys, can
-from ehs_rt.can import load_codecs
-from ehs_rt.runtime.responder import ScriptedNodes
-from ehs_rt.cli import main
-ch = sys.argv[1]
-nodes = ScriptedNodes(can.Bus(interface="virtual", channel=ch), load_codecs()).start()
-rc = main(["run", "-i", "virtual", "-c", ch] + sys.argv[2:])
-nodes.stop()
-print("last words", *[c[1] for c in nodes.commands[-3:]], flush=True)
-sys.exit(rc)
-"""
+# test_daemon_run's rig (`ehs-rt run` against the scripted nodes in the same process) that
+# also prints the last three control words the valve node received
+RIG = RUN_RIG.replace("nodes.stop()\n", "nodes.stop()\n"
+                      "print('last words', *[c[1] for c in nodes.commands[-3:]], flush=True)\n")
+assert RIG != RUN_RIG
 
 
 def _config(tmp_path: Path, extra: str = "") -> Path:
