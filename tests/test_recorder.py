@@ -161,13 +161,18 @@ def test_sigterm_handler_close_keeps_every_row(tmp_path: Path) -> None:
     np.testing.assert_array_equal(got["k"], np.arange(count))  # no gap, no duplicate
 
 
-def test_sigkill_leaves_a_readable_part_file(tmp_path: Path) -> None:
-    path = tmp_path / "crash.npz"
+def _killed_recording(path: Path, after_s: float) -> Path:
+    """A recording process to ``path`` killed with SIGKILL after ``after_s``: its .part."""
     proc = _spawn(path)
-    time.sleep(0.8)
+    time.sleep(after_s)
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=30)
-    part = path.with_name(path.name + ".part")
+    return path.with_name(path.name + ".part")
+
+
+def test_sigkill_leaves_a_readable_part_file(tmp_path: Path) -> None:
+    path = tmp_path / "crash.npz"
+    part = _killed_recording(path, after_s=0.8)
     got = Recorder.load(part)
     n = len(got["k"])
     assert n > 50
@@ -228,11 +233,7 @@ def test_a_second_run_keeps_the_first_recording_byte_for_byte(tmp_path: Path) ->
 
 def test_a_crash_part_is_kept_readable_and_unchanged(tmp_path: Path) -> None:
     path = tmp_path / "crash.csv"
-    proc = _spawn(path)
-    time.sleep(0.5)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.communicate(timeout=30)
-    part = tmp_path / "crash.csv.part"
+    part = _killed_recording(path, after_s=0.5)
     crashed = part.read_bytes()
     rec = _record(path, rows(50))
     assert rec.kept == [(part, tmp_path / "crash.1.csv.part")]
