@@ -22,8 +22,10 @@ IDEAL = ValveParams(spool_model="ideal")
 
 
 #: agreement bound of the two paths per controller (test_agreement_bound_still_pins_k3
-#: shows a 1e-7 relative change of k3 breaks it)
-TOL = {"cfvftc-adc": 1e-9, "cfvftc-dc": 1e-9, "cftc": 1e-9, "pid": 1e-9}
+#: shows a 1e-7 relative change of k3 breaks it). The proposed controller on the spool
+#: differentiates its inputs three times: rounding in the last bit of the 0.3 m position
+#: grows to ~2e-9 of the command over 1e4 steps (a k3 1e-7 off: 1.4e-8)
+TOL = {"cfvftc-adc": 4e-9, "cfvftc-dc": 1e-9, "cftc": 1e-9, "pid": 1e-9}
 
 
 @pytest.mark.parametrize("name, gains, n_steps",
@@ -82,7 +84,9 @@ def _agreement(name, gains, n_steps, k3_scale=1.0):
     for attr in ("x2_hat", "xe1_hat", "x3_hat", "xe2_hat", "alpha1", "alpha2", "e1", "xi1",
                  "xv_hat", "alpha3", "e4"):
         va, vb = getattr(a, attr), getattr(b, attr)
-        assert np.allclose(va, vb, rtol=tol, atol=tol * (np.max(np.abs(vb)) + 1e-30)), attr
+        # e4 = xv^ - alpha3f: a difference of two values of alpha3's size, rounded as those
+        size_of = b.alpha3 if attr == "e4" else vb
+        assert np.allclose(va, vb, rtol=tol, atol=tol * (np.max(np.abs(size_of)) + 1e-30)), attr
     # every column of the state, diagnostics included (the numpy step writes them as it goes),
     # relative to the column's size over the run
     scale = np.max(size, axis=0) + 1e-30

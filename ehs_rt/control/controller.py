@@ -160,7 +160,7 @@ class Controller:
         """One sample period: measurements in, ``self.u`` [V] out (saturated, in place).
 
         ``have_y`` / ``have_x3`` (bool (n_axes,), default all True): False makes that
-        observer predict without innovation for this period. Copies the inputs into the
+        observer predict with its last innovation held for this period. Copies the inputs into the
         input columns (one compiled call on the numba path), then steps.
         """
         hy = self._true if have_y is None else have_y

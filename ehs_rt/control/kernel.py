@@ -97,11 +97,22 @@ def cf_step(block):
         Bm = g[G_BM]
         theta1 = g[G_THETA1]
         first = s[S_FIRST] != 0.0
-        x3m = s[S_X3_IN] if have_x3 else s[S_X3H]
         if g[G_VELFREE] != 0.0:
-            ym = s[S_Y_IN] if have_y else s[S_X1H]
+            # the innovations, held without a sample: the position and x3 the law sees
+            # (estimate + innovation) stay continuous through a lost sample or a skipped
+            # deadline, and the observer keeps the correction that a steady innovation
+            # stands for (x2^ lags by l11 ey on a ramp): predicting without it drifts
+            # ~0.15 um a period, and the law's command filters differentiate (a step of
+            # the usual 0.3 um innovation kicks the command by volts)
+            if have_y:
+                s[S_EY] = s[S_Y_IN] - s[S_X1H]
+            if have_x3:
+                s[S_E3O] = s[S_X3_IN] - s[S_X3H]
+            ym = s[S_X1H] + s[S_EY]
+            x3m = s[S_X3H] + s[S_E3O]
             x2h = s[S_X2H]
         else:  # CFTC: backward difference of the measured position
+            x3m = s[S_X3_IN] if have_x3 else s[S_X3H]
             ym = s[S_Y_IN] if have_y else s[S_YM] + s[S_X2H] * T
             x2h = 0.0 if first else (ym - s[S_YM]) / T
             s[S_X2H] = x2h
@@ -196,9 +207,8 @@ def cf_step(block):
                 f2u = _valve_term(x3m, u, g)
                 if D > 0.0 and not first:  # the previous command holds the valve to t_k + D
                     f2u = lag * f2u_prev + (1.0 - lag) * f2u
-            ey = s[S_Y_IN] - s[S_X1H] if have_y else 0.0
-            e3o = s[S_X3_IN] - s[S_X3H] if have_x3 else 0.0
-            s[S_EY], s[S_E3O], s[S_F2U] = ey, e3o, f2u
+            ey, e3o = s[S_EY], s[S_E3O]
+            s[S_F2U] = f2u
             (s[S_X1H], s[S_X2H], s[S_XE1H], s[S_X3H], s[S_XE2H]) = aeso_advance(
                 s[S_X1H], s[S_X2H], s[S_XE1H], s[S_X3H], s[S_XE2H], ey, e3o, x3m, f2u,
                 w1, w2, Bm, theta1, T)

@@ -21,7 +21,7 @@ valve) is elementwise in both paths. The numba kernels index single columns and 
  S_X1D_IN, S_X1DD_IN,                     # inputs: x1d [m], x1d' [m/s]; law inputs from here
  S_F2UP,                                  # valve term f2 xv [m/s^3] over [t_k, t_k + D) (predictor)
  S_X1H, S_X3H, S_X2H, S_XE1H, S_XE2H,     # observer estimates (eq. 11, 14); its inputs from here
- S_EY, S_E3O,                             # innovations y - x1^, x3 - x3^ (0 without a sample)
+ S_EY, S_E3O,                             # innovations y - x1^, x3 - x3^ (held without a sample)
  S_GX2, S_GX3,                            # drifts x3 + f1 + xe1^, f3 + xe2^ (eq. 11, 14); law outputs
  S_F2U,                                   # f2 xv [m/s^3] as the valve delivers it over the period (5)
  S_A1F, S_A2F,                            # command filter outputs (eq. 21)

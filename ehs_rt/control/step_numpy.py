@@ -345,9 +345,11 @@ class NumpyStep:
                 np.copyto(self.uprev, self.u)
         p0, p1 = self.p
         ym, x3m, x2h, u = self.ym, self.x3m, self.x2h, self.u
-        if self.velfree:  # signals as used: the sample, or the estimate without one
+        if self.velfree:  # signals as used: estimate + innovation (held without a sample)
             sub(self.yx_in, self.x1h_x3h, p0)
-            mul(p0, self.have, self.inn)
+            sub(p0, self.inn, p1)
+            mul(p1, self.have, p1)
+            add(self.inn, p1, self.inn)
             add(self.x1h_x3h, self.inn, self.ym_x3m)
         else:  # CFTC: backward difference of the measured position
             self._position(x2h, first, r0, x2h)

@@ -10,7 +10,7 @@ time scale; the control law always steps with its nominal T):
    Setpoint frames are handled whenever they arrive; every frame goes through the CAN
    layer's validator (id, length, CRC, counter, range);
 3. supervisor checks and transitions, then one control step (a missing sample is
-   predicted without innovation, see :mod:`ehs_rt.runtime.supervisor`);
+   predicted with the last innovation held, see :mod:`ehs_rt.runtime.supervisor`);
 4. send Valve_Command(k) (the supervisor's command: the safe one from the cycle a fault
    is detected in); every ``status_every`` cycles Controller_Status and
    Controller_Estimates, every 100 ms the heartbeat;
@@ -213,6 +213,20 @@ class ChunkedReference:
         return float(self.x[j]), float(self.v[j])
 
 
+def interpolate_at(t: int, samples: list[tuple[float, int, int]]) -> float:
+    """The Lagrange polynomial through ``samples`` ((value, instant, cycle), distinct
+    instants in one unit, e.g. ns) evaluated at instant ``t``: a line through two, a
+    parabola through three."""
+    out = 0.0
+    for i, (v, ti, _) in enumerate(samples):
+        w = 1.0
+        for j, (_, tj, _) in enumerate(samples):
+            if j != i:
+                w *= (t - tj) / (ti - tj)
+        out += w * v
+    return out
+
+
 class ControlLoop:
     """One controller node on one bus: the cycle of docs/design.md around a controller.
 
@@ -310,6 +324,12 @@ class ControlLoop:
         self._sync_s_per_ns = 1e-9 / lp.time_scale
         self._sync_late_ns = 0          #: SYNC(k) handed to the bus at t_k + this
         self._sync_late_active_ns = 0   #: the same at the ACTIVE cycle (reference t = 0)
+        self._t_sample_ns = 0           #: SYNC(k)'s send instant [loop clock ns]
+        # the last samples (value, instant [loop clock ns], cycle), oldest first, that
+        # carry the position and x3 to the t_k grid (_samples_to_grid)
+        never = (0.0, 0, -(10**9))
+        self._y_hist: list[tuple[float, int, int]] = [never] * 3
+        self._x3_hist: list[tuple[float, int, int]] = [never] * 2
         # a plant that moves with the wall clock (reference_time = "deadline"): a skipped
         # deadline is a period the plant moved on; the controller runs a prediction-only
         # step for it, so its time base (observers, command filters, gain schedule) stays
@@ -596,6 +616,36 @@ class ControlLoop:
         x1d_ddot = (self._reference(k + 1)[1] - x1d_dot) / self.T
         self.rejoin.start(self._i_active(k), y, v, x1d, x1d_dot, x1d_ddot)
 
+    def _samples_to_grid(self, k: int) -> float:
+        """The sensors sampled dt after t_k (the SYNC's lateness, see "deadline time" in
+        __init__); the controller's discrete model lives on the t_k grid. t_k lies between
+        the last two sample instants, so the samples are interpolated to it: the position
+        through its last three samples (a parabola: it moves at up to 0.7 m/s and bends at
+        up to ~10 m/s^2), x3 through its last two (it moves with the spool, up to a few
+        hundred m/s^3). Each at its true instant: no estimate enters (the velocity estimate's
+        error, ~5e-4 m/s, times 100 us of lateness is 0.05 um of position, which the shipped
+        gains turn into ~0.5 V of command noise). Without the earlier samples (start, a lost
+        frame) the position goes back with the velocity estimate and x3 stays. Returns dt [s].
+        """
+        late = self._sync_late_ns
+        dt = late * self._sync_s_per_ns
+        t = self._t_sample_ns
+        grid = t - late
+        if self.y_cycle == k:
+            h = self._y_hist  # rows: (value, instant [ns], cycle), oldest first
+            h[0], h[1] = h[1], h[2]
+            h[2] = (self.y, t, k)
+            if k - h[0][2] <= 3:
+                self._y[0] = interpolate_at(grid, h)
+            else:
+                self._y[0] = self.y - dt * float(self.ctrl.x2_hat[0])
+        if self.p_cycle == k:
+            h = self._x3_hist
+            h[0], h[1] = h[1], (self.x3, t, k)
+            if k - h[0][2] <= 3:
+                self._x3[0] = interpolate_at(grid, h)
+        return dt
+
     def _skipped(self, first: int, missed: int) -> None:
         """The deadlines ``first .. first + missed - 1`` ran no cycle: for a plant that moved
         on meanwhile the controller is advanced over them (:meth:`_predict`)."""
@@ -653,7 +703,12 @@ class ControlLoop:
         if not self.cyclic:
             self._drain(k)
         self.c_sync.pack(k & 0xFF)
-        self._sync_late_ns = now() - deadline_ns  # the sample instant
+        t_sample = self._t_sample_ns = now()
+        self._sync_late_ns = t_sample - deadline_ns  # the sample instant
+        # stamped with it (a bus ignores a sent frame's timestamp): an in-process node
+        # samples at this very instant (SynchronousEmulatorBus), not at a second clock
+        # read a few us later that would be sample-time jitter no rig has
+        self.c_sync.msg.timestamp = t_sample * 1e-9
         self._tx(self.c_sync.msg)
         i = self._recent_i  # the counters of the last SYNCs sent (skipped deadlines send none)
         self._recent_syncs[i] = k & 0xFF
@@ -695,13 +750,8 @@ class ControlLoop:
             self._x3[0] = self.x3
             self._x1d[0] = x1d
             self._x1d_dot[0] = x1d_dot
-            if self._ref_at_sync:
-                # the sensors sampled dt after t_k; the controller's discrete model lives on
-                # the t_k grid, so the position goes to it with the velocity estimate
-                # (recorded and e1: the reference at the sample instant)
-                dt = self._sync_late_ns * self._sync_s_per_ns
-                self._y[0] = self.y - dt * float(self.ctrl.x2_hat[0])
-                x1d += dt * x1d_dot
+            if self._ref_at_sync:  # (recorded and e1: the reference at the sample instant)
+                x1d += self._samples_to_grid(k) * x1d_dot
             if self.cyclic:  # a fresh but already used sample is not an innovation
                 self._have_y[0] = self.y_cycle == k
                 self._have_x3[0] = self.p_cycle == k

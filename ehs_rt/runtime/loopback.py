@@ -106,10 +106,16 @@ class SynchronousEmulatorBus:
         self.bus = bus
         self.emulator = emulator
         self.now_s = now_s or time.monotonic  #: the loop's clock [s]
+        self.sync_id = emulator.sync_id
 
     def send(self, msg: Any, timeout: float | None = None) -> None:
-        # the instant the loop hands the frame over (a SYNC: the sensors' sample instant)
-        self.emulator.handle(msg, self.now_s())
+        # the instant the loop hands the frame over; a SYNC carries the loop's own reading
+        # of it in its timestamp (the sensors' sample instant, the one the loop corrects
+        # the position for): a clock read here, microseconds later and varying, would add
+        # sample-time jitter, 0.1-0.4 um of position noise at 0.1-0.4 m/s
+        stamp = msg.timestamp
+        self.emulator.handle(msg, stamp if stamp and msg.arbitration_id == self.sync_id
+                             else self.now_s())
 
     def recv(self, timeout: float | None = None) -> Any:
         return self.bus.recv(timeout)
