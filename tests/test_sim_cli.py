@@ -103,6 +103,8 @@ def test_bad_config_exits_2_naming_the_key(tmp_path, capsys, toml, words):
     (["--rate", "-3"], ["--rate", "valid"]),
     (["--duration", "-1"], ["--duration", "valid"]),
     (["--latency-us", "-5"], ["--latency-us", "valid"]),
+    (["--white-noise-um", "-0.1"], ["--white-noise-um", "-0.1", "0 to 1000 um"]),
+    (["--white-noise-um", "nan"], ["--white-noise-um", "nan", "0 to 1000 um"]),
     (["--config", "/nonexistent/axis.toml"], ["not found"]),
 ])
 def test_bad_options_exit_2(tmp_path, capsys, argv, words):
@@ -173,3 +175,22 @@ def test_numpy_path_without_numba_says_so_once():
     assert proc.stdout.strip() == "True True"
     assert proc.stderr.count("numba") >= 1
     assert proc.stderr.count("pure-numpy step") == 1
+
+
+def test_white_noise_is_a_sensors_and_is_reported(tmp_path, capsys):
+    """--white-noise-um adds seeded white noise to the paper's: the same run twice gives the
+    same figures, the JSON says how much, and the command feels it (the shipped gains turn
+    0.05 um into about half a volt of command noise: docs/control.md, "Sensor noise")."""
+    figures = []
+    for sigma in ("0", "0.05", "0.05"):
+        out = tmp_path / f"w{len(figures)}.json"
+        rc, _ = _run(["sim", "--case", "1", "--duration", "3", "--latency-us", "400",
+                      "--white-noise-um", sigma, "--json", str(out)], tmp_path, capsys)
+        assert rc == 0
+        figures.append(json.loads(out.read_text()))
+    quiet, noisy, again = figures
+    assert quiet["white_noise_m"] == 0.0 and noisy["white_noise_m"] == pytest.approx(5e-8)
+    assert noisy == again
+    assert quiet["du_rms_after_1s"] < 0.01
+    assert noisy["du_rms_after_1s"] > 10 * quiet["du_rms_after_1s"]
+    assert noisy["rms"] < 2 * quiet["rms"]  # the tracking barely notices

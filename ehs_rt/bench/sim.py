@@ -35,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--candidates", type=int, default=32, help="gain sets (default 32)")
     parser.add_argument("--corners", type=int, default=2, help="plants per gain set (default 2)")
     parser.add_argument("--threads", type=int, default=2, help="kernel calls in parallel (default 2)")
+    parser.add_argument("--substep-us", type=float, default=500.0, metavar="US",
+                        help="the plant's longest RK4 sub-step (default 500, as ehs-rt tune "
+                             "searches; ehs-rt sim integrates with 100)")
     parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
 
 
@@ -43,11 +46,14 @@ def run(args: argparse.Namespace) -> int:
         v = getattr(args, name)
         if not 1 <= v <= 4096:
             raise ConfigError(f"--{name} {v!r} is invalid; valid: 1 to 4096")
+    if not 1.0 <= args.substep_us <= 1000.0:
+        raise ConfigError(f"--substep-us {args.substep_us!r} is invalid; valid: 1 to 1000 us")
     axis = axis_config({})
     corners = [Corner(f"mass x{f:g}", dataclasses.replace(axis.plant, m=axis.plant.m * f),
                       axis.valve, LATENCY_S, axis.disturbance)
                for f in np.linspace(1.0, 1.2, args.corners)]
-    batch = BatchSim("cfvftc-adc", axis.model, axis.model_valve, corners, case=1)
+    batch = BatchSim("cfvftc-adc", axis.model, axis.model_valve, corners, case=1,
+                     max_substep=args.substep_us * 1e-6)
     gains = [dataclasses.replace(axis.gains, k1=axis.gains.k1 * f)
              for f in np.linspace(0.8, 1.2, args.candidates)]
     batch.run(gains[:1])  # load (or compile) the kernel
@@ -59,10 +65,12 @@ def run(args: argparse.Namespace) -> int:
     out = {"sims": res.sims, "seconds": wall, "sims_per_s": res.sims / wall,
            "ms_per_sim_per_thread": 1e3 * wall * args.threads / res.sims,
            "threads": args.threads, "candidates": args.candidates, "corners": args.corners,
+           "substep_us": args.substep_us,
            "single_loop_s": single.loop_s, "single_sims_per_s": 1.0 / single.loop_s,
            "load_average_1min": load}
     print(f"batched sim: {res.sims} runs of 20 s case 1 at 1 kHz ({args.candidates} gain sets x "
-          f"{args.corners} plants) in {wall:.2f} s on {args.threads} thread(s): "
+          f"{args.corners} plants, RK4 sub-steps <= {args.substep_us:g} us) in {wall:.2f} s on "
+          f"{args.threads} thread(s): "
           f"{out['sims_per_s']:.1f} sims/s ({out['ms_per_sim_per_thread']:.1f} ms a run per thread)")
     print(f"one run through the single-axis loop (simulate): {single.loop_s * 1e3:.1f} ms "
           f"({out['single_sims_per_s']:.1f} sims/s); load average {load:.2f}")

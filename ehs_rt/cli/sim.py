@@ -6,6 +6,7 @@ Examples:
   ehs-rt sim --case 1 --gains paper --latency-us 400        # the paper's gains on the bus
   ehs-rt sim --config examples/axis.toml --plot out/sim
   ehs-rt sim --case 1 --config ideal.toml      # ideal.toml: [valve] spool_model = "ideal"
+  ehs-rt sim --case 1 --latency-us 400 --white-noise-um 0.05   # and a sensor's noise
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gains", choices=("default", "paper"), default="default",
                    help="base gains: shipped latency-robust defaults or the paper's (default default)")
     p.add_argument("--no-noise", action="store_true", help="no position-sensor noise")
+    p.add_argument("--white-noise-um", type=float, default=0.0, metavar="SIGMA",
+                   help="white position noise of SIGMA um (standard deviation) on top of the "
+                        "paper's: a real sensor's (default 0)")
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON")
     p.add_argument("--plot", metavar="DIR", help="write PNGs: tracking, e1, estimates, u")
     p.set_defaults(func=run)
@@ -53,11 +57,13 @@ def run(args: argparse.Namespace) -> int:
     cfg = axis_config(raw, Path(args.config).parent if args.config else None, args.gains)
     t0 = time.perf_counter()
     res = simulate(args.controller, case=args.case, rate=args.rate, duration=args.duration,
-                   latency=args.latency_us * 1e-6, config=cfg, noise=not args.no_noise)
+                   latency=args.latency_us * 1e-6, config=cfg, noise=not args.no_noise,
+                   white_noise_m=args.white_noise_um * 1e-6)
     wall = time.perf_counter() - t0
     m = res.metrics
     print(f"{res.controller}  case {res.case}  {res.rate_hz:g} Hz  {res.duration_s:g} s  "
-          f"latency {args.latency_us:g} us  gains {args.gains}")
+          f"latency {args.latency_us:g} us  gains {args.gains}"
+          + (f"  white noise {args.white_noise_um:g} um" if args.white_noise_um else ""))
     for key in ("mean", "median", "rms", "max_abs", "rms_after_3s"):
         print(f"  {key:<13} {m[key]: .4e} m" if m[key] == m[key] else f"  {key:<13} -")
     print(f"  {'du_rms':<13} {m['du_rms']: .4e} V    after 1 s {m['du_rms_after_1s']: .4e} V    "

@@ -130,7 +130,8 @@ class Objective:
         self._order = sorted(range(len(self.scenarios)),
                              key=lambda j: self.scenarios[j].duration or DEFAULT_DURATION[
                                  self.scenarios[j].case])
-        kw = dict(saturation_after_s=settings.saturation_after_s)
+        kw = dict(saturation_after_s=settings.saturation_after_s,
+                  max_substep=settings.plant_substep_s)
         first = self.corners[:FIRST_PLANTS]
         self._nominal = [BatchSim(controller, axis.model, axis.model_valve, first,
                                   sc.case, duration=sc.duration, reference=sc.reference, **kw)

@@ -69,6 +69,10 @@ class TuneSettings:
                            doc="score of the nominal model, or of the worst corner")
     du_rms_max: float = param(0.02, "V", gt=0, doc="smooth: RMS of u[k] - u[k-1] after 1 s at most")
     saturation_after_s: float = param(0.5, "s", ge=0, doc="smooth: no saturated command after")
+    plant_substep_s: float = param(5e-4, "s", gt=0, le=1e-3,
+                                   doc="the plant's longest RK4 sub-step in the search (ehs-rt "
+                                       "sim: 1e-4 s; 5e-4 s moves a smooth run's RMS by ~1e-6 "
+                                       "of it at twice the speed)")
     span: float = param(4.0, "", gt=1, le=1000, doc="default range: start / span .. start * span")
     spool_frequency: tuple = param((0.7, 1.3), "x nominal", doc="spool natural frequency range")
     latency: tuple = param((0.5, 1.5), "x nominal", doc="latency range")

@@ -82,7 +82,8 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
              duration: float | None = None, latency: float = 0.0,
              config: AxisConfig | None = None, gains: ControllerGains | None = None,
              reference: Reference | None = None, noise: bool = True,
-             backend: str = "auto", python_loop: bool = False) -> SimResult:
+             backend: str = "auto", python_loop: bool = False,
+             white_noise_m: float = 0.0) -> SimResult:
     """Simulate ``controller`` tracking paper ``case`` (or the config's trajectory).
 
     :param rate: controller sample rate [Hz]. :param duration: [s], default 20 (case 1)
@@ -90,6 +91,8 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     :param gains: overrides ``config.gains``. :param reference: overrides the trajectory.
     :param backend: "auto"/"numba" run the compiled loop, "numpy" the Python loop.
     :param python_loop: run the Python loop whatever the backend (to check the compiled one).
+    :param white_noise_m: standard deviation [m] of white position noise added to the
+        paper's (seeded: every run the same), as a real LVDT has.
     :raises ConfigError: for bad values (naming the option and what is valid).
     """
     if case not in (1, 2):
@@ -99,6 +102,9 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     duration = DEFAULT_DURATION[case] if duration is None else duration
     if not (np.isfinite(duration) and 0.0 < duration <= 3600.0):
         raise ConfigError(f"--duration {duration!r} s is invalid; valid: > 0 and <= 3600 s")
+    if not (np.isfinite(white_noise_m) and 0.0 <= white_noise_m <= 1e-3):
+        raise ConfigError(f"--white-noise-um {white_noise_m * 1e6:g} is invalid; valid: 0 to "
+                          "1000 um")
     if not (np.isfinite(latency) and 0.0 <= latency <= 0.1):
         raise ConfigError(f"--latency-us {latency * 1e6:g} is invalid; valid: 0 to 100000 us")
     config = config if config is not None else axis_config({})
@@ -114,6 +120,8 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     x1d = np.ascontiguousarray(x1d, dtype=float)
     x1d_dot = np.ascontiguousarray(x1d_dot, dtype=float)
     nz = noise_signal(case, t, noise)
+    if white_noise_m > 0.0:
+        nz += white_noise_m * np.random.default_rng(0).standard_normal(n_steps)
     x0 = np.zeros((1, 3))
     x0[0, 0] = x1d[0]
     plant.reset(x0)
@@ -136,4 +144,5 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     res.metrics = tracking_metrics(t, e1)
     res.metrics.update(limit_cycle_index(rec[:, 0, R_U], config.model.u_max, t))
     res.metrics["finite"] = bool(np.all(np.isfinite(rec)))
+    res.metrics["white_noise_m"] = white_noise_m
     return res
