@@ -198,6 +198,11 @@ def test_a_study_made_for_another_objective_is_refused(tmp_path, capsys):
     assert "study 'ehs-rt-tune'" in line and "another axis or [tune] setting" in line
     assert main(["tune", "--config", str(other), "--out", str(out), "--trials", "2",
                  "--study", "second", "--quiet"]) == 0
+    capsys.readouterr()
+    noisy = _axis_file(tmp_path, SMALL + "white_noise_m = 5e-8\n", "noisy.toml")
+    assert main(["tune", "--config", str(noisy), "--out", str(out), "--trials", "2",
+                 "--quiet"]) == 2
+    assert "another axis or [tune] setting" in _one_line(capsys)  # the noise is in it too
 
 
 @pytest.mark.slow

@@ -104,3 +104,16 @@ def test_bench_sim_refuses_a_bad_count(capsys):
     assert main(["bench", "sim", "--candidates", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--candidates 0" in err[0] and "1 to 4096" in err[0]
+
+
+def test_a_batch_with_white_noise_is_simulate_with_it():
+    """The sensor noise of the search ([tune] white_noise_m) is the same seeded noise as
+    ehs-rt sim --white-noise-um, so their figures agree run for run."""
+    corner = _corner("c", 0.5e-3)
+    res = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner], case=1, duration=3.0,
+                   white_noise_m=5e-8).run([SMOOTH])
+    cfg = dataclasses.replace(AXIS, plant=corner.plant, valve=corner.valve)
+    ref = simulate("cfvftc-adc", case=1, duration=3.0, latency=corner.latency, config=cfg,
+                   gains=SMOOTH, white_noise_m=5e-8)
+    assert res.du_rms_after_1s[0, 0] == pytest.approx(ref.metrics["du_rms_after_1s"], rel=1e-12)
+    assert res.du_rms_after_1s[0, 0] > 0.02  # the noise reached the command (quiet: 3e-4 V)

@@ -131,7 +131,7 @@ class Objective:
                              key=lambda j: self.scenarios[j].duration or DEFAULT_DURATION[
                                  self.scenarios[j].case])
         kw = dict(saturation_after_s=settings.saturation_after_s,
-                  max_substep=settings.plant_substep_s)
+                  max_substep=settings.plant_substep_s, white_noise_m=settings.white_noise_m)
         first = self.corners[:FIRST_PLANTS]
         self._nominal = [BatchSim(controller, axis.model, axis.model_valve, first,
                                   sc.case, duration=sc.duration, reference=sc.reference, **kw)
@@ -143,14 +143,15 @@ class Objective:
 
     def fingerprint(self) -> str:
         """What the scores mean: nominal model and valve, corners, scenarios, search space,
-        start gains, smoothness rule (a hash)."""
+        start gains, smoothness rule, sensor noise, plant sub-step (a hash)."""
         doc = {"model": asdict(self.axis.model), "valve": self.axis.model_valve.as_dict(),
                "corners": [(c.name, asdict(c.plant), c.valve.as_dict(), c.latency,
                             asdict(c.disturbance)) for c in self.corners],
                "scenarios": [(s.name, s.case, s.duration) for s in self.scenarios],
                "space": self.space, "start": asdict(self.start),
                "smooth": (self.settings.du_rms_max, self.settings.saturation_after_s),
-               "objective": self.settings.objective}
+               "objective": self.settings.objective,
+               "sensor": (self.settings.white_noise_m, self.settings.plant_substep_s)}
         return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     def gains(self, values: dict[str, float]) -> ControllerGains:

@@ -69,6 +69,9 @@ class TuneSettings:
                            doc="score of the nominal model, or of the worst corner")
     du_rms_max: float = param(0.02, "V", gt=0, doc="smooth: RMS of u[k] - u[k-1] after 1 s at most")
     saturation_after_s: float = param(0.5, "s", ge=0, doc="smooth: no saturated command after")
+    white_noise_m: float = param(0.0, "m", ge=0, le=1e-3,
+                                 doc="the sensor's white position noise in the search (the "
+                                     "paper's smooth noise alone: 0; ehs-rt sim --white-noise-um)")
     plant_substep_s: float = param(5e-4, "s", gt=0, le=1e-3,
                                    doc="the plant's longest RK4 sub-step in the search (ehs-rt "
                                        "sim: 1e-4 s; 5e-4 s moves a smooth run's RMS by ~1e-6 "

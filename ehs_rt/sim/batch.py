@@ -177,7 +177,8 @@ class BatchSim:
                  corners: Sequence[Corner], case: int = 1, rate: float = 1000.0,
                  duration: float | None = None, reference: Reference | None = None,
                  noise: bool = True, saturation_after_s: float = 0.5,
-                 du_after_s: float = 1.0, max_substep: float = 1e-4) -> None:
+                 du_after_s: float = 1.0, max_substep: float = 1e-4,
+                 white_noise_m: float = 0.0) -> None:
         if not corners:
             raise ConfigError("a batch needs at least one corner")
         self.controller = controller
@@ -193,7 +194,7 @@ class BatchSim:
         x1d, x1d_dot = ref.sample(t)
         self.x1d = np.ascontiguousarray(x1d, dtype=float)
         self.x1d_dot = np.ascontiguousarray(x1d_dot, dtype=float)
-        self.noise = np.ascontiguousarray(noise_signal(case, t, noise))
+        self.noise = np.ascontiguousarray(noise_signal(case, t, noise, white_noise_m))
         self.k_sat = int(math.ceil(saturation_after_s * rate - 1e-9))
         self.k_du = int(math.ceil(du_after_s * rate - 1e-9))
         self.max_substep = max_substep

@@ -71,11 +71,15 @@ def _warm_up(args: tuple, n: int, r: float) -> None:
              n, r, np.zeros((1, x.shape[0], NREC)))
 
 
-def noise_signal(case: int, t: np.ndarray, enabled: bool = True) -> np.ndarray:
-    """The paper's position-sensor noise [m] of ``case`` at the times t (zeros if disabled)."""
-    if not enabled:
-        return np.zeros_like(t)
-    return np.fromiter((paper_noise(case, float(tk)) for tk in t), float, t.size)
+def noise_signal(case: int, t: np.ndarray, enabled: bool = True,
+                 white_m: float = 0.0) -> np.ndarray:
+    """The paper's position-sensor noise [m] of ``case`` at the times t (zeros if disabled),
+    plus white noise of standard deviation ``white_m`` [m] (seeded: the same every call)."""
+    out = (np.fromiter((paper_noise(case, float(tk)) for tk in t), float, t.size) if enabled
+           else np.zeros_like(t))
+    if white_m > 0.0:
+        out += white_m * np.random.default_rng(0).standard_normal(t.size)
+    return out
 
 
 def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0,
@@ -119,9 +123,7 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     x1d, x1d_dot = ref.sample(t)
     x1d = np.ascontiguousarray(x1d, dtype=float)
     x1d_dot = np.ascontiguousarray(x1d_dot, dtype=float)
-    nz = noise_signal(case, t, noise)
-    if white_noise_m > 0.0:
-        nz += white_noise_m * np.random.default_rng(0).standard_normal(n_steps)
+    nz = noise_signal(case, t, noise, white_noise_m)
     x0 = np.zeros((1, 3))
     x0[0, 0] = x1d[0]
     plant.reset(x0)
