@@ -212,6 +212,11 @@ class Emulator:
         part of it, nor are the wall-clock timers that follow (in real time the valve
         node's 100 Hz Valve_Status, the heartbeats: other nodes' own schedules)."""
         self.stats.frames_in += 1
+        if now > self.valve.watchdog_deadline():
+            # the valve's watchdog ran out before this frame came (its node was silent
+            # that long: a stalled driver, a synchronous bus): it fires first, at its
+            # deadline, as the valve's own timer would; a late command does not save it
+            self.tick(now)
         fid = msg.arbitration_id
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
             if fid in self.rx_ids:

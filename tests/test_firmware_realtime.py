@@ -71,6 +71,24 @@ def test_realtime_watchdog_fires_after_10_ms_and_latches(rig):
     assert emu.valve.state == DeviceState.ACTIVE
 
 
+def test_a_command_after_the_watchdog_ran_out_does_not_save_it(rig):
+    """Nothing reached the valve node for 30 ms (its timers are served on the next frame,
+    as with a synchronous bus): the watchdog fired at its deadline, before the late command
+    that arrives then, which a faulted valve does not follow."""
+    emu, ctl = rig(valve=ValveConfig(failsafe_pct=-3.0))
+    now = 5.0
+    for k in range(10):
+        emu.handle(ctl.sync_message(k), now)
+        emu.handle(ctl.command_message(7, 25.0, counter=k), now + 3e-4)
+        now += 1e-3
+    last = now - 1e-3 + 3e-4
+    emu.handle(ctl.command_message(7, 25.0, counter=10), last + 0.030)
+    assert emu.valve.state == DeviceState.FAULT_DISABLED
+    assert emu.valve.fault_code == FaultCode.COMMAND_WATCHDOG
+    emu.tick(last + 0.035)
+    assert emu.hydraulics.spool_pct == pytest.approx(-3.0, abs=1e-3)  # the fail-safe
+
+
 def test_valve_status_100_hz_and_heartbeats_10_hz_of_wall_clock(rig):
     emu, ctl = rig()
     emu.handle(ctl.sync_message(0), 0.0)

@@ -112,7 +112,9 @@ def test_auto_reset_recovers_bumplessly_within_the_documented_cycles(at):
     # trajectory's, not the start's 0
     assert abs(res.data["x1d_dot"][again]) > 0.1
     e1 = (res.data["x1"] - res.data["x1d"])[again:]
-    assert np.max(np.abs(e1[:400])) < 1.5e-4 and np.max(np.abs(e1[400:])) < 2e-5
+    # the valve closed at its watchdog's deadline, 10 ms into the stall: at 0.7 m/s
+    # ("fast") the return starts ~0.2 mm off, and rejoins within 0.4 s
+    assert np.max(np.abs(e1[:400])) < 2.5e-4 and np.max(np.abs(e1[400:])) < 2e-5
     assert any(line.startswith("recovered from VALVE_FAULT / COMMAND_WATCHDOG after a "
                                "22.0 ms stall") for line in lines), lines
 
