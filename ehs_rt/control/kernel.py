@@ -105,11 +105,15 @@ def cf_step(block):
             # ~0.15 um a period, and the law's command filters differentiate (a step of
             # the usual 0.3 um innovation kicks the command by volts)
             if have_y:
-                s[S_EY] = s[S_Y_IN] - s[S_X1H]
+                ym = s[S_Y_IN]
+                s[S_EY] = ym - s[S_X1H]
+            else:
+                ym = s[S_X1H] + s[S_EY]
             if have_x3:
-                s[S_E3O] = s[S_X3_IN] - s[S_X3H]
-            ym = s[S_X1H] + s[S_EY]
-            x3m = s[S_X3H] + s[S_E3O]
+                x3m = s[S_X3_IN]
+                s[S_E3O] = x3m - s[S_X3H]
+            else:
+                x3m = s[S_X3H] + s[S_E3O]
             x2h = s[S_X2H]
         else:  # CFTC: backward difference of the measured position
             x3m = s[S_X3_IN] if have_x3 else s[S_X3H]
