@@ -258,7 +258,7 @@ def plot_report(report: dict[str, Any], stats: LoopStats, path: Path) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from ehs_rt.cli.plot import hist_panel
+    from ehs_rt.plotstyle import hist_panel
 
     fig, axes = plt.subplots(2, 1, figsize=(9, 6.5))
     h = stats.hist["wake_late_us"]
