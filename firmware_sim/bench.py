@@ -103,7 +103,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="time a fixed reference workload instead of the emulator, on the "
                         "same schedule (inline or back-to-back): the machine's share")
     parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
-    from ehs_rt.runtime.rt import add_rt_arguments
+    from ehs_rt.timing.rt import add_rt_arguments
     add_rt_arguments(parser)
 
 
@@ -112,8 +112,8 @@ def run(args: argparse.Namespace) -> int:
 
     from ehs_rt.can import load_codecs
     from ehs_rt.config import ConfigError
-    from ehs_rt.runtime.clock import monotonic_ns, sleep_until_ns
-    from ehs_rt.runtime.rt import apply_rt, reset_rt, rt_options_from_args, rt_section, rt_state
+    from ehs_rt.timing.clock import monotonic_ns, sleep_until_ns
+    from ehs_rt.timing.rt import apply_rt, reset_rt, rt_options_from_args, rt_section, rt_state
     from firmware_sim.config import EmulatorConfig, ValveConfig
     from firmware_sim.emulator import Emulator
 
@@ -148,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         cmd.values[i_sp] = 5.0 * math.sin(2 * math.pi * 0.5 * k * period)
         cmd.pack(k)
 
-    from ehs_rt.runtime.stats import Histogram
+    from ehs_rt.timing.histogram import Histogram
     ref = Histogram(hi_us=10_000.0, bin_us=1.0)
     clock = time.perf_counter_ns
     reference_work()

@@ -44,7 +44,7 @@ spool position, frames in/out, rejected frames, the emulator's work per SYNC
 def build_parser() -> argparse.ArgumentParser:
     from ehs_rt.can import add_bus_arguments
     from ehs_rt.usage import OneLineParser
-    from ehs_rt.runtime.rt import add_rt_arguments
+    from ehs_rt.timing.rt import add_rt_arguments
 
     p = OneLineParser(
         prog="ehs-plant",
@@ -102,7 +102,7 @@ def _config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from ehs_rt.can import bus_from_args, check_bus_load, effective_bitrate, load_codecs
-    from ehs_rt.runtime.rt import apply_rt, rt_options_from_args, rt_section
+    from ehs_rt.timing.rt import apply_rt, rt_options_from_args, rt_section
     from firmware_sim.emulator import CODEC_NEEDS, RX_NAMES, Emulator
 
     cfg, plant, dist, faults = _config(args)

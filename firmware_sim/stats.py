@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from ehs_rt._jit import njit
-from ehs_rt.runtime.stats import _N_ACC, Histogram, _add, bin_edges
+from ehs_rt.timing.histogram import N_ACC, Histogram, add_sample, bin_edges
 
 _HI_US, _BIN_US = 10_000.0, 1.0
 
@@ -16,8 +16,8 @@ _HI_US, _BIN_US = 10_000.0, 1.0
 def _add_work(counts: np.ndarray, edges: np.ndarray, acc: np.ndarray, wall_us: float,
               cpu_us: float) -> None:
     """One SYNC's work into both histograms (rows 0 wall, 1 CPU) in one kernel call."""
-    _add(counts[0], edges[0], acc[0], wall_us)
-    _add(counts[1], edges[1], acc[1], cpu_us)
+    add_sample(counts[0], edges[0], acc[0], wall_us)
+    add_sample(counts[1], edges[1], acc[1], cpu_us)
 
 
 class EmulatorStats:
@@ -40,7 +40,7 @@ class EmulatorStats:
         n = len(bin_edges(_HI_US, _BIN_US))
         self._counts = np.zeros((2, n), np.int64)
         self._edges = np.zeros((2, n))
-        self._acc = np.zeros((2, _N_ACC))
+        self._acc = np.zeros((2, N_ACC))
         rows = [dict(counts=self._counts[i], edges=self._edges[i], acc=self._acc[i]) for i in (0, 1)]
         #: emulator work per SYNC [us]: integrate + sample + pack + send
         self.work = Histogram(hi_us=_HI_US, bin_us=_BIN_US, **rows[0])

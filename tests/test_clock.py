@@ -7,8 +7,8 @@ import time
 
 import pytest
 
-from ehs_rt.runtime import clock
-from ehs_rt.runtime.clock import monotonic_ns, next_deadline, sleep_until_ns
+from ehs_rt.timing import clock
+from ehs_rt.timing.clock import monotonic_ns, next_deadline, sleep_until_ns
 
 MS = 1_000_000
 #: the clock itself can only be tested on the real clock

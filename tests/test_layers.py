@@ -36,8 +36,8 @@ def test_lint_imports_passes():
     res = _lint(PYPROJECT)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "0 broken" in res.stdout
-    # the contracts of the layer table (physics/control, CAN, emulator, runtime, CLI)
-    assert len(_contracts()) == 5
+    # the contracts of the layer table (physics/control, timing, CAN, emulator, runtime, CLI)
+    assert len(_contracts()) == 6
 
 
 def test_contracts_break_without_their_known_violations(tmp_path):

@@ -35,7 +35,8 @@ def test_bench_loop_survives_a_wake_up_a_period_late(monkeypatch, tmp_path):
     """On a machine that freezes, a wake-up can come a period or more late; the loop then
     runs that cycle as a later one (a later SYNC counter). The bench's answers follow the
     SYNC counter, so the loop still gets its own samples and stays ACTIVE."""
-    from ehs_rt.runtime import clock, loop as loop_mod
+    from ehs_rt.runtime import loop as loop_mod
+    from ehs_rt.timing import clock
 
     calls = {"n": 0}
 

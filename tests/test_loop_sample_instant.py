@@ -16,7 +16,7 @@ import pytest
 from ehs_rt.control import make_controller
 from ehs_rt.control.state import S_E3O, S_EY, S_X1H, S_YM
 from ehs_rt.physics.valve import ValveParams
-from ehs_rt.runtime.clock import VirtualClock
+from ehs_rt.timing.clock import VirtualClock
 from ehs_rt.runtime.loop import interpolate_at
 from ehs_rt.runtime.loopback import run_loopback
 from ehs_rt.runtime.supervisor import State

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ehs_rt.control import make_controller
-from ehs_rt.runtime.clock import monotonic_ns
+from ehs_rt.timing.clock import monotonic_ns
 from ehs_rt.runtime.responder import ScriptedRig
 from ehs_rt.runtime.stats import SERIES
 from ehs_rt.runtime.supervisor import State
@@ -104,7 +104,8 @@ def test_slow_steps_are_counted_and_skipped_without_a_burst():
 def test_the_loop_wakes_with_the_configured_spin(monkeypatch):
     """[loop] spin_us reaches every deadline sleep of the loop (the knob that trades CPU
     for wake-up precision on hosts with late timer wake-ups)."""
-    from ehs_rt.runtime import clock, loop as loop_mod
+    from ehs_rt.runtime import loop as loop_mod
+    from ehs_rt.timing import clock
 
     spins = []
 

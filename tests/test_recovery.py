@@ -3,7 +3,7 @@ lockstep rides any stall, a real-time stall past the valve's watchdog is a fault
 names it, ``[safety] auto_reset`` brings the loop back bumplessly within the documented
 cycles, at most ``auto_reset_per_minute`` times.
 
-The clock is :class:`ehs_rt.runtime.clock.VirtualClock` handed to the loop (no module is
+The clock is :class:`ehs_rt.timing.clock.VirtualClock` handed to the loop (no module is
 patched): every reading costs 1 us, every wake-up lands 0-150 us after its deadline, and
 a test's ``on_cycle`` hook advances it to stall the process after a given cycle.
 """
@@ -16,7 +16,7 @@ import re
 import numpy as np
 import pytest
 
-from ehs_rt.runtime.clock import VirtualClock
+from ehs_rt.timing.clock import VirtualClock
 from ehs_rt.runtime.daemon import summary_text
 from ehs_rt.runtime.loopback import run_loopback
 from ehs_rt.runtime.supervisor import State

@@ -16,12 +16,12 @@ import threading
 import pytest
 
 from ehs_rt.config import ConfigError
-from ehs_rt.runtime.rt import (RtError, RtOptions, add_rt_arguments, apply_rt, rt_options_from_args,
+from ehs_rt.timing.rt import (RtError, RtOptions, add_rt_arguments, apply_rt, rt_options_from_args,
                                rt_section, rt_state)
 
 _PROBE = textwrap.dedent("""
     import json, sys
-    from ehs_rt.runtime.rt import RtError, RtOptions, apply_rt, rt_state
+    from ehs_rt.timing.rt import RtError, RtOptions, apply_rt, rt_state
     opts = RtOptions(**json.loads(sys.argv[1]))
     try:
         applied = apply_rt(opts)

@@ -11,7 +11,8 @@ import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from ehs_rt.runtime.stats import SERIES, Histogram, LoopStats, bin_edges
+from ehs_rt.runtime.stats import SERIES, LoopStats
+from ehs_rt.timing.histogram import Histogram, bin_edges
 
 
 def exact_percentile(xs: np.ndarray, q: float) -> float:

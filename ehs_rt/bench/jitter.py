@@ -40,9 +40,9 @@ from pathlib import Path
 from typing import Any
 
 from ehs_rt.config import ConfigError
-from ehs_rt.runtime.clock import (DEFAULT_SPIN_NS, SLEEP_BACKEND, monotonic_ns, next_deadline,
+from ehs_rt.timing.clock import (DEFAULT_SPIN_NS, SLEEP_BACKEND, monotonic_ns, next_deadline,
                                   sleep_until_ns)
-from ehs_rt.runtime.rt import (RtOptions, add_rt_arguments, apply_rt, reset_rt,
+from ehs_rt.timing.rt import (RtOptions, add_rt_arguments, apply_rt, reset_rt,
                                rt_options_from_args, rt_section, rt_state)
 from ehs_rt.runtime.stats import LoopStats
 

@@ -46,7 +46,7 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc") -> dict[str, A
 
     from ehs_rt.can import load_codecs
     from ehs_rt.config import ConfigError
-    from ehs_rt.runtime.clock import monotonic_ns
+    from ehs_rt.timing.clock import monotonic_ns
     from ehs_rt.runtime.responder import ScriptedRig
     from ehs_rt.runtime.stats import LoopStats
     from ehs_rt.runtime.supervisor import State

@@ -75,7 +75,7 @@ def _run(args: argparse.Namespace) -> int:
     from ehs_rt.runtime.daemon import summary_text
     from ehs_rt.runtime.loopback import run_loopback
     from ehs_rt.outputs import EXIT_OUTPUT_LOST, check_output_dir, check_output_file, write_json
-    from ehs_rt.runtime.rt import rt_options_from_args
+    from ehs_rt.timing.rt import rt_options_from_args
 
     if not (args.duration > 0):
         raise ConfigError(f"--duration {args.duration!r} is invalid; valid: > 0 s")

@@ -31,7 +31,7 @@ from pathlib import Path
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from ehs_rt.can import DEFAULT_DBC, add_bus_arguments
-    from ehs_rt.runtime.rt import add_rt_arguments
+    from ehs_rt.timing.rt import add_rt_arguments
 
     p = sub.add_parser("identify", help="excitation experiment + model fit (commissioning)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -44,7 +44,7 @@ import argparse
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """Flags shared by ``run`` and ``demo``: config, controller, rate, time scale, RT."""
     from ehs_rt.can import DEFAULT_DBC
-    from ehs_rt.runtime.rt import add_rt_arguments
+    from ehs_rt.timing.rt import add_rt_arguments
 
     p.add_argument("--config", metavar="FILE", help="TOML: [loop] [safety] [limits] "
                    "[setpoint] [plant] [model] [disturbance] [trajectory] [controller] "

@@ -144,7 +144,7 @@ def bus_experiment(args: Any, settings: IdentifySettings,
                                        expected_frames, install_signals, summary)
     from ehs_rt.runtime.loop import COLUMNS
     from ehs_rt.runtime.recorder import Recorder
-    from ehs_rt.runtime.rt import apply_rt, rt_options_from_args, rt_section
+    from ehs_rt.timing.rt import apply_rt, rt_options_from_args, rt_section
     from ehs_rt.runtime.settings import load_settings
 
     overrides = {} if args.rate is None else {"rate_hz": args.rate}

@@ -372,7 +372,7 @@ def run_daemon(args: Any) -> int:
     from ehs_rt.runtime.loop import CODEC_NEEDS
     from ehs_rt.outputs import EXIT_OUTPUT_LOST, check_output_file, write_json
     from ehs_rt.runtime.recorder import Recorder
-    from ehs_rt.runtime.rt import apply_rt, rt_options_from_args, rt_section
+    from ehs_rt.timing.rt import apply_rt, rt_options_from_args, rt_section
     from ehs_rt.runtime.settings import load_settings
     from ehs_rt.runtime.unclean import RunMarker, last_run_unclean
 

@@ -37,7 +37,7 @@ import can
 import numpy as np
 
 from ehs_rt.physics.params import PlantParams
-from ehs_rt.runtime.clock import monotonic_ns, next_deadline, sleep_until_ns
+from ehs_rt.timing.clock import monotonic_ns, next_deadline, sleep_until_ns
 from ehs_rt.runtime.events import STALL_BLAME_S, FaultEvent, Recovery, StallTable
 from ehs_rt.runtime.rejoin import Rejoin
 from ehs_rt.runtime.settings import DaemonSettings
@@ -242,9 +242,9 @@ class ControlLoop:
     :param probe: called after each cycle with the row's extra part (a view) to fill
         ``extra_columns`` (e.g. the emulator's true plant state in a loopback test).
     :param monotonic_ns: the loop's clock [ns] (default: CLOCK_MONOTONIC,
-        :func:`ehs_rt.runtime.clock.monotonic_ns`); a test passes a virtual one.
+        :func:`ehs_rt.timing.clock.monotonic_ns`); a test passes a virtual one.
     :param sleep_until_ns: ``(deadline_ns, spin_ns) -> lateness_ns``, the absolute-deadline
-        sleep on that clock (default :func:`ehs_rt.runtime.clock.sleep_until_ns`).
+        sleep on that clock (default :func:`ehs_rt.timing.clock.sleep_until_ns`).
     :param on_cycle: called with the loop after every cycle, in the loop's thread (a test
         or harness hook: stop the loop, stall the clock, inject a fault at some cycle).
     :param valve_watchdog_s: the valve's command watchdog [s], only to explain a fault

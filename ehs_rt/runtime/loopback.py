@@ -163,7 +163,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     """Run controller + emulator for ``duration_s`` seconds of control time.
 
     :param rate_hz: control rate (overrides ``[loop] rate_hz``; None keeps the file's).
-    :param rt: :class:`ehs_rt.runtime.rt.RtOptions` applied to the loop thread (None: none).
+    :param rt: :class:`ehs_rt.timing.rt.RtOptions` applied to the loop thread (None: none).
     :param config: a parsed TOML document (or ``config_path`` to read one): all tables of
         the daemon, the control core and the emulator.
     :param controller: a controller's name, or a function ``(setup, settings)`` that
@@ -188,7 +188,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         kept, a write that failed).
     :param clock: the loop's clock, an object with ``monotonic_ns()`` and
         ``sleep_until_ns(deadline_ns, spin_ns)`` (e.g.
-        :class:`ehs_rt.runtime.clock.VirtualClock`); the synchronous emulator reads it too.
+        :class:`ehs_rt.timing.clock.VirtualClock`); the synchronous emulator reads it too.
         None: the real clock.
     :param stop_on_signals: SIGINT/SIGTERM end the run after the current cycle (the result
         is complete), SIGUSR1 resets a latched fault (``ehs-rt demo``; main thread only).
@@ -199,7 +199,7 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     from ehs_rt.can import FrameValidator, load_codecs
     from ehs_rt.runtime.daemon import Reporter, install_signals
     from ehs_rt.runtime.recorder import Recorder
-    from ehs_rt.runtime.rt import apply_rt, rt_section
+    from ehs_rt.timing.rt import apply_rt, rt_section
     from firmware_sim.config import load_emulator_config, load_plant_config
     from firmware_sim.emulator import CODEC_NEEDS as EMULATOR_NEEDS
     from firmware_sim.emulator import Emulator

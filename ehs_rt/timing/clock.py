@@ -35,7 +35,7 @@ import threading
 import time
 from typing import Callable
 
-log = logging.getLogger("ehs_rt.runtime.clock")
+log = logging.getLogger("ehs_rt.timing.clock")
 
 #: nanoseconds on CLOCK_MONOTONIC (``time.monotonic_ns`` is CLOCK_MONOTONIC on Linux)
 monotonic_ns = time.monotonic_ns
