@@ -171,7 +171,7 @@ def test_a_cycle_allocates_no_arrays():
     # the loop's own code (the scripted nodes' log and the in-memory recorder's chunks
     # grow by design, in other threads)
     mine = ("runtime/loop.py", "runtime/supervisor.py", "runtime/setpoint.py",
-            "ehs_rt/control/", "ehs_rt/can/", "runtime/stats.py", "runtime/clock.py")
+            "ehs_rt/control/", "ehs_rt/can/", "runtime/stats.py", "ehs_rt/timing/")
     ours = [s for s in stats if any(m in str(s.traceback) for m in mine)]
     grown = sum(s.size_diff for s in ours)
     # 300 cycles of one float64 array (1 element, ~100 bytes) each would be 30 kB
