@@ -189,6 +189,12 @@ def test_a_fault_names_the_longest_recent_stall_not_a_shorter_later_one():
         table.add(2.0 + i, 7.0 + i, 6, cycle=2000 + 10 * i)
     assert sorted(s.length_ms for s in table.stalls()) == [9.0, 10.0, 11.0, 12.0]
     assert table.total == 7 and table.last.length_ms == 11.0
+    # a second fault after the first (detected at 1010) is not blamed on the first's stall
+    two = StallTable(5.0, capacity=4)
+    two.add(1.000, 12.0, 11, cycle=1000)
+    two.add(1.030, 11.0, 10, cycle=1030)
+    assert two.blamed(1040, 100, after=1010).length_ms == 11.0
+    assert two.blamed(1040, 100).length_ms == 12.0  # without it: the longest
 
 
 @pytest.mark.parametrize("stalls", [{1500: 3_000_000}, {1500: 6_000_000},
@@ -203,3 +209,13 @@ def test_stalls_shorter_than_the_watchdog_are_ridden_through_on_the_real_valve(s
     assert res.summary["faults"] == 0 and res.summary["state"] == "ACTIVE", \
         res.summary["fault_events"]
     assert res.summary["rms"] < 2e-5
+
+
+def test_a_second_fault_names_its_own_stall():
+    """A 22 ms stall, the recovery, then a 15 ms one soon after: each watchdog fault names
+    the stall that tripped it (the first is the longest in the second's window too)."""
+    res, lines = _run(3.0, {1000: STALL_NS, 1060: 15_000_000}, auto_reset=True)
+    events = res.summary["fault_events"]
+    assert len(events) == 2, events
+    first, second = (e["stall"]["length_ms"] for e in events)
+    assert first == pytest.approx(22.0, abs=0.5) and 14.5 <= second <= 17.0, events

@@ -94,15 +94,18 @@ class StallTable:
         return Stall(float(self._t[i]), float(self._len[i]), int(self._skipped[i]),
                      int(self._cycle[i]))
 
-    def blamed(self, cycle: int, window_cycles: int) -> Stall | None:
+    def blamed(self, cycle: int, window_cycles: int, after: int = -1) -> Stall | None:
         """The stall a fault detected in ``cycle`` (count of cycles run) follows: the
         longest that ended at most ``window_cycles`` before it (a valve's watchdog fault
         is reported up to a status period after the stall that tripped it, and a shorter
-        stall may come in between), or None. Called on a fault, not per cycle."""
+        stall may come in between) and after cycle ``after`` (the previous fault's: a
+        stall an earlier fault followed is that one's cause, not this one's), or None.
+        Called on a fault, not per cycle."""
         ends = self._cycle[: self.n]
-        near = np.flatnonzero((ends <= cycle) & (ends >= cycle - window_cycles))
+        lo = max(cycle - window_cycles, after + 1)
+        near = np.flatnonzero((ends <= cycle) & (ends >= lo))
         best = self.last
-        if best is not None and not best.cycle <= cycle <= best.cycle + window_cycles:
+        if best is not None and not (best.cycle <= cycle and best.cycle >= lo):
             best = None
         if near.size:
             i = int(near[np.argmax(self._len[near])])

@@ -829,7 +829,9 @@ class ControlLoop:
         sv = self.sv
         self.faults.append(FaultEvent(
             self._t_active_row(k), k, self.cycles, sv.last_fault.name,
-            valve_code_name(sv.valve_code), self.stalls.blamed(self.cycles, self._blame_cycles),
+            valve_code_name(sv.valve_code),
+            self.stalls.blamed(self.cycles, self._blame_cycles,
+                               self.faults[-1].cycle if self.faults else -1),
             self.valve_watchdog_s))
 
     def _send_status(self) -> None:
