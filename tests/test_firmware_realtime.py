@@ -49,14 +49,20 @@ def test_command_takes_effect_at_its_reception_instant(rig):
     assert emu.t == pytest.approx(2e-3, abs=1e-12)
 
 
-def test_realtime_watchdog_fires_after_10_ms_and_latches(rig):
-    emu, ctl = rig(valve=ValveConfig(failsafe_pct=-3.0))
+def _ten_commanded_cycles(emu, ctl) -> float:
+    """SYNC and a valid ACTIVE command (25 %) each millisecond from t = 5 s, 10 times:
+    returns the instant [s] of the last command (the watchdog runs from there)."""
     now = 5.0
     for k in range(10):
         emu.handle(ctl.sync_message(k), now)
         emu.handle(ctl.command_message(7, 25.0, counter=k), now + 3e-4)
         now += 1e-3
-    last = now - 1e-3 + 3e-4
+    return now - 1e-3 + 3e-4
+
+
+def test_realtime_watchdog_fires_after_10_ms_and_latches(rig):
+    emu, ctl = rig(valve=ValveConfig(failsafe_pct=-3.0))
+    last = _ten_commanded_cycles(emu, ctl)
     emu.tick(last + 0.0099)
     assert emu.valve.state == DeviceState.ACTIVE
     emu.tick(last + 0.0101)
@@ -76,12 +82,7 @@ def test_a_command_after_the_watchdog_ran_out_does_not_save_it(rig):
     as with a synchronous bus): the watchdog fired at its deadline, before the late command
     that arrives then, which a faulted valve does not follow."""
     emu, ctl = rig(valve=ValveConfig(failsafe_pct=-3.0))
-    now = 5.0
-    for k in range(10):
-        emu.handle(ctl.sync_message(k), now)
-        emu.handle(ctl.command_message(7, 25.0, counter=k), now + 3e-4)
-        now += 1e-3
-    last = now - 1e-3 + 3e-4
+    last = _ten_commanded_cycles(emu, ctl)
     emu.handle(ctl.command_message(7, 25.0, counter=10), last + 0.030)
     assert emu.valve.state == DeviceState.FAULT_DISABLED
     assert emu.valve.fault_code == FaultCode.COMMAND_WATCHDOG

@@ -17,22 +17,27 @@ from ehs_rt.control import make_controller
 from ehs_rt.control.state import S_E3O, S_EY, S_X1H, S_YM
 from ehs_rt.physics.valve import ValveParams
 from ehs_rt.timing.clock import VirtualClock
-from ehs_rt.runtime.loop import interpolate_at
+from ehs_rt.runtime.samples import RecentSamples
 from ehs_rt.runtime.loopback import run_loopback
 from ehs_rt.runtime.supervisor import State
 
 
-def test_interpolate_at_is_exact_for_a_line_and_a_parabola():
+def test_recent_samples_interpolate_a_line_and_a_parabola_exactly():
     def f(t):
         return 0.3 + 0.4 * t - 5.0 * t * t
 
     ts = [0, 1_000_030, 2_000_410]  # ns, uneven like late wake-ups
-    three = [(f(t * 1e-9), t, k) for k, t in enumerate(ts)]
+    three, two = RecentSamples(3), RecentSamples(2)
+    assert not three.within(2, 3)  # nothing yet
+    for k, t in enumerate(ts):
+        three.push(f(t * 1e-9), t, k)
+        two.push(0.1 + 2.0 * t * 1e-9, t, k)
+    assert three.within(2, 3) and not three.within(4, 3)
     at = 1_400_000
-    assert interpolate_at(at, three) == pytest.approx(f(at * 1e-9), abs=1e-15)
-    two = [(0.1 + 2.0 * t * 1e-9, t, k) for k, t in enumerate(ts[1:])]
-    assert interpolate_at(at, two) == pytest.approx(0.1 + 2.0 * at * 1e-9, abs=1e-15)
-    assert interpolate_at(ts[2], three) == pytest.approx(three[2][0], abs=1e-15)
+    assert three.at(at) == pytest.approx(f(at * 1e-9), abs=1e-15)
+    assert two.at(at) == pytest.approx(0.1 + 2.0 * at * 1e-9, abs=1e-15)
+    assert three.at(ts[2]) == pytest.approx(f(ts[2] * 1e-9), abs=1e-15)
+    assert two.values == [0.1 + 2.0 * t * 1e-9 for t in ts[1:]]  # the oldest dropped out
 
 
 def _du(clock, duration=2.0, on_cycle=None):

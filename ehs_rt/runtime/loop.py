@@ -40,6 +40,7 @@ from ehs_rt.physics.params import PlantParams
 from ehs_rt.timing.clock import monotonic_ns, next_deadline, sleep_until_ns
 from ehs_rt.runtime.events import STALL_BLAME_S, FaultEvent, Recovery, StallTable
 from ehs_rt.runtime.rejoin import Rejoin
+from ehs_rt.runtime.samples import RecentSamples
 from ehs_rt.runtime.settings import DaemonSettings
 from ehs_rt.runtime.setpoint import SetpointReference
 from ehs_rt.runtime.stats import LoopStats
@@ -213,20 +214,6 @@ class ChunkedReference:
         return float(self.x[j]), float(self.v[j])
 
 
-def interpolate_at(t: int, samples: list[tuple[float, int, int]]) -> float:
-    """The Lagrange polynomial through ``samples`` ((value, instant, cycle), distinct
-    instants in one unit, e.g. ns) evaluated at instant ``t``: a line through two, a
-    parabola through three."""
-    out = 0.0
-    for i, (v, ti, _) in enumerate(samples):
-        w = 1.0
-        for j, (_, tj, _) in enumerate(samples):
-            if j != i:
-                w *= (t - tj) / (ti - tj)
-        out += w * v
-    return out
-
-
 class ControlLoop:
     """One controller node on one bus: the cycle of docs/design.md around a controller.
 
@@ -324,12 +311,10 @@ class ControlLoop:
         self._sync_s_per_ns = 1e-9 / lp.time_scale
         self._sync_late_ns = 0          #: SYNC(k) handed to the bus at t_k + this
         self._sync_late_active_ns = 0   #: the same at the ACTIVE cycle (reference t = 0)
-        self._t_sample_ns = 0           #: SYNC(k)'s send instant [loop clock ns]
-        # the last samples (value, instant [loop clock ns], cycle), oldest first, that
-        # carry the position and x3 to the t_k grid (_samples_to_grid)
-        never = (0.0, 0, -(10**9))
-        self._y_hist: list[tuple[float, int, int]] = [never] * 3
-        self._x3_hist: list[tuple[float, int, int]] = [never] * 2
+        # the last fresh positions and x3 at their plant-time instants [ns x time scale]:
+        # carried to the t_k grid (_samples_to_grid), a recovery's velocity (_recover)
+        self._y_recent = RecentSamples(3)
+        self._x3_recent = RecentSamples(2)
         # a plant that moves with the wall clock (reference_time = "deadline"): a skipped
         # deadline is a period the plant moved on; the controller runs a prediction-only
         # step for it, so its time base (observers, command filters, gain schedule) stays
@@ -363,8 +348,6 @@ class ControlLoop:
         self._cmd_k = 0                 #: deadline index of the last command sent
         self._cmd_n = 0                 #: cycles run before it
         # the last two fresh positions [m] and their plant times [ns x time scale]
-        self._y_prev = self._y_last = 0.0
-        self._yt_prev = self._yt_last = 0
         self.faults: list[FaultEvent] = []
         self.recoveries: list[Recovery] = []
         self._blame_cycles = max(1, int(round(STALL_BLAME_S / self.T)))
@@ -600,8 +583,9 @@ class ControlLoop:
         decays (:mod:`ehs_rt.runtime.rejoin`); the recovery is logged."""
         fault = self.faults[-1]
         self.recoveries.append(Recovery(self._t_active_row(k), fault, self.cycles - fault.cycle))
-        v = self.rejoin.velocity(self._y_prev, self._yt_prev * self._sync_s_per_ns,
-                                 self._y_last, self._yt_last * self._sync_s_per_ns)
+        r = self._y_recent
+        v = self.rejoin.velocity(r.values[-2], r.instants[-2] * self._sync_s_per_ns,
+                                 r.values[-1], r.instants[-1] * self._sync_s_per_ns)
         # the position on the controller's t_k grid (see "deadline time" in __init__)
         y = self.y - self._sync_late_ns * self._sync_s_per_ns * v if self._ref_at_sync else self.y
         self._y[0] = y
@@ -616,7 +600,7 @@ class ControlLoop:
         x1d_ddot = (self._reference(k + 1)[1] - x1d_dot) / self.T
         self.rejoin.start(self._i_active(k), y, v, x1d, x1d_dot, x1d_ddot)
 
-    def _samples_to_grid(self, k: int) -> float:
+    def _samples_to_grid(self, k: int, deadline_ns: int) -> float:
         """The sensors sampled dt after t_k (the SYNC's lateness, see "deadline time" in
         __init__); the controller's discrete model lives on the t_k grid. t_k lies between
         the last two sample instants, so the samples are interpolated to it: the position
@@ -627,23 +611,14 @@ class ControlLoop:
         gains turn into ~0.5 V of command noise). Without the earlier samples (start, a lost
         frame) the position goes back with the velocity estimate and x3 stays. Returns dt [s].
         """
-        late = self._sync_late_ns
-        dt = late * self._sync_s_per_ns
-        t = self._t_sample_ns
-        grid = t - late
+        dt = self._sync_late_ns * self._sync_s_per_ns
         if self.y_cycle == k:
-            h = self._y_hist  # rows: (value, instant [ns], cycle), oldest first
-            h[0], h[1] = h[1], h[2]
-            h[2] = (self.y, t, k)
-            if k - h[0][2] <= 3:
-                self._y[0] = interpolate_at(grid, h)
+            if self._y_recent.within(k, 3):
+                self._y[0] = self._y_recent.at(deadline_ns)
             else:
                 self._y[0] = self.y - dt * float(self.ctrl.x2_hat[0])
-        if self.p_cycle == k:
-            h = self._x3_hist
-            h[0], h[1] = h[1], (self.x3, t, k)
-            if k - h[0][2] <= 3:
-                self._x3[0] = interpolate_at(grid, h)
+        if self.p_cycle == k and self._x3_recent.within(k, 3):
+            self._x3[0] = self._x3_recent.at(deadline_ns)
         return dt
 
     def _skipped(self, first: int, missed: int) -> None:
@@ -703,7 +678,7 @@ class ControlLoop:
         if not self.cyclic:
             self._drain(k)
         self.c_sync.pack(k & 0xFF)
-        t_sample = self._t_sample_ns = now()
+        t_sample = now()
         self._sync_late_ns = t_sample - deadline_ns  # the sample instant
         # stamped with it (a bus ignores a sent frame's timestamp): an in-process node
         # samples at this very instant (SynchronousEmulatorBus), not at a second clock
@@ -719,11 +694,12 @@ class ControlLoop:
         else:
             have_y, have_p = self._collect_sync(k, deadline_ns + self.window)
         t_rx = now()
-        if self.y_cycle == k:  # a fresh position and its plant time [ns x time scale]
-            self._y_prev, self._yt_prev = self._y_last, self._yt_last  # (a recovery's seed)
-            self._y_last = self.y
-            self._yt_last = deadline_ns + self._sync_late_ns if self._wall_plant \
-                else self.cycles * self.P
+        # fresh samples and their plant time [ns x time scale]
+        t_plant = t_sample if self._wall_plant else self.cycles * self.P
+        if self.y_cycle == k:
+            self._y_recent.push(self.y, t_plant, k)
+        if self.p_cycle == k:
+            self._x3_recent.push(self.x3, t_plant, k)
 
         # supervisor: samples, limits, rejects, requests, transitions
         rejects = self.validator.rejected_total
@@ -751,7 +727,7 @@ class ControlLoop:
             self._x1d[0] = x1d
             self._x1d_dot[0] = x1d_dot
             if self._ref_at_sync:  # (recorded and e1: the reference at the sample instant)
-                x1d += self._samples_to_grid(k) * x1d_dot
+                x1d += self._samples_to_grid(k, deadline_ns) * x1d_dot
             if self.cyclic:  # a fresh but already used sample is not an innovation
                 self._have_y[0] = self.y_cycle == k
                 self._have_x3[0] = self.p_cycle == k
