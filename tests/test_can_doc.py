@@ -32,24 +32,12 @@ def capture(n_cycles: int = 40) -> list[tuple[str, int, bytes]]:
     deadline met exactly, each clock reading 1 us later (the order of the frames and their
     content are then the code's alone, not the machine's load: a stalled cycle would skip
     a deadline, and SYNC's counter with it)."""
-    import types
-
-    import ehs_rt.runtime.loop as loop_mod
     import ehs_rt.runtime.loopback as loopback
     import firmware_sim.emulator as emulator
+    from ehs_rt.timing.clock import VirtualClock
 
     frames: list[tuple[str, int, bytes]] = []
     started = [False]
-    clock = [10**12]
-
-    def monotonic_ns() -> int:
-        clock[0] += 1000
-        return clock[0]
-
-    def sleep_until_ns(deadline_ns: int, spin_ns: int = 0, ts=None) -> int:
-        clock[0] = max(clock[0], deadline_ns)
-        return clock[0] - deadline_ns
-
     def emulator_sends(self, msg):
         if started[0]:
             frames.append(("emulator", msg.arbitration_id, bytes(msg.data)))
@@ -60,20 +48,15 @@ def capture(n_cycles: int = 40) -> list[tuple[str, int, bytes]]:
         frames.append(("controller", msg.arbitration_id, bytes(msg.data)))
         saved["loop"](self, msg, timeout)
 
-    saved = {"emu": emulator.Emulator._send, "loop": loopback.SynchronousEmulatorBus.send,
-             "mono": loop_mod.monotonic_ns, "sleep": loop_mod.sleep_until_ns,
-             "time": loopback.time}
+    saved = {"emu": emulator.Emulator._send, "loop": loopback.SynchronousEmulatorBus.send}
     emulator.Emulator._send = emulator_sends
     loopback.SynchronousEmulatorBus.send = controller_sends
-    loop_mod.monotonic_ns, loop_mod.sleep_until_ns = monotonic_ns, sleep_until_ns
-    loopback.time = types.SimpleNamespace(monotonic=lambda: clock[0] * 1e-9)
     try:
-        loopback.run_loopback(n_cycles * 1e-3, mode="lockstep", synchronous=True)
+        loopback.run_loopback(n_cycles * 1e-3, mode="lockstep", synchronous=True,
+                              clock=VirtualClock())
     finally:
         emulator.Emulator._send = saved["emu"]
         loopback.SynchronousEmulatorBus.send = saved["loop"]
-        loop_mod.monotonic_ns, loop_mod.sleep_until_ns = saved["mono"], saved["sleep"]
-        loopback.time = saved["time"]
     return frames
 
 

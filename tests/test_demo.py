@@ -135,38 +135,20 @@ def test_demo_lockstep_is_deterministic_and_accurate(tmp_path, capsys, sim):
     assert d["rms_after_3s"] <= 2.0 * sim.metrics["rms_after_3s"]
 
 
-def _virtual_clock(monkeypatch, jitter_us: float, wake_stalls: dict[int, float] | None = None,
-                   seed: int = 3) -> list[int]:
-    """The loop's and the synchronous emulator's clock made virtual: every reading costs
-    1 us, every wake-up lands 0..``jitter_us`` after its deadline (a Python loop's wake-up,
-    drain and send jitter), and the n-th sleep listed in ``wake_stalls`` wakes that many
-    periods (ms) later still. Returns the clock ([ns], advance it to stall a cycle)."""
-    import types
-
+def _virtual_clock(jitter_us: float, wake_stalls: dict[int, float] | None = None,
+                   seed: int = 3):
+    """A clock for the loop and the synchronous emulator: every reading costs 1 us, every
+    wake-up lands 0..``jitter_us`` after its deadline (a Python loop's wake-up, drain and
+    send jitter), and the n-th sleep listed in ``wake_stalls`` wakes that many periods
+    (ms) later still (``advance`` it to stall a cycle)."""
     import numpy as np
 
-    import ehs_rt.runtime.loop as loop_mod
-    import ehs_rt.runtime.loopback as loopback
+    from ehs_rt.timing.clock import VirtualClock
 
     rng = np.random.default_rng(seed)
-    clock = [10**12]
-    sleeps = [0]
     stalls = wake_stalls or {}
-
-    def monotonic_ns() -> int:
-        clock[0] += 1000
-        return clock[0]
-
-    def sleep_until_ns(deadline_ns: int, spin_ns: int = 0, ts=None) -> int:
-        sleeps[0] += 1
-        late = int(rng.uniform(0.0, jitter_us * 1e3) + stalls.get(sleeps[0], 0.0) * 1e6)
-        clock[0] = max(clock[0], deadline_ns + late)
-        return clock[0] - deadline_ns
-
-    monkeypatch.setattr(loop_mod, "monotonic_ns", monotonic_ns)
-    monkeypatch.setattr(loop_mod, "sleep_until_ns", sleep_until_ns)
-    monkeypatch.setattr(loopback, "time", types.SimpleNamespace(monotonic=lambda: clock[0] * 1e-9))
-    return clock
+    return VirtualClock(lateness_ns=lambda n: int(rng.uniform(0.0, jitter_us * 1e3)
+                                                  + stalls.get(n, 0.0) * 1e6))
 
 
 def _saturated(res) -> float:
@@ -176,7 +158,7 @@ def _saturated(res) -> float:
     return float(np.mean(np.abs(u) > 9.9))
 
 
-def test_real_time_tracks_with_a_jittered_sync_instant(monkeypatch):
+def test_real_time_tracks_with_a_jittered_sync_instant():
     """Real-time emulator on a virtual clock: every SYNC goes out 0-400 us after its
     deadline, so the sensors sample up to 0.4 ms off the t_k grid, about 0.3 mm at the
     trajectory's 0.7 m/s. The loop carries the sample back to t_k (y - dt x2^) for the
@@ -186,8 +168,8 @@ def test_real_time_tracks_with_a_jittered_sync_instant(monkeypatch):
     with the reference at t_k: ~40 % saturated.)"""
     import ehs_rt.runtime.loopback as loopback
 
-    _virtual_clock(monkeypatch, jitter_us=400.0)
-    res = loopback.run_loopback(2.0, mode="realtime", synchronous=True, config=IDEAL)
+    res = loopback.run_loopback(2.0, mode="realtime", synchronous=True, config=IDEAL,
+                                clock=_virtual_clock(jitter_us=400.0))
     d = res.summary
     assert d["faults"] == 0 and d["overruns"] == 0, (d["faults"], d["overruns"])
     saturated = _saturated(res)
@@ -195,7 +177,7 @@ def test_real_time_tracks_with_a_jittered_sync_instant(monkeypatch):
     assert d["rms"] < 5e-6, d["rms"]
 
 
-def test_real_time_tracks_across_skipped_deadlines(monkeypatch):
+def test_real_time_tracks_across_skipped_deadlines():
     """Virtual clock, real-time emulator: every 97th cycle overruns by 2.5 periods (the
     loop skips 2-3 deadlines after its work) and every 131st wake-up comes 1.5 periods
     late (that cycle runs as the next deadline's), while the plant moves on with the
@@ -209,17 +191,16 @@ def test_real_time_tracks_across_skipped_deadlines(monkeypatch):
     import ehs_rt.runtime.loopback as loopback
 
     stall_ms = 2.5
-    clock = _virtual_clock(monkeypatch, jitter_us=150.0,
-                           wake_stalls={n: 1.5 for n in range(131, 4000, 131)})
+    clock = _virtual_clock(jitter_us=150.0, wake_stalls={n: 1.5 for n in range(131, 4000, 131)})
     stalled = []
 
     def on_cycle(loop, emulator):
         if loop.sv.state == 2 and loop.k % 97 == 0:
             stalled.append(loop.k)
-            clock[0] += int(stall_ms * 1e6)  # the cycle's work took 2.5 periods more
+            clock.advance(int(stall_ms * 1e6))  # the cycle's work took 2.5 periods more
 
     res = loopback.run_loopback(3.0, mode="realtime", synchronous=True, on_cycle=on_cycle,
-                                config=IDEAL)
+                                config=IDEAL, clock=clock)
     d, loop = res.summary, res.loop
     assert d["faults"] == 0, (d["last_fault"], d["valve_fault_code"])
     assert len(stalled) >= 25

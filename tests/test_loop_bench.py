@@ -31,25 +31,23 @@ def test_bench_loop_rejects_too_few_cycles(capsys):
     assert "--cycles 5 is invalid" in capsys.readouterr().err
 
 
-def test_bench_loop_survives_a_wake_up_a_period_late(monkeypatch, tmp_path):
+def test_bench_loop_survives_a_wake_up_a_period_late():
     """On a machine that freezes, a wake-up can come a period or more late; the loop then
     runs that cycle as a later one (a later SYNC counter). The bench's answers follow the
     SYNC counter, so the loop still gets its own samples and stays ACTIVE."""
-    from ehs_rt.runtime import loop as loop_mod
+    from ehs_rt.bench.loop import measure
     from ehs_rt.timing import clock
 
-    calls = {"n": 0}
+    class LateWakes(clock.SystemClock):
+        """The real clock; every 50th wake-up says it came 2.5 periods late."""
 
-    def sleep_until_ns(deadline_ns, spin_ns=clock.DEFAULT_SPIN_NS, ts=None):
-        calls["n"] += 1
-        late = clock.sleep_until_ns(deadline_ns, spin_ns, ts)
-        if calls["n"] % 50 == 0:  # every 50th wake-up: 2.5 periods late
-            late += 2_500_000
-        return late
+        calls = 0
 
-    monkeypatch.setattr(loop_mod, "sleep_until_ns", sleep_until_ns)
-    js = tmp_path / "loop.json"
-    assert main(["bench", "loop", "--cycles", "200", "--json", str(js)]) == 0
-    d = json.loads(js.read_text())
+        def sleep_until_ns(self, deadline_ns, spin_ns=clock.DEFAULT_SPIN_NS):
+            self.calls += 1
+            late = clock.sleep_until_ns(deadline_ns, spin_ns)
+            return late + 2_500_000 if self.calls % 50 == 0 else late
+
+    d = measure(200, clock=LateWakes())
     assert d["state"] == "ACTIVE"
     assert d["after_wake"]["late_frames"] == 0 and d["back_to_back"]["late_frames"] == 0

@@ -169,6 +169,7 @@ def test_non_finite_step_and_cli_reset():
                reset=lambda loop, nodes: loop.request_reset())  # what SIGUSR1 does
 
 
+@pytest.mark.timing  # real clock: slow steps sleep, wake-ups are the kernel's
 def test_consecutive_overruns_over_budget():
     P = 1e-3 * TS
     ctrl = SlowController(1.6 * P)
@@ -281,7 +282,7 @@ def test_junk_on_a_sensor_id_is_a_reject_not_a_late_frame():
                           data=bytes(lvdt.data))
         junk = can.Message(arbitration_id=lvdt.frame_id, is_extended_id=False,
                            data=bytes(lvdt.data[:7]) + bytes([lvdt.data[7] ^ 0xA5]))
-        loop._recent_syncs[0] = 3
+        loop.sampling.recent[0] = 3
         for queued_before_sync in (True, False):
             assert loop._handle(old, 4, 0, before_sync=queued_before_sync) == 0
             assert loop._handle(junk, 4, 0, before_sync=queued_before_sync) == 0

@@ -78,6 +78,7 @@ def test_no_drift_over_5_s():
     assert res.cycles + res.stats.missed_cycles == loop.k_end
 
 
+@pytest.mark.timing  # real clock: slow steps sleep, wake-ups are the kernel's
 def test_slow_steps_are_counted_and_skipped_without_a_burst():
     slow = {40, 80, 120}
     rig, _ = _slow_step_rig(3.5, slow)
@@ -101,27 +102,27 @@ def test_slow_steps_are_counted_and_skipped_without_a_burst():
     assert st.longest_miss_run >= 3
 
 
-def test_the_loop_wakes_with_the_configured_spin(monkeypatch):
+def test_the_loop_wakes_with_the_configured_spin():
     """[loop] spin_us reaches every deadline sleep of the loop (the knob that trades CPU
     for wake-up precision on hosts with late timer wake-ups)."""
-    from ehs_rt.runtime import loop as loop_mod
     from ehs_rt.timing import clock
 
     spins = []
 
-    def sleep_until_ns(deadline_ns, spin_ns=clock.DEFAULT_SPIN_NS, ts=None):
-        spins.append(spin_ns)
-        return clock.sleep_until_ns(deadline_ns, spin_ns, ts)
+    class Recording(clock.SystemClock):
+        def sleep_until_ns(self, deadline_ns, spin_ns=clock.DEFAULT_SPIN_NS):
+            spins.append(spin_ns)
+            return clock.sleep_until_ns(deadline_ns, spin_ns)
 
-    monkeypatch.setattr(loop_mod, "sleep_until_ns", sleep_until_ns)
     rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0, "spin_us": 1234.0},
-                       "safety": {"valve_status_timeout_s": 100.0}})
+                       "safety": {"valve_status_timeout_s": 100.0}}, clock=Recording())
     res = rig.run(max_cycles=30)
     rig.close()
     assert res.cycles == 30 and len(spins) == 30
     assert set(spins) == {1_234_000}
 
 
+@pytest.mark.timing  # real clock: slow steps sleep, wake-ups are the kernel's
 def test_stats_percentiles_agree_with_the_raw_samples():
     rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0, "reference_time": "deadline"},
                        "safety": {"max_missing": 1000, "valve_status_timeout_s": 100.0}})
@@ -178,6 +179,7 @@ def test_a_cycle_allocates_no_arrays():
     assert grown < 8_000, [str(s) for s in ours[:5]]
 
 
+@pytest.mark.timing  # real clock: slow steps sleep, wake-ups are the kernel's
 def test_late_answers_are_late_frames_not_protection_errors():
     """Answers that arrive after the window (a slow node), also across skipped deadlines,
     are counted as late and predicted over; the E2E reject count stays 0."""
@@ -198,6 +200,7 @@ def test_late_answers_are_late_frames_not_protection_errors():
     assert d["have_y"][late].mean() < 0.5  # the cycles predicted over the late answers
 
 
+@pytest.mark.timing  # real clock: slow steps sleep
 @pytest.mark.parametrize("reference_time", ["deadline", "cycle"])
 def test_skipped_deadlines_keep_the_controller_on_the_plants_time(reference_time):
     """A plant on the wall clock (reference_time = "deadline") moved on during skipped
@@ -236,3 +239,33 @@ def test_skipped_deadlines_keep_the_controller_on_the_plants_time(reference_time
     x2h_after = float(ctrl.inner.x2_hat[0])
     assert float(ctrl.inner.x1_hat[0]) - x1h_before == pytest.approx(
         1.5 * T * (x2h_before + x2h_after), abs=1.5 * T * abs(x2h_after - x2h_before) + 1e-7)
+
+
+def test_the_timing_columns_are_the_clock_readings_of_their_steps():
+    """On the injected clock (every reading 1 us later, the n-th wake-up ``late(n)``
+    late) each timing column is an exact difference of two readings of its own step:
+    whole microseconds, SYNC-to-command = receive wait + compute, the cycle longer than
+    SYNC-to-command, and the wake-up lateness exactly the clock's. A scale or a sign
+    slipped into any of them breaks the equalities."""
+    import numpy as np
+
+    from ehs_rt.runtime.loopback import run_loopback
+    from ehs_rt.timing.clock import VirtualClock
+
+    def late(n: int) -> int:
+        return 250_000 if n % 7 == 0 else 0
+
+    res = run_loopback(0.3, mode="lockstep", synchronous=True, config={},
+                       clock=VirtualClock(lateness_ns=late))
+    d = res.data
+    wake, rx, comp, s2c, cyc = (d[c] for c in ("wake_late_us", "rx_wait_us", "compute_us",
+                                               "s2c_us", "cycle_us"))
+    n = np.arange(1, len(wake) + 1)
+    assert len(wake) == 300
+    assert np.array_equal(wake, np.where(n % 7 == 0, 250.0, 0.0))
+    for col in (rx, comp, s2c, cyc):
+        assert np.array_equal(col, np.round(col)) and np.all(col >= 1.0)
+    assert np.array_equal(s2c, rx + comp)
+    assert np.all(cyc > s2c)
+    # the statistics take the same samples: the histogram's maximum is the column's
+    assert res.stats.hist["wake_late_us"].max == pytest.approx(250.0, abs=0.5)

@@ -39,14 +39,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
 
 
-def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc") -> dict[str, Any]:
+def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = None
+            ) -> dict[str, Any]:
     """Run ``n_cycles`` ACTIVE cycles back to back and ``n_cycles`` after a wake; returns
-    ``{"back_to_back": {...}, "after_wake": {...}}`` with median/p99/max per series."""
+    ``{"back_to_back": {...}, "after_wake": {...}}`` with median/p99/max per series.
+
+    :param clock: the loop's :class:`ehs_rt.timing.clock.Clock` (None: the real one; a
+        test passes one whose wake-ups come late)."""
     import numpy as np
 
     from ehs_rt.can import load_codecs
     from ehs_rt.config import ConfigError
-    from ehs_rt.timing.clock import monotonic_ns
     from ehs_rt.runtime.responder import ScriptedRig
     from ehs_rt.runtime.stats import LoopStats
     from ehs_rt.runtime.supervisor import State
@@ -56,8 +59,9 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc") -> dict[str, A
     rig = ScriptedRig({"loop": {"stats_interval_s": 0},
                        "safety": {"ready_cycles": 5, "require_valve_status": False,
                                   "max_missing": 1000, "overrun_budget": 10**6}},
-                      controller=controller, start_nodes=False)
+                      controller=controller, start_nodes=False, clock=clock)
     loop, node_bus = rig.loop, rig.node_bus
+    monotonic_ns = loop.clock.monotonic_ns
     loop.bus = _PrimedBus(loop.bus, _Answers(load_codecs()))
     out: dict[str, Any] = {"controller": controller, "cycles": n_cycles}
     try:

@@ -82,31 +82,13 @@ def build_loop(bus: Any, codecs: Any, validator: Any, settings: DaemonSettings,
 
     ``controller``: an object of the loop's ``Controller`` protocol to run instead of the
     one ``setup.controller`` names (e.g. the identification experiment's).
-    ``loop_options``: the keyword arguments of :class:`ControlLoop` (``extra_columns``,
-    ``probe``, ``stats``, ``monotonic_ns``, ``sleep_until_ns``, ``on_cycle``, ...);
-    ``valve_watchdog_s`` defaults to :func:`valve_watchdog_s` of the configuration."""
+    ``loop_options``: the keyword arguments of :class:`ControlLoop` (``clock``,
+    ``on_cycle``)."""
     ctrl = controller if controller is not None else make_controller(
         setup.controller, n_axes=1, T=settings.loop.period_s, model=setup.axis.model,
         gains=setup.axis.gains, valve=setup.axis.model_valve)
-    loop_options.setdefault("valve_watchdog_s", valve_watchdog_s(settings.raw))
     return ControlLoop(bus, codecs, validator, ctrl, setup.reference, settings,
                        setup.axis.model, sink=sink, **loop_options)
-
-
-#: the valve's command watchdog [s] when the configuration does not give one (the
-#: emulated G761's default)
-DEFAULT_VALVE_WATCHDOG_S = 0.01
-
-
-def valve_watchdog_s(raw: Mapping[str, Any]) -> float | None:
-    """The valve's command watchdog [s] to explain faults with: ``[valve] watchdog_s`` of
-    the rig's file (the table ``ehs-plant`` reads), else :data:`DEFAULT_VALVE_WATCHDOG_S`;
-    None when the file turns it off (0)."""
-    table = raw.get("valve")
-    value = table.get("watchdog_s") if isinstance(table, dict) else None
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return DEFAULT_VALVE_WATCHDOG_S
-    return float(value) if value > 0 else None
 
 
 class Reporter(threading.Thread):

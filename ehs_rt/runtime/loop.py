@@ -31,64 +31,42 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Protocol
 
 import can
 import numpy as np
 
 from ehs_rt.physics.params import PlantParams
-from ehs_rt.timing.clock import monotonic_ns, next_deadline, sleep_until_ns
+from ehs_rt.runtime.columns import (
+    COL_CONTROL_WORD, COL_COMPUTE_US, COL_CYCLE_US, COL_E1, COL_FAULT, COL_HAVE_P, COL_HAVE_Y,
+    COL_K, COL_OVERRUNS, COL_P_A, COL_P_B, COL_REJECTS, COL_RX_WAIT_US, COL_S2C_US,
+    COL_SPOOL_PCT, COL_STATE, COL_T, COL_U, COL_WAKE_LATE_US, COL_X1D, COL_X1D_DOT,
+    COL_X2_HAT, COL_X3, COL_X3_HAT, COL_XE1_HAT, COL_XE2_HAT, COL_Y, COLUMNS)
 from ehs_rt.runtime.events import STALL_BLAME_S, FaultEvent, Recovery, StallTable
+from ehs_rt.runtime.reference_source import make_source, make_time
 from ehs_rt.runtime.rejoin import Rejoin
 from ehs_rt.runtime.samples import RecentSamples
-from ehs_rt.runtime.settings import DaemonSettings
-from ehs_rt.runtime.setpoint import SetpointReference
+from ehs_rt.runtime.sampling import make_sampling
+from ehs_rt.runtime.settings import DaemonSettings, valve_watchdog_s
 from ehs_rt.runtime.stats import LoopStats
 from ehs_rt.runtime.supervisor import ControlWord, State, Supervisor, valve_code_name
+from ehs_rt.timing.clock import SYSTEM_CLOCK, Clock, next_deadline
+
+__all__ = ["COLUMNS", "CODEC_NEEDS", "ControlLoop", "Controller", "ErrorMetrics",
+           "LoopResult", "Sink", "VALVE_FULL_SCALE_V"]
 
 #: the G761's signal-conditioned input: 16384 counts = 100 % = +10 V
 VALVE_FULL_SCALE_V = 10.0
-#: a sensor frame answering one of the last LATE_SPAN SYNCs sent is late, not an E2E error
-LATE_SPAN = 32
+#: the controller's heartbeat period [s] (CiA 301 producer heartbeat, 100 ms)
+HEARTBEAT_PERIOD_S = 0.1
+#: the run's "after 3 s" error figures start this long after ACTIVE [s]
+METRICS_AFTER_S = 3.0
 #: NMT states of the controller's heartbeat
 NMT_OPERATIONAL, NMT_PRE_OPERATIONAL = 5, 127
 #: most prediction-only steps run for one skip; a longer stall (0.2 s at 1 kHz) has long
 #: tripped the valve's command watchdog and the valve-status timeout
 PREDICT_MAX = 200
 
-#: columns of every recorded cycle, in order (units: s, m, m/s, m/s^2, Pa, V, us)
-COLUMNS = (
-    "t",            # control time k T [s] since the loop started (cycles run x T with
-                    # reference_time = "cycle")
-    "k",            # cycle index
-    "state",        # supervisor State
-    "fault",        # latched Fault (0 = NONE)
-    "x1d",          # reference position [m]
-    "x1d_dot",      # reference velocity [m/s]
-    "y",            # measured position [m] (last valid)
-    "x3",           # measured A P_L / m [m/s^2] (last valid)
-    "p_a",          # chamber pressure A [Pa]
-    "p_b",          # chamber pressure B [Pa]
-    "have_y",       # 1 if LVDT(k) was valid this cycle
-    "have_p",       # 1 if Pressure(k) was valid this cycle
-    "x2_hat",       # velocity estimate [m/s]
-    "xe1_hat",      # mismatched disturbance estimate [m/s^2]
-    "x3_hat",       # x3 estimate [m/s^2]
-    "xe2_hat",      # matched disturbance estimate [m/s^3]
-    "e1",           # y - x1d [m]
-    "u",            # commanded valve input [V] (0 unless ACTIVE)
-    "control_word",  # Valve_Command control word sent
-    "wake_late_us",
-    "rx_wait_us",
-    "compute_us",
-    "s2c_us",
-    "cycle_us",
-    "rejects",      # frames rejected by the validator since start
-    "overruns",     # overrun events since start
-    "spool_pct",    # spool position the valve last reported (Valve_Status SpoolActual,
-                    # 100 Hz) [% of rated stroke, 100 % = 10 V]; NaN before the first
-)
-_C = {name: i for i, name in enumerate(COLUMNS)}
 
 #: messages and signals the loop binds (:meth:`ControlLoop._bind_codecs`); the daemon
 #: checks a DBC for them at start-up (``load_codecs(path, CODEC_NEEDS)``)
@@ -185,35 +163,6 @@ class ErrorMetrics:
         }
 
 
-class ChunkedReference:
-    """A trajectory's samples on the cycle grid, computed ``chunk`` cycles at a time with
-    one vectorised ``sample`` call (a table look-up per cycle costs a fraction of a scalar
-    ``evaluate``, and no per-cycle arrays; figures in docs/daemon.md). The loop calls
-    :meth:`fill` for the next cycle after its command went out, so a refill (the one
-    expensive call, every ``chunk`` cycles) stays off the sample-to-command path;
-    :meth:`at` refills itself only after a jump out of the chunk (skipped deadlines)."""
-
-    def __init__(self, reference: Any, T: float, chunk: int = 1024) -> None:
-        self.reference = reference
-        self.T = T
-        self.chunk = chunk
-        self._i = np.arange(chunk, dtype=float)
-        self.base = 0
-        self.x, self.v = reference.sample(self._i * T)
-
-    def fill(self, i: int) -> None:
-        """Make sure control time i T is in the chunk (a refill starts the chunk at i)."""
-        if not 0 <= i - self.base < self.chunk:
-            self.base = i
-            self.x, self.v = self.reference.sample((i + self._i) * self.T)
-
-    def at(self, i: int) -> tuple[float, float]:
-        """x1d [m], x1d' [m/s] at control time i T."""
-        self.fill(i)
-        j = i - self.base
-        return float(self.x[j]), float(self.v[j])
-
-
 class ControlLoop:
     """One controller node on one bus: the cycle of docs/design.md around a controller.
 
@@ -221,36 +170,31 @@ class ControlLoop:
     :param codecs: the CAN layer's precompiled codecs by message name.
     :param validator: the CAN layer's ``FrameValidator`` over ``codecs``.
     :param controller: a controller from ``ehs_rt.control.make_controller`` (n_axes = 1).
-    :param reference: an object with ``evaluate(t) -> (x1d, x1d_dot)`` (control time t [s]
-        since ACTIVE), or a :class:`SetpointReference` to follow Setpoint frames.
-    :param settings: the daemon's validated tables.
+    :param reference: an object with ``evaluate(t) -> (x1d, x1d_dot)`` and
+        ``sample(t_array)`` (control time t [s] since ACTIVE), or a
+        :class:`SetpointReference` to follow Setpoint frames.
+    :param settings: the daemon's validated tables (``[valve] watchdog_s`` of its file
+        explains a fault after a stall).
     :param model: the controller's nominal plant (x3 = A (P_A - P_B) / m).
-    :param sink: receives one row (:data:`COLUMNS` + ``extra_columns``) per cycle.
-    :param probe: called after each cycle with the row's extra part (a view) to fill
-        ``extra_columns`` (e.g. the emulator's true plant state in a loopback test).
-    :param monotonic_ns: the loop's clock [ns] (default: CLOCK_MONOTONIC,
-        :func:`ehs_rt.timing.clock.monotonic_ns`); a test passes a virtual one.
-    :param sleep_until_ns: ``(deadline_ns, spin_ns) -> lateness_ns``, the absolute-deadline
-        sleep on that clock (default :func:`ehs_rt.timing.clock.sleep_until_ns`).
+    :param clock: the loop's :class:`ehs_rt.timing.clock.Clock` (``monotonic_ns()``,
+        ``sleep_until_ns(deadline_ns, spin_ns)``); default CLOCK_MONOTONIC, a test passes a
+        :class:`ehs_rt.timing.clock.VirtualClock`.
+    :param sink: receives one row (:data:`COLUMNS`) per cycle.
     :param on_cycle: called with the loop after every cycle, in the loop's thread (a test
         or harness hook: stop the loop, stall the clock, inject a fault at some cycle).
-    :param valve_watchdog_s: the valve's command watchdog [s], only to explain a fault
-        after a stall (None: not known).
     """
 
     def __init__(self, bus: Any, codecs: Any, validator: Any, controller: Controller,
                  reference: Any, settings: DaemonSettings, model: PlantParams | None = None,
-                 *, stats: LoopStats | None = None, sink: Sink | None = None,
-                 extra_columns: Sequence[str] = (), probe: Callable[[np.ndarray], None] | None = None,
-                 metrics_after_s: float = 3.0, monotonic_ns: Callable[[], int] | None = None,
-                 sleep_until_ns: Callable[[int, int], int] | None = None,
-                 on_cycle: Callable[[ControlLoop], None] | None = None,
-                 valve_watchdog_s: float | None = None) -> None:
-        # the clock: the module's (the real one, or what an older test patched in) unless given
-        self._now = monotonic_ns if monotonic_ns is not None else _module_clock()[0]
-        self._sleep = sleep_until_ns if sleep_until_ns is not None else _module_clock()[1]
+                 *, clock: Clock | None = None, sink: Sink | None = None,
+                 on_cycle: Callable[[ControlLoop], None] | None = None) -> None:
+        clock = clock if clock is not None else SYSTEM_CLOCK
+        self.clock = clock
+        self._now = clock.monotonic_ns
+        self._sleep = clock.sleep_until_ns
         self.on_cycle = on_cycle
-        self.valve_watchdog_s = valve_watchdog_s
+        #: the valve's command watchdog [s], only to explain a fault after a stall
+        self.valve_watchdog_s = valve_watchdog_s(settings.raw)
         self.bus = bus
         self.codecs = codecs
         self.validator = validator
@@ -261,24 +205,17 @@ class ControlLoop:
         lp = settings.loop
         self.T = lp.period_s
         self.P = lp.wall_period_ns
-        self.window = lp.window_ns
         self.spin_ns = lp.spin_ns
-        self.cyclic = lp.mode == "cyclic"
-        self.stale = max(1, int(math.ceil(lp.stale_periods)))
         self.status_every = lp.status_every
-        self.heartbeat_every = max(1, int(round(0.1 / (lp.period_s * lp.time_scale))))
-        self.stats = stats or LoopStats(lp.period_s * lp.time_scale)
+        self.heartbeat_every = max(1, int(round(HEARTBEAT_PERIOD_S / (lp.period_s * lp.time_scale))))
+        self.stats = LoopStats(lp.period_s * lp.time_scale)
         # valve-status timeout in control time: a time-scaled rig is a lockstep emulator,
         # whose Valve_Status comes every 10 SYNCs whatever the wall clock
         self.sv = Supervisor(settings.safety, settings.limits, lp.period_s)
-        self.following_setpoints = isinstance(reference, SetpointReference)
-        self._ref_table = None if self.following_setpoints else ChunkedReference(reference, self.T)
         self.sink = sink
-        self.probe = probe
-        self.columns = COLUMNS + tuple(extra_columns)
-        self.row = np.zeros(len(self.columns))
-        self._extra = self.row[len(COLUMNS):]
-        self.metrics = ErrorMetrics(metrics_after_s)
+        self.columns = COLUMNS
+        self.row = np.zeros(len(COLUMNS))
+        self.metrics = ErrorMetrics(METRICS_AFTER_S)
         self.stop_event = threading.Event()
         self._x3_per_pa = self.model.A / self.model.m
         self._hold_pct = settings.safety.hold_setpoint
@@ -288,6 +225,27 @@ class ControlLoop:
         self._y, self._x3, self._x1d, self._x1d_dot = c.y_in, c.x3_in, c.x1d_in, c.x1d_dot_in
         self._have_y, self._have_x3 = c.have_y_in, c.have_x3_in
         self._bind_codecs(codecs)
+        # the strategies, chosen once: sample collection, reference source, control time
+        self.sampling = make_sampling(self)
+        self.rejoin = Rejoin(self.model, self.T, self._hold_pct / self._spool_per_volt)
+        self.source = make_source(reference, self.T, self.rejoin)
+        self.following_setpoints = self.source.follows_setpoints
+        self.time = make_time(lp.reference_time)
+        # a plant that moves with the wall clock (reference_time = "deadline"): a skipped
+        # deadline is a period the plant moved on; the controller runs a prediction-only
+        # step for it, so its time base (observers, command filters, gain schedule) stays
+        # on the plant's; a lockstep plant ("cycle") waits for the next SYNC instead
+        self._wall_plant = self.time.wall_plant
+        # deadline time with SYNC-triggered sensors: they sample when SYNC reaches them,
+        # i.e. when this loop sends it, which is t_k plus a wake-up / drain / send delay
+        # dt that varies by tens to hundreds of us cycle to cycle; at up to 0.7 m/s each
+        # us is ~0.5 um of position. The controller's discrete model (observers, filters)
+        # lives on the t_k grid: the samples are carried back to t_k (_samples_to_grid)
+        # and the reference taken at t_k; the recorded reference and e1 are at the sample
+        # instant (x1d + dt x1d'). The trajectory's t = 0 is the ACTIVE cycle's sample instant.
+        self._ref_at_sync = self._wall_plant and self.sampling.at_sync
+        self._sync_s_per_ns = 1e-9 / lp.time_scale
+        self._sync_late_ns = 0          #: SYNC(k) handed to the bus at t_k + this
         # latest valid samples
         self.y = 0.0
         self.p_a = 0.0
@@ -297,31 +255,14 @@ class ControlLoop:
         self.spool_pct = math.nan  # last Valve_Status SpoolActual [%]
         self.y_cycle = -(10**9)
         self.p_cycle = -(10**9)
-        self.k_active = 0
-        self.n_active = 0
-        self._ref_by_cycles = lp.reference_time == "cycle"
-        # deadline time: the sensors sample when SYNC reaches them, i.e. when this loop
-        # sends it, which is t_k plus a wake-up / drain / send delay dt that varies by tens
-        # to hundreds of us cycle to cycle; at up to 0.7 m/s each us is ~0.5 um of
-        # position. The controller's discrete model (observers, filters) lives on the t_k
-        # grid: the measured position is carried back to t_k (y - dt x2^) and the
-        # reference taken at t_k; the recorded reference and e1 are at the sample instant
-        # (x1d + dt x1d'). The trajectory's t = 0 is the ACTIVE cycle's sample instant.
-        self._ref_at_sync = not self._ref_by_cycles and not self.cyclic
-        self._sync_s_per_ns = 1e-9 / lp.time_scale
-        self._sync_late_ns = 0          #: SYNC(k) handed to the bus at t_k + this
-        self._sync_late_active_ns = 0   #: the same at the ACTIVE cycle (reference t = 0)
         # the last fresh positions and x3 at their plant-time instants [ns x time scale]:
         # carried to the t_k grid (_samples_to_grid), a recovery's velocity (_recover)
         self._y_recent = RecentSamples(3)
         self._x3_recent = RecentSamples(2)
-        # a plant that moves with the wall clock (reference_time = "deadline"): a skipped
-        # deadline is a period the plant moved on; the controller runs a prediction-only
-        # step for it, so its time base (observers, command filters, gain schedule) stays
-        # on the plant's; a lockstep plant ("cycle") waits for the next SYNC instead
-        self._wall_plant = not self._ref_by_cycles
+        self.k_active = 0               #: deadline of the ACTIVE cycle
+        self.n_active = 0               #: cycles run before it
+        self._i0_active = 0             #: its control-time index
         self.skip_predicted = 0         #: prediction-only steps run for skipped deadlines
-        self.ref_offset = 0.0
         self.k = 0
         self.k_end = 0
         self.cycles = 0
@@ -330,10 +271,9 @@ class ControlLoop:
         self.reset_requests = 0
         self.late_frames = 0           #: sensor answers to an earlier SYNC, seen in cycle k
         self.tx_errors = 0             #: sends the bus refused (ENOBUFS, interface down)
-        self._recent_syncs = [-1] * LATE_SPAN
-        self._recent_i = 0
         self.rx_errors = 0             #: receive errors
         self._reset_flag = False
+        self._rejects_seen = 0
         self._last_word = int(ControlWord.DISABLED)
         self._e1 = 0.0
         self._u = 0.0
@@ -347,14 +287,12 @@ class ControlLoop:
         self._stall_ns = int(round(lp.stall_ms * 1e6 * self._wall_per_plant))
         self._cmd_k = 0                 #: deadline index of the last command sent
         self._cmd_n = 0                 #: cycles run before it
-        # the last two fresh positions [m] and their plant times [ns x time scale]
         self.faults: list[FaultEvent] = []
         self.recoveries: list[Recovery] = []
         self._blame_cycles = max(1, int(round(STALL_BLAME_S / self.T)))
         self.overrun_risks = 0          #: runs of overruns that reached half the budget
         self._overrun_risk_at = max(1, settings.safety.overrun_budget // 2)
         self._n = 0                     #: the supervisor's time of this cycle (see cycle)
-        self.rejoin = Rejoin(self.model, self.T, self._hold_pct / self._spool_per_volt)
 
     # ---- codecs ------------------------------------------------------------------------
     def _bind_codecs(self, codecs: Any) -> None:
@@ -412,35 +350,23 @@ class ControlLoop:
     def _handle(self, msg: Any, k: int, now_ns: int, before_sync: bool = False) -> int:
         """Validate and use one received frame. Returns 1 for LVDT(k), 2 for Pressure(k).
 
-        ``before_sync``: the frame was queued before SYNC(k) went out, so a sensor frame is
-        a late answer to an earlier SYNC: counted in ``late_frames``, not as an E2E error.
+        ``before_sync``: the frame was queued before SYNC(k) went out (see
+        :class:`ehs_rt.runtime.sampling.SyncSampling`: a late answer, not an E2E error).
         """
         fid = msg.arbitration_id
         now = now_ns * 1e-9
         if fid == self.id_lvdt or fid == self.id_pres:
-            if self.cyclic:
-                codec = self.validator.feed(msg, now)
-            elif before_sync or (len(msg.data) == 8 and msg.data[6] != (k & 0xFF)
-                                 and msg.data[6] in self._recent_syncs):
-                # queued before SYNC(k) went out, or the answer to one of the last SYNCs:
-                # a late frame (the loop or the node was slow), not a protection error;
-                # but only an intact one (type, DLC, CRC, range): junk is a reject
-                if self.validator.feed_late(msg):
-                    self.late_frames += 1
-                return 0
-            else:
-                codec = self.validator.feed(msg, now, expected_counter=k & 0xFF)
+            codec = self.sampling.sensor_codec(msg, k, now, before_sync)
             if codec is None:
                 return 0
+            v = codec.values
             if fid == self.id_lvdt:
-                v = codec.values
                 if v[self.i_sfault]:
                     return 0  # the transducer says the value is bad: treat as missing
                 self.y = float(v[self.i_pos])
                 self.out_of_range = bool(v[self.i_oor])
                 self.y_cycle = k
                 return 1
-            v = codec.values
             self.p_a = float(v[self.i_pa])
             self.p_b = float(v[self.i_pb])
             self.x3 = (self.p_a - self.p_b) * self._x3_per_pa  # x3 = A P_L / m (5)
@@ -449,56 +375,17 @@ class ControlLoop:
         codec = self.validator.feed(msg, now)
         if codec is None:
             return 0
+        v = codec.values
         if fid == self.id_vstat:
-            v = codec.values
             self.sv.valve_status(self._n, int(v[self.i_vstate]), int(v[self.i_vcode]))
             self.spool_pct = float(v[self.i_vspool])
         elif fid == self.id_estop:
-            self.sv.estop(self._n, int(codec.values[self.i_estop]))
-        elif fid == self.id_set and self.following_setpoints:
-            v = codec.values
-            self.reference.receive(k, float(v[self.i_set_pos]), float(v[self.i_set_vel]))
+            self.sv.estop(self._n, int(v[self.i_estop]))
+        elif fid == self.id_set:
+            self.source.receive(k, float(v[self.i_set_pos]), float(v[self.i_set_vel]))
         return 0
 
-    def _drain(self, k: int) -> None:
-        """Handle what was queued before SYNC(k): status, EStop, Setpoint, late answers."""
-        recv, now = self._rx, self._now
-        while True:
-            msg = recv(0.0)
-            if msg is None:
-                return
-            self._handle(msg, k, now(), before_sync=True)
-
-    def _collect_sync(self, k: int, window_end_ns: int) -> tuple[bool, bool]:
-        """Receive until both samples of cycle k are in or the window closes (what is
-        already queued when it has closed is still taken)."""
-        have_y = have_p = False
-        recv, now = self._rx, self._now
-        while not (have_y and have_p):
-            remaining = window_end_ns - now()
-            # past the window (e.g. a late wake-up) frames already queued still count
-            msg = recv(remaining * 1e-9 if remaining > 0 else 0.0)
-            if msg is None:
-                break
-            got = self._handle(msg, k, now())
-            if got == 1:
-                have_y = True
-            elif got == 2:
-                have_p = True
-        return have_y, have_p
-
-    def _collect_cyclic(self, k: int) -> tuple[bool, bool]:
-        """Take what is queued (newest valid sample wins); stale after ``stale`` cycles."""
-        recv, now = self._rx, self._now
-        while True:
-            msg = recv(0.0)
-            if msg is None:
-                break
-            self._handle(msg, k, now())
-        # stale (missing) after ``stale`` cycles
-        return (k - self.y_cycle) < self.stale, (k - self.p_cycle) < self.stale
-
-    # ---- the cycle ---------------------------------------------------------------------
+    # ---- send -------------------------------------------------------------------------
     def _send(self, codec: Any, counter_key: str | None) -> None:
         if counter_key is None:
             codec.pack(0)
@@ -524,37 +411,28 @@ class ControlLoop:
             self.rx_errors += 1
             return None
 
-    def _reference(self, k: int) -> tuple[float, float]:
-        """Reference of deadline k on the controller's grid (only in ACTIVE): trajectory
-        time counted from ACTIVE (from its sample instant, see __init__) and offset to
-        start at the measured position, or the rate-limited setpoint."""
-        ref = self.reference
-        if self.following_setpoints:
-            ref.advance()
-            return ref.x1d, ref.x1d_dot
-        i = self._i_active(k)
-        x1d, x1d_dot = self._ref_table.at(i)
-        if self._ref_at_sync:
-            x1d -= self._sync_late_active_ns * self._sync_s_per_ns * x1d_dot
-        if self.rejoin.left:  # after an automatic reset (ehs_rt.runtime.rejoin)
-            return self.rejoin.add(i, x1d + self.ref_offset, x1d_dot)
-        return x1d + self.ref_offset, x1d_dot
+    # ---- control time and reference ----------------------------------------------------
+    def _index(self, k: int) -> int:
+        """Control periods since the start at deadline ``k`` (:mod:`reference_source`)."""
+        return self.time.index(k, self.cycles)
 
     def _i_active(self, k: int) -> int:
-        """Control periods since ACTIVE (see :meth:`_t_active`)."""
-        if self._ref_by_cycles:
-            return self.cycles - self.n_active
-        return k - self.k_active
+        """Control periods since ACTIVE at deadline ``k``."""
+        return self.time.index(k, self.cycles) - self._i0_active
 
     def _t_active_row(self, k: int) -> float:
         """Control time of cycle k as the recording's ``t`` [s]."""
-        return (self.cycles if self._ref_by_cycles else k) * self.T
+        return self.time.index(k, self.cycles) * self.T
 
     def _t_active(self, k: int) -> float:
         """Control time since ACTIVE [s]: deadlines x T (a real plant moves on during
         skipped deadlines), or cycles run x T (``reference_time = "cycle"``: a lockstep
         emulator's plant advances one T per SYNC, and a skipped deadline sends none)."""
         return self._i_active(k) * self.T
+
+    def _reference(self, k: int) -> tuple[float, float]:
+        """Reference of deadline k on the controller's grid (only in ACTIVE)."""
+        return self.source.at(self._i_active(k))
 
     def _activate(self, k: int) -> None:
         """Bumpless start: observers seeded from the measured state, reference offset so it
@@ -568,13 +446,9 @@ class ControlLoop:
         self.ctrl.reset(self._y, self._x3)
         self.k_active = k
         self.n_active = self.cycles
-        self._sync_late_active_ns = self._sync_late_ns
-        if self.following_setpoints:
-            self.reference.start(k, self.y)
-            self.ref_offset = 0.0
-        else:
-            x1d0, _ = self.reference.evaluate(0.0)
-            self.ref_offset = self.y - x1d0
+        self._i0_active = self._index(k)
+        late_s = self._sync_late_ns * self._sync_s_per_ns if self._ref_at_sync else 0.0
+        self.source.start(k, self.y, late_s)
 
     def _recover(self, k: int) -> None:
         """ACTIVE again after an automatic reset: the observers seeded from the measured
@@ -593,7 +467,7 @@ class ControlLoop:
         self.ctrl.reset(self._y, self._x3, self.ctrl.t)
         self.rejoin.seed(self.ctrl, v, self.x3)
         if self.following_setpoints:
-            self.reference.start(k, self.y)
+            self.source.start(k, self.y, 0.0)
             return
         self.rejoin.left = 0
         x1d, x1d_dot = self._reference(k)
@@ -621,6 +495,7 @@ class ControlLoop:
             self._x3[0] = self._x3_recent.at(deadline_ns)
         return dt
 
+    # ---- skipped deadlines -------------------------------------------------------------
     def _skipped(self, first: int, missed: int) -> None:
         """The deadlines ``first .. first + missed - 1`` ran no cycle: for a plant that moved
         on meanwhile the controller is advanced over them (:meth:`_predict`)."""
@@ -653,14 +528,60 @@ class ControlLoop:
         ctrl.u[0] = u_sent
         self.skip_predicted += n
 
+    def _overran(self) -> None:
+        """One more overrun in a row (the OVERRUN_BUDGET count; half of it: at risk)."""
+        self.consecutive_overruns += 1
+        if self.consecutive_overruns == self._overrun_risk_at:
+            self.overrun_risks += 1
+
+    # ---- the cycle ---------------------------------------------------------------------
     def cycle(self, k: int, deadline_ns: int) -> None:
-        """Run cycle ``k`` whose deadline is ``deadline_ns`` (wakes, works, records).
+        """Run cycle ``k`` whose deadline is ``deadline_ns``: the six steps of the module's
+        docstring (the sixth, the next deadline, is :meth:`run`'s).
 
         With a plant on the wall clock (``reference_time = "deadline"``) a wake-up a whole
         period or more late runs as the cycle of the last deadline passed (``self.k``
         says which): the ones in between are skipped (counted, predicted over)."""
-        sv = self.sv
         now = self._now
+        k, deadline_ns, late_ns = self._wake(k, deadline_ns)                 # 1. wake
+        # the supervisor's time: deadlines for a plant on the wall clock, cycles run for a
+        # lockstep plant (it advances one period per SYNC: a stall is no time for it)
+        n = self._n = self._index(k)
+        t_wake = now()
+        self.sampling.before_sync(k)                                          # 1. SYNC
+        t_sample = self._send_sync(k, deadline_ns)
+        t_sync = now()
+        have_y, have_p = self.sampling.collect(k, deadline_ns)                # 2. collect
+        t_rx = now()
+        self._keep_samples(k, t_sample)
+        rejects = self._supervise(n, k, have_y, have_p)                       # 3. supervise
+        u, x1d, x1d_dot = self._control(n, k, deadline_ns, have_y, have_p)    # 3. control
+        word = self._command(n, k, u)                                         # 4. command
+        t_cmd = self._t_cmd_ns
+        self._telemetry(k)                                                    # 4. status
+        t_end = now()                                                         # 5. account
+        wake_us = late_ns * 1e-3
+        rx_us = (t_rx - t_sync) * 1e-3
+        comp_us = (t_cmd - t_rx) * 1e-3
+        s2c_us = (t_cmd - t_sync) * 1e-3
+        cyc_us = (t_end - t_wake) * 1e-3
+        self.stats.record_cycle(wake_us, rx_us, comp_us, s2c_us, cyc_us)
+        if self.sink is not None:
+            self._fill_row(k, x1d, x1d_dot, have_y, have_p, word, rejects)
+            r = self.row
+            r[COL_WAKE_LATE_US] = wake_us
+            r[COL_RX_WAIT_US] = rx_us
+            r[COL_COMPUTE_US] = comp_us
+            r[COL_S2C_US] = s2c_us
+            r[COL_CYCLE_US] = cyc_us
+            self.sink.append(r)
+        self.cycles += 1
+        if self.on_cycle is not None:
+            self.on_cycle(self)
+
+    def _wake(self, k: int, deadline_ns: int) -> tuple[int, int, int]:
+        """Sleep until the deadline; returns ``(k, deadline_ns, lateness_ns)`` of the cycle
+        to run (a later one when a plant on the wall clock moved on whole periods)."""
         late_ns = self._sleep(deadline_ns, self.spin_ns)
         if late_ns >= self.P and self._wall_plant:
             m = late_ns // self.P
@@ -671,37 +592,32 @@ class ControlLoop:
             deadline_ns += m * self.P
             late_ns -= m * self.P
             self.k = k
-        # the supervisor's time: deadlines for a plant on the wall clock, cycles run for a
-        # lockstep plant (it advances one period per SYNC: a stall is no time for it)
-        n = self._n = k if self._wall_plant else self.cycles
-        t_wake = now()
-        if not self.cyclic:
-            self._drain(k)
+        return k, deadline_ns, late_ns
+
+    def _send_sync(self, k: int, deadline_ns: int) -> int:
+        """Send SYNC(k); returns its send instant [ns], the sensors' sample instant."""
         self.c_sync.pack(k & 0xFF)
-        t_sample = now()
-        self._sync_late_ns = t_sample - deadline_ns  # the sample instant
+        t_sample = self._now()
+        self._sync_late_ns = t_sample - deadline_ns
         # stamped with it (a bus ignores a sent frame's timestamp): an in-process node
         # samples at this very instant (SynchronousEmulatorBus), not at a second clock
         # read a few us later that would be sample-time jitter no rig has
         self.c_sync.msg.timestamp = t_sample * 1e-9
         self._tx(self.c_sync.msg)
-        i = self._recent_i  # the counters of the last SYNCs sent (skipped deadlines send none)
-        self._recent_syncs[i] = k & 0xFF
-        self._recent_i = (i + 1) % LATE_SPAN
-        t_sync = now()
-        if self.cyclic:
-            have_y, have_p = self._collect_cyclic(k)
-        else:
-            have_y, have_p = self._collect_sync(k, deadline_ns + self.window)
-        t_rx = now()
-        # fresh samples and their plant time [ns x time scale]
+        self.sampling.sent(k)
+        return t_sample
+
+    def _keep_samples(self, k: int, t_sample: int) -> None:
+        """The fresh samples of cycle k at their plant time [ns x time scale]."""
         t_plant = t_sample if self._wall_plant else self.cycles * self.P
         if self.y_cycle == k:
             self._y_recent.push(self.y, t_plant, k)
         if self.p_cycle == k:
             self._x3_recent.push(self.x3, t_plant, k)
 
-        # supervisor: samples, limits, rejects, requests, transitions
+    def _supervise(self, n: int, k: int, have_y: bool, have_p: bool) -> int:
+        """Supervisor checks and transitions at its time ``n``; returns the rejects so far."""
+        sv = self.sv
         rejects = self.validator.rejected_total
         sv.sensors(n, have_y, have_p)
         if self.y_cycle > -(10**9) and self.p_cycle > -(10**9):
@@ -713,43 +629,49 @@ class ControlLoop:
             self.reset_requests += 1
             sv.request_reset()
         sv.overruns(n, self.consecutive_overruns)
-        if self.following_setpoints and sv.state == State.ACTIVE and self.reference.timed_out(k):
+        if sv.state == State.ACTIVE and self.source.timed_out(k):
             sv.setpoint_timeout(n)
         if sv.update(n):
             self._activate(k)
+        return rejects
 
-        u = 0.0
-        x1d = x1d_dot = 0.0
-        if sv.state == State.ACTIVE:
-            x1d, x1d_dot = self._reference(k)
-            self._y[0] = self.y
-            self._x3[0] = self.x3
-            self._x1d[0] = x1d
-            self._x1d_dot[0] = x1d_dot
-            if self._ref_at_sync:  # (recorded and e1: the reference at the sample instant)
-                x1d += self._samples_to_grid(k, deadline_ns) * x1d_dot
-            if self.cyclic:  # a fresh but already used sample is not an innovation
-                self._have_y[0] = self.y_cycle == k
-                self._have_x3[0] = self.p_cycle == k
-            else:
-                self._have_y[0] = have_y
-                self._have_x3[0] = have_p
-            u = float(self.ctrl.step_in_place()[0])
-            finite = math.isfinite(u) and math.isfinite(float(self.ctrl.x2_hat[0])) \
-                and math.isfinite(float(self.ctrl.xe2_hat[0]))
-            sv.check_step(n, finite)
-            self._e1 = self.y - x1d
-            if sv.state == State.ACTIVE:
-                self.metrics.add(self._t_active(k), self._e1)
-            else:
-                u = 0.0
+    def _control(self, n: int, k: int, deadline_ns: int, have_y: bool,
+                 have_p: bool) -> tuple[float, float, float]:
+        """One controller step in ACTIVE; returns ``(u [V], x1d [m], x1d' [m/s])`` (the
+        reference at the sample instant; all 0 outside ACTIVE)."""
+        sv = self.sv
+        if sv.state != State.ACTIVE:
+            return 0.0, 0.0, 0.0
+        x1d, x1d_dot = self._reference(k)
+        self._y[0] = self.y
+        self._x3[0] = self.x3
+        self._x1d[0] = x1d
+        self._x1d_dot[0] = x1d_dot
+        if self._ref_at_sync:  # (recorded and e1: the reference at the sample instant)
+            x1d += self._samples_to_grid(k, deadline_ns) * x1d_dot
+        self._have_y[0], self._have_x3[0] = self.sampling.innovations(k, have_y, have_p)
+        ctrl = self.ctrl
+        u = float(ctrl.step_in_place()[0])
+        finite = math.isfinite(u) and math.isfinite(float(ctrl.x2_hat[0])) \
+            and math.isfinite(float(ctrl.xe2_hat[0]))
+        sv.check_step(n, finite)
+        self._e1 = self.y - x1d
+        if sv.state != State.ACTIVE:
+            return 0.0, x1d, x1d_dot
+        self.metrics.add(self._t_active(k), self._e1)
+        return u, x1d, x1d_dot
+
+    def _command(self, n: int, k: int, u: float) -> int:
+        """Send Valve_Command(k) (the supervisor's word; the spool setpoint is u in %
+        of the valve's full scale, clipped to +-100 %); returns the control word."""
+        sv = self.sv
         word, live = sv.command(n)
         v = self.c_cmd.values
         v[self.i_word] = word
         v[self.i_spool] = min(max(u * self._spool_per_volt, -100.0), 100.0) if live else 0.0
         v[self.i_hold] = self._hold_pct
         self._send(self.c_cmd, "cmd")
-        t_cmd = now()
+        t_cmd = self._now()
         if t_cmd - self._t_cmd_ns > self._stall_ns and self.cycles:
             self._stalled(k, t_cmd)
         if sv.fault_count != len(self.faults):
@@ -760,43 +682,24 @@ class ControlLoop:
         self._t_cmd_ns = t_cmd
         self._cmd_k = k
         self._cmd_n = self.cycles
-        if self._ref_table is not None and sv.state == State.ACTIVE:
-            self._ref_table.fill(self._i_active(k) + 1)  # next cycle's, off the s2c path
+        if sv.state == State.ACTIVE:
+            self.source.prefetch(self._i_active(k) + 1)  # next cycle's, off the s2c path
+        return word
 
+    def _telemetry(self, k: int) -> None:
+        """Every ``status_every`` cycles Controller_Status and Controller_Estimates, every
+        :data:`HEARTBEAT_PERIOD_S` the heartbeat."""
         if k % self.status_every == 0:
             self._send_status()
         if k % self.heartbeat_every == 0:
-            self.c_hb.values[self.i_hb] = NMT_OPERATIONAL if sv.state == State.ACTIVE \
+            self.c_hb.values[self.i_hb] = NMT_OPERATIONAL if self.sv.state == State.ACTIVE \
                 else NMT_PRE_OPERATIONAL
             self._send(self.c_hb, None)
-
-        t_end = now()
-        wake_us = late_ns * 1e-3
-        rx_us = (t_rx - t_sync) * 1e-3
-        comp_us = (t_cmd - t_rx) * 1e-3
-        s2c_us = (t_cmd - t_sync) * 1e-3
-        cyc_us = (t_end - t_wake) * 1e-3
-        self.stats.record_cycle(wake_us, rx_us, comp_us, s2c_us, cyc_us)
-        if self.sink is not None:
-            self._fill_row(k, x1d, x1d_dot, have_y, have_p, word, wake_us, rx_us, comp_us,
-                           s2c_us, cyc_us, rejects)
-            if self.probe is not None:
-                self.probe(self._extra)
-            self.sink.append(self.row)
-        self.cycles += 1
-        if self.on_cycle is not None:
-            self.on_cycle(self)
-
-    def _overran(self) -> None:
-        """One more overrun in a row (the OVERRUN_BUDGET count; half of it: at risk)."""
-        self.consecutive_overruns += 1
-        if self.consecutive_overruns == self._overrun_risk_at:
-            self.overrun_risks += 1
 
     def _stalled(self, k: int, t_cmd_ns: int) -> None:
         """The valve went longer than stall_ms without a command: into the stall table (from
         the control time of the last command before the gap, the row's t)."""
-        t_s = (self._cmd_n if self._ref_by_cycles else self._cmd_k) * self.T
+        t_s = self.time.index(self._cmd_k, self._cmd_n) * self.T
         self.stalls.add(t_s, (t_cmd_ns - self._t_cmd_ns) * 1e-6 / self._wall_per_plant,
                         k - self._cmd_k - 1, self.cycles)
 
@@ -825,37 +728,34 @@ class ControlLoop:
         v[self.i_est_xe2] = _clip(float(c.xe2_hat[0]), 327.67)
         self._send(self.c_est, "est")
 
-    def _fill_row(self, k, x1d, x1d_dot, have_y, have_p, word, wake_us, rx_us, comp_us,
-                  s2c_us, cyc_us, rejects) -> None:
+    def _fill_row(self, k: int, x1d: float, x1d_dot: float, have_y: bool, have_p: bool,
+                  word: int, rejects: int) -> None:
+        """The cycle's row, column by name (the timing columns: :meth:`cycle`)."""
         r = self.row
         c = self.ctrl
-        r[0] = (self.cycles if self._ref_by_cycles else k) * self.T
-        r[1] = k
-        r[2] = int(self.sv.state)
-        r[3] = int(self.sv.fault)
-        r[4] = x1d
-        r[5] = x1d_dot
-        r[6] = self.y
-        r[7] = self.x3
-        r[8] = self.p_a
-        r[9] = self.p_b
-        r[10] = have_y
-        r[11] = have_p
-        r[12] = c.x2_hat[0]
-        r[13] = c.xe1_hat[0]
-        r[14] = c.x3_hat[0]
-        r[15] = c.xe2_hat[0]
-        r[16] = self._e1
-        r[17] = self._u
-        r[18] = word
-        r[19] = wake_us
-        r[20] = rx_us
-        r[21] = comp_us
-        r[22] = s2c_us
-        r[23] = cyc_us
-        r[24] = rejects
-        r[25] = self.stats.overruns
-        r[26] = self.spool_pct
+        sv = self.sv
+        r[COL_T] = self._t_active_row(k)
+        r[COL_K] = k
+        r[COL_STATE] = int(sv.state)
+        r[COL_FAULT] = int(sv.fault)
+        r[COL_X1D] = x1d
+        r[COL_X1D_DOT] = x1d_dot
+        r[COL_Y] = self.y
+        r[COL_X3] = self.x3
+        r[COL_P_A] = self.p_a
+        r[COL_P_B] = self.p_b
+        r[COL_HAVE_Y] = have_y
+        r[COL_HAVE_P] = have_p
+        r[COL_X2_HAT] = c.x2_hat[0]
+        r[COL_XE1_HAT] = c.xe1_hat[0]
+        r[COL_X3_HAT] = c.x3_hat[0]
+        r[COL_XE2_HAT] = c.xe2_hat[0]
+        r[COL_E1] = self._e1
+        r[COL_U] = self._u
+        r[COL_CONTROL_WORD] = word
+        r[COL_REJECTS] = rejects
+        r[COL_OVERRUNS] = self.stats.overruns
+        r[COL_SPOOL_PCT] = self.spool_pct
 
     def warm_up(self) -> None:
         """Run every code path of the cycle once before t_0, so no first cycle pays for
@@ -868,8 +768,7 @@ class ControlLoop:
         LoopStats(self.stats.period_s).record_cycle(0.0, 0.0, 0.0, 0.0, 0.0)
         for c in (self.c_sync, self.c_cmd, self.c_status, self.c_est, self.c_hb):
             c.pack(0)
-        if not self.following_setpoints:
-            self._ref_table.at(0)
+        self.source.warm_up()
         self._now()
 
     # ---- the run -----------------------------------------------------------------------
@@ -894,8 +793,7 @@ class ControlLoop:
         stop = self.stop_event
         # duration in control time: deadlines, or cycles run when the plant's time is the
         # count of SYNCs (reference_time = "cycle")
-        by_cycles = self._ref_by_cycles
-        while not stop.is_set() and (end_k is None or (self.cycles if by_cycles else k) < end_k):
+        while not stop.is_set() and (end_k is None or self._index(k) < end_k):
             self.k = k
             self.cycle(k, t0 + k * P)
             k = self.k  # a cycle that woke periods late ran as a later one
@@ -927,11 +825,6 @@ class ControlLoop:
                           fault_count=sv.fault_count, last_fault=int(sv.last_fault),
                           rejects=int(self.validator.rejected_total), stats=self.stats,
                           elapsed_s=elapsed_s, metrics=self.metrics.as_dict())
-
-
-def _module_clock() -> tuple[Callable[[], int], Callable[[int, int], int]]:
-    """This module's ``monotonic_ns`` and ``sleep_until_ns`` as they are now."""
-    return monotonic_ns, sleep_until_ns
 
 
 def _clip(x: float, lim: float) -> float:

@@ -264,16 +264,13 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     for old, new in recorder.kept:
         say(f"kept the earlier {str(old)!r} as {str(new)!r}")
     validator = FrameValidator(codecs, expected=expected_frames(settings))
-    clock_kw: dict[str, Any] = {}
     now_s = None
     if clock is not None:
-        clock_kw = {"monotonic_ns": clock.monotonic_ns, "sleep_until_ns": clock.sleep_until_ns}
         now_s = lambda: clock.monotonic_ns() * 1e-9  # noqa: E731
     loop_bus = SynchronousEmulatorBus(bus, emu, now_s) if synchronous else bus
     hook = None if on_cycle is None else (lambda lp: on_cycle(lp, emu))
     loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder,
-                      on_cycle=hook, valve_watchdog_s=emu_cfg.valve.watchdog_s or None,
-                      controller=ctrl, **clock_kw)
+                      on_cycle=hook, controller=ctrl, clock=clock)
     restore = install_signals(loop) if stop_on_signals else None
     reporter = None
     if progress is not None:

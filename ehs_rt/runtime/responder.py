@@ -195,12 +195,13 @@ class ScriptedRig:
     :param config: a parsed TOML document for the daemon (``[loop]``, ``[safety]``, ...).
     :param controller: any name of :func:`ehs_rt.control.make_controller`, or an object
         with the controller interface (e.g. a wrapper that injects a slow or NaN step).
+    :param clock: the loop's :class:`ehs_rt.timing.clock.Clock` (None: the real one).
     """
 
     _n = 0
 
     def __init__(self, config: dict | None = None, controller: Any = "cfvftc-adc",
-                 start_nodes: bool = True, **node_kw: Any) -> None:
+                 start_nodes: bool = True, clock: Any = None, **node_kw: Any) -> None:
         import os
 
         import can
@@ -224,11 +225,11 @@ class ScriptedRig:
         self.recorder = Recorder(None, COLUMNS, capacity=1 << 17)
         if isinstance(controller, str):
             self.loop = build_loop(self.bus, self.codecs, self.validator, self.settings,
-                                   self.setup, sink=self.recorder)
+                                   self.setup, sink=self.recorder, clock=clock)
         else:
             self.loop = ControlLoop(self.bus, self.codecs, self.validator, controller,
                                     self.setup.reference, self.settings, self.setup.axis.model,
-                                    sink=self.recorder)
+                                    sink=self.recorder, clock=clock)
         if start_nodes:
             self.nodes.start()
         self._data: dict | None = None

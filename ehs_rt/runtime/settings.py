@@ -170,6 +170,22 @@ class SetpointSettings:
             )
 
 
+#: the valve's command watchdog [s] when the configuration does not give one (the
+#: emulated G761's default)
+DEFAULT_VALVE_WATCHDOG_S = 0.01
+
+
+def valve_watchdog_s(raw: Mapping[str, Any]) -> float | None:
+    """The valve's command watchdog [s] to explain faults with: ``[valve] watchdog_s`` of
+    the rig's file (the table ``ehs-plant`` reads), else :data:`DEFAULT_VALVE_WATCHDOG_S`;
+    None when the file turns it off (0)."""
+    table = raw.get("valve")
+    value = table.get("watchdog_s") if isinstance(table, dict) else None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return DEFAULT_VALVE_WATCHDOG_S
+    return float(value) if value > 0 else None
+
+
 #: tables read by the daemon itself
 DAEMON_TABLES = ("loop", "safety", "limits", "setpoint")
 #: tables read by the control core's loaders (ehs_rt.sim.config)

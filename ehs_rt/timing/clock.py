@@ -33,7 +33,7 @@ import errno
 import logging
 import threading
 import time
-from typing import Callable
+from typing import Callable, Protocol
 
 log = logging.getLogger("ehs_rt.timing.clock")
 
@@ -128,10 +128,30 @@ def new_timespec():
     return ctypes.pointer(_Timespec())
 
 
+class Clock(Protocol):
+    """What the loop needs of a clock: the time [ns] and an absolute-deadline sleep on it
+    that returns how late it woke [ns]. :data:`SYSTEM_CLOCK` is CLOCK_MONOTONIC;
+    :class:`VirtualClock` is a test's."""
+
+    def monotonic_ns(self) -> int: ...
+
+    def sleep_until_ns(self, deadline_ns: int, spin_ns: int = DEFAULT_SPIN_NS) -> int: ...
+
+
+class SystemClock:
+    """CLOCK_MONOTONIC and :func:`sleep_until_ns`: the loop's clock on a rig."""
+
+    monotonic_ns = staticmethod(monotonic_ns)
+    sleep_until_ns = staticmethod(sleep_until_ns)
+
+
+#: the real clock (the default of every loop)
+SYSTEM_CLOCK = SystemClock()
+
+
 class VirtualClock:
     """A clock that moves only when read or slept on, for deterministic timing tests: the
-    loop takes its ``monotonic_ns`` and ``sleep_until_ns`` (``ControlLoop(...,
-    monotonic_ns=c.monotonic_ns, sleep_until_ns=c.sleep_until_ns)``).
+    loop takes it as its clock (``ControlLoop(..., clock=c)``, a :class:`Clock`).
 
     :param read_ns: every reading advances the clock this much (work takes time).
     :param lateness_ns: ``n -> ns``: how late the n-th sleep (from 1) wakes after its
