@@ -29,6 +29,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from ehs_rt.axis.plant import plant_config, split_setpoint_trajectory
 from ehs_rt.config import ConfigError, from_table, param, validate
 from ehs_rt.physics import DisturbanceParams, PlantParams, ValveParams
 from ehs_rt.physics.valve import VALVE_KEYS
@@ -135,11 +136,11 @@ def load_plant_config(cfg: Mapping[str, Any], base_dir: str | None = None
                       ) -> tuple[PlantParams, DisturbanceParams]:
     """The true plant and disturbance from ``[plant]`` and ``[disturbance]``.
 
-    Read by the same loader as ``ehs-rt sim`` (``ehs_rt.sim.config.axis_config``), so the
-    axis tables of a shared file are validated the same way by both programs; the
+    Read by the same loader as ``ehs-rt sim`` (:func:`ehs_rt.axis.plant.plant_config`), so
+    the rig's tables of a shared file (``[plant]``, ``[valve]``, ``[model]``,
+    ``[disturbance]``, ``[trajectory]``) are validated the same way by both programs; the
     daemon's ``[trajectory] kind = "setpoint"`` is accepted (one file serves all programs).
+    ``[controller]`` is the controller's: not read here.
     """
-    from ehs_rt.sim.config import axis_config, split_setpoint_trajectory
-
-    axis = axis_config(split_setpoint_trajectory(cfg)[0], base_dir)
-    return axis.plant, axis.disturbance
+    rig = plant_config(split_setpoint_trajectory(cfg)[0], base_dir)
+    return rig.plant, rig.disturbance

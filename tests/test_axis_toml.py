@@ -40,8 +40,8 @@ def test_every_table_and_key_is_in_the_example():
 
 
 def test_the_example_reads_back_as_the_defaults():
+    from ehs_rt.axis.config import axis_config
     from ehs_rt.runtime.settings import settings_from_dict
-    from ehs_rt.sim.config import axis_config
     from firmware_sim.config import load_emulator_config, load_plant_config
 
     doc = tomllib.loads(EXAMPLE.read_text())

@@ -18,12 +18,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ehs_rt.axis.config import axis_config
 from ehs_rt.cli import main
 from ehs_rt.commission.tune import Objective, Progress
 from ehs_rt.commission.uncertainty import apply, corners, search_space, tune_settings
 from ehs_rt.config import ConfigError
 from ehs_rt.control.gains import ControllerGains
-from ehs_rt.sim import axis_config, simulate
+from ehs_rt.sim import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 

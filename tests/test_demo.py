@@ -27,8 +27,8 @@ import json
 
 import pytest
 
+from ehs_rt.axis.config import axis_config
 from ehs_rt.cli import main
-from ehs_rt.sim.config import axis_config
 from ehs_rt.sim.run import simulate
 
 DURATION = 6.0

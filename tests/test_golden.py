@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 
+from ehs_rt.axis.config import axis_config
 from ehs_rt.control import paper_gains
-from ehs_rt.sim import axis_config, simulate
+from ehs_rt.sim import simulate
 from ehs_rt.sim.reproduce import paper_axis
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()

@@ -9,10 +9,11 @@ import json
 import numpy as np
 import pytest
 
+from ehs_rt.axis.config import axis_config
 from ehs_rt.cli import main
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.physics.valve import ValveParams
-from ehs_rt.sim import axis_config, simulate
+from ehs_rt.sim import simulate
 from ehs_rt.sim.batch import BatchSim, Corner
 
 # a 170 Hz valve and gains that are smooth on it (0.5 ms latency)

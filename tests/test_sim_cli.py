@@ -10,11 +10,11 @@ from pathlib import Path
 
 import pytest
 
+from ehs_rt.axis.config import AXIS_TABLES, axis_config, load_axis_config
 from ehs_rt.cli import main
 from ehs_rt.config import ConfigError
 from ehs_rt.control import design_gains, make_controller
 from ehs_rt.physics import ValveParams
-from ehs_rt.sim import AXIS_TABLES, axis_config, load_axis_config
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import pytest
 
+from ehs_rt.axis.config import axis_config
 from ehs_rt.control import paper_gains
-from ehs_rt.sim import axis_config, simulate
+from ehs_rt.sim import simulate
 from ehs_rt.sim.reproduce import paper_axis
 
 LATENCIES_MS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)

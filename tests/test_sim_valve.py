@@ -7,9 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ehs_rt.axis.config import axis_config
 from ehs_rt.control import ControllerGains, design_gains
 from ehs_rt.physics.valve import ValveParams
-from ehs_rt.sim import axis_config, simulate
+from ehs_rt.sim import simulate
 
 LATENCY = 0.4e-3
 PAPER_RMS = {1: 4.315e-6, 2: 8.065e-6}  # the paper's Table 2 / 3, ideal valve

@@ -9,12 +9,13 @@ import json
 import numpy as np
 import pytest
 
+from ehs_rt.axis.config import axis_config
+from ehs_rt.axis.plant import VALVE_NODE_KEYS
 from ehs_rt.cli import main
 from ehs_rt.config import ConfigError
 from ehs_rt.physics import ValveParams
 from ehs_rt.physics.valve import V_WN
-from ehs_rt.sim import axis_config, simulate
-from ehs_rt.sim.config import VALVE_NODE_KEYS
+from ehs_rt.sim import simulate
 from firmware_sim import cli as plant_cli
 from firmware_sim.config import NODE_KEYS, ValveConfig, load_emulator_config
 

@@ -88,11 +88,11 @@ def _recording() -> Iterator[list[tuple[str, type]]]:
 
 def discover() -> dict[str, list[type]]:
     """Table name -> the dataclasses the loaders build for it, in ``ALL_TABLES`` order."""
-    from ehs_rt.reference import KINDS, make_reference
-    from ehs_rt.runtime.settings import ALL_TABLES, settings_from_dict
-    from ehs_rt.sim.config import axis_config
+    from ehs_rt.axis.config import axis_config
     from ehs_rt.commission.experiment import identify_settings
     from ehs_rt.commission.uncertainty import tune_settings
+    from ehs_rt.reference import KINDS, make_reference
+    from ehs_rt.runtime.settings import ALL_TABLES, settings_from_dict
     from firmware_sim.config import load_emulator_config, load_plant_config
 
     doc: dict[str, Any] = {name: {} for name in ALL_TABLES if name != TRAJECTORY}
@@ -188,7 +188,7 @@ def _fields(classes: list[type]) -> frozenset[str]:
 
 def shipped_gains() -> Any:
     """The gains an axis file without ``[controller]`` gets (the default valve)."""
-    from ehs_rt.sim.config import axis_config
+    from ehs_rt.axis.config import axis_config
 
     return axis_config({}).gains
 

@@ -22,9 +22,10 @@ import time
 
 import numpy as np
 
+from ehs_rt.axis.config import axis_config
 from ehs_rt.commission.axisfile import write_json
 from ehs_rt.config import ConfigError
-from ehs_rt.sim import axis_config, simulate
+from ehs_rt.sim import simulate
 from ehs_rt.sim.batch import BatchSim, Corner
 
 HELP = "batched offline simulation: sims/s of 20 s case-1 runs at 1 kHz"

@@ -29,9 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from ehs_rt._jit import HAVE_NUMBA
+from ehs_rt.axis.config import axis_config
 from ehs_rt.config import ConfigError
 from ehs_rt.control import CONTROLLERS, make_controller
-from ehs_rt.sim.config import axis_config
 
 HELP = "us per controller step (median, p99) for 1, 8, 64 axes, numba and numpy paths"
 AXES = (1, 8, 64)

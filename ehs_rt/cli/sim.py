@@ -16,9 +16,10 @@ import json
 import time
 from pathlib import Path
 
+from ehs_rt.axis.config import axis_config
 from ehs_rt.config import ConfigError, check_sections, load_toml
 from ehs_rt.control import CONTROLLERS
-from ehs_rt.sim import axis_config, simulate
+from ehs_rt.sim import simulate
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

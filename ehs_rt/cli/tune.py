@@ -79,9 +79,9 @@ def _run(args: argparse.Namespace) -> int:
     from ehs_rt.commission.axisfile import write_axis_file, write_json
     from ehs_rt.commission.tune import (STUDY, Objective, Progress, compare, open_storage,
                                         run_study, storage_url, table_text)
+    from ehs_rt.axis.config import axis_config
     from ehs_rt.config import ConfigError, load_toml
     from ehs_rt.runtime.settings import settings_from_dict
-    from ehs_rt.sim.config import axis_config
 
     t0 = time.perf_counter()
     raw = load_toml(args.config)

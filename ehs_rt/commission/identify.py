@@ -15,10 +15,10 @@ from typing import Any, Callable
 
 from ehs_rt.commission.experiment import (Experiment, bus_experiment, emulated_experiment,
                                           identify_settings)
+from ehs_rt.axis.config import AxisConfig, axis_config
 from ehs_rt.commission.fit import PARAMS, UNITS, FitResult, fit_recording
 from ehs_rt.commission.recording import samples_from_recording
 from ehs_rt.physics.params import PlantParams
-from ehs_rt.sim.config import AxisConfig, axis_config
 
 
 @dataclass

@@ -40,11 +40,11 @@ import numpy as np
 
 from ehs_rt.commission.uncertainty import (GROUPS, TuneSettings, apply, corners,
                                            nominal_latency, search_space)
+from ehs_rt.axis.config import AxisConfig
 from ehs_rt.config import ConfigError
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.sim.batch import BatchSim, Corner
 from ehs_rt.sim.run import DEFAULT_DURATION
-from ehs_rt.sim.config import AxisConfig
 
 #: default study name in a storage
 STUDY = "ehs-rt-tune"

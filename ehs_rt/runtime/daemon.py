@@ -22,14 +22,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+from ehs_rt.axis.config import AxisConfig, axis_config
+from ehs_rt.axis.plant import split_setpoint_trajectory
 from ehs_rt.config import ConfigError
 from ehs_rt.control import make_controller
 from ehs_rt.reference import paper_reference
 from ehs_rt.runtime.loop import COLUMNS, ControlLoop, LoopResult
-from ehs_rt.runtime.settings import DaemonSettings
 from ehs_rt.runtime.setpoint import SetpointReference
+from ehs_rt.runtime.settings import DaemonSettings
 from ehs_rt.runtime.supervisor import Fault, State
-from ehs_rt.sim.config import AxisConfig, axis_config, split_setpoint_trajectory
 
 log = logging.getLogger("ehs_rt.daemon")
 
@@ -368,13 +369,13 @@ def run_daemon(args: Any) -> int:
     """``ehs-rt run``: see :mod:`ehs_rt.cli.run` for the flags and the exit codes."""
     from ehs_rt.can import (FrameValidator, bus_from_args, check_bus_load, effective_bitrate,
                             load_codecs, resolve_config)
+    from ehs_rt.outputs import EXIT_OUTPUT_LOST, check_output_file, write_json
     from ehs_rt.runtime.candump import CandumpWriter, check_log_path
     from ehs_rt.runtime.loop import CODEC_NEEDS
-    from ehs_rt.outputs import EXIT_OUTPUT_LOST, check_output_file, write_json
     from ehs_rt.runtime.recorder import Recorder
-    from ehs_rt.timing.rt import apply_rt, rt_options_from_args, rt_section
     from ehs_rt.runtime.settings import load_settings
     from ehs_rt.runtime.unclean import RunMarker, last_run_unclean
+    from ehs_rt.timing.rt import apply_rt, rt_options_from_args, rt_section
 
     if args.duration is not None and not 0 < args.duration < math.inf:
         raise ConfigError(f"--duration {args.duration!r} is invalid; valid: a finite "

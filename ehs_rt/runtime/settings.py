@@ -4,7 +4,7 @@ and the validation of a whole ``--config`` TOML file at start-up.
 Each table is a frozen dataclass validated once at construction (:mod:`ehs_rt.config`);
 the loop reads plain attributes and never validates. The model, gains and reference tables
 (``[plant]``, ``[model]``, ``[disturbance]``, ``[trajectory]``, ``[controller]``) belong to
-the control core and are loaded by its own loaders (:mod:`ehs_rt.sim.config`); the
+the control core and are loaded by its own loaders (:mod:`ehs_rt.axis.config`); the
 emulator's tables (``[emulator]``, ``[valve]``, ...) are accepted and ignored here.
 
 Example ``axis.toml``::
@@ -30,8 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
+from ehs_rt.axis.config import AXIS_TABLES
 from ehs_rt.config import ConfigError, check_sections, from_table, load_toml, param, validate
-from ehs_rt.sim.config import AXIS_TABLES
 
 
 @dataclass(frozen=True)
@@ -172,7 +172,7 @@ class SetpointSettings:
 
 #: tables read by the daemon itself
 DAEMON_TABLES = ("loop", "safety", "limits", "setpoint")
-#: tables read by the control core's loaders (ehs_rt.sim.config)
+#: tables read by the axis loaders (ehs_rt.axis.config)
 CONTROL_TABLES = AXIS_TABLES
 #: tables only the emulator reads (accepted so one file can serve ehs-plant and ehs-rt
 #: demo; ``[valve]`` is an axis table: the true spool and the emulator's valve node)

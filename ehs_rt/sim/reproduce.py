@@ -10,8 +10,8 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
+from ehs_rt.axis.config import AxisConfig, axis_config
 from ehs_rt.control import ControllerGains, paper_gains
-from ehs_rt.sim.config import AxisConfig, axis_config
 from ehs_rt.sim.run import SimResult, simulate
 
 NAMES = ("cfvftc-adc", "cftc", "cfvftc-dc")  # the paper's table order

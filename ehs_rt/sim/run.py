@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ehs_rt.axis.config import AxisConfig, axis_config
 from ehs_rt.config import ConfigError
 from ehs_rt.control import make_controller
 from ehs_rt.control.gains import ControllerGains
@@ -19,7 +20,6 @@ from ehs_rt.physics.noise import paper_noise
 from ehs_rt.physics.plant import Plant
 from ehs_rt.physics.valve import ValveParams
 from ehs_rt.reference import Reference, paper_reference
-from ehs_rt.sim.config import AxisConfig, axis_config
 from ehs_rt.sim.loop import CHANNELS, NREC, R_X1, R_U, delay_split, run_loop, run_loop_python
 from ehs_rt.sim.metrics import limit_cycle_index, tracking_metrics
 

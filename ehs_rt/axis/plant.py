@@ -1,10 +1,11 @@
-"""The axis tables of a TOML configuration: ``[plant]``, ``[valve]``, ``[model]``,
-``[disturbance]``, ``[trajectory]``, ``[controller]``, loaded into validated objects.
+"""The rig's tables without the controller's gains: ``[plant]``, ``[valve]``, ``[model]``,
+``[disturbance]`` and ``[trajectory]``, loaded into validated objects.
 
-Shared by ``ehs-rt sim``, the daemon and the emulator. Other programs add tables of their
-own (``[loop]``, ``[safety]``, ``[emulator]``, ...), so unknown *tables* are not refused
-here; :data:`AXIS_TABLES` is the set this loader reads, for a caller's ``check_sections``.
-Unknown *keys* inside these tables are refused.
+Needs only :mod:`ehs_rt.config`, :mod:`ehs_rt.physics` and :mod:`ehs_rt.reference`: the
+plant emulator reads its true plant here (:func:`plant_config`) without importing
+control; :mod:`ehs_rt.axis.config` adds ``[controller]``. Other programs add tables of
+their own (``[loop]``, ``[emulator]``, ...), so unknown *tables* are not refused here;
+unknown *keys* inside these tables are.
 
 ``[valve]`` is one table for the whole rig: the true spool (:class:`ValveParams` keys)
 and the settings of the emulator's valve-driver node (:data:`VALVE_NODE_KEYS`, read and
@@ -21,14 +22,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ehs_rt.config import ConfigError, from_table, load_toml
-from ehs_rt.control.gains import ControllerGains, design_gains, paper_gains
+from ehs_rt.config import ConfigError, from_table
 from ehs_rt.physics.params import DisturbanceParams, PlantParams
 from ehs_rt.physics.valve import VALVE_KEYS, ValveParams
 from ehs_rt.reference import Reference, make_reference
 
-#: the top-level tables this loader reads
-AXIS_TABLES = ("plant", "valve", "model", "disturbance", "trajectory", "controller")
+#: the top-level tables :func:`plant_config` reads
+PLANT_TABLES = ("plant", "valve", "model", "disturbance", "trajectory")
 
 #: ``[valve]`` keys of the emulator's valve-driver node (``firmware_sim.config.ValveConfig``
 #: holds their types and ranges; its tests keep the two lists equal)
@@ -38,29 +38,25 @@ VALVE_NODE_KEYS = ("failsafe_pct", "watchdog_s", "watchdog_cycles", "watchdog_re
 
 _PLANT_KEYS = tuple(PlantParams.__dataclass_fields__)
 
-#: ``ideal`` true and nominal valve: the paper's setup (``--gains paper``, reproduce)
-IDEAL_VALVE = ValveParams(spool_model="ideal")
-
 
 @dataclass(frozen=True)
-class AxisConfig:
-    """One axis: true plant and valve, the controller's nominal plant and valve,
-    disturbance, gains, trajectory.
-
-    ``trajectory`` is None when the file has no ``[trajectory]`` table (callers then use
-    their own default, e.g. the paper case of ``--case``).
-    """
+class PlantConfig:
+    """The rig: true plant and valve, the controller's nominal plant and valve,
+    disturbance, trajectory (None without a ``[trajectory]`` table)."""
 
     plant: PlantParams
     model: PlantParams
     disturbance: DisturbanceParams
-    gains: ControllerGains
     trajectory: Reference | None
     valve: ValveParams = ValveParams()
     model_valve: ValveParams = ValveParams()
 
 
-def _table(config: Mapping[str, Any], name: str) -> dict[str, Any] | None:
+def toml_table(config: Mapping[str, Any], name: str) -> dict[str, Any] | None:
+    """The top-level table ``name`` of a parsed TOML document (None if absent).
+
+    :raises ConfigError: ``name`` is there but is not a table.
+    """
     value = config.get(name)
     if value is None:
         return None
@@ -108,26 +104,34 @@ def split_setpoint_trajectory(config: Mapping[str, Any]) -> tuple[dict[str, Any]
     return raw, True
 
 
-def axis_config(config: Mapping[str, Any], base_dir: str | Path | None = None,
-                gains: str = "default") -> AxisConfig:
-    """Build an :class:`AxisConfig` from a parsed TOML mapping.
+def trajectory_config(config: Mapping[str, Any],
+                      base_dir: str | Path | None = None) -> Reference | None:
+    """``[trajectory]`` (None without the table); ``base_dir`` resolves a csv file's path.
 
-    :param gains: ``"default"`` (shipped, latency-robust) or ``"paper"`` as the base that
-        ``[controller]`` keys override. ``"paper"`` is the paper's setup: its valve is
-        the ideal one (true and nominal) unless the file sets ``spool_model``.
+    :raises ConfigError: naming the key and what is valid.
+    """
+    traj_t = toml_table(config, "trajectory")
+    return None if traj_t is None else make_reference(traj_t, base_dir)
+
+
+def plant_config(config: Mapping[str, Any], base_dir: str | Path | None = None, *,
+                 ideal_valve: bool = False, with_trajectory: bool = True) -> PlantConfig:
+    """Build a :class:`PlantConfig` from a parsed TOML mapping.
+
+    :param ideal_valve: the paper's setup (``--gains paper``): the valve is the ideal one
+        (true and nominal) unless the file sets ``spool_model``.
+    :param with_trajectory: False leaves ``[trajectory]`` unread (``trajectory`` None),
+        for a caller that reads it after tables of its own.
     :raises ConfigError: naming the table, key and valid range.
     """
-    if gains not in ("default", "paper"):
-        raise ConfigError(f"gains = {gains!r} is invalid; valid: 'default', 'paper'")
-    plant_t = _table(config, "plant")
-    plant = from_table(PlantParams, plant_t, "plant")
-    valve_t = _table(config, "valve") or {}
+    plant = from_table(PlantParams, toml_table(config, "plant"), "plant")
+    valve_t = toml_table(config, "valve") or {}
     _check_keys(valve_t, "valve", VALVE_KEYS + VALVE_NODE_KEYS)
     valve_keys = _valve_keys(valve_t)
-    if gains == "paper" and "spool_model" not in valve_keys:
+    if ideal_valve and "spool_model" not in valve_keys:
         valve_keys["spool_model"] = "ideal"
     valve = from_table(ValveParams, valve_keys, "valve")
-    model_t = _table(config, "model")
+    model_t = toml_table(config, "model")
     model, model_valve = plant, valve
     if model_t is not None:
         _check_keys(model_t, "model", _PLANT_KEYS + VALVE_KEYS)
@@ -135,23 +139,6 @@ def axis_config(config: Mapping[str, Any], base_dir: str | Path | None = None,
         nominal = _valve_keys(model_t)
         if nominal:
             model_valve = from_table(ValveParams, {**valve.as_dict(), **nominal}, "model")
-    dist = from_table(DisturbanceParams, _table(config, "disturbance"), "disturbance")
-    ctrl_t = _table(config, "controller") or {}
-    if gains == "paper":
-        base = paper_gains()
-    else:  # derived from the nominal valve and the latency the file assumes (if it is valid)
-        lat = ctrl_t.get("latency")
-        ok = isinstance(lat, (int, float)) and not isinstance(lat, bool) and 0 <= lat < 0.1
-        base = design_gains(model_valve, float(lat) if ok else None)
-    merged = {**{k: getattr(base, k) for k in base.__dataclass_fields__}, **ctrl_t}
-    gain_obj = from_table(ControllerGains, merged, "controller")
-    traj_t = _table(config, "trajectory")
-    traj = None if traj_t is None else make_reference(traj_t, base_dir)
-    return AxisConfig(plant, model, dist, gain_obj, traj, valve, model_valve)
-
-
-def load_axis_config(path: str | Path | None, gains: str = "default") -> AxisConfig:
-    """Read a TOML file (None: all defaults) into an :class:`AxisConfig`."""
-    config = load_toml(path)
-    base = Path(path).parent if path is not None else None
-    return axis_config(config, base, gains)
+    dist = from_table(DisturbanceParams, toml_table(config, "disturbance"), "disturbance")
+    traj = trajectory_config(config, base_dir) if with_trajectory else None
+    return PlantConfig(plant, model, dist, traj, valve, model_valve)
