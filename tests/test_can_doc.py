@@ -35,7 +35,7 @@ def capture(n_cycles: int = 40) -> list[tuple[str, int, bytes]]:
     import types
 
     import ehs_rt.runtime.loop as loop_mod
-    import ehs_rt.runtime.loopback as loopback
+    import ehs_rt.harness.loopback as loopback
     import firmware_sim.emulator as emulator
 
     frames: list[tuple[str, int, bytes]] = []

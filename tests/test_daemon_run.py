@@ -28,8 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 RIG = """
 import sys, can
 from ehs_rt.can import load_codecs
-from ehs_rt.runtime.responder import ScriptedNodes
 from ehs_rt.cli import main
+from ehs_rt.harness.responder import ScriptedNodes
 ch = sys.argv[1]
 nodes = ScriptedNodes(can.Bus(interface="virtual", channel=ch), load_codecs()).start()
 rc = main(["run", "-i", "virtual", "-c", ch] + sys.argv[2:])

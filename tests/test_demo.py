@@ -146,7 +146,7 @@ def _virtual_clock(monkeypatch, jitter_us: float, wake_stalls: dict[int, float] 
     import numpy as np
 
     import ehs_rt.runtime.loop as loop_mod
-    import ehs_rt.runtime.loopback as loopback
+    import ehs_rt.harness.loopback as loopback
 
     rng = np.random.default_rng(seed)
     clock = [10**12]
@@ -184,7 +184,7 @@ def test_real_time_tracks_with_a_jittered_sync_instant(monkeypatch):
     tracking stays at the lockstep figures (~3e-6 m) and u never saturates. (With the
     reference at the SYNC instant but the raw sample: e1 RMS ~1.5e-5 m, 10 % saturated;
     with the reference at t_k: ~40 % saturated.)"""
-    import ehs_rt.runtime.loopback as loopback
+    import ehs_rt.harness.loopback as loopback
 
     _virtual_clock(monkeypatch, jitter_us=400.0)
     res = loopback.run_loopback(2.0, mode="realtime", synchronous=True, config=IDEAL)
@@ -206,7 +206,7 @@ def test_real_time_tracks_across_skipped_deadlines(monkeypatch):
     commands saturated, kicks of 0.4 mm.)"""
     import numpy as np
 
-    import ehs_rt.runtime.loopback as loopback
+    import ehs_rt.harness.loopback as loopback
 
     stall_ms = 2.5
     clock = _virtual_clock(monkeypatch, jitter_us=150.0,
@@ -243,7 +243,7 @@ def test_demo_runs_the_paper_case_from_a_file_that_follows_setpoints(tmp_path):
     """The daemon's file with [trajectory] kind = "setpoint" serves the demo too: with no
     supervisor on its bus it runs the paper case instead (said in the summary), rather
     than refusing the file or faulting with SETPOINT_TIMEOUT."""
-    from ehs_rt.runtime.loopback import run_loopback
+    from ehs_rt.harness.loopback import run_loopback
 
     res = run_loopback(0.6, config={"trajectory": {"kind": "setpoint"},
                                     "safety": {"ready_cycles": 5}},

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from ehs_rt.bench.jitter import loop_report, plot_report
-from ehs_rt.timing.clock import monotonic_ns
-from ehs_rt.runtime.loopback import run_loopback
-from ehs_rt.timing.rt import RtOptions
+from ehs_rt.harness.loopback import run_loopback
 from ehs_rt.runtime.stats import SERIES
+from ehs_rt.timing.clock import monotonic_ns
+from ehs_rt.timing.rt import RtOptions
 
 DURATION_S = 4.0
 RATE_HZ = 1000.0

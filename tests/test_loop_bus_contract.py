@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 
 from ehs_rt.can.codec import DEFAULT_DBC
-from ehs_rt.runtime.responder import ScriptedRig
+from ehs_rt.harness.responder import ScriptedRig
 from ehs_rt.runtime.supervisor import Fault, State
 
 TS = 2.0                 #: time scale: 2 ms wall-clock cycles at 1 kHz

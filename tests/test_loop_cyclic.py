@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ehs_rt.runtime.responder import ScriptedRig
+from ehs_rt.harness.responder import ScriptedRig
 from ehs_rt.runtime.supervisor import Fault, State
 
 TS = 5.0

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from ehs_rt.control import make_controller
-from ehs_rt.runtime.responder import ScriptedRig
+from ehs_rt.harness.responder import ScriptedRig
 from ehs_rt.runtime.supervisor import ControlWord, EStopCommand, Fault, State
 
 TS = 5.0  # time scale of these tests
@@ -209,7 +209,7 @@ def test_setpoint_timeout():
 
 
 def test_killing_the_emulator_is_a_sensor_timeout_within_max_missing():
-    from ehs_rt.runtime.loopback import run_loopback
+    from ehs_rt.harness.loopback import run_loopback
 
     MISSING = 6  # x 10 ms cycles: a starved emulator thread must not fault before the kill
     kill: dict[str, int] = {}

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ehs_rt.axis.config import axis_config
-from ehs_rt.runtime.loopback import run_loopback
+from ehs_rt.harness.loopback import run_loopback
 from ehs_rt.sim.run import simulate
 
 D = 4.0            # s of control time

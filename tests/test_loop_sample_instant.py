@@ -15,11 +15,11 @@ import pytest
 
 from ehs_rt.control import make_controller
 from ehs_rt.control.state import S_E3O, S_EY, S_X1H, S_YM
+from ehs_rt.harness.loopback import run_loopback
 from ehs_rt.physics.valve import ValveParams
-from ehs_rt.timing.clock import VirtualClock
 from ehs_rt.runtime.samples import RecentSamples
-from ehs_rt.runtime.loopback import run_loopback
 from ehs_rt.runtime.supervisor import State
+from ehs_rt.timing.clock import VirtualClock
 
 
 def test_recent_samples_interpolate_a_line_and_a_parabola_exactly():

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from ehs_rt.control import make_controller
-from ehs_rt.timing.clock import monotonic_ns
-from ehs_rt.runtime.responder import ScriptedRig
+from ehs_rt.harness.responder import ScriptedRig
 from ehs_rt.runtime.stats import SERIES
 from ehs_rt.runtime.supervisor import State
+from ehs_rt.timing.clock import monotonic_ns
 
 
 class SlowSteps:

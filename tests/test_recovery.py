@@ -16,10 +16,10 @@ import re
 import numpy as np
 import pytest
 
-from ehs_rt.timing.clock import VirtualClock
+from ehs_rt.harness.loopback import run_loopback
 from ehs_rt.runtime.daemon import summary_text
-from ehs_rt.runtime.loopback import run_loopback
 from ehs_rt.runtime.supervisor import State
+from ehs_rt.timing.clock import VirtualClock
 
 #: documented bound (docs/daemon.md, "auto_reset"): ACTIVE again at most this many cycles
 #: after the fault once its cause has cleared: the R-bit pulse, the next Valve_Status (10

@@ -112,7 +112,7 @@ def test_sim_records_the_spool_and_the_controller_gets_the_nominal_valve(monkeyp
 
 
 def test_the_loopback_emulator_runs_the_axis_true_valve():
-    from ehs_rt.runtime.loopback import run_loopback
+    from ehs_rt.harness.loopback import run_loopback
 
     cfg = {"valve": {"natural_frequency_hz": 220.0, "spool_model": "second_order"},
            "model": {"spool_model": "ideal"}}

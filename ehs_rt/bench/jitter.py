@@ -2,7 +2,7 @@
 with ``cyclictest`` (Debian/Ubuntu package ``rt-tests``) at the same period and priority.
 
 1. The Python loop: by default the real one (controller + plant emulator on python-can's
-   ``virtual`` bus in one process, ``ehs_rt.runtime.loopback.run_loopback``); with
+   ``virtual`` bus in one process, ``ehs_rt.harness.loopback.run_loopback``); with
    ``--bare`` a loop that only sleeps to its absolute deadlines (the clock alone).
 2. Right after it, ``cyclictest -t 1 -i PERIOD -p PRIO -l CYCLES -h HIST`` (C, the
    kernel's own wake-up latency on this machine, the same measure as the loop's wake
@@ -101,7 +101,7 @@ def bare_loop(duration_s: float, rate_hz: float, rt: RtOptions, spin_ns: int) ->
 def loopback_loop(duration_s: float, rate_hz: float, rt: RtOptions) -> LoopStats:
     """The real loop (controller + emulator on the virtual bus), its LoopStats."""
     try:
-        from ehs_rt.runtime.loopback import run_loopback
+        from ehs_rt.harness.loopback import run_loopback
     except ImportError as exc:
         raise ConfigError(f"the loopback loop is not available ({exc}); use --bare") from None
     result = run_loopback(duration_s, rate_hz=rate_hz, rt=rt)

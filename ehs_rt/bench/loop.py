@@ -46,10 +46,10 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc") -> dict[str, A
 
     from ehs_rt.can import load_codecs
     from ehs_rt.config import ConfigError
-    from ehs_rt.timing.clock import monotonic_ns
-    from ehs_rt.runtime.responder import ScriptedRig
+    from ehs_rt.harness.responder import ScriptedRig
     from ehs_rt.runtime.stats import LoopStats
     from ehs_rt.runtime.supervisor import State
+    from ehs_rt.timing.clock import monotonic_ns
 
     if n_cycles < 100:
         raise ConfigError(f"--cycles {n_cycles} is invalid; valid: >= 100")

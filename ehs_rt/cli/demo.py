@@ -72,9 +72,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from ehs_rt.config import ConfigError, load_toml
-    from ehs_rt.runtime.daemon import summary_text
-    from ehs_rt.runtime.loopback import run_loopback
+    from ehs_rt.harness.loopback import run_loopback
     from ehs_rt.outputs import EXIT_OUTPUT_LOST, check_output_dir, check_output_file, write_json
+    from ehs_rt.runtime.daemon import summary_text
     from ehs_rt.timing.rt import rt_options_from_args
 
     if not (args.duration > 0):

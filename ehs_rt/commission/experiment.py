@@ -88,7 +88,7 @@ def emulated_experiment(raw: Mapping[str, Any], settings: IdentifySettings, *,
 
     :raises ConfigError: bad configuration (any table the loop or the emulator reads).
     """
-    from ehs_rt.runtime.loopback import run_loopback
+    from ehs_rt.harness.loopback import run_loopback
 
     def make(setup: Any, daemon: DaemonSettings) -> ExcitationController:
         return ExcitationController(settings, daemon.loop.period_s, setup.axis.model)
@@ -144,8 +144,8 @@ def bus_experiment(args: Any, settings: IdentifySettings,
                                        expected_frames, install_signals, summary)
     from ehs_rt.runtime.loop import COLUMNS
     from ehs_rt.runtime.recorder import Recorder
-    from ehs_rt.timing.rt import apply_rt, rt_options_from_args, rt_section
     from ehs_rt.runtime.settings import load_settings
+    from ehs_rt.timing.rt import apply_rt, rt_options_from_args, rt_section
 
     overrides = {} if args.rate is None else {"rate_hz": args.rate}
     daemon = load_settings(args.config, overrides)

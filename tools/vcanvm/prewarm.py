@@ -22,7 +22,7 @@ def main() -> int:
         return 2
     t = time.monotonic()
     try:
-        from ehs_rt.runtime.loopback import run_loopback
+        from ehs_rt.harness.loopback import run_loopback
 
         run_loopback(0.02, mode="lockstep")
     except Exception as exc:  # noqa: BLE001 - an optimisation must not fail the run
