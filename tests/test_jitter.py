@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ehs_rt.bench.jitter import loop_report, plot_report
-from ehs_rt.harness.loopback import run_loopback
+from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 from ehs_rt.runtime.stats import SERIES
 from ehs_rt.timing.clock import monotonic_ns
 from ehs_rt.timing.rt import RtOptions
@@ -48,7 +48,8 @@ def run():
             while monotonic_ns() < until:
                 pass
 
-    res = run_loopback(DURATION_S, rate_hz=RATE_HZ, rt=RtOptions(), on_cycle=on_cycle)
+    res = run_loopback(DURATION_S, LoopbackOptions(rate_hz=RATE_HZ, rt=RtOptions(),
+                                                   on_cycle=on_cycle))
     n = count[0]
     res.extra["end_offset_s"] = (ends[:n] - res.loop.t0_ns - ks[:n] * int(1e9 * T)) * 1e-9
     res.extra["hook_k"] = ks[:n].copy()

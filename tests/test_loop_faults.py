@@ -209,7 +209,7 @@ def test_setpoint_timeout():
 
 
 def test_killing_the_emulator_is_a_sensor_timeout_within_max_missing():
-    from ehs_rt.harness.loopback import run_loopback
+    from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 
     MISSING = 6  # x 10 ms cycles: a starved emulator thread must not fault before the kill
     kill: dict[str, int] = {}
@@ -221,8 +221,9 @@ def test_killing_the_emulator_is_a_sensor_timeout_within_max_missing():
         if "k" in kill and loop.k > kill["k"] + 30:
             loop.stop()
 
-    res = run_loopback(2.0, mode="lockstep", time_scale=2 * TS, on_cycle=hook,
-                       config={"safety": {"max_missing": MISSING, "ready_cycles": 5}})
+    res = run_loopback(2.0, LoopbackOptions(
+        mode="lockstep", time_scale=2 * TS, on_cycle=hook,
+        config={"safety": {"max_missing": MISSING, "ready_cycles": 5}}))
     sv = res.loop.sv
     assert "k" in kill
     assert sv.last_fault == Fault.SENSOR_TIMEOUT

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ehs_rt.axis.config import axis_config
-from ehs_rt.harness.loopback import run_loopback
+from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 from ehs_rt.sim.run import simulate
 
 D = 4.0            # s of control time
@@ -28,7 +28,8 @@ DEFAULT_VALVE = {"safety": SAFETY}
 
 def _runs(cfg):
     """(lockstep run over the bus, offline sim) with the same axis tables."""
-    return (run_loopback(D, mode="lockstep", latency_s=LATENCY, synchronous=True, config=cfg),
+    return (run_loopback(D, LoopbackOptions(mode="lockstep", latency_s=LATENCY,
+                                            synchronous=True, config=cfg)),
             simulate("cfvftc-adc", case=1, rate=1000.0, duration=D, latency=LATENCY,
                      config=axis_config(cfg)))
 
@@ -82,8 +83,8 @@ def test_the_recording_has_the_spool_position_the_valve_reports(lossless):
 
 
 def test_ten_percent_lvdt_loss_is_bridged(lossless):
-    lossy = run_loopback(D, mode="lockstep", latency_s=LATENCY, synchronous=True, config=CFG,
-                         faults=["lvdt:drop=0.1"], seed=7)
+    lossy = run_loopback(D, LoopbackOptions(mode="lockstep", latency_s=LATENCY, synchronous=True,
+                                            config=CFG, faults=["lvdt:drop=0.1"], seed=7))
     s = lossy.summary
     assert s["faults"] == 0, s["last_fault"]
     lost = 1.0 - lossy.data["have_y"][lossy.data["state"] == 2].mean()

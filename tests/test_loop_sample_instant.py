@@ -15,7 +15,7 @@ import pytest
 
 from ehs_rt.control import make_controller
 from ehs_rt.control.state import S_E3O, S_EY, S_X1H, S_YM
-from ehs_rt.harness.loopback import run_loopback
+from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 from ehs_rt.physics.valve import ValveParams
 from ehs_rt.runtime.samples import RecentSamples
 from ehs_rt.runtime.supervisor import State
@@ -41,8 +41,8 @@ def test_recent_samples_interpolate_a_line_and_a_parabola_exactly():
 
 
 def _du(clock, duration=2.0, on_cycle=None):
-    res = run_loopback(duration, synchronous=True, mode="realtime", config={}, clock=clock,
-                       on_cycle=on_cycle)
+    res = run_loopback(duration, LoopbackOptions(synchronous=True, mode="realtime", config={},
+                                                 clock=clock, on_cycle=on_cycle))
     d = res.data
     active = d["state"] == int(State.ACTIVE)
     return res, np.diff(d["u"]), active[1:] & active[:-1], d

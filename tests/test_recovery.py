@@ -16,7 +16,7 @@ import re
 import numpy as np
 import pytest
 
-from ehs_rt.harness.loopback import run_loopback
+from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 from ehs_rt.runtime.daemon import summary_text
 from ehs_rt.runtime.supervisor import State
 from ehs_rt.timing.clock import VirtualClock
@@ -40,8 +40,9 @@ def _run(duration: float, stalls: dict[int, int], mode: str = "realtime", **safe
             clock.advance(ns)
 
     lines: list[str] = []
-    res = run_loopback(duration, mode=mode, synchronous=True, clock=clock, on_cycle=hook,
-                       config={"safety": safety} if safety else None, progress=lines.append)
+    res = run_loopback(duration, LoopbackOptions(
+        mode=mode, synchronous=True, clock=clock, on_cycle=hook,
+        config={"safety": safety} if safety else None, progress=lines.append))
     return res, lines
 
 
@@ -143,8 +144,9 @@ def test_healthy_overruns_are_in_the_statistics_line_not_warnings():
             clock.advance(2_500_000)
 
     lines: list[str] = []
-    res = run_loopback(3.0, synchronous=True, clock=clock, on_cycle=hook,
-                       config={"loop": {"stats_interval_s": 0.001}}, progress=lines.append)
+    res = run_loopback(3.0, LoopbackOptions(
+        synchronous=True, clock=clock, on_cycle=hook,
+        config={"loop": {"stats_interval_s": 0.001}}, progress=lines.append))
     assert res.summary["overruns"] >= 25 and res.summary["faults"] == 0
     assert not [line for line in lines if line.startswith("warning")], lines
     stats = [line for line in lines if line.startswith("ACTIVE | cycles")]
@@ -159,8 +161,8 @@ def test_a_run_of_overruns_at_half_the_budget_is_a_warning():
             clock.advance(1_500_000)
 
     lines: list[str] = []
-    res = run_loopback(2.0, synchronous=True, clock=clock, on_cycle=hook,
-                       progress=lines.append)
+    res = run_loopback(2.0, LoopbackOptions(synchronous=True, clock=clock, on_cycle=hook,
+                                            progress=lines.append))
     assert res.loop.overrun_risks == 1 and res.summary["faults"] == 0
     assert any(line.startswith("warning: 5 overruns in a row (OVERRUN_BUDGET after 10")
                for line in lines), lines

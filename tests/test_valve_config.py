@@ -112,14 +112,14 @@ def test_sim_records_the_spool_and_the_controller_gets_the_nominal_valve(monkeyp
 
 
 def test_the_loopback_emulator_runs_the_axis_true_valve():
-    from ehs_rt.harness.loopback import run_loopback
+    from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 
     cfg = {"valve": {"natural_frequency_hz": 220.0, "spool_model": "second_order"},
            "model": {"spool_model": "ideal"}}
-    res = run_loopback(0.05, mode="lockstep", synchronous=True, config=cfg)
+    res = run_loopback(0.05, LoopbackOptions(mode="lockstep", synchronous=True, config=cfg))
     assert res.emulator.plant.valve[0, V_WN] == pytest.approx(2 * np.pi * 220.0)
     assert res.loop.ctrl.valve.ideal
-    paper = run_loopback(0.05, mode="lockstep", synchronous=True, gains="paper")
+    paper = run_loopback(0.05, LoopbackOptions(mode="lockstep", synchronous=True, gains="paper"))
     assert paper.emulator.hydraulics.ideal and paper.loop.ctrl.valve.ideal
 
 

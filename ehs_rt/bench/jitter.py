@@ -101,10 +101,10 @@ def bare_loop(duration_s: float, rate_hz: float, rt: RtOptions, spin_ns: int) ->
 def loopback_loop(duration_s: float, rate_hz: float, rt: RtOptions) -> LoopStats:
     """The real loop (controller + emulator on the virtual bus), its LoopStats."""
     try:
-        from ehs_rt.harness.loopback import run_loopback
+        from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
     except ImportError as exc:
         raise ConfigError(f"the loopback loop is not available ({exc}); use --bare") from None
-    result = run_loopback(duration_s, rate_hz=rate_hz, rt=rt)
+    result = run_loopback(duration_s, LoopbackOptions(rate_hz=rate_hz, rt=rt))
     return result.stats
 
 

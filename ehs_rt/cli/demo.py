@@ -72,7 +72,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from ehs_rt.config import ConfigError, load_toml
-    from ehs_rt.harness.loopback import run_loopback
+    from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
     from ehs_rt.outputs import EXIT_OUTPUT_LOST, check_output_dir, check_output_file, write_json
     from ehs_rt.runtime.daemon import summary_text
     from ehs_rt.timing.rt import rt_options_from_args
@@ -88,14 +88,15 @@ def _run(args: argparse.Namespace) -> int:
     if safety is None or isinstance(safety, dict):  # (a non-table is refused by the loader)
         raw["safety"] = {"auto_reset": True, **(safety or {})}  # the demo rides through stalls
     res = run_loopback(
-        args.duration, rate_hz=args.rate, rt=rt, config=raw, config_path=args.config,
-        controller=args.controller, gains=args.gains, case=args.case,
-        faults=args.fault, mode="lockstep" if args.lockstep else "realtime",
-        synchronous=args.lockstep or not args.emulator_thread,
-        time_scale=args.time_scale, record_path=args.record, dbc=args.dbc,
-        progress=lambda line: print(line, file=sys.stderr, flush=True),
-        stop_on_signals=True,
-    )
+        args.duration, LoopbackOptions(
+            rate_hz=args.rate, rt=rt, config=raw, config_path=args.config,
+            controller=args.controller, gains=args.gains, case=args.case,
+            faults=args.fault, mode="lockstep" if args.lockstep else "realtime",
+            synchronous=args.lockstep or not args.emulator_thread,
+            time_scale=args.time_scale, record_path=args.record, dbc=args.dbc,
+            progress=lambda line: print(line, file=sys.stderr, flush=True),
+            stop_on_signals=True,
+        ))
     d = res.summary
     print(f"ehs-rt demo: {d['controller']} on {d['reference']}, {d['duration_s']:g} s "
           f"at {d['rate_hz']:g} Hz, emulator {d['emulator_mode']}")

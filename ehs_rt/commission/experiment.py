@@ -88,7 +88,7 @@ def emulated_experiment(raw: Mapping[str, Any], settings: IdentifySettings, *,
 
     :raises ConfigError: bad configuration (any table the loop or the emulator reads).
     """
-    from ehs_rt.harness.loopback import run_loopback
+    from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 
     def make(setup: Any, daemon: DaemonSettings) -> ExcitationController:
         return ExcitationController(settings, daemon.loop.period_s, setup.axis.model)
@@ -104,10 +104,11 @@ def emulated_experiment(raw: Mapping[str, Any], settings: IdentifySettings, *,
         # busy machine would see a silent valve that is not (the emulator's own command
         # watchdog counts SYNCs and stays armed)
         raw["safety"] = {**(raw.get("safety") or {}), "valve_status_timeout_s": LOCKSTEP_STATUS_S}
-    res = run_loopback(settings.duration_s + START_MARGIN_S, rate_hz=None, config=raw,
-                       config_path=config_path, controller=make, reference=Hold(),
-                       mode="lockstep", synchronous=True, record_path=record_path,
-                       on_cycle=on_cycle, progress=progress)
+    options = LoopbackOptions(rate_hz=None, config=raw, config_path=config_path,
+                              controller=make, reference=Hold(), mode="lockstep",
+                              synchronous=True, record_path=record_path, on_cycle=on_cycle,
+                              progress=progress)
+    res = run_loopback(settings.duration_s + START_MARGIN_S, options)
     return _finish(res.loop, res.data, settings, res.loop.settings, res.summary)
 
 

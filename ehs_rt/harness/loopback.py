@@ -14,6 +14,7 @@ included).
 Example::
 
     res = run_loopback(10.0)                         # paper case 1, emulator in real time
+    res = run_loopback(2.0, LoopbackOptions(mode="lockstep", synchronous=True))
     print(res.summary["rms_after_3s"], res.stats.summary_line())
 """
 
@@ -148,52 +149,87 @@ def warm_up_emulator(emulator_cls: Any, codecs: Any, period: float) -> None:
         bus.shutdown()
 
 
-def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = None, *,
-                 config: Mapping[str, Any] | None = None, config_path: str | Path | None = None,
-                 controller: str | Callable[[ControlSetup, Any], Any] = "cfvftc-adc",
-                 gains: str = "default", case: int = 1, reference: Any = None,
-                 mode: str = "realtime", faults: Sequence[Any] = (),
-                 time_scale: float | None = None, loop_overrides: Mapping[str, Any] | None = None,
-                 record_path: str | Path | None = None, dbc: str | Path | None = None,
-                 latency_s: float | None = None, seed: int | None = None,
-                 synchronous: bool = False, stop_on_signals: bool = False,
-                 on_cycle: Callable[[ControlLoop, Any], None] | None = None,
-                 progress: Callable[[str], None] | None = None,
-                 clock: Any = None) -> LoopbackResult:
+@dataclass(frozen=True)
+class LoopbackOptions:
+    """How :func:`run_loopback` builds and runs the rig (every knob has its default).
+
+    ``controller`` is a controller's name, or a function ``(setup, settings)`` that builds
+    an object of the loop's ``Controller`` protocol (the identification experiment's);
+    ``controller.name`` then names it in the summary.
+
+    ``synchronous`` drives the emulator in the loop's thread
+    (:class:`SynchronousEmulatorBus`): every frame the loop sends is handled at once, at
+    its wall-clock send time. In lockstep that is deterministic under any load; in real
+    time the plant still advances with the wall clock (a late command or a stalled cycle
+    costs what it would on the rig) and the emulator's timers (watchdog, Valve_Status,
+    heartbeats) are served, at their due times, on the next frame. Otherwise the emulator
+    serves its bus in its own thread, as a separate node would, and the two share the
+    interpreter's GIL.
+    """
+
+    #: control rate [Hz] (overrides ``[loop] rate_hz``; None keeps the file's)
+    rate_hz: float | None = 1000.0
+    #: :class:`ehs_rt.timing.rt.RtOptions` applied to the loop thread (None: none)
+    rt: Any = None
+    #: a parsed TOML document: all tables of the daemon, the control core and the emulator
+    config: Mapping[str, Any] | None = None
+    #: a TOML file to read instead of ``config`` (its directory resolves relative paths)
+    config_path: str | Path | None = None
+    #: a controller's name, or a builder ``(setup, settings) -> controller`` (see above)
+    controller: str | Callable[[ControlSetup, Any], Any] = "cfvftc-adc"
+    #: base gains: ``"default"`` or ``"paper"``
+    gains: str = "default"
+    #: the paper case (trajectory and noise) when the file has no ``[trajectory]``
+    case: int = 1
+    #: the trajectory to follow instead of the configuration's (None: the configuration's)
+    reference: Any = None
+    #: emulator time mode, ``"realtime"`` or ``"lockstep"``
+    mode: str = "realtime"
+    #: emulator fault specs (strings as ``ehs-plant --fault``, or parsed)
+    faults: Sequence[Any] = ()
+    #: wall-clock stretch of the cycle (overrides ``[loop] time_scale``; None keeps it)
+    time_scale: float | None = None
+    #: further ``[loop]`` values that replace the file's
+    loop_overrides: Mapping[str, Any] | None = None
+    #: also write the recording to this file (.npz or .csv; None: memory only)
+    record_path: str | Path | None = None
+    #: DBC file (None: the shipped one)
+    dbc: str | Path | None = None
+    #: lockstep command latency [s] (overrides ``[emulator] latency_s``)
+    latency_s: float | None = None
+    #: seed of the emulator's random faults and white noise (overrides ``[emulator] seed``)
+    seed: int | None = None
+    #: drive the emulator in the loop's thread (see above)
+    synchronous: bool = False
+    #: SIGINT/SIGTERM end the run after the current cycle (the result is complete),
+    #: SIGUSR1 resets a latched fault (``ehs-rt demo``; main thread only)
+    stop_on_signals: bool = False
+    #: test hook called in the loop thread after every cycle with ``(loop, emulator)``
+    #: (e.g. to kill the emulator or send an EStop at some cycle)
+    on_cycle: Callable[[ControlLoop, Any], None] | None = None
+    #: called with the reporter's lines (statistics once a second, state changes, faults,
+    #: recoveries, warnings) and with the recorder's notes (earlier files kept, a write
+    #: that failed)
+    progress: Callable[[str], None] | None = None
+    #: the loop's clock, an object with ``monotonic_ns()`` and
+    #: ``sleep_until_ns(deadline_ns, spin_ns)`` (e.g.
+    #: :class:`ehs_rt.timing.clock.VirtualClock`); the synchronous emulator reads it too.
+    #: None: the real clock
+    clock: Any = None
+
+
+def run_loopback(duration_s: float, options: LoopbackOptions | None = None,
+                 **changes: Any) -> LoopbackResult:
     """Run controller + emulator for ``duration_s`` seconds of control time.
 
-    :param rate_hz: control rate (overrides ``[loop] rate_hz``; None keeps the file's).
-    :param rt: :class:`ehs_rt.timing.rt.RtOptions` applied to the loop thread (None: none).
-    :param config: a parsed TOML document (or ``config_path`` to read one): all tables of
-        the daemon, the control core and the emulator.
-    :param controller: a controller's name, or a function ``(setup, settings)`` that
-        builds an object of the loop's ``Controller`` protocol (the identification
-        experiment's); ``controller.name`` then names it in the summary.
-    :param reference: the trajectory to follow instead of the configuration's.
-    :param mode: emulator time mode, ``"realtime"`` or ``"lockstep"``.
-    :param faults: emulator fault specs (strings as ``ehs-plant --fault``, or parsed).
-    :param latency_s: lockstep command latency (overrides ``[emulator] latency_s``).
-    :param synchronous: drive the emulator in the loop's thread
-        (:class:`SynchronousEmulatorBus`): every frame the loop sends is handled at once,
-        at its wall-clock send time. In lockstep that is deterministic under any load; in
-        real time the plant still advances with the wall clock (a late command or a
-        stalled cycle costs what it would on the rig) and the emulator's timers (watchdog,
-        Valve_Status, heartbeats) are served, at their due times, on the next frame.
-        Otherwise the emulator serves its bus in its own thread, as a separate node would,
-        and the two share the interpreter's GIL.
-    :param on_cycle: test hook called in the loop thread after every cycle with
-        ``(loop, emulator)`` (e.g. to kill the emulator or send an EStop at some cycle).
-    :param progress: called with the reporter's lines (statistics once a second, state
-        changes, faults, recoveries, warnings) and with the recorder's notes (earlier files
-        kept, a write that failed).
-    :param clock: the loop's clock, an object with ``monotonic_ns()`` and
-        ``sleep_until_ns(deadline_ns, spin_ns)`` (e.g.
-        :class:`ehs_rt.timing.clock.VirtualClock`); the synchronous emulator reads it too.
-        None: the real clock.
-    :param stop_on_signals: SIGINT/SIGTERM end the run after the current cycle (the result
-        is complete), SIGUSR1 resets a latched fault (``ehs-rt demo``; main thread only).
+    :param options: how to build and run the rig (None: every default).
+    :param changes: :class:`LoopbackOptions` fields that replace those of ``options``
+        (``run_loopback(2.0, mode="lockstep")`` is
+        ``run_loopback(2.0, LoopbackOptions(mode="lockstep"))``).
     :raises ConfigError: bad configuration, fault spec or DBC.
+    :raises TypeError: ``changes`` names a field :class:`LoopbackOptions` does not have.
     """
+    o = dataclasses.replace(options or LoopbackOptions(), **changes)
     import can
 
     from ehs_rt.can import FrameValidator, load_codecs
@@ -207,46 +243,46 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
 
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ConfigError(f"duration {duration_s!r} s is invalid; valid: > 0 s")
-    if mode not in ("realtime", "lockstep"):
-        raise ConfigError(f"emulator mode {mode!r} is invalid; valid: 'realtime', 'lockstep'")
-    raw = dict(config) if config is not None else load_toml(config_path)
-    overrides = dict(loop_overrides or {})
-    if rate_hz is not None:
-        overrides["rate_hz"] = float(rate_hz)
-    if time_scale is not None:
-        overrides["time_scale"] = float(time_scale)
-    if mode == "lockstep" and "reference_time" not in (raw.get("loop") or {}):
+    if o.mode not in ("realtime", "lockstep"):
+        raise ConfigError(f"emulator mode {o.mode!r} is invalid; valid: 'realtime', 'lockstep'")
+    raw = dict(o.config) if o.config is not None else load_toml(o.config_path)
+    overrides = dict(o.loop_overrides or {})
+    if o.rate_hz is not None:
+        overrides["rate_hz"] = float(o.rate_hz)
+    if o.time_scale is not None:
+        overrides["time_scale"] = float(o.time_scale)
+    if o.mode == "lockstep" and "reference_time" not in (raw.get("loop") or {}):
         overrides.setdefault("reference_time", "cycle")  # plant time = SYNCs sent
-    if synchronous and mode == "lockstep" and "overrun_budget" not in (raw.get("safety") or {}):
+    if o.synchronous and o.mode == "lockstep" and "overrun_budget" not in (raw.get("safety") or {}):
         # the plant moves one period per SYNC, not with the wall clock: a late cycle
         # endangers nothing, so the consecutive-overrun budget is off unless configured
         raw["safety"] = {**(raw.get("safety") or {}), "overrun_budget": 1_000_000_000}
-    settings = settings_from_dict(raw, str(config_path or "config"), overrides)
-    base = Path(config_path).parent if config_path else None
-    by_name = isinstance(controller, str)
-    setup = control_setup(settings, controller if by_name else "custom", case=case,
-                          gains=gains, base_dir=base,
+    settings = settings_from_dict(raw, str(o.config_path or "config"), overrides)
+    base = Path(o.config_path).parent if o.config_path else None
+    by_name = isinstance(o.controller, str)
+    setup = control_setup(settings, o.controller if by_name else "custom", case=o.case,
+                          gains=o.gains, base_dir=base,
                           setpoints=False)  # no supervisor here: a setpoint file runs a case
-    if reference is not None:
-        setup = dataclasses.replace(setup, reference=reference,
-                                    reference_name=getattr(reference, "kind", "custom"))
-    ctrl = None if by_name else controller(setup, settings)
+    if o.reference is not None:
+        setup = dataclasses.replace(setup, reference=o.reference,
+                                    reference_name=getattr(o.reference, "kind", "custom"))
+    ctrl = None if by_name else o.controller(setup, settings)
     lp = settings.loop
 
     n_cycles = int(round(duration_s * lp.rate_hz))
     emu_overrides: dict[str, Any] = {"trace_capacity": min(n_cycles + 16, 1 << 24)}
-    if latency_s is not None:
-        emu_overrides["latency_s"] = latency_s
-    if seed is not None:
-        emu_overrides["seed"] = seed
+    if o.latency_s is not None:
+        emu_overrides["latency_s"] = o.latency_s
+    if o.seed is not None:
+        emu_overrides["seed"] = o.seed
     emu_cfg = load_emulator_config(raw, **emu_overrides)
     # the emulator's spool is the axis's true valve (the ideal one for --gains paper)
     emu_cfg = emu_cfg.replace(valve=dataclasses.replace(emu_cfg.valve,
                                                         **setup.axis.valve.as_dict()))
     plant, disturbance = load_plant_config(raw)
-    parsed = [parse_fault(f) if isinstance(f, str) else f for f in faults]
-    codecs = load_codecs(dbc, CODEC_NEEDS, "the controller")
-    emu_codecs = load_codecs(dbc, EMULATOR_NEEDS, "the plant emulator")
+    parsed = [parse_fault(f) if isinstance(f, str) else f for f in o.faults]
+    codecs = load_codecs(o.dbc, CODEC_NEEDS, "the controller")
+    emu_codecs = load_codecs(o.dbc, EMULATOR_NEEDS, "the plant emulator")
 
     channel = f"ehs-loopback-{os.getpid()}-{next(_channels)}"
     # no receive filters: python-can filters a virtual bus in software, and a filtered
@@ -255,10 +291,10 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     bus = can.Bus(interface="virtual", channel=channel)
     emu_bus = can.Bus(interface="virtual", channel=channel)
     emu = Emulator(emu_bus, config=emu_cfg, plant_params=plant, disturbance=disturbance,
-                   mode=mode, period=lp.period_s, faults=parsed, codecs=emu_codecs)
-    warm_up_emulator(Emulator, load_codecs(dbc), lp.period_s)
-    say = progress or (lambda line: None)
-    recorder = Recorder(record_path, COLUMNS, capacity=min(max(n_cycles + 16, 1024), 1 << 20),
+                   mode=o.mode, period=lp.period_s, faults=parsed, codecs=emu_codecs)
+    warm_up_emulator(Emulator, load_codecs(o.dbc), lp.period_s)
+    say = o.progress or (lambda line: None)
+    recorder = Recorder(o.record_path, COLUMNS, capacity=min(max(n_cycles + 16, 1024), 1 << 20),
                         on_error=lambda m: say(f"warning: {m}; the loop goes on without "
                                                "recording"))
     for old, new in recorder.kept:
@@ -266,23 +302,23 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
     validator = FrameValidator(codecs, expected=expected_frames(settings))
     clock_kw: dict[str, Any] = {}
     now_s = None
-    if clock is not None:
-        clock_kw = {"monotonic_ns": clock.monotonic_ns, "sleep_until_ns": clock.sleep_until_ns}
-        now_s = lambda: clock.monotonic_ns() * 1e-9  # noqa: E731
-    loop_bus = SynchronousEmulatorBus(bus, emu, now_s) if synchronous else bus
-    hook = None if on_cycle is None else (lambda lp: on_cycle(lp, emu))
+    if o.clock is not None:
+        clock_kw = {"monotonic_ns": o.clock.monotonic_ns, "sleep_until_ns": o.clock.sleep_until_ns}
+        now_s = lambda: o.clock.monotonic_ns() * 1e-9  # noqa: E731
+    loop_bus = SynchronousEmulatorBus(bus, emu, now_s) if o.synchronous else bus
+    hook = None if o.on_cycle is None else (lambda lp: o.on_cycle(lp, emu))
     loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder,
                       on_cycle=hook, valve_watchdog_s=emu_cfg.valve.watchdog_s or None,
                       controller=ctrl, **clock_kw)
-    restore = install_signals(loop) if stop_on_signals else None
+    restore = install_signals(loop) if o.stop_on_signals else None
     reporter = None
-    if progress is not None:
-        reporter = Reporter(loop, out=progress)
+    if o.progress is not None:
+        reporter = Reporter(loop, out=o.progress)
     result = None
     try:
         # RT settings first: the emulator thread started after them inherits the policy
-        applied = apply_rt(rt) if rt is not None else []
-        if not synchronous:
+        applied = apply_rt(o.rt) if o.rt is not None else []
+        if not o.synchronous:
             emu.start()
         if reporter is not None:
             reporter.start()
@@ -318,12 +354,13 @@ def run_loopback(duration_s: float, rate_hz: float | None = 1000.0, rt: Any = No
         d.update(_metrics(*_true_error(data, x1)))
     d["e1_source"] = "true x1 (emulator)" if x1 is not None else "measured y (LVDT)"
     d.update({
-        "controller": controller if by_name else ctrl.name, "case": case if setup.reference_name.startswith("paper")
-        else setup.reference_name, "reference": setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,
-        "time_scale": lp.time_scale, "emulator_mode": mode,
-        "emulator_latency_us": emu_cfg.latency_s * 1e6 if mode == "lockstep" else None,
-        "emulator_thread": not synchronous,
-        "faults_injected": [str(f) for f in faults],
+        "controller": o.controller if by_name else ctrl.name,
+        "case": o.case if setup.reference_name.startswith("paper") else setup.reference_name,
+        "reference": setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,
+        "time_scale": lp.time_scale, "emulator_mode": o.mode,
+        "emulator_latency_us": emu_cfg.latency_s * 1e6 if o.mode == "lockstep" else None,
+        "emulator_thread": not o.synchronous,
+        "faults_injected": [str(f) for f in o.faults],
         "frames_tx": int(emu.stats.frames_in), "frames_rx": int(emu.stats.frames_out),
         "emulator_rejects": int(emu.stats.rejected_total),
         "rt": list(applied),

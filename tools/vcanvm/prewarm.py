@@ -22,9 +22,9 @@ def main() -> int:
         return 2
     t = time.monotonic()
     try:
-        from ehs_rt.harness.loopback import run_loopback
+        from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 
-        run_loopback(0.02, mode="lockstep")
+        run_loopback(0.02, LoopbackOptions(mode="lockstep"))
     except Exception as exc:  # noqa: BLE001 - an optimisation must not fail the run
         print(f"tools/vcan-vm: warning: numba prewarm failed ({type(exc).__name__}: {exc}); "
               "the guest compiles instead", file=sys.stderr)
