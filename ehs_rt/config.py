@@ -21,6 +21,7 @@ Example::
 from __future__ import annotations
 
 import dataclasses
+import importlib.metadata
 import math
 import tomllib
 from collections.abc import Mapping
@@ -28,6 +29,13 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 T = TypeVar("T")
+
+#: the installed distribution whose entry points name the tables of an axis file
+DISTRIBUTION = "ehs-rt"
+#: entry-point group in which each package registers the top-level tables it reads
+#: (``[project.entry-points."ehs_rt.config_tables"]`` in pyproject.toml: name = table,
+#: value = what reads it)
+TABLES_GROUP = "ehs_rt.config_tables"
 
 
 class ConfigError(ValueError):
@@ -198,3 +206,29 @@ def check_sections(config: Mapping[str, Any], allowed: tuple[str, ...], source: 
             f"{source}: unknown table [{unknown[0]}]; valid tables: "
             + ", ".join(f"[{a}]" for a in allowed)
         )
+
+
+def known_tables() -> tuple[str, ...]:
+    """Every top-level table some program of ehs-rt reads, registered by the package that
+    reads it (the entry points of :data:`TABLES_GROUP`), in alphabetical order (the build
+    backend's, made explicit so it does not depend on one): one file serves every
+    program, so each accepts the others' tables. Names only: nothing is imported.
+
+    :raises ConfigError: the package metadata is missing (ehs-rt is not installed) or
+        registers no table (a stale install).
+    """
+    try:
+        dist = importlib.metadata.distribution(DISTRIBUTION)
+    except importlib.metadata.PackageNotFoundError:
+        raise ConfigError("ehs-rt is not installed: pip install -e . (the table names of "
+                          "an axis file are its entry points)") from None
+    names = tuple(sorted({ep.name for ep in dist.entry_points if ep.group == TABLES_GROUP}))
+    if not names:
+        raise ConfigError(f"the installed ehs-rt registers no {TABLES_GROUP} entry points "
+                          "(a stale install?): pip install -e .")
+    return names
+
+
+def check_known_tables(config: Mapping[str, Any], source: str) -> None:
+    """:func:`check_sections` against :func:`known_tables`: refuse a table no program reads."""
+    check_sections(config, known_tables(), source)

@@ -16,7 +16,7 @@ import threading
 import time
 from pathlib import Path
 
-from ehs_rt.config import ConfigError, check_sections, load_toml
+from ehs_rt.config import ConfigError, check_known_tables, load_toml
 from firmware_sim.faults import HELP_SYNTAX, parse_fault
 
 EPILOG = f"""\
@@ -79,11 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _config(args: argparse.Namespace):
     from ehs_rt.outputs import check_output_file
-    from ehs_rt.runtime.settings import ALL_TABLES
     from firmware_sim.config import load_emulator_config, load_plant_config
 
     raw = load_toml(args.config)
-    check_sections(raw, ALL_TABLES, args.config or "defaults")
+    check_known_tables(raw, args.config or "defaults")
     for name, value in (("--period", args.period), ("--latency", args.latency),
                         ("--duration", args.duration)):
         if value is not None and not value > 0 and not (name == "--latency" and value == 0):

@@ -34,7 +34,9 @@ from ehs_rt.config import ConfigError, from_table, param, validate
 from ehs_rt.physics import DisturbanceParams, PlantParams, ValveParams
 from ehs_rt.physics.valve import VALVE_KEYS
 
-#: TOML tables this package reads (besides ``[plant]`` and ``[disturbance]``)
+#: TOML tables this package reads (besides ``[plant]`` and ``[disturbance]``; ``[valve]``
+#: is shared with the axis tables: the true spool and this package's valve node);
+#: registered in pyproject.toml (``ehs_rt.config.known_tables``)
 TABLES = ("emulator", "valve", "sensors")
 
 

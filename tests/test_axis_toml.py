@@ -26,11 +26,11 @@ def test_example_is_in_sync_with_the_dataclasses():
 
 
 def test_every_table_and_key_is_in_the_example():
-    from ehs_rt.runtime.settings import ALL_TABLES
+    from ehs_rt.config import known_tables
 
     text = EXAMPLE.read_text()
     tables = _generator().discover()
-    assert list(tables) == list(ALL_TABLES)
+    assert sorted(tables) == list(known_tables())
     for name, classes in tables.items():
         assert f"[{name}]" in text, name
         for cls in classes:

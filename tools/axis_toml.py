@@ -4,8 +4,10 @@
 
 The tables are found, not listed: the generator runs the loaders of every program that
 reads an axis file (the daemon's settings, the control core's axis configuration, the
-emulator's) on a document that has every table of ``ALL_TABLES``, and records which
-dataclass each ``from_table`` call builds for which table. A table added to a loader
+emulator's, the commissioning commands') on a document that has every registered table
+(``ehs_rt.config.known_tables``), and records which dataclass each ``from_table`` call
+builds for which table. The tables are written in the order of the packages' own lists
+(the daemon's, the axis's, the emulator's, the commissioning commands'). A table added to a loader
 appears after one run of the command above; a table name without a dataclass is an
 error. Every key is written with its default and a comment: unit, meaning, valid range.
 ``tests/test_axis_toml.py`` keeps the file in sync.
@@ -86,16 +88,34 @@ def _recording() -> Iterator[list[tuple[str, type]]]:
             m.from_table = original
 
 
+def table_order() -> tuple[str, ...]:
+    """Every package's own tables, each once: the daemon's, the axis's, the emulator's,
+    the commissioning commands' (the order of the example file)."""
+    from ehs_rt.axis.config import AXIS_TABLES
+    from ehs_rt.commission import COMMISSION_TABLES
+    from ehs_rt.runtime.settings import DAEMON_TABLES
+    from firmware_sim.config import TABLES as EMULATOR_TABLES
+
+    return tuple(dict.fromkeys(DAEMON_TABLES + AXIS_TABLES + EMULATOR_TABLES
+                               + COMMISSION_TABLES))
+
+
 def discover() -> dict[str, list[type]]:
-    """Table name -> the dataclasses the loaders build for it, in ``ALL_TABLES`` order."""
+    """Table name -> the dataclasses the loaders build for it, in :func:`table_order`."""
     from ehs_rt.axis.config import axis_config
     from ehs_rt.commission.experiment import identify_settings
     from ehs_rt.commission.uncertainty import tune_settings
     from ehs_rt.reference import KINDS, make_reference
-    from ehs_rt.runtime.settings import ALL_TABLES, settings_from_dict
+    from ehs_rt.runtime.settings import settings_from_dict
     from firmware_sim.config import load_emulator_config, load_plant_config
 
-    doc: dict[str, Any] = {name: {} for name in ALL_TABLES if name != TRAJECTORY}
+    order = table_order()
+    if set(order) != set(config_mod.known_tables()):
+        raise config_mod.ConfigError(
+            f"the packages' tables {sorted(order)} are not the registered ones "
+            f"{sorted(config_mod.known_tables())}: register them in pyproject.toml "
+            "[project.entry-points.\"ehs_rt.config_tables\"] and pip install -e .")
+    doc: dict[str, Any] = {name: {} for name in order if name != TRAJECTORY}
     with _recording() as seen:
         settings_from_dict(doc, "generator")
         axis_config(doc)
@@ -107,10 +127,10 @@ def discover() -> dict[str, list[type]]:
         for kind in KINDS:
             with contextlib.suppress(config_mod.ConfigError):  # csv: needs a file
                 make_reference({"kind": kind})
-    tables: dict[str, list[type]] = {name: [] for name in ALL_TABLES}
+    tables: dict[str, list[type]] = {name: [] for name in order}
     for section, cls in seen:
         if section not in tables:
-            raise config_mod.ConfigError(f"[{section}] is read but not in ALL_TABLES")
+            raise config_mod.ConfigError(f"[{section}] is read but not registered")
         if cls not in tables[section]:
             tables[section].append(cls)
     missing = [name for name, classes in tables.items() if not classes]

@@ -21,7 +21,8 @@ from ehs_rt.physics.params import DisturbanceParams, PlantParams
 from ehs_rt.physics.valve import ValveParams
 from ehs_rt.reference import Reference
 
-#: the top-level tables this loader reads
+#: the top-level tables this loader reads (registered in pyproject.toml:
+#: ``ehs_rt.config.known_tables``)
 AXIS_TABLES = PLANT_TABLES + ("controller",)
 
 

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from ehs_rt.axis.config import axis_config
-from ehs_rt.config import ConfigError, check_sections, load_toml
+from ehs_rt.config import ConfigError, check_known_tables, load_toml
 from ehs_rt.control import CONTROLLERS
 from ehs_rt.sim import simulate
 
@@ -49,12 +49,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ehs_rt.runtime.settings import ALL_TABLES
-
     raw = load_toml(args.config)
     # one file describes the rig for sim, run, demo and ehs-plant: a table none of them
     # reads is a typo (e.g. [contoller]), refused as they refuse it
-    check_sections(raw, ALL_TABLES, args.config or "defaults")
+    check_known_tables(raw, args.config or "defaults")
     cfg = axis_config(raw, Path(args.config).parent if args.config else None, args.gains)
     t0 = time.perf_counter()
     res = simulate(args.controller, case=args.case, rate=args.rate, duration=args.duration,

@@ -13,3 +13,7 @@ and the robust gain search over an uncertainty set (``ehs-rt tune``).
 - :mod:`~ehs_rt.commission.tune`: the Optuna study over the batched simulation
   (:mod:`ehs_rt.sim.batch`).
 """
+
+#: the tables of the commissioning commands (``[identify]``, ``[tune]``), registered in
+#: pyproject.toml so that their output files serve every program as they are
+COMMISSION_TABLES = ("identify", "tune")

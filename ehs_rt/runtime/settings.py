@@ -2,10 +2,11 @@
 and the validation of a whole ``--config`` TOML file at start-up.
 
 Each table is a frozen dataclass validated once at construction (:mod:`ehs_rt.config`);
-the loop reads plain attributes and never validates. The model, gains and reference tables
-(``[plant]``, ``[model]``, ``[disturbance]``, ``[trajectory]``, ``[controller]``) belong to
-the control core and are loaded by its own loaders (:mod:`ehs_rt.axis.config`); the
-emulator's tables (``[emulator]``, ``[valve]``, ...) are accepted and ignored here.
+the loop reads plain attributes and never validates. The axis tables (``[plant]``,
+``[valve]``, ``[model]``, ``[disturbance]``, ``[trajectory]``, ``[controller]``) are loaded
+by :mod:`ehs_rt.axis.config`; the other programs' tables (``[emulator]``, ``[sensors]``,
+``[identify]``, ...) are accepted and ignored here: every package registers the tables it
+reads (:func:`ehs_rt.config.known_tables`), and a table none registers is refused.
 
 Example ``axis.toml``::
 
@@ -30,8 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from ehs_rt.axis.config import AXIS_TABLES
-from ehs_rt.config import ConfigError, check_sections, from_table, load_toml, param, validate
+from ehs_rt.config import (ConfigError, check_known_tables, from_table, load_toml, param,
+                           validate)
 
 
 @dataclass(frozen=True)
@@ -170,17 +171,9 @@ class SetpointSettings:
             )
 
 
-#: tables read by the daemon itself
+#: tables read by the daemon itself (registered in pyproject.toml; the other programs'
+#: tables are accepted through :func:`ehs_rt.config.known_tables`)
 DAEMON_TABLES = ("loop", "safety", "limits", "setpoint")
-#: tables read by the axis loaders (ehs_rt.axis.config)
-CONTROL_TABLES = AXIS_TABLES
-#: tables only the emulator reads (accepted so one file can serve ehs-plant and ehs-rt
-#: demo; ``[valve]`` is an axis table: the true spool and the emulator's valve node)
-EMULATOR_TABLES = ("emulator", "sensors")
-#: tables of the commissioning commands (``ehs-rt identify``, ``ehs-rt tune``), accepted
-#: so that their output files serve every program as they are
-COMMISSION_TABLES = ("identify", "tune")
-ALL_TABLES = DAEMON_TABLES + CONTROL_TABLES + EMULATOR_TABLES + COMMISSION_TABLES
 
 
 @dataclass(frozen=True)
@@ -202,7 +195,7 @@ def settings_from_dict(config: Mapping[str, Any], source: str = "config",
     :param loop_overrides: command-line values that replace ``[loop]`` keys (e.g. ``rate_hz``).
     :raises ConfigError: unknown table or key, wrong type, value out of range.
     """
-    check_sections(config, ALL_TABLES, source)
+    check_known_tables(config, source)
     for name in DAEMON_TABLES:
         if name in config and not isinstance(config[name], dict):
             raise ConfigError(f"{source}: [{name}] must be a table")
