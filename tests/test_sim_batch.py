@@ -13,7 +13,7 @@ from ehs_rt.axis.config import axis_config
 from ehs_rt.cli import main
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.physics.valve import ValveParams
-from ehs_rt.sim import simulate
+from ehs_rt.sim import PositionNoise, Tracking, simulate
 from ehs_rt.sim.batch import BatchSim, Corner
 
 # a 170 Hz valve and gains that are smooth on it (0.5 ms latency)
@@ -35,7 +35,7 @@ def _simulate(corner, gains, case, duration):
 @pytest.mark.parametrize("latency", [0.0, 0.5e-3, 1.3e-3])
 def test_a_batch_of_one_is_simulate(latency):
     corner = _corner("c", latency)
-    res = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner], case=1).run([SMOOTH])
+    res = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner]).run([SMOOTH])
     ref = _simulate(corner, SMOOTH, 1, 20.0)
     assert res.rms[0, 0] == pytest.approx(ref.metrics["rms"], rel=1e-12)
     assert res.du_rms_after_1s[0, 0] == pytest.approx(ref.metrics["du_rms_after_1s"], rel=1e-12)
@@ -48,7 +48,8 @@ def test_every_axis_of_a_mixed_batch_is_its_own_run_in_any_thread_split():
     the corner order): each figure lands in its (gain set, corner) cell."""
     corners = [_corner("a", 0.5e-3), _corner("b", 1.0e-3, m=48.0), _corner("c", 0.5e-3, hz=120.0)]
     gains = [SMOOTH, dataclasses.replace(SMOOTH, k1=150.0)]
-    batch = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, corners, case=2, duration=3.0)
+    batch = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, corners,
+                     Tracking(case=2, duration=3.0))
     one = batch.run(gains, threads=1)
     two = batch.run(gains, threads=2)
     np.testing.assert_array_equal(one.rms, two.rms)
@@ -62,7 +63,7 @@ def test_every_axis_of_a_mixed_batch_is_its_own_run_in_any_thread_split():
 
 def test_stop_dead_ends_a_limit_cycle_early_and_keeps_a_smooth_run_whole():
     corner = _corner("c", 0.5e-3)
-    batch = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner], case=1)
+    batch = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner])
     shipped = ControllerGains()  # limit-cycles on a 170 Hz valve
     res = batch.run([shipped, SMOOTH], stop_dead=True, du_max=0.02)
     assert not res.completed[0, 0] and res.progress[0, 0] < 0.2
@@ -74,7 +75,8 @@ def test_stop_dead_ends_a_limit_cycle_early_and_keeps_a_smooth_run_whole():
 
 def test_du_limit_alone_stops_a_candidate_once_its_rms_must_end_above_it():
     corner = _corner("c", 0.5e-3)
-    batch = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner], case=1, duration=4.0)
+    batch = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner],
+                     Tracking(duration=4.0))
     full = batch.run([SMOOTH])
     du = float(full.du_rms_after_1s[0, 0])
     above = batch.run([SMOOTH], stop_dead=True, du_max=0.5 * du)
@@ -84,7 +86,8 @@ def test_du_limit_alone_stops_a_candidate_once_its_rms_must_end_above_it():
 
 def test_gains_the_controller_refuses_are_infeasible_with_the_reason():
     corner = _corner("c", 0.5e-3)
-    batch = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner], case=2, duration=1.0)
+    batch = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner],
+                     Tracking(case=2, duration=1.0))
     bad = dataclasses.replace(SMOOTH, omega01=5000.0)  # w1 T > 1 at 1 kHz
     res = batch.run([bad, SMOOTH])
     assert list(res.feasible) == [False, True]
@@ -111,10 +114,11 @@ def test_a_batch_with_white_noise_is_simulate_with_it():
     """The sensor noise of the search ([tune] white_noise_m) is the same seeded noise as
     ehs-rt sim --white-noise-um, so their figures agree run for run."""
     corner = _corner("c", 0.5e-3)
-    res = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner], case=1, duration=3.0,
-                   white_noise_m=5e-8).run([SMOOTH])
+    noise = PositionNoise(white_m=5e-8)
+    res = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner],
+                   Tracking(duration=3.0, noise=noise)).run([SMOOTH])
     cfg = dataclasses.replace(AXIS, plant=corner.plant, valve=corner.valve)
     ref = simulate("cfvftc-adc", case=1, duration=3.0, latency=corner.latency, config=cfg,
-                   gains=SMOOTH, white_noise_m=5e-8)
+                   gains=SMOOTH, noise=noise)
     assert res.du_rms_after_1s[0, 0] == pytest.approx(ref.metrics["du_rms_after_1s"], rel=1e-12)
     assert res.du_rms_after_1s[0, 0] > 0.02  # the noise reached the command (quiet: 3e-4 V)

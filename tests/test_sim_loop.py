@@ -8,7 +8,7 @@ import pytest
 
 from ehs_rt.control import make_controller
 from ehs_rt.physics import DisturbanceParams, Plant, PlantParams
-from ehs_rt.sim import simulate
+from ehs_rt.sim import SimBackend, simulate
 from ehs_rt.sim.loop import NREC, R_XV, delay_split, run_loop_python
 from ehs_rt.sim.reproduce import paper_axis
 
@@ -17,9 +17,10 @@ from ehs_rt.sim.reproduce import paper_axis
 def test_compiled_loop_equals_python_loop(latency):
     """Same controller kernel, both loops, the default 150 Hz valve: equal to 1e-9 (the
     loops keep time differently; on this valve the shipped gains limit-cycle at +-10 V)."""
-    a = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numba")
-    b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numba",
-                 python_loop=True)
+    a = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency,
+                 backend=SimBackend("numba"))
+    b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency,
+                 backend=SimBackend("numba", python_loop=True))
     assert np.max(np.abs(a.rec - b.rec) / (np.max(np.abs(b.rec), axis=0) + 1e-30)) < 1e-9
 
 
@@ -29,10 +30,10 @@ def test_compiled_loop_equals_numpy_controller_loop(latency):
     the stable loops (the numpy step sums in another order, so a limit cycle would amplify
     its rounding differences)."""
     cfg = paper_axis()  # the static valve: a loop that is stable with today's gains
-    a = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numba",
-                 config=cfg)
-    b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency, backend="numpy",
-                 config=cfg)
+    a = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency,
+                 backend=SimBackend("numba"), config=cfg)
+    b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency,
+                 backend=SimBackend("numpy"), config=cfg)
     assert np.max(np.abs(a.rec - b.rec) / (np.max(np.abs(b.rec), axis=0) + 1e-30)) < 1e-9
 
 

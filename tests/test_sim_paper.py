@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from ehs_rt.control import paper_gains
-from ehs_rt.sim import simulate
+from ehs_rt.sim import PositionNoise, simulate
 from ehs_rt.sim.reproduce import paper_axis
 
 NAMES = ("cfvftc-adc", "cfvftc-dc", "cftc")
@@ -47,9 +47,9 @@ def test_runs_are_smooth_and_unsaturated(runs):
 
 @pytest.mark.parametrize("case", [1, 2])
 def test_1khz_tracks_within_10_percent_of_20khz(case):
-    slow = simulate("cfvftc-adc", case=case, rate=1000.0, gains=paper_gains(), noise=False,
+    slow = simulate("cfvftc-adc", case=case, rate=1000.0, gains=paper_gains(), noise=PositionNoise(paper=False),
                     config=paper_axis())
-    fast = simulate("cfvftc-adc", case=case, rate=20000.0, gains=paper_gains(), noise=False,
+    fast = simulate("cfvftc-adc", case=case, rate=20000.0, gains=paper_gains(), noise=PositionNoise(paper=False),
                     config=paper_axis())
     assert slow.metrics["rms"] == pytest.approx(fast.metrics["rms"], rel=0.10)
     assert fast.metrics["rms"] < 2e-5

@@ -27,6 +27,7 @@ from ehs_rt.commission.axisfile import write_json
 from ehs_rt.config import ConfigError
 from ehs_rt.sim import simulate
 from ehs_rt.sim.batch import BatchSim, Corner
+from ehs_rt.sim.tracking import Tracking
 
 HELP = "batched offline simulation: sims/s of 20 s case-1 runs at 1 kHz"
 LATENCY_S = 0.5e-3
@@ -53,8 +54,8 @@ def run(args: argparse.Namespace) -> int:
     corners = [Corner(f"mass x{f:g}", dataclasses.replace(axis.plant, m=axis.plant.m * f),
                       axis.valve, LATENCY_S, axis.disturbance)
                for f in np.linspace(1.0, 1.2, args.corners)]
-    batch = BatchSim("cfvftc-adc", axis.model, axis.model_valve, corners, case=1,
-                     max_substep=args.substep_us * 1e-6)
+    batch = BatchSim("cfvftc-adc", axis.model, axis.model_valve, corners,
+                     Tracking(case=1), max_substep=args.substep_us * 1e-6)
     gains = [dataclasses.replace(axis.gains, k1=axis.gains.k1 * f)
              for f in np.linspace(0.8, 1.2, args.candidates)]
     batch.run(gains[:1])  # load (or compile) the kernel

@@ -19,7 +19,7 @@ from pathlib import Path
 from ehs_rt.axis.config import axis_config
 from ehs_rt.config import ConfigError, check_known_tables, load_toml
 from ehs_rt.control import CONTROLLERS
-from ehs_rt.sim import simulate
+from ehs_rt.sim import PositionNoise, simulate
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -56,8 +56,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = axis_config(raw, Path(args.config).parent if args.config else None, args.gains)
     t0 = time.perf_counter()
     res = simulate(args.controller, case=args.case, rate=args.rate, duration=args.duration,
-                   latency=args.latency_us * 1e-6, config=cfg, noise=not args.no_noise,
-                   white_noise_m=args.white_noise_um * 1e-6)
+                   latency=args.latency_us * 1e-6, config=cfg,
+                   noise=PositionNoise(paper=not args.no_noise,
+                                       white_m=args.white_noise_um * 1e-6))
     wall = time.perf_counter() - t0
     m = res.metrics
     print(f"{res.controller}  case {res.case}  {res.rate_hz:g} Hz  {res.duration_s:g} s  "

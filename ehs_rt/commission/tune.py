@@ -44,7 +44,7 @@ from ehs_rt.axis.config import AxisConfig
 from ehs_rt.config import ConfigError
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.sim.batch import BatchSim, Corner
-from ehs_rt.sim.run import DEFAULT_DURATION
+from ehs_rt.sim.tracking import DEFAULT_DURATION, PositionNoise, Tracking
 
 #: default study name in a storage
 STUDY = "ehs-rt-tune"
@@ -131,15 +131,16 @@ class Objective:
                              key=lambda j: self.scenarios[j].duration or DEFAULT_DURATION[
                                  self.scenarios[j].case])
         kw = dict(saturation_after_s=settings.saturation_after_s,
-                  max_substep=settings.plant_substep_s, white_noise_m=settings.white_noise_m)
+                  max_substep=settings.plant_substep_s)
+        noise = PositionNoise(white_m=settings.white_noise_m)
+        tracks = [Tracking(sc.case, duration=sc.duration, reference=sc.reference, noise=noise)
+                  for sc in self.scenarios]
         first = self.corners[:FIRST_PLANTS]
-        self._nominal = [BatchSim(controller, axis.model, axis.model_valve, first,
-                                  sc.case, duration=sc.duration, reference=sc.reference, **kw)
-                         for sc in self.scenarios]
+        self._nominal = [BatchSim(controller, axis.model, axis.model_valve, first, tr, **kw)
+                         for tr in tracks]
         rest = self.corners[FIRST_PLANTS:]
-        self._rest = [BatchSim(controller, axis.model, axis.model_valve, rest, sc.case,
-                               duration=sc.duration, reference=sc.reference, **kw)
-                      for sc in self.scenarios] if rest else []
+        self._rest = [BatchSim(controller, axis.model, axis.model_valve, rest, tr, **kw)
+                      for tr in tracks] if rest else []
 
     def fingerprint(self) -> str:
         """What the scores mean: nominal model and valve, corners, scenarios, search space,

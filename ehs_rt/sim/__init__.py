@@ -2,6 +2,8 @@
 any controller, any rate, bus latency, metrics and plots. The axis it simulates is an
 :class:`ehs_rt.axis.config.AxisConfig`."""
 
-from ehs_rt.sim.run import DEFAULT_DURATION, SimResult, simulate
+from ehs_rt.sim.run import SimBackend, SimResult, simulate
+from ehs_rt.sim.tracking import DEFAULT_DURATION, PositionNoise, Tracking
 
-__all__ = ["DEFAULT_DURATION", "SimResult", "simulate"]
+__all__ = ["DEFAULT_DURATION", "PositionNoise", "SimBackend", "SimResult", "Tracking",
+           "simulate"]

@@ -17,7 +17,7 @@ over two threads that run on two cores. ``stop_dead`` ends a candidate's simulat
 any of its corners saturates after 0.5 s or goes non-finite (it can no longer count as
 smooth), and the call as soon as every candidate is out.
 
-    batch = BatchSim("cfvftc-adc", model, model_valve, corners, case=1)
+    batch = BatchSim("cfvftc-adc", model, model_valve, corners, Tracking(case=1))
     res = batch.run([gains_a, gains_b], threads=2)
     res.rms              # (2, len(corners)) m
 """
@@ -42,9 +42,8 @@ from ehs_rt.control.gains import NG
 from ehs_rt.physics.params import (P_UMAX, DisturbanceParams, PlantParams, pack_disturbance,
                                    pack_params)
 from ehs_rt.physics.valve import ValveParams, pack_valve
-from ehs_rt.reference import Reference, paper_reference
 from ehs_rt.sim.loop import delay_split, hold_period, write_inputs
-from ehs_rt.sim.run import DEFAULT_DURATION, noise_signal
+from ehs_rt.sim.tracking import Tracking
 
 # columns of the per-axis figures (n_axes, NM)
 (M_SUM_E2, M_N_E, M_MAX_E, M_SUM_DU2, M_N_DU, M_N_SAT, M_N_LATE, M_FINITE, M_STEPS) = range(9)
@@ -168,33 +167,29 @@ class BatchSim:
     :param controller: a name of :data:`ehs_rt.control.CONTROLLERS`.
     :param model: the controllers' nominal plant; ``model_valve`` their nominal valve.
     :param corners: the true plants.
-    :param case: the paper case of the sensor noise (and of the trajectory without
-        ``reference``); ``duration`` [s] defaults to the case's (20 / 10 s).
-    :param noise: the paper's position noise on y.
+    :param tracking: the trajectory (the paper case's without ``reference``), horizon,
+        rate and position noise of every run, as :func:`ehs_rt.sim.run.simulate` takes them.
+    :param saturation_after_s: [s] the saturated share counts from this time on.
+    :param du_after_s: [s] the RMS of the command's change counts from this time on.
+    :param max_substep: [s] the longest RK4 sub-step of the plants.
     """
 
     def __init__(self, controller: str, model: PlantParams, model_valve: ValveParams,
-                 corners: Sequence[Corner], case: int = 1, rate: float = 1000.0,
-                 duration: float | None = None, reference: Reference | None = None,
-                 noise: bool = True, saturation_after_s: float = 0.5,
-                 du_after_s: float = 1.0, max_substep: float = 1e-4,
-                 white_noise_m: float = 0.0) -> None:
+                 corners: Sequence[Corner], tracking: Tracking = Tracking(),
+                 saturation_after_s: float = 0.5, du_after_s: float = 1.0,
+                 max_substep: float = 1e-4) -> None:
         if not corners:
             raise ConfigError("a batch needs at least one corner")
         self.controller = controller
         self.model = model
         self.model_valve = model_valve
         self.corners = list(corners)
-        self.case = case
-        self.T = 1.0 / rate
-        self.duration = DEFAULT_DURATION[case] if duration is None else duration
-        n = int(round(self.duration * rate))
-        t = np.arange(n) * self.T
-        ref = reference or paper_reference(case)
-        x1d, x1d_dot = ref.sample(t)
-        self.x1d = np.ascontiguousarray(x1d, dtype=float)
-        self.x1d_dot = np.ascontiguousarray(x1d_dot, dtype=float)
-        self.noise = np.ascontiguousarray(noise_signal(case, t, noise, white_noise_m))
+        self.case = tracking.case
+        self.T = tracking.period_s
+        self.duration = tracking.duration_s
+        signals = tracking.signals()
+        self.x1d, self.x1d_dot, self.noise = signals.x1d, signals.x1d_dot, signals.noise
+        rate = tracking.rate
         self.k_sat = int(math.ceil(saturation_after_s * rate - 1e-9))
         self.k_du = int(math.ceil(du_after_s * rate - 1e-9))
         self.max_substep = max_substep

@@ -16,16 +16,12 @@ from ehs_rt.axis.config import AxisConfig, axis_config
 from ehs_rt.config import ConfigError
 from ehs_rt.control import make_controller
 from ehs_rt.control.gains import ControllerGains
-from ehs_rt.physics.noise import paper_noise
 from ehs_rt.physics.plant import Plant
 from ehs_rt.physics.valve import ValveParams
-from ehs_rt.reference import Reference, paper_reference
+from ehs_rt.reference import Reference
 from ehs_rt.sim.loop import CHANNELS, NREC, R_X1, R_U, delay_split, run_loop, run_loop_python
 from ehs_rt.sim.metrics import limit_cycle_index, tracking_metrics
-
-#: default horizon [s] per paper case
-DEFAULT_DURATION = {1: 20.0, 2: 10.0}
-
+from ehs_rt.sim.tracking import PositionNoise, Tracking
 
 @dataclass
 class SimResult:
@@ -71,65 +67,59 @@ def _warm_up(args: tuple, n: int, r: float) -> None:
              n, r, np.zeros((1, x.shape[0], NREC)))
 
 
-def noise_signal(case: int, t: np.ndarray, enabled: bool = True,
-                 white_m: float = 0.0) -> np.ndarray:
-    """The paper's position-sensor noise [m] of ``case`` at the times t (zeros if disabled),
-    plus white noise of standard deviation ``white_m`` [m] (seeded: the same every call)."""
-    out = (np.fromiter((paper_noise(case, float(tk)) for tk in t), float, t.size) if enabled
-           else np.zeros_like(t))
-    if white_m > 0.0:
-        out += white_m * np.random.default_rng(0).standard_normal(t.size)
-    return out
+@dataclass(frozen=True)
+class SimBackend:
+    """Which implementation runs the closed loop (their results agree; tests compare them)."""
+
+    #: the controller step: "auto"/"numba" the compiled kernel (and the compiled loop),
+    #: "numpy" its numpy twin (in the Python loop)
+    controller: str = "auto"
+    #: run the Python loop whatever the controller (to check the compiled loop)
+    python_loop: bool = False
 
 
 def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0,
              duration: float | None = None, latency: float = 0.0,
              config: AxisConfig | None = None, gains: ControllerGains | None = None,
-             reference: Reference | None = None, noise: bool = True,
-             backend: str = "auto", python_loop: bool = False,
-             white_noise_m: float = 0.0) -> SimResult:
+             reference: Reference | None = None, noise: PositionNoise = PositionNoise(),
+             backend: SimBackend = SimBackend()) -> SimResult:
     """Simulate ``controller`` tracking paper ``case`` (or the config's trajectory).
 
     :param rate: controller sample rate [Hz]. :param duration: [s], default 20 (case 1)
         or 10 (case 2). :param latency: sample-to-command delay D [s].
     :param gains: overrides ``config.gains``. :param reference: overrides the trajectory.
-    :param backend: "auto"/"numba" run the compiled loop, "numpy" the Python loop.
-    :param python_loop: run the Python loop whatever the backend (to check the compiled one).
-    :param white_noise_m: standard deviation [m] of white position noise added to the
-        paper's (seeded: every run the same), as a real LVDT has.
+    :param noise: the position sensor's: the paper's of the case and/or white.
+    :param backend: which implementation runs the loop.
     :raises ConfigError: for bad values (naming the option and what is valid).
     """
     if case not in (1, 2):
         raise ConfigError(f"--case {case!r} is invalid; valid: 1, 2")
     if not (np.isfinite(rate) and 1.0 <= rate <= 1e6):
         raise ConfigError(f"--rate {rate!r} Hz is invalid; valid: 1 to 1e6 Hz")
-    duration = DEFAULT_DURATION[case] if duration is None else duration
+    tracking = Tracking(case, rate, duration, reference, noise)
+    duration = tracking.duration_s
     if not (np.isfinite(duration) and 0.0 < duration <= 3600.0):
         raise ConfigError(f"--duration {duration!r} s is invalid; valid: > 0 and <= 3600 s")
-    if not (np.isfinite(white_noise_m) and 0.0 <= white_noise_m <= 1e-3):
-        raise ConfigError(f"--white-noise-um {white_noise_m * 1e6:g} is invalid; valid: 0 to "
+    if not (np.isfinite(noise.white_m) and 0.0 <= noise.white_m <= 1e-3):
+        raise ConfigError(f"--white-noise-um {noise.white_m * 1e6:g} is invalid; valid: 0 to "
                           "1000 um")
     if not (np.isfinite(latency) and 0.0 <= latency <= 0.1):
         raise ConfigError(f"--latency-us {latency * 1e6:g} is invalid; valid: 0 to 100000 us")
     config = config if config is not None else axis_config({})
     gains = gains if gains is not None else config.gains
-    ref = reference or config.trajectory or paper_reference(case)
-    T = 1.0 / rate
+    T = tracking.period_s
     ctrl = make_controller(controller, n_axes=1, T=T, model=config.model, gains=gains,
-                           backend=backend, valve=config.model_valve)
+                           backend=backend.controller, valve=config.model_valve)
     plant = Plant(config.plant, config.disturbance, valve=config.valve)
-    n_steps = int(round(duration * rate))
-    t = np.arange(n_steps) * T
-    x1d, x1d_dot = ref.sample(t)
-    x1d = np.ascontiguousarray(x1d, dtype=float)
-    x1d_dot = np.ascontiguousarray(x1d_dot, dtype=float)
-    nz = noise_signal(case, t, noise, white_noise_m)
+    signals = tracking.signals(config.trajectory)
+    t, x1d, x1d_dot, nz = signals.t, signals.x1d, signals.x1d_dot, signals.noise
+    n_steps = t.size
     x0 = np.zeros((1, 3))
     x0[0, 0] = x1d[0]
     plant.reset(x0)
     ctrl.reset(plant.x[:, 0] + nz[0], plant.x[:, 2].copy())
     rec = np.zeros((n_steps, 1, NREC))
-    if ctrl.backend == "numba" and not python_loop:
+    if ctrl.backend == "numba" and not backend.python_loop:
         n, r = delay_split(latency, T)
         args = (ctrl._kind, ctrl.block, T, plant.x, plant.spool, plant.params, plant.valve,
                 plant.dist, plant.max_substep)
@@ -146,5 +136,5 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     res.metrics = tracking_metrics(t, e1)
     res.metrics.update(limit_cycle_index(rec[:, 0, R_U], config.model.u_max, t))
     res.metrics["finite"] = bool(np.all(np.isfinite(rec)))
-    res.metrics["white_noise_m"] = white_noise_m
+    res.metrics["white_noise_m"] = noise.white_m
     return res
