@@ -47,9 +47,10 @@ def test_runs_are_smooth_and_unsaturated(runs):
 
 @pytest.mark.parametrize("case", [1, 2])
 def test_1khz_tracks_within_10_percent_of_20khz(case):
-    slow = simulate("cfvftc-adc", case=case, rate=1000.0, gains=paper_gains(), noise=PositionNoise(paper=False),
+    quiet = PositionNoise(paper=False)
+    slow = simulate("cfvftc-adc", case=case, rate=1000.0, gains=paper_gains(), noise=quiet,
                     config=paper_axis())
-    fast = simulate("cfvftc-adc", case=case, rate=20000.0, gains=paper_gains(), noise=PositionNoise(paper=False),
+    fast = simulate("cfvftc-adc", case=case, rate=20000.0, gains=paper_gains(), noise=quiet,
                     config=paper_axis())
     assert slow.metrics["rms"] == pytest.approx(fast.metrics["rms"], rel=0.10)
     assert fast.metrics["rms"] < 2e-5

@@ -229,7 +229,7 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None,
     :raises ConfigError: bad configuration, fault spec or DBC.
     :raises TypeError: ``changes`` names a field :class:`LoopbackOptions` does not have.
     """
-    o = dataclasses.replace(options or LoopbackOptions(), **changes)
+    opts = dataclasses.replace(options or LoopbackOptions(), **changes)
     import can
 
     from ehs_rt.can import FrameValidator, load_codecs
@@ -243,46 +243,47 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None,
 
     if not (duration_s > 0 and math.isfinite(duration_s)):
         raise ConfigError(f"duration {duration_s!r} s is invalid; valid: > 0 s")
-    if o.mode not in ("realtime", "lockstep"):
-        raise ConfigError(f"emulator mode {o.mode!r} is invalid; valid: 'realtime', 'lockstep'")
-    raw = dict(o.config) if o.config is not None else load_toml(o.config_path)
-    overrides = dict(o.loop_overrides or {})
-    if o.rate_hz is not None:
-        overrides["rate_hz"] = float(o.rate_hz)
-    if o.time_scale is not None:
-        overrides["time_scale"] = float(o.time_scale)
-    if o.mode == "lockstep" and "reference_time" not in (raw.get("loop") or {}):
+    if opts.mode not in ("realtime", "lockstep"):
+        raise ConfigError(f"emulator mode {opts.mode!r} is invalid; valid: 'realtime', 'lockstep'")
+    raw = dict(opts.config) if opts.config is not None else load_toml(opts.config_path)
+    overrides = dict(opts.loop_overrides or {})
+    if opts.rate_hz is not None:
+        overrides["rate_hz"] = float(opts.rate_hz)
+    if opts.time_scale is not None:
+        overrides["time_scale"] = float(opts.time_scale)
+    if opts.mode == "lockstep" and "reference_time" not in (raw.get("loop") or {}):
         overrides.setdefault("reference_time", "cycle")  # plant time = SYNCs sent
-    if o.synchronous and o.mode == "lockstep" and "overrun_budget" not in (raw.get("safety") or {}):
+    if (opts.synchronous and opts.mode == "lockstep"
+            and "overrun_budget" not in (raw.get("safety") or {})):
         # the plant moves one period per SYNC, not with the wall clock: a late cycle
         # endangers nothing, so the consecutive-overrun budget is off unless configured
         raw["safety"] = {**(raw.get("safety") or {}), "overrun_budget": 1_000_000_000}
-    settings = settings_from_dict(raw, str(o.config_path or "config"), overrides)
-    base = Path(o.config_path).parent if o.config_path else None
-    by_name = isinstance(o.controller, str)
-    setup = control_setup(settings, o.controller if by_name else "custom", case=o.case,
-                          gains=o.gains, base_dir=base,
+    settings = settings_from_dict(raw, str(opts.config_path or "config"), overrides)
+    base = Path(opts.config_path).parent if opts.config_path else None
+    by_name = isinstance(opts.controller, str)
+    setup = control_setup(settings, opts.controller if by_name else "custom", case=opts.case,
+                          gains=opts.gains, base_dir=base,
                           setpoints=False)  # no supervisor here: a setpoint file runs a case
-    if o.reference is not None:
-        setup = dataclasses.replace(setup, reference=o.reference,
-                                    reference_name=getattr(o.reference, "kind", "custom"))
-    ctrl = None if by_name else o.controller(setup, settings)
+    if opts.reference is not None:
+        setup = dataclasses.replace(setup, reference=opts.reference,
+                                    reference_name=getattr(opts.reference, "kind", "custom"))
+    ctrl = None if by_name else opts.controller(setup, settings)
     lp = settings.loop
 
     n_cycles = int(round(duration_s * lp.rate_hz))
     emu_overrides: dict[str, Any] = {"trace_capacity": min(n_cycles + 16, 1 << 24)}
-    if o.latency_s is not None:
-        emu_overrides["latency_s"] = o.latency_s
-    if o.seed is not None:
-        emu_overrides["seed"] = o.seed
+    if opts.latency_s is not None:
+        emu_overrides["latency_s"] = opts.latency_s
+    if opts.seed is not None:
+        emu_overrides["seed"] = opts.seed
     emu_cfg = load_emulator_config(raw, **emu_overrides)
     # the emulator's spool is the axis's true valve (the ideal one for --gains paper)
     emu_cfg = emu_cfg.replace(valve=dataclasses.replace(emu_cfg.valve,
                                                         **setup.axis.valve.as_dict()))
     plant, disturbance = load_plant_config(raw)
-    parsed = [parse_fault(f) if isinstance(f, str) else f for f in o.faults]
-    codecs = load_codecs(o.dbc, CODEC_NEEDS, "the controller")
-    emu_codecs = load_codecs(o.dbc, EMULATOR_NEEDS, "the plant emulator")
+    parsed = [parse_fault(f) if isinstance(f, str) else f for f in opts.faults]
+    codecs = load_codecs(opts.dbc, CODEC_NEEDS, "the controller")
+    emu_codecs = load_codecs(opts.dbc, EMULATOR_NEEDS, "the plant emulator")
 
     channel = f"ehs-loopback-{os.getpid()}-{next(_channels)}"
     # no receive filters: python-can filters a virtual bus in software, and a filtered
@@ -291,10 +292,10 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None,
     bus = can.Bus(interface="virtual", channel=channel)
     emu_bus = can.Bus(interface="virtual", channel=channel)
     emu = Emulator(emu_bus, config=emu_cfg, plant_params=plant, disturbance=disturbance,
-                   mode=o.mode, period=lp.period_s, faults=parsed, codecs=emu_codecs)
-    warm_up_emulator(Emulator, load_codecs(o.dbc), lp.period_s)
-    say = o.progress or (lambda line: None)
-    recorder = Recorder(o.record_path, COLUMNS, capacity=min(max(n_cycles + 16, 1024), 1 << 20),
+                   mode=opts.mode, period=lp.period_s, faults=parsed, codecs=emu_codecs)
+    warm_up_emulator(Emulator, load_codecs(opts.dbc), lp.period_s)
+    say = opts.progress or (lambda line: None)
+    recorder = Recorder(opts.record_path, COLUMNS, capacity=min(max(n_cycles + 16, 1024), 1 << 20),
                         on_error=lambda m: say(f"warning: {m}; the loop goes on without "
                                                "recording"))
     for old, new in recorder.kept:
@@ -302,23 +303,24 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None,
     validator = FrameValidator(codecs, expected=expected_frames(settings))
     clock_kw: dict[str, Any] = {}
     now_s = None
-    if o.clock is not None:
-        clock_kw = {"monotonic_ns": o.clock.monotonic_ns, "sleep_until_ns": o.clock.sleep_until_ns}
-        now_s = lambda: o.clock.monotonic_ns() * 1e-9  # noqa: E731
-    loop_bus = SynchronousEmulatorBus(bus, emu, now_s) if o.synchronous else bus
-    hook = None if o.on_cycle is None else (lambda lp: o.on_cycle(lp, emu))
+    if opts.clock is not None:
+        clock_kw = {"monotonic_ns": opts.clock.monotonic_ns,
+                    "sleep_until_ns": opts.clock.sleep_until_ns}
+        now_s = lambda: opts.clock.monotonic_ns() * 1e-9  # noqa: E731
+    loop_bus = SynchronousEmulatorBus(bus, emu, now_s) if opts.synchronous else bus
+    hook = None if opts.on_cycle is None else (lambda lp: opts.on_cycle(lp, emu))
     loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder,
                       on_cycle=hook, valve_watchdog_s=emu_cfg.valve.watchdog_s or None,
                       controller=ctrl, **clock_kw)
-    restore = install_signals(loop) if o.stop_on_signals else None
+    restore = install_signals(loop) if opts.stop_on_signals else None
     reporter = None
-    if o.progress is not None:
-        reporter = Reporter(loop, out=o.progress)
+    if opts.progress is not None:
+        reporter = Reporter(loop, out=opts.progress)
     result = None
     try:
         # RT settings first: the emulator thread started after them inherits the policy
-        applied = apply_rt(o.rt) if o.rt is not None else []
-        if not o.synchronous:
+        applied = apply_rt(opts.rt) if opts.rt is not None else []
+        if not opts.synchronous:
             emu.start()
         if reporter is not None:
             reporter.start()
@@ -354,13 +356,13 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None,
         d.update(_metrics(*_true_error(data, x1)))
     d["e1_source"] = "true x1 (emulator)" if x1 is not None else "measured y (LVDT)"
     d.update({
-        "controller": o.controller if by_name else ctrl.name,
-        "case": o.case if setup.reference_name.startswith("paper") else setup.reference_name,
+        "controller": opts.controller if by_name else ctrl.name,
+        "case": opts.case if setup.reference_name.startswith("paper") else setup.reference_name,
         "reference": setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,
-        "time_scale": lp.time_scale, "emulator_mode": o.mode,
-        "emulator_latency_us": emu_cfg.latency_s * 1e6 if o.mode == "lockstep" else None,
-        "emulator_thread": not o.synchronous,
-        "faults_injected": [str(f) for f in o.faults],
+        "time_scale": lp.time_scale, "emulator_mode": opts.mode,
+        "emulator_latency_us": emu_cfg.latency_s * 1e6 if opts.mode == "lockstep" else None,
+        "emulator_thread": not opts.synchronous,
+        "faults_injected": [str(f) for f in opts.faults],
         "frames_tx": int(emu.stats.frames_in), "frames_rx": int(emu.stats.frames_out),
         "emulator_rejects": int(emu.stats.rejected_total),
         "rt": list(applied),
