@@ -32,7 +32,7 @@ def capture(n_cycles: int = 40) -> list[tuple[str, int, bytes]]:
     deadline met exactly, each clock reading 1 us later (the order of the frames and their
     content are then the code's alone, not the machine's load: a stalled cycle would skip
     a deadline, and SYNC's counter with it)."""
-    import ehs_rt.runtime.loopback as loopback
+    import ehs_rt.harness.loopback as loopback
     import firmware_sim.emulator as emulator
     from ehs_rt.timing.clock import VirtualClock
 
@@ -52,8 +52,8 @@ def capture(n_cycles: int = 40) -> list[tuple[str, int, bytes]]:
     emulator.Emulator._send = emulator_sends
     loopback.SynchronousEmulatorBus.send = controller_sends
     try:
-        loopback.run_loopback(n_cycles * 1e-3, mode="lockstep", synchronous=True,
-                              clock=VirtualClock())
+        loopback.run_loopback(n_cycles * 1e-3, loopback.LoopbackOptions(
+            mode="lockstep", synchronous=True, clock=VirtualClock()))
     finally:
         emulator.Emulator._send = saved["emu"]
         loopback.SynchronousEmulatorBus.send = saved["loop"]

@@ -27,8 +27,8 @@ import json
 
 import pytest
 
+from ehs_rt.axis.config import axis_config
 from ehs_rt.cli import main
-from ehs_rt.sim.config import axis_config
 from ehs_rt.sim.run import simulate
 
 DURATION = 6.0
@@ -166,10 +166,10 @@ def test_real_time_tracks_with_a_jittered_sync_instant():
     tracking stays at the lockstep figures (~3e-6 m) and u never saturates. (With the
     reference at the SYNC instant but the raw sample: e1 RMS ~1.5e-5 m, 10 % saturated;
     with the reference at t_k: ~40 % saturated.)"""
-    import ehs_rt.runtime.loopback as loopback
+    import ehs_rt.harness.loopback as loopback
 
-    res = loopback.run_loopback(2.0, mode="realtime", synchronous=True, config=IDEAL,
-                                clock=_virtual_clock(jitter_us=400.0))
+    res = loopback.run_loopback(2.0, loopback.LoopbackOptions(
+        mode="realtime", synchronous=True, config=IDEAL, clock=_virtual_clock(jitter_us=400.0)))
     d = res.summary
     assert d["faults"] == 0 and d["overruns"] == 0, (d["faults"], d["overruns"])
     saturated = _saturated(res)
@@ -188,7 +188,7 @@ def test_real_time_tracks_across_skipped_deadlines():
     commands saturated, kicks of 0.4 mm.)"""
     import numpy as np
 
-    import ehs_rt.runtime.loopback as loopback
+    import ehs_rt.harness.loopback as loopback
 
     stall_ms = 2.5
     clock = _virtual_clock(jitter_us=150.0, wake_stalls={n: 1.5 for n in range(131, 4000, 131)})
@@ -199,8 +199,8 @@ def test_real_time_tracks_across_skipped_deadlines():
             stalled.append(loop.k)
             clock.advance(int(stall_ms * 1e6))  # the cycle's work took 2.5 periods more
 
-    res = loopback.run_loopback(3.0, mode="realtime", synchronous=True, on_cycle=on_cycle,
-                                config=IDEAL, clock=clock)
+    res = loopback.run_loopback(3.0, loopback.LoopbackOptions(
+        mode="realtime", synchronous=True, on_cycle=on_cycle, config=IDEAL, clock=clock))
     d, loop = res.summary, res.loop
     assert d["faults"] == 0, (d["last_fault"], d["valve_fault_code"])
     assert len(stalled) >= 25
@@ -224,11 +224,11 @@ def test_demo_runs_the_paper_case_from_a_file_that_follows_setpoints(tmp_path):
     """The daemon's file with [trajectory] kind = "setpoint" serves the demo too: with no
     supervisor on its bus it runs the paper case instead (said in the summary), rather
     than refusing the file or faulting with SETPOINT_TIMEOUT."""
-    from ehs_rt.runtime.loopback import run_loopback
+    from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 
-    res = run_loopback(0.6, config={"trajectory": {"kind": "setpoint"},
-                                    "safety": {"ready_cycles": 5}},
-                       mode="lockstep", synchronous=True)
+    res = run_loopback(0.6, LoopbackOptions(config={"trajectory": {"kind": "setpoint"},
+                                                    "safety": {"ready_cycles": 5}},
+                                            mode="lockstep", synchronous=True))
     d = res.summary
     assert d["faults"] == 0 and d["state"] == "ACTIVE", d["last_fault"]
     assert d["case"] == 1

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from ehs_rt.control import make_controller
-from ehs_rt.timing.clock import monotonic_ns
-from ehs_rt.runtime.responder import ScriptedRig
+from ehs_rt.harness.responder import ScriptedRig
 from ehs_rt.runtime.stats import SERIES
 from ehs_rt.runtime.supervisor import State
+from ehs_rt.timing.clock import monotonic_ns
 
 
 class SlowSteps:
@@ -249,14 +249,14 @@ def test_the_timing_columns_are_the_clock_readings_of_their_steps():
     slipped into any of them breaks the equalities."""
     import numpy as np
 
-    from ehs_rt.runtime.loopback import run_loopback
+    from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
     from ehs_rt.timing.clock import VirtualClock
 
     def late(n: int) -> int:
         return 250_000 if n % 7 == 0 else 0
 
-    res = run_loopback(0.3, mode="lockstep", synchronous=True, config={},
-                       clock=VirtualClock(lateness_ns=late))
+    res = run_loopback(0.3, LoopbackOptions(mode="lockstep", synchronous=True, config={},
+                                            clock=VirtualClock(lateness_ns=late)))
     d = res.data
     wake, rx, comp, s2c, cyc = (d[c] for c in ("wake_late_us", "rx_wait_us", "compute_us",
                                                "s2c_us", "cycle_us"))

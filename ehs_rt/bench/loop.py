@@ -50,7 +50,7 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = N
 
     from ehs_rt.can import load_codecs
     from ehs_rt.config import ConfigError
-    from ehs_rt.runtime.responder import ScriptedRig
+    from ehs_rt.harness.responder import ScriptedRig
     from ehs_rt.runtime.stats import LoopStats
     from ehs_rt.runtime.supervisor import State
 
