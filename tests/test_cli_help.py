@@ -59,6 +59,7 @@ def test_sim_refuses_a_misspelt_table(tmp_path, capsys):
     assert err.count("\n") == 1 and "unknown table [contoller]" in err and "[controller]" in err
 
 
+@pytest.mark.slow
 def test_demo_exits_1_when_it_ends_in_fault_and_0_when_active(tmp_path, capsys):
     js = tmp_path / "d.json"
     # the LVDT stops for good at 1 s: SENSOR_TIMEOUT, whose cause never clears

@@ -20,6 +20,9 @@ from ehs_rt.physics.params import PlantParams
 from ehs_rt.runtime.recorder import Recorder
 from ehs_rt.runtime.supervisor import ControlWord, State
 
+#: end to end (subprocesses, whole runs, the commissioning acceptance): the e2e suite
+pytestmark = pytest.mark.slow
+
 #: the acceptance rig (examples/rig.toml): away from the paper in every identified
 #: parameter; its nominal [model] is the paper's (the fit must not find it in [plant])
 RIG = (Path(__file__).resolve().parents[1] / "examples" / "rig.toml").read_text()

@@ -26,6 +26,9 @@ from ehs_rt.config import ConfigError
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.sim import simulate
 
+#: end to end (subprocesses, whole runs, the commissioning acceptance): the e2e suite
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: a small, fast axis for the study tests: the paper's static valve, on which the shipped

@@ -22,6 +22,9 @@ from ehs_rt.runtime.recorder import Recorder
 from ehs_rt.runtime.supervisor import ControlWord
 from test_daemon_run import RIG as RUN_RIG
 
+#: end to end (subprocesses, whole runs, the commissioning acceptance): the e2e suite
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # test_daemon_run's rig (`ehs-rt run` against the scripted nodes in the same process) that

@@ -30,6 +30,9 @@ import sys, can
 from ehs_rt.can import load_codecs
 from ehs_rt.cli import main
 from ehs_rt.harness.responder import ScriptedNodes
+
+#: end to end (subprocesses, whole runs, the commissioning acceptance): the e2e suite
+pytestmark = pytest.mark.slow
 ch = sys.argv[1]
 nodes = ScriptedNodes(can.Bus(interface="virtual", channel=ch), load_codecs()).start()
 rc = main(["run", "-i", "virtual", "-c", ch] + sys.argv[2:])

@@ -65,6 +65,7 @@ def _demo(tmp_path, capsys, *extra: str) -> tuple[int, dict, str]:
 LATE_OK = 0.01
 
 
+@pytest.mark.slow
 @pytest.mark.timing
 @pytest.mark.parametrize("thread", [False, True], ids=["in-loop-emulator", "emulator-thread"])
 def test_demo_real_time(tmp_path, capsys, sim, thread):
@@ -126,6 +127,7 @@ def test_demo_real_time(tmp_path, capsys, sim, thread):
                                  d["overruns"], d["missed_cycles"])
 
 
+@pytest.mark.slow
 def test_demo_lockstep_is_deterministic_and_accurate(tmp_path, capsys, sim):
     rc, d, out = _demo(tmp_path, capsys, "--lockstep")
     assert rc == 0, out

@@ -75,6 +75,7 @@ def test_help_shows_fault_syntax_with_examples(capsys):
         assert text in out
 
 
+@pytest.mark.slow
 def test_short_run_answers_syncs_prints_status_and_json(tmp_path, capsys, virtual_channel):
     """ehs-plant in this process (main thread) against a scripted controller thread."""
     out_json = tmp_path / "stats.json"
@@ -122,6 +123,7 @@ def _write(tmp_path, text):
     return p
 
 
+@pytest.mark.slow
 def test_sigterm_exits_0_cleanly():
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-m", "firmware_sim.cli", "-i", "virtual", "-c",
@@ -173,6 +175,7 @@ def test_bench_plant_bad_duration_exits_2(capsys):
     assert "--duration -1.0 must be > 0" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_signal_during_shutdown_does_not_kill_ehs_plant(tmp_path):
     """A SIGTERM that arrives while the emulator shuts down (a second Ctrl-C, or a
     supervisor's SIGTERM after the emulator stopped on a bus error) is still handled: the

@@ -61,6 +61,7 @@ def _exact(xs: np.ndarray, q: float) -> float:
     return float(s[max(1, math.ceil(q / 100.0 * len(s) - 1e-9)) - 1])
 
 
+@pytest.mark.slow
 @pytest.mark.timing
 def test_no_drift_cycles_match_elapsed_time(run) -> None:
     res, _ = run
@@ -81,6 +82,7 @@ def test_no_drift_cycles_match_elapsed_time(run) -> None:
     assert abs(res.result.elapsed_s / T - n) <= 1.0 + offset[-1] / T + 1.0
 
 
+@pytest.mark.slow
 def test_overruns_are_counted_and_skipped_without_a_burst(run) -> None:
     res, k_stall = run
     stats, d = res.stats, res.data
@@ -103,6 +105,7 @@ def test_overruns_are_counted_and_skipped_without_a_burst(run) -> None:
     assert np.all(k[1:] * T > end_prev), np.flatnonzero(k[1:] * T <= end_prev)[:5]
 
 
+@pytest.mark.slow
 def test_histogram_percentiles_agree_with_the_raw_samples(run) -> None:
     res, _ = run
     stats, d = res.stats, res.data
@@ -119,6 +122,7 @@ def test_histogram_percentiles_agree_with_the_raw_samples(run) -> None:
             assert exact - 1e-9 <= got <= upper + 1e-9, (name, q, got, exact)
 
 
+@pytest.mark.slow
 def test_stats_are_reported_and_the_report_is_written(run, artifacts_dir) -> None:
     res, _ = run
     stats = res.stats

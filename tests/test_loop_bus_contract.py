@@ -83,8 +83,9 @@ def _cycles(log: list[tuple[str, int, bytes]]) -> list[Cycle]:
     return out
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def run() -> tuple[dict, list[Cycle], ScriptedRig, dict]:
+    """One recorded run that every test reads (none changes it)."""
     rig = ScriptedRig({"loop": {"time_scale": TS, "rate_hz": RATE_HZ, "stats_interval_s": 0},
                        "safety": {"ready_cycles": 5, "max_missing": 1000,
                                   "valve_status_timeout_s": 100.0, "overrun_budget": 10**6}},

@@ -18,6 +18,9 @@ from ehs_rt.axis.config import axis_config
 from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 from ehs_rt.sim.run import simulate
 
+#: end to end (subprocesses, whole runs, the commissioning acceptance): the e2e suite
+pytestmark = pytest.mark.slow
+
 D = 4.0            # s of control time
 LATENCY = 0.4e-3   # the emulator's lockstep default, and the sim's --latency-us 400
 # timing budgets out of the way: these tests are about the control over the bus

@@ -58,6 +58,7 @@ def _slow_step_rig(delay_periods: float, slow_steps: set[int], reference_time: s
     return rig, ctrl
 
 
+@pytest.mark.slow
 @pytest.mark.timing
 def test_no_drift_over_5_s():
     """Deadlines are t_0 + k P: after 5 s the cycle index is elapsed / P within one cycle,
@@ -122,6 +123,7 @@ def test_the_loop_wakes_with_the_configured_spin():
     assert set(spins) == {1_234_000}
 
 
+@pytest.mark.slow
 @pytest.mark.timing  # real clock: slow steps sleep, wake-ups are the kernel's
 def test_stats_percentiles_agree_with_the_raw_samples():
     rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0, "reference_time": "deadline"},

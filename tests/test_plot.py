@@ -49,6 +49,7 @@ def run_plot(capsys, *argv: str) -> tuple[int, str, str]:
     return code, out, err
 
 
+@pytest.mark.slow
 def test_full_recording_gives_every_figure(tmp_path: Path, capsys) -> None:
     path = tmp_path / "run.npz"
     recording(path)

@@ -150,6 +150,7 @@ def test_reproduce_tables_only(tmp_path, capsys):
     assert "[6/6]" in out  # progress
 
 
+@pytest.mark.slow
 def test_reproduce_figures_are_numbered_as_the_papers(tmp_path, capsys):
     assert main(["reproduce", "--out", str(tmp_path), "--no-latency"]) == 0
     names = sorted(p.name for p in tmp_path.glob("*.png"))

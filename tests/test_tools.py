@@ -36,7 +36,9 @@ FAKE_PYTHON = textwrap.dedent("""\
             echo "SetuptoolsDeprecationWarning / BuildBackendWarning: Editable installation" >&2
             echo "Successfully installed numpy" ;;
         "-m ehs_rt") echo "ehs-rt demo: warm-up" ;;
-        "-m pytest") echo "pytest $*"; exit "${FAKE_PYTEST_RC:-0}" ;;
+        "-m pytest") echo "pytest $*"
+            case "$*" in *"${FAKE_PYTEST_FAIL:-(none)}"*) exit 1 ;; esac
+            exit "${FAKE_PYTEST_RC:-0}" ;;
         "- ") exit 1 ;;   # tools/test's vcan0 probe (a script on stdin): no vcan0 here
         *) echo "fake python: $*" ;;
     esac
@@ -116,3 +118,18 @@ def test_tools_test_opt_out_passes_on_the_host_suite_and_says_so(tree):
     assert failed.returncode != 0  # the opt-out never hides a failing host suite
     ci = _run(tree, "test", EHS_SKIP_VCAN="1", CI="true")
     assert ci.returncode != 0 and "NOT RUN: no vcan0" in ci.stderr  # refused in CI
+
+
+def test_tools_test_runs_the_host_and_end_to_end_suites_and_fails_on_either(tree):
+    """The host suite leaves the slow (end-to-end) tests to a suite of their own; both
+    run, each is named in the verdict, and a failure of either fails tools/test."""
+    res = _run(tree, "test", EHS_SKIP_VCAN="1")
+    assert res.returncode == 0, res.stderr
+    assert "pytest -m pytest -m not vcan and not slow" in res.stdout
+    assert "pytest -m pytest -m slow and not vcan" in res.stdout
+    assert "== host suite: passed" in res.stdout and "== end-to-end suite: passed" in res.stdout
+    for suite, marker in (("end-to-end suite", "slow and not vcan"),
+                          ("host suite", "not vcan and not slow")):
+        failed = _run(tree, "test", EHS_SKIP_VCAN="1", FAKE_PYTEST_FAIL=marker)
+        assert failed.returncode != 0, suite
+        assert f"== {suite}: FAILED (exit 1)" in failed.stderr
