@@ -21,6 +21,9 @@ from ehs_rt.can import load_codecs
 from ehs_rt.runtime.recorder import Recorder
 from ehs_rt.runtime.supervisor import ControlWord
 
+#: end to end (subprocesses, whole runs, the commissioning acceptance): the e2e suite
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # A process that runs `ehs-rt run` on a virtual channel whose other end is the scripted
@@ -30,9 +33,6 @@ import sys, can
 from ehs_rt.can import load_codecs
 from ehs_rt.cli import main
 from ehs_rt.harness.responder import ScriptedNodes
-
-#: end to end (subprocesses, whole runs, the commissioning acceptance): the e2e suite
-pytestmark = pytest.mark.slow
 ch = sys.argv[1]
 nodes = ScriptedNodes(can.Bus(interface="virtual", channel=ch), load_codecs()).start()
 rc = main(["run", "-i", "virtual", "-c", ch] + sys.argv[2:])
