@@ -10,7 +10,7 @@ from pathlib import Path
 import ehs_rt.runtime.columns as columns
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("ehs_rt", "firmware_sim")
+PACKAGES = ("ehs_rt", "firmware_sim", "tools", "tests")
 #: the most parameters a function takes (self / cls not counted; numba kernels, which take
 #: their arrays one by one, excepted)
 MAX_PARAMS = 10

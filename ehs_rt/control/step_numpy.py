@@ -3,8 +3,9 @@ over axes with numpy arrays instead of compiled loops.
 
 It is the reference the numba kernels are tested against (1e-9 relative over 1e4 steps)
 and the path that runs when numba cannot be imported. A numpy call costs about as much as
-one ``np.add`` on one-element arrays whatever its size (0.85-2.3 us on this machine), so the
-step is written for few calls, each on a contiguous range of block columns (see
+one ``np.add`` on one-element arrays whatever its size (``ehs-rt bench step`` prints that
+calibration), so the step is written for few calls, each on a contiguous range of block
+columns (see
 :mod:`ehs_rt.control.state`):
 
 - the part of the period that is linear in its signals, the latency predictor, errors (22)
