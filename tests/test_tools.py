@@ -56,7 +56,7 @@ def tree(tmp_path: Path) -> Path:
     cannot boot."""
     tools = tmp_path / "tools"
     tools.mkdir()
-    for name in ("demo", "test", "_venv.sh"):
+    for name in ("demo", "test", "soak", "_venv.sh"):
         shutil.copy2(ROOT / "tools" / name, tools / name)
     shutil.copy2(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
     _executable(tools / "vcan-vm", "#!/usr/bin/env bash\necho 'tools/vcan-vm: error: "
@@ -133,3 +133,16 @@ def test_tools_test_runs_the_host_and_end_to_end_suites_and_fails_on_either(tree
         failed = _run(tree, "test", EHS_SKIP_VCAN="1", FAKE_PYTEST_FAIL=marker)
         assert failed.returncode != 0, suite
         assert f"== {suite}: FAILED (exit 1)" in failed.stderr
+
+
+def test_tools_soak_runs_the_host_suite_n_times_under_a_busy_loop_and_stops_it(tree):
+    res = _run(tree, "soak", "2")
+    assert res.returncode == 0, res.stderr
+    assert "== tools/soak: 2 of 2 passed" in res.stdout
+    assert res.stdout.count("exit 0") == 2
+    busy = int(res.stdout.split("(pid ")[1].split(")")[0])
+    assert not Path(f"/proc/{busy}").exists()  # the busy loop is gone with the script
+    failed = _run(tree, "soak", "2", FAKE_PYTEST_RC="1")
+    assert failed.returncode != 0 and "0 of 2 passed" in failed.stdout
+    bad = _run(tree, "soak", "x")
+    assert bad.returncode == 2 and "N = 'x' is invalid" in bad.stderr
