@@ -1,6 +1,4 @@
 """``python -m ehs_rt`` is ``ehs-rt``."""
-import sys
+from ehs_rt.cli import program
 
-from ehs_rt.cli import main
-
-sys.exit(main())
+program()

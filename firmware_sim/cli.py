@@ -197,5 +197,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
 
+def program() -> None:
+    """The ``ehs-plant`` console script (:func:`ehs_rt.usage.run_program` around :func:`main`)."""
+    from ehs_rt.usage import run_program
+
+    run_program(main)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    program()

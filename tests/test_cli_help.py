@@ -6,11 +6,16 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
 from ehs_rt.cli import build_parser, main, plain
 from ehs_rt.cli.bench import BENCHMARKS
+
+ROOT = Path(__file__).resolve().parent.parent
 
 MARKUP = re.compile(r"``|:[a-z]+:`|:param |::$", re.M)
 COMMANDS = [["sim"], ["reproduce"], ["run"], ["demo"], ["plot"], ["busload"], ["bench"]] + [
@@ -77,3 +82,22 @@ def test_demo_exits_1_when_it_ends_in_fault_and_0_when_active(tmp_path, capsys):
     assert d["recoveries"][0]["fault"] == "SENSOR_TIMEOUT"
     out = capsys.readouterr().out
     assert "recovered in" in out
+
+
+@pytest.mark.parametrize("code", [0, 1])
+def test_a_signal_while_the_interpreter_exits_keeps_the_exit_code(code):
+    """A SIGTERM that lands after the run ended (here: from an atexit hook, i.e. while the
+    interpreter shuts down) leaves the program's exit code; it used to kill the process
+    (-15, 143 in a shell) after ehs-plant had already said why it stopped."""
+    script = ("import atexit, os, signal\nfrom ehs_rt.usage import run_program\n"
+              "atexit.register(lambda: os.kill(os.getpid(), signal.SIGTERM))\n"
+              f"run_program(lambda: {code})\n")
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60)
+    assert res.returncode == code, res
+
+
+def test_the_console_scripts_keep_their_exit_code_through_teardown():
+    import tomllib
+
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts == {"ehs-rt": "ehs_rt.cli:program", "ehs-plant": "firmware_sim.cli:program"}

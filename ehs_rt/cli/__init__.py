@@ -98,3 +98,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"ehs-rt {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def program() -> None:
+    """The ``ehs-rt`` console script (:func:`ehs_rt.usage.run_program` around :func:`main`)."""
+    from ehs_rt.usage import run_program
+
+    run_program(main)
