@@ -231,6 +231,11 @@ def test_skipped_deadlines_keep_the_controller_on_the_plants_time(reference_time
     assert res.stats.missed_cycles >= missed_active
     # a prediction-only step: no innovation, time advances, and the previous command the
     # controller keeps is the one sent last (the computed ones never went out)
+    # (the observers hold their last innovation through a step without a sample; zeroed
+    # here, so the step is the pure prediction: a late sample under load left a large one)
+    from ehs_rt.control.state import S_E3O, S_EY
+
+    ctrl.inner.state[0, S_EY] = ctrl.inner.state[0, S_E3O] = 0.0
     t_before, u_sent = ctrl.inner.t, loop._u
     x1h_before, x2h_before = float(ctrl.inner.x1_hat[0]), float(ctrl.inner.x2_hat[0])
     loop._predict(loop.k + 1, 3)
