@@ -15,6 +15,16 @@ from typing import Any
 LATE_SPAN = 32
 
 
+def _take_queued(loop: Any, k: int, before_sync: bool) -> None:
+    """Hand every frame already queued on the loop's bus to its decoder (cycle k)."""
+    recv, now, handle = loop._rx, loop._now, loop._handle
+    while True:
+        msg = recv(0.0)
+        if msg is None:
+            return
+        handle(msg, k, now(), before_sync)
+
+
 class SyncSampling:
     """``mode = "sync"``: the sensors sample when SYNC(k) reaches them and answer with its
     counter. Before the SYNC goes out the loop drains what is queued (status, EStop,
@@ -38,13 +48,7 @@ class SyncSampling:
 
     def before_sync(self, k: int) -> None:
         """Handle what was queued before SYNC(k): status, EStop, Setpoint, late answers."""
-        loop = self.loop
-        recv, now, handle = loop._rx, loop._now, loop._handle
-        while True:
-            msg = recv(0.0)
-            if msg is None:
-                return
-            handle(msg, k, now(), True)
+        _take_queued(self.loop, k, True)
 
     def sent(self, k: int) -> None:
         """SYNC(k) went out (a skipped deadline sends none)."""
@@ -113,12 +117,7 @@ class CyclicSampling:
     def collect(self, k: int, deadline_ns: int) -> tuple[bool, bool]:
         """Take what is queued; each signal is fresh for ``stale`` cycles after its sample."""
         loop = self.loop
-        recv, now, handle = loop._rx, loop._now, loop._handle
-        while True:
-            msg = recv(0.0)
-            if msg is None:
-                break
-            handle(msg, k, now(), False)
+        _take_queued(loop, k, False)
         return (k - loop.y_cycle) < self.stale, (k - loop.p_cycle) < self.stale
 
     def innovations(self, k: int, have_y: bool, have_p: bool) -> tuple[bool, bool]:
