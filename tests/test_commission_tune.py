@@ -21,7 +21,8 @@ import pytest
 from ehs_rt.axis.config import axis_config
 from ehs_rt.cli import main
 from ehs_rt.commission.tune import Objective, Progress
-from ehs_rt.commission.uncertainty import apply, corners, search_space, tune_settings
+from ehs_rt.commission.uncertainty import (apply, corners, model_ranges, search_space,
+                                           tune_settings, uncertainty_box)
 from ehs_rt.config import ConfigError
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.sim import simulate
@@ -60,17 +61,75 @@ def _one_line(capsys) -> str:
 
 
 # ---- [tune] -----------------------------------------------------------------------------
-def test_the_default_uncertainty_set_is_the_nominal_model_and_16_vertices():
+def test_the_default_uncertainty_set_of_an_unidentified_model_is_the_nominal_and_32_vertices():
     axis = axis_config({})
     s, ranges = tune_settings({})
-    cs = corners(s, axis.model, axis.model_valve, 5e-4, axis.disturbance)
-    assert len(cs) == 17 and cs[0].name == "nominal" and cs[0].latency == 5e-4
-    # the hardest vertex first: slowest spool, longest latency, heaviest, least leakage
-    assert cs[1].name == "spool x0.7 latency x1.5 mass x1.2 leakage x1"
-    assert cs[1].valve.natural_frequency_hz == pytest.approx(105.0)
-    assert cs[1].latency == pytest.approx(7.5e-4) and cs[1].plant.m == pytest.approx(48.0)
+    box = uncertainty_box(s, {}, axis.model, axis.model_valve, 5e-4)
+    by = {b.name: b for b in box}
+    # not identified x drift: spool 0.8-1.2 x 0.9-1.1, latency 0.6-1.3 x 0.8-1.2, ...
+    assert (by["spool_frequency"].lo, by["spool_frequency"].hi) == pytest.approx((0.72, 1.32))
+    assert (by["latency"].lo, by["latency"].hi) == pytest.approx((0.48, 1.56))
+    assert (by["mass"].lo, by["mass"].hi) == (1.0, 1.2)
+    assert (by["leakage"].lo, by["leakage"].hi) == (1.0, 3.0)
+    assert (by["beta_e"].lo, by["beta_e"].hi) == (0.85, 1.0)
+    assert "not identified" in by["latency"].source and "drift" in by["latency"].source
+    cs = corners(box, axis.model, axis.model_valve, 5e-4, axis.disturbance)
+    assert len(cs) == 33 and cs[0].name == "nominal" and cs[0].latency == 5e-4
+    # the hardest vertex first: slowest spool, longest latency, heaviest, least leakage,
+    # softest oil
+    assert cs[1].name == "spool x0.72 latency x1.56 mass x1.2 leakage x1 beta_e x0.85"
+    assert cs[1].valve.natural_frequency_hz == pytest.approx(150.0 * 0.72)
+    assert cs[1].latency == pytest.approx(7.8e-4) and cs[1].plant.m == pytest.approx(48.0)
+    assert cs[1].plant.beta_e == pytest.approx(0.85 * axis.model.beta_e)
     assert {c.plant.Ct for c in cs[1:]} == {7e-12, 7e-12 * 3.0}
-    assert len({c.name for c in cs}) == 17
+    assert len({c.name for c in cs}) == 33
+
+
+def test_the_fit_s_ranges_times_the_drift_make_the_set_and_tune_settings_replace_a_side():
+    axis = axis_config({})
+    m, f = axis.model.m, axis.model_valve.natural_frequency_hz
+    fitted = {"m": (0.95 * m, 1.05 * m), "natural_frequency_hz": (0.99 * f, 1.01 * f),
+              "latency_s": (4.9e-4, 5.1e-4), "Ct": (axis.model.Ct, axis.model.Ct),
+              "beta_e": (axis.model.beta_e, axis.model.beta_e)}
+    s, _ = tune_settings({"tune": {"drift_mass": [1.0, 1.5], "leakage": [1.0, 2.0]}})
+    by = {b.name: b for b in uncertainty_box(s, fitted, axis.model, axis.model_valve, 5e-4)}
+    assert (by["mass"].lo, by["mass"].hi) == pytest.approx((0.95, 1.05 * 1.5))
+    assert by["mass"].source == "fit x0.95-1.05, drift x1-1.5"
+    assert (by["spool_frequency"].lo, by["spool_frequency"].hi) == pytest.approx((0.891, 1.111))
+    assert (by["latency"].lo, by["latency"].hi) == pytest.approx((0.98 * 0.8, 1.02 * 1.2))
+    assert (by["leakage"].lo, by["leakage"].hi) == (1.0, 2.0)
+    assert by["leakage"].source == "[tune] leakage"
+    # a static valve has no spool side
+    static = axis_config({"valve": {"spool_model": "ideal"}, "model": {"spool_model": "ideal"}})
+    sides = uncertainty_box(s, fitted, static.model, static.model_valve, 5e-4)
+    assert (sides[0].lo, sides[0].hi, sides[0].source) == (1.0, 1.0, "static valve")
+
+
+def test_identify_s_ranges_are_the_intervals_widened_by_the_safety_factor():
+    from ehs_rt.commission.fit import FitResult
+    from ehs_rt.commission.identify import fit_ranges
+
+    params = {"m": 50.0, "B": 100.0, "beta_e": 2e8, "kt": 9e-8, "Ct": 1e-11,
+              "natural_frequency_hz": 150.0, "damping": 0.7, "latency_s": 5e-4}
+    ci = {k: v * 0.01 for k, v in params.items()}
+    ci["B"] = 400.0  # wider than the value: the range stops at 0
+    ranges = fit_ranges(FitResult(params, ci, params, {}), 3.0)
+    assert ranges["safety_factor"] == 3.0
+    assert ranges["m"] == pytest.approx([48.5, 51.5]) and ranges["B"] == [0.0, 1300.0]
+    assert ranges["latency_s"] == pytest.approx([4.85e-4, 5.15e-4])
+    # what tune reads back
+    assert model_ranges({"model_ranges": ranges})["m"] == pytest.approx((48.5, 51.5))
+
+
+@pytest.mark.parametrize("table, words", [
+    ({"m": [2.0, 1.0]}, "[model_ranges] m = [2, 1] is invalid"),
+    ({"mass": [1.0, 2.0]}, "[model_ranges] unknown key 'mass'"),
+    ({"safety_factor": -1}, "[model_ranges] safety_factor = -1 is invalid"),
+])
+def test_bad_model_ranges_name_the_key(table, words):
+    with pytest.raises(ConfigError) as exc:
+        model_ranges({"model_ranges": table})
+    assert words in str(exc.value)
 
 
 def test_the_search_space_and_its_groups():
@@ -137,14 +196,16 @@ def test_a_storage_that_cannot_be_opened_exits_2_with_one_line(tmp_path, capsys,
     assert words in line
 
 
-def test_the_progress_line_says_trials_best_and_eta():
+def test_the_progress_line_counts_this_process_against_its_goal_and_the_study_beside():
     out = io.StringIO()
     p = Progress(10, 0.0, out=out, every_s=0.0)
-    p.update(4, 5.1e-6)
-    p.update(10, 4.2e-6, final=True)
+    p.update(4, 44, 5.1e-6)
+    p.update(12, 90, 4.2e-6)  # never past its own goal, whatever the study holds
+    p.update(10, 90, 4.2e-6, final=True)
     lines = out.getvalue().splitlines()
-    assert len(lines) == 2 and "4/10 trials" in lines[0] and "best 5.100e-06 m" in lines[0]
-    assert "ETA" in lines[0] and "10/10 trials" in lines[1] and "4.200e-06" in lines[1]
+    assert len(lines) == 3 and "4/10 trials (study 44)" in lines[0]
+    assert "best 5.100e-06 m" in lines[0] and "ETA" in lines[0]
+    assert "10/10 trials (study 90)" in lines[1] and "4.200e-06" in lines[2]
 
 
 # ---- the study -----------------------------------------------------------------------

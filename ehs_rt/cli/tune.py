@@ -1,19 +1,27 @@
 """``ehs-rt tune``: search controller gains that track well and stay smooth on an
 uncertainty set around the axis file's nominal model ([model], e.g. from ehs-rt identify).
 
+The uncertainty set: each side (spool frequency, latency, mass, leakage, bulk modulus) is
+the fit's range ([model_ranges], written by ehs-rt identify: the 95 % intervals widened
+by a safety factor) times the drift no experiment can know ([tune] drift_mass,
+drift_leakage, drift_beta_e, drift_latency, drift_spool_frequency), or [tune] <side> =
+[lo, hi] as given; tune prints the set and where each side came from.
+
 Each candidate runs the paper's two trajectories (or the file's [trajectory]) in the
-batched offline simulation, on the nominal model and on every corner of the uncertainty
-set ([tune]: spool frequency 0.7-1.3x, latency 0.5-1.5x, mass 1-1.2x, leakage 1-3x by
-default); its score is sqrt(RMS1 RMS2) of e1 on the nominal model ([tune] objective =
-"worst": of the worst corner), and it counts only if it is smooth in every corner (no
-saturation after 0.5 s, RMS of the command's change after 1 s <= 0.02 V). Optuna
-searches ([tune] sampler: TPE by default) in [tune] workers processes (2); the default
-budget ([tune] trials, timeout_s = 140 s) ends within 3 minutes on a 2-core machine. The
-study lives in FILE.optuna.db next to --out (a
+batched offline simulation, on the nominal model and on every corner of that set; its
+score is sqrt(RMS1 RMS2) of e1 on the nominal model ([tune] objective = "worst": of the
+worst corner), and it counts only if it is smooth in every corner (no saturation after
+0.5 s, RMS of the command's change after 1 s <= 0.02 V). The search: structured trials
+from the start gains, multivariate TPE with smoothness as its constraint, then a local
+refinement round the best, asked and simulated [tune] batch trials at a time. The budget
+is [tune] trials (600): with one worker process (the default) the same command gives the
+same gains on any machine and under any load; [tune] timeout_s (600 s) is only a guard
+(a result it cut short says so). The study lives in FILE.optuna.db next to --out (a
 second run continues it) or in --storage (an RDB URL or journal:FILE shared by workers
 on several machines). At the end: the best gains against the file's own on the nominal
 model and every corner, and --out, a complete axis file ([controller] = the tuned gains)
-that ehs-rt run, sim and demo take as it is.
+that ehs-rt run, sim and demo take as it is. Ctrl-C stops it (exit 130); the study keeps
+the trials so far and the same command continues it.
 
 examples:
   ehs-rt tune --config identified.toml --out tuned.toml
@@ -21,7 +29,8 @@ examples:
   ehs-rt tune --config axis.toml --out tuned.toml --storage journal:study.log   # on each machine
   ehs-rt tune --config axis.toml --out tuned.toml --storage postgresql://user@host/ehs
 
-exit codes: 0 tuned, 1 no candidate was smooth in every corner (nothing written), 2 bad input.
+exit codes: 0 tuned, 1 no candidate was smooth in every corner (nothing written), 2 bad input
+(or a storage that failed), 130 interrupted.
 """
 
 from __future__ import annotations
@@ -77,8 +86,9 @@ def _settings(raw: dict, args: argparse.Namespace):
 
 def _run(args: argparse.Namespace) -> int:
     from ehs_rt.commission.axisfile import write_axis_file, write_json
-    from ehs_rt.commission.tune import (STUDY, Objective, Progress, compare, open_storage,
-                                        run_study, storage_url, table_text)
+    from ehs_rt.commission.tune import (STUDY, Interrupted, Objective, Progress, compare,
+                                        open_storage, run_study, storage_url, table_text)
+    from ehs_rt.commission.uncertainty import model_ranges
     from ehs_rt.axis.config import axis_config
     from ehs_rt.config import ConfigError, load_toml
     from ehs_rt.runtime.settings import settings_from_dict
@@ -89,33 +99,50 @@ def _run(args: argparse.Namespace) -> int:
     base = Path(args.config).parent if args.config else None
     axis = axis_config(raw, base)
     settings, ranges = _settings(raw, args)
+    fitted = model_ranges(raw)
     out = Path(args.out)
     if not out.parent.is_dir():
         raise ConfigError(f"--out {str(out)!r}: folder {str(out.parent)!r} does not exist")
     where = storage_url(args.storage, out.with_name(out.stem + ".optuna.db"))
     open_storage(where, None)  # a storage that cannot be opened: exit 2 before any work
-    objective = Objective(axis, settings, ranges)
+    objective = Objective(axis, settings, ranges, fitted)
+    print("ehs-rt tune: the uncertainty set (x nominal; fit: [model_ranges], drift: [tune]):")
+    for side in objective.box:
+        print(f"  {side.text()}")
     print(f"ehs-rt tune: {len(objective.corners)} plants (nominal + corners) x "
           f"{len(objective.scenarios)} trajectories, {len(objective.space)} gains "
-          f"({', '.join(objective.space)}), {settings.sampler} sampler, up to {settings.trials} "
-          f"trials over {settings.workers} worker process(es), study {args.study!r} in "
-          f"{where}", flush=True)
+          f"({', '.join(objective.space)}), {settings.trials} trials ({settings.sampler}, "
+          f"then refinement) in batches of {settings.batch} over {settings.workers} worker "
+          f"process(es) x {settings.threads} thread(s), study {args.study!r} in {where}",
+          flush=True)
     progress = None if args.quiet else Progress(settings.trials, settings.timeout_s)
-    outcome = run_study(objective, where, args.study or STUDY,
-                        progress=progress.update if progress else None,
-                        log=lambda line: print(line, file=sys.stderr, flush=True))
+    try:
+        outcome = run_study(objective, where, args.study or STUDY,
+                            progress=progress.update if progress else None,
+                            log=lambda line: print(line, file=sys.stderr, flush=True))
+    except Interrupted as stop:
+        print(f"\nehs-rt tune: interrupted; {stop.trials_run} trials run here are kept in the "
+              f"study ({stop.trials_total} in all, {where}): the same command continues it",
+              file=sys.stderr)
+        return 130
     if progress is not None:
-        progress.update(outcome.trials_run, outcome.best_value, final=True)
+        progress.update(outcome.trials_run, outcome.trials_total, outcome.best_value, final=True)
     print(f"ehs-rt tune: {outcome.trials_run} trials run here in {outcome.seconds:.1f} s "
           f"({outcome.sims} simulations, {outcome.sims / max(outcome.seconds, 1e-9):.1f}/s); "
           f"the study has {outcome.trials_total} trials, {outcome.feasible} smooth everywhere")
+    guard = ""
+    if outcome.guard_hit:
+        guard = (f"the time guard (timeout_s = {settings.timeout_s:g} s) stopped the search "
+                 f"after {outcome.trials_run} of {outcome.goal} trials: the result depends on "
+                 f"this machine's speed and load")
+        print(f"ehs-rt tune: warning: {guard}", file=sys.stderr)
     if outcome.best_gains is None:
         print("ehs-rt tune: no candidate was smooth in every corner; nothing written (widen "
               "the search, more --trials, or a smaller uncertainty set in [tune])",
               file=sys.stderr)
         return 1
     labels = {"start": axis.gains, "tuned": outcome.best_gains}
-    rows = compare(objective, labels, threads=settings.workers)
+    rows = compare(objective, labels)
     print(f"ehs-rt tune: best trial {outcome.best_trial}, score {outcome.best_value:.3e} m "
           f"({settings.objective}); RMS of e1 [m] and smoothness, start gains vs tuned:")
     print(table_text(objective, rows, list(labels)))
@@ -124,7 +151,8 @@ def _run(args: argparse.Namespace) -> int:
     tables["tune"] = {**tables.get("tune", {}), "latency_s": objective.latency}
     header = (f"ehs-rt tune: [controller] tuned on {args.config or 'the default axis'} "
               f"(score {outcome.best_value:.3e} m, {settings.objective} of "
-              f"{len(objective.corners)} plants);\nthe other tables as in the input")
+              f"{len(objective.corners)} plants);\nthe other tables as in the input"
+              + (f"\nNOT the full budget: {guard}" if guard else ""))
     print(f"wrote {write_axis_file(out, tables, header)}")
     nominal = rows[0]["tuned"]["rms"]
     if args.json:
@@ -134,7 +162,11 @@ def _run(args: argparse.Namespace) -> int:
                "trials": outcome.trials_total, "trials_run": outcome.trials_run,
                "feasible": outcome.feasible, "sims": outcome.sims, "seconds": outcome.seconds,
                "gains": dataclasses.asdict(outcome.best_gains), "corners": rows,
-               "objective": settings.objective, "study": args.study, "storage": where}
+               "objective": settings.objective, "study": args.study, "storage": where,
+               "time_guard": {"hit": outcome.guard_hit, "timeout_s": settings.timeout_s,
+                              "trials_goal": outcome.goal},
+               "uncertainty": [{"side": b.name, "lo": b.lo, "hi": b.hi, "source": b.source}
+                               for b in objective.box]}
         print(f"wrote {write_json(args.json, doc)}")
     if args.plot:
         from ehs_rt.commission.plots import plot_tracking

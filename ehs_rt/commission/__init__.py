@@ -9,11 +9,13 @@ and the robust gain search over an uncertainty set (``ehs-rt tune``).
 - :mod:`~ehs_rt.commission.fitmodel`, :mod:`~ehs_rt.commission.fit`: the model of what
   crossed the bus and its least-squares fit (equation error, then output error);
 - :mod:`~ehs_rt.commission.axisfile`: writing a complete axis TOML file;
-- :mod:`~ehs_rt.commission.uncertainty`: the ``[tune]`` table and its corners;
+- :mod:`~ehs_rt.commission.uncertainty`: the ``[tune]`` and ``[model_ranges]`` tables,
+  the uncertainty set and its corners;
 - :mod:`~ehs_rt.commission.tune`: the Optuna study over the batched simulation
   (:mod:`ehs_rt.sim.batch`).
 """
 
-#: the tables of the commissioning commands (``[identify]``, ``[tune]``), registered in
-#: pyproject.toml so that their output files serve every program as they are
-COMMISSION_TABLES = ("identify", "tune")
+#: the tables of the commissioning commands (``[identify]``, ``[tune]``, and
+#: ``[model_ranges]``, which identify writes and tune reads), registered in pyproject.toml
+#: so that their output files serve every program as they are
+COMMISSION_TABLES = ("identify", "model_ranges", "tune")

@@ -17,7 +17,7 @@ from typing import Any
 from ehs_rt.config import ConfigError
 
 #: tables first, in this order; the rest follow in the order given
-ORDER = ("plant", "valve", "model", "disturbance", "trajectory", "controller", "tune")
+ORDER = ("plant", "valve", "model", "model_ranges", "disturbance", "trajectory", "controller", "tune")
 
 
 def _value(key: str, v: Any) -> str:

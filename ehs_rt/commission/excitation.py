@@ -63,6 +63,11 @@ class IdentifySettings:
     kx3: float = param(0.01, "V s^2/m", ge=0, le=10, doc="position loop: load-pressure feedback (damping)")
     band_m: float = param(0.05, "m", gt=0, le=2, doc="the excitation pauses beyond this from the hold position")
     u_limit_v: float = param(5.0, "V", gt=0, le=10, doc="command limit during the experiment")
+    range_safety_factor: float = param(3.0, "", ge=1, le=100,
+                                       doc="[model_ranges] = value +- this x the 95 % "
+                                           "half-interval (the intervals say how well the "
+                                           "recording pins a value, not how far the model's "
+                                           "structure is from the rig's)")
 
     def __post_init__(self) -> None:
         validate(self, "identify")

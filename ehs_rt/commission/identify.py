@@ -8,6 +8,7 @@ the table, the axis file with the identified ``[model]``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,16 +68,30 @@ def identify_bus(args: Any, raw: Mapping[str, Any],
     return _after_run(exp, raw, base, f"bus {args.interface or ''} {args.channel or ''}".strip())
 
 
+def fit_ranges(fit: FitResult, safety_factor: float) -> dict[str, Any]:
+    """``[model_ranges]``: each identified parameter's value +- ``safety_factor`` x its 95 %
+    half-interval (at least 0), as [lo, hi], and the factor."""
+    out: dict[str, Any] = {"safety_factor": safety_factor}
+    for k in PARAMS:
+        v, ci = fit.params[k], fit.ci95[k]
+        if math.isfinite(ci):
+            out[k] = [float(max(v - safety_factor * ci, 0.0)), float(v + safety_factor * ci)]
+    return out
+
+
 def identified_tables(raw: Mapping[str, Any], res: Identified) -> dict[str, dict[str, Any]]:
     """The input file's tables with ``[model]`` the identified plant and valve (the known
-    A, Vt, Ps, Pr, u_max and the valve's travel limits kept) and ``[controller] latency``
-    the identified latency; every other table as it was."""
+    A, Vt, Ps, Pr, u_max and the valve's travel limits kept), ``[model_ranges]`` the
+    ranges the fit's intervals justify (:func:`fit_ranges`, ``[identify]
+    range_safety_factor``) and ``[controller] latency`` the identified latency; every
+    other table as it was."""
     assert res.fit is not None
     plant: PlantParams = res.fit.plant(res.axis.model)
     valve = res.fit.valve(res.axis.model_valve)
     tables = {k: dict(v) for k, v in raw.items() if isinstance(v, Mapping)}
     tables["model"] = {**{k: getattr(plant, k) for k in PlantParams.__dataclass_fields__},
                        **valve.as_dict()}
+    tables["model_ranges"] = fit_ranges(res.fit, identify_settings(raw).range_safety_factor)
     tables["controller"] = {**tables.get("controller", {}),
                             "latency": res.fit.params["latency_s"]}
     return tables

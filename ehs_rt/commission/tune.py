@@ -12,9 +12,18 @@ the hardest corner run first: a candidate that is not smooth there fails at once
 whose score is already no better than the best so far is pruned (the other corners can
 only make it worse); the other corners run after that.
 
-A new study starts with structured trials in this process (a screen of the predictor
-latency and the loop gains, then a step either side of the best of them in every searched
-gain); the sampler then runs the rest over ``[tune] workers`` processes sharing the study.
+The trials are asked of Optuna ``[tune] batch`` at a time (ask and tell) and simulated as
+one batch; the next batch is asked, and the last one told to the storage, while the
+simulation runs (the kernel releases the GIL), so the storage and the sampler stay off
+the critical path. The budget is trials: with one worker process (the default) the
+sequence of trials, hence the result, is the same on any machine and under any load;
+``timeout_s`` is only a guard, and a result reached under it says so.
+
+A new study starts with structured trials (the start gains, a screen of the predictor
+latency and the loop gains, then a step either side of the best of them in every
+searched gain); then multivariate TPE with the smoothness as its constraint; then a local
+refinement around the best smooth candidate (an evolution strategy in the normalised
+search space whose step shrinks while it finds nothing better).
 
 The study lives in Optuna's storage: an SQLite file next to the output by default, so a
 second ``tune`` continues it; any RDB URL or ``journal:FILE`` (Optuna's journal storage)
@@ -29,18 +38,21 @@ import hashlib
 import itertools
 import json
 import math
+import os
+import socket
 import sys
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from ehs_rt.commission.uncertainty import (GROUPS, TuneSettings, apply, corners,
-                                           nominal_latency, search_space)
 from ehs_rt.axis.config import AxisConfig
+from ehs_rt.commission.uncertainty import (GROUPS, Side, TuneSettings, apply, corners,
+                                           nominal_latency, search_space, uncertainty_box)
 from ehs_rt.config import ConfigError
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.sim.batch import BatchSim, Corner
@@ -52,10 +64,8 @@ STUDY = "ehs-rt-tune"
 #: smooth there is usually smooth everywhere; one that is not fails at once)
 FIRST_PLANTS = 2
 #: the value of a trial that is not smooth everywhere [m]: this plus its violation, far
-#: above any score (the constraint tells TPE; CMA-ES ranks by the value)
+#: above any score
 INFEASIBLE = 1.0
-#: CMA-ES's initial spread, a share of each normalised range
-CMA_SIGMA0 = 0.1
 #: the screening trials of a new study: the predictor's latency x SCREEN_LATENCY (of the
 #: nominal latency), k1 x SCREEN_LOOP[0], k2, k3, k4 x SCREEN_LOOP[1]
 SCREEN_LATENCY = (1.0, 2.0, 3.0, 4.5)
@@ -64,6 +74,16 @@ SCREEN_LOOP = ((1.0, 0.6), (1.0, 0.6, 0.36, 0.22))
 #: -/+ DESIGN_STEP_ABS of its range (linear ranges)
 DESIGN_STEP = 1.5
 DESIGN_STEP_ABS = 0.15
+#: the local refinement: its first step (standard deviation, share of each normalised
+#: range), the factor it shrinks by after a batch that found nothing better, the smallest
+#: step before it starts again from REFINE_SIGMA0
+REFINE_SIGMA0 = 0.08
+REFINE_SHRINK = 0.7
+REFINE_SIGMA_MIN = 0.004
+#: SQLite: how long a worker waits for another one's lock [s] before it gives up (exit 2)
+SQLITE_TIMEOUT_S = 60.0
+#: a worker process checks this often [s] that its parent is alive (and ends if not)
+PARENT_POLL_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -112,17 +132,44 @@ class Evaluation:
             return np.exp(np.mean(np.log(self.rms), axis=1))
 
 
+@dataclass
+class Verdict:
+    """What a trial's candidate came to: ``state`` "complete" (smooth everywhere:
+    ``value`` its score), "infeasible" (``value`` INFEASIBLE + ``violation``), "pruned"
+    (``bound``: its score can be no better than the best so far) or "error"."""
+
+    state: str
+    value: float
+    violation: float
+    bound: float = math.nan
+    error: str = ""
+    sims: int = 0
+
+
+class _Plants:
+    """Some of the corners, one :class:`BatchSim` per trajectory (``index``: the corners'
+    places in the objective's list)."""
+
+    def __init__(self, index: list[int], sims: list[BatchSim]) -> None:
+        self.index = index
+        self.sims = sims
+
+
 class Objective:
     """The candidates' figures: gains -> :class:`Evaluation` (thread-safe: each call
     builds its own arrays)."""
 
     def __init__(self, axis: AxisConfig, settings: TuneSettings,
-                 ranges: dict[str, tuple[float, float]], controller: str = "cfvftc-adc") -> None:
+                 ranges: dict[str, tuple[float, float]],
+                 fitted: Mapping[str, tuple[float, float]] | None = None,
+                 controller: str = "cfvftc-adc") -> None:
         self.axis = axis
         self.settings = settings
         self.start = axis.gains
         self.latency = nominal_latency(settings, axis.gains)
-        self.corners: list[Corner] = corners(settings, axis.model, axis.model_valve,
+        self.box: list[Side] = uncertainty_box(settings, fitted or {}, axis.model,
+                                               axis.model_valve, self.latency)
+        self.corners: list[Corner] = corners(self.box, axis.model, axis.model_valve,
                                              self.latency, axis.disturbance)
         self.space = search_space(settings, ranges, self.start)
         self.scenarios = scenarios(axis)
@@ -135,12 +182,19 @@ class Objective:
         noise = PositionNoise(white_m=settings.white_noise_m)
         tracks = [Tracking(sc.case, duration=sc.duration, reference=sc.reference, noise=noise)
                   for sc in self.scenarios]
-        first = self.corners[:FIRST_PLANTS]
-        self._nominal = [BatchSim(controller, axis.model, axis.model_valve, first, tr, **kw)
-                         for tr in tracks]
-        rest = self.corners[FIRST_PLANTS:]
-        self._rest = [BatchSim(controller, axis.model, axis.model_valve, rest, tr, **kw)
-                      for tr in tracks] if rest else []
+
+        def plants(index: list[int]) -> _Plants:
+            cs = [self.corners[i] for i in index]
+            return _Plants(index, [BatchSim(controller, axis.model, axis.model_valve, cs, tr,
+                                            **kw) for tr in tracks])
+
+        n_first = min(FIRST_PLANTS, len(self.corners))
+        self._first = [plants(list(range(n_first)))]
+        rest = list(range(n_first, len(self.corners)))
+        # the other corners in one part per thread: a batch of few candidates still
+        # keeps every thread busy
+        parts = max(1, min(settings.threads, len(rest)))
+        self._rest = [plants(rest[q::parts]) for q in range(parts)] if rest else []
 
     def fingerprint(self) -> str:
         """What the scores mean: nominal model and valve, corners, scenarios, search space,
@@ -155,7 +209,7 @@ class Objective:
                "sensor": (self.settings.white_noise_m, self.settings.plant_substep_s)}
         return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
-    def gains(self, values: dict[str, float]) -> ControllerGains:
+    def gains(self, values: Mapping[str, float]) -> ControllerGains:
         """The start gains with the searched ``values`` set."""
         return apply(self.start, values)
 
@@ -186,13 +240,14 @@ class Objective:
         return out
 
     def screen(self) -> list[dict[str, float]]:
-        """The first trials of a new study: the start gains with the predictor's latency
-        (and the reference's look-ahead, the same) x SCREEN_LATENCY of the nominal latency
-        and the loop gains (k1; k2, k3, k4 together) x SCREEN_LOOP, those of them that are
-        searched (within their ranges): a slow valve wants more latency and look-ahead and
-        less loop gain than a start designed for a fast one, and the search should know
-        where the smooth region lies before it models it."""
-        out = []
+        """The first trials of a new study: the start gains (the warm start) with the
+        predictor's latency (and the reference's look-ahead, the same) x SCREEN_LATENCY of
+        the nominal latency and the loop gains (k1; k2, k3, k4 together) x SCREEN_LOOP,
+        those of them that are searched (within their ranges); the first is the start
+        gains themselves. A slow valve wants more latency and look-ahead and less loop
+        gain than a start designed for a fast one, and the search should know where the
+        smooth region lies before it models it."""
+        out = [self.start_values(self.start)]
         for fd, f1, f2 in itertools.product(SCREEN_LATENCY, *SCREEN_LOOP):
             kw = {"latency": self.latency * fd, "lookahead": self.latency * fd,
                   "k1": self.start.k1 * f1}
@@ -203,48 +258,183 @@ class Objective:
                 out.append(values)
         return out
 
-    def _run(self, sims: Sequence[BatchSim], gains: ControllerGains, stop_dead: bool,
-             threads: int) -> Evaluation:
-        """Each trajectory's batch in turn (the shortest first); with ``stop_dead`` the next
-        is not run once the candidate is not smooth (its figures stay NaN, not smooth)."""
+    def to_unit(self, values: Mapping[str, float]) -> np.ndarray:
+        """Searched values -> the normalised space [0, 1]^d (log ranges in log)."""
+        z = []
+        for name, (lo, hi, log) in self.space.items():
+            v = min(max(values[name], lo), hi)
+            z.append(0.0 if hi == lo else (math.log(v / lo) / math.log(hi / lo) if log
+                                           else (v - lo) / (hi - lo)))
+        return np.array(z)
+
+    def from_unit(self, z: np.ndarray) -> dict[str, float]:
+        """The inverse of :meth:`to_unit` (``z`` clipped to [0, 1])."""
+        out = {}
+        for zi, (name, (lo, hi, log)) in zip(np.clip(z, 0.0, 1.0), self.space.items()):
+            out[name] = float(lo * (hi / lo) ** zi if log else lo + (hi - lo) * zi)
+            out[name] = min(max(out[name], lo), hi)
+        return out
+
+    def _run(self, parts: Sequence[_Plants], gains: Sequence[ControllerGains | None],
+             stop_dead: bool) -> list[Evaluation]:
+        """The candidates on the corners of ``parts`` (in parallel threads: the kernel
+        releases the GIL), each trajectory in turn (the shortest first); with
+        ``stop_dead`` a candidate stops at its first run that is not smooth (its other
+        figures stay NaN, not smooth). ``None``: a candidate not simulated."""
         du_max = self.settings.du_rms_max
-        shape = (len(sims), len(sims[0].corners))
-        rms, du, prog = np.full(shape, np.nan), np.full(shape, np.nan), np.zeros(shape)
-        smooth = np.zeros(shape, bool)
-        n, err = 0, ""
+        nb = len(gains)
+        nc = sum(len(p.index) for p in parts)
+        ns = len(self.scenarios)
+        col = {c: q for q, c in enumerate(i for p in parts for i in p.index)}
+        rms, du = np.full((nb, nc, ns), np.nan), np.full((nb, nc, ns), np.nan)
+        prog, smooth = np.zeros((nb, nc, ns)), np.zeros((nb, nc, ns), bool)
+        sims, errors = np.zeros(nb, int), [""] * nb
+        alive = [b for b in range(nb) if gains[b] is not None]
+        threads = self.settings.threads
         for j in self._order:
-            r = sims[j].run([gains], stop_dead=stop_dead, threads=threads, du_max=du_max)
-            n += r.sims
-            err = err or r.errors[0]
-            rms[j], du[j], smooth[j] = r.rms[0], r.du_rms_after_1s[0], r.smooth(du_max)[0]
-            prog[j] = r.progress[0]
-            if stop_dead and not smooth[j].all():
+            if not alive:
                 break
-        return Evaluation(rms.T, du.T, smooth.T, prog.T, n, err)
+            batch = [gains[b] for b in alive]
+
+            def one(part: _Plants, n_threads: int) -> Any:
+                return part.sims[j].run(batch, stop_dead=stop_dead, threads=n_threads,
+                                        du_max=du_max)
+
+            if len(parts) > 1:
+                with ThreadPoolExecutor(len(parts)) as pool:
+                    results = list(pool.map(lambda p: one(p, 1), parts))
+            else:
+                results = [one(parts[0], threads)]
+            for part, r in zip(parts, results):
+                cols = [col[i] for i in part.index]
+                sm = r.smooth(du_max)
+                for q, b in enumerate(alive):
+                    errors[b] = errors[b] or r.errors[q]
+                    if r.feasible[q]:
+                        sims[b] += len(cols)
+                    rms[b, cols, j] = r.rms[q]
+                    du[b, cols, j] = r.du_rms_after_1s[q]
+                    smooth[b, cols, j] = sm[q]
+                    prog[b, cols, j] = r.progress[q]
+            if stop_dead:
+                alive = [b for b in alive if not errors[b] and smooth[b, :, j].all()]
+        return [Evaluation(rms[b], du[b], smooth[b], prog[b], int(sims[b]), errors[b])
+                for b in range(nb)]
 
     def nominal(self, gains: ControllerGains, stop_dead: bool = True) -> Evaluation:
         """The candidate on the nominal model and the hardest corner (:data:`FIRST_PLANTS`;
         row 0 is the nominal model)."""
-        return self._run(self._nominal, gains, stop_dead, 1)
+        return self._run(self._first, [gains], stop_dead)[0]
 
     def everywhere(self, gains: ControllerGains, first: Evaluation | None = None,
-                   stop_dead: bool = True, threads: int = 1) -> Evaluation:
+                   stop_dead: bool = True) -> Evaluation:
         """The candidate on the nominal model (``first`` if already run) and every corner."""
         first = first or self.nominal(gains, stop_dead)
         if not self._rest:
             return first
-        rest = self._run(self._rest, gains, stop_dead, threads)
-        return Evaluation(*(np.vstack((getattr(first, k), getattr(rest, k)))
-                            for k in ("rms", "du", "smooth", "progress")),
-                          first.sims + rest.sims, first.error or rest.error)
+        return _joined(first, self._run(self._rest, [gains], stop_dead)[0], self._rest)
 
     def score(self, ev: Evaluation) -> float:
         """The objective's value of a complete evaluation (:data:`INFEASIBLE` if it is not
-        smooth everywhere)."""
+        smooth everywhere): the nominal model's score, or with ``objective = "worst"``
+        the worst (largest) of every corner's."""
         if ev.error or not ev.smooth.all():
             return INFEASIBLE
         s = ev.scores()
         return float(s[0] if self.settings.objective == "nominal" else np.max(s))
+
+    def evaluate(self, gains: Sequence[ControllerGains | str], best: float) -> list[Verdict]:
+        """A batch of candidates (a string: why its gains were refused): each on the
+        nominal model and the hardest corner, then those smooth there whose score can
+        still beat ``best`` on every other corner, all in one batch."""
+        du_max = self.settings.du_rms_max
+        first = self._run(self._first, [None if isinstance(g, str) else g for g in gains],
+                          True)
+        out: list[Verdict | None] = [None] * len(gains)
+        todo = []
+        for b, (g, ev) in enumerate(zip(gains, first)):
+            if isinstance(g, str) or ev.error:
+                out[b] = Verdict("error", INFEASIBLE + 100.0, 100.0,
+                                 error=g if isinstance(g, str) else ev.error, sims=ev.sims)
+            elif not ev.smooth.all():
+                v = ev.violation(du_max)
+                out[b] = Verdict("infeasible", INFEASIBLE + v, v, sims=ev.sims)
+            else:
+                sc = ev.scores()  # a bound: the other corners can only make it worse
+                bound = float(sc[0] if self.settings.objective == "nominal" else np.max(sc))
+                if bound >= best or not self._rest:
+                    out[b] = (Verdict("pruned", math.nan, 0.0, bound, sims=ev.sims)
+                              if bound >= best and self._rest else
+                              Verdict("complete", self.score(ev), 0.0, bound, sims=ev.sims))
+                else:
+                    todo.append(b)
+        if todo:
+            rest = self._run(self._rest, [gains[b] for b in todo], True)  # type: ignore[misc]
+            for b, ev in zip(todo, rest):
+                whole = _joined(first[b], ev, self._rest)
+                v = whole.violation(du_max)
+                out[b] = (Verdict("complete", self.score(whole), 0.0, sims=whole.sims)
+                          if v == 0.0 else
+                          Verdict("infeasible", INFEASIBLE + v, v, sims=whole.sims))
+        return out  # type: ignore[return-value]
+
+
+def _joined(first: Evaluation, rest: Evaluation, parts: Sequence[_Plants]) -> Evaluation:
+    """``first`` (the first plants) and ``rest`` (the other corners, in ``parts``' order)
+    as one evaluation in the objective's corner order."""
+    order = [i for p in parts for i in p.index]
+    n = first.rms.shape[0] + len(order)
+    rows = list(range(first.rms.shape[0])) + order
+    inv = np.argsort(rows)
+    cat = {k: np.vstack((getattr(first, k), getattr(rest, k)))[inv]
+           for k in ("rms", "du", "smooth", "progress")}
+    assert cat["rms"].shape[0] == n
+    return Evaluation(cat["rms"], cat["du"], cat["smooth"], cat["progress"],
+                      first.sims + rest.sims, first.error or rest.error)
+
+
+# ---- the storage ----------------------------------------------------------------------
+class StorageFault(ConfigError):
+    """The study's storage failed (a corrupt file, a lock held too long, a lost server):
+    one line naming the storage and the cause (exit 2)."""
+
+
+def _cause(exc: BaseException) -> str:
+    """The innermost cause's first line (the driver's own words)."""
+    while exc.__cause__ is not None or exc.__context__ is not None:
+        nxt = exc.__cause__ or exc.__context__
+        if nxt is None or nxt is exc:
+            break
+        exc = nxt
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    if text.startswith("(") and ") " in text:  # SQLAlchemy's "(sqlite3.X) words"
+        text = text.split(") ", 1)[1]
+    return text
+
+
+def storage_fault(url: str, exc: BaseException) -> StorageFault:
+    """The one-line error of a storage failure (``database is locked`` says how long it
+    waited)."""
+    why = _cause(exc)
+    if "locked" in why:
+        why += f" (another process held it for more than {SQLITE_TIMEOUT_S:g} s)"
+    return StorageFault(f"study storage {url!r}: {why}")
+
+
+def _storage_errors() -> tuple[type[BaseException], ...]:
+    import optuna
+
+    kinds: list[type[BaseException]] = [optuna.exceptions.StorageInternalError]
+    try:
+        import sqlalchemy.exc
+
+        kinds.append(sqlalchemy.exc.SQLAlchemyError)
+    except ImportError:  # pragma: no cover - optuna needs it
+        pass
+    import sqlite3
+
+    kinds += [sqlite3.Error, OSError, json.JSONDecodeError]
+    return tuple(kinds)
 
 
 def storage_url(url: str | None, default_path: Path) -> str:
@@ -270,12 +460,12 @@ def open_storage(url: str | None, default_path: Path | None) -> Any:
                 raise ValueError("journal: needs a file name, e.g. journal:study.log")
             return optuna.storages.JournalStorage(JournalFileBackend(path))
         storage = optuna.storages.RDBStorage(url, engine_kwargs=(
-            {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else None))
+            {"connect_args": {"timeout": SQLITE_TIMEOUT_S}} if url.startswith("sqlite") else None))
         if url.startswith("sqlite"):
             _fast_sqlite(storage.engine)
         return storage
     except Exception as exc:  # noqa: BLE001 - any driver's error: one line, exit 2
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        msg = _cause(exc)
         raise ConfigError(f"--storage {url!r} cannot be opened: {msg}") from None
 
 
@@ -295,6 +485,7 @@ def _fast_sqlite(engine: Any) -> None:
     engine.dispose()  # the connection Optuna opened to create the tables: without the pragmas
 
 
+# ---- the run --------------------------------------------------------------------------
 @dataclass
 class TuneOutcome:
     """What a ``tune`` run reports."""
@@ -307,13 +498,26 @@ class TuneOutcome:
     feasible: int                 #: complete, smooth trials in the study
     sims: int                     #: (candidate, corner, trajectory) runs this run simulated
     seconds: float
+    goal: int = 0                 #: trials this run was to add
+    guard_hit: bool = False       #: the time guard stopped it before the goal
+    stale_failed: int = 0         #: trials left RUNNING by a dead process, failed at start
     table: list[dict[str, Any]] = field(default_factory=list)
 
 
+class Interrupted(Exception):
+    """Ctrl-C (or SIGTERM) during the search: the trials told so far are in the study."""
+
+    def __init__(self, trials_run: int, trials_total: int) -> None:
+        super().__init__(f"{trials_run} trials run here, {trials_total} in the study")
+        self.trials_run = trials_run
+        self.trials_total = trials_total
+
+
 class Progress:
-    """One line on stderr: trials done / to do, best score, rate, ETA (rewritten in place
-    on a terminal, once every ``every_s`` otherwise). :meth:`update` takes the trials
-    done so far and the best score."""
+    """One line on stderr: this process's trials done / its goal (the study's total beside
+    it), best score, rate, ETA (rewritten in place on a terminal, once every ``every_s``
+    otherwise). :meth:`update` takes this process's trials so far, the study's total and
+    the best score."""
 
     def __init__(self, total: int, timeout_s: float, out: Any = None, every_s: float = 10.0) -> None:
         self.total = total
@@ -324,12 +528,14 @@ class Progress:
         self.t0 = time.perf_counter()
         self._last = -math.inf
         self.done = 0
+        self.study = 0
         self.best = math.inf
         self._lock = threading.Lock()
 
-    def update(self, done: int, best: float, final: bool = False) -> None:
+    def update(self, done: int, study: int, best: float, final: bool = False) -> None:
         with self._lock:
-            self.done = max(self.done, done)
+            self.done = min(max(self.done, done), self.total)
+            self.study = max(self.study, study)
             self.best = min(self.best, best)
             now = time.perf_counter()
             if not (self.tty or final or now - self._last >= self.every_s):
@@ -342,107 +548,316 @@ class Progress:
                 left = min(left, max(self.timeout_s - el, 0.0))
             width = 24
             fill = int(width * self.done / max(self.total, 1))
-            best_s = f"{self.best:.3e} m" if math.isfinite(self.best) else "-"
+            best_s = f"{self.best:.3e} m" if self.best < INFEASIBLE else "-"
             eta = f"{int(left) // 60}m{int(left) % 60:02d}s" if math.isfinite(left) else "?"
             line = (f"tune [{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} trials"
-                    f"  best {best_s}  {rate:.2f} trials/s  ETA {eta}")
+                    f" (study {self.study})  best {best_s}  {rate:.2f} trials/s  ETA {eta}")
             end = "\n" if (final or not self.tty) else ""
             print(("\r" if self.tty else "") + line, end=end, file=self.out, flush=True)
 
 
-def _sampler(s: TuneSettings, seed: int, x0: dict[str, float] | None) -> Any:
-    """The ``[tune] sampler`` seeded ``seed``; CMA-ES starts at ``x0`` (the start gains)
-    with a spread of CMA_SIGMA0 of each (normalised) range."""
-    import warnings
+def _owner() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
 
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def fail_stale(study: Any) -> int:
+    """Fail the trials left RUNNING by a ``tune`` process of this machine that is gone
+    (killed: its trials can never be told); those of live processes, or of other
+    machines, stay. Returns how many were failed."""
     import optuna
 
-    if s.sampler == "tpe":
-        return optuna.samplers.TPESampler(seed=seed, multivariate=True,
-                                          constant_liar=s.workers > 1)
-    if s.sampler == "cmaes":
-        try:
-            import cmaes  # noqa: F401
-        except ImportError:
-            raise ConfigError("[tune] sampler = 'cmaes' needs the 'cmaes' package "
-                              "(pip install cmaes); valid here: 'tpe', 'random'") from None
-        with warnings.catch_warnings():  # x0 / sigma0: deprecated in Optuna 4.9, still there
-            warnings.simplefilter("ignore", FutureWarning)
-            return optuna.samplers.CmaEsSampler(x0=x0, sigma0=CMA_SIGMA0, seed=seed,
-                                                consider_pruned_trials=True,
-                                                warn_independent_sampling=False)
-    return optuna.samplers.RandomSampler(seed=seed)
+    host = socket.gethostname()
+    n = 0
+    for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        owner = str(t.user_attrs.get("owner", ""))
+        h, _, pid = owner.rpartition(":")
+        if h == host and pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            study._storage.set_trial_state_values(t._trial_id, optuna.trial.TrialState.FAIL)
+            n += 1
+    return n
 
 
-class _Trials:
-    """One process's side of the study: each trial's candidate on the nominal model, then
-    (not smooth: infeasible; no better than the study's best: pruned) on every corner."""
+def _given_sampler() -> Any:
+    """A sampler that returns the values it was given (``.values``) for the next trial
+    (the structured trials and the refinement: no queue in the storage for another
+    process to take)."""
+    import optuna
 
-    def __init__(self, objective: Objective, study: Any, sims: Any) -> None:
+    class Given(optuna.samplers.BaseSampler):
+        def __init__(self) -> None:
+            self.values: dict[str, float] = {}
+
+        def infer_relative_search_space(self, study: Any, trial: Any) -> dict[str, Any]:
+            return {}
+
+        def sample_relative(self, study: Any, trial: Any, space: Any) -> dict[str, Any]:
+            return {}
+
+        def sample_independent(self, study: Any, trial: Any, name: str, dist: Any) -> Any:
+            return self.values[name]
+
+        def before_trial(self, study: Any, trial: Any) -> None:
+            pass
+
+        def after_trial(self, study: Any, trial: Any, state: Any, values: Any) -> None:
+            pass
+
+        def reseed_rng(self) -> None:
+            pass
+
+    return Given()
+
+
+def _tpe(s: TuneSettings, seed: int) -> Any:
+    """Multivariate TPE seeded ``seed``, the smoothness its constraint (``trial.constraints``),
+    the trials being simulated seen as bad (constant liar) so a batch spreads out."""
+    import optuna
+
+    if s.sampler == "random":
+        return optuna.samplers.RandomSampler(seed=seed)
+    return optuna.samplers.TPESampler(seed=seed, multivariate=True, constant_liar=True,
+                                      n_startup_trials=10)
+
+
+class _Runner:
+    """One process's side of the study: ask a batch of trials, simulate it as one batch
+    while the last one is told and the next one asked, tell it."""
+
+    def __init__(self, objective: Objective, study: Any, url: str, sims: Any, goal: int,
+                 deadline: float, seed: int,
+                 progress: Callable[[int, int, float], None] | None = None) -> None:
         self.objective = objective
         self.study = study
-        self.sims = sims  # a shared counter (multiprocessing.Value)
+        self.url = url
+        self.sims = sims
+        self.goal = goal
+        self.deadline = deadline
+        self.seed = seed
+        self.progress = progress
+        self.done = 0
+        self.best = _best_value(study)
+        self.best_params: dict[str, float] | None = None
+        self.guard_hit = False
+        self._given = _given_sampler()
+        self._owner = _owner()
+        self._asked: list[Any] = []
 
-    def _count(self, n: int) -> None:
-        with self.sims.get_lock():
-            self.sims.value += n
+    # ---- asking and telling
+    def _ask(self, proposals: Sequence[dict[str, float] | None], sampler: Any
+             ) -> list[tuple[Any, ControllerGains | str]]:
+        """Ask one trial per proposal (None: the ``sampler``'s own choice)."""
+        out = []
+        sampler = sampler or self._given
+        for values in proposals:
+            if values is None:
+                self.study.sampler = sampler
+            else:
+                self._given.values = values
+                self.study.sampler = self._given
+            trial = self.study.ask()
+            self._asked.append(trial)
+            trial.set_user_attr("owner", self._owner)
+            v = {name: trial.suggest_float(name, lo, hi, log=log)
+                 for name, (lo, hi, log) in self.objective.space.items()}
+            try:
+                g: ControllerGains | str = self.objective.gains(v)
+            except ConfigError as exc:
+                g = str(exc)
+            out.append((trial, g))
+        self.study.sampler = sampler
+        return out
 
-    def __call__(self, trial: Any) -> float:
+    def _tell(self, asked: list[tuple[Any, Any]], verdicts: list[Verdict]) -> None:
         import optuna
 
-        obj, s = self.objective, self.objective.settings
-        values = {name: trial.suggest_float(name, lo, hi, log=log)
-                  for name, (lo, hi, log) in obj.space.items()}
+        for (trial, _), vd in zip(asked, verdicts):
+            trial.set_constraint("smooth", vd.violation)
+            if vd.error:
+                trial.set_user_attr("error", vd.error)
+            if vd.state == "pruned":
+                trial.report(vd.bound, 0)
+                self.study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+            else:
+                self.study.tell(trial, vd.value)
+            self._asked.remove(trial)
+        self.done += len(asked)
+        if self.progress is not None:
+            self.progress(self.done, len(self.study.get_trials(deepcopy=False)), self.best)
+
+    def fail_asked(self) -> None:
+        """Fail the trials asked and not told (an interrupted run)."""
+        import optuna
+
+        for trial in list(self._asked):
+            try:
+                self.study.tell(trial, state=optuna.trial.TrialState.FAIL)
+            except Exception:  # noqa: BLE001 - the storage may be what failed
+                pass
+            self._asked.remove(trial)
+
+    def _count(self, verdicts: Sequence[Verdict]) -> None:
+        with self.sims.get_lock():
+            self.sims.value += sum(v.sims for v in verdicts)
+
+    # ---- the batches
+    def run(self, n: int, propose: Callable[[int], list[dict[str, float] | None]],
+            sampler: Any, after: Callable[[list[dict[str, float]], list[Verdict]], None]
+            | None = None) -> None:
+        """``n`` trials (fewer when the time guard is hit), ``propose(k)`` giving each
+        batch's k proposals (None: the sampler's); ``after(values, verdicts)`` sees each
+        batch's outcome."""
+        target = self.done + n
+        B = self.objective.settings.batch
+        pool = ThreadPoolExecutor(1)
         try:
-            gains = obj.gains(values)
-        except ConfigError as exc:
-            trial.set_constraint("smooth", 100.0)
-            trial.set_user_attr("error", str(exc))
-            return INFEASIBLE + 100.0
-        first = obj.nominal(gains)
-        self._count(first.sims)
-        if first.error or not first.smooth.all():  # at the nominal model or the hardest corner
-            v = first.violation(s.du_rms_max)
-            trial.set_constraint("smooth", v)
-            if first.error:
-                trial.set_user_attr("error", first.error)
-            return INFEASIBLE + v
-        sc = first.scores()  # a bound: the other corners can only make the score worse
-        bound = float(sc[0] if s.objective == "nominal" else np.max(sc))
-        if bound >= _best_value(self.study):  # it cannot be the best
-            trial.set_constraint("smooth", 0.0)
-            trial.report(bound, 0)
-            raise optuna.TrialPruned()
-        ev = obj.everywhere(gains, first)
-        self._count(ev.sims - first.sims)
-        v = ev.violation(s.du_rms_max)
-        trial.set_constraint("smooth", v)
-        return obj.score(ev) if v == 0.0 else INFEASIBLE + v
+            asked = self._ask(propose(min(B, n)), sampler) if self._time_left() else []
+            pending: tuple[list[Any], list[Verdict]] | None = None
+            while asked:
+                fut = pool.submit(self.objective.evaluate, [g for _, g in asked], self.best)
+                if pending is not None:
+                    self._tell(*pending)  # the storage while the batch simulates
+                left = target - self.done - len(asked)
+                nxt = (self._ask(propose(min(B, left)), sampler)
+                       if left > 0 and self._time_left() else [])
+                verdicts = fut.result()
+                self._count(verdicts)
+                self._learn(asked, verdicts)
+                if after is not None:
+                    after([dict(t.params) for t, _ in asked], verdicts)
+                pending = (asked, verdicts)
+                asked = nxt
+            if pending is not None:
+                self._tell(*pending)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        if self.done < target:
+            self.guard_hit = True
+
+    def _time_left(self) -> bool:
+        ok = time.time() < self.deadline
+        self.guard_hit = self.guard_hit or not ok
+        return ok
+
+    def _learn(self, asked: list[tuple[Any, Any]], verdicts: list[Verdict]) -> None:
+        for (trial, _), vd in zip(asked, verdicts):
+            if vd.state == "complete" and vd.value < self.best:
+                self.best = vd.value
+                self.best_params = dict(trial.params)
+
+    def structured(self) -> None:
+        """The first trials of a new study (:meth:`Objective.screen`, then
+        :meth:`Objective.design` round the best of them)."""
+        screen = self.objective.screen()[: self.goal]
+        self.run(len(screen), _queue(screen), None)
+        base = self.best_params or screen[0]
+        self.study.set_user_attr("x0", base)
+        design = self.objective.design(base)[: max(self.goal - self.done, 0)]
+        if design:
+            self.run(len(design), _queue(design), None)
+
+    def tpe(self, n: int) -> None:
+        """``n`` trials of the sampler (multivariate TPE, the smoothness its constraint)."""
+        sampler = _tpe(self.objective.settings, self.seed)
+        self.run(n, lambda k: [None] * k, sampler)
+
+    def refine(self, n: int) -> None:
+        """``n`` trials of a local evolution strategy round the best smooth candidate (the
+        study's, else the least infeasible): each batch draws round the centre with a step
+        of REFINE_SIGMA0 of each normalised range; the centre moves to a better candidate,
+        the step shrinks by REFINE_SHRINK after a batch that found none (and starts again
+        below REFINE_SIGMA_MIN)."""
+        obj = self.objective
+        centre = self.best_params or _best_params(self.study) or obj.start_values(obj.start)
+        rng = np.random.default_rng(self.seed + 7919)
+        state = {"z": obj.to_unit(centre), "sigma": REFINE_SIGMA0, "best": self.best}
+
+        def propose(k: int) -> list[dict[str, float] | None]:
+            z = state["z"] + state["sigma"] * rng.standard_normal((k, len(state["z"])))
+            return [obj.from_unit(row) for row in z]
+
+        def after(values: list[dict[str, float]], verdicts: list[Verdict]) -> None:
+            scored = [(vd.value, v) for v, vd in zip(values, verdicts) if vd.state == "complete"]
+            good = min(scored, key=lambda sv: sv[0]) if scored else None
+            if good is not None and good[0] < state["best"]:
+                state["best"], state["z"] = good[0], obj.to_unit(good[1])
+            else:
+                state["sigma"] *= REFINE_SHRINK
+                if state["sigma"] < REFINE_SIGMA_MIN:
+                    state["sigma"] = REFINE_SIGMA0
+
+        self.run(n, propose, None, after)
+
+
+def _queue(values: list[dict[str, float]]) -> Callable[[int], list[dict[str, float] | None]]:
+    """Proposals from a list, in order."""
+    it = iter(values)
+    return lambda k: [v for v in itertools.islice(it, k)]
+
+
+def _set_parent_death_signal() -> None:
+    """Linux: the kernel kills this process when its parent dies (a heartbeat thread
+    does it elsewhere, and catches a parent that died before this call)."""
+    import signal
+
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux
+        pass
+
+
+def _watch_parent(parent: int) -> None:
+    """End this process at once when ``parent`` is no longer its parent."""
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(3)
+            time.sleep(PARENT_POLL_S)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def _work(objective: Objective, url: str, study_name: str, seed: int, n_trials: int,
-          deadline: float, sims: Any) -> None:
-    """A worker process: ``n_trials`` trials of the shared study, none started after
-    ``deadline`` (time.time())."""
+          deadline: float, sims: Any, parent: int) -> None:
+    """A worker process: ``n_trials`` trials of the shared study (TPE, then the
+    refinement), none started after ``deadline`` (time.time()); it dies with its parent."""
+    import signal
+
     import optuna
 
+    _set_parent_death_signal()
+    _watch_parent(parent)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops it (and fails its trials)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = open_storage(url, None)
     study = optuna.load_study(study_name=study_name, storage=storage, sampler=None)
-    study.sampler = _sampler(objective.settings, seed, study.user_attrs.get("x0"))
-    left = deadline - time.time()
-    if left > 0:
-        study.optimize(_Trials(objective, study, sims), n_trials=n_trials, timeout=left)
+    runner = _Runner(objective, study, url, sims, n_trials, deadline, seed)
+    try:
+        _sample(runner, n_trials)
+    except _storage_errors() as exc:
+        print(f"ehs-rt tune: worker {os.getpid()}: {storage_fault(url, exc)}", file=sys.stderr)
+        runner.fail_asked()
+        os._exit(2)
 
 
-def _run_queued(study: Any, trials: "_Trials", values: list[dict[str, float]],
-                report: Callable[..., None]) -> None:
-    """Run these trials, queued, in this process (threads or processes popping one queued
-    trial race in Optuna)."""
-    for v in values:
-        study.enqueue_trial(v)
-    if values:
-        study.optimize(trials, n_trials=len(values), callbacks=[report])
+def _sample(runner: _Runner, n: int) -> None:
+    """``n`` sampler trials: TPE, then the refinement (``[tune] refine_share`` of them)."""
+    n_refine = int(round(n * runner.objective.settings.refine_share))
+    runner.tpe(n - n_refine)
+    if n_refine and not runner.guard_hit:
+        runner.refine(n_refine)
 
 
 def _finished(study: Any) -> int:
@@ -454,17 +869,27 @@ def _finished(study: Any) -> int:
 
 
 def run_study(objective: Objective, url: str, study_name: str = STUDY,
-              progress: Callable[[int, float], None] | None = None,
+              progress: Callable[[int, int, float], None] | None = None,
               log: Callable[[str], None] | None = None) -> TuneOutcome:
     """Run ``[tune] trials`` more trials of the study in the storage at ``url``, over
-    ``[tune] workers`` processes of this machine (each its own share, the sampler seeded
-    ``seed + worker``); a new study first runs the start gains (derated until smooth).
-    ``progress(trials done, best)`` is called after each of this process's trials and
-    while it waits for the others.
+    ``[tune] workers`` processes of this machine (each its own share, seeded ``seed +
+    worker``); a new study first runs the structured trials in this process.
+    ``progress(trials done here, trials in the study, best)`` is called after each batch.
 
     :raises ConfigError: the storage or the study cannot be opened, or the study was made
-        for another objective (:meth:`Objective.fingerprint`).
+        for another objective (:meth:`Objective.fingerprint`); :class:`StorageFault` the
+        storage failed during the run.
+    :raises Interrupted: Ctrl-C; the trials told so far are kept.
     """
+    try:
+        return _run_study(objective, url, study_name, progress, log)
+    except _storage_errors() as exc:
+        raise storage_fault(url, exc) from None
+
+
+def _run_study(objective: Objective, url: str, study_name: str,
+               progress: Callable[[int, int, float], None] | None,
+               log: Callable[[str], None] | None) -> TuneOutcome:
     import multiprocessing
 
     import optuna
@@ -475,6 +900,8 @@ def run_study(objective: Objective, url: str, study_name: str = STUDY,
     try:
         study = optuna.create_study(storage=storage, study_name=study_name, direction="minimize",
                                     load_if_exists=True)
+    except _storage_errors():
+        raise
     except Exception as exc:  # noqa: BLE001 - the storage's own errors
         raise ConfigError(f"study {study_name!r}: cannot be created or loaded: {exc}") from None
     fp = objective.fingerprint()
@@ -485,65 +912,72 @@ def run_study(objective: Objective, url: str, study_name: str = STUDY,
         raise ConfigError(f"study {study_name!r} in this storage was made for another axis or "
                           f"[tune] setting (fingerprint {known}, now {fp}); give --study NAME "
                           f"for a new one or another --storage")
+    stale = fail_stale(study)
+    if stale and log is not None:
+        log(f"tune: {stale} trial(s) left RUNNING by a tune process that is gone: failed")
     t0 = time.perf_counter()
     deadline = time.time() + (s.timeout_s if s.timeout_s > 0 else 1e9)
     n_before = _finished(study)
     ctx = multiprocessing.get_context(
         "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
     sims = ctx.Value("d", 0.0)
-    trials = _Trials(objective, study, sims)
-
-    def report(*_: Any) -> None:
-        if progress is not None:
-            progress(_finished(study) - n_before, _best_value(study))
-
-    n_first = 0
-    if not study.trials:  # structured trials first, here: where the smooth region lies,
-        screen = objective.screen()[: s.trials]  # then the slopes round the best of it
-        n_first = len(screen)
-        _run_queued(study, trials, screen, report)
-        best = _best_trial(study)
-        if log is not None:
-            log(f"tune: {len(screen)} screening trials (predictor latency x "
-                f"{'/'.join(f'{f:g}' for f in SCREEN_LATENCY)}, loop gains x "
-                f"{'/'.join(f'{f:g}' for f in SCREEN_LOOP[1])}): "
-                + (f"best {best.value:.3e} m" if best is not None else "none smooth everywhere"))
-        base = best.params if best is not None else screen[0]
-        study.set_user_attr("x0", base)
-        design = objective.design(base)[: s.trials - n_first]
-        n_first += len(design)
-        _run_queued(study, trials, design, report)
-    study.sampler = _sampler(s, s.seed, study.user_attrs.get("x0"))
-    left = s.trials - n_first
-    shares = [left // s.workers + (1 if w < left % s.workers else 0) for w in range(s.workers)]
-    if isinstance(storage, optuna.storages.RDBStorage):
-        storage.engine.dispose()  # no open connection may cross a fork
-    workers = [ctx.Process(target=_work, args=(objective, url, study_name, s.seed + w,
-                                               shares[w], deadline, sims), daemon=True)
-               for w in range(1, s.workers) if shares[w] > 0]
-    for proc in workers:
-        proc.start()
+    runner = _Runner(objective, study, url, sims, s.trials, deadline, s.seed, progress)
+    workers: list[Any] = []
     try:
-        if shares[0] > 0 and time.time() < deadline:
-            study.optimize(trials, n_trials=shares[0], timeout=max(deadline - time.time(), 1e-3),
-                           callbacks=[report])
+        if not study.trials:  # structured trials first, here
+            runner.structured()
+            if log is not None:
+                best = _best_trial(study)
+                log(f"tune: {runner.done} structured trials (the start gains, the predictor "
+                    f"latency x {'/'.join(f'{f:g}' for f in SCREEN_LATENCY)} by the loop gains "
+                    f"x {'/'.join(f'{f:g}' for f in SCREEN_LOOP[1])}, the steps round the "
+                    "best): " + (f"best {best.value:.3e} m" if best is not None
+                                 else "none smooth everywhere"))
+        left = max(s.trials - runner.done, 0)
+        shares = [left // s.workers + (1 if w < left % s.workers else 0)
+                  for w in range(s.workers)]
+        if isinstance(storage, optuna.storages.RDBStorage):
+            storage.engine.dispose()  # no open connection may cross a fork
+        workers = [ctx.Process(target=_work, args=(objective, url, study_name, s.seed + w,
+                                                   shares[w], deadline, sims, os.getpid()),
+                               daemon=True)
+                   for w in range(1, s.workers) if shares[w] > 0]
+        for proc in workers:
+            proc.start()
+        if shares[0] > 0 and not runner.guard_hit:
+            _sample(runner, shares[0])
         while any(proc.is_alive() for proc in workers):
             for proc in workers:
                 proc.join(timeout=1.0)
-            report()
+            if progress is not None:
+                progress(_finished(study) - n_before, len(study.trials), _best_value(study))
+    except KeyboardInterrupt:
+        runner.fail_asked()
+        _stop(workers)
+        fail_stale(study)
+        raise Interrupted(_finished(study) - n_before, len(study.trials)) from None
     finally:
-        for proc in workers:
-            if proc.is_alive():
-                proc.terminate()
-            proc.join()
+        _stop(workers)
     failed = [proc.exitcode for proc in workers if proc.exitcode]
     if failed and log is not None:
         log(f"tune: {len(failed)} worker process(es) ended with an error (exit codes {failed})")
+    if failed and 2 in failed:
+        raise StorageFault(f"study storage {url!r}: a worker process failed on it (its "
+                           f"message above)")
     best = _best_trial(study)
+    run = _finished(study) - n_before
     return TuneOutcome(objective.gains(best.params) if best is not None else None,
                        best.value if best else math.inf, best.number if best else None,
-                       len(study.trials), _finished(study) - n_before,
-                       len(_feasible(study)), int(sims.value), time.perf_counter() - t0)
+                       len(study.trials), run, len(_feasible(study)), int(sims.value),
+                       time.perf_counter() - t0, goal=s.trials,
+                       guard_hit=runner.guard_hit or run < s.trials, stale_failed=stale)
+
+
+def _stop(workers: Sequence[Any]) -> None:
+    for proc in workers:
+        if proc.is_alive():
+            proc.terminate()
+        proc.join()
 
 
 def _feasible(study: Any) -> list[Any]:
@@ -556,7 +990,7 @@ def _feasible(study: Any) -> list[Any]:
 
 def _best_trial(study: Any) -> Any:
     done = _feasible(study)
-    return min(done, key=lambda t: t.value) if done else None
+    return min(done, key=lambda t: (t.value, t.number)) if done else None
 
 
 def _best_value(study: Any) -> float:
@@ -564,12 +998,16 @@ def _best_value(study: Any) -> float:
     return best.value if best is not None else INFEASIBLE
 
 
-def compare(objective: Objective, candidates: dict[str, ControllerGains],
-            threads: int = 1) -> list[dict[str, Any]]:
+def _best_params(study: Any) -> dict[str, float] | None:
+    best = _best_trial(study)
+    return dict(best.params) if best is not None else None
+
+
+def compare(objective: Objective, candidates: dict[str, ControllerGains]) -> list[dict[str, Any]]:
     """Each candidate on the nominal model and every corner, to the end (no early stop):
     one row per corner, ``{"corner", label: {"rms": [..per trajectory], "du": [..],
     "smooth": bool, "score"}}``."""
-    evs = {label: objective.everywhere(g, stop_dead=False, threads=threads)
+    evs = {label: objective.everywhere(g, stop_dead=False)
            for label, g in candidates.items()}
     rows = []
     for j, c in enumerate(objective.corners):

@@ -1,10 +1,25 @@
-"""``[tune]``: the uncertainty set around the nominal model, the search space, the budget.
+"""``[tune]`` and ``[model_ranges]``: the uncertainty set around the nominal model, the
+search space, the budget.
 
 The uncertainty set is a box of multipliers on the nominal model (the axis file's
 ``[model]``, e.g. what ``ehs-rt identify`` wrote): the spool's natural frequency, the
-latency, the mass and the leakage Ct. The corners a candidate is checked on are the
-nominal model and the 2^k vertices of the box (k: the ranges that are not a single
-value; 16 with the defaults).
+latency, the mass, the leakage Ct and the bulk modulus beta_e. Each side of the box is
+what was measured times what no experiment can know:
+
+- **the fit**: ``[model_ranges]``, written by ``ehs-rt identify`` next to ``[model]``: each
+  identified parameter's value +- ``safety_factor`` (3 by default, ``[identify]
+  range_safety_factor``) times its 95 % half-interval (a model that was not identified,
+  i.e. no ``[model_ranges]``, gets :data:`UNIDENTIFIED` instead: a datasheet's spool and an
+  estimated latency);
+- **the drift** in ``[tune]``, what changes after commissioning: ``drift_mass`` (the
+  payload), ``drift_leakage`` (seal wear, warm oil), ``drift_beta_e`` (oil temperature and
+  entrained air), ``drift_latency`` (the bus and the loop's timing),
+  ``drift_spool_frequency`` (oil temperature and supply pressure on the valve);
+- ``[tune] spool_frequency``, ``latency``, ``mass``, ``leakage``, ``beta_e`` (multipliers
+  [lo, hi]) replace a side as a whole.
+
+The corners a candidate is checked on are the nominal model and the 2^k vertices of the
+box (k: the sides that are not a single value; 32 with the defaults).
 
 The search space is a list of :class:`~ehs_rt.control.gains.ControllerGains` fields (and
 two groups: ``tau`` sets tau1 = tau2, ``sigma_max`` scales delta11, delta31, delta12,
@@ -16,14 +31,13 @@ absolute default ranges: they may start at 0).
 Example::
 
     [tune]
-    trials = 1000                # this run's trials (split over its worker processes)
-    workers = 2                  # processes on this machine
-    timeout_s = 140              # s, no trial starts after it
+    trials = 600                 # this run's trials (the budget: the same on any machine)
+    timeout_s = 600              # s, a guard: no trial starts after it (the result says so)
+    threads = 2                  # the batched simulation's threads (one process)
     objective = "nominal"        # or "worst": the score of the worst corner
-    spool_frequency = [0.7, 1.3] # x nominal natural frequency
-    latency = [0.5, 1.5]         # x nominal latency (latency_s, else [controller] latency)
-    mass = [1.0, 1.2]            # x nominal m
-    leakage = [1.0, 3.0]         # x nominal Ct
+    drift_mass = [1.0, 1.2]      # x identified m (payload)
+    drift_leakage = [1.0, 3.0]   # x identified Ct (wear)
+    spool_frequency = [0.9, 1.1] # x nominal natural frequency, instead of fit x drift
     search = ["k1", "k2", "k3", "k4", "omega01", "tau", "tau3", "latency"]
     range_k1 = [20.0, 400.0]     # 1/s
 """
@@ -35,7 +49,7 @@ import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 from ehs_rt.config import ConfigError, from_table, param, validate
 from ehs_rt.control.gains import ControllerGains
@@ -48,10 +62,18 @@ GROUPS = {"tau": ("tau1", "tau2"), "sigma_max": ("delta11", "delta31", "delta12"
 #: absolute default ranges of gains that may start at 0 [their unit]
 ABSOLUTE = {"lookahead": (0.0, 3e-3), "latency": (0.0, 3e-3), "spool_coupling": (0.0, 1.0)}
 #: the gains of the default search
-DEFAULT_SEARCH = ("k1", "k2", "k3", "k4", "omega01", "tau", "sigma_max", "lookahead",
+DEFAULT_SEARCH = ("k1", "k2", "k3", "k4", "omega01", "tau", "tau3", "sigma_max", "lookahead",
                   "latency")
-#: the uncertainty ranges (multipliers) of the box
-BOX = ("spool_frequency", "latency", "mass", "leakage")
+#: the sides of the box (multipliers) and the [model_ranges] parameter each comes from
+BOX = ("spool_frequency", "latency", "mass", "leakage", "beta_e")
+FROM_FIT = {"spool_frequency": "natural_frequency_hz", "latency": "latency_s", "mass": "m",
+            "leakage": "Ct", "beta_e": "beta_e"}
+#: the fit's side of the box when [model] was not identified (no [model_ranges]): a
+#: datasheet's spool frequency and an estimated latency, the rest as written
+UNIDENTIFIED = {"spool_frequency": (0.8, 1.2), "latency": (0.6, 1.3), "mass": (1.0, 1.0),
+                "leakage": (1.0, 1.0), "beta_e": (1.0, 1.0)}
+#: the parameters of [model_ranges] (ehs-rt identify's), each [lo, hi] in its unit
+RANGED = ("m", "B", "beta_e", "kt", "Ct", "natural_frequency_hz", "damping", "latency_s")
 SEARCHABLE = tuple(f for f in ControllerGains.__dataclass_fields__) + tuple(GROUPS)
 
 
@@ -59,11 +81,23 @@ SEARCHABLE = tuple(f for f in ControllerGains.__dataclass_fields__) + tuple(GROU
 class TuneSettings:
     """``[tune]`` (see the module doc)."""
 
-    trials: int = param(1000, "trials", ge=1, le=100000, doc="trials this run (all its workers)")
-    timeout_s: float = param(140.0, "s", ge=0, doc="no new trial after this long (0: none)")
-    workers: int = param(2, "processes", ge=1, le=64,
-                         doc="worker processes on this machine sharing the study")
-    sampler: str = param("tpe", choices=("tpe", "cmaes", "random"), doc="Optuna sampler")
+    trials: int = param(600, "trials", ge=1, le=100000,
+                        doc="trials this run (all its workers): the budget")
+    timeout_s: float = param(600.0, "s", ge=0,
+                             doc="a guard: no new trial after this long (0: none); a result "
+                                 "reached under it is marked as such")
+    workers: int = param(1, "processes", ge=1, le=64,
+                         doc="worker processes on this machine sharing the study (more than "
+                             "one: the result depends on their timing)")
+    threads: int = param(2, "threads", ge=1, le=64,
+                         doc="threads of each process's batched simulation")
+    batch: int = param(16, "trials", ge=1, le=1024,
+                       doc="trials asked of the sampler at once and simulated as one batch")
+    refine_share: float = param(0.4, "", ge=0, le=1,
+                                doc="share of the sampler's trials spent on the local "
+                                    "refinement around the best (after TPE)")
+    sampler: str = param("tpe", choices=("tpe", "random"),
+                         doc="Optuna sampler before the refinement")
     seed: int = param(0, "", ge=0, doc="the sampler's seed")
     objective: str = param("nominal", choices=("nominal", "worst"),
                            doc="score of the nominal model, or of the worst corner")
@@ -77,17 +111,29 @@ class TuneSettings:
                                        "sim: 1e-4 s; 5e-4 s moves a smooth run's RMS by ~1e-6 "
                                        "of it at twice the speed)")
     span: float = param(4.0, "", gt=1, le=1000, doc="default range: start / span .. start * span")
-    spool_frequency: tuple = param((0.7, 1.3), "x nominal", doc="spool natural frequency range")
-    latency: tuple = param((0.5, 1.5), "x nominal", doc="latency range")
-    mass: tuple = param((1.0, 1.2), "x nominal", doc="moving mass range")
-    leakage: tuple = param((1.0, 3.0), "x nominal", doc="internal leakage Ct range")
+    spool_frequency: tuple = param((), "x nominal",
+                                   doc="spool natural frequency range (default: fit x drift)")
+    latency: tuple = param((), "x nominal", doc="latency range (default: fit x drift)")
+    mass: tuple = param((), "x nominal", doc="moving mass range (default: fit x drift)")
+    leakage: tuple = param((), "x nominal", doc="internal leakage Ct range (default: fit x drift)")
+    beta_e: tuple = param((), "x nominal", doc="bulk modulus range (default: fit x drift)")
+    drift_spool_frequency: tuple = param((0.9, 1.1), "x",
+                                         doc="drift of the spool frequency (oil temperature, "
+                                             "supply pressure)")
+    drift_latency: tuple = param((0.8, 1.2), "x", doc="drift of the latency (bus, loop timing)")
+    drift_mass: tuple = param((1.0, 1.2), "x", doc="drift of the moving mass (payload)")
+    drift_leakage: tuple = param((1.0, 3.0), "x", doc="drift of the leakage Ct (seal wear)")
+    drift_beta_e: tuple = param((0.85, 1.0), "x",
+                                doc="drift of the bulk modulus (oil temperature, entrained air)")
     latency_s: float = param(-1.0, "s", doc="nominal latency; default [controller] latency")
     search: tuple = param(DEFAULT_SEARCH, "", doc="the gains searched")
 
     def __post_init__(self) -> None:
         validate(self, "tune")
         for name in BOX:
-            _check_range(name, getattr(self, name), positive=True)
+            if getattr(self, name) != ():
+                _check_range(name, getattr(self, name), positive=True)
+            _check_range(f"drift_{name}", getattr(self, f"drift_{name}"), positive=True)
         if self.latency_s != -1.0 and not (0.0 <= self.latency_s < 0.1):
             raise ConfigError(f"[tune] latency_s = {self.latency_s!r} is invalid; valid: 0 to 0.1 s")
         for name in self.search:
@@ -98,9 +144,9 @@ class TuneSettings:
             raise ConfigError("[tune] search = [] is empty; name at least one gain")
 
 
-def _check_range(name: str, rng: Any, positive: bool) -> tuple[float, float]:
+def _check_range(name: str, rng: Any, positive: bool, table: str = "tune") -> tuple[float, float]:
     """``[lo, hi]`` with lo <= hi, both finite and >= 0 (> 0 for multipliers)."""
-    where = f"[tune] {name}"
+    where = f"[{table}] {name}"
     if (not isinstance(rng, (tuple, list)) or len(rng) != 2
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in rng)):
         shown = list(rng) if isinstance(rng, tuple) else rng  # as the TOML array it was
@@ -138,22 +184,99 @@ def nominal_latency(s: TuneSettings, gains: ControllerGains) -> float:
     return s.latency_s if s.latency_s >= 0.0 else gains.latency
 
 
-def corners(s: TuneSettings, model: PlantParams, valve: ValveParams, latency: float,
+@dataclass(frozen=True)
+class Side:
+    """One side of the uncertainty box: multipliers [lo, hi] of the nominal value, and
+    where they came from (for ``tune``'s print-out)."""
+
+    name: str
+    lo: float
+    hi: float
+    source: str
+
+    def text(self) -> str:
+        return f"{self.name} x{self.lo:.4g}-{self.hi:.4g} ({self.source})"
+
+
+def model_ranges(raw: Mapping[str, Any]) -> dict[str, tuple[float, float]]:
+    """``[model_ranges]`` of a parsed TOML document (``ehs-rt identify`` writes it):
+    ``{parameter: (lo, hi)}`` in the parameter's unit, and ``safety_factor``.
+
+    :raises ConfigError: an unknown key, a range that is not [lo, hi] with 0 <= lo <= hi.
+    """
+    table = raw.get("model_ranges") or {}
+    if not isinstance(table, Mapping):
+        raise ConfigError("[model_ranges] must be a table")
+    out: dict[str, tuple[float, float]] = {}
+    for key, value in table.items():
+        if key == "safety_factor":
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                raise ConfigError(f"[model_ranges] safety_factor = {value!r} is invalid; "
+                                  f"valid: a number > 0")
+            continue
+        if key not in RANGED:
+            raise ConfigError(f"[model_ranges] unknown key {key!r}; valid keys: "
+                              + ", ".join(RANGED + ("safety_factor",)))
+        lo, hi = _check_range(key, value, positive=False, table="model_ranges")
+        out[key] = (lo, hi)
+    return out
+
+
+def uncertainty_box(s: TuneSettings, fitted: Mapping[str, tuple[float, float]],
+                    model: PlantParams, valve: ValveParams, latency: float) -> list[Side]:
+    """The box's sides (:data:`BOX` order): ``[tune] <side>`` if given, else the fit's
+    range (``fitted``, i.e. ``[model_ranges]``, relative to the nominal value; without it
+    :data:`UNIDENTIFIED`) times ``[tune] drift_<side>``. The spool's side is one value on
+    a static valve."""
+    nominal = {"spool_frequency": None if valve.ideal else valve.natural_frequency_hz,
+               "latency": latency, "mass": model.m, "leakage": model.Ct,
+               "beta_e": model.beta_e}
+    sides = []
+    for name in BOX:
+        given = getattr(s, name)
+        if nominal[name] is None:
+            sides.append(Side(name, 1.0, 1.0, "static valve"))
+            continue
+        if given != ():
+            sides.append(Side(name, float(given[0]), float(given[1]), f"[tune] {name}"))
+            continue
+        key = FROM_FIT[name]
+        value = nominal[name]
+        if key in fitted and value > 0:
+            flo, fhi = fitted[key][0] / value, fitted[key][1] / value
+            where = f"fit x{flo:.4g}-{fhi:.4g}"
+        elif key in fitted:  # a nominal latency of 0: the fit's range is absolute
+            flo, fhi, where = 1.0, 1.0, "fit (nominal 0)"
+        else:
+            flo, fhi = UNIDENTIFIED[name]
+            where = f"not identified x{flo:g}-{fhi:g}"
+        dlo, dhi = getattr(s, f"drift_{name}")
+        sides.append(Side(name, max(flo, 0.0) * dlo, fhi * dhi,
+                          f"{where}, drift x{dlo:g}-{dhi:g}"))
+    return sides
+
+
+def corners(box: Sequence[Side], model: PlantParams, valve: ValveParams, latency: float,
             disturbance: DisturbanceParams) -> list[Corner]:
-    """The nominal model first, then the vertices of the box (a range that is one value
-    gives one side), the hardest first: the slowest spool, the longest latency, the
-    heaviest mass and the least leakage (the most phase lag, the least damping)."""
+    """The nominal model first, then the vertices of the box (a side that is one value
+    gives one), the hardest first: the slowest spool, the longest latency, the heaviest
+    mass, the least leakage, the softest oil (the most phase lag, the least damping)."""
     out = [Corner("nominal", model, valve, latency, disturbance)]
-    sides = [sorted(set(getattr(s, name))) for name in BOX]
-    sides[0].sort()            # spool frequency: low first
-    sides[1].sort(reverse=True)  # latency: long first
-    sides[2].sort(reverse=True)  # mass: heavy first
-    sides[3].sort()            # leakage: least first
-    for fw, fl, fm, fc in itertools.product(*sides):
-        plant = dataclasses.replace(model, m=model.m * fm, Ct=model.Ct * fc)
+    by = {side.name: side for side in box}
+    hard_low = {"spool_frequency": True, "latency": False, "mass": False, "leakage": True,
+                "beta_e": True}
+    values = []
+    for name in BOX:
+        side = by[name]
+        v = sorted({side.lo, side.hi})
+        values.append(v if hard_low[name] else v[::-1])
+    for fw, fl, fm, fc, fb in itertools.product(*values):
+        plant = dataclasses.replace(model, m=model.m * fm, Ct=model.Ct * fc,
+                                    beta_e=model.beta_e * fb)
         v = valve if valve.ideal else dataclasses.replace(
             valve, natural_frequency_hz=valve.natural_frequency_hz * fw)
-        name = f"spool x{fw:g} latency x{fl:g} mass x{fm:g} leakage x{fc:g}"
+        name = (f"spool x{fw:.3g} latency x{fl:.3g} mass x{fm:.3g} leakage x{fc:.3g} "
+                f"beta_e x{fb:.3g}")
         out.append(Corner(name, plant, v, latency * fl, disturbance))
     return out
 
