@@ -80,6 +80,8 @@ DESIGN_STEP_ABS = 0.15
 REFINE_SIGMA0 = 0.08
 REFINE_SHRINK = 0.7
 REFINE_SIGMA_MIN = 0.004
+#: candidates a kernel call simulates (a call ends when all of its candidates are out)
+CHUNK = 2
 #: SQLite: how long a worker waits for another one's lock [s] before it gives up (exit 2)
 SQLITE_TIMEOUT_S = 60.0
 #: a worker process checks this often [s] that its parent is alive (and ends if not)
@@ -290,25 +292,24 @@ class Objective:
         prog, smooth = np.zeros((nb, nc, ns)), np.zeros((nb, nc, ns), bool)
         sims, errors = np.zeros(nb, int), [""] * nb
         alive = [b for b in range(nb) if gains[b] is not None]
-        threads = self.settings.threads
         for j in self._order:
             if not alive:
                 break
-            batch = [gains[b] for b in alive]
+            # (part, candidates) tasks over the threads: a few candidates a kernel call,
+            # so a call whose candidates are all out (stop_dead) ends early
+            chunks = [alive[q:q + CHUNK] for q in range(0, len(alive), CHUNK)]
+            tasks = [(part, ch) for part in parts for ch in chunks]
 
-            def one(part: _Plants, n_threads: int) -> Any:
-                return part.sims[j].run(batch, stop_dead=stop_dead, threads=n_threads,
-                                        du_max=du_max)
+            def one(task: tuple[_Plants, list[int]]) -> Any:
+                part, ch = task
+                return part.sims[j].run([gains[b] for b in ch], stop_dead=stop_dead,
+                                        threads=1, du_max=du_max)
 
-            if len(parts) > 1:
-                with ThreadPoolExecutor(len(parts)) as pool:
-                    results = list(pool.map(lambda p: one(p, 1), parts))
-            else:
-                results = [one(parts[0], threads)]
-            for part, r in zip(parts, results):
+            results = list(self._pool().map(one, tasks))
+            for (part, ch), r in zip(tasks, results):
                 cols = [col[i] for i in part.index]
                 sm = r.smooth(du_max)
-                for q, b in enumerate(alive):
+                for q, b in enumerate(ch):
                     errors[b] = errors[b] or r.errors[q]
                     if r.feasible[q]:
                         sims[b] += len(cols)
@@ -320,6 +321,18 @@ class Objective:
                 alive = [b for b in alive if not errors[b] and smooth[b, :, j].all()]
         return [Evaluation(rms[b], du[b], smooth[b], prog[b], int(sims[b]), errors[b])
                 for b in range(nb)]
+
+    def _pool(self) -> ThreadPoolExecutor:
+        """This process's simulation threads (``[tune] threads``; made again in a forked
+        worker, which has none of its parent's threads)."""
+        if getattr(self, "_pool_pid", None) != os.getpid():
+            self._threads = ThreadPoolExecutor(self.settings.threads,
+                                               thread_name_prefix="tune-sim")
+            self._pool_pid = os.getpid()
+        return self._threads
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k not in ("_threads", "_pool_pid")}
 
     def nominal(self, gains: ControllerGains, stop_dead: bool = True) -> Evaluation:
         """The candidate on the nominal model and the hardest corner (:data:`FIRST_PLANTS`;
@@ -629,13 +642,94 @@ def _tpe(s: TuneSettings, seed: int) -> Any:
                                       n_startup_trials=10)
 
 
+class _Mirror(threading.Thread):
+    """The persistent storage's side of a run, in a thread of its own: it adds each
+    finished trial of the in-memory study to the storage (one transaction a trial) and
+    reads back the trials other processes added, so neither the storage's commits nor its
+    reads are on the sampler's or the simulation's path. A storage error is kept and
+    raised in the run's thread (:meth:`check`)."""
+
+    def __init__(self, study: Any, owner: str) -> None:
+        super().__init__(name="tune-storage", daemon=True)
+        import queue
+
+        self.study = study
+        self.owner = owner
+        self.todo: Any = queue.Queue()
+        self.incoming: list[Any] = []
+        self.seen: set[int] = set()
+        self.total = 0
+        self.error: BaseException | None = None
+        self._lock = threading.Lock()
+
+    def run(self) -> None:
+        while True:
+            item = self.todo.get()
+            if item is None:
+                return
+            if self.error is not None:
+                continue
+            try:
+                for frozen in item:
+                    self.study.add_trial(frozen)
+                self.pull()
+            except BaseException as exc:  # noqa: BLE001 - raised in the run's thread
+                self.error = exc
+
+    def pull(self) -> None:
+        """The storage's finished trials not seen yet and not this process's own."""
+        import optuna
+
+        states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED,
+                  optuna.trial.TrialState.FAIL)
+        trials = self.study.get_trials(deepcopy=False, states=states)
+        new = [t for t in trials if t.number not in self.seen]
+        with self._lock:
+            for t in new:
+                self.seen.add(t.number)
+                if t.user_attrs.get("owner") != self.owner:
+                    self.incoming.append(t)
+            self.total = len(trials)
+
+    def take(self) -> list[Any]:
+        with self._lock:
+            out, self.incoming = self.incoming, []
+        return out
+
+    def check(self) -> None:
+        if self.error is not None:
+            raise self.error
+
+    def close(self) -> None:
+        """Write what is queued and stop."""
+        self.todo.put(None)
+        self.join()
+        self.check()
+
+
+def _copy(trial: Any, owner: str) -> Any:
+    """A finished in-memory trial as a new trial of another storage (its owner marked)."""
+    import optuna
+
+    return optuna.trial.create_trial(
+        state=trial.state, value=trial.value if trial.state.name == "COMPLETE" else None,
+        params=trial.params, distributions=trial.distributions,
+        user_attrs={**trial.user_attrs, "owner": owner}, system_attrs=trial.system_attrs,
+        intermediate_values=trial.intermediate_values)
+
+
 class _Runner:
-    """One process's side of the study: ask a batch of trials, simulate it as one batch
-    while the last one is told and the next one asked, tell it."""
+    """One process's side of the study. The sampler works on an in-memory copy of the
+    study (the storage's finished trials, then this process's own as they are told);
+    :class:`_Mirror` writes them to the storage and brings in the other processes'. A
+    batch of trials is asked, simulated in a thread while the next one is asked, and
+    told."""
 
     def __init__(self, objective: Objective, study: Any, url: str, sims: Any, goal: int,
                  deadline: float, seed: int,
                  progress: Callable[[int, int, float], None] | None = None) -> None:
+        import optuna
+
         self.objective = objective
         self.study = study
         self.url = url
@@ -645,28 +739,50 @@ class _Runner:
         self.seed = seed
         self.progress = progress
         self.done = 0
-        self.best = _best_value(study)
         self.best_params: dict[str, float] | None = None
         self.guard_hit = False
         self._given = _given_sampler()
         self._owner = _owner()
         self._asked: list[Any] = []
+        self.mem = optuna.create_study(storage=optuna.storages.InMemoryStorage(),
+                                       direction="minimize", sampler=self._given)
+        self._mirror: _Mirror | None = None
+        self._seen: set[int] = set()
+        self._bring_in(self._new_mirror(start=False))
+        self.best = _best_value(self.mem)
+
+    def _new_mirror(self, start: bool = True) -> _Mirror:
+        m = _Mirror(self.study, self._owner)
+        m.seen = self._seen
+        m.pull()
+        if start:
+            m.start()
+        return m
+
+    def _bring_in(self, mirror: _Mirror) -> None:
+        """The other processes' new trials into the in-memory study."""
+        new = mirror.take()
+        if new:
+            self.mem.add_trials([_copy(t, str(t.user_attrs.get("owner", ""))) for t in new])
+            self.best = min(getattr(self, "best", INFEASIBLE), _best_value(self.mem))
 
     # ---- asking and telling
     def _ask(self, proposals: Sequence[dict[str, float] | None], sampler: Any
              ) -> list[tuple[Any, ControllerGains | str]]:
         """Ask one trial per proposal (None: the ``sampler``'s own choice)."""
-        out = []
         sampler = sampler or self._given
+        if self._mirror is not None:
+            self._mirror.check()
+            self._bring_in(self._mirror)
+        out = []
         for values in proposals:
             if values is None:
-                self.study.sampler = sampler
+                self.mem.sampler = sampler
             else:
                 self._given.values = values
-                self.study.sampler = self._given
-            trial = self.study.ask()
+                self.mem.sampler = self._given
+            trial = self.mem.ask()
             self._asked.append(trial)
-            trial.set_user_attr("owner", self._owner)
             v = {name: trial.suggest_float(name, lo, hi, log=log)
                  for name, (lo, hi, log) in self.objective.space.items()}
             try:
@@ -674,36 +790,38 @@ class _Runner:
             except ConfigError as exc:
                 g = str(exc)
             out.append((trial, g))
-        self.study.sampler = sampler
+        self.mem.sampler = sampler
         return out
 
     def _tell(self, asked: list[tuple[Any, Any]], verdicts: list[Verdict]) -> None:
         import optuna
 
+        told = []
         for (trial, _), vd in zip(asked, verdicts):
             trial.set_constraint("smooth", vd.violation)
             if vd.error:
                 trial.set_user_attr("error", vd.error)
             if vd.state == "pruned":
                 trial.report(vd.bound, 0)
-                self.study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+                told.append(self.mem.tell(trial, state=optuna.trial.TrialState.PRUNED))
             else:
-                self.study.tell(trial, vd.value)
+                told.append(self.mem.tell(trial, vd.value))
             self._asked.remove(trial)
         self.done += len(asked)
+        assert self._mirror is not None
+        self._mirror.todo.put([_copy(t, self._owner) for t in told])
         if self.progress is not None:
-            self.progress(self.done, len(self.study.get_trials(deepcopy=False)), self.best)
+            self.progress(self.done, max(self._mirror.total, self.done), self.best)
 
     def fail_asked(self) -> None:
-        """Fail the trials asked and not told (an interrupted run)."""
-        import optuna
-
-        for trial in list(self._asked):
+        """Forget the trials asked and not told (an interrupted run; they never reached
+        the storage) and write what was told."""
+        self._asked.clear()
+        if self._mirror is not None:
             try:
-                self.study.tell(trial, state=optuna.trial.TrialState.FAIL)
-            except Exception:  # noqa: BLE001 - the storage may be what failed
-                pass
-            self._asked.remove(trial)
+                self._mirror.close()
+            finally:
+                self._mirror = None
 
     def _count(self, verdicts: Sequence[Verdict]) -> None:
         with self.sims.get_lock():
@@ -715,17 +833,18 @@ class _Runner:
             | None = None) -> None:
         """``n`` trials (fewer when the time guard is hit), ``propose(k)`` giving each
         batch's k proposals (None: the sampler's); ``after(values, verdicts)`` sees each
-        batch's outcome."""
+        batch's outcome. The storage has them all when it returns."""
         target = self.done + n
         B = self.objective.settings.batch
         pool = ThreadPoolExecutor(1)
+        self._mirror = self._new_mirror()
         try:
             asked = self._ask(propose(min(B, n)), sampler) if self._time_left() else []
             pending: tuple[list[Any], list[Verdict]] | None = None
             while asked:
                 fut = pool.submit(self.objective.evaluate, [g for _, g in asked], self.best)
                 if pending is not None:
-                    self._tell(*pending)  # the storage while the batch simulates
+                    self._tell(*pending)  # while the batch simulates
                 left = target - self.done - len(asked)
                 nxt = (self._ask(propose(min(B, left)), sampler)
                        if left > 0 and self._time_left() else [])
@@ -740,6 +859,9 @@ class _Runner:
                 self._tell(*pending)
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
+        mirror, self._mirror = self._mirror, None
+        mirror.close()
+        self._bring_in(mirror)
         if self.done < target:
             self.guard_hit = True
 
@@ -777,7 +899,7 @@ class _Runner:
         the step shrinks by REFINE_SHRINK after a batch that found none (and starts again
         below REFINE_SIGMA_MIN)."""
         obj = self.objective
-        centre = self.best_params or _best_params(self.study) or obj.start_values(obj.start)
+        centre = self.best_params or _best_params(self.mem) or obj.start_values(obj.start)
         rng = np.random.default_rng(self.seed + 7919)
         state = {"z": obj.to_unit(centre), "sigma": REFINE_SIGMA0, "best": self.best}
 
