@@ -56,7 +56,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ehs_rt.commission.axisfile import write_axis_file, write_json
+    from ehs_rt.commission.axisfile import check_writable, write_axis_file, write_json
     from ehs_rt.commission.identify import (identified_tables, identify_bus, identify_emulated,
                                             identify_recording, table_text)
     from ehs_rt.config import load_toml
@@ -66,6 +66,9 @@ def _run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     raw = load_toml(args.config)
     settings_from_dict(raw, args.config or "defaults")  # every table checked before a run
+    for flag, path in (("--out", args.out), ("--json", args.json), ("--record", args.record)):
+        check_writable(path, flag)  # before the experiment, not after the fit
+    check_writable(args.plot, "--plot", folder=True)
     if args.recording:
         data = Recorder.load(args.recording)
         base = Path(args.config).parent if args.config else None
@@ -85,6 +88,10 @@ def _run(args: argparse.Namespace) -> int:
     assert fit is not None
     print(f"ehs-rt identify: fit of {fit.fit['duration_s']:.2f} s at {fit.fit['rate_hz']:g} Hz "
           f"from {res.source} in {fit.fit['seconds']:.1f} s")
+    if fit.fit.get("gaps"):
+        a, b = fit.fit["rows"]
+        print(f"ehs-rt identify: warning: the ACTIVE run has {fit.fit['gaps']} gap(s) in t; "
+              f"fitted its longest stretch without one, rows {a}-{b}", file=sys.stderr)
     print(table_text(res))
     if args.json:
         print(f"wrote {write_json(args.json, fit.as_json())}")

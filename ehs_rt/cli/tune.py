@@ -85,7 +85,7 @@ def _settings(raw: dict, args: argparse.Namespace):
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ehs_rt.commission.axisfile import write_axis_file, write_json
+    from ehs_rt.commission.axisfile import check_writable, write_axis_file, write_json
     from ehs_rt.commission.tune import (STUDY, Interrupted, Objective, Progress, compare,
                                         open_storage, run_study, storage_url, table_text)
     from ehs_rt.commission.uncertainty import model_ranges
@@ -101,8 +101,9 @@ def _run(args: argparse.Namespace) -> int:
     settings, ranges = _settings(raw, args)
     fitted = model_ranges(raw)
     out = Path(args.out)
-    if not out.parent.is_dir():
-        raise ConfigError(f"--out {str(out)!r}: folder {str(out.parent)!r} does not exist")
+    check_writable(out, "--out")
+    check_writable(args.json, "--json")
+    check_writable(args.plot, "--plot", folder=True)
     where = storage_url(args.storage, out.with_name(out.stem + ".optuna.db"))
     open_storage(where, None)  # a storage that cannot be opened: exit 2 before any work
     objective = Objective(axis, settings, ranges, fitted)

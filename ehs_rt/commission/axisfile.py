@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,33 @@ def dumps(tables: Mapping[str, Mapping[str, Any]], header: str = "") -> str:
         lines += ["", f"[{name}]"]
         lines += [f"{k} = {_value(f'[{name}] {k}', v)}" for k, v in table.items()]
     return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def check_writable(path: str | Path | None, flag: str, folder: bool = False) -> None:
+    """Refuse, before any work, an output that cannot be written: a missing or read-only
+    folder, a path that is a folder (a file for ``folder`` outputs), a read-only file.
+
+    :raises ConfigError: naming ``flag``, the path and why.
+    """
+    if path is None:
+        return
+    p = Path(path)
+    if folder:
+        probe = p if p.exists() else next((a for a in p.parents if a.exists()), Path("."))
+        if not probe.is_dir():
+            raise ConfigError(f"{flag} {str(p)!r}: {str(probe)!r} is a file, not a folder")
+        if not os.access(probe, os.W_OK | os.X_OK):
+            raise ConfigError(f"{flag} {str(p)!r}: folder {str(probe)!r} is not writable")
+        return
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigError(f"{flag} {str(p)!r}: folder {str(parent)!r} does not exist")
+    if p.is_dir():
+        raise ConfigError(f"{flag} {str(p)!r}: is a folder; give a file name")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ConfigError(f"{flag} {str(p)!r}: the file is read-only")
+    if not p.exists() and not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"{flag} {str(p)!r}: folder {str(parent)!r} is not writable")
 
 
 def write_output(path: str | Path, text: str, flag: str) -> Path:

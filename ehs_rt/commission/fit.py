@@ -333,6 +333,7 @@ def fit_recording(smp: Samples, model: PlantParams, valve: ValveParams) -> FitRe
     params = {**mp, **vp}
     ci95 = {**mci, **vci}
     fit = {**vfit, **mfit, "samples": smp.n, "duration_s": smp.duration_s,
+           "rows": list(smp.rows), "gaps": smp.gaps,
            "rate_hz": 1.0 / smp.T, "seconds": time.perf_counter() - t0}
     series = {"t": smp.t[:-1], "pl": smp.pl[:-1], "pl_model": valve_part.out_pl.copy(),
               "y": smp.y, "y_model": model_y, "u": smp.u,
