@@ -13,15 +13,38 @@ from ehs_rt.sim.loop import NREC, R_XV, delay_split, run_loop_python
 from ehs_rt.sim.reproduce import paper_axis
 
 
-@pytest.mark.parametrize("latency", [0.0, 0.35e-3, 1.4e-3])
+def _max_rel_diff(a, b, until: float | None = None) -> float:
+    """Largest difference of two recordings, relative to each channel's range."""
+    rows = slice(None) if until is None else a.t <= until
+    return float(np.max(np.abs(a.rec[rows] - b.rec[rows]) / (np.max(np.abs(b.rec), axis=0) + 1e-30)))
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.35e-3])
 def test_compiled_loop_equals_python_loop(latency):
     """Same controller kernel, both loops, the default 150 Hz valve: equal to 1e-9 (the
-    loops keep time differently; on this valve the shipped gains limit-cycle at +-10 V)."""
+    loops keep time differently, and the Python loop's plant runs numpy's SIMD paths; on
+    this smooth loop the difference stays below 1e-10 on every CPU path measured)."""
     a = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency,
                  backend=SimBackend("numba"))
     b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency,
                  backend=SimBackend("numba", python_loop=True))
-    assert np.max(np.abs(a.rec - b.rec) / (np.max(np.abs(b.rec), axis=0) + 1e-30)) < 1e-9
+    assert _max_rel_diff(a, b) < 1e-9
+
+
+def test_compiled_loop_equals_python_loop_on_a_chattering_loop():
+    """1.4 ms of latency (a whole period plus a remainder: the delay line's other branch),
+    where the shipped gains chatter (u swings ~2.4 V a sample): equal to 1e-9 over the
+    first 0.1 s, before the loop amplifies the rounding difference of numpy's SIMD paths
+    (9e-13 there with AVX2/AVX-512 disabled, 4.8e-9 at 1.5 s), then the same chatter."""
+    a = simulate("cfvftc-adc", case=2, duration=1.5, latency=1.4e-3,
+                 backend=SimBackend("numba"))
+    b = simulate("cfvftc-adc", case=2, duration=1.5, latency=1.4e-3,
+                 backend=SimBackend("numba", python_loop=True))
+    assert _max_rel_diff(a, b, until=0.1) < 1e-9
+    ma, mb = a.metrics, b.metrics
+    assert ma["du_rms_after_1s"] > 1.0
+    assert ma["du_rms_after_1s"] == pytest.approx(mb["du_rms_after_1s"], rel=1e-3)
+    assert ma["rms"] == pytest.approx(mb["rms"], rel=1e-3)
 
 
 @pytest.mark.parametrize("latency", [0.0, 0.35e-3])
@@ -34,7 +57,7 @@ def test_compiled_loop_equals_numpy_controller_loop(latency):
                  backend=SimBackend("numba"), config=cfg)
     b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency,
                  backend=SimBackend("numpy"), config=cfg)
-    assert np.max(np.abs(a.rec - b.rec) / (np.max(np.abs(b.rec), axis=0) + 1e-30)) < 1e-9
+    assert _max_rel_diff(a, b) < 1e-9
 
 
 def test_delay_split():

@@ -40,6 +40,7 @@ FAKE_PYTHON = textwrap.dedent("""\
             case "$*" in *"${FAKE_PYTEST_FAIL:-(none)}"*) exit 1 ;; esac
             exit "${FAKE_PYTEST_RC:-0}" ;;
         "- ") exit 1 ;;   # tools/test's vcan0 probe (a script on stdin): no vcan0 here
+        "-c "*) ;;        # tools/golden-spread's numpy dispatch probe: nothing above baseline
         *) echo "fake python: $*" ;;
     esac
     """)
@@ -56,7 +57,7 @@ def tree(tmp_path: Path) -> Path:
     cannot boot."""
     tools = tmp_path / "tools"
     tools.mkdir()
-    for name in ("demo", "test", "soak", "_venv.sh"):
+    for name in ("demo", "test", "soak", "golden-spread", "_venv.sh"):
         shutil.copy2(ROOT / "tools" / name, tools / name)
     shutil.copy2(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
     _executable(tools / "vcan-vm", "#!/usr/bin/env bash\necho 'tools/vcan-vm: error: "

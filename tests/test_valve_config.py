@@ -8,6 +8,8 @@ import json
 
 import numpy as np
 import pytest
+from golden import FIGURES, Smooth
+from golden import close as golden_close
 
 from ehs_rt.axis.config import axis_config
 from ehs_rt.axis.plant import VALVE_NODE_KEYS
@@ -58,15 +60,17 @@ def test_the_node_keys_are_declared_where_the_axis_loader_sees_them():
     assert cfg.valve.watchdog_s == 0.02 and cfg.valve.natural_frequency_hz == 90.0
 
 
-@pytest.mark.parametrize("case, rms", [(1, 3.186890247842773e-06), (2, 6.664777698017737e-06)])
-def test_ideal_valve_keeps_todays_figures_exactly(tmp_path, case, rms):
+@pytest.mark.parametrize("case", [1, 2])
+def test_ideal_valve_keeps_todays_figures(tmp_path, case):
     """`ehs-rt sim --case C --json` with `[valve] spool_model = "ideal"` and today's gains:
-    the RMS before the valve model existed, to the last bit."""
+    the golden figure of the shipped design on the static valve (tests/golden.py: the RMS
+    before the valve model existed, to the rounding that differs between CPUs)."""
     cfg, out = tmp_path / "ideal.toml", tmp_path / "out.json"
     cfg.write_text('[valve]\nspool_model = "ideal"\n')
     assert main(["sim", "--case", str(case), "--config", str(cfg), "--json", str(out)]) == 0
     data = json.loads(out.read_text())
-    assert data["rms"] == rms
+    pinned = FIGURES[f"ideal case{case} cfvftc-adc shipped"]
+    assert isinstance(pinned, Smooth) and golden_close(data["rms"], pinned.rms), data["rms"]
     assert data["valve"] == ValveParams(spool_model="ideal").as_dict()
 
 

@@ -1,0 +1,183 @@
+"""Golden figures that hold on any CPU: the figures, how each is pinned, how to re-pin.
+
+A figure that went through an integrator differs between machines in its last digits:
+numpy's SIMD dispatch (AVX-512 / AVX2 / SSE), glibc's libm variants (FMA or not) and the
+code numba generates change the rounding of the same sums. What that does to a figure
+depends on the run (docs/testing.md, "Figures across machines", has the measured spread):
+
+* a run that settles (``Smooth``) damps a rounding difference: its RMS is pinned to
+  ``SMOOTH_REL`` relative, far above the spread measured between CPU paths (1.6e-11) and
+  far below the smallest real difference between two pinned figures (3e-6);
+* a run that limit-cycles or chatters (``LimitCycle``: the paper's gains with latency, the
+  static-valve design on the real valve) amplifies it: its RMS is a statistic of the orbit
+  (2.9 % apart between CPU paths), so it is checked by what defines the limit cycle: the
+  sample-to-sample swing of u in volts, the saturated fraction and an RMS band.
+
+``python tests/golden.py`` recomputes every figure on this machine and prints ``FIGURES``
+in this file's own structure (the right kind chosen by the run's ``du_rms_after_1s``), so a
+change that moves the figures on purpose re-pins them by pasting that table over this one.
+``tools/golden-spread`` runs the figure tests with the CPU paths reduced (the CI step).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+
+#: relative tolerance of a smooth run's RMS (spread measured between CPU paths: 1.6e-11)
+SMOOTH_REL = 1e-7
+#: a smooth run's sample-to-sample change of u after 1 s stays below this [V]
+SMOOTH_DU_MAX = 0.1
+#: a limit cycle swings u by at least this per sample after 1 s [V]
+LIMIT_CYCLE_DU_MIN = 1.0
+#: a limit cycle's RMS of e1, du_rms and saturated fraction: relative band / absolute band
+#: (measured spread between CPU paths: 2.9 % / 1.1 % / 0.003)
+LIMIT_CYCLE_RMS_REL = 0.15
+LIMIT_CYCLE_DU_REL = 0.10
+LIMIT_CYCLE_SAT_ABS = 0.02
+
+
+@dataclass(frozen=True)
+class Smooth:
+    """A run that settles: RMS of e1 [m] as recomputed on the machine it was pinned on."""
+
+    rms: float
+
+    def check(self, metrics: dict[str, float], name: str = "") -> None:
+        """Assert that ``metrics`` (a sim's ``.metrics``) is this smooth run."""
+        assert metrics["finite"], name
+        assert metrics["du_rms_after_1s"] < SMOOTH_DU_MAX, (name, metrics["du_rms_after_1s"])
+        assert metrics["saturated_fraction"] == 0.0, (name, metrics["saturated_fraction"])
+        assert close(metrics["rms"], self.rms), (name, metrics["rms"], self.rms)
+
+
+@dataclass(frozen=True)
+class LimitCycle:
+    """A run that limit-cycles: its RMS of e1 [m], RMS of u[k] - u[k-1] after 1 s [V] and
+    share of samples at +-u_max, as measured on the machine it was pinned on."""
+
+    rms: float
+    du_rms_after_1s: float
+    saturated_fraction: float
+
+    def check(self, metrics: dict[str, float], name: str = "") -> None:
+        """Assert that ``metrics`` is this limit cycle, within the bands that hold across CPUs."""
+        assert metrics["finite"], name
+        du, sat, rms = (metrics[k] for k in ("du_rms_after_1s", "saturated_fraction", "rms"))
+        assert du >= LIMIT_CYCLE_DU_MIN, (name, "no longer a limit cycle", du)
+        assert abs(du / self.du_rms_after_1s - 1.0) <= LIMIT_CYCLE_DU_REL, (name, du)
+        assert abs(sat - self.saturated_fraction) <= LIMIT_CYCLE_SAT_ABS, (name, sat)
+        assert abs(rms / self.rms - 1.0) <= LIMIT_CYCLE_RMS_REL, (name, rms, self.rms)
+
+
+Figure = Smooth | LimitCycle
+
+
+def close(value: float, pinned: float) -> bool:
+    """A smooth run's figure ``value`` equals ``pinned`` up to the CPU paths' rounding."""
+    return math.isclose(value, pinned, rel_tol=SMOOTH_REL, abs_tol=0.0)
+
+
+#: name -> the run's figure, as `ehs-rt sim` / `ehs-rt reproduce` print them (20 s / 10 s);
+#: `recompute(name)` says which run each name is
+FIGURES: dict[str, Figure] = {
+    'ideal case1 cfvftc-adc shipped': Smooth(3.186890247842773e-06),
+    'ideal case1 cfvftc-adc paper': Smooth(1.0157020459678998e-05),
+    'ideal case1 cfvftc-dc shipped': Smooth(3.0855697578806604e-05),
+    'ideal case1 cfvftc-dc paper': Smooth(3.0271209110636696e-05),
+    'ideal case1 cftc shipped': Smooth(4.652349498458594e-05),
+    'ideal case1 cftc paper': Smooth(3.581484759847083e-05),
+    'ideal case1 pid shipped': Smooth(0.0003631126086531927),
+    'ideal case1 latency 0.0 shipped': Smooth(3.186890247842773e-06),
+    'ideal case1 latency 0.0 paper': Smooth(1.0157020459678998e-05),
+    'ideal case1 latency 0.2 shipped': Smooth(3.186899756987094e-06),
+    'ideal case1 latency 0.2 paper': LimitCycle(1.3622781001166533e-05, 5.883, 0.331),
+    'ideal case1 latency 0.4 shipped': Smooth(3.1869167379284116e-06),
+    'ideal case1 latency 0.4 paper': LimitCycle(0.0006434716041322044, 4.534, 0.946),
+    'ideal case1 latency 0.6 shipped': Smooth(3.1869725606916487e-06),
+    'ideal case1 latency 0.6 paper': LimitCycle(0.001320051205907956, 4.218, 0.977),
+    'ideal case1 latency 0.7 shipped': Smooth(3.1874856080733754e-06),
+    'ideal case1 latency 0.7 paper': LimitCycle(0.001583070762851835, 4.100, 0.979),
+    'valve case1 latency 0.0': Smooth(3.4739374624819804e-06),
+    'valve case1 latency 0.2': Smooth(3.4743904131614686e-06),
+    'valve case1 latency 0.4': Smooth(3.474953576668801e-06),
+    'valve case1 latency 0.6': Smooth(3.4757155151724323e-06),
+    'valve case1 latency 0.8': Smooth(3.4768524809555532e-06),
+    'valve case1 latency 1.0': Smooth(3.4786745712689914e-06),
+    'valve case1 static design': LimitCycle(0.028348037573371124, 2.103, 0.998),
+    'ideal case2 cfvftc-adc shipped': Smooth(6.664777698017737e-06),
+    'ideal case2 cfvftc-adc paper': Smooth(1.5916947392156097e-05),
+    'ideal case2 cfvftc-dc shipped': Smooth(3.282111325510502e-05),
+    'ideal case2 cfvftc-dc paper': Smooth(3.163085310052635e-05),
+    'ideal case2 cftc shipped': Smooth(4.548108775760536e-05),
+    'ideal case2 cftc paper': Smooth(3.513885202872086e-05),
+    'ideal case2 pid shipped': Smooth(0.000548685658917077),
+    'ideal case2 latency 0.0 shipped': Smooth(6.664777698017737e-06),
+    'ideal case2 latency 0.0 paper': Smooth(1.5916947392156097e-05),
+    'ideal case2 latency 0.2 shipped': Smooth(6.664806617403394e-06),
+    'ideal case2 latency 0.2 paper': LimitCycle(1.8084728371543264e-05, 5.839, 0.298),
+    'ideal case2 latency 0.4 shipped': Smooth(6.6648576232919736e-06),
+    'ideal case2 latency 0.4 paper': LimitCycle(0.000589260911275472, 4.650, 0.925),
+    'ideal case2 latency 0.6 shipped': Smooth(6.665003662784284e-06),
+    'ideal case2 latency 0.6 paper': LimitCycle(0.0016304474710763517, 4.152, 0.978),
+    'ideal case2 latency 0.7 shipped': Smooth(6.665332853181748e-06),
+    'ideal case2 latency 0.7 paper': LimitCycle(0.001915330504206757, 4.065, 0.978),
+    'valve case2 latency 0.0': Smooth(4.9592105496083915e-06),
+    'valve case2 latency 0.2': Smooth(4.96107102458671e-06),
+    'valve case2 latency 0.4': Smooth(4.963381167818282e-06),
+    'valve case2 latency 0.6': Smooth(4.966354680878944e-06),
+    'valve case2 latency 0.8': Smooth(4.9704814057878045e-06),
+    'valve case2 latency 1.0': Smooth(4.97698317439319e-06),
+    'valve case2 static design': LimitCycle(0.021062831622750595, 2.186, 0.997),
+}
+
+
+def recompute(name: str) -> dict[str, float]:
+    """The metrics of the run behind one figure (the name says which)."""
+    from ehs_rt.axis.config import axis_config
+    from ehs_rt.control import paper_gains
+    from ehs_rt.sim import simulate
+    from ehs_rt.sim.reproduce import paper_axis
+
+    words = name.split()
+    case = int(words[1][-1])
+    if words[0] == "ideal":  # the paper's static valve: reproduce's setup
+        gains = paper_gains() if words[-1] == "paper" else None
+        if words[2] == "latency":
+            return simulate("cfvftc-adc", case=case, latency=float(words[3]) * 1e-3,
+                            config=paper_axis(), gains=gains).metrics
+        return simulate(words[2], case=case, config=paper_axis(), gains=gains).metrics
+    if words[2] == "latency":  # the default axis: the 150 Hz spool and the shipped design
+        return simulate("cfvftc-adc", case=case, latency=float(words[3]) * 1e-3).metrics
+    cfg = axis_config({"model": {"spool_model": "ideal"}})  # the static-valve design on it
+    return simulate("cfvftc-adc", case=case, latency=0.4e-3, config=cfg).metrics
+
+
+def figure_of(metrics: dict[str, float]) -> Figure:
+    """The figure a run's metrics pin: a limit cycle when u swings by volts per sample."""
+    if metrics["du_rms_after_1s"] >= LIMIT_CYCLE_DU_MIN:
+        return LimitCycle(metrics["rms"], round(metrics["du_rms_after_1s"], 3),
+                          round(metrics["saturated_fraction"], 3))
+    return Smooth(metrics["rms"])
+
+
+def source(figure: Figure) -> str:
+    """``figure`` as it is written in ``FIGURES``."""
+    if isinstance(figure, Smooth):
+        return f"Smooth({figure.rms!r})"
+    return (f"LimitCycle({figure.rms!r}, {figure.du_rms_after_1s:.3f}, "
+            f"{figure.saturated_fraction:.3f})")
+
+
+def main() -> int:
+    """Print ``FIGURES`` recomputed on this machine, in this file's structure."""
+    print("FIGURES: dict[str, Figure] = {")
+    for name in FIGURES:
+        print(f"    {name!r}: {source(figure_of(recompute(name)))},")
+    print("}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
