@@ -93,6 +93,22 @@ def test_a_stall_past_the_watchdog_is_a_fault_that_names_it():
     assert json.loads(json.dumps(d))["stalls"] == d["stalls"]  # JSON-able as written
 
 
+def test_a_stall_just_before_the_end_is_still_named(monkeypatch):
+    """The reporter looks at the loop every 50 ms of wall clock, and a 3 s run on the
+    virtual clock takes ~0.15 s: a loaded machine could end the run before its next look
+    after the stall (the stall's warning was then lost, the fault's line not). Here it never
+    looks during the run: what the stop flushes must still carry the warning."""
+    from ehs_rt.runtime.daemon import Reporter
+
+    monkeypatch.setattr(Reporter, "poll_s", 60.0)
+    res, lines = _run(3.0, {2000: STALL_NS})
+    assert res.summary["state"] == "FAULT"
+    assert any(line.startswith("FAULT VALVE_FAULT / COMMAND_WATCHDOG after a 22.0 ms stall")
+               for line in lines), lines
+    assert ("warning: a 22.0 ms stall of this process at t = 1.999 s, longer than the "
+            "valve's 10 ms command watchdog (21 deadlines skipped)") in lines, lines
+
+
 @pytest.mark.parametrize("at", [2000, 3500, 4700], ids=["rising", "falling", "fast"])
 def test_auto_reset_recovers_bumplessly_within_the_documented_cycles(at):
     """auto_reset on: the watchdog fault is reset once the valve reports again, and the

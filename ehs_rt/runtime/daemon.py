@@ -98,7 +98,12 @@ class Reporter(threading.Thread):
     (overruns and stalls are in it); and a warning, at most once per
     ``warn_interval_s``, only when a budget is at risk: half the overrun budget in a row,
     a stall longer than the valve's command watchdog, the reject bucket over half its
-    budget, bus errors. Reads the loop's counters; never touches the bus."""
+    budget, bus errors. Reads the loop's counters; never touches the bus. When the loop
+    stops, what it latched, recovered or put at risk since the last poll is reported
+    before the summary (a run that ends within a poll of a stall still names it)."""
+
+    #: wall-clock seconds between two looks at the loop's counters
+    poll_s = 0.05
 
     def __init__(self, loop: ControlLoop, out: Callable[[str], None] | None = None) -> None:
         super().__init__(name="ehs-reporter", daemon=True)
@@ -122,7 +127,7 @@ class Reporter(threading.Thread):
         last_state = sv.state
         next_stats = time.monotonic() + lp.stats_interval_s
         blocked = sv.start_blocked
-        while not self._halt.wait(0.05):
+        while not self._halt.wait(self.poll_s):
             now = time.monotonic()
             self._events()
             state = sv.state
@@ -144,6 +149,8 @@ class Reporter(threading.Thread):
                          f"{self.loop.stalls.total} | rejects {self.loop.validator.rejected_total}")
                 self.lines += 1
         self._events()  # what the last cycles latched or recovered, before the summary
+        while warning := self._warning():  # and each budget they put at risk, however soon
+            self.out(f"warning: {warning}")
 
     def _events(self) -> None:
         """Faults, recoveries and a latch that waits for an operator, as they happen."""
