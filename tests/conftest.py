@@ -6,6 +6,9 @@
   ``$EHS_ARTIFACTS_DIR`` when set (tools/vcan-vm points it at its writable results share),
   else ``artifacts/`` at the repository root.
 * ``vcan0``: the name of the kernel SocketCAN interface for ``@pytest.mark.vcan`` tests.
+* the real-clock tests (``@pytest.mark.timing``) state the machine's load in their
+  verdict: a failed or skipped one carries a "load" section (the load average before and
+  after it), and the run ends on one line with their counts and the load they ran at.
 
 Every test marked ``vcan`` (and every test under ``tests/vcan/``, which is marked
 automatically) FAILS, never skips, when vcan0 is absent, with a message that says how to
@@ -61,6 +64,44 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     problem = vcan_problem()
     if problem is not None:
         pytest.fail(f"{problem}: {HOW_TO_RUN_VCAN}", pytrace=False)
+
+
+_timing_outcomes: dict[str, int] = {}
+_timing_loads: list[float] = []
+_LOAD_BEFORE = pytest.StashKey[str]()
+
+
+def _load() -> str:
+    """The 1-minute load average and this machine's CPU count, as one phrase."""
+    return f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> object:
+    """A real-clock test's failure or skip says the load it ran at."""
+    if item.get_closest_marker("timing") is None:
+        yield
+        return
+    if call.when == "setup":
+        item.stash[_LOAD_BEFORE] = _load()
+    outcome = yield
+    report = outcome.get_result()
+    if call.when == "call" or (call.when == "setup" and not report.passed):
+        _timing_outcomes[report.outcome] = _timing_outcomes.get(report.outcome, 0) + 1
+        _timing_loads.append(os.getloadavg()[0])
+        if not report.passed:
+            report.sections.append(("load", f"before: {item.stash.get(_LOAD_BEFORE, '?')}; "
+                                            f"after: {_load()}"))
+
+
+def pytest_terminal_summary(terminalreporter: object) -> None:
+    """One line: how the real-clock tests did and at what load."""
+    if not _timing_outcomes:
+        return
+    counts = ", ".join(f"{n} {outcome}" for outcome, n in sorted(_timing_outcomes.items()))
+    terminalreporter.write_line(  # type: ignore[attr-defined]
+        f"real-clock (timing) tests: {counts}, at load average "
+        f"{min(_timing_loads):.2f}-{max(_timing_loads):.2f} on {os.cpu_count()} CPUs")
 
 
 @pytest.fixture

@@ -224,32 +224,45 @@ def test_bad_identify_input_exits_2_with_one_line(tmp_path, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.timing
 def test_identify_on_a_bus_served_by_an_emulator(tmp_path, capsys, virtual_channel):
     """The bus path (-i/-c): the loop in real time on a virtual channel, an emulator node on
-    it in its own thread (lockstep, one period per SYNC; the loop's cycle stretched 5x)."""
+    it in its own thread (lockstep, one period per SYNC; the loop's cycle stretched 5x).
+    On the real clock: an attempt that a stalled machine tripped into a timeout fault (a
+    5.6 ms stall did SENSOR_TIMEOUT at load 5) is run again, with its line as a warning."""
     import can
 
     from ehs_rt.config import load_toml
     from firmware_sim.config import load_emulator_config, load_plant_config
     from firmware_sim.emulator import Emulator
+    from realclock import retry_when_spoiled
 
     rig = _write(tmp_path, RIG + '[loop]\ntime_scale = 5.0\n[identify]\nduration_s = 1.6\n'
                  'settle_s = 0.3\n')
     raw = load_toml(rig)
     raw["emulator"]["mode"] = "lockstep"
     plant, dist = load_plant_config(raw)
-    bus = can.Bus(interface="virtual", channel=virtual_channel)
-    emu = Emulator(bus, config=load_emulator_config(raw), plant_params=plant, disturbance=dist,
-                   mode="lockstep")
-    emu.start()
-    try:
-        out = tmp_path / "fit.json"
-        rc = main(["identify", "-i", "virtual", "-c", virtual_channel, "--config", str(rig),
-                   "--json", str(out)])
-    finally:
-        emu.stop()
-        bus.shutdown()
-    captured = capsys.readouterr()
+    out = tmp_path / "fit.json"
+
+    def attempt():
+        bus = can.Bus(interface="virtual", channel=virtual_channel)
+        emu = Emulator(bus, config=load_emulator_config(raw), plant_params=plant,
+                       disturbance=dist, mode="lockstep")
+        emu.start()
+        try:
+            rc = main(["identify", "-i", "virtual", "-c", virtual_channel, "--config", str(rig),
+                       "--json", str(out)])
+        finally:
+            emu.stop()
+            bus.shutdown()
+        return rc, capsys.readouterr()
+
+    def spoiled(outcome):
+        rc, captured = outcome
+        timeouts = ("tripped SENSOR_TIMEOUT", "tripped VALVE_FAULT", "tripped OVERRUN_BUDGET")
+        return captured.err.strip() if rc == 1 and any(t in captured.err for t in timeouts) else None
+
+    rc, captured = retry_when_spoiled(attempt, spoiled)
     assert rc == 0, captured.err
     p = json.loads(out.read_text())["params"]
     assert p["m"] == pytest.approx(46.0, rel=0.2) and p["kt"] == pytest.approx(8.79e-8, rel=0.1)

@@ -1,0 +1,36 @@
+"""Retry with figures: a real-clock test whose run a stalled machine can spoil.
+
+A test on the real clock (``@pytest.mark.timing``) cannot keep a loaded machine from
+stopping its process for longer than a timeout of the loop; when the run it checks was
+spoiled that way (the test's ``spoiled`` says so from the run's own figures), it is run
+again, at most ``attempts`` times, and each spoiled attempt is reported as a warning with
+its figures and the load, so ``pytest`` says what happened; the last attempt's outcome is
+what the test asserts on, so a run that fails for another reason fails at once.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Callable
+from typing import TypeVar
+
+T = TypeVar("T")
+
+
+class MachineStalled(UserWarning):
+    """A real-clock attempt spoiled by the machine, retried."""
+
+
+def retry_when_spoiled(attempt: Callable[[], T], spoiled: Callable[[T], str | None],
+                       attempts: int = 3) -> T:
+    """``attempt()`` until ``spoiled(outcome)`` is None or ``attempts`` ran; the last outcome."""
+    for i in range(1, attempts + 1):
+        outcome = attempt()
+        why = spoiled(outcome)
+        if why is None or i == attempts:
+            return outcome
+        warnings.warn(MachineStalled(
+            f"attempt {i} of {attempts} spoiled by the machine ({why}) at load average "
+            f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs: run again"), stacklevel=2)
+    raise AssertionError("unreachable")
