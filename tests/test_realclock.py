@@ -8,11 +8,13 @@ from realclock import MachineStalled, retry_when_spoiled
 
 def test_a_spoiled_attempt_is_retried_with_a_warning_and_another_failure_is_not():
     outcomes = iter(["stalled 5.6 ms", "stalled 7 ms", "ok"])
-    with pytest.warns(MachineStalled, match=r"attempt 1 of 3 spoiled by the machine "
-                                            r"\(stalled 5.6 ms\) at load average"):
+    with pytest.warns(MachineStalled) as seen:
         got = retry_when_spoiled(lambda: next(outcomes),
                                  lambda o: o if o.startswith("stalled") else None)
     assert got == "ok"
+    texts = [str(w.message) for w in seen]
+    assert len(texts) == 2 and texts[0].startswith(
+        "attempt 1 of 3 spoiled by the machine (stalled 5.6 ms) at load average"), texts
     calls = []
     assert retry_when_spoiled(lambda: calls.append(1) or "wrong fit", lambda o: None) == "wrong fit"
     assert calls == [1]  # a failure of another kind is asserted on at once
