@@ -90,8 +90,8 @@ def run() -> tuple[dict, list[Cycle], ScriptedRig, dict]:
                        "safety": {"ready_cycles": 5, "max_missing": 1000,
                                   "valve_status_timeout_s": 100.0, "overrun_budget": 10**6}},
                       p_a=3.6e6, p_b=3.4e6)
-    tap = Tap(rig.loop.bus)
-    rig.loop.bus = tap
+    tap = Tap(rig.loop.port.bus)
+    rig.loop.port.bus = tap
     marks: dict[str, int] = {}
 
     def hook(loop, nodes):
@@ -207,7 +207,8 @@ def test_controller_status_carries_state_fault_saturated_e1_and_overruns(run):
         (n_in, n_sat, n_sat_up, n_fault)
     # the loop saturates before packing: no frame took the codec's slow, saturating path
     loop = rig.loop
-    assert [c.saturated for c in (loop.c_cmd, loop.c_status, loop.c_est, loop.c_hb)] == [0] * 4
+    assert [c.saturated for c in (loop.valve.cmd, loop.telemetry.status, loop.telemetry.est,
+                                  loop.telemetry.hb)] == [0] * 4
 
 
 def test_heartbeat_every_100_ms_with_the_nmt_state(run):
@@ -271,6 +272,6 @@ def test_the_row_is_the_cycle_that_ran(run):
                     "xe2_hat": c.xe2_hat[0]}
     # a clean run on the virtual bus: nothing refused, no reset asked, nothing predicted
     # over (the loop counts cycles, not deadlines: reference_time = "cycle" at time scale 2)
-    assert (loop.tx_errors, loop.rx_errors, loop.reset_requests, loop.skip_predicted) == \
+    assert (loop.port.tx_errors, loop.port.rx_errors, loop.reset_requests, loop.phase.skip_predicted) == \
         (0, 0, 0, 0)
     assert loop.stats.period_s == pytest.approx(TS / RATE_HZ)  # the wall-clock period

@@ -33,8 +33,8 @@ class NanController:
     def __getattr__(self, name):
         return getattr(self.inner, name)
 
-    def reset(self, y0, x3_0):
-        self.inner.reset(y0, x3_0)
+    def reset(self, y0, x3_0, t0=0.0):
+        self.inner.reset(y0, x3_0, t0)
 
     def step_in_place(self):
         u = self.inner.step_in_place()
@@ -200,7 +200,7 @@ def test_setpoint_timeout():
 
     _run_fault("SETPOINT_TIMEOUT", "hold", rig, inject=inject, clear=clear,
                reset=lambda loop, nodes: nodes.send_estop(EStopCommand.RESET), tick=stream)
-    ref = rig.loop.reference
+    ref = rig.setup.reference
     assert ref.frames > 20
     # the frames were followed: the reference slewed from the measured 0 to 1 mm, at
     # most max_velocity T = 0.5 mm a cycle
@@ -231,7 +231,7 @@ def test_killing_the_emulator_is_a_sensor_timeout_within_max_missing():
     # killed after cycle k: the next MISSING cycles run are predicted, the one after is the
     # fault (sooner if samples of the cycles before were already missing)
     d = res.data
-    k_fault = res.loop.faults[-1].k  # (sv.fault_cycle counts cycles run: a lockstep plant)
+    k_fault = res.loop.log.faults[-1].k  # (sv.fault_cycle counts cycles run: a lockstep plant)
     run_between = np.sum((d["k"] > kill["k"]) & (d["k"] <= k_fault))
     assert 1 <= run_between <= MISSING + 1
     after = d["k"] >= k_fault
@@ -244,7 +244,7 @@ def test_bus_errors_are_counted_not_raised():
     import can
 
     rig = ScriptedRig(_config("hold", max_missing=3))
-    real_send = rig.loop.bus.send
+    real_send = rig.loop.port.bus.send
     state = {"broken": False}
 
     def send(msg, timeout=None):
@@ -252,7 +252,7 @@ def test_bus_errors_are_counted_not_raised():
             raise can.CanOperationError("Failed to transmit: [Errno 105] No buffer space")
         real_send(msg, timeout)
 
-    rig.loop.bus.send = send
+    rig.loop.port.bus.send = send
 
     def hook(loop, nodes):
         if loop.sv.state == State.ACTIVE and loop.k > 40:
@@ -262,7 +262,7 @@ def test_bus_errors_are_counted_not_raised():
 
     rig.run(max_cycles=600, hook=hook)
     rig.close()
-    assert rig.loop.tx_errors >= 4
+    assert rig.loop.port.tx_errors >= 4
     assert rig.loop.sv.last_fault == Fault.SENSOR_TIMEOUT
 
 
@@ -285,10 +285,10 @@ def test_junk_on_a_sensor_id_is_a_reject_not_a_late_frame():
                            data=bytes(lvdt.data[:7]) + bytes([lvdt.data[7] ^ 0xA5]))
         loop.sampling.recent[0] = 3
         for queued_before_sync in (True, False):
-            assert loop._handle(old, 4, 0, before_sync=queued_before_sync) == 0
-            assert loop._handle(junk, 4, 0, before_sync=queued_before_sync) == 0
-        assert loop.late_frames == 2
+            assert loop.frames.dispatch(old, 4, 0, before_sync=queued_before_sync) == 0
+            assert loop.frames.dispatch(junk, 4, 0, before_sync=queued_before_sync) == 0
+        assert loop.sampling.late_frames == 2
         assert rig.validator.rejects[Reject.CRC] == 2 and rig.validator.rejected_total == 2
-        assert loop.y_cycle < 0  # neither one was used as a sample
+        assert loop.sensors.cycles.y < 0  # neither one was used as a sample
     finally:
         rig.close()

@@ -31,8 +31,8 @@ class SlowSteps:
     def __getattr__(self, name):
         return getattr(self.inner, name)
 
-    def reset(self, y0, x3_0):
-        self.inner.reset(y0, x3_0)
+    def reset(self, y0, x3_0, t0=0.0):
+        self.inner.reset(y0, x3_0, t0)
 
     def step_in_place(self):
         self.n += 1
@@ -195,7 +195,7 @@ def test_late_answers_are_late_frames_not_protection_errors():
     rig.run(max_cycles=200, hook=hook)
     d = rig.close()
     assert rig.loop.stats.overruns >= 3
-    assert rig.loop.late_frames > 50
+    assert rig.loop.sampling.late_frames > 50
     assert rig.validator.rejected_total == 0
     assert rig.loop.sv.state == State.ACTIVE
     late = d["k"] > marks["slow"] + 2
@@ -222,11 +222,11 @@ def test_skipped_deadlines_keep_the_controller_on_the_plants_time(reference_time
     n_active = int(active.sum())
     T = loop.T
     if reference_time == "deadline":
-        assert loop.skip_predicted == missed_active
+        assert loop.phase.skip_predicted == missed_active
         # one step per deadline since ACTIVE, run or skipped
         assert ctrl.inner.t == pytest.approx((k[-1] - k[active][0] + 1) * T, abs=1e-9)
     else:
-        assert loop.skip_predicted == 0
+        assert loop.phase.skip_predicted == 0
         assert ctrl.inner.t == pytest.approx(n_active * T, abs=1e-9)
     assert res.stats.missed_cycles >= missed_active
     # a prediction-only step: no innovation, time advances, and the previous command the
@@ -236,9 +236,11 @@ def test_skipped_deadlines_keep_the_controller_on_the_plants_time(reference_time
     from ehs_rt.control.state import S_E3O, S_EY
 
     ctrl.inner.state[0, S_EY] = ctrl.inner.state[0, S_E3O] = 0.0
-    t_before, u_sent = ctrl.inner.t, loop._u
+    t_before, u_sent = ctrl.inner.t, loop.valve.u
     x1h_before, x2h_before = float(ctrl.inner.x1_hat[0]), float(ctrl.inner.x2_hat[0])
-    loop._predict(loop.k + 1, 3)
+    v = loop.valve
+    loop.phase.predict(loop.k + 1, 3, loop.cycles, loop.t0_ns + (loop.k + 1) * loop.P, loop.P,
+                       (v.u, v.u_before, v.t_cmd_ns))
     assert ctrl.inner.t == pytest.approx(t_before + 3 * T, abs=1e-12)
     assert ctrl.inner.u[0] == u_sent
     # the position estimate moved by prediction (x2^ integrated over 3 T), not onto a

@@ -8,7 +8,7 @@ from __future__ import annotations
 import pytest
 
 from ehs_rt.runtime.settings import LimitsSettings, SafetySettings
-from ehs_rt.runtime.supervisor import ControlWord, Fault, State, Supervisor, ValveState
+from ehs_rt.runtime.supervisor import ControlWord, Fault, State, Supervisor, Transition, ValveState
 
 T = 1e-3
 
@@ -206,7 +206,7 @@ def test_a_reset_clears_the_bucket_and_faults_are_counted():
     sv.rejects(k, 3)
     assert sv.fault == Fault.E2E_BUDGET and sv.reject_bucket > 2
     sv.request_reset()
-    assert sv.update(k + 1) is False
+    assert sv.update(k + 1) == Transition.NONE
     assert (sv.state, sv.reject_bucket, sv.fault) == (State.READY, 0.0, Fault.NONE)
     k = _until_active(sv, k + 2)
     sv.trip(Fault.ESTOP, k)
@@ -220,7 +220,7 @@ def test_a_reset_request_outside_fault_is_dropped():
     sv.update(k)
     sv.trip(Fault.STROKE_LIMIT, k + 1)
     for i in range(2, 10):
-        assert sv.update(k + i) is False
+        assert sv.update(k + i) == Transition.NONE
     assert sv.state == State.FAULT
 
 
@@ -230,10 +230,10 @@ def test_ready_falls_back_to_init_without_going_active():
     sv.valve_status(10, ValveState.DISABLED, 0)
     for k in range(11, 14):
         sv.sensors(k, True, True)
-        assert sv.update(k) is False
+        assert sv.update(k) == Transition.NONE
     assert sv.state == State.READY and sv.arm_left > 0  # arming
     sv.sensors(14, False, True)
-    assert sv.update(14) is False
+    assert sv.update(14) == Transition.NONE
     assert (sv.state, sv.arm_left) == (State.INIT, 0)
 
 

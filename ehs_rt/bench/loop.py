@@ -51,7 +51,6 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = N
     from ehs_rt.can import load_codecs
     from ehs_rt.config import ConfigError
     from ehs_rt.harness.responder import ScriptedRig
-    from ehs_rt.runtime.stats import LoopStats
     from ehs_rt.runtime.supervisor import State
 
     if n_cycles < 100:
@@ -62,11 +61,10 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = N
                       controller=controller, start_nodes=False, clock=clock)
     loop, node_bus = rig.loop, rig.node_bus
     monotonic_ns = loop.clock.monotonic_ns
-    loop.bus = _PrimedBus(loop.bus, _Answers(load_codecs()))
+    loop.port.bus = _PrimedBus(loop.port.bus, _Answers(load_codecs()))
     out: dict[str, Any] = {"controller": controller, "cycles": n_cycles}
     try:
-        loop.warm_up()
-        loop._rejects_seen = loop.validator.rejected_total
+        loop.configure()
         k = 0
 
         def one(k: int, deadline: int) -> None:
@@ -82,8 +80,8 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = N
             raise RuntimeError(f"loop did not reach ACTIVE ({loop.sv.state.name})")
         rows: dict[str, tuple[int, int]] = {}
         for mode, spacing_ns in (("back_to_back", 0), ("after_wake", 1_000_000)):
-            loop.stats = LoopStats(1e-3)
-            late_before = loop.late_frames
+            loop.restart_stats()
+            late_before = loop.sampling.late_frames
             first_row = loop.cycles
             t = monotonic_ns()
             for _ in range(n_cycles):
@@ -101,7 +99,7 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = N
                 p50, p99 = h.percentiles((50.0, 99.0))
                 res[name] = {"median": p50, "p99": p99, "max": h.max}
             res["overruns"] = st.overruns
-            res["late_frames"] = int(loop.late_frames - late_before)
+            res["late_frames"] = int(loop.sampling.late_frames - late_before)
             rows[mode] = (first_row, loop.cycles)
             out[mode] = res
         out["state"] = loop.sv.state.name

@@ -164,6 +164,7 @@ class ExcitationController:
         self.have_y_in, self.have_x3_in = pid.have_y_in, pid.have_x3_in
         self.x2_hat, self.xe1_hat, self.x3_hat = pid.x2_hat, pid.xe1_hat, pid.x3_hat
         self.xe2_hat, self.e1 = pid.xe2_hat, pid.e1
+        self.hold_in = pid.hold_in
         self.u = np.zeros(1)
         self.k = 0                #: periods since reset
         self.paused = 0           #: periods the stroke guard held the excitation off
@@ -181,9 +182,10 @@ class ExcitationController:
         """The excitation has run out."""
         return self.k >= self.signal.size
 
-    def reset(self, y0: np.ndarray, x3_0: np.ndarray) -> None:
-        """Start (ACTIVE): the PID from the measurements, the signal from its beginning."""
-        self.pid.reset(y0, x3_0)
+    def reset(self, y0: np.ndarray, x3_0: np.ndarray, t0: float = 0.0) -> None:
+        """Start (ACTIVE): the PID from the measurements (schedule time ``t0`` [s]), the
+        signal from its beginning."""
+        self.pid.reset(y0, x3_0, t0)
         self.k = 0
         self.paused = 0
         self._on = True

@@ -58,10 +58,10 @@ def fault_message(loop: Any, limits: LimitsSettings, safe_state: str) -> str:
     and the limits, the safe command that went out, what to change."""
     sv = loop.sv
     name = Fault(sv.last_fault).name
-    t_active = (loop.cycles - loop.n_active) * loop.T  # the cycles run in ACTIVE
+    t_active = (loop.cycles - loop.phase.n_active) * loop.T  # the cycles run in ACTIVE
     return (f"the experiment tripped {name} at cycle {sv.fault_cycle} ({t_active:.3f} s after "
-            f"ACTIVE; y = {loop.y:.4f} m, P_A = {loop.p_a / 1e6:.3f} MPa, P_B = "
-            f"{loop.p_b / 1e6:.3f} MPa; [limits] stroke {limits.stroke_min:g} .. "
+            f"ACTIVE; y = {loop.sensors.y:.4f} m, P_A = {loop.sensors.p_a / 1e6:.3f} MPa, P_B = "
+            f"{loop.sensors.p_b / 1e6:.3f} MPa; [limits] stroke {limits.stroke_min:g} .. "
             f"{limits.stroke_max:g} m, pressure_max {limits.pressure_max / 1e6:g} MPa): the "
             f"supervisor commanded {safe_state.upper()} and the experiment stopped; lower "
             f"[identify] chirp_amplitude_v / prbs_amplitude_v or band_m, or widen [limits]")

@@ -302,7 +302,8 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
     loop_bus = SynchronousEmulatorBus(bus, emu, now_s) if opts.synchronous else bus
     hook = None if opts.on_cycle is None else (lambda lp: opts.on_cycle(lp, emu))
     loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder,
-                      on_cycle=hook, controller=ctrl, clock=opts.clock)
+                      controller=ctrl, clock=opts.clock)
+    loop.on_cycle = hook
     restore = install_signals(loop) if opts.stop_on_signals else None
     reporter = None
     if opts.progress is not None:

@@ -84,7 +84,7 @@ def build_loop(bus: Any, codecs: Any, validator: Any, settings: DaemonSettings,
     ``controller``: an object of the loop's ``Controller`` protocol to run instead of the
     one ``setup.controller`` names (e.g. the identification experiment's).
     ``loop_options``: the keyword arguments of :class:`ControlLoop` (``clock``,
-    ``on_cycle``)."""
+    ``profile``)."""
     ctrl = controller if controller is not None else make_controller(
         setup.controller, n_axes=1, T=settings.loop.period_s, model=setup.axis.model,
         gains=setup.axis.gains, valve=setup.axis.model_valve)
@@ -141,20 +141,20 @@ class Reporter(threading.Thread):
             if lp.stats_interval_s > 0 and now >= next_stats:
                 next_stats = now + lp.stats_interval_s
                 self.out(f"{state.name} | {self.loop.stats.summary_line()} | stalls "
-                         f"{self.loop.stalls.total} | rejects {self.loop.validator.rejected_total}")
+                         f"{self.loop.log.stalls.total} | rejects {self.loop.validator.rejected_total}")
                 self.lines += 1
         self._events()  # what the last cycles latched or recovered, before the summary
 
     def _events(self) -> None:
         """Faults, recoveries and a latch that waits for an operator, as they happen."""
         loop, sv, seen = self.loop, self.loop.sv, self._seen
-        while seen["faults"] < len(loop.faults):
-            ev = loop.faults[seen["faults"]]
+        while seen["faults"] < len(loop.log.faults):
+            ev = loop.log.faults[seen["faults"]]
             seen["faults"] += 1
             self.out(f"FAULT {ev.text()} at cycle {ev.k} (safe command: "
                      f"{sv.safety.safe_state.upper()}; {latch_text(sv)})")
-        while seen["recoveries"] < len(loop.recoveries):
-            self.out(f"recovered from {loop.recoveries[seen['recoveries']].text()}")
+        while seen["recoveries"] < len(loop.log.recoveries):
+            self.out(f"recovered from {loop.log.recoveries[seen['recoveries']].text()}")
             seen["recoveries"] += 1
         if sv.keep_latched != self._kept:
             self._kept = sv.keep_latched
@@ -168,13 +168,13 @@ class Reporter(threading.Thread):
         safety = loop.sv.safety
         if loop.overrun_risks > seen["risks"]:
             seen["risks"] = loop.overrun_risks
-            return (f"{loop._overrun_risk_at} overruns in a row (OVERRUN_BUDGET after "
+            return (f"{loop.overrun_risk_at} overruns in a row (OVERRUN_BUDGET after "
                     f"{safety.overrun_budget}; longest run of missed deadlines "
                     f"{loop.stats.longest_miss_run})")
-        stall = loop.stalls.last
-        if loop.stalls.total > seen["stalls"]:
-            seen["stalls"] = loop.stalls.total
-            watchdog = loop.valve_watchdog_s
+        stall = loop.log.stalls.last
+        if loop.log.stalls.total > seen["stalls"]:
+            seen["stalls"] = loop.log.stalls.total
+            watchdog = loop.log.valve_watchdog_s
             if stall is not None and watchdog and stall.length_ms > watchdog * 1e3:
                 return (f"{stall.text()}, longer than the valve's {watchdog * 1e3:g} ms "
                         f"command watchdog ({stall.skipped} deadlines skipped)")
@@ -184,10 +184,10 @@ class Reporter(threading.Thread):
             return (f"rejected frames: {loop.sv.reject_bucket:.0f} in the bucket, E2E_BUDGET "
                     f"above {safety.e2e_budget}")
         self._bucket_high = high
-        errs = loop.tx_errors + loop.rx_errors
+        errs = loop.port.tx_errors + loop.port.rx_errors
         if errs > seen["errors"]:
             seen["errors"] = errs
-            return (f"bus errors: {loop.tx_errors} send, {loop.rx_errors} receive (ENOBUFS "
+            return (f"bus errors: {loop.port.tx_errors} send, {loop.port.rx_errors} receive (ENOBUFS "
                     f"or interface down?)")
         return ""
 
@@ -214,21 +214,21 @@ def summary(result: LoopResult, loop: ControlLoop, extra: Mapping[str, Any] | No
         "missed_cycles": result.stats.missed_cycles,
         "rx_rejects": result.rejects,
         "predicted_cycles": loop.sv.predicted,
-        "skip_predicted": loop.skip_predicted,
+        "skip_predicted": loop.phase.skip_predicted,
         "valve_fault_code": valve_fault_name(loop),
-        "late_frames": loop.late_frames,
-        "tx_errors": loop.tx_errors,
-        "rx_errors": loop.rx_errors,
+        "late_frames": loop.sampling.late_frames,
+        "tx_errors": loop.port.tx_errors,
+        "rx_errors": loop.port.rx_errors,
         "rms": m["rms"],
         "max_abs": m["max_abs"],
         "rms_after_3s": m["rms_after_3s"],
         "active_cycles": m["active_cycles"],
         "auto_reset": loop.sv.safety.auto_reset,
-        "stall_ms": loop.stalls.threshold_ms,
-        "stalls_total": loop.stalls.total,
-        "stalls": [st.as_dict() for st in loop.stalls.stalls()],
-        "fault_events": [_fault_dict(ev, loop) for ev in loop.faults],
-        "recoveries": [r.as_dict() for r in loop.recoveries],
+        "stall_ms": loop.log.stalls.threshold_ms,
+        "stalls_total": loop.log.stalls.total,
+        "stalls": [st.as_dict() for st in loop.log.stalls.stalls()],
+        "fault_events": [_fault_dict(ev, loop) for ev in loop.log.faults],
+        "recoveries": [r.as_dict() for r in loop.log.recoveries],
         "latched_because": (loop.sv.keep_latched or ("auto_reset is off"
                             if not loop.sv.safety.auto_reset else "its cause has not cleared"))
                            if result.state == State.FAULT else None,
@@ -242,7 +242,7 @@ def summary(result: LoopResult, loop: ControlLoop, extra: Mapping[str, Any] | No
 def _fault_dict(ev: Any, loop: ControlLoop) -> dict[str, Any]:
     """A fault event with the recovery that ended it (None: reset by hand or latched)."""
     d = ev.as_dict()
-    rec = next((r for r in loop.recoveries if r.fault is ev), None)
+    rec = next((r for r in loop.log.recoveries if r.fault is ev), None)
     d["recovered"] = None if rec is None else {"t_s": round(rec.t_s, 6), "cycles": rec.cycles}
     return d
 
@@ -250,9 +250,7 @@ def _fault_dict(ev: Any, loop: ControlLoop) -> dict[str, Any]:
 def valve_fault_name(loop: ControlLoop) -> str:
     """The valve's last reported ``Valve_Status.FaultCode`` by its DBC name (e.g.
     COMMAND_WATCHDOG after a stall past its command watchdog, SPOOL_STUCK)."""
-    code = int(loop.sv.valve_code)
-    spec = loop.c_vstat.signals[loop.i_vcode]
-    return spec.choices.get(code, str(code))
+    return loop.valve.fault_code_name(int(loop.sv.valve_code))
 
 
 def summary_text(d: Mapping[str, Any]) -> str:

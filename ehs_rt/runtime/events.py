@@ -189,3 +189,33 @@ def stalls_from_recording(data: Mapping[str, np.ndarray], threshold_ms: float = 
         gap_ms = gap_ms + np.nan_to_num(np.diff(lag))
     return [{"t_s": float(t[i]), "length_ms": float(gap_ms[i]), "skipped": int(dk[i] - 1)}
             for i in np.flatnonzero(gap_ms > threshold_ms)]
+
+
+class RunLog:
+    """The faults and recoveries of a run, in order, each fault named with the stall it
+    follows (called on a fault or a recovery, never per cycle).
+
+    :param blame_cycles: a fault detected at most this many cycles after a stall ended
+        names it (:data:`STALL_BLAME_S` in cycles).
+    :param valve_watchdog_s: the valve's command watchdog [s], only to explain a fault.
+    """
+
+    def __init__(self, stalls: StallTable, blame_cycles: int,
+                 valve_watchdog_s: float | None) -> None:
+        self.stalls = stalls
+        self.blame_cycles = blame_cycles
+        self.valve_watchdog_s = valve_watchdog_s
+        self.faults: list[FaultEvent] = []
+        self.recoveries: list[Recovery] = []
+
+    def fault(self, t_s: float, k: int, cycle: int, fault: str, valve_code: str) -> None:
+        """A fault latched in the cycle of deadline ``k`` (``cycle`` cycles run before)."""
+        after = self.faults[-1].cycle if self.faults else -1
+        self.faults.append(FaultEvent(t_s, k, cycle, fault, valve_code,
+                                      self.stalls.blamed(cycle, self.blame_cycles, after),
+                                      self.valve_watchdog_s))
+
+    def recovered(self, t_s: float, cycle: int) -> None:
+        """ACTIVE again after an automatic reset of the last fault."""
+        fault = self.faults[-1]
+        self.recoveries.append(Recovery(t_s, fault, cycle - fault.cycle))

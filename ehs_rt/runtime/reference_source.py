@@ -139,7 +139,18 @@ def make_source(reference: Any, T: float, rejoin: Rejoin) -> TrajectorySource | 
     return TrajectorySource(reference, T, rejoin)
 
 
-class DeadlineTime:
+class _Time:
+    """Control time: ``T`` [s] per period; ``wall_per_plant``: wall-clock seconds per
+    second of plant time (``[loop] time_scale``, from the periods)."""
+
+    wall_plant = True
+
+    def __init__(self, T: float = 1e-3, wall_per_plant: float = 1.0) -> None:
+        self.T = T
+        self.wall_per_plant = wall_per_plant
+
+
+class DeadlineTime(_Time):
     """``reference_time = "deadline"``: control time counts deadlines (a plant on the wall
     clock moved on during a skipped one; the controller predicts over it)."""
 
@@ -151,7 +162,7 @@ class DeadlineTime:
         return k
 
 
-class CycleTime:
+class CycleTime(_Time):
     """``reference_time = "cycle"``: control time counts the cycles run (a lockstep
     emulator's plant advances one T per SYNC; a skipped deadline sends none)."""
 
@@ -163,6 +174,11 @@ class CycleTime:
         return cycles
 
 
-def make_time(reference_time: str) -> DeadlineTime | CycleTime:
-    """The control time ``[loop] reference_time`` names."""
-    return CycleTime() if reference_time == "cycle" else DeadlineTime()
+#: either control time
+ControlTime = DeadlineTime | CycleTime
+
+
+def make_time(reference_time: str, T: float = 1e-3, wall_per_plant: float = 1.0
+              ) -> ControlTime:
+    """The control time ``[loop] reference_time`` names (``T`` [s] per period)."""
+    return (CycleTime if reference_time == "cycle" else DeadlineTime)(T, wall_per_plant)

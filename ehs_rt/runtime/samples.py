@@ -48,3 +48,15 @@ class RecentSamples:
                     w *= (instant - t[j]) / (t[i] - t[j])
             out += w * v[i]
         return out
+
+
+class SampleCycles:
+    """The cycles the last valid position (``y``) and pressure (``p``) samples came in:
+    written by the sensor peer, read by the sampling strategy and the supervisor's
+    inputs (never: no sample yet)."""
+
+    __slots__ = ("y", "p")
+
+    def __init__(self) -> None:
+        self.y = NEVER
+        self.p = NEVER

@@ -58,6 +58,14 @@ class State(IntEnum):
     FAULT = 3
 
 
+class Transition(IntEnum):
+    """What :meth:`Supervisor.update` tells the loop to do this cycle (falsy: nothing)."""
+
+    NONE = 0
+    START = 1      #: go ACTIVE from the start, or after an operator's reset
+    RECOVER = 2    #: go ACTIVE again after an automatic reset (rejoin the run)
+
+
 class Fault(IntEnum):
     """Controller fault code, as ``Controller_Status.FaultCode`` in the DBC."""
 
@@ -135,6 +143,7 @@ class Supervisor:
         self._reset_i = 0
         self._reset_window = int(round(RESET_WINDOW_S / cycle_s))
         self._reset_requested = False
+        self._entry = Transition.START   #: how the next ACTIVE is entered
         self._start_requested = safety.auto_start
         self._valve_timeout_cycles = max(1, int(round(safety.valve_status_timeout_s / cycle_s)))
         self._leak = 1.0 / safety.e2e_leak_cycles
@@ -255,9 +264,10 @@ class Supervisor:
         return (self.valve_seen_cycle > self.reset_cycle + _PULSE_SETTLE and self.valve_code == 0
                 and self.valve_device not in (ValveState.FAULT_HOLD, ValveState.FAULT_DISABLED))
 
-    def update(self, k: int) -> bool:
-        """Run the transitions of cycle ``k``. Returns True when the loop must go ACTIVE now
-        (seed the observers, offset the reference, restart the gain schedule's t)."""
+    def update(self, k: int) -> Transition:
+        """Run the transitions of cycle ``k``. Returns START or RECOVER when the loop must
+        go ACTIVE now (seed the observers, offset the reference; START restarts the gain
+        schedule's t, RECOVER after an automatic reset rejoins the run), else NONE."""
         st = self.state
         if st == State.FAULT:
             if self._reset_requested:
@@ -265,50 +275,52 @@ class Supervisor:
                 self._leave_fault()
                 self.start_blocked = False  # the operator's reset is the go, as at start
                 self.reject_bucket = 0.0  # the operator acknowledged the rejects too
+                self._entry = Transition.START
             elif self.safety.auto_reset and self._cause_cleared(k):
                 oldest = self._reset_log[self._reset_i]
                 if k - oldest < self._reset_window:
                     n = len(self._reset_log)
                     self.keep_latched = (f"{n} automatic reset{'s' if n > 1 else ''} in the "
                                          f"last {RESET_WINDOW_S:g} s")
-                    return False
+                    return Transition.NONE
                 self._reset_log[self._reset_i] = k
                 self._reset_i = (self._reset_i + 1) % len(self._reset_log)
                 self.auto_resets += 1
                 self._leave_fault()
-            return False
+                self._entry = Transition.RECOVER
+            return Transition.NONE
         if self._reset_requested and self.start_blocked:
             # the operator's go after an unclean exit: claim the valve (R pulse) first; READY
             # and ACTIVE follow as at a normal start, after a healthy Valve_Status
             self._reset_requested = False
             self.start_blocked = False
             self._pulse_pending = True
-            return False
+            return Transition.NONE
         self._reset_requested = False
         if st == State.ACTIVE:
             if (self.safety.require_valve_status
                     and k - self.valve_seen_cycle > self._valve_timeout_cycles):
                 self.trip(Fault.VALVE_FAULT, k)
-            return False
+            return Transition.NONE
         # INIT or READY
         ready = self.fresh >= self.safety.ready_cycles and self._valve_healthy(k)
         if st == State.INIT:
             if ready:
                 self.state = State.READY
-            return False
+            return Transition.NONE
         if self.fresh == 0:  # READY, a sensor timed out: back to INIT (not a fault, loop open)
             self.state = State.INIT
             self.arm_left = 0
-            return False
+            return Transition.NONE
         if not ready or not self._start_requested or self.start_blocked:
-            return False
+            return Transition.NONE
         if self.arm_left == 0:
             self.arm_left = self.safety.arm_cycles + 1
         self.arm_left -= 1
         if self.arm_left > 0:
-            return False
+            return Transition.NONE
         self.state = State.ACTIVE
-        return True
+        return self._entry
 
     def _leave_fault(self) -> None:
         """FAULT -> READY: the R-bit pulse is next, then HOLD and ACTIVE as at start-up."""

@@ -121,7 +121,7 @@ def simulate(controller: str = "cfvftc-adc", case: int = 1, rate: float = 1000.0
     rec = np.zeros((n_steps, 1, NREC))
     if ctrl.backend == "numba" and not backend.python_loop:
         n, r = delay_split(latency, T)
-        args = (ctrl._kind, ctrl.block, T, plant.x, plant.spool, plant.params, plant.valve,
+        args = (ctrl.spec.kind, ctrl.block, T, plant.x, plant.spool, plant.params, plant.valve,
                 plant.dist, plant.max_substep)
         _warm_up(args, n, r)
         t0 = time.perf_counter()
