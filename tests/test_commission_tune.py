@@ -347,3 +347,174 @@ def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, ca
         old = simulate("cfvftc-adc", case=case, latency=5e-4, config=static)
         assert old.metrics["du_rms_after_1s"] > 1.0  # limit-cycles there
     assert seconds <= 180.0
+
+
+# ---- deterministic budgets, interruptions, storage faults ---------------------------------
+def _run_small(tmp_path: Path, name: str, threads: int, trials: int = 40):
+    from ehs_rt.commission.tune import run_study
+
+    raw = tomllib.loads(SMALL)
+    raw["tune"].update({"threads": threads, "trials": trials, "batch": 8})
+    s, r = tune_settings(raw)
+    obj = Objective(axis_config(raw), s, r)
+    return run_study(obj, f"sqlite:///{tmp_path / name}")
+
+
+@pytest.mark.slow
+def test_the_same_seed_and_config_give_the_same_best_trial_whatever_the_threads(tmp_path):
+    """One worker process: the trials' sequence depends on the seed and the config alone,
+    not on how the simulation's threads were scheduled (or how busy the machine was)."""
+    a = _run_small(tmp_path, "a.db", threads=2)
+    b = _run_small(tmp_path, "b.db", threads=1)
+    assert a.trials_run == b.trials_run == 40 and not a.guard_hit and not b.guard_hit
+    assert a.best_trial == b.best_trial and a.best_value == b.best_value
+    assert a.best_gains == b.best_gains
+
+
+@pytest.mark.slow
+def test_the_time_guard_says_it_was_hit_in_the_output_and_the_json(tmp_path, capsys):
+    cfg = _axis_file(tmp_path, SMALL.replace("timeout_s = 0", "timeout_s = 1e-6"))
+    out, js = tmp_path / "tuned.toml", tmp_path / "tune.json"
+    rc = main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "500",
+               "--json", str(js), "--quiet"])
+    err = capsys.readouterr().err
+    if rc == 1:  # nothing ran at all before the guard: nothing written either
+        assert not out.exists()
+        return
+    assert rc == 0 and "time guard (timeout_s = 1e-06 s) stopped the search" in err
+    doc = json.loads(js.read_text())
+    assert doc["time_guard"]["hit"] is True and doc["trials_run"] < 500
+    assert "NOT the full budget" in out.read_text()
+
+
+def _tune_cmd(cfg: Path, out: Path, trials: int, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "ehs_rt", "tune", "--config", str(cfg), "--out", str(out),
+            "--trials", str(trials), "--quiet", *extra]
+
+
+def _wait_for_trials(url: str, n: int, timeout: float = 120.0) -> int:
+    import time
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        try:
+            got = _trials_in(url)
+        except Exception:  # noqa: BLE001 - not created yet
+            got = 0
+        if got >= n:
+            return got
+        time.sleep(0.2)
+    raise AssertionError(f"fewer than {n} trials in {timeout} s")
+
+
+@pytest.mark.slow
+def test_ctrl_c_exits_130_with_one_line_and_the_study_keeps_its_trials(tmp_path):
+    import signal
+
+    cfg = _axis_file(tmp_path)
+    out = tmp_path / "tuned.toml"
+    url = f"sqlite:///{tmp_path / 'tuned.optuna.db'}"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(_tune_cmd(cfg, out, 100000), cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for_trials(url, 20)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert proc.returncode == 130, err
+    assert len([ln for ln in lines if not ln.startswith("tune: ")]) == 1, err  # one line
+    assert "interrupted;" in lines[-1] and "the same command continues it" in lines[-1]
+    kept = int(lines[-1].split("interrupted; ")[1].split(" trials")[0])
+    import optuna
+
+    from ehs_rt.commission.tune import open_storage
+
+    study = optuna.load_study(study_name="ehs-rt-tune", storage=open_storage(url, None))
+    assert len(study.trials) == kept >= 20
+    assert not [t for t in study.trials if t.state == optuna.trial.TrialState.RUNNING]
+    again = subprocess.run(_tune_cmd(cfg, out, 4), cwd=ROOT, env=env, capture_output=True,
+                           text=True, timeout=300)
+    assert again.returncode == 0 and f"the study has {kept + 4} trials" in again.stdout
+
+
+def _children(pid: int) -> list[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(x) for x in path.read_text().split()] if path.exists() else []
+
+
+def _gone(pid: int) -> bool:
+    status = Path(f"/proc/{pid}/status")
+    if not status.exists():
+        return True
+    state = [ln for ln in status.read_text().splitlines() if ln.startswith("State:")]
+    return bool(state) and state[0].split()[1] in ("Z", "X")  # a zombie has ended
+
+
+@pytest.mark.slow
+def test_kill_9_of_tune_leaves_no_worker_and_a_rerun_runs_exactly_its_trials(tmp_path):
+    import signal
+    import time
+
+    cfg = _axis_file(tmp_path)
+    out = tmp_path / "tuned.toml"
+    url = f"sqlite:///{tmp_path / 'tuned.optuna.db'}"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(_tune_cmd(cfg, out, 100000, "--workers", "2"), cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.monotonic()
+    while not _children(proc.pid) and time.monotonic() - t0 < 120:
+        time.sleep(0.1)
+    workers = [c for c in _children(proc.pid)]
+    assert workers, "no worker process started"
+    _wait_for_trials(url, 40)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    t0 = time.monotonic()
+    while not all(_gone(w) for w in workers) and time.monotonic() - t0 < 5.0:
+        time.sleep(0.05)
+    assert all(_gone(w) for w in workers), "a worker outlived its parent"
+    before = _trials_in(url)
+    time.sleep(1.0)
+    assert _trials_in(url) == before  # nobody adds to the study any more
+    again = subprocess.run(_tune_cmd(cfg, out, 6), cwd=ROOT, env=env, capture_output=True,
+                           text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert "6 trials run here" in again.stdout
+    assert f"the study has {before + 6} trials" in again.stdout  # the killed run's are kept
+
+
+@pytest.mark.slow
+def test_a_corrupt_or_locked_storage_is_one_line_exit_2(tmp_path, capsys, monkeypatch):
+    import sqlite3
+
+    import ehs_rt.commission.tune as tune_mod
+
+    cfg = _axis_file(tmp_path)
+    out = tmp_path / "tuned.toml"
+    db = tmp_path / "tuned.optuna.db"
+    assert main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "2",
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    # locked: another process holds the write lock for longer than the timeout
+    monkeypatch.setattr(tune_mod, "SQLITE_TIMEOUT_S", 0.5)
+    holder = sqlite3.connect(db, timeout=0.1)
+    holder.execute("BEGIN EXCLUSIVE")
+    try:
+        assert main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "2",
+                     "--quiet"]) == 2
+    finally:
+        holder.rollback()
+        holder.close()
+    line = _one_line(capsys)
+    assert "database is locked" in line and str(db) in line, line
+    # corrupt: pages overwritten
+    data = bytearray(db.read_bytes())
+    assert len(data) > 8192
+    data[4096:] = bytes(len(data) - 4096)
+    db.write_bytes(bytes(data))
+    for wal in tmp_path.glob("tuned.optuna.db-*"):
+        wal.unlink()
+    assert main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "2",
+                 "--quiet"]) == 2
+    line = _one_line(capsys)
+    assert "malformed" in line or "not a database" in line, line
