@@ -155,3 +155,30 @@ def test_the_worst_objective_prunes_and_scores_by_the_worst_plant(small_objectiv
     assert v.state == "complete" and v.value == pytest.approx(worst.score(ev))
     (p,) = worst.evaluate([g], best=float(s[0]) * 0.999)  # the nominal model beats it
     assert p.state == "pruned" and s[0] <= p.bound <= v.value
+
+
+# ---- the sensors' noise ----------------------------------------------------------------
+@pytest.mark.parametrize("sigma_y, sigma_p", [(5e-7, 1e4), (1e-7, 2e3), (2e-6, 5e4)])
+def test_the_noise_estimate_finds_white_noise_under_slow_motion_within_its_interval(
+        sigma_y, sigma_p):
+    from ehs_rt.commission.noise import estimate_noise
+    from ehs_rt.commission.recording import Samples
+
+    rng = np.random.default_rng(3)
+    n = 500
+    t = np.arange(n) * T
+    lsb_y, lsb_p = 1e-8, 500.0
+    q = lambda x, lsb: np.round(x / lsb) * lsb  # noqa: E731
+    # a drift of 2 cm in 0.5 s under the noise (examples/rig.toml's settle phase)
+    drift = 0.02 * (t / 0.5) ** 2 + 0.01 * np.sin(2.0 * t) + 1e-6 * np.sin(np.pi * t)
+    y = q(drift + rng.normal(0, sigma_y, n), lsb_y)
+    pa = q(4e6 + 2e4 * np.sin(3.0 * t) + rng.normal(0, sigma_p, n), lsb_p)
+    pb = q(3e6 + rng.normal(0, sigma_p, n), lsb_p)
+    smp = Samples(T, t, y, pa - pb, np.zeros(n), np.full(n, np.nan), np.ones(n), "test")
+    est = estimate_noise(smp, 0.5, lsb_y, lsb_p)
+    assert est is not None and est.samples == 500
+    assert abs(est.position_m - sigma_y) <= est.position_ci95 * 1.5
+    assert abs(est.pressure_pa - sigma_p) <= est.pressure_ci95 * 1.5
+    assert est.position_ci95 == pytest.approx(0.094 * est.position_m, rel=0.05)  # +-9.4 %
+    assert est.position_m == pytest.approx(sigma_y, rel=0.2)
+    assert est.pressure_pa == pytest.approx(sigma_p, rel=0.2)

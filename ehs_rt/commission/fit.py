@@ -68,6 +68,9 @@ class FitResult:
     start: dict[str, float]
     fit: dict[str, Any]
     series: dict[str, np.ndarray] = field(default_factory=dict)
+    #: the sensors' white noise (:mod:`~ehs_rt.commission.noise`): position_noise_m,
+    #: pressure_noise_pa and their 95 % half-intervals (``*_ci95``), the window's samples
+    sensors: dict[str, float] = field(default_factory=dict)
 
     def plant(self, nominal: PlantParams) -> PlantParams:
         """``nominal`` with the identified m, B, beta_e, kt, Ct."""
@@ -81,9 +84,9 @@ class FitResult:
                        damping=self.params["damping"])
 
     def as_json(self) -> dict[str, Any]:
-        """``{"params", "ci95", "fit"}`` of ``ehs-rt identify --json``."""
+        """``{"params", "ci95", "fit", "sensors"}`` of ``ehs-rt identify --json``."""
         return {"params": dict(self.params), "ci95": dict(self.ci95),
-                "fit": {**self.fit, "start": dict(self.start)}}
+                "fit": {**self.fit, "start": dict(self.start)}, "sensors": dict(self.sensors)}
 
 
 def _nrmse(res: np.ndarray, signal: np.ndarray) -> float:

@@ -18,6 +18,7 @@ from ehs_rt.commission.experiment import (Experiment, bus_experiment, emulated_e
                                           identify_settings)
 from ehs_rt.axis.config import AxisConfig, axis_config
 from ehs_rt.commission.fit import PARAMS, UNITS, FitResult, fit_recording
+from ehs_rt.commission.noise import estimate_noise
 from ehs_rt.commission.recording import samples_from_recording
 from ehs_rt.physics.params import PlantParams
 
@@ -32,21 +33,38 @@ class Identified:
     source: str
 
 
-def _fit(data: Mapping[str, Any], axis: AxisConfig, source: str) -> FitResult:
+#: the bus's LSBs (the DBC's scaling): 10 nm position, 500 Pa pressure
+POSITION_LSB_M = 1e-8
+PRESSURE_LSB_PA = 500.0
+
+
+def _fit(data: Mapping[str, Any], axis: AxisConfig, source: str,
+         noise_window_s: float) -> FitResult:
+    """The fit of the recording, and the sensors' noise over its first ``noise_window_s``
+    (the experiment's settle phase: the axis held)."""
     smp = samples_from_recording(data, axis.model.u_max, source)
-    return fit_recording(smp, axis.model, axis.model_valve)
+    fit = fit_recording(smp, axis.model, axis.model_valve)
+    est = estimate_noise(smp, noise_window_s, POSITION_LSB_M, PRESSURE_LSB_PA)
+    if est is not None:
+        fit.sensors = {"position_noise_m": est.position_m,
+                       "position_noise_m_ci95": est.position_ci95,
+                       "pressure_noise_pa": est.pressure_pa,
+                       "pressure_noise_pa_ci95": est.pressure_ci95,
+                       "window_samples": float(est.samples)}
+    return fit
 
 
 def identify_recording(data: Mapping[str, Any], raw: Mapping[str, Any],
                        source: str, base_dir: str | Path | None = None) -> Identified:
     """Fit an existing recording; ``raw`` (the axis file) gives the nominal model."""
     axis = axis_config(raw, base_dir)
-    return Identified(axis, _fit(data, axis, source), None, source)
+    return Identified(axis, _fit(data, axis, source, identify_settings(raw).settle_s), None,
+                      source)
 
 
 def _after_run(exp: Experiment, raw: Mapping[str, Any], base_dir: Any, source: str) -> Identified:
     axis = axis_config(raw, base_dir)
-    fit = None if exp.fault else _fit(exp.data, axis, source)
+    fit = None if exp.fault else _fit(exp.data, axis, source, exp.settings.settle_s)
     return Identified(axis, fit, exp, source)
 
 
@@ -68,6 +86,10 @@ def identify_bus(args: Any, raw: Mapping[str, Any],
     return _after_run(exp, raw, base, f"bus {args.interface or ''} {args.channel or ''}".strip())
 
 
+#: the sensors' noise keys identify estimates (``[sensors]``, and ``[model_ranges]``)
+NOISE_KEYS = ("position_noise_m", "pressure_noise_pa")
+
+
 def fit_ranges(fit: FitResult, safety_factor: float) -> dict[str, Any]:
     """``[model_ranges]``: each identified parameter's value +- ``safety_factor`` x its 95 %
     half-interval (at least 0), as [lo, hi], and the factor."""
@@ -75,6 +97,10 @@ def fit_ranges(fit: FitResult, safety_factor: float) -> dict[str, Any]:
     for k in PARAMS:
         v, ci = fit.params[k], fit.ci95[k]
         if math.isfinite(ci):
+            out[k] = [float(max(v - safety_factor * ci, 0.0)), float(v + safety_factor * ci)]
+    for k in NOISE_KEYS:
+        if k in fit.sensors:
+            v, ci = fit.sensors[k], fit.sensors[f"{k}_ci95"]
             out[k] = [float(max(v - safety_factor * ci, 0.0)), float(v + safety_factor * ci)]
     return out
 
@@ -108,6 +134,13 @@ def table_text(res: Identified) -> str:
     widths = [max(len(r[i]) for r in rows) for i in range(5)]
     lines = ["  " + "  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     f = fit.fit
+    sens = fit.sensors
+    if sens:
+        lines.append(f"  sensors (white noise over the first {int(sens['window_samples'])} "
+                     f"periods, the axis held): position {sens['position_noise_m']:.3g} m "
+                     f"RMS +- {sens['position_noise_m_ci95']:.2g}, pressure "
+                     f"{sens['pressure_noise_pa']:.3g} Pa RMS +- "
+                     f"{sens['pressure_noise_pa_ci95']:.2g} (each transducer)")
     res_line = (f"  residual: load pressure {f['pressure_rms_pa']:.0f} Pa RMS "
                 f"({100 * f['pressure_nrmse']:.2f} % of its spread), position "
                 f"{f['position_rms_m']:.3g} m RMS ({100 * f['position_nrmse']:.2f} %)")

@@ -73,7 +73,8 @@ FROM_FIT = {"spool_frequency": "natural_frequency_hz", "latency": "latency_s", "
 UNIDENTIFIED = {"spool_frequency": (0.8, 1.2), "latency": (0.6, 1.3), "mass": (1.0, 1.0),
                 "leakage": (1.0, 1.0), "beta_e": (1.0, 1.0)}
 #: the parameters of [model_ranges] (ehs-rt identify's), each [lo, hi] in its unit
-RANGED = ("m", "B", "beta_e", "kt", "Ct", "natural_frequency_hz", "damping", "latency_s")
+RANGED = ("m", "B", "beta_e", "kt", "Ct", "natural_frequency_hz", "damping", "latency_s",
+          "position_noise_m", "pressure_noise_pa")
 SEARCHABLE = tuple(f for f in ControllerGains.__dataclass_fields__) + tuple(GROUPS)
 
 
