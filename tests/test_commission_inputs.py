@@ -5,7 +5,6 @@ that goes back (``identify --from``), an output that cannot be written (``identi
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 import pytest

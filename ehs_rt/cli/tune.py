@@ -90,7 +90,7 @@ def _run(args: argparse.Namespace) -> int:
                                         open_storage, run_study, storage_url, table_text)
     from ehs_rt.commission.uncertainty import model_ranges
     from ehs_rt.axis.config import axis_config
-    from ehs_rt.config import ConfigError, load_toml
+    from ehs_rt.config import load_toml
     from ehs_rt.runtime.settings import settings_from_dict
 
     t0 = time.perf_counter()

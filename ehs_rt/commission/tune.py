@@ -302,7 +302,8 @@ class Objective:
 
             def one(task: tuple[_Plants, list[int]]) -> Any:
                 part, ch = task
-                return part.sims[j].run([gains[b] for b in ch], stop_dead=stop_dead,
+                return part.sims[j].run([gains[b] for b in ch],  # type: ignore[misc]
+                                        stop_dead=stop_dead,
                                         threads=1, du_max=du_max)
 
             results = list(self._pool().map(one, tasks))
@@ -901,23 +902,32 @@ class _Runner:
         obj = self.objective
         centre = self.best_params or _best_params(self.mem) or obj.start_values(obj.start)
         rng = np.random.default_rng(self.seed + 7919)
-        state = {"z": obj.to_unit(centre), "sigma": REFINE_SIGMA0, "best": self.best}
+        es = _Step(obj.to_unit(centre), REFINE_SIGMA0, self.best)
 
         def propose(k: int) -> list[dict[str, float] | None]:
-            z = state["z"] + state["sigma"] * rng.standard_normal((k, len(state["z"])))
+            z = es.z + es.sigma * rng.standard_normal((k, es.z.size))
             return [obj.from_unit(row) for row in z]
 
         def after(values: list[dict[str, float]], verdicts: list[Verdict]) -> None:
             scored = [(vd.value, v) for v, vd in zip(values, verdicts) if vd.state == "complete"]
             good = min(scored, key=lambda sv: sv[0]) if scored else None
-            if good is not None and good[0] < state["best"]:
-                state["best"], state["z"] = good[0], obj.to_unit(good[1])
+            if good is not None and good[0] < es.best:
+                es.best, es.z = good[0], obj.to_unit(good[1])
             else:
-                state["sigma"] *= REFINE_SHRINK
-                if state["sigma"] < REFINE_SIGMA_MIN:
-                    state["sigma"] = REFINE_SIGMA0
+                es.sigma *= REFINE_SHRINK
+                if es.sigma < REFINE_SIGMA_MIN:
+                    es.sigma = REFINE_SIGMA0
 
         self.run(n, propose, None, after)
+
+
+@dataclass
+class _Step:
+    """The refinement's state: its centre (normalised), its step, the best score so far."""
+
+    z: np.ndarray
+    sigma: float
+    best: float
 
 
 def _queue(values: list[dict[str, float]]) -> Callable[[int], list[dict[str, float] | None]]:
@@ -1060,9 +1070,9 @@ def _run_study(objective: Objective, url: str, study_name: str,
                   for w in range(s.workers)]
         if isinstance(storage, optuna.storages.RDBStorage):
             storage.engine.dispose()  # no open connection may cross a fork
-        workers = [ctx.Process(target=_work, args=(objective, url, study_name, s.seed + w,
-                                                   shares[w], deadline, sims, os.getpid()),
-                               daemon=True)
+        workers = [ctx.Process(  # type: ignore[attr-defined]
+                       target=_work, args=(objective, url, study_name, s.seed + w, shares[w],
+                                           deadline, sims, os.getpid()), daemon=True)
                    for w in range(1, s.workers) if shares[w] > 0]
         for proc in workers:
             proc.start()

@@ -229,7 +229,8 @@ def uncertainty_box(s: TuneSettings, fitted: Mapping[str, tuple[float, float]],
     range (``fitted``, i.e. ``[model_ranges]``, relative to the nominal value; without it
     :data:`UNIDENTIFIED`) times ``[tune] drift_<side>``. The spool's side is one value on
     a static valve."""
-    nominal = {"spool_frequency": None if valve.ideal else valve.natural_frequency_hz,
+    nominal: dict[str, float | None] = {
+               "spool_frequency": None if valve.ideal else valve.natural_frequency_hz,
                "latency": latency, "mass": model.m, "leakage": model.Ct,
                "beta_e": model.beta_e}
     sides = []
@@ -243,6 +244,7 @@ def uncertainty_box(s: TuneSettings, fitted: Mapping[str, tuple[float, float]],
             continue
         key = FROM_FIT[name]
         value = nominal[name]
+        assert value is not None
         if key in fitted and value > 0:
             flo, fhi = fitted[key][0] / value, fitted[key][1] / value
             where = f"fit x{flo:.4g}-{fhi:.4g}"
@@ -269,8 +271,8 @@ def corners(box: Sequence[Side], model: PlantParams, valve: ValveParams, latency
     values = []
     for name in BOX:
         side = by[name]
-        v = sorted({side.lo, side.hi})
-        values.append(v if hard_low[name] else v[::-1])
+        ends = sorted({side.lo, side.hi})
+        values.append(ends if hard_low[name] else ends[::-1])
     for fw, fl, fm, fc, fb in itertools.product(*values):
         plant = dataclasses.replace(model, m=model.m * fm, Ct=model.Ct * fc,
                                     beta_e=model.beta_e * fb)
