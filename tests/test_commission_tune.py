@@ -271,20 +271,33 @@ def test_a_study_made_for_another_objective_is_refused(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_two_worker_processes_share_one_journal_study(tmp_path):
+@pytest.mark.parametrize("kind", ["journal", "sqlite"])
+def test_two_processes_share_one_study_and_sum_their_trials(tmp_path, kind):
     cfg = _axis_file(tmp_path)
-    journal = tmp_path / "study.log"
+    url = f"journal:{tmp_path / 'study.log'}" if kind == "journal" else \
+        f"sqlite:///{tmp_path / 'study.db'}"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     procs = [subprocess.Popen([sys.executable, "-m", "ehs_rt", "tune", "--config", str(cfg),
                                "--out", str(tmp_path / f"w{i}.toml"), "--storage",
-                               f"journal:{journal}", "--trials", "4", "--quiet"],
+                               url, "--trials", "30", "--quiet"],
                               cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for i in range(2)]
     results = [p.communicate(timeout=600) for p in procs]
     for p, (o, e) in zip(procs, results):
         assert p.returncode == 0, o + e
-    assert _trials_in(f"journal:{journal}") == 8
-    assert any("the study has 8 trials" in o for o, _ in results)
+        assert "30 trials run here" in o
+    assert _trials_in(url) == 60
+    assert any("the study has 60 trials" in o for o, _ in results)
+
+
+@pytest.mark.slow
+def test_two_worker_processes_of_one_tune_share_its_study(tmp_path, capsys):
+    cfg = _axis_file(tmp_path)
+    out = tmp_path / "tuned.toml"
+    assert main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "40",
+                 "--workers", "2", "--quiet"]) == 0
+    assert "40 trials run here" in capsys.readouterr().out
+    assert _trials_in(f"sqlite:///{tmp_path / 'tuned.optuna.db'}") == 40
 
 
 @pytest.mark.slow

@@ -748,6 +748,7 @@ class _Runner:
         self.mem = optuna.create_study(storage=optuna.storages.InMemoryStorage(),
                                        direction="minimize", sampler=self._given)
         self._mirror: _Mirror | None = None
+        self.told: Any = None  # a shared counter of this run's trials (multiprocessing.Value)
         self._seen: set[int] = set()
         self._bring_in(self._new_mirror(start=False))
         self.best = _best_value(self.mem)
@@ -809,6 +810,9 @@ class _Runner:
                 told.append(self.mem.tell(trial, vd.value))
             self._asked.remove(trial)
         self.done += len(asked)
+        if self.told is not None:  # this run's trials (every worker process's, not the
+            with self.told.get_lock():  # other runs' on the same storage)
+                self.told.value += len(asked)
         assert self._mirror is not None
         self._mirror.todo.put([_copy(t, self._owner) for t in told])
         if self.progress is not None:
@@ -825,6 +829,7 @@ class _Runner:
                 self._mirror = None
 
     def _count(self, verdicts: Sequence[Verdict]) -> None:
+        """The run's shared counter of simulations (every worker process's)."""
         with self.sims.get_lock():
             self.sims.value += sum(v.sims for v in verdicts)
 
@@ -962,7 +967,7 @@ def _watch_parent(parent: int) -> None:
 
 
 def _work(objective: Objective, url: str, study_name: str, seed: int, n_trials: int,
-          deadline: float, sims: Any, parent: int) -> None:
+          deadline: float, sims: Any, told: Any, parent: int) -> None:
     """A worker process: ``n_trials`` trials of the shared study (TPE, then the
     refinement), none started after ``deadline`` (time.time()); it dies with its parent."""
     import signal
@@ -976,6 +981,7 @@ def _work(objective: Objective, url: str, study_name: str, seed: int, n_trials: 
     storage = open_storage(url, None)
     study = optuna.load_study(study_name=study_name, storage=storage, sampler=None)
     runner = _Runner(objective, study, url, sims, n_trials, deadline, seed)
+    runner.told = told
     try:
         _sample(runner, n_trials)
     except _storage_errors() as exc:
@@ -1049,11 +1055,12 @@ def _run_study(objective: Objective, url: str, study_name: str,
         log(f"tune: {stale} trial(s) left RUNNING by a tune process that is gone: failed")
     t0 = time.perf_counter()
     deadline = time.time() + (s.timeout_s if s.timeout_s > 0 else 1e9)
-    n_before = _finished(study)
     ctx = multiprocessing.get_context(
         "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
     sims = ctx.Value("d", 0.0)
+    told = ctx.Value("i", 0)
     runner = _Runner(objective, study, url, sims, s.trials, deadline, s.seed, progress)
+    runner.told = told
     workers: list[Any] = []
     try:
         if not study.trials:  # structured trials first, here
@@ -1072,7 +1079,7 @@ def _run_study(objective: Objective, url: str, study_name: str,
             storage.engine.dispose()  # no open connection may cross a fork
         workers = [ctx.Process(  # type: ignore[attr-defined]
                        target=_work, args=(objective, url, study_name, s.seed + w, shares[w],
-                                           deadline, sims, os.getpid()), daemon=True)
+                                           deadline, sims, told, os.getpid()), daemon=True)
                    for w in range(1, s.workers) if shares[w] > 0]
         for proc in workers:
             proc.start()
@@ -1082,12 +1089,12 @@ def _run_study(objective: Objective, url: str, study_name: str,
             for proc in workers:
                 proc.join(timeout=1.0)
             if progress is not None:
-                progress(_finished(study) - n_before, len(study.trials), _best_value(study))
+                progress(told.value, len(study.trials), _best_value(study))
     except KeyboardInterrupt:
         runner.fail_asked()
         _stop(workers)
         fail_stale(study)
-        raise Interrupted(_finished(study) - n_before, len(study.trials)) from None
+        raise Interrupted(told.value, len(study.trials)) from None
     finally:
         _stop(workers)
     failed = [proc.exitcode for proc in workers if proc.exitcode]
@@ -1097,7 +1104,7 @@ def _run_study(objective: Objective, url: str, study_name: str,
         raise StorageFault(f"study storage {url!r}: a worker process failed on it (its "
                            f"message above)")
     best = _best_trial(study)
-    run = _finished(study) - n_before
+    run = told.value
     return TuneOutcome(objective.gains(best.params) if best is not None else None,
                        best.value if best else math.inf, best.number if best else None,
                        len(study.trials), run, len(_feasible(study)), int(sims.value),
