@@ -14,9 +14,10 @@ plant the emulator integrates), so one file describes the rig for both programs:
     natural_frequency_hz = 150.0
     damping = 0.7
     failsafe_pct = 0.0
-    [sensors]
-    noise = "paper"      # "paper" | "white" | "none"
+    [sensors]            # the sensor model (ehs_rt.physics.sensor) and the nodes' trigger
+    paper_noise = true
     noise_case = 1
+    position_noise_m = 5e-7
 
 Every value is checked once, at start-up (:class:`ehs_rt.config.ConfigError` names the key
 and the valid range).
@@ -29,9 +30,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from ehs_rt.axis.plant import plant_config, split_setpoint_trajectory
+from ehs_rt.axis.plant import plant_config, sensor_config, split_setpoint_trajectory
 from ehs_rt.config import ConfigError, from_table, param, validate
 from ehs_rt.physics import DisturbanceParams, PlantParams, ValveParams
+from ehs_rt.physics.sensor import SensorParams
 from ehs_rt.physics.valve import VALVE_KEYS
 
 #: TOML tables this package reads (besides ``[plant]`` and ``[disturbance]``; ``[valve]``
@@ -67,24 +69,22 @@ NODE_KEYS = tuple(k for k in ValveConfig.__dataclass_fields__ if k not in VALVE_
 
 
 @dataclass(frozen=True)
-class SensorConfig:
-    """The LVDT and pressure nodes: ``[sensors]``.
+class SensorConfig(SensorParams):
+    """``[sensors]``: the sensor model (the :class:`ehs_rt.physics.sensor.SensorParams`
+    keys, as ``ehs-rt sim`` measures) and the LVDT and pressure nodes' trigger.
 
     ``trigger = "sync"``: both sample when SYNC arrives and answer with its counter;
     ``"cyclic"``: they send on their own timer every ``cycle_time_s`` with their own counter
-    (real-time mode only).
+    (real-time mode only). ``noise_case``: which of the paper's noise signals the LVDT adds
+    (with ``paper_noise``; ``ehs-rt sim`` adds its ``--case``'s).
     """
 
     trigger: str = param("sync", choices=("sync", "cyclic"))
     cycle_time_s: float = param(1e-3, "s", gt=0, le=1.0)
-    noise: str = param("paper", choices=("paper", "white", "none"))
     noise_case: int = param(1, choices=(1, 2), doc="which of the paper's noise signals")
-    white_sigma_m: float = param(1e-6, "m", ge=0)
-    pressure_sigma_pa: float = param(0.0, "Pa", ge=0, doc="white noise on P_A, P_B, P_S")
-    lvdt_range_m: float = param(2.0, "m", gt=0, le=2.0, doc="measuring range; outside: OutOfRange bit, clamped")
 
     def __post_init__(self) -> None:
-        validate(self, "sensors")
+        super().__post_init__()
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ class EmulatorConfig:
     latency_s: float = param(4e-4, "s", ge=0, doc="lockstep: Valve_Command(k) acts at t_k + latency_s")
     heartbeat_period_s: float = param(0.1, "s", gt=0)
     max_substep_s: float = param(1e-4, "s", gt=0, le=1e-3, doc="longest RK4 sub-step")
-    seed: int = param(0, "", ge=0, doc="random faults and white noise")
+    seed: int = param(0, "", ge=0, doc="random faults (the sensors' white noise: [sensors] seed)")
     trace_capacity: int = param(1 << 16, "samples", ge=0, le=1 << 24,
                                 doc="ring of true states per SYNC (64 bytes each); 0 = off")
     valve: ValveConfig = field(default_factory=ValveConfig)
@@ -118,19 +118,23 @@ class EmulatorConfig:
 def load_emulator_config(cfg: Mapping[str, Any], **overrides: Any) -> EmulatorConfig:
     """Build :class:`EmulatorConfig` from a whole TOML document (its three tables).
 
-    :param overrides: ``[emulator]`` values that replace the file's (e.g. from the CLI).
+    :param overrides: ``[emulator]`` values that replace the file's (e.g. from the CLI);
+        ``seed`` replaces ``[sensors] seed`` too (random faults and white noise).
     :raises ConfigError: for an unknown key, a wrong type or a value out of range.
     """
     for name in TABLES:
         if name in cfg and not isinstance(cfg[name], Mapping):
             raise ConfigError(f"[{name}] must be a table")
     valve = from_table(ValveConfig, cfg.get("valve"), "valve")
+    sensor_config(cfg)  # a renamed key is named as such
     sensors = from_table(SensorConfig, cfg.get("sensors"), "sensors")
     table = dict(cfg.get("emulator") or {})
     for nested in ("valve", "sensors"):
         if nested in table:
             raise ConfigError(f"[emulator] {nested!r} is its own table: write [{nested}]")
     overrides = {k: v for k, v in overrides.items() if v is not None}
+    if "seed" in overrides:  # a seed given here (--seed) seeds the white noise too
+        sensors = sensors.replace(seed=overrides["seed"])
     return from_table(EmulatorConfig, table, "emulator", valve=valve, sensors=sensors, **overrides)
 
 

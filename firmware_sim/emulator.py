@@ -98,7 +98,6 @@ class Emulator:
         self.plant = Plant(plant_params, disturbance, max_substep=cfg.max_substep_s, valve=vcfg)
         self.hydraulics = Hydraulics(self.plant, vcfg.failsafe_pct)
         rnd = random.Random(cfg.seed)
-        nprng = np.random.default_rng(cfg.seed)
         groups = split_faults(faults)
         self.faults = tuple(faults)
         self.node_faults = {name: NodeFaults(fs, rnd) for name, fs in groups.items()}
@@ -123,7 +122,7 @@ class Emulator:
         self._trace_cap = cap
         self._trace_n = 0
         self.sensors = Sensors(cfg.sensors, self.node_faults["lvdt"], self.node_faults["pressure"],
-                               self.hydraulics, nprng, self._c_lvdt, self._c_pres, self._trace)
+                               self.hydraulics, self._c_lvdt, self._c_pres, self._trace)
         self.lvdt, self.pressure = self.sensors.lvdt, self.sensors.pressure
         # one message per frame id around its codec's buffer, sent as it is
         self._tx = {cd.frame_id: tx_frame(cd)
@@ -167,7 +166,7 @@ class Emulator:
             hyd.set_setpoint(1.0)
             hyd.advance(self.config.max_substep_s)
             sensors = Sensors(self.config.sensors, NodeFaults((), random.Random(0)),
-                              NodeFaults((), random.Random(0)), hyd, np.random.default_rng(0),
+                              NodeFaults((), random.Random(0)), hyd,
                               codecs["LVDT_Position"], codecs["Pressure"])
             sensors.sample(self.config.max_substep_s, 0)
 

@@ -1,44 +1,47 @@
-"""The LVDT and pressure nodes: sample the true plant, add noise, quantise into their frames.
+"""The LVDT and pressure nodes: sample the true plant with the sensor model, pack the frames.
 
 One kernel call per sample (:func:`advance_and_sample`): it advances the hydraulics to the
-sample instant, measures y = x1 + noise (clamped to the measuring range) and the chamber
-pressures P_A, P_B from x3 (symmetric cylinder) and P_S, each plus its noise and at least
-0 Pa, and packs LVDT_Position and Pressure into the codecs' own buffers
-(:func:`firmware_sim.frames.pack_frame`: the DBC scaling is the quantisation, 10 nm per
-LVDT count, 0.5 kPa per pressure count), and writes the trace row of the sample. The
-paper's noise signals are computed in the kernel (functions of the sample time); white
-noise is drawn in Python before the call. The measured values, before quantisation and
-after injected faults, stay in the nodes' shared ``io`` block (``y``, ``p_a`` ...).
+sample instant, measures the position and the pressures P_A, P_B, P_S with the sensor
+model of ``ehs-rt sim`` (:func:`ehs_rt.physics.sensor.measure_position`,
+:func:`~ehs_rt.physics.sensor.measure_pressures`: noise, range, quantisation to the
+``[sensors]`` LSBs), packs LVDT_Position and Pressure into the codecs' own buffers
+(:func:`firmware_sim.frames.pack_frame`: the DBC's scaling, 10 nm per LVDT count, 0.5 kPa
+per pressure count, which the default LSBs equal) and writes the trace row of the sample.
+The paper's noise signal is computed in the kernel (a function of the sample time); the
+white noise is drawn in Python before the call from the model's seeded streams
+(:meth:`ehs_rt.physics.sensor.SensorParams.position_rng`, ``pressure_rng``), sample by
+sample, so the nodes send what the offline loop measures for the same seed. The measured
+values, after injected faults, stay in the nodes' shared ``io`` block (``y``, ``p_a``
+...).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 
 import numpy as np
 
 from ehs_rt._jit import njit
 from ehs_rt.can.codec import Codec
-from ehs_rt.physics import chamber_pressures
 from ehs_rt.physics.noise import paper_noise_value
 from ehs_rt.physics.params import P_PS, P_UMAX
+from ehs_rt.physics.sensor import WhiteNoise, measure_position, measure_pressures, pack_sensor
 from ehs_rt.physics.valve import XV
 from firmware_sim.config import SensorConfig
 from firmware_sim.faults import NodeFaults
 from firmware_sim.frames import frame_table, pack_frame
 from firmware_sim.hydraulics import K_DT, K_T0, Hydraulics, advance_hydraulics
 
-_BLOCK = 4096  # white-noise samples drawn at a time (refilled in place)
+_BLOCK = 4096  # white-noise samples drawn at a time (refilled in place; 3 per pressure sample)
 
 # slots of the io block shared by the kernel and the nodes
 IO_ZERO = 0  # always 0.0: frame signals the emulator does not set
-IO_NOISE_Y, IO_NOISE_PA, IO_NOISE_PB, IO_NOISE_PS = 1, 2, 3, 4  # noise of this sample
+IO_NOISE_Y, IO_NOISE_PA, IO_NOISE_PB, IO_NOISE_PS = 1, 2, 3, 4  # white noise of this sample
 IO_RANGE = 5  # LVDT measuring range [m]
 IO_COUNTER = 6  # Counter of the frames
 IO_Y, IO_OOR, IO_SF = 7, 8, 9  # position [m], OutOfRange, SensorFault
 IO_PA, IO_PB, IO_PS = 10, 11, 12  # chamber and supply pressures [Pa]
-IO_NOISE_CASE = 13  # the paper's noise signal (1, 2) computed in the kernel; 0: IO_NOISE_Y
+IO_NOISE_CASE = 13  # the paper's noise signal (1, 2) added in the kernel; 0: none
 IO_ROW = 14  # trace row of this sample; -1: no trace
 IO_N = 15
 
@@ -55,34 +58,22 @@ PRESSURE_SOURCES: Mapping[str, int] = {"P_A": IO_PA, "P_B": IO_PB, "P_S": IO_PS}
 @njit
 def advance_and_sample(x: np.ndarray, spool: np.ndarray, cmd: np.ndarray, k: np.ndarray,
                        params: np.ndarray, valve: np.ndarray, dist: np.ndarray, io: np.ndarray,
-                       tab: np.ndarray, lvdt_buf: np.ndarray, pressure_buf: np.ndarray,
-                       trace: np.ndarray) -> int:
+                       sensor: np.ndarray, tab: np.ndarray, lvdt_buf: np.ndarray,
+                       pressure_buf: np.ndarray, trace: np.ndarray) -> int:
     """Advance the hydraulics as ``k`` says (:func:`advance_hydraulics`), sample axis 0 into
-    ``io``, pack both frames and write the trace row ``io[IO_ROW]``. Returns the frames the
-    kernel could not pack (bit 0 LVDT_Position, bit 1 Pressure: a value outside its
-    field), for the codec to pack."""
+    ``io`` with the packed sensor model ``sensor``, pack both frames and write the trace
+    row ``io[IO_ROW]``. Returns the frames the kernel could not pack (bit 0
+    LVDT_Position, bit 1 Pressure: a value outside its field), for the codec to pack."""
     advance_hydraulics(x, spool, cmd, k, params, valve, dist)
     t = k[K_T0] + k[K_DT] if k[K_DT] > 0.0 else k[K_T0]  # as the caller's plant.t
     case = int(io[IO_NOISE_CASE])
-    noise = paper_noise_value(case, t) if case != 0 else io[IO_NOISE_Y]
-    # LVDT: y = x1 + noise, clamped to the measuring range (and flagged)
-    y = x[0, 0] + noise
-    rng = io[IO_RANGE]
-    oor = not -rng <= y <= rng
-    if oor or not math.isfinite(y):
-        y = math.copysign(rng, y) if math.isfinite(y) else rng
-        oor = True
+    noise = (paper_noise_value(case, t) if case != 0 else 0.0) + io[IO_NOISE_Y]
+    y, oor = measure_position(x[0, 0], noise, sensor)  # clamped to the range (and flagged)
     io[IO_Y] = y
     io[IO_OOR] = 1.0 if oor else 0.0
     io[IO_SF] = 0.0
-    # pressures: P_A, P_B of x3 = A P_L / m, P_S the supply; a transducer reads >= 0 Pa
-    pa, pb = chamber_pressures(x[0, 2], params[0])
-    pa += io[IO_NOISE_PA]
-    pb += io[IO_NOISE_PB]
-    ps = params[0, P_PS] + io[IO_NOISE_PS]
-    io[IO_PA] = 0.0 if pa < 0.0 else pa  # (NaN stays NaN: the codec then refuses it)
-    io[IO_PB] = 0.0 if pb < 0.0 else pb
-    io[IO_PS] = 0.0 if ps < 0.0 else ps
+    io[IO_PA], io[IO_PB], io[IO_PS] = measure_pressures(
+        x[0, 2], io[IO_NOISE_PA], io[IO_NOISE_PB], io[IO_NOISE_PS], params[0], sensor)
     counter = int(io[IO_COUNTER])
     row = int(io[IO_ROW])
     if row >= 0:
@@ -98,23 +89,6 @@ def advance_and_sample(x: np.ndarray, spool: np.ndarray, cmd: np.ndarray, k: np.
     return status
 
 
-class WhiteNoise:
-    """Standard normal samples from a preallocated block, refilled in place when used up."""
-
-    def __init__(self, rng: np.random.Generator) -> None:
-        self._rng = rng
-        self._buf = np.empty(_BLOCK)
-        self._i = _BLOCK
-
-    def next(self) -> float:
-        if self._i >= _BLOCK:
-            self._rng.standard_normal(out=self._buf)
-            self._i = 0
-        v = self._buf[self._i]
-        self._i += 1
-        return float(v)
-
-
 class _IoValue:
     """A node's measured value, read from the shared io block (``float`` or ``bool``)."""
 
@@ -126,30 +100,31 @@ class _IoValue:
 
 
 class _SensorNode:
-    """A sensor node: its ``[sensors]`` configuration, injected faults, white-noise source
+    """A sensor node: its ``[sensors]`` configuration, injected faults, white-noise stream
     and the shared io block (slots ``IO_*``) its kernel fills."""
 
     def __init__(self, cfg: SensorConfig, faults: NodeFaults, rng: np.random.Generator,
                  io: np.ndarray) -> None:
         self.cfg = cfg
         self.faults = faults
-        self._white = WhiteNoise(rng)
+        self._white = WhiteNoise(rng, _BLOCK)
         self.io = io
 
 
 class LvdtNode(_SensorNode):
-    """Position transducer: y = x1 + noise, clamped to the measuring range (freeze and
-    sensorfault faults act on the sample)."""
+    """Position transducer: y = x1 + noise, clamped to the measuring range, quantised
+    (freeze and sensorfault faults act on the sample)."""
 
-    y = _IoValue(IO_Y, float, "Last measured position [m] before quantisation.")
+    y = _IoValue(IO_Y, float, "Last measured position [m].")
     out_of_range = _IoValue(IO_OOR, bool, "The position was outside the measuring range.")
     sensor_fault = _IoValue(IO_SF, bool, "SensorFault set (injected fault).")
 
     def draw_noise(self) -> None:
-        """White position noise into the io block (``noise = "white"``; the paper's signals
-        are computed in the kernel, ``"none"`` leaves 0)."""
-        if self.cfg.noise == "white":
-            self.io[IO_NOISE_Y] = self.cfg.white_sigma_m * self._white.next()
+        """This sample's white position noise into the io block (the paper's signal is
+        computed in the kernel)."""
+        sigma = self.cfg.position_noise_m
+        if sigma > 0.0:
+            self.io[IO_NOISE_Y] = sigma * self._white.next()
 
     def apply_faults(self, t: float) -> None:
         """Injected freeze and sensorfault on the sample at ``t`` [s] (fault path only)."""
@@ -161,13 +136,13 @@ class LvdtNode(_SensorNode):
 class PressureNode(_SensorNode):
     """Chamber pressures P_A, P_B from the load pressure (symmetric cylinder) and P_S."""
 
-    p_a = _IoValue(IO_PA, float, "Last measured chamber pressure A [Pa] before quantisation.")
-    p_b = _IoValue(IO_PB, float, "Last measured chamber pressure B [Pa] before quantisation.")
+    p_a = _IoValue(IO_PA, float, "Last measured chamber pressure A [Pa].")
+    p_b = _IoValue(IO_PB, float, "Last measured chamber pressure B [Pa].")
     p_s = _IoValue(IO_PS, float, "Last measured supply pressure [Pa].")
 
     def draw_noise(self) -> None:
         """White noise of P_A, P_B, P_S into the io block (nothing when sigma is 0)."""
-        sigma = self.cfg.pressure_sigma_pa
+        sigma = self.cfg.pressure_noise_pa
         if sigma > 0.0:
             io, w = self.io, self._white
             io[IO_NOISE_PA] = sigma * w.next()
@@ -189,17 +164,17 @@ class Sensors:
     """
 
     def __init__(self, cfg: SensorConfig, lvdt_faults: NodeFaults, pressure_faults: NodeFaults,
-                 hydraulics: Hydraulics, rng: np.random.Generator, lvdt: Codec,
-                 pressure: Codec, trace: np.ndarray | None = None) -> None:
+                 hydraulics: Hydraulics, lvdt: Codec, pressure: Codec,
+                 trace: np.ndarray | None = None) -> None:
         self.io = np.zeros(IO_N)
         self.io[IO_RANGE] = cfg.lvdt_range_m
         self.io[IO_PS] = hydraulics.plant.params[0, P_PS]
-        self.io[IO_NOISE_CASE] = cfg.noise_case if cfg.noise == "paper" else 0
+        self.io[IO_NOISE_CASE] = cfg.noise_case if cfg.paper_noise else 0
+        self.sensor = pack_sensor(cfg)
         #: the trace rows :meth:`sample` writes (n, len(TRACE_COLUMNS))
         self.trace = trace if trace is not None else np.zeros((1, len(TRACE_COLUMNS)))
-        self._white_y = cfg.noise == "white"
-        self.lvdt = LvdtNode(cfg, lvdt_faults, rng, self.io)
-        self.pressure = PressureNode(cfg, pressure_faults, rng, self.io)
+        self.lvdt = LvdtNode(cfg, lvdt_faults, cfg.position_rng(), self.io)
+        self.pressure = PressureNode(cfg, pressure_faults, cfg.pressure_rng(), self.io)
         self.hydraulics = hydraulics
         self.codecs = (lvdt, pressure)
         sources = (LVDT_SOURCES, PRESSURE_SOURCES)
@@ -210,7 +185,8 @@ class Sensors:
                   for name, slot in src.items())
             for c, src in zip(self.codecs, sources))
         buffers = tuple(np.frombuffer(c.data, dtype=np.uint8) for c in self.codecs)
-        self._args = (*hydraulics.kernel_args(), self.io, self.table, *buffers, self.trace)
+        self._args = (*hydraulics.kernel_args(), self.io, self.sensor, self.table, *buffers,
+                      self.trace)
         self._plant = hydraulics.plant
 
     def sample(self, dt: float, counter: int, row: int = -1) -> int:
@@ -221,8 +197,7 @@ class Sensors:
         plant = self._plant
         t = plant.t + dt if dt > 0.0 else plant.t
         io = self.io
-        if self._white_y:
-            self.lvdt.draw_noise()
+        self.lvdt.draw_noise()
         self.pressure.draw_noise()
         io[IO_COUNTER] = counter
         io[IO_ROW] = row

@@ -39,7 +39,9 @@ def test_bad_input_exits_2_with_one_line(argv, message, capsys, virtual_channel)
 @pytest.mark.parametrize("toml,message", [
     ("[valve]\ndamping = 5\n", "[valve] damping = 5.0 is out of range; valid: > 0 and <= 2"),
     ("[valve]\nbandwidth = 100\n", "[valve] unknown key 'bandwidth'; valid keys:"),
-    ("[sensors]\nnoise = \"pink\"\n", "[sensors] noise = 'pink' is invalid; valid: one of 'paper', 'white', 'none'"),
+    ("[sensors]\ntrigger = \"pink\"\n", "[sensors] trigger = 'pink' is invalid; valid: one of 'sync', 'cyclic'"),
+    ("[sensors]\nposition_noise_m = -1e-6\n", "[sensors] position_noise_m = -1e-06 is out of range; valid: >= 0 and <= 0.001 m"),
+    ("[sensors]\npressure_lsb_pa = 4e7\n", "[sensors] pressure_lsb_pa = 40000000.0 is larger than the range pressure_range_pa"),
     ("[emulator]\nmode = \"fast\"\n", "[emulator] mode = 'fast' is invalid"),
     ("[emulator]\nvalve = 3\n", "[emulator] 'valve' is its own table: write [valve]"),
     ("[plant]\nm = -1\n", "[plant] m = -1.0 is out of range; valid: > 0 kg"),
@@ -57,12 +59,17 @@ def test_bad_config_exits_2(toml, message, tmp_path, capsys, virtual_channel):
 def test_config_tables_reach_the_emulator(tmp_path):
     cfg = load_emulator_config({"emulator": {"mode": "lockstep", "latency_s": 2e-4},
                                 "valve": {"failsafe_pct": -2.0, "spool_model": "ideal"},
-                                "sensors": {"noise": "white", "white_sigma_m": 1e-7}})
+                                "sensors": {"paper_noise": False, "position_noise_m": 1e-7,
+                                            "pressure_lsb_pa": 1000.0}})
     assert (cfg.mode, cfg.latency_s) == ("lockstep", 2e-4)
     assert (cfg.valve.failsafe_pct, cfg.valve.spool_model) == (-2.0, "ideal")
-    assert (cfg.sensors.noise, cfg.sensors.white_sigma_m) == ("white", 1e-7)
+    assert (cfg.sensors.paper_noise, cfg.sensors.position_noise_m) == (False, 1e-7)
+    assert cfg.sensors.pressure_lsb_pa == 1000.0
     with pytest.raises(ConfigError, match="watchdog_cycles"):
         load_emulator_config({"valve": {"watchdog_cycles": -1}})
+    with pytest.raises(ConfigError, match=r"\[sensors\] 'white_sigma_m' is no longer a key; "
+                                          "write position_noise_m"):
+        load_emulator_config({"sensors": {"white_sigma_m": 1e-7}})
 
 
 def test_help_shows_fault_syntax_with_examples(capsys):

@@ -12,6 +12,9 @@ from firmware_sim.scripted import ScriptedController
 
 T = 1e-3
 
+#: no noise at all (the quantisation stays)
+QUIET = SensorConfig(paper_noise=False, position_noise_m=0.0, pressure_noise_pa=0.0)
+
 
 @pytest.mark.parametrize("spec,want", [
     ("lvdt:drop=0.1", ("lvdt", "drop", 0.1, 0.0, math.inf)),
@@ -148,7 +151,7 @@ def test_wrong_counter_with_valid_crc(run):
 
 def test_freeze_keeps_the_value_while_the_plant_moves(run):
     emu, ctl = run(["lvdt:freeze@0.1+0.1", "pressure:freeze@0.1"],
-                   sensors=SensorConfig(noise="none"))
+                   sensors=QUIET)
     pos = np.array([f["Position"] for f in ctl.received["LVDT_Position"]])
     tr = emu.trace_array()
     assert np.ptp(pos[100:200]) == 0.0 and np.ptp(tr[100:200, 1]) > 1e-4

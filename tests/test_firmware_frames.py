@@ -123,7 +123,8 @@ def _frames(virtual_channel, faults, sensors):
 
 
 @pytest.mark.parametrize("sensors", [SensorConfig(),
-                                     SensorConfig(noise="white", pressure_sigma_pa=2e4),
+                                     SensorConfig(paper_noise=False, position_noise_m=1e-6,
+                                                  pressure_noise_pa=2e4),
                                      SensorConfig(noise_case=2, lvdt_range_m=2e-3)])
 def test_kernel_frames_equal_the_codec_path_byte_for_byte(virtual_channel, sensors):
     """Healthy nodes go out as the kernel packed them; a fault that never becomes active

@@ -49,7 +49,8 @@ def test_lockstep_trajectory_equals_offline_plant_over_the_virtual_bus(buses, va
     plant_params = PlantParams(m=35.0, B=100.0)  # not the defaults: [plant] really reaches it
     dist = DisturbanceParams(d1_amplitude=150.0, d1_frequency=3.0)
     cfg = EmulatorConfig(mode="lockstep", period_s=T, latency_s=L, valve=valve,
-                         sensors=SensorConfig(noise="none"))
+                         sensors=SensorConfig(paper_noise=False, position_noise_m=0.0,
+                                              pressure_noise_pa=0.0))
     emu_bus, ctl_bus = buses
     codecs = load_codecs()
     emu = Emulator(emu_bus, config=cfg, plant_params=plant_params, disturbance=dist)

@@ -15,6 +15,9 @@ from firmware_sim.scripted import ScriptedController
 
 IDEAL = ValveConfig(spool_model="ideal")
 
+#: no noise at all (the quantisation stays)
+QUIET = SensorConfig(paper_noise=False, position_noise_m=0.0, pressure_noise_pa=0.0)
+
 
 @pytest.fixture
 def rig(virtual_channel):
@@ -35,7 +38,7 @@ def rig(virtual_channel):
 
 
 def test_command_takes_effect_at_its_reception_instant(rig):
-    emu, ctl = rig(valve=IDEAL, sensors=SensorConfig(noise="none"))
+    emu, ctl = rig(valve=IDEAL, sensors=QUIET)
     t0 = 100.0  # wall clock [s] of the first SYNC: the plant's t = 0
     emu.handle(ctl.sync_message(0), t0)
     emu.handle(ctl.command_message(7, 50.0, counter=0), t0 + 3.3e-4)
@@ -148,7 +151,7 @@ def test_paper_noise_by_default_white_noise_on_request(rig):
     np.testing.assert_allclose(ys, want, rtol=0, atol=0.5e-8 + 1e-15)
     assert np.max(np.abs(ys - tr[:, 1])) > 5e-7  # the noise is there (1 um amplitude)
 
-    emu2, ctl2 = rig(sensors=SensorConfig(noise="white", white_sigma_m=2e-6))
+    emu2, ctl2 = rig(sensors=SensorConfig(paper_noise=False, position_noise_m=2e-6))
     ctl.drain()
     for k in range(2000):
         emu2.handle(ctl2.sync_message(k), 50.0 + k * 1e-3)
@@ -159,7 +162,8 @@ def test_paper_noise_by_default_white_noise_on_request(rig):
 
 
 def test_out_of_range_position_is_flagged_and_clamped(rig):
-    emu, ctl = rig(sensors=SensorConfig(noise="none", lvdt_range_m=1e-4))
+    emu, ctl = rig(sensors=SensorConfig(paper_noise=False, position_noise_m=0.0,
+                                        pressure_noise_pa=0.0, lvdt_range_m=1e-4))
     emu.handle(ctl.sync_message(0), 0.0)
     emu.handle(ctl.command_message(7, 100.0, counter=0), 0.0)
     for k in range(1, 100):

@@ -13,7 +13,7 @@ from ehs_rt.axis.config import axis_config
 from ehs_rt.cli import main
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.physics.valve import ValveParams
-from ehs_rt.sim import PositionNoise, Tracking, simulate
+from ehs_rt.sim import SensorParams, Tracking, simulate
 from ehs_rt.sim.batch import BatchSim, Corner
 
 # a 170 Hz valve and gains that are smooth on it (0.5 ms latency)
@@ -114,11 +114,11 @@ def test_a_batch_with_white_noise_is_simulate_with_it():
     """The sensor noise of the search ([tune] white_noise_m) is the same seeded noise as
     ehs-rt sim --white-noise-um, so their figures agree run for run."""
     corner = _corner("c", 0.5e-3)
-    noise = PositionNoise(white_m=5e-8)
+    noise = SensorParams(position_noise_m=5e-8)
     res = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner],
-                   Tracking(duration=3.0, noise=noise)).run([SMOOTH])
+                   Tracking(duration=3.0, sensors=noise)).run([SMOOTH])
     cfg = dataclasses.replace(AXIS, plant=corner.plant, valve=corner.valve)
     ref = simulate("cfvftc-adc", case=1, duration=3.0, latency=corner.latency, config=cfg,
-                   gains=SMOOTH, noise=noise)
+                   gains=SMOOTH, sensors=noise)
     assert res.du_rms_after_1s[0, 0] == pytest.approx(ref.metrics["du_rms_after_1s"], rel=1e-12)
     assert res.du_rms_after_1s[0, 0] > 0.02  # the noise reached the command (quiet: 3e-4 V)

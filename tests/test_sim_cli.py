@@ -59,7 +59,7 @@ def test_model_table_defaults_to_plant_and_other_tables_pass():
     assert cfg.model.m == 44.0 and cfg.plant.m == 44.0
     cfg = axis_config({"plant": {"m": 44.0}, "model": {"m": 40.0}}, gains="paper")
     assert cfg.model.m == 40.0 and cfg.gains.k2 == 500.0 and cfg.gains.latency == 0.0
-    assert set(AXIS_TABLES) == {"plant", "valve", "model", "disturbance", "trajectory",
+    assert set(AXIS_TABLES) == {"plant", "valve", "model", "disturbance", "trajectory", "sensors",
                                 "controller"}
 
 

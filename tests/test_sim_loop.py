@@ -8,6 +8,7 @@ import pytest
 
 from ehs_rt.control import make_controller
 from ehs_rt.physics import DisturbanceParams, Plant, PlantParams
+from ehs_rt.physics.sensor import NNOISE, SensorParams, pack_sensor, x3_per_pa
 from ehs_rt.sim import SimBackend, simulate
 from ehs_rt.sim.loop import NREC, R_XV, delay_split, run_loop_python
 from ehs_rt.sim.reproduce import paper_axis
@@ -16,12 +17,20 @@ from ehs_rt.sim.reproduce import paper_axis
 @pytest.mark.parametrize("latency", [0.0, 0.35e-3, 1.4e-3])
 def test_compiled_loop_equals_python_loop(latency):
     """Same controller kernel, both loops, the default 150 Hz valve: equal to 1e-9 (the
-    loops keep time differently; on this valve the shipped gains limit-cycle at +-10 V)."""
+    loops keep time differently). At 1.4 ms the shipped gains limit-cycle at +-10 V, which
+    grows the last-bit differences (1e-17 at 0.1 s, 1e-9 at 0.6 s): equal to 1e-9 over the
+    first 0.5 s, the limit cycle's statistics to 1 % after."""
     a = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency,
                  backend=SimBackend("numba"))
     b = simulate("cfvftc-adc", case=2, duration=1.5, latency=latency,
                  backend=SimBackend("numba", python_loop=True))
-    assert np.max(np.abs(a.rec - b.rec) / (np.max(np.abs(b.rec), axis=0) + 1e-30)) < 1e-9
+    cycling = latency > 1e-3
+    n = 500 if cycling else a.rec.shape[0]
+    scale = np.max(np.abs(b.rec), axis=0) + 1e-30
+    assert np.max(np.abs(a.rec[:n] - b.rec[:n]) / scale) < 1e-9
+    if cycling:
+        for key in ("rms", "du_rms"):
+            assert a.metrics[key] == pytest.approx(b.metrics[key], rel=0.01), key
 
 
 @pytest.mark.parametrize("latency", [0.0, 0.35e-3])
@@ -69,7 +78,10 @@ def test_command_acts_after_the_latency():
     plant = Plant(p, DisturbanceParams(d1_amplitude=0.0))
     rec = np.zeros((3, 1, NREC))
     zeros = np.zeros(3)
-    run_loop_python(_Constant(), plant, zeros, zeros, zeros, 1.6e-3, rec)
+    sensor = pack_sensor(SensorParams(paper_noise=False, position_noise_m=0.0,
+                                      pressure_noise_pa=0.0))
+    run_loop_python(_Constant(), plant, sensor, np.array([x3_per_pa(p)]),
+                    np.zeros((3, NNOISE)), zeros, zeros, 1.6e-3, rec)
     assert rec[0, 0, 2] == 0.0 and rec[1, 0, 2] == 0.0  # t = 0, 1 ms: still no flow
     assert rec[2, 0, 2] > 0.0  # t = 2 ms: the command acted from 1.6 ms
     # the spool (channel xv): still at 0 V at 1 ms, on its way to 1 V at 2 ms (150 Hz lag)

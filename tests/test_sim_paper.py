@@ -6,7 +6,8 @@ from __future__ import annotations
 import pytest
 
 from ehs_rt.control import paper_gains
-from ehs_rt.sim import PositionNoise, simulate
+from ehs_rt.physics.sensor import PAPER_SENSOR
+from ehs_rt.sim import SensorParams, simulate
 from ehs_rt.sim.reproduce import paper_axis
 
 NAMES = ("cfvftc-adc", "cfvftc-dc", "cftc")
@@ -47,10 +48,10 @@ def test_runs_are_smooth_and_unsaturated(runs):
 
 @pytest.mark.parametrize("case", [1, 2])
 def test_1khz_tracks_within_10_percent_of_20khz(case):
-    quiet = PositionNoise(paper=False)
-    slow = simulate("cfvftc-adc", case=case, rate=1000.0, gains=paper_gains(), noise=quiet,
+    quiet = SensorParams(**{**PAPER_SENSOR, "paper_noise": False})
+    slow = simulate("cfvftc-adc", case=case, rate=1000.0, gains=paper_gains(), sensors=quiet,
                     config=paper_axis())
-    fast = simulate("cfvftc-adc", case=case, rate=20000.0, gains=paper_gains(), noise=quiet,
+    fast = simulate("cfvftc-adc", case=case, rate=20000.0, gains=paper_gains(), sensors=quiet,
                     config=paper_axis())
     assert slow.metrics["rms"] == pytest.approx(fast.metrics["rms"], rel=0.10)
     assert fast.metrics["rms"] < 2e-5

@@ -61,12 +61,13 @@ def test_the_node_keys_are_declared_where_the_axis_loader_sees_them():
 @pytest.mark.parametrize("case, rms", [(1, 3.186890247842773e-06), (2, 6.664777698017737e-06)])
 def test_ideal_valve_keeps_todays_figures_exactly(tmp_path, case, rms):
     """`ehs-rt sim --case C --json` with `[valve] spool_model = "ideal"` and today's gains:
-    the RMS before the valve model existed, to the last bit."""
+    the RMS before the valve model existed (to 1e-9: x3 now reaches the controller through
+    the chamber pressures, P_A - P_B around 3.5 MPa, as on the bus)."""
     cfg, out = tmp_path / "ideal.toml", tmp_path / "out.json"
     cfg.write_text('[valve]\nspool_model = "ideal"\n')
     assert main(["sim", "--case", str(case), "--config", str(cfg), "--json", str(out)]) == 0
     data = json.loads(out.read_text())
-    assert data["rms"] == rms
+    assert data["rms"] == pytest.approx(rms, rel=1e-9)
     assert data["valve"] == ValveParams(spool_model="ideal").as_dict()
 
 

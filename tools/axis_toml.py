@@ -58,6 +58,17 @@ NOTES = {
              "second-order approximation is Moog Technical Bulletin 103 (W. J. Thayer, "
              "\"Transfer Functions for Moog Servovalves\"). spool_model = \"ideal\" is the "
              "paper's static valve (examples/paper.toml).",
+    "sensors": "One sensor model for ehs-rt sim, the batched search and ehs-plant's LVDT and "
+               "pressure nodes (docs/control.md \"Sensor noise\"): y = x1 + the paper's noise "
+               "signal + white noise, clamped to the range, quantised to position_lsb_m; P_A, "
+               "P_B, P_S each + white noise, in 0 .. pressure_range_pa, quantised to "
+               "pressure_lsb_pa; the controller computes x3 from the measured P_A - P_B. "
+               "The LSBs 1e-8 m and 500 Pa are the DBC's scaling (LVDT_Position, Pressure), "
+               "so the offline loop sees what the bus carries. 0.5 um RMS is a real position "
+               "chain's (a Temposonics R-series resolves 2 um: 0.58 um RMS of quantisation "
+               "alone; a 16-bit ADC over +-50 mm has a 1.53 um LSB: 0.44 um RMS), 10 kPa RMS "
+               "a pressure transducer's 0.03 % of a 35 MPa full scale (0.03-0.15 % is "
+               "typical). examples/paper.toml keeps the paper's noise signal alone.",
 }
 #: [trajectory] is one of several kinds; the first is written, the others commented out
 TRAJECTORY = "trajectory"

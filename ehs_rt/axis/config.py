@@ -18,6 +18,7 @@ from ehs_rt.axis.plant import PLANT_TABLES, plant_config, toml_table, trajectory
 from ehs_rt.config import ConfigError, from_table, load_toml
 from ehs_rt.control.gains import ControllerGains, design_gains, paper_gains
 from ehs_rt.physics.params import DisturbanceParams, PlantParams
+from ehs_rt.physics.sensor import SensorParams
 from ehs_rt.physics.valve import ValveParams
 from ehs_rt.reference import Reference
 
@@ -29,7 +30,7 @@ AXIS_TABLES = PLANT_TABLES + ("controller",)
 @dataclass(frozen=True)
 class AxisConfig:
     """One axis: true plant and valve, the controller's nominal plant and valve,
-    disturbance, gains, trajectory.
+    disturbance, gains, trajectory, sensors.
 
     ``trajectory`` is None when the file has no ``[trajectory]`` table (callers then use
     their own default, e.g. the paper case of ``--case``).
@@ -42,6 +43,7 @@ class AxisConfig:
     trajectory: Reference | None
     valve: ValveParams = ValveParams()
     model_valve: ValveParams = ValveParams()
+    sensors: SensorParams = SensorParams()
 
 
 def controller_gains(config: Mapping[str, Any], model_valve: ValveParams,
@@ -78,7 +80,7 @@ def axis_config(config: Mapping[str, Any], base_dir: str | Path | None = None,
     gain_obj = controller_gains(config, rig.model_valve, gains)
     traj = trajectory_config(config, base_dir)
     return AxisConfig(rig.plant, rig.model, rig.disturbance, gain_obj, traj, rig.valve,
-                      rig.model_valve)
+                      rig.model_valve, rig.sensors)
 
 
 def load_axis_config(path: str | Path | None, gains: str = "default") -> AxisConfig:

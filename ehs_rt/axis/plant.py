@@ -1,5 +1,5 @@
 """The rig's tables without the controller's gains: ``[plant]``, ``[valve]``, ``[model]``,
-``[disturbance]`` and ``[trajectory]``, loaded into validated objects.
+``[disturbance]``, ``[trajectory]`` and ``[sensors]``, loaded into validated objects.
 
 Needs only :mod:`ehs_rt.config`, :mod:`ehs_rt.physics` and :mod:`ehs_rt.reference`: the
 plant emulator reads its true plant here (:func:`plant_config`) without importing
@@ -24,17 +24,21 @@ from typing import Any
 
 from ehs_rt.config import ConfigError, from_table
 from ehs_rt.physics.params import DisturbanceParams, PlantParams
+from ehs_rt.physics.sensor import PAPER_SENSOR, RENAMED_KEYS, SENSOR_KEYS, SensorParams
 from ehs_rt.physics.valve import VALVE_KEYS, ValveParams
 from ehs_rt.reference import Reference, make_reference
 
 #: the top-level tables :func:`plant_config` reads
-PLANT_TABLES = ("plant", "valve", "model", "disturbance", "trajectory")
+PLANT_TABLES = ("plant", "valve", "model", "disturbance", "trajectory", "sensors")
 
 #: ``[valve]`` keys of the emulator's valve-driver node (``firmware_sim.config.ValveConfig``
 #: holds their types and ranges; its tests keep the two lists equal)
 VALVE_NODE_KEYS = ("failsafe_pct", "watchdog_s", "watchdog_cycles", "watchdog_reaction",
                    "status_period_s", "deviation_limit_pct", "deviation_time_s",
                    "counter_check")
+#: ``[sensors]`` keys of the emulator's sensor nodes (``firmware_sim.config.SensorConfig``
+#: holds their types and ranges; its tests keep the two lists equal)
+SENSOR_NODE_KEYS = ("trigger", "cycle_time_s", "noise_case")
 
 _PLANT_KEYS = tuple(PlantParams.__dataclass_fields__)
 
@@ -42,7 +46,7 @@ _PLANT_KEYS = tuple(PlantParams.__dataclass_fields__)
 @dataclass(frozen=True)
 class PlantConfig:
     """The rig: true plant and valve, the controller's nominal plant and valve,
-    disturbance, trajectory (None without a ``[trajectory]`` table)."""
+    disturbance, trajectory (None without a ``[trajectory]`` table), sensors."""
 
     plant: PlantParams
     model: PlantParams
@@ -50,6 +54,7 @@ class PlantConfig:
     trajectory: Reference | None
     valve: ValveParams = ValveParams()
     model_valve: ValveParams = ValveParams()
+    sensors: SensorParams = SensorParams()
 
 
 def toml_table(config: Mapping[str, Any], name: str) -> dict[str, Any] | None:
@@ -82,6 +87,21 @@ def _check_keys(table: Mapping[str, Any], section: str, valid: tuple[str, ...]) 
 
 def _valve_keys(table: Mapping[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in table.items() if k in VALVE_KEYS}
+
+
+def sensor_config(config: Mapping[str, Any], paper: bool = False) -> SensorParams:
+    """``[sensors]``: the sensor model's keys (the emulator's node keys are checked by it);
+    ``paper``: a key the table leaves out is the paper's sensor's (:data:`PAPER_SENSOR`).
+
+    :raises ConfigError: an unknown or renamed key, a value out of range.
+    """
+    table = toml_table(config, "sensors") or {}
+    for old, new in RENAMED_KEYS.items():
+        if old in table:
+            raise ConfigError(f"[sensors] {old!r} is no longer a key; write {new}")
+    _check_keys(table, "sensors", SENSOR_KEYS + SENSOR_NODE_KEYS)
+    own = {k: v for k, v in table.items() if k in SENSOR_KEYS}
+    return from_table(SensorParams, {**PAPER_SENSOR, **own} if paper else own, "sensors")
 
 
 def split_setpoint_trajectory(config: Mapping[str, Any]) -> tuple[dict[str, Any], bool]:
@@ -119,7 +139,8 @@ def plant_config(config: Mapping[str, Any], base_dir: str | Path | None = None, 
     """Build a :class:`PlantConfig` from a parsed TOML mapping.
 
     :param ideal_valve: the paper's setup (``--gains paper``): the valve is the ideal one
-        (true and nominal) unless the file sets ``spool_model``.
+        (true and nominal) unless the file sets ``spool_model``, the sensors the paper's
+        for every ``[sensors]`` key the file leaves out.
     :param with_trajectory: False leaves ``[trajectory]`` unread (``trajectory`` None),
         for a caller that reads it after tables of its own.
     :raises ConfigError: naming the table, key and valid range.
@@ -140,5 +161,6 @@ def plant_config(config: Mapping[str, Any], base_dir: str | Path | None = None, 
         if nominal:
             model_valve = from_table(ValveParams, {**valve.as_dict(), **nominal}, "model")
     dist = from_table(DisturbanceParams, toml_table(config, "disturbance"), "disturbance")
+    sensors = sensor_config(config, paper=ideal_valve)
     traj = trajectory_config(config, base_dir) if with_trajectory else None
-    return PlantConfig(plant, model, dist, traj, valve, model_valve)
+    return PlantConfig(plant, model, dist, traj, valve, model_valve, sensors)

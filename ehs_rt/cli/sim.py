@@ -6,20 +6,27 @@ Examples:
   ehs-rt sim --case 1 --gains paper --latency-us 400        # the paper's gains on the bus
   ehs-rt sim --config examples/axis.toml --plot out/sim
   ehs-rt sim --case 1 --config ideal.toml      # ideal.toml: [valve] spool_model = "ideal"
-  ehs-rt sim --case 1 --latency-us 400 --white-noise-um 0.05   # and a sensor's noise
+  ehs-rt sim --case 1 --latency-us 400 --white-noise-um 1 --pressure-noise-kpa 50
+
+The sensors are [sensors]'s (the paper's noise signal, white position and pressure noise,
+quantisation to the LSBs, docs/control.md "Sensor noise"); --white-noise-um and
+--pressure-noise-kpa replace the table's white noise, --no-noise removes every noise.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 from pathlib import Path
 
 from ehs_rt.axis.config import axis_config
 from ehs_rt.config import ConfigError, check_known_tables, load_toml
 from ehs_rt.control import CONTROLLERS
-from ehs_rt.sim import PositionNoise, simulate
+from ehs_rt.physics.sensor import SensorParams
+from ehs_rt.sim import simulate
+from ehs_rt.sim.run import u_noise_rms
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -39,13 +46,47 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="the command of the samples at t_k acts at t_k + D (default 0)")
     p.add_argument("--gains", choices=("default", "paper"), default="default",
                    help="base gains: shipped latency-robust defaults or the paper's (default default)")
-    p.add_argument("--no-noise", action="store_true", help="no position-sensor noise")
-    p.add_argument("--white-noise-um", type=float, default=0.0, metavar="SIGMA",
-                   help="white position noise of SIGMA um (standard deviation) on top of the "
-                        "paper's: a real sensor's (default 0)")
+    p.add_argument("--no-noise", action="store_true",
+                   help="no sensor noise (neither the paper's signal nor white noise; the "
+                        "quantisation stays)")
+    p.add_argument("--white-noise-um", type=float, default=None, metavar="SIGMA",
+                   help="white position noise of SIGMA um RMS, replacing [sensors] "
+                        "position_noise_m (on top of the paper's signal)")
+    p.add_argument("--pressure-noise-kpa", type=float, default=None, metavar="SIGMA",
+                   help="white noise of SIGMA kPa RMS on each pressure, replacing [sensors] "
+                        "pressure_noise_pa")
     p.add_argument("--json", metavar="FILE", help="write the metrics as JSON")
     p.add_argument("--plot", metavar="DIR", help="write PNGs: tracking, e1, estimates, u")
     p.set_defaults(func=run)
+
+
+def sensor_overrides(sensors: SensorParams, no_noise: bool, white_um: float | None,
+                     pressure_kpa: float | None) -> SensorParams:
+    """``[sensors]`` with the command line's noise options applied.
+
+    :raises ConfigError: a noise figure out of range (naming the option)."""
+    changes: dict[str, object] = {}
+    if no_noise:
+        changes.update(paper_noise=False, position_noise_m=0.0, pressure_noise_pa=0.0)
+    for opt, value, key, unit, top in (("--white-noise-um", white_um, "position_noise_m",
+                                        1e-6, 1000.0),
+                                       ("--pressure-noise-kpa", pressure_kpa,
+                                        "pressure_noise_pa", 1e3, 10000.0)):
+        if value is None:
+            continue
+        if not (math.isfinite(value) and 0.0 <= value <= top):
+            raise ConfigError(f"{opt} {value:g} is invalid; valid: 0 to {top:g} "
+                              f"{opt.rsplit('-', 1)[1]}")
+        changes[key] = value * unit
+    return sensors.replace(**changes) if changes else sensors
+
+
+def describe_sensors(s: SensorParams) -> str:
+    """One line: the noise and the LSBs."""
+    return (f"position {s.position_noise_m * 1e6:g} um RMS"
+            + (" + the paper's signal" if s.paper_noise else "")
+            + f", LSB {s.position_lsb_m * 1e9:g} nm; pressures {s.pressure_noise_pa / 1e3:g} "
+            f"kPa RMS, LSB {s.pressure_lsb_pa:g} Pa; seed {s.seed}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,20 +95,28 @@ def run(args: argparse.Namespace) -> int:
     # reads is a typo (e.g. [contoller]), refused as they refuse it
     check_known_tables(raw, args.config or "defaults")
     cfg = axis_config(raw, Path(args.config).parent if args.config else None, args.gains)
+    sensors = sensor_overrides(cfg.sensors, args.no_noise, args.white_noise_um,
+                               args.pressure_noise_kpa)
     t0 = time.perf_counter()
     res = simulate(args.controller, case=args.case, rate=args.rate, duration=args.duration,
-                   latency=args.latency_us * 1e-6, config=cfg,
-                   noise=PositionNoise(paper=not args.no_noise,
-                                       white_m=args.white_noise_um * 1e-6))
+                   latency=args.latency_us * 1e-6, config=cfg, sensors=sensors)
     wall = time.perf_counter() - t0
     m = res.metrics
+    white = sensors.position_noise_m > 0.0 or sensors.pressure_noise_pa > 0.0
+    quiet = simulate(args.controller, case=args.case, rate=args.rate, duration=args.duration,
+                     latency=args.latency_us * 1e-6, config=cfg,
+                     sensors=sensors.replace(position_noise_m=0.0, pressure_noise_pa=0.0)
+                     ) if white else res
+    m["u_noise_rms"] = u_noise_rms(res, quiet)
     print(f"{res.controller}  case {res.case}  {res.rate_hz:g} Hz  {res.duration_s:g} s  "
-          f"latency {args.latency_us:g} us  gains {args.gains}"
-          + (f"  white noise {args.white_noise_um:g} um" if args.white_noise_um else ""))
+          f"latency {args.latency_us:g} us  gains {args.gains}")
+    print(f"  sensors       {describe_sensors(sensors)}")
     for key in ("mean", "median", "rms", "max_abs", "rms_after_3s"):
         print(f"  {key:<13} {m[key]: .4e} m" if m[key] == m[key] else f"  {key:<13} -")
     print(f"  {'du_rms':<13} {m['du_rms']: .4e} V    after 1 s {m['du_rms_after_1s']: .4e} V    "
           f"saturated {100 * m['saturated_fraction']:.1f} %")
+    print(f"  {'u_noise_rms':<13} {m['u_noise_rms']: .4e} V    (u minus the same run's without "
+          "the white noise, after 1 s)")
     v = res.valve
     print(f"  valve         {v.spool_model}" + ("" if v.ideal else
           f" {v.natural_frequency_hz:g} Hz, zeta {v.damping:g} (equivalent delay "

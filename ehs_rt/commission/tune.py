@@ -44,7 +44,8 @@ from ehs_rt.axis.config import AxisConfig
 from ehs_rt.config import ConfigError
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.sim.batch import BatchSim, Corner
-from ehs_rt.sim.tracking import DEFAULT_DURATION, PositionNoise, Tracking
+from ehs_rt.physics.sensor import SensorParams
+from ehs_rt.sim.tracking import DEFAULT_DURATION, Tracking
 
 #: default study name in a storage
 STUDY = "ehs-rt-tune"
@@ -132,8 +133,12 @@ class Objective:
                                  self.scenarios[j].case])
         kw = dict(saturation_after_s=settings.saturation_after_s,
                   max_substep=settings.plant_substep_s)
-        noise = PositionNoise(white_m=settings.white_noise_m)
-        tracks = [Tracking(sc.case, duration=sc.duration, reference=sc.reference, noise=noise)
+        # today's search sensor: the paper's signal and [tune] white_noise_m alone, not
+        # quantised (scoring on the axis file's [sensors] is issue 19's item 4)
+        sensors = SensorParams(position_noise_m=settings.white_noise_m, pressure_noise_pa=0.0,
+                               position_lsb_m=0.0, pressure_lsb_pa=0.0)
+        tracks = [Tracking(sc.case, duration=sc.duration, reference=sc.reference,
+                           sensors=sensors)
                   for sc in self.scenarios]
         first = self.corners[:FIRST_PLANTS]
         self._nominal = [BatchSim(controller, axis.model, axis.model_valve, first, tr, **kw)

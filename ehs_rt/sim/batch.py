@@ -41,6 +41,7 @@ from ehs_rt.control.state import NB, NS, S_HAVE_X3, S_HAVE_Y, S_U
 from ehs_rt.control.gains import NG
 from ehs_rt.physics.params import (P_UMAX, DisturbanceParams, PlantParams, pack_disturbance,
                                    pack_params)
+from ehs_rt.physics.sensor import measure, pack_sensor, x3_per_pa
 from ehs_rt.physics.valve import ValveParams, pack_valve
 from ehs_rt.sim.loop import delay_split, hold_period, write_inputs
 from ehs_rt.sim.tracking import Tracking
@@ -64,11 +65,12 @@ class Corner:
 
 
 @njit(nogil=True)
-def run_batch(kind, block, T, x, spool, pparams, vparams, dist, max_substep, noise, x1d,
-              x1d_dot, group_start, delay_n, delay_r, candidate, n_candidates, k_sat, k_du,
-              stop_dead, du_dead, out):
+def run_batch(kind, block, T, x, spool, pparams, vparams, dist, max_substep, sensor, per_pa,
+              noise, x1d, x1d_dot, group_start, delay_n, delay_r, candidate, n_candidates,
+              k_sat, k_du, stop_dead, du_dead, out):
     """Run ``noise.shape[0]`` periods of every axis; accumulate the figures in ``out``
-    (n_axes, NM), zeroed by the caller except ``M_FINITE`` (1.0).
+    (n_axes, NM), zeroed by the caller except ``M_FINITE`` (1.0). ``sensor``, ``per_pa``
+    and ``noise`` (n_steps, NNOISE) are the sensors (:func:`ehs_rt.sim.loop.write_inputs`).
 
     Axes ``group_start[g] .. group_start[g + 1] - 1`` share the latency ``delay_n[g] T +
     delay_r[g]``; ``candidate[i]`` is axis i's gain set (0 .. n_candidates - 1). Saturation
@@ -91,7 +93,7 @@ def run_batch(kind, block, T, x, spool, pparams, vparams, dist, max_substep, noi
     n_dead = 0
     for k in range(n_steps):
         t = k * T
-        write_inputs(cstate, x, noise[k], x1d[k], x1d_dot[k])
+        write_inputs(cstate, x, noise[k], pparams, sensor, per_pa, x1d[k], x1d_dot[k])
         for i in range(na):
             if dead[candidate[i]]:
                 continue  # its figures stay as they were when it stopped
@@ -168,7 +170,7 @@ class BatchSim:
     :param model: the controllers' nominal plant; ``model_valve`` their nominal valve.
     :param corners: the true plants.
     :param tracking: the trajectory (the paper case's without ``reference``), horizon,
-        rate and position noise of every run, as :func:`ehs_rt.sim.run.simulate` takes them.
+        rate and sensors of every run, as :func:`ehs_rt.sim.run.simulate` takes them.
     :param saturation_after_s: [s] the saturated share counts from this time on.
     :param du_after_s: [s] the RMS of the command's change counts from this time on.
     :param max_substep: [s] the longest RK4 sub-step of the plants.
@@ -189,6 +191,8 @@ class BatchSim:
         self.duration = tracking.duration_s
         signals = tracking.signals()
         self.x1d, self.x1d_dot, self.noise = signals.x1d, signals.x1d_dot, signals.noise
+        self.sensor = pack_sensor(tracking.sensors)
+        self.per_pa = x3_per_pa(model)  # the nominal A / m, as the daemon computes x3
         rate = tracking.rate
         self.k_sat = int(math.ceil(saturation_after_s * rate - 1e-9))
         self.k_du = int(math.ceil(du_after_s * rate - 1e-9))
@@ -211,7 +215,9 @@ class BatchSim:
         :raises ConfigError: gains the controller refuses (e.g. an unstable observer)."""
         ctrl = make_controller(self.controller, n_axes=1, T=self.T, model=self.model,
                                gains=gains, valve=self.model_valve)
-        ctrl.reset(np.array([self.x1d[0] + self.noise[0]]), np.zeros(1))
+        x0 = np.array([self.x1d[0], 0.0, 0.0])
+        y0, x3_0 = measure(x0, self.noise[0], self._pparams[0], self.sensor, self.per_pa)
+        ctrl.reset(np.array([y0]), np.array([x3_0]))
         return ctrl.block[0].copy()
 
     def _arrays(self, rows: list[np.ndarray]):
@@ -248,8 +254,10 @@ class BatchSim:
         kind = 1 if self.controller == "pid" else 0
         n_du = max(self.noise.shape[0] - max(self.k_du, 1), 1)
         du_dead = du_max * du_max * n_du if math.isfinite(du_max) else math.inf
-        run_batch(kind, block, self.T, x, spool, pp, vp, dist, self.max_substep, self.noise,
-                  self.x1d, self.x1d_dot, starts, self.delay_n, self.delay_r, cand,
+        per_pa = np.full(x.shape[0], self.per_pa)
+        run_batch(kind, block, self.T, x, spool, pp, vp, dist, self.max_substep, self.sensor,
+                  per_pa, self.noise, self.x1d, self.x1d_dot, starts, self.delay_n,
+                  self.delay_r, cand,
                   len(rows), self.k_sat, self.k_du, stop_dead, du_dead, out)
         return out, cand, idx
 

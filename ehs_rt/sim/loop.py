@@ -1,5 +1,5 @@
-"""The offline closed loop: sampled controller, servo valve and RK4 plant, sensor noise,
-bus latency.
+"""The offline closed loop: sampled controller, servo valve and RK4 plant, sensors (noise,
+quantisation: :mod:`ehs_rt.physics.sensor`), bus latency.
 
 Latency D (the emulator models it the same way): the command computed from the samples at
 t_k becomes the spool's input at t_k + D and is held until t_{k+1} + D, so with
@@ -23,6 +23,7 @@ from ehs_rt.control.state import (NS, S_HAVE_X3, S_HAVE_Y, S_OMEGA1, S_OMEGA2, S
                                   S_X1DD_IN, S_X1H, S_X2H, S_X3_IN, S_X3H, S_XE1H, S_XE2H,
                                   S_Y_IN)
 from ehs_rt.physics.integrator import disturbances, n_substeps
+from ehs_rt.physics.sensor import measure
 from ehs_rt.physics.valve import XV, advance_valve
 
 # Channels of the record array (n_steps, n_axes, NREC), all at the sample times t_k
@@ -57,13 +58,14 @@ def _record(rec, k, x, spool, cstate, d):
 
 
 @njit
-def write_inputs(cstate, x, y_noise, x1d, x1d_dot):
-    """The controller's inputs of every axis at t_k: y = x1 + noise [m], x3 [m/s^2] (the
-    true values: every sample arrives), x1d [m], x1d' [m/s]."""
+def write_inputs(cstate, x, noise, pparams, sensor, per_pa, x1d, x1d_dot):
+    """The controller's inputs of every axis at t_k (every sample arrives): y [m] and x3
+    [m/s^2] as the sensors measure the true state ``x`` with the noise row ``noise``
+    (:func:`ehs_rt.physics.sensor.measure`: the packed true plants ``pparams``, the packed
+    sensor ``sensor``, each axis's nominal A / m ``per_pa``), x1d [m], x1d' [m/s]."""
     for i in range(x.shape[0]):
         s = cstate[i]
-        s[S_Y_IN] = x[i, 0] + y_noise
-        s[S_X3_IN] = x[i, 2]
+        s[S_Y_IN], s[S_X3_IN] = measure(x[i], noise, pparams[i], sensor, per_pa[i])
         s[S_X1D_IN] = x1d
         s[S_X1DD_IN] = x1d_dot
 
@@ -91,12 +93,13 @@ def hold_period(x, spool, hist, k, t, T, delay_n, delay_r, ua, pparams, vparams,
 
 
 @njit
-def run_loop(kind, block, T, x, spool, pparams, vparams, dist, max_substep, noise, x1d,
-             x1d_dot, delay_n, delay_r, rec):
+def run_loop(kind, block, T, x, spool, pparams, vparams, dist, max_substep, sensor, per_pa,
+             noise, x1d, x1d_dot, delay_n, delay_r, rec):
     """Run ``noise.shape[0]`` periods; writes ``rec`` (estimates as used at each t_k).
 
     ``x`` (n_axes, 3) and ``spool`` (n_axes, 2) are the plant's and valve's state
-    (:class:`ehs_rt.physics.plant.Plant`), ``vparams`` the packed valve."""
+    (:class:`ehs_rt.physics.plant.Plant`), ``vparams`` the packed valve, ``sensor``,
+    ``per_pa`` and ``noise`` (n_steps, NNOISE) the sensors (:func:`write_inputs`)."""
     n_steps = noise.shape[0]
     na = x.shape[0]
     hist = np.zeros((delay_n + 2, na))
@@ -109,7 +112,7 @@ def run_loop(kind, block, T, x, spool, pparams, vparams, dist, max_substep, nois
     L = delay_n + 2
     for k in range(n_steps):
         t = k * T
-        write_inputs(cstate, x, noise[k], x1d[k], x1d_dot[k])
+        write_inputs(cstate, x, noise[k], pparams, sensor, per_pa, x1d[k], x1d_dot[k])
         disturbances(x, t, pparams, dist, d)
         _record(rec, k, x, spool, cstate, d)
         control_step(kind, block)
@@ -120,8 +123,9 @@ def run_loop(kind, block, T, x, spool, pparams, vparams, dist, max_substep, nois
                     dist, max_substep)
 
 
-def run_loop_python(ctrl, plant, noise: np.ndarray, x1d: np.ndarray, x1d_dot: np.ndarray,
-                    latency: float, rec: np.ndarray) -> None:
+def run_loop_python(ctrl, plant, sensor: np.ndarray, per_pa: np.ndarray, noise: np.ndarray,
+                    x1d: np.ndarray, x1d_dot: np.ndarray, latency: float,
+                    rec: np.ndarray) -> None:
     """:func:`run_loop` written with ``ctrl.step_in_place`` and ``plant.advance`` (any
     backend)."""
     T = ctrl.T
@@ -134,7 +138,9 @@ def run_loop_python(ctrl, plant, noise: np.ndarray, x1d: np.ndarray, x1d_dot: np
     ctrl.have_x3_in.fill(1.0)
     for k in range(noise.shape[0]):
         t = k * T
-        np.add(plant.x[:, 0], noise[k], out=ctrl.y_in)
+        for i in range(na):
+            ctrl.y_in[i], ctrl.x3_in[i] = measure(plant.x[i], noise[k], plant.params[i],
+                                                  sensor, per_pa[i])
         d = plant.true_disturbances()
         rec[k, :, R_X1:R_X3 + 1] = plant.x
         rec[k, :, R_XE1], rec[k, :, R_XE2] = d[:, 0], d[:, 1]
@@ -144,7 +150,6 @@ def run_loop_python(ctrl, plant, noise: np.ndarray, x1d: np.ndarray, x1d_dot: np
                         (R_X3H, ctrl.x3_hat), (R_XE2H, ctrl.xe2_hat),
                         (R_OMEGA1, ctrl.omega1), (R_OMEGA2, ctrl.omega2)):
             rec[k, :, ch] = arr
-        ctrl.x3_in[:] = plant.x[:, 2]
         ctrl.x1d_in.fill(x1d[k])
         ctrl.x1d_dot_in.fill(x1d_dot[k])
         u = ctrl.step_in_place()

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ehs_rt.axis.config import AxisConfig, axis_config
 from ehs_rt.control import ControllerGains, paper_gains
+from ehs_rt.physics.sensor import PAPER_SENSOR
 from ehs_rt.sim.run import SimResult, simulate
 
 NAMES = ("cfvftc-adc", "cftc", "cfvftc-dc")  # the paper's table order
@@ -26,8 +27,9 @@ LATENCIES_MS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 
 
 def paper_axis() -> AxisConfig:
-    """The default axis with the paper's static valve (true and nominal)."""
-    return axis_config({"valve": {"spool_model": "ideal"}})
+    """The default axis with the paper's static valve (true and nominal) and its sensor
+    (the noise signal of section 4 alone, not quantised)."""
+    return axis_config({"valve": {"spool_model": "ideal"}, "sensors": dict(PAPER_SENSOR)})
 
 
 def latency_table(gains: ControllerGains, cases=(1, 2), latencies_ms=LATENCIES_MS,
