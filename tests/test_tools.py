@@ -12,9 +12,11 @@ suite did not run, unless the developer opted out with EHS_SKIP_VCAN=1 (said lou
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import stat
 import subprocess
+import sys
 import textwrap
 from pathlib import Path
 
@@ -147,3 +149,75 @@ def test_tools_soak_runs_the_host_suite_n_times_under_a_busy_loop_and_stops_it(t
     assert failed.returncode != 0 and "0 of 2 passed" in failed.stdout
     bad = _run(tree, "soak", "x")
     assert bad.returncode == 2 and "N = 'x' is invalid" in bad.stderr
+
+
+SAMPLE_TESTS = textwrap.dedent("""\
+    import pytest
+
+    def test_passes():
+        pass
+
+    def test_fails_on_purpose():
+        assert 1 == 2
+
+    @pytest.mark.slow
+    def test_slow_passes():
+        pass
+    """)
+
+FAKE_VCAN_VM = textwrap.dedent("""\
+    #!/usr/bin/env bash
+    # a stand-in micro-VM: boots, runs two vcan tests over ~3 s, reports like pytest -v
+    echo "tools/vcan-vm: booting kernel 6.1 under QEMU TCG" >&2
+    echo "vcan-vm guest: up after 0.5 s"
+    sleep 1.1; echo "tests/vcan/test_a.py::test_one PASSED [ 50%]"
+    sleep 1.1; echo "tests/vcan/test_a.py::test_two PASSED [100%]"
+    echo "============================== 2 passed in 3.0s ==============================="
+    echo "tools/vcan-vm: done in 3.2 s wall clock, exit code 0" >&2
+    """)
+
+
+def test_tools_test_ends_on_a_recap_that_names_the_failing_test(tmp_path):
+    """tools/test itself, with the real pytest on a short selection: a deliberately
+    failing host test fails the run and shows up by id in the recap, which is the last
+    thing printed (each suite with its counts and time); the vcan suite in a stand-in
+    micro-VM prints a progress line while it runs (every EHS_PROGRESS_S, 30 s by default)."""
+    tools = tmp_path / "tools"
+    tools.mkdir()
+    for name in ("test", "_venv.sh"):
+        shutil.copy2(ROOT / "tools" / name, tools / name)
+    pyproject = tmp_path / "pyproject.toml"
+    shutil.copy2(ROOT / "pyproject.toml", pyproject)
+    os.utime(pyproject, (0, 0))  # older than the venv's stamp: _venv.sh installs nothing
+    _executable(tools / "golden-spread", "#!/usr/bin/env bash\nexec python -m pytest -q "
+                                         "-p no:cacheprovider tests/test_sample.py -k test_passes\n")
+    _executable(tools / "vcan-vm", FAKE_VCAN_VM)
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "test_sample.py").write_text(SAMPLE_TESTS)
+    venv = tmp_path / "venv"  # the running interpreter, behind a venv's layout
+    (venv / "bin").mkdir(parents=True)
+    _executable(venv / "bin" / "python", f'#!/bin/sh\nexec "{sys.executable}" "$@"\n')
+    (venv / ".ehs-rt-installed").touch()
+    env = {k: v for k, v in os.environ.items() if k not in ("CI", "EHS_SKIP_VCAN")}
+    env.update(EHS_VENV=str(venv), EHS_PROGRESS_S="1")
+    res = subprocess.run(["bash", str(tools / "test"), "-p", "no:cacheprovider",
+                          "tests/test_sample.py"], cwd=tmp_path, env=env, text=True,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, timeout=120)
+    out = res.stdout
+    assert res.returncode == 1, out
+    lines = out.rstrip("\n").splitlines()
+    recap = lines[next(i for i, line in enumerate(lines) if line.startswith("== recap: ")):]
+    text = "\n".join(recap)
+    assert re.search(r"^   host suite +FAILED +0m\d\ds +1 failed, 1 passed, 1 deselected "
+                     r"\(exit 1\)$", text, re.M), text
+    assert "      failed: tests/test_sample.py::test_fails_on_purpose" in text
+    assert re.search(r"^   cpu-paths suite +passed +0m\d\ds +1 passed, 2 deselected$", text, re.M)
+    assert re.search(r"^   end-to-end suite +passed +0m\d\ds +1 passed, 2 deselected$", text, re.M)
+    assert re.search(r"^   vcan suite +passed +0m\d\ds +2 passed$", text, re.M), text
+    assert recap[-2] == "== tools/test: FAILED (host suite: FAILED)"
+    assert recap[-1] == "total: 5 passed, 1 failed, 0 skipped"
+    assert len(recap) == 8, recap  # nothing after the recap
+    progress = [line for line in lines if line.startswith("== vcan suite: running")]
+    assert progress and re.fullmatch(r"== vcan suite: running, 0m0\ds: \d passed, 0 failed "
+                                     r"so far", progress[0]), progress
+    assert (tmp_path / "artifacts" / "test" / "host.log").read_text().count("FAILED") >= 1
