@@ -111,18 +111,21 @@ def test_plant_behind_the_spool_matches_an_independent_ode_solution(offset, tol)
         np.testing.assert_allclose(got[:, j], ref[:, j], rtol=0, atol=rel * scale[j])
 
 
-def test_stroke_limit_holds_the_spool_at_its_stop():
+@pytest.mark.parametrize("sign", [1.0, -1.0], ids=["positive stop", "negative stop"])
+def test_stroke_limit_holds_the_spool_at_its_stop(sign):
+    """Both stops of the second-order spool (a model that kept only the positive one ran
+    the spool to -9 V here), and of the ideal valve."""
     v = ValveParams(stroke_limit_pct=60.0)  # 6 V of 10
     plant = Plant(valve=v)
     for _ in range(20):
-        plant.advance(1e-3, np.array([9.0]))
-        assert plant.spool[0, 0] <= 6.0
-    assert plant.spool[0, 0] == 6.0 and plant.spool[0, 1] == 0.0
-    plant.advance(1e-2, np.array([-2.0]))  # leaves the stop when the command turns
-    assert plant.spool[0, 0] == pytest.approx(-2.0, abs=0.05)
+        plant.advance(1e-3, np.array([sign * 9.0]))
+        assert abs(plant.spool[0, 0]) <= 6.0
+    assert plant.spool[0, 0] == sign * 6.0 and plant.spool[0, 1] == 0.0
+    plant.advance(1e-2, np.array([-sign * 2.0]))  # leaves the stop when the command turns
+    assert plant.spool[0, 0] == pytest.approx(-sign * 2.0, abs=0.05)
     ideal = Plant(valve=ValveParams(spool_model="ideal", stroke_limit_pct=60.0))
-    ideal.advance(1e-3, np.array([-9.0]))
-    assert ideal.spool[0, 0] == -6.0
+    ideal.advance(1e-3, np.array([sign * 9.0]))
+    assert ideal.spool[0, 0] == sign * 6.0
 
 
 def test_slew_limit_ramps_the_spool_at_its_speed():

@@ -231,6 +231,19 @@ def test_a_second_run_keeps_the_first_recording_byte_for_byte(tmp_path: Path) ->
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.1.npz", "run.2.npz", "run.npz"]
 
 
+def test_a_file_that_appeared_at_the_path_during_the_run_is_kept(tmp_path: Path) -> None:
+    """Another program (or a second run) wrote ``run.npz`` while this one recorded: the
+    end of the run moves it aside under the next free number, never replaces it."""
+    path = tmp_path / "run.npz"
+    rec = Recorder(path, COLS)
+    feed(rec, rows(300))
+    path.write_bytes(b"someone else's recording")
+    rec.close()
+    assert rec.complete and rec.kept == [(path, tmp_path / "run.1.npz")]
+    assert (tmp_path / "run.1.npz").read_bytes() == b"someone else's recording"
+    assert len(Recorder.load(path)["t"]) == 300
+
+
 def test_a_crash_part_is_kept_readable_and_unchanged(tmp_path: Path) -> None:
     path = tmp_path / "crash.csv"
     part = _killed_recording(path, after_s=0.5)

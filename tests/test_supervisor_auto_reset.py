@@ -106,6 +106,23 @@ def test_on_an_overrun_fault_waits_for_the_overruns_to_stop():
     assert sv.state == State.ACTIVE and sv.auto_resets == 1
 
 
+def test_on_an_e2e_fault_waits_for_the_bucket_to_drain_to_half_its_budget():
+    """The reject bucket trips E2E_BUDGET above its budget (20) and leaks one frame per
+    e2e_leak_cycles (100); the reset waits until it is at half the budget (10) or less:
+    ~1100 cycles here, not the ~100 it takes to fall back under the budget itself."""
+    sv = make(e2e_budget=20, e2e_leak_cycles=100)
+    k = to_active(sv)
+    sv.rejects(k, 21)
+    assert sv.state == State.FAULT and sv.fault == Fault.E2E_BUDGET
+    for i in range(1, 2000):
+        cycle(sv, k + i)
+        if sv.state != State.FAULT:
+            break
+    assert sv.state != State.FAULT and sv.auto_resets == 1
+    assert sv.reject_bucket <= 10.0
+    assert 1090 <= i <= 1100 + 20, i  # leak to 10 (~1099 cycles), then the reset's own
+
+
 def test_more_than_the_limit_in_a_minute_stays_latched_until_an_operator():
     sv = make(auto_reset_per_minute=2)
     k = to_active(sv)
