@@ -199,13 +199,18 @@ def load_toml(path: str | Path | None) -> dict[str, Any]:
 
 
 def check_sections(config: Mapping[str, Any], allowed: tuple[str, ...], source: str) -> None:
-    """Refuse top-level tables that no part of the program reads (typos like ``[plnat]``)."""
+    """Refuse top-level tables that no part of the program reads (typos like ``[plnat]``),
+    and a top-level key that is not a table (``loop = 5``)."""
     unknown = sorted(set(config) - set(allowed))
     if unknown:
         raise ConfigError(
             f"{source}: unknown table [{unknown[0]}]; valid tables: "
             + ", ".join(f"[{a}]" for a in allowed)
         )
+    for name, value in config.items():
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{source}: [{name}] must be a table, got {name} = "
+                              f"{_short(value)}; valid: a [{name}] header and its keys")
 
 
 def known_tables() -> tuple[str, ...]:

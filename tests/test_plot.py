@@ -134,3 +134,60 @@ def test_u_figure_draws_the_spool_position_the_valve_reported(tmp_path):
     a = next(p for p in with_spool if p.name == "u.png").read_bytes()
     b = next(p for p in without if p.name == "u.png").read_bytes()
     assert a != b
+
+
+def _read_only(folder: Path) -> str:
+    """Make ``folder`` unwritable for this process; how, or '' when it cannot be done."""
+    import os
+    import subprocess
+
+    if os.geteuid() != 0:
+        folder.chmod(0o555)
+        return "chmod"
+    # root writes through any mode: the immutable attribute stops root too (ext4, xfs)
+    res = subprocess.run(["chattr", "+i", str(folder)], capture_output=True)
+    return "chattr" if res.returncode == 0 else ""
+
+
+def _writable_again(folder: Path, how: str) -> None:
+    import subprocess
+
+    if how == "chattr":
+        subprocess.run(["chattr", "-i", str(folder)], check=True)
+    elif how == "chmod":
+        folder.chmod(0o755)
+
+
+def test_out_into_a_folder_that_cannot_be_written_exits_2_with_one_line(tmp_path, capsys,
+                                                                         monkeypatch):
+    """A read-only folder (or one under it), and a file in the way: one line naming the
+    folder and why, exit 2, nothing written. Where this process cannot make a folder
+    read-only (root on a filesystem without the immutable attribute) the folder's write
+    is made to fail as the kernel fails it (EACCES)."""
+    import errno
+    import tempfile
+
+    path = tmp_path / "run.npz"
+    recording(path, ("t", "x1d", "y", "u"), n=50)
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    how = _read_only(ro)
+    if not how:
+        def denied(*args, **kwargs):
+            raise PermissionError(errno.EACCES, "Permission denied")
+        monkeypatch.setattr(tempfile, "TemporaryFile", denied)
+    try:
+        for out in (ro, ro / "figs"):
+            code, _, err = run_plot(capsys, str(path), "--out", str(out))
+            assert code == 2, err
+            assert err.count("\n") == 1 and "Traceback" not in err, err
+            assert err.startswith(f"ehs-rt plot: error: --out {str(out)!r} cannot take the "
+                                  "figures: "), err
+            assert ("Permission denied" in err or "Operation not permitted" in err), err
+            assert "valid: a folder you can write to" in err
+        assert list(ro.iterdir()) == []
+    finally:
+        _writable_again(ro, how)
+    (tmp_path / "a_file").write_text("")
+    code, _, err = run_plot(capsys, str(path), "--out", str(tmp_path / "a_file" / "figs"))
+    assert code == 2 and "Not a directory" in err and err.count("\n") == 1, err

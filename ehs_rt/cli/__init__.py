@@ -34,6 +34,10 @@ COMMANDS = {
 EPILOG = """\
 exit codes: 0 success, 1 a run that completed but failed its goal (e.g. it ended in FAULT),
 2 bad input (usage, configuration, missing file or interface), 130 interrupted.
+axis files (--config): one TOML serves every program; each refuses a table no program
+reads and a top-level key that is not a table, and checks every key and value of the
+tables it reads (its --config help lists them); the keys of the other programs' tables
+are checked by those programs (ehs-rt sim leaves [loop] to ehs-rt run and demo).
 'ehs-rt COMMAND --help' describes each command, with examples."""
 
 #: Sphinx roles (:func:`x`, :class:`~a.b.C`) in the docstrings that --help shows

@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ehs_rt.config import ConfigError
 from ehs_rt.plotstyle import hist_panel, legend_outside
 from ehs_rt.runtime.events import STALL_BLAME_S, stalls_from_recording
 from ehs_rt.runtime.recorder import Recorder, RecordingError
@@ -355,11 +356,33 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def writable_folder(out: Path, what: str = "--out") -> Path:
+    """``out``, created, once a file can be written into it.
+
+    :raises ConfigError: one line naming the folder and why it cannot take the figures.
+    """
+    import tempfile
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{what} {str(out)!r} cannot take the figures: "
+                          f"{exc.strerror or exc}; valid: a folder you can write to") from None
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     path = Path(args.file)
     data = Recorder.load(path)
     out = Path(args.out) if args.out else path.with_name(path.name.split(".")[0] + "_plots")
-    written, skipped = plot_recording(data, out)
+    writable_folder(out, "--out" if args.out else "the output folder")
+    try:
+        written, skipped = plot_recording(data, out)
+    except OSError as exc:  # the folder filled up or changed under us
+        raise ConfigError(f"writing the figures into {str(out)!r} failed: "
+                          f"{exc.strerror or exc}") from None
     for f in written:
         print(f"wrote {f}")
     for s in skipped:

@@ -34,7 +34,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="simulated seconds (default 20 for case 1, 10 for case 2)")
     p.add_argument("--config", metavar="FILE",
-                   help="TOML with [plant] [valve] [model] [disturbance] [trajectory] [controller]")
+                   help="TOML with [plant] [valve] [model] [disturbance] [trajectory] "
+                   "[controller], each key checked; the other programs' tables are named "
+                   "and left to them (ehs-rt --help)")
     p.add_argument("--latency-us", type=float, default=0.0, metavar="D",
                    help="the command of the samples at t_k acts at t_k + D (default 0)")
     p.add_argument("--gains", choices=("default", "paper"), default="default",

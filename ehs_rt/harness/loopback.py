@@ -31,7 +31,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from ehs_rt.config import ConfigError, load_toml
+from ehs_rt.config import ConfigError, check_known_tables, load_toml
 from ehs_rt.runtime.daemon import ControlSetup, build_loop, control_setup, expected_frames, summary
 from ehs_rt.runtime.loop import CODEC_NEEDS, COLUMNS, ControlLoop, LoopResult
 from ehs_rt.runtime.settings import settings_from_dict
@@ -241,6 +241,7 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
     if opts.mode not in ("realtime", "lockstep"):
         raise ConfigError(f"emulator mode {opts.mode!r} is invalid; valid: 'realtime', 'lockstep'")
     raw = dict(opts.config) if opts.config is not None else load_toml(opts.config_path)
+    check_known_tables(raw, str(opts.config_path or "config"))  # its shape, before any read
     overrides = dict(opts.loop_overrides or {})
     if opts.rate_hz is not None:
         overrides["rate_hz"] = float(opts.rate_hz)
