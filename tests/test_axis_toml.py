@@ -22,7 +22,7 @@ def _generator():
 
 def test_example_is_in_sync_with_the_dataclasses():
     assert EXAMPLE.read_text() == _generator().render(), (
-        "examples/axis.toml is stale: python tools/axis_toml.py > examples/axis.toml")
+        "examples/axis.toml is stale: python tools/axis_toml.py examples/axis.toml")
 
 
 def test_every_table_and_key_is_in_the_example():

@@ -1,6 +1,6 @@
 """Write ``examples/axis.toml``: every key of every table, generated from the dataclasses.
 
-    python tools/axis_toml.py > examples/axis.toml
+    python tools/axis_toml.py examples/axis.toml
 
 The tables are found, not listed: the generator runs the loaders of every program that
 reads an axis file (the daemon's settings, the control core's axis configuration, the
@@ -21,6 +21,7 @@ import json
 import sys
 import textwrap
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 from ehs_rt import config as config_mod
@@ -29,7 +30,7 @@ HEADER = """\
 # ehs-rt axis configuration: every table of every program that reads an axis file
 # (ehs-rt sim / run / demo, ehs-plant), every key with its default, unit and valid range.
 # Every key and every table is optional. Generated from the configuration dataclasses:
-#   python tools/axis_toml.py > examples/axis.toml
+#   python tools/axis_toml.py examples/axis.toml
 #
 #   ehs-rt sim --config examples/axis.toml --controller cfvftc-adc --latency-us 400
 """
@@ -238,8 +239,19 @@ def render() -> str:
     return "\n".join(out).rstrip("\n") + "\n"
 
 
-def main() -> int:
-    sys.stdout.write(render())
+def main(argv: list[str] | None = None) -> int:
+    """Print the file, or with a path write it there once it is whole (a shell redirect
+    would empty the file before a failed render)."""
+    argv = sys.argv[1:] if argv is None else argv
+    text = render()
+    if not argv:
+        sys.stdout.write(text)
+        return 0
+    target = Path(argv[0])
+    tmp = target.with_name(target.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(target)
+    print(f"wrote {target}")
     return 0
 
 
