@@ -20,6 +20,7 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import math
@@ -69,6 +70,26 @@ def _aligned_x1(data: Mapping[str, np.ndarray], trace: np.ndarray) -> np.ndarray
     m = min(n, trace.shape[0])
     x1[:m] = trace[:m, 1]
     return x1
+
+
+def _add_true_state(path: Path, data: Mapping[str, np.ndarray]) -> None:
+    """Rewrite the finished recording ``path`` with the emulator's true state (x1, x2,
+    x3_true) as columns of their own, through a temporary file that is renamed (on a
+    failure the recording stays as the loop wrote it)."""
+    from ehs_rt.runtime.recfiles import format_of, load_recording, write_csv
+
+    columns = load_recording(path)
+    columns.update({k: data[k] for k in ("x1", "x2", "x3_true")})
+    tmp = path.with_name(path.name + ".tmp" + path.suffix)
+    try:
+        if format_of(path) == ".npz":
+            np.savez(tmp, **columns)
+        else:
+            write_csv(tmp, list(columns), columns)
+        os.replace(tmp, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
 
 
 def _true_error(data: Mapping[str, np.ndarray], x1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -343,6 +364,8 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
         for name, col in (("x2", 2), ("x3_true", 3)):
             data[name] = np.full(n, np.nan)
             data[name][:m] = trace[:m, col]
+        if opts.record_path is not None and recorder.saved_path == Path(opts.record_path):
+            _add_true_state(Path(opts.record_path), data)
     d = summary(result, loop, {"recording": recorder.summary()})
     d["measured"] = {k: d[k] for k in ("rms", "max_abs", "rms_after_3s")}
     if x1 is not None:  # the emulator's true position (else the LVDT's figures stay)
