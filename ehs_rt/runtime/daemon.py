@@ -36,6 +36,17 @@ log = logging.getLogger("ehs_rt.daemon")
 
 #: frames the controller node consumes (kernel receive filters on socketcan)
 RECEIVE_MESSAGES = ("LVDT_Position", "Pressure", "Valve_Status", "EStop", "Setpoint")
+#: ``ehs-rt run`` gives up (exit :data:`EXIT_NO_ANSWER`) when, this long after its first
+#: cycle [s of wall clock, at least :data:`NO_ANSWER_PERIODS` periods], the loop is still
+#: in INIT and a node it waits for has sent no valid frame
+NO_ANSWER_S = 3.0
+NO_ANSWER_PERIODS = 50
+#: the exit code of a run no node answered (the bus or the nodes are not there: an error
+#: of the set-up, as a missing interface is)
+EXIT_NO_ANSWER = 2
+#: the nodes the loop waits for before READY: (name, the message it sends)
+AWAITED_NODES = (("LVDT node", "LVDT_Position"), ("pressure node", "Pressure"),
+                 ("valve node", "Valve_Status"))
 
 
 @dataclass(frozen=True)
@@ -100,9 +111,14 @@ class Reporter(threading.Thread):
     a stall longer than the valve's command watchdog, the reject bucket over half its
     budget, bus errors. Reads the loop's counters; never touches the bus."""
 
-    def __init__(self, loop: ControlLoop, out: Callable[[str], None] | None = None) -> None:
+    def __init__(self, loop: ControlLoop, out: Callable[[str], None] | None = None,
+                 give_up_s: float | None = None) -> None:
         super().__init__(name="ehs-reporter", daemon=True)
         self.loop = loop
+        #: stop the loop when it is still in INIT this long [s] after its first cycle with
+        #: a node it waits for silent (None: wait for ever); :attr:`silent` names them
+        self.give_up_s = give_up_s
+        self.silent: list[str] = []
         self.out = out or (lambda line: print(line, file=sys.stderr, flush=True))
         self._halt = threading.Event()
         self.lines = 0
@@ -122,8 +138,19 @@ class Reporter(threading.Thread):
         last_state = sv.state
         next_stats = time.monotonic() + lp.stats_interval_s
         blocked = sv.start_blocked
+        give_up_at = None
         while not self._halt.wait(0.05):
             now = time.monotonic()
+            if self.give_up_s is not None:
+                if give_up_at is None and self.loop.cycles:
+                    give_up_at = now + self.give_up_s
+                if sv.state != State.INIT:
+                    self.give_up_s = None  # it got going: never give up later
+                elif give_up_at is not None and now >= give_up_at:
+                    self.give_up_s = None
+                    self.silent = silent_nodes(self.loop)
+                    if self.silent:
+                        self.loop.stop()
             self._events()
             state = sv.state
             if blocked and not sv.start_blocked:
@@ -190,6 +217,24 @@ class Reporter(threading.Thread):
             return (f"bus errors: {loop.port.tx_errors} send, {loop.port.rx_errors} receive (ENOBUFS "
                     f"or interface down?)")
         return ""
+
+
+def silent_nodes(loop: ControlLoop) -> list[str]:
+    """The nodes the loop waits for that have sent no valid frame yet, each as "the LVDT
+    node (LVDT_Position 0x190: nothing received)" or with the count of its rejected
+    frames (the valve node only with ``[safety] require_valve_status``)."""
+    out = []
+    for name, message in AWAITED_NODES:
+        if message == "Valve_Status" and not loop.sv.safety.require_valve_status:
+            continue
+        st = loop.validator.stats(message)
+        if st["accepted"]:
+            continue
+        rejected = sum(st["rejects"].values())
+        what = f"{rejected} frames rejected" if rejected else "no valid frame"
+        out.append(f"the {name} ({message} 0x{loop.validator.codec(message).frame_id:03X}: "
+                   f"{what})")
+    return out
 
 
 def latch_text(sv: Any) -> str:
@@ -419,7 +464,8 @@ def run_daemon(args: Any) -> int:
                       "or not ([safety] start_disabled_after_crash = false starts by itself)",
                       file=sys.stderr, flush=True)
             on_exit.callback(install_signals(loop))
-            reporter = Reporter(loop)
+            give_up = max(NO_ANSWER_S, NO_ANSWER_PERIODS * settings.loop.wall_period_ns * 1e-9)
+            reporter = Reporter(loop, give_up_s=give_up)
             try:
                 for line in apply_rt(rt):
                     print(f"rt: {line}", file=sys.stderr)
@@ -451,6 +497,12 @@ def run_daemon(args: Any) -> int:
         for what in lost:
             print(f"ehs-rt run: incomplete output: {what}", file=sys.stderr)
         marker.clear()  # a clean end: the next start is a normal one
+        if reporter.silent:
+            where = " ".join(str(iface.get(k)) for k in ("interface", "channel") if iface.get(k))
+            print(f"ehs-rt run: error: no answer on {where} in {give_up:g} s from "
+                  f"{', '.join(reporter.silent)}: is the rig (or ehs-plant) on this bus and "
+                  "running?", file=sys.stderr, flush=True)
+            return EXIT_NO_ANSWER
         return (1 if result.state == State.FAULT else 0) | (EXIT_OUTPUT_LOST if lost else 0)
 
 
