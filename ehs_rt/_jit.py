@@ -22,7 +22,7 @@ try:
     HAVE_NUMBA = True
     NUMBA_ERROR = ""
 except ImportError as exc:  # pragma: no cover - exercised in a subprocess test
-    _numba = None
+    _numba = None  # type: ignore[assignment]
     HAVE_NUMBA = False
     NUMBA_ERROR = str(exc)
     log.warning("numba not available (%s): using the pure-numpy/Python path", exc)

@@ -247,6 +247,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"goal p99 <= 100 us at 1 kHz: {'met' if goal else 'NOT met'}")
     if args.json:
         Path(args.json).write_text(json.dumps(
-            {"mode": args.mode, "spool": args.spool, "driver": args.driver, "rate_hz": args.rate, "work_us": w, "work_cpu_us": c, "rt": state, "steal_fraction": steal,
+            {"mode": args.mode, "spool": args.spool, "driver": args.driver, "rate_hz": args.rate,
+             "work_us": w, "work_cpu_us": c, "rt": state, "steal_fraction": steal,
              "missing_sensor_frames": missing, "stats": emu.stats.as_dict()}, indent=2) + "\n")
     return 0

@@ -58,7 +58,9 @@ class ValveConfig(ValveParams):
     watchdog_reaction: str = param("fault_disabled", choices=("fault_disabled", "fault_hold"))
     status_period_s: float = param(0.01, "s", gt=0, doc="Valve_Status period (100 Hz)")
     deviation_limit_pct: float = param(10.0, "%", gt=0, doc="spool monitor: |setpoint - actual| limit")
-    deviation_time_s: float = param(0.03, "s", ge=0, doc="spool monitor: time over the limit -> SPOOL_STUCK; 0 = off (30 ms: the CiA 408 DelayTime default)")
+    deviation_time_s: float = param(0.03, "s", ge=0,
+                                    doc="spool monitor: time over the limit -> SPOOL_STUCK; "
+                                        "0 = off (30 ms: the CiA 408 DelayTime default)")
     counter_check: bool = param(True, doc="reject a Valve_Command that repeats the last counter")
 
 

@@ -32,7 +32,6 @@ from ehs_rt.can import Reject, load_codecs
 from ehs_rt.config import ConfigError
 from ehs_rt.physics import DisturbanceParams, Plant, PlantParams
 from firmware_sim.config import EmulatorConfig
-from firmware_sim.dsm import DeviceState
 from firmware_sim.faults import Fault, NodeFaults, split_faults
 from firmware_sim.frames import tx_frame
 from firmware_sim.hydraulics import Hydraulics
@@ -132,7 +131,8 @@ class Emulator:
         st, cm = self._c_status, self._c_cmd
         self._i_state, self._i_spool = st.index("DeviceState"), st.index("SpoolActual")
         self._i_fault, self._i_rej = st.index("FaultCode"), st.index("CommandRejects")
-        self._i_cw, self._i_sp, self._i_hold = cm.index("ControlWord"), cm.index("SpoolSetpoint"), cm.index("HoldSetpoint")
+        self._i_cw, self._i_sp = cm.index("ControlWord"), cm.index("SpoolSetpoint")
+        self._i_hold = cm.index("HoldSetpoint")
         self._i_estop = self._c_estop.index("Command")
 
         # time keeping

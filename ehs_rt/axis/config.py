@@ -57,7 +57,7 @@ def controller_gains(config: Mapping[str, Any], model_valve: ValveParams,
     else:  # derived from the nominal valve and the latency the file assumes (if it is valid)
         lat = ctrl_t.get("latency")
         ok = isinstance(lat, (int, float)) and not isinstance(lat, bool) and 0 <= lat < 0.1
-        base = design_gains(model_valve, float(lat) if ok else None)
+        base = design_gains(model_valve, float(lat) if ok and lat is not None else None)
     merged = {**{k: getattr(base, k) for k in base.__dataclass_fields__}, **ctrl_t}
     return from_table(ControllerGains, merged, "controller")
 

@@ -102,7 +102,7 @@ def measure(dbc: str | None = None, number: int = 20000, repeat: int = 7,
         rows.append(row)
 
     def med(key: str) -> float:
-        return statistics.median(r[key] for r in rows)
+        return float(statistics.median(float(r[key]) for r in rows))  # type: ignore[arg-type]
 
     # the receive path of a sensor frame in the loop: FrameValidator.feed in SYNC mode
     v = FrameValidator(codecs, {"LVDT_Position": 1e-3})

@@ -93,7 +93,7 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = N
                 one(k, t)
                 k += 1
             st = loop.stats
-            res = {}
+            res: dict[str, Any] = {}
             for name in ("cycle_us", "compute_us", "s2c_us", "rx_wait_us", "wake_late_us"):
                 h = st.hist[name]
                 p50, p99 = h.percentiles((50.0, 99.0))

@@ -99,7 +99,7 @@ def resolve_config(interface: str | None = None, channel: str | None = None,
     except can.CanInterfaceNotImplementedError as exc:
         if "Unknown interface type \"None\"" not in str(exc):
             raise BusOpenError(_unknown_interface(given.get("interface"), exc)) from None
-        cfg = {}
+        cfg = {}  # type: ignore[assignment]  # nothing configured: said below
     except (ValueError, TypeError) as exc:
         raise BusOpenError(f"invalid python-can configuration: {exc}") from None
     if cfg.get("interface") is None:

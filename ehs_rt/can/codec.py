@@ -34,7 +34,6 @@ import can
 import cantools
 
 from ehs_rt.can.crc import PROTECTED_BYTES, e2e_crc, field_table, id_constant
-from ehs_rt.can.reject import Reject
 from ehs_rt.config import ConfigError
 
 _REPO_DBC = Path(__file__).resolve().parents[2] / "dbc" / "ehs.dbc"
@@ -196,7 +195,7 @@ def _layout(name: str, length: int, specs: Sequence[SignalSpec]) -> list[_Slot]:
                 owner[b] = slot
             continue
         # a bit field: share a field with the bit fields in the same bytes
-        shared = {id(owner[b]): owner[b] for b in range(first, last + 1) if owner[b] is not None}
+        shared = {id(o): o for o in (owner[b] for b in range(first, last + 1)) if o is not None}
         if any(sl.aligned for sl in shared.values()):
             raise DbcError(f"{name}.{s.name} overlaps a byte-aligned signal")
         if len(shared) > 1:
@@ -406,6 +405,7 @@ class Codec:
             for n, sl in enumerate(self._slots):
                 if sl is not crc_slot and sl.offset < PROTECTED_BYTES:
                     terms += _crc_terms(sl, f"f{n}")
+            assert crc_slot is not None  # e2e: the DBC has a CRC signal
             ub += [f"    if {' ^ '.join(terms)} != f{self._slots.index(crc_slot)}:",
                    "        return 2"]
         raws: dict[int, str] = {}

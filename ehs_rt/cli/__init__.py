@@ -31,6 +31,25 @@ COMMANDS = {
 }
 
 
+#: subcommand -> the extra it needs whatever its flags (every ``--plot`` needs "plot")
+COMMAND_EXTRAS = {"identify": "commission", "tune": "commission", "plot": "plot",
+                  "reproduce": "plot"}
+
+
+def require_extras(args: argparse.Namespace) -> None:
+    """A command that needs an extra this install lacks stops here, before any work, with
+    one line naming the extra (:mod:`ehs_rt.extras`)."""
+    from ehs_rt import extras
+
+    extra = COMMAND_EXTRAS.get(args.command)
+    if args.command == "reproduce" and getattr(args, "no_figures", False):
+        extra = None
+    if extra is not None:
+        extras.require(extra, f"ehs-rt {args.command}")
+    if getattr(args, "plot", None):
+        extras.require("plot", f"ehs-rt {args.command} --plot")
+
+
 EPILOG = """\
 exit codes: 0 success, 1 a run that completed but failed its goal (e.g. it ended in FAULT),
 2 bad input (usage, configuration, missing file or interface), 130 interrupted.
@@ -91,9 +110,20 @@ def main(argv: list[str] | None = None) -> int:
         format="%(levelname)s %(name)s: %(message)s",
     )
     try:
+        require_extras(args)
         return int(args.func(args) or 0)
     except (ConfigError, UsageError, FileNotFoundError) as exc:
         print(f"ehs-rt {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:  # a path the early check does not know of
+        from ehs_rt import extras
+
+        extra = extras.extra_of(exc.name or "")
+        if extra is None:
+            raise
+        print(f"ehs-rt {args.command}: error: "
+              f"{extras.message(f'ehs-rt {args.command}', exc.name or '', extra)}",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"ehs-rt {args.command}: interrupted", file=sys.stderr)

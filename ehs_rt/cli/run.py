@@ -31,7 +31,8 @@ false starts by itself.
 
 exit codes: 0 stopped while not in FAULT (recovered faults are listed), 1 stopped while in
 FAULT, 2 bad input (flag, config, DBC, interface, output path) or no answer (3 s after
-the first cycle still in INIT with a node silent: one line names it), 4 stopped cleanly but the recording, candump log or --json could
+the first cycle still in INIT with a node silent: one line names it), 4 stopped cleanly
+but the recording, candump log or --json could
 not be written in full (disk full, unwritable: the summary and the warning say which),
 5 = 1 and 4 (stopped in FAULT, output incomplete), 130 interrupted before the loop started.
 """

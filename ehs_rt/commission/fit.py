@@ -140,7 +140,7 @@ class _ValvePart:
         w = (smp.ok[:-1] * smp.ok[1:])
         w[: self.burn] = 0.0
         xm = np.zeros(self.u.size)
-        best = (math.inf, None)
+        best: tuple[float, Any] = (math.inf, None)
         for lat in GRID_LATENCY_S:
             for fw in GRID_WN:
                 for zeta in GRID_ZETA:
@@ -298,7 +298,8 @@ class _MechanicsPart:
         model_y, _ = self._project(th[0], th[1])
         return (model_y - self.smp.y) * self.w / self.sigma_y
 
-    def output_error(self, start: dict[str, float]) -> tuple[dict[str, float], dict[str, float], dict[str, Any], np.ndarray]:
+    def output_error(self, start: dict[str, float]
+                     ) -> tuple[dict[str, float], dict[str, float], dict[str, Any], np.ndarray]:
         from scipy.optimize import least_squares
 
         th0 = np.array([start["m"], max(start["B"], 1e-3)])

@@ -234,9 +234,10 @@ class Objective:
         if not self._rest:
             return first
         rest = self._run(self._rest, gains, stop_dead, threads)
-        return Evaluation(*(np.vstack((getattr(first, k), getattr(rest, k)))
-                            for k in ("rms", "du", "smooth", "progress")),
-                          first.sims + rest.sims, first.error or rest.error)
+        rms, du, smooth, progress = (np.vstack((getattr(first, k), getattr(rest, k)))
+                                     for k in ("rms", "du", "smooth", "progress"))
+        return Evaluation(rms, du, smooth, progress, first.sims + rest.sims,
+                          first.error or rest.error)
 
     def score(self, ev: Evaluation) -> float:
         """The objective's value of a complete evaluation (:data:`INFEASIBLE` if it is not
@@ -488,7 +489,7 @@ def run_study(objective: Objective, url: str, study_name: str = STUDY,
     t0 = time.perf_counter()
     deadline = time.time() + (s.timeout_s if s.timeout_s > 0 else 1e9)
     n_before = _finished(study)
-    ctx = multiprocessing.get_context(
+    ctx: Any = multiprocessing.get_context(
         "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
     sims = ctx.Value("d", 0.0)
     trials = _Trials(objective, study, sims)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from functools import partial
+from typing import Any, Callable
 
 import numpy as np
 
@@ -105,7 +106,8 @@ class Controller:
         self.x1d_in, self.x1d_dot_in = col((slice(None), S_X1D_IN)), col((slice(None), S_X1DD_IN))
         self.have_y_in, self.have_x3_in = col((slice(None), S_HAVE_Y)), col((slice(None), S_HAVE_X3))
         self.have_y_in[:] = self.have_x3_in[:] = 1.0
-        self.x1_hat, self.x2_hat, self.xe1_hat = col((slice(None), S_X1H)), col((slice(None), S_X2H)), col((slice(None), S_XE1H))
+        self.x1_hat, self.x2_hat = col((slice(None), S_X1H)), col((slice(None), S_X2H))
+        self.xe1_hat = col((slice(None), S_XE1H))
         self.x3_hat, self.xe2_hat = col((slice(None), S_X3H)), col((slice(None), S_XE2H))
         self.alpha1, self.alpha2 = col((slice(None), S_ALPHA1)), col((slice(None), S_ALPHA2))
         self.alpha1_f, self.alpha2_f = col((slice(None), S_A1F)), col((slice(None), S_A2F))
@@ -118,6 +120,7 @@ class Controller:
         #: 1.0: the next steps send no command (skipped deadlines): the valve keeps the last
         self.hold_in = col((slice(None), S_HOLD))
         self._true = np.ones(n_axes, dtype=np.bool_)
+        self._run: Callable[[], Any]
         if backend == "numba":
             kernel = pid_step if self._kind == KIND_PID else cf_step
             self._run = partial(_entry_point(kernel, (self.block.copy(),)), self.block)

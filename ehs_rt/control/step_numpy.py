@@ -28,6 +28,7 @@ branches on them in Python. Have flags are 0.0 or 1.0.
 from __future__ import annotations
 
 import math
+from typing import Any, Callable
 
 import numpy as np
 
@@ -186,6 +187,8 @@ class NumpyStep:
         self.law_scr = np.zeros((n, LAW_OUT.stop - LAW_OUT.start))
         self.obs_scr = np.zeros((n, OBS_OUT.stop - OBS_OUT.start))
         self.law_out, self.obs_out = b[:, LAW_OUT], b[:, OBS_OUT]
+        self.law_args: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
+        self.law_prod: Callable[..., Any]
         if n == 1:
             self.law_args = ((b[0, LAW_IN], self.law[0][0], self.law_scr[0]),
                              (b[0, LAW_IN], self.law[1][0], self.law_scr[0]))

@@ -27,7 +27,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence, cast
 
 import numpy as np
 
@@ -256,13 +256,14 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
     settings = settings_from_dict(raw, str(opts.config_path or "config"), overrides)
     base = Path(opts.config_path).parent if opts.config_path else None
     by_name = isinstance(opts.controller, str)
-    setup = control_setup(settings, opts.controller if by_name else "custom", case=opts.case,
+    name = opts.controller if isinstance(opts.controller, str) else "custom"
+    setup = control_setup(settings, name, case=opts.case,
                           gains=opts.gains, base_dir=base,
                           setpoints=False)  # no supervisor here: a setpoint file runs a case
     if opts.reference is not None:
         setup = dataclasses.replace(setup, reference=opts.reference,
                                     reference_name=getattr(opts.reference, "kind", "custom"))
-    ctrl = None if by_name else opts.controller(setup, settings)
+    ctrl = None if isinstance(opts.controller, str) else opts.controller(setup, settings)
     lp = settings.loop
 
     n_cycles = int(round(duration_s * lp.rate_hz))
@@ -274,7 +275,8 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
     emu_cfg = load_emulator_config(raw, **emu_overrides)
     # the emulator's spool is the axis's true valve (the ideal one for --gains paper)
     emu_cfg = emu_cfg.replace(valve=dataclasses.replace(emu_cfg.valve,
-                                                        **setup.axis.valve.as_dict()))
+                                                        **cast(dict[str, Any],
+                                                               setup.axis.valve.as_dict())))
     plant, disturbance = load_plant_config(raw)
     parsed = [parse_fault(f) if isinstance(f, str) else f for f in opts.faults]
     codecs = load_codecs(opts.dbc, CODEC_NEEDS, "the controller")
@@ -300,7 +302,8 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
     if opts.clock is not None:
         now_s = lambda: opts.clock.monotonic_ns() * 1e-9  # noqa: E731
     loop_bus = SynchronousEmulatorBus(bus, emu, now_s) if opts.synchronous else bus
-    hook = None if opts.on_cycle is None else (lambda lp: opts.on_cycle(lp, emu))
+    on_cycle = opts.on_cycle
+    hook = None if on_cycle is None else (lambda lp: on_cycle(lp, emu))
     loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder,
                       controller=ctrl, clock=opts.clock)
     loop.on_cycle = hook
@@ -348,7 +351,7 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
         d.update(_metrics(*_true_error(data, x1)))
     d["e1_source"] = "true x1 (emulator)" if x1 is not None else "measured y (LVDT)"
     d.update({
-        "controller": opts.controller if by_name else ctrl.name,
+        "controller": name if by_name else getattr(ctrl, "name", name),
         "case": opts.case if setup.reference_name.startswith("paper") else setup.reference_name,
         "reference": setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,
         "time_scale": lp.time_scale, "emulator_mode": opts.mode,

@@ -73,12 +73,13 @@ def control_setup(settings: DaemonSettings, controller: str = "cfvftc-adc",
     raw, follow = split_setpoint_trajectory(settings.raw)
     axis = axis_config(raw, base_dir, gains)
     lp = settings.loop
+    ref: Any
     if follow and not setpoints:
         ref, name = paper_reference(case or 1), (f"paper case {case or 1} (the file's "
                                                   "[trajectory] follows Setpoint frames, "
                                                   "which no supervisor sends here)")
     elif follow:
-        ref: Any = SetpointReference(settings.setpoint, lp.period_s, lp.period_s * lp.time_scale)
+        ref = SetpointReference(settings.setpoint, lp.period_s, lp.period_s * lp.time_scale)
         name = "setpoint frames"
     elif axis.trajectory is not None:
         ref, name = axis.trajectory, f"[trajectory] {axis.trajectory.kind}"

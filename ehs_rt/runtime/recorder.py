@@ -223,7 +223,7 @@ class Recorder:
             self.unwritten += len(rows)  # the recording stopped at the failed write
         else:
             try:
-                self._write(memoryview(rows).cast("B"))  # C-contiguous rows; no GIL held
+                self._write(memoryview(rows).cast("B"))  # type: ignore[arg-type]  # C-contiguous rows; no GIL held
             except OSError as exc:
                 self.unwritten += len(rows)
                 self._fail(f"write failed ({exc.strerror or exc}) after "
@@ -312,7 +312,7 @@ class Recorder:
         try:
             data = read_part(self.part_path)
             if self.format == ".npz":
-                np.savez(tmp, **data)
+                np.savez(tmp, **data)  # type: ignore[arg-type]
             else:
                 write_csv(tmp, self.columns, data)
             self.kept += keep_earlier(self.path, part=False)  # appeared during the run

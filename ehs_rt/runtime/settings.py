@@ -119,7 +119,8 @@ class SafetySettings:
     arm_cycles: int = param(2, "cycles", ge=0, le=100,
                             doc="HOLD commands sent between READY and ACTIVE (CiA 408 D->H->M)")
     valve_status_timeout_s: float = param(0.1, "s", gt=0,
-                                          doc="no Valve_Status for this long (control time, cycles x T) in ACTIVE: VALVE_FAULT")
+                                          doc="no Valve_Status for this long (control time, "
+                                              "cycles x T) in ACTIVE: VALVE_FAULT")
     require_valve_status: bool = param(True, doc="READY needs a healthy Valve_Status")
     auto_reset: bool = param(False, doc="reset a latched fault by itself once its cause has "
                                         "cleared (never after ESTOP, a stroke or pressure "

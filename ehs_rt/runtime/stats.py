@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from ehs_rt._jit import njit
-from ehs_rt.timing.histogram import N_ACC, PERCENTILES, Histogram, add_sample, bin_edges
+from ehs_rt.timing.histogram import N_ACC, Histogram, add_sample, bin_edges
 
 #: the loop's timing series, in the order of :meth:`LoopStats.record_cycle`'s arguments
 SERIES = ("wake_late_us", "rx_wait_us", "compute_us", "s2c_us", "cycle_us")

@@ -96,7 +96,8 @@ def reproduce(out_dir: str | Path, progress: Callable[[str], None] = print,
     result: dict = {"tables": {}, "latency": {}}
     for case, table in ((1, 2), (2, 3)):
         lines += [f"## Case {case} (paper Table {table})", "",
-                  "| controller | Mea ours | Med ours | RMS ours | RMS shipped | Mea paper | Med paper | RMS paper | RMS ours / paper |",
+                  "| controller | Mea ours | Med ours | RMS ours | RMS shipped | Mea paper "
+                  "| Med paper | RMS paper | RMS ours / paper |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for name in NAMES:
             m, ms = runs[case, name].metrics, shipped[case, name].metrics
@@ -117,7 +118,9 @@ def reproduce(out_dir: str | Path, progress: Callable[[str], None] = print,
                   "Latency D: the command of the samples at t_k acts from t_k + D. "
                   "Entries: RMS e1 [m] / RMS of the per-sample change of u [V] "
                   "(a limit cycle shows as volts).", "",
-                  "| latency [ms] | " + " | ".join(f"{lab} case {c}" for lab in ("shipped", "paper") for c in (1, 2)) + " |",
+                  "| latency [ms] | "
+                  + " | ".join(f"{lab} case {c}" for lab in ("shipped", "paper") for c in (1, 2))
+                  + " |",
                   "|---|" + "---|" * 4]
         for j, d in enumerate(LATENCIES_MS):
             cells = []

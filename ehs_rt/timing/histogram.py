@@ -148,7 +148,7 @@ class Histogram:
     def bin_of(self, x_us: float) -> int:
         """Index of the bin that holds ``x_us`` (``nbins`` = overflow)."""
         e = self.bin_edges[: self.nbins + 1]
-        return int(min(max(np.searchsorted(e, x_us, side="right") - 1, 0), self.nbins))
+        return min(max(int(np.searchsorted(e, x_us, side="right")) - 1, 0), self.nbins)
 
     @property
     def count(self) -> int:
