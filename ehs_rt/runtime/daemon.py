@@ -110,7 +110,12 @@ class Reporter(threading.Thread):
     (overruns and stalls are in it); and a warning, at most once per
     ``warn_interval_s``, only when a budget is at risk: half the overrun budget in a row,
     a stall longer than the valve's command watchdog, the reject bucket over half its
-    budget, bus errors. Reads the loop's counters; never touches the bus."""
+    budget, bus errors. Reads the loop's counters; never touches the bus. When the loop
+    stops, what it latched, recovered or put at risk since the last poll is reported
+    before the summary (a run that ends within a poll of a stall still names it)."""
+
+    #: wall-clock seconds between two looks at the loop's counters
+    poll_s = 0.05
 
     def __init__(self, loop: ControlLoop, out: Callable[[str], None] | None = None,
                  give_up_s: float | None = None) -> None:
@@ -140,7 +145,7 @@ class Reporter(threading.Thread):
         next_stats = time.monotonic() + lp.stats_interval_s
         blocked = sv.start_blocked
         give_up_at = None
-        while not self._halt.wait(0.05):
+        while not self._halt.wait(self.poll_s):
             now = time.monotonic()
             if self.give_up_s is not None:
                 if give_up_at is None and self.loop.cycles:
@@ -172,6 +177,8 @@ class Reporter(threading.Thread):
                          f"{self.loop.log.stalls.total} | rejects {self.loop.validator.rejected_total}")
                 self.lines += 1
         self._events()  # what the last cycles latched or recovered, before the summary
+        while warning := self._warning():  # and each budget they put at risk, however soon
+            self.out(f"warning: {warning}")
 
     def _events(self) -> None:
         """Faults, recoveries and a latch that waits for an operator, as they happen."""
