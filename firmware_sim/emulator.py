@@ -32,7 +32,6 @@ from ehs_rt.can import Reject, load_codecs
 from ehs_rt.config import ConfigError
 from ehs_rt.physics import DisturbanceParams, Plant, PlantParams
 from firmware_sim.config import EmulatorConfig
-from firmware_sim.dsm import DeviceState
 from firmware_sim.faults import Fault, NodeFaults, split_faults
 from firmware_sim.frames import tx_frame
 from firmware_sim.hydraulics import Hydraulics
@@ -98,7 +97,6 @@ class Emulator:
         self.plant = Plant(plant_params, disturbance, max_substep=cfg.max_substep_s, valve=vcfg)
         self.hydraulics = Hydraulics(self.plant, vcfg.failsafe_pct)
         rnd = random.Random(cfg.seed)
-        nprng = np.random.default_rng(cfg.seed)
         groups = split_faults(faults)
         self.faults = tuple(faults)
         self.node_faults = {name: NodeFaults(fs, rnd) for name, fs in groups.items()}
@@ -123,7 +121,7 @@ class Emulator:
         self._trace_cap = cap
         self._trace_n = 0
         self.sensors = Sensors(cfg.sensors, self.node_faults["lvdt"], self.node_faults["pressure"],
-                               self.hydraulics, nprng, self._c_lvdt, self._c_pres, self._trace)
+                               self.hydraulics, self._c_lvdt, self._c_pres, self._trace)
         self.lvdt, self.pressure = self.sensors.lvdt, self.sensors.pressure
         # one message per frame id around its codec's buffer, sent as it is
         self._tx = {cd.frame_id: tx_frame(cd)
@@ -132,7 +130,8 @@ class Emulator:
         st, cm = self._c_status, self._c_cmd
         self._i_state, self._i_spool = st.index("DeviceState"), st.index("SpoolActual")
         self._i_fault, self._i_rej = st.index("FaultCode"), st.index("CommandRejects")
-        self._i_cw, self._i_sp, self._i_hold = cm.index("ControlWord"), cm.index("SpoolSetpoint"), cm.index("HoldSetpoint")
+        self._i_cw, self._i_sp = cm.index("ControlWord"), cm.index("SpoolSetpoint")
+        self._i_hold = cm.index("HoldSetpoint")
         self._i_estop = self._c_estop.index("Command")
 
         # time keeping
@@ -167,7 +166,7 @@ class Emulator:
             hyd.set_setpoint(1.0)
             hyd.advance(self.config.max_substep_s)
             sensors = Sensors(self.config.sensors, NodeFaults((), random.Random(0)),
-                              NodeFaults((), random.Random(0)), hyd, np.random.default_rng(0),
+                              NodeFaults((), random.Random(0)), hyd,
                               codecs["LVDT_Position"], codecs["Pressure"])
             sensors.sample(self.config.max_substep_s, 0)
 

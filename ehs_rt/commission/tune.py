@@ -56,7 +56,8 @@ from ehs_rt.commission.uncertainty import (GROUPS, Side, TuneSettings, apply, co
 from ehs_rt.config import ConfigError
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.sim.batch import BatchSim, Corner
-from ehs_rt.sim.tracking import DEFAULT_DURATION, PositionNoise, Tracking
+from ehs_rt.physics.sensor import SensorParams
+from ehs_rt.sim.tracking import DEFAULT_DURATION, Tracking
 
 #: default study name in a storage
 STUDY = "ehs-rt-tune"
@@ -181,8 +182,12 @@ class Objective:
                                  self.scenarios[j].case])
         kw = dict(saturation_after_s=settings.saturation_after_s,
                   max_substep=settings.plant_substep_s)
-        noise = PositionNoise(white_m=settings.white_noise_m)
-        tracks = [Tracking(sc.case, duration=sc.duration, reference=sc.reference, noise=noise)
+        # today's search sensor: the paper's signal and [tune] white_noise_m alone, not
+        # quantised (scoring on the axis file's [sensors] is issue 19's item 4)
+        sensors = SensorParams(position_noise_m=settings.white_noise_m, pressure_noise_pa=0.0,
+                               position_lsb_m=0.0, pressure_lsb_pa=0.0)
+        tracks = [Tracking(sc.case, duration=sc.duration, reference=sc.reference,
+                           sensors=sensors)
                   for sc in self.scenarios]
 
         def plants(index: list[int]) -> _Plants:
@@ -1055,7 +1060,7 @@ def _run_study(objective: Objective, url: str, study_name: str,
         log(f"tune: {stale} trial(s) left RUNNING by a tune process that is gone: failed")
     t0 = time.perf_counter()
     deadline = time.time() + (s.timeout_s if s.timeout_s > 0 else 1e9)
-    ctx = multiprocessing.get_context(
+    ctx: Any = multiprocessing.get_context(
         "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
     sims = ctx.Value("d", 0.0)
     told = ctx.Value("i", 0)
@@ -1077,7 +1082,7 @@ def _run_study(objective: Objective, url: str, study_name: str,
                   for w in range(s.workers)]
         if isinstance(storage, optuna.storages.RDBStorage):
             storage.engine.dispose()  # no open connection may cross a fork
-        workers = [ctx.Process(  # type: ignore[attr-defined]
+        workers = [ctx.Process(
                        target=_work, args=(objective, url, study_name, s.seed + w, shares[w],
                                            deadline, sims, told, os.getpid()), daemon=True)
                    for w in range(1, s.workers) if shares[w] > 0]

@@ -20,6 +20,7 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import math
@@ -27,11 +28,11 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence, cast
 
 import numpy as np
 
-from ehs_rt.config import ConfigError, load_toml
+from ehs_rt.config import ConfigError, check_known_tables, load_toml
 from ehs_rt.runtime.daemon import ControlSetup, build_loop, control_setup, expected_frames, summary
 from ehs_rt.runtime.loop import CODEC_NEEDS, COLUMNS, ControlLoop, LoopResult
 from ehs_rt.runtime.settings import settings_from_dict
@@ -69,6 +70,26 @@ def _aligned_x1(data: Mapping[str, np.ndarray], trace: np.ndarray) -> np.ndarray
     m = min(n, trace.shape[0])
     x1[:m] = trace[:m, 1]
     return x1
+
+
+def _add_true_state(path: Path, data: Mapping[str, np.ndarray]) -> None:
+    """Rewrite the finished recording ``path`` with the emulator's true state (x1, x2,
+    x3_true) as columns of their own, through a temporary file that is renamed (on a
+    failure the recording stays as the loop wrote it)."""
+    from ehs_rt.runtime.recfiles import format_of, load_recording, write_csv
+
+    columns = load_recording(path)
+    columns.update({k: data[k] for k in ("x1", "x2", "x3_true")})
+    tmp = path.with_name(path.name + ".tmp" + path.suffix)
+    try:
+        if format_of(path) == ".npz":
+            np.savez(tmp, **columns)
+        else:
+            write_csv(tmp, list(columns), columns)
+        os.replace(tmp, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
 
 
 def _true_error(data: Mapping[str, np.ndarray], x1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -241,6 +262,7 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
     if opts.mode not in ("realtime", "lockstep"):
         raise ConfigError(f"emulator mode {opts.mode!r} is invalid; valid: 'realtime', 'lockstep'")
     raw = dict(opts.config) if opts.config is not None else load_toml(opts.config_path)
+    check_known_tables(raw, str(opts.config_path or "config"))  # its shape, before any read
     overrides = dict(opts.loop_overrides or {})
     if opts.rate_hz is not None:
         overrides["rate_hz"] = float(opts.rate_hz)
@@ -256,13 +278,14 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
     settings = settings_from_dict(raw, str(opts.config_path or "config"), overrides)
     base = Path(opts.config_path).parent if opts.config_path else None
     by_name = isinstance(opts.controller, str)
-    setup = control_setup(settings, opts.controller if by_name else "custom", case=opts.case,
+    name = opts.controller if isinstance(opts.controller, str) else "custom"
+    setup = control_setup(settings, name, case=opts.case,
                           gains=opts.gains, base_dir=base,
                           setpoints=False)  # no supervisor here: a setpoint file runs a case
     if opts.reference is not None:
         setup = dataclasses.replace(setup, reference=opts.reference,
                                     reference_name=getattr(opts.reference, "kind", "custom"))
-    ctrl = None if by_name else opts.controller(setup, settings)
+    ctrl = None if isinstance(opts.controller, str) else opts.controller(setup, settings)
     lp = settings.loop
 
     n_cycles = int(round(duration_s * lp.rate_hz))
@@ -274,7 +297,8 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
     emu_cfg = load_emulator_config(raw, **emu_overrides)
     # the emulator's spool is the axis's true valve (the ideal one for --gains paper)
     emu_cfg = emu_cfg.replace(valve=dataclasses.replace(emu_cfg.valve,
-                                                        **setup.axis.valve.as_dict()))
+                                                        **cast(dict[str, Any],
+                                                               setup.axis.valve.as_dict())))
     plant, disturbance = load_plant_config(raw)
     parsed = [parse_fault(f) if isinstance(f, str) else f for f in opts.faults]
     codecs = load_codecs(opts.dbc, CODEC_NEEDS, "the controller")
@@ -300,7 +324,8 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
     if opts.clock is not None:
         now_s = lambda: opts.clock.monotonic_ns() * 1e-9  # noqa: E731
     loop_bus = SynchronousEmulatorBus(bus, emu, now_s) if opts.synchronous else bus
-    hook = None if opts.on_cycle is None else (lambda lp: opts.on_cycle(lp, emu))
+    on_cycle = opts.on_cycle
+    hook = None if on_cycle is None else (lambda lp: on_cycle(lp, emu))
     loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder,
                       controller=ctrl, clock=opts.clock)
     loop.on_cycle = hook
@@ -342,13 +367,15 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
         for name, col in (("x2", 2), ("x3_true", 3)):
             data[name] = np.full(n, np.nan)
             data[name][:m] = trace[:m, col]
+        if opts.record_path is not None and recorder.saved_path == Path(opts.record_path):
+            _add_true_state(Path(opts.record_path), data)
     d = summary(result, loop, {"recording": recorder.summary()})
     d["measured"] = {k: d[k] for k in ("rms", "max_abs", "rms_after_3s")}
     if x1 is not None:  # the emulator's true position (else the LVDT's figures stay)
         d.update(_metrics(*_true_error(data, x1)))
     d["e1_source"] = "true x1 (emulator)" if x1 is not None else "measured y (LVDT)"
     d.update({
-        "controller": opts.controller if by_name else ctrl.name,
+        "controller": name if by_name else getattr(ctrl, "name", name),
         "case": opts.case if setup.reference_name.startswith("paper") else setup.reference_name,
         "reference": setup.reference_name, "duration_s": duration_s, "rate_hz": lp.rate_hz,
         "time_scale": lp.time_scale, "emulator_mode": opts.mode,
