@@ -133,7 +133,7 @@ def test_identify_emulate_recovers_the_acceptance_rig_within_30_s(acceptance):
     rc, out, f = acceptance
     assert rc == 0, out
     doc = json.loads(f["json"].read_text())
-    assert set(doc) == {"params", "ci95", "fit"}
+    assert set(doc) == {"params", "ci95", "fit", "sensors"}
     assert set(doc["params"]) == {"m", "B", "beta_e", "kt", "Ct", "natural_frequency_hz",
                                   "damping", "latency_s"} == set(doc["ci95"])
     p = doc["params"]
@@ -146,6 +146,33 @@ def test_identify_emulate_recovers_the_acceptance_rig_within_30_s(acceptance):
     assert sorted(x.name for x in f["plot"].glob("*.png")) == ["identify_fit.png",
                                                               "identify_zoom.png"]
     assert f["seconds"] <= 30.0
+
+
+@pytest.mark.slow
+def test_identify_emulate_estimates_the_sensors_noise_and_writes_it(tmp_path):
+    """The acceptance rig with 0.5 um of position noise and 10 kPa on each pressure: both
+    figures within 20 % (and their intervals), the plant within the bounds it has
+    without noise, [sensors] and [model_ranges] written for tune."""
+    rig = _write(tmp_path, RIG + "\n[sensors]\nposition_noise_m = 5e-7\npressure_noise_pa = 1e4\n")
+    out, js = tmp_path / "identified.toml", tmp_path / "fit.json"
+    assert main(["identify", "--emulate", "--config", str(rig), "--out", str(out),
+                 "--json", str(js)]) == 0
+    doc = json.loads(js.read_text())
+    sens = doc["sensors"]
+    assert sens["position_noise_m"] == pytest.approx(5e-7, rel=0.2)
+    assert sens["pressure_noise_pa"] == pytest.approx(1e4, rel=0.2)
+    assert 0 < sens["position_noise_m_ci95"] < 0.2 * sens["position_noise_m"]
+    p = doc["params"]
+    for key in ("natural_frequency_hz", "m", "kt", "beta_e"):
+        assert p[key] == pytest.approx(TRUE[key], rel=0.05), key
+    assert p["Ct"] == pytest.approx(TRUE["Ct"], rel=0.20)
+    assert abs(p["latency_s"] - TRUE["latency_s"]) <= 1e-4
+    tables = tomllib.loads(out.read_text())
+    assert tables["sensors"]["position_noise_m"] == sens["position_noise_m"]
+    assert tables["sensors"]["pressure_noise_pa"] == sens["pressure_noise_pa"]
+    lo, hi = tables["model_ranges"]["m"]
+    assert lo < p["m"] < hi and hi - lo == pytest.approx(2 * 3.0 * doc["ci95"]["m"])
+    assert tables["model_ranges"]["safety_factor"] == 3.0
 
 
 @pytest.mark.slow

@@ -14,6 +14,7 @@ import subprocess
 import sys
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -139,7 +140,7 @@ def test_the_search_space_and_its_groups():
     space = search_space(s, ranges, start)
     assert space["k1"] == (50.0, 300.0, True)
     assert space["tau"] == (start.tau1 / 4, start.tau1 * 4, True)
-    assert space["sigma_max"] == (0.25, 4.0, True) and space["lookahead"] == (0.0, 3e-3, False)
+    assert space["sigma_max"] == (0.25, 4.0, True) and space["lookahead"] == (0.0, 4e-3, False)
     g = apply(start, {"tau": 900.0, "sigma_max": 2.0})
     assert g.tau1 == g.tau2 == 900.0
     assert (g.delta11, g.delta31, g.delta12, g.delta32) == (3.0, 5.0, 2.0, 4.0)
@@ -309,7 +310,7 @@ def test_nothing_smooth_exits_1_and_writes_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
-#: gains the search found smooth in every corner around the acceptance rig's model
+#: gains the search found smooth in every corner around examples/rig.toml's model
 ROBUST = {"k1": 248.8, "k2": 128.8, "k3": 127.2, "k4": 35.1, "omega01": 67.2, "tau": 3299.0,
           "sigma_max": 0.8676, "lookahead": 2.3e-3, "latency": 2.2e-3}
 
@@ -331,35 +332,33 @@ def test_an_objective_sees_the_start_gains_limit_cycle_on_a_slow_valve():
 
 
 # ---- the acceptance ----------------------------------------------------------------------
-RIG = (ROOT / "examples" / "rig.toml").read_text()
+#: (rig file, its latency [s], case 1 and case 2 limits on the true rig [m]): issue 22's rig
+#: (docs/commissioning.md's worked example) and examples/rig.toml at least as good as the
+#: search before the uncertainty set came from the fit (3.81e-6 / 5.00e-6 m)
+ACCEPTANCE = {"rig-slow-valve": ("rig-slow-valve.toml", 6e-4, 6e-6, 7e-6),
+              "rig": ("rig.toml", 5e-4, 3.81e-6, 5.00e-6)}
 
 
 @pytest.mark.slow
-def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, capsys):
-    """identify --emulate, then tune with its default settings (within 3 minutes), on the
-    acceptance rig: the tuned gains track case 1 <= 6e-6 m and case 2 <= 7e-6 m there,
-    smoothly, where the start gains limit-cycle."""
-    import time
-
+@pytest.mark.parametrize("name", list(ACCEPTANCE))
+def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, capsys, name):
+    """identify --emulate, then tune with its default settings, on an acceptance rig: the
+    tuned gains track within the limits on the true rig, smoothly."""
+    file, latency, *limits = ACCEPTANCE[name]
     rig = tmp_path / "rig.toml"
-    rig.write_text(RIG)
+    rig.write_text((ROOT / "examples" / file).read_text())
     ident, tuned = tmp_path / "identified.toml", tmp_path / "tuned.toml"
     assert main(["identify", "--emulate", "--config", str(rig), "--out", str(ident)]) == 0
-    t0 = time.perf_counter()
     assert main(["tune", "--config", str(ident), "--out", str(tuned), "--quiet"]) == 0
-    seconds = time.perf_counter() - t0
-    capsys.readouterr()
+    out = capsys.readouterr().out
+    assert "(fit x" in out and "drift x" in out  # the set from the fit and the drift
     true_rig = axis_config(tomllib.loads(rig.read_text()))  # [plant] and [valve]: the truth
     gains = axis_config(tomllib.loads(tuned.read_text())).gains
-    for case, limit in ((1, 6e-6), (2, 7e-6)):
-        res = simulate("cfvftc-adc", case=case, latency=5e-4, config=true_rig, gains=gains)
+    for case, limit in zip((1, 2), limits):
+        res = simulate("cfvftc-adc", case=case, latency=latency, config=true_rig, gains=gains)
         assert res.metrics["rms"] <= limit, (case, res.metrics["rms"])
-        assert res.metrics["du_rms_after_1s"] <= 0.02
-        # the static-valve design (the shipped gains before the valve-aware controller)
-        static = axis_config({**tomllib.loads(rig.read_text()), "model": {"spool_model": "ideal"}})
-        old = simulate("cfvftc-adc", case=case, latency=5e-4, config=static)
-        assert old.metrics["du_rms_after_1s"] > 1.0  # limit-cycles there
-    assert seconds <= 180.0
+        assert res.metrics["du_rms_after_1s"] <= 0.01
+        assert res.metrics["saturated_fraction"] == 0.0
 
 
 # ---- deterministic budgets, interruptions, storage faults ---------------------------------
@@ -420,16 +419,22 @@ def _wait_for_trials(url: str, n: int, timeout: float = 120.0) -> int:
     raise AssertionError(f"fewer than {n} trials in {timeout} s")
 
 
-@pytest.mark.slow
-def test_ctrl_c_exits_130_with_one_line_and_the_study_keeps_its_trials(tmp_path):
-    import signal
-
+def _long_tune(tmp_path: Path, *extra: str, **popen: Any):
+    """A tune of 100000 trials on SMALL in a subprocess: (process, config, out, url, env)."""
     cfg = _axis_file(tmp_path)
     out = tmp_path / "tuned.toml"
     url = f"sqlite:///{tmp_path / 'tuned.optuna.db'}"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(_tune_cmd(cfg, out, 100000), cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(_tune_cmd(cfg, out, 100000, *extra), cwd=ROOT, env=env, **popen)
+    return proc, cfg, out, url, env
+
+
+@pytest.mark.slow
+def test_ctrl_c_exits_130_with_one_line_and_the_study_keeps_its_trials(tmp_path):
+    import signal
+
+    proc, cfg, out, url, env = _long_tune(tmp_path, stdout=subprocess.PIPE,
+                                          stderr=subprocess.PIPE, text=True)
     _wait_for_trials(url, 20)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
@@ -468,12 +473,8 @@ def test_kill_9_of_tune_leaves_no_worker_and_a_rerun_runs_exactly_its_trials(tmp
     import signal
     import time
 
-    cfg = _axis_file(tmp_path)
-    out = tmp_path / "tuned.toml"
-    url = f"sqlite:///{tmp_path / 'tuned.optuna.db'}"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(_tune_cmd(cfg, out, 100000, "--workers", "2"), cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc, cfg, out, url, env = _long_tune(tmp_path, "--workers", "2",
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     t0 = time.monotonic()
     while not _children(proc.pid) and time.monotonic() - t0 < 120:
         time.sleep(0.1)

@@ -21,6 +21,7 @@ from ehs_rt.commission.fit import PARAMS, UNITS, FitResult, fit_recording
 from ehs_rt.commission.noise import estimate_noise
 from ehs_rt.commission.recording import samples_from_recording
 from ehs_rt.physics.params import PlantParams
+from ehs_rt.physics.sensor import DBC_POSITION_LSB_M, DBC_PRESSURE_LSB_PA
 
 
 @dataclass
@@ -33,18 +34,16 @@ class Identified:
     source: str
 
 
-#: the bus's LSBs (the DBC's scaling): 10 nm position, 500 Pa pressure
-POSITION_LSB_M = 1e-8
-PRESSURE_LSB_PA = 500.0
-
-
 def _fit(data: Mapping[str, Any], axis: AxisConfig, source: str,
          noise_window_s: float) -> FitResult:
     """The fit of the recording, and the sensors' noise over its first ``noise_window_s``
     (the experiment's settle phase: the axis held)."""
     smp = samples_from_recording(data, axis.model.u_max, source)
     fit = fit_recording(smp, axis.model, axis.model_valve)
-    est = estimate_noise(smp, noise_window_s, POSITION_LSB_M, PRESSURE_LSB_PA)
+    # what crossed the bus is quantised to the DBC's LSBs at least (and to the sensor's own)
+    est = estimate_noise(smp, noise_window_s,
+                         max(axis.sensors.position_lsb_m, DBC_POSITION_LSB_M),
+                         max(axis.sensors.pressure_lsb_pa, DBC_PRESSURE_LSB_PA))
     if est is not None:
         fit.sensors = {"position_noise_m": est.position_m,
                        "position_noise_m_ci95": est.position_ci95,
@@ -109,8 +108,9 @@ def identified_tables(raw: Mapping[str, Any], res: Identified) -> dict[str, dict
     """The input file's tables with ``[model]`` the identified plant and valve (the known
     A, Vt, Ps, Pr, u_max and the valve's travel limits kept), ``[model_ranges]`` the
     ranges the fit's intervals justify (:func:`fit_ranges`, ``[identify]
-    range_safety_factor``) and ``[controller] latency`` the identified latency; every
-    other table as it was."""
+    range_safety_factor``), ``[sensors]`` position_noise_m and pressure_noise_pa as
+    estimated (:mod:`~ehs_rt.commission.noise`) and ``[controller] latency`` the
+    identified latency; every other table as it was."""
     assert res.fit is not None
     plant: PlantParams = res.fit.plant(res.axis.model)
     valve = res.fit.valve(res.axis.model_valve)
@@ -118,6 +118,9 @@ def identified_tables(raw: Mapping[str, Any], res: Identified) -> dict[str, dict
     tables["model"] = {**{k: getattr(plant, k) for k in PlantParams.__dataclass_fields__},
                        **valve.as_dict()}
     tables["model_ranges"] = fit_ranges(res.fit, identify_settings(raw).range_safety_factor)
+    if res.fit.sensors:  # the sensors as measured: what tune scores on
+        tables["sensors"] = {**tables.get("sensors", {}),
+                             **{k: res.fit.sensors[k] for k in NOISE_KEYS}}
     tables["controller"] = {**tables.get("controller", {}),
                             "latency": res.fit.params["latency_s"]}
     return tables

@@ -71,6 +71,9 @@ INFEASIBLE = 1.0
 #: nominal latency), k1 x SCREEN_LOOP[0], k2, k3, k4 x SCREEN_LOOP[1]
 SCREEN_LATENCY = (1.0, 2.0, 3.0, 4.5)
 SCREEN_LOOP = ((1.0, 0.6), (1.0, 0.6, 0.36, 0.22))
+#: and step 4's command filter tau3 at these values [1/s] (the start's, a low-pass of the
+#: spool demand for a noisy sensor), those within its range
+SCREEN_TAU3 = (None, 90.0)
 #: then the trials round the best of them: each gain x / DESIGN_STEP (log ranges) or
 #: -/+ DESIGN_STEP_ABS of its range (linear ranges)
 DESIGN_STEP = 1.5
@@ -104,6 +107,15 @@ def scenarios(axis: AxisConfig) -> list[Scenario]:
     if axis.trajectory is not None:
         return [Scenario(f"[trajectory] {axis.trajectory.kind}", 1, axis.trajectory, 20.0)]
     return [Scenario("case 1", 1), Scenario("case 2", 2)]
+
+
+def search_sensors(sensors: SensorParams, settings: TuneSettings) -> SensorParams:
+    """The sensors the candidates are scored on: the axis file's ``[sensors]`` (its noise
+    and LSBs: what ``identify`` estimated on a rig), with ``[tune] white_noise_m`` as the
+    position noise when it is set (> 0)."""
+    if settings.white_noise_m > 0.0:
+        return sensors.replace(position_noise_m=settings.white_noise_m)
+    return sensors
 
 
 @dataclass
@@ -182,12 +194,9 @@ class Objective:
                                  self.scenarios[j].case])
         kw = dict(saturation_after_s=settings.saturation_after_s,
                   max_substep=settings.plant_substep_s)
-        # today's search sensor: the paper's signal and [tune] white_noise_m alone, not
-        # quantised (scoring on the axis file's [sensors] is issue 19's item 4)
-        sensors = SensorParams(position_noise_m=settings.white_noise_m, pressure_noise_pa=0.0,
-                               position_lsb_m=0.0, pressure_lsb_pa=0.0)
+        self.sensors = search_sensors(axis.sensors, settings)
         tracks = [Tracking(sc.case, duration=sc.duration, reference=sc.reference,
-                           sensors=sensors)
+                           sensors=self.sensors)
                   for sc in self.scenarios]
 
         def plants(index: list[int]) -> _Plants:
@@ -213,7 +222,7 @@ class Objective:
                "space": self.space, "start": asdict(self.start),
                "smooth": (self.settings.du_rms_max, self.settings.saturation_after_s),
                "objective": self.settings.objective,
-               "sensor": (self.settings.white_noise_m, self.settings.plant_substep_s)}
+               "sensor": (self.sensors.as_dict(), self.settings.plant_substep_s)}
         return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     def gains(self, values: Mapping[str, float]) -> ControllerGains:
@@ -249,15 +258,16 @@ class Objective:
     def screen(self) -> list[dict[str, float]]:
         """The first trials of a new study: the start gains (the warm start) with the
         predictor's latency (and the reference's look-ahead, the same) x SCREEN_LATENCY of
-        the nominal latency and the loop gains (k1; k2, k3, k4 together) x SCREEN_LOOP,
+        the nominal latency, the loop gains (k1; k2, k3, k4 together) x SCREEN_LOOP and
+        tau3 at SCREEN_TAU3,
         those of them that are searched (within their ranges); the first is the start
         gains themselves. A slow valve wants more latency and look-ahead and less loop
         gain than a start designed for a fast one, and the search should know where the
         smooth region lies before it models it."""
         out = [self.start_values(self.start)]
-        for fd, f1, f2 in itertools.product(SCREEN_LATENCY, *SCREEN_LOOP):
+        for t3, fd, f1, f2 in itertools.product(SCREEN_TAU3, SCREEN_LATENCY, *SCREEN_LOOP):
             kw = {"latency": self.latency * fd, "lookahead": self.latency * fd,
-                  "k1": self.start.k1 * f1}
+                  "k1": self.start.k1 * f1, "tau3": self.start.tau3 if t3 is None else t3}
             kw.update({k: getattr(self.start, k) * f2 for k in ("k2", "k3", "k4")})
             values = self.start_values(apply(self.start, {k: v for k, v in kw.items()
                                                           if k in self.space}))
@@ -1074,8 +1084,8 @@ def _run_study(objective: Objective, url: str, study_name: str,
                 best = _best_trial(study)
                 log(f"tune: {runner.done} structured trials (the start gains, the predictor "
                     f"latency x {'/'.join(f'{f:g}' for f in SCREEN_LATENCY)} by the loop gains "
-                    f"x {'/'.join(f'{f:g}' for f in SCREEN_LOOP[1])}, the steps round the "
-                    "best): " + (f"best {best.value:.3e} m" if best is not None
+                    f"x {'/'.join(f'{f:g}' for f in SCREEN_LOOP[1])} by tau3, the steps "
+                    "round the best): " + (f"best {best.value:.3e} m" if best is not None
                                  else "none smooth everywhere"))
         left = max(s.trials - runner.done, 0)
         shares = [left // s.workers + (1 if w < left % s.workers else 0)

@@ -26,7 +26,8 @@ two groups: ``tau`` sets tau1 = tau2, ``sigma_max`` scales delta11, delta31, del
 delta32 together, i.e. both observers' top bandwidth); each is searched log-uniformly
 from ``start / span`` to ``start * span`` around the start gains unless ``range_<name> =
 [lo, hi]`` gives its range (``lookahead``, ``latency`` and ``spool_coupling`` have
-absolute default ranges: they may start at 0).
+absolute default ranges: they may start at 0; ``tau3`` has one from 20 to 12000 /s,
+whatever the start: a noisy sensor wants it low, a quiet one high).
 
 Example::
 
@@ -60,7 +61,11 @@ from ehs_rt.sim.batch import Corner
 #: groups of gains searched as one: name -> (fields, how the value maps onto them)
 GROUPS = {"tau": ("tau1", "tau2"), "sigma_max": ("delta11", "delta31", "delta12", "delta32")}
 #: absolute default ranges of gains that may start at 0 [their unit]
-ABSOLUTE = {"lookahead": (0.0, 3e-3), "latency": (0.0, 3e-3), "spool_coupling": (0.0, 1.0)}
+#: (tau3: from a command filter that low-passes the spool demand under sensor noise,
+#: ~70-95 /s, to one that passes it, ~3000 /s and above; the predictor's horizon and the
+#: look-ahead up to 4 ms, what a filtered step 4 needs to take up its lag)
+ABSOLUTE = {"lookahead": (0.0, 4e-3), "latency": (0.0, 4e-3), "spool_coupling": (0.0, 1.0),
+            "tau3": (20.0, 12000.0)}
 #: the gains of the default search
 DEFAULT_SEARCH = ("k1", "k2", "k3", "k4", "omega01", "tau", "tau3", "sigma_max", "lookahead",
                   "latency")
@@ -105,8 +110,9 @@ class TuneSettings:
     du_rms_max: float = param(0.02, "V", gt=0, doc="smooth: RMS of u[k] - u[k-1] after 1 s at most")
     saturation_after_s: float = param(0.5, "s", ge=0, doc="smooth: no saturated command after")
     white_noise_m: float = param(0.0, "m", ge=0, le=1e-3,
-                                 doc="the sensor's white position noise in the search (the "
-                                     "paper's smooth noise alone: 0; ehs-rt sim --white-noise-um)")
+                                 doc="the white position noise in the search instead of "
+                                     "[sensors] position_noise_m (0: [sensors]'s; ehs-rt sim "
+                                     "--white-noise-um)")
     plant_substep_s: float = param(5e-4, "s", gt=0, le=1e-3,
                                    doc="the plant's longest RK4 sub-step in the search (ehs-rt "
                                        "sim: 1e-4 s; 5e-4 s moves a smooth run's RMS by ~1e-6 "
