@@ -830,8 +830,9 @@ class _Runner:
                 self.told.value += len(asked)
         assert self._mirror is not None
         self._mirror.todo.put([_copy(t, self._owner) for t in told])
-        if self.progress is not None:
-            self.progress(self.done, max(self._mirror.total, self.done), self.best)
+        if self.progress is not None:  # this run's trials (its workers' too), the study's
+            done = self.told.value if self.told is not None else self.done
+            self.progress(done, max(self._mirror.total, done), self.best)
 
     def fail_asked(self) -> None:
         """Forget the trials asked and not told (an interrupted run; they never reached
