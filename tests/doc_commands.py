@@ -26,7 +26,7 @@ DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 _FENCE = re.compile(r"^```(\w*)[^\n]*\n(.*?)^```", re.S | re.M)
 _COMMAND_START = re.compile(
-    r"^(sudo )?(ehs-rt|ehs-plant|tools/[\w.-]+|python3?|\.venv/bin/python|candump)( |$)")
+    r"^(sudo )?(ehs-rt|ehs-plant|tools/[\w.-]+|python3?|\.venv/bin/python|candump|\.)( |$)")
 _OUTPUT = re.compile(r"^(ehs-rt|ehs-plant|tools/[\w.-]+)( [\w-]+)?: ")
 
 
@@ -113,6 +113,8 @@ RULES: list[tuple[str, str, str]] = [
      "not here", "a test runner: the suites this test belongs to, or minutes to an hour of "
      "them (the lead's and CI's tools/test runs them)"),
     (r"--storage postgresql://", "not here", "an RDB server"),
+    (r"^\. \.venv/bin/activate$", "not here", "it changes the calling shell (checked: the "
+     "virtual environment the tests run in has bin/activate)"),
     (r"^ehs-rt tune\b", "not here", "a 1-3 min Optuna search on a rig's identified.toml: "
      "tests/test_commission_tune.py runs it end to end on examples/rig.toml"),
     (r"\[-|\|[a-z]|\bNAME\b|\bFILE\b|\bDIR\b", "synopsis", "placeholders: a synopsis"),

@@ -156,6 +156,8 @@ def _check_here(words: list[str]) -> None:
         assert tool.is_file() and os.access(tool, os.X_OK), prog
     elif prog in ("python", "python3") and rest[:1] == ["-m"]:
         assert importlib.util.find_spec(rest[1]) is not None, rest[1]
+    elif prog == ".":
+        assert (Path(sys.prefix) / "bin" / "activate").is_file(), sys.prefix
     elif prog in ("candump", "ip"):
         pass  # can-utils / iproute2: system tools of the rig
     else:

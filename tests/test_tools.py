@@ -30,7 +30,7 @@ FAKE_PYTHON = textwrap.dedent("""\
     case "$1 $2" in
         "-m venv")
             mkdir -p "$3/bin" && cp "$0" "$3/bin/python" && cp "$0" "$3/bin/python3"
-            printf '#!/usr/bin/env bash\\necho "RUN ehs-rt $*"\\n' > "$3/bin/ehs-rt"
+            printf '#!/usr/bin/env bash\\necho "RUN ehs-rt $* (in $PWD)"\\n' > "$3/bin/ehs-rt"
             chmod +x "$3/bin/ehs-rt" ;;
         "-m pip")
             echo "WARNING: Location 'file:///opt/wheels' is ignored: it is neither a file nor a directory." >&2
@@ -59,7 +59,7 @@ def tree(tmp_path: Path) -> Path:
     cannot boot."""
     tools = tmp_path / "tools"
     tools.mkdir()
-    for name in ("demo", "test", "soak", "golden-spread", "_venv.sh"):
+    for name in ("demo", "test", "soak", "golden-spread", "ehs-rt", "_venv.sh"):
         shutil.copy2(ROOT / "tools" / name, tools / name)
     shutil.copy2(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
     _executable(tools / "vcan-vm", "#!/usr/bin/env bash\necho 'tools/vcan-vm: error: "
@@ -94,6 +94,18 @@ def test_first_demo_run_prints_one_line_per_phase_and_no_pip_warning(tree):
     # the second run sets nothing up
     again = _run(tree, "demo")
     assert again.returncode == 0 and again.stderr == "", again.stderr
+
+
+def test_tools_ehs_rt_runs_the_venvs_ehs_rt_in_the_callers_folder(tree):
+    """After tools/demo (or without it: it sets the environment up the same way)."""
+    sub = tree / "work"
+    sub.mkdir()
+    e = {k: v for k, v in os.environ.items() if k not in ("CI", "EHS_VENV")}
+    e["PYTHON"] = str(tree / "fake-python3")
+    res = subprocess.run(["bash", str(tree / "tools" / "ehs-rt"), "sim", "--case", "1"],
+                         cwd=sub, env=e, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert f"RUN ehs-rt sim --case 1 (in {sub})" in res.stdout
 
 
 def test_a_failed_phase_shows_the_end_of_the_log_and_fails(tree):
