@@ -81,19 +81,39 @@ def test_first_demo_run_prints_one_line_per_phase_and_no_pip_warning(tree):
     before_run = res.stderr.splitlines()
     assert "RUN ehs-rt demo --duration 2" in res.stdout
     assert len(before_run) <= 15, before_run
+    assert before_run[-1].startswith("tools/demo: "), before_run  # its real-time line
     assert not any("WARNING" in line or "Warning" in line for line in before_run), before_run
     log = tree / ".venv" / "ehs-rt-setup.log"
     assert f"the log: {log}" in before_run[0]
-    phases = before_run[1:]
+    phases = [p for p in before_run[1:] if not p.startswith("tools/demo: ")]
     assert [p.split(" ... ")[1].split(" (")[0] for p in phases] == ["done"] * 4, phases
     assert any("installing ehs-rt" in p for p in phases)
     # pip's own output is kept, in the log
     text = log.read_text()
     assert "WARNING: Location 'file:///opt/wheels' is ignored" in text
     assert "BuildBackendWarning" in text and "Successfully installed" in text
-    # the second run sets nothing up
+    # the second run sets nothing up: its only line is what it asked of real time
     again = _run(tree, "demo")
-    assert again.returncode == 0 and again.stderr == "", again.stderr
+    assert again.returncode == 0, again.stderr
+    assert len(again.stderr.splitlines()) == 1, again.stderr
+    assert again.stderr.startswith(("tools/demo: real-time settings: ",
+                                    "tools/demo: running without ")), again.stderr
+
+
+def test_demo_asks_for_the_real_time_settings_this_process_may_have(tree):
+    """As root (or with CAP_SYS_NICE / CAP_IPC_LOCK): SCHED_FIFO 80 and mlock; without
+    them: one line on what running without costs; the user's own choice is left alone."""
+    res = _run(tree, "demo", "--duration", "2")
+    if os.geteuid() == 0:
+        assert "RUN ehs-rt demo --duration 2 --rt-priority 80 --mlock (in " in res.stdout
+        assert res.stderr.splitlines()[-1] == ("tools/demo: real-time settings: "
+                                               "--rt-priority 80 --mlock")
+    else:
+        assert "running without " in res.stderr and "docs/realtime.md" in res.stderr
+    own = _run(tree, "demo", "--lockstep")
+    assert "RUN ehs-rt demo --lockstep (in " in own.stdout and "real-time" not in own.stderr
+    own = _run(tree, "demo", "--rt-priority", "50")
+    assert "RUN ehs-rt demo --rt-priority 50 --mlock (in " in own.stdout or os.geteuid() != 0
 
 
 def test_tools_ehs_rt_runs_the_venvs_ehs_rt_in_the_callers_folder(tree):

@@ -70,6 +70,55 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
 
+#: a real-time run whose e1 RMS after 3 s is over this many times the offline figure was
+#: spoiled (by the machine: stalls, missed deadlines), and the summary says so
+SPOILED_RATIO = 2.0
+
+
+def compare_offline(d: dict, args: argparse.Namespace, raw: dict) -> dict:
+    """The offline figure of the same axis, case, duration and assumed latency, and
+    whether this run's tracking was spoiled: ``{"offline_rms_after_3s", "offline_ratio",
+    "offline_latency_us", "spoiled"}`` (Nones when the run is too short to compare, or in
+    lockstep: a lockstep run is its own offline figure)."""
+    none = {"offline_rms_after_3s": None, "offline_ratio": None,
+            "offline_latency_us": None, "spoiled": None}
+    run_rms = d.get("rms_after_3s")
+    if run_rms is None or d.get("emulator_mode") != "realtime" or not isinstance(
+            args.controller, str):
+        return none
+    from ehs_rt.axis.config import axis_config
+    from ehs_rt.config import ConfigError
+    from ehs_rt.sim import simulate
+
+    try:
+        cfg = axis_config(raw, None, args.gains)
+        m = simulate(args.controller, case=args.case, duration=args.duration,
+                     latency=cfg.gains.latency, config=cfg).metrics
+    except (ConfigError, ValueError):
+        return none
+    offline = m.get("rms_after_3s")
+    if not offline:
+        return none
+    ratio = run_rms / offline
+    out = {"offline_rms_after_3s": offline, "offline_ratio": ratio,
+           "offline_latency_us": cfg.gains.latency * 1e6, "spoiled": None}
+    if ratio > SPOILED_RATIO:
+        stalls = d.get("stalls") or []
+        longest = max(stalls, key=lambda s: s["length_ms"], default=None)
+        if longest is None:
+            why = (f"no stall over {d.get('stall_ms', 5):g} ms, {d['missed_cycles']} deadlines "
+                   "missed")
+        else:
+            why = (f"{d.get('stalls_total', len(stalls))} stalls over {d['stall_ms']:g} ms, "
+                   f"{sum(s['length_ms'] for s in stalls):.1f} ms in all, the longest "
+                   f"{longest['length_ms']:.1f} ms at t = {longest['t_s']:.3f} s; "
+                   f"{d['missed_cycles']} deadlines missed")
+        out["spoiled"] = (f"the tracking was spoiled by this machine: e1 RMS after 3 s "
+                          f"{run_rms:.3e} m is {ratio:.1f}x the offline {offline:.3e} m "
+                          f"({why}); --lockstep runs the same loop unaffected by load")
+    return out
+
+
 def _run(args: argparse.Namespace) -> int:
     from ehs_rt.config import ConfigError, load_toml
     from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
@@ -98,9 +147,12 @@ def _run(args: argparse.Namespace) -> int:
             stop_on_signals=True,
         ))
     d = res.summary
+    d.update(compare_offline(d, args, raw))
     print(f"ehs-rt demo: {d['controller']} on {d['reference']}, {d['duration_s']:g} s "
           f"at {d['rate_hz']:g} Hz, emulator {d['emulator_mode']}")
     print(summary_text(d))
+    if d.get("spoiled"):
+        print(f"ehs-rt demo: {d['spoiled']}")
     rec = d.get("recording")
     lost = bool(rec and not rec["complete"])
     if args.json:

@@ -277,6 +277,8 @@ def summary_text(d: Mapping[str, Any]) -> str:
         *_event_rows(d),
         ("e1 RMS [m]", f(d["rms"])),
         ("e1 RMS after 3 s [m]", f(d["rms_after_3s"])),
+        *([("  offline [m]", f"{f(d['offline_rms_after_3s'])} (this run: "
+                             f"{d['offline_ratio']:.2f}x)")] if d.get("offline_ratio") else []),
         ("e1 max |.| [m]", f(d["max_abs"])),
         ("overruns", f"{d['overruns']} (missed {d['missed_cycles']})"),
         ("rx rejects", f(d["rx_rejects"])),
