@@ -44,7 +44,8 @@ from ehs_rt.axis.config import AxisConfig
 from ehs_rt.config import ConfigError
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.sim.batch import BatchSim, Corner
-from ehs_rt.sim.tracking import DEFAULT_DURATION, PositionNoise, Tracking
+from ehs_rt.physics.sensor import SensorParams
+from ehs_rt.sim.tracking import DEFAULT_DURATION, Tracking
 
 #: default study name in a storage
 STUDY = "ehs-rt-tune"
@@ -132,8 +133,12 @@ class Objective:
                                  self.scenarios[j].case])
         kw = dict(saturation_after_s=settings.saturation_after_s,
                   max_substep=settings.plant_substep_s)
-        noise = PositionNoise(white_m=settings.white_noise_m)
-        tracks = [Tracking(sc.case, duration=sc.duration, reference=sc.reference, noise=noise)
+        # today's search sensor: the paper's signal and [tune] white_noise_m alone, not
+        # quantised (scoring on the axis file's [sensors] is issue 19's item 4)
+        sensors = SensorParams(position_noise_m=settings.white_noise_m, pressure_noise_pa=0.0,
+                               position_lsb_m=0.0, pressure_lsb_pa=0.0)
+        tracks = [Tracking(sc.case, duration=sc.duration, reference=sc.reference,
+                           sensors=sensors)
                   for sc in self.scenarios]
         first = self.corners[:FIRST_PLANTS]
         self._nominal = [BatchSim(controller, axis.model, axis.model_valve, first, tr, **kw)
@@ -234,9 +239,10 @@ class Objective:
         if not self._rest:
             return first
         rest = self._run(self._rest, gains, stop_dead, threads)
-        return Evaluation(*(np.vstack((getattr(first, k), getattr(rest, k)))
-                            for k in ("rms", "du", "smooth", "progress")),
-                          first.sims + rest.sims, first.error or rest.error)
+        rms, du, smooth, progress = (np.vstack((getattr(first, k), getattr(rest, k)))
+                                     for k in ("rms", "du", "smooth", "progress"))
+        return Evaluation(rms, du, smooth, progress, first.sims + rest.sims,
+                          first.error or rest.error)
 
     def score(self, ev: Evaluation) -> float:
         """The objective's value of a complete evaluation (:data:`INFEASIBLE` if it is not
@@ -488,7 +494,7 @@ def run_study(objective: Objective, url: str, study_name: str = STUDY,
     t0 = time.perf_counter()
     deadline = time.time() + (s.timeout_s if s.timeout_s > 0 else 1e9)
     n_before = _finished(study)
-    ctx = multiprocessing.get_context(
+    ctx: Any = multiprocessing.get_context(
         "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn")
     sims = ctx.Value("d", 0.0)
     trials = _Trials(objective, study, sims)
