@@ -16,6 +16,7 @@ import argparse
 import difflib
 import signal
 import sys
+from collections.abc import Sequence
 from typing import Callable, NoReturn
 
 
@@ -26,7 +27,8 @@ class OneLineParser(argparse.ArgumentParser):
         text = " ".join(message.split())  # argparse's messages never need more than a line
         self.exit(2, f"{self.prog}: error: {text} (see {self.prog} --help)\n")
 
-    def parse_args(self, args=None, namespace=None):  # type: ignore[override]
+    def parse_args(self, args: Sequence[str] | None = None,  # type: ignore[override]
+                   namespace: argparse.Namespace | None = None) -> argparse.Namespace:
         argv = sys.argv[1:] if args is None else list(args)
         ns, extras = self.parse_known_args(argv, namespace)
         if extras:

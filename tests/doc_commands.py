@@ -109,7 +109,7 @@ RULES: list[tuple[str, str, str]] = [
      "not here", SOCKETCAN),
     (r"^sudo ", "not here", "root's real-time privileges (SCHED_FIFO 80): by hand on a rig, "
      "docs/realtime.md has its figures"),
-    (r"^tools/(test|soak|mutate|seam-mutations|vcan-vm)\b|^python -m pytest\b",
+    (r"^tools/(test|soak|mutate|seam-mutations|vcan-vm|lint|check-packaging)\b|^python -m pytest\b",
      "not here", "a test runner: the suites this test belongs to, or minutes to an hour of "
      "them (the lead's and CI's tools/test runs them)"),
     (r"--storage postgresql://", "not here", "an RDB server"),

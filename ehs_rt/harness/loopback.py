@@ -83,7 +83,7 @@ def _add_true_state(path: Path, data: Mapping[str, np.ndarray]) -> None:
     tmp = path.with_name(path.name + ".tmp" + path.suffix)
     try:
         if format_of(path) == ".npz":
-            np.savez(tmp, **columns)
+            np.savez(tmp, **columns)  # type: ignore[arg-type]
         else:
             write_csv(tmp, list(columns), columns)
         os.replace(tmp, path)
