@@ -191,3 +191,26 @@ def test_out_into_a_folder_that_cannot_be_written_exits_2_with_one_line(tmp_path
     (tmp_path / "a_file").write_text("")
     code, _, err = run_plot(capsys, str(path), "--out", str(tmp_path / "a_file" / "figs"))
     assert code == 2 and "Not a directory" in err and err.count("\n") == 1, err
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    import struct
+
+    return struct.unpack(">II", path.read_bytes()[16:24])  # IHDR: width, height
+
+
+def test_e1_png_keeps_its_layout_when_a_stall_lies_outside_a_panel(tmp_path):
+    """A stall before the "from 3 s" panel's range was labelled beside that panel, and the
+    tight bounding box squeezed both panels to make room; shaded stalls must not change
+    the figure's size, in range or not."""
+    d = recording(None, n=8000)
+    d["state"][d["t"] > 0.05] = 2.0  # ACTIVE throughout: both panels
+    d["fault"][:] = 0.0
+    early = [{"t_s": 1.2, "length_ms": 22.0, "skipped": 21}]
+    late = [{"t_s": 5.2, "length_ms": 30.0, "skipped": 29}]
+    plt = plot_cli._pyplot()
+    sizes = {}
+    for name, stalls in (("none", []), ("early", early), ("late", late)):
+        (tmp_path / name).mkdir()
+        sizes[name] = _png_size(plot_cli._fig_e1(plt, d, tmp_path / name, stalls))
+    assert sizes["early"] == sizes["none"] == sizes["late"], sizes

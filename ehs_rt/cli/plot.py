@@ -81,15 +81,21 @@ def _closed_loop(d: Mapping[str, np.ndarray], values: np.ndarray) -> np.ndarray:
 
 def _mark_stalls(ax, stalls: Sequence[Mapping[str, float]], label: bool = True,
                  most: int = 4) -> None:
-    """Stalls as red spans (t_s to t_s + length); the ``most`` longest labelled in ms."""
+    """Stalls as red spans (t_s to t_s + length); the ``most`` longest of those inside the
+    axes' time range (call it after set_xlim) labelled in ms. A label outside the range
+    would be drawn beside the axes, and the tight bounding box would then squeeze the
+    figure to make room for it."""
     for s in stalls:
         ax.axvspan(s["t_s"], s["t_s"] + s["length_ms"] * 1e-3, color="tab:red", alpha=0.3,
                    lw=0, zorder=0.5)
     if not label:
         return
-    for s in sorted(stalls, key=lambda s: -s["length_ms"])[:most]:
+    lo, hi = ax.get_xlim()
+    shown = [s for s in stalls if lo <= s["t_s"] <= hi]
+    for s in sorted(shown, key=lambda s: -s["length_ms"])[:most]:
         ax.text(s["t_s"], 0.02, f" {s['length_ms']:.0f} ms stall", color="tab:red",
-                fontsize=7, rotation=90, va="bottom", transform=ax.get_xaxis_transform())
+                fontsize=7, rotation=90, va="bottom", transform=ax.get_xaxis_transform(),
+                clip_on=True)
 
 
 def _stall_before(stalls: Sequence[Mapping[str, float]], t: float) -> Mapping[str, float] | None:
