@@ -103,7 +103,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="time a fixed reference workload instead of the emulator, on the "
                         "same schedule (inline or back-to-back): the machine's share")
     parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
-    from ehs_rt.timing.rt import add_rt_arguments
+    from ehs_rt.flags import add_rt_arguments
     add_rt_arguments(parser)
 
 
@@ -113,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
     from ehs_rt.can import load_codecs
     from ehs_rt.config import ConfigError
     from ehs_rt.timing.clock import monotonic_ns, sleep_until_ns
-    from ehs_rt.timing.rt import apply_rt, reset_rt, rt_options_from_args, rt_section, rt_state
+    from ehs_rt.flags import rt_options
+    from ehs_rt.timing.rt import apply_rt, reset_rt, rt_section, rt_state
     from firmware_sim.config import EmulatorConfig, ValveConfig
     from firmware_sim.emulator import Emulator
 
@@ -127,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     if args.reference and args.driver == "thread":
         raise ConfigError("--reference runs on the inline or back-to-back schedule, not --driver thread")
     period = 1.0 / args.rate
-    rt = rt_options_from_args(args)
+    rt = rt_options(args)
     channel = f"ehs-bench-plant-{os.getpid()}"
     emu_bus = can.Bus(interface="virtual", channel=channel)
     ctl_bus = can.Bus(interface="virtual", channel=channel)

@@ -19,6 +19,8 @@ from pathlib import Path
 from ehs_rt.config import ConfigError, check_known_tables, load_toml
 from firmware_sim.faults import HELP_SYNTAX, parse_fault
 
+log = logging.getLogger("ehs_plant")
+
 EPILOG = f"""\
 fault syntax: {HELP_SYNTAX}
   NODE   lvdt | pressure | valve
@@ -42,9 +44,8 @@ spool position, frames in/out, rejected frames, the emulator's work per SYNC
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from ehs_rt.can import add_bus_arguments
+    from ehs_rt.flags import add_bus_arguments, add_rt_arguments
     from ehs_rt.usage import OneLineParser
-    from ehs_rt.timing.rt import add_rt_arguments
 
     p = OneLineParser(
         prog="ehs-plant",
@@ -70,9 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stats", action="store_true",
                    help="print the work-time and frame statistics at exit")
     p.add_argument("--json", metavar="FILE", help="write the final statistics as JSON")
-    p.add_argument("--quiet", action="store_true", help="no status line")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="only warnings and errors (no status line)")
     p.add_argument("--dbc", metavar="FILE", help="DBC file (default: the repo's dbc/ehs.dbc)")
-    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug messages too")
     add_rt_arguments(p)  # applied before the emulator thread starts, which inherits them
     return p
 
@@ -100,16 +102,18 @@ def _config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from ehs_rt.can import bus_from_args, check_bus_load, effective_bitrate, load_codecs
-    from ehs_rt.timing.rt import apply_rt, rt_options_from_args, rt_section
+    from ehs_rt.can import check_bus_load, load_codecs
+    from ehs_rt.flags import bus_options, rt_options
+    from ehs_rt.timing.rt import apply_rt, rt_section
     from firmware_sim.emulator import CODEC_NEEDS, RX_NAMES, Emulator
 
     cfg, plant, dist, faults = _config(args)
-    rt = rt_options_from_args(args)
+    rt = rt_options(args)
+    bus_opts = bus_options(args)
     codecs = load_codecs(args.dbc, CODEC_NEEDS, "ehs-plant")
-    bitrate = effective_bitrate(args)
+    bitrate = bus_opts.effective_bitrate
     report = check_bus_load(codecs, 1.0 / cfg.period_s, bitrate)
-    bus = bus_from_args(args, receive_ids=codecs.ids(RX_NAMES))
+    bus = bus_opts.open(receive_ids=codecs.ids(RX_NAMES))
     stop = threading.Event()
 
     def on_signal(signum, frame):  # noqa: ARG001
@@ -125,14 +129,16 @@ def run(args: argparse.Namespace) -> int:
             emu = Emulator(bus, config=cfg, plant_params=plant, disturbance=dist, faults=faults,
                            codecs=codecs)
             load = getattr(report, "fraction", None)
-            print(f"ehs-plant: {cfg.mode} on {getattr(bus, 'channel_info', bus)}, period "
-                  f"{cfg.period_s * 1e3:g} ms"
-                  + (f", bus load {100 * load:.1f} % at {bitrate / 1e6:g} Mbit/s" if load is not None else "")
-                  + (f", faults: {', '.join(f.spec for f in faults)}" if faults else ""),
-                  flush=True)
+            log.info(f"ehs-plant: {cfg.mode} on {getattr(bus, 'channel_info', bus)}, period "
+                     f"{cfg.period_s * 1e3:g} ms"
+                     + (f", bus load {100 * load:.1f} % at {bitrate / 1e6:g} Mbit/s"
+                        if load is not None else "")
+                     + (f", faults: {', '.join(f.spec for f in faults)}" if faults else ""))
             for line in apply_rt(rt):  # this thread; the emulator thread inherits the settings
-                if line.startswith("warning") or rt.any_privileged or rt.cpu is not None:
-                    print(f"ehs-plant: {line}", flush=True)
+                if line.startswith("warning"):
+                    log.warning("ehs-plant: %s", line)
+                elif rt.any_privileged or rt.cpu is not None:
+                    log.info("ehs-plant: %s", line)
             section = rt_section()
             section.__enter__()  # gc frozen and off while serving the bus
             emu.start()
@@ -147,8 +153,7 @@ def run(args: argparse.Namespace) -> int:
                 wait = min(next_line - now, (end - now) if end is not None else 1.0)
                 stop.wait(max(wait, 0.0))
                 if time.monotonic() >= next_line:
-                    if not args.quiet:
-                        print(emu.status_line(), flush=True)
+                    log.info(emu.status_line())  # (-q: warnings only)
                     next_line += 1.0
         finally:
             if emu is not None:
@@ -157,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
                 section.__exit__(None, None, None)
             bus.shutdown()
         if emu.error is not None:
-            print(f"ehs-plant: error: emulator stopped: {emu.error}", file=sys.stderr)
+            log.error("ehs-plant: error: emulator stopped: %s", emu.error)
             return 1
         stats = emu.stats.as_dict()
         if args.stats:
@@ -176,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
                    "x": emu.plant.x[0].tolist(), "valve_state": emu.valve.state.name,
                    "valve_fault": emu.valve.fault_code.name, **stats}
             Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
-        print(f"ehs-plant: stopped at t = {emu.t:.3f} s, valve {emu.valve.state.name}", flush=True)
+        log.info("ehs-plant: stopped at t = %.3f s, valve %s", emu.t, emu.valve.state.name)
         return 0
     finally:
         for s, h in old.items():
@@ -186,8 +191,9 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
-                        format="%(levelname)s %(name)s: %(message)s")
+    from ehs_rt.logs import level_for, setup_logging
+
+    setup_logging(level_for(args.verbose, args.quiet), info_to_stdout=True)
     try:
         return run(args)
     except (ConfigError, FileNotFoundError) as exc:

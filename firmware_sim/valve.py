@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 
 from firmware_sim.config import ValveConfig
-from firmware_sim.dsm import FAILSAFE_STATES, HOLD_STATES, DeviceState, FaultCode, ValveDSM
+from firmware_sim.dsm import HOLD_STATES, DeviceState, FaultCode, ValveDSM
 from firmware_sim.faults import NodeFaults
 from firmware_sim.hydraulics import Hydraulics
 
@@ -144,7 +144,3 @@ class ValveNode:
                 self.fault(FaultCode.SPOOL_STUCK)
         else:
             self._dev_since = math.nan
-
-    def spool_in_failsafe(self) -> bool:
-        """Is the state one whose spool sits at the fail-safe position?"""
-        return self.dsm.state in FAILSAFE_STATES

@@ -14,8 +14,8 @@ import time
 import can
 import pytest
 
-from ehs_rt.can import (DEFAULT_BITRATE, BusOpenError, add_bus_arguments, bus_from_args,
-                        effective_bitrate, load_codecs, open_bus)
+from ehs_rt.can import DEFAULT_BITRATE, BusOpenError, effective_bitrate, load_codecs, open_bus
+from ehs_rt.flags import add_bus_arguments, bus_options
 from ehs_rt.can.bus import _set_rx_buffer
 from ehs_rt.config import ConfigError
 
@@ -52,8 +52,8 @@ def test_options_open_a_filtered_virtual_bus(virtual_channel) -> None:
     args = _parse(["-i", "virtual", "-c", virtual_channel, "-b", "500000",
                    "--rx-buffer", "65536"])
     assert args.bitrate == 500000 and args.rx_buffer == 65536
-    assert effective_bitrate(args) == 500000
-    with bus_from_args(args, receive_ids=[0x190, 0x191]) as rx, \
+    assert bus_options(args).effective_bitrate == 500000
+    with bus_options(args).open(receive_ids=[0x190, 0x191]) as rx, \
             open_bus("virtual", virtual_channel) as tx:
         _send_ids(tx, [0x080, 0x190, 0x220, 0x191, 0x700])
         assert [m.arbitration_id for m in _drain(rx)] == [0x190, 0x191]
@@ -67,15 +67,15 @@ def test_python_can_environment_configuration(no_can_config, monkeypatch, virtua
         _send_ids(b, [0x190])
         assert [m.arbitration_id for m in _drain(a)] == [0x190]
     monkeypatch.setenv("CAN_BITRATE", "250000")
-    assert effective_bitrate(_parse([])) == 250000
+    assert bus_options(_parse([])).effective_bitrate == 250000
 
 
 def test_canrc_configuration(no_can_config, virtual_channel) -> None:
     (no_can_config / ".canrc").write_text(
         f"[default]\ninterface = virtual\nchannel = {virtual_channel}\n")
-    with bus_from_args(_parse([])) as bus:
+    with bus_options(_parse([])).open() as bus:
         assert virtual_channel in bus.channel_info
-    assert effective_bitrate(_parse([])) == DEFAULT_BITRATE
+    assert bus_options(_parse([])).effective_bitrate == DEFAULT_BITRATE
 
 
 def test_one_line_errors(no_can_config) -> None:

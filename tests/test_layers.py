@@ -33,8 +33,9 @@ def test_lint_imports_passes():
     res = _lint(PYPROJECT)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "0 broken" in res.stdout
-    # the layer table: physics/control, timing, CAN, the rig's tables, emulator, runtime, CLI
-    assert len(_contracts()) == 7
+    # the layer table: physics/control, timing, CAN, the rig's tables, emulator, runtime, CLI;
+    # and library code without argparse
+    assert len(_contracts()) == 8
 
 
 def test_no_contract_ignores_an_import():

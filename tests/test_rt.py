@@ -16,7 +16,9 @@ import threading
 import pytest
 
 from ehs_rt.config import ConfigError
-from ehs_rt.timing.rt import (RtError, RtOptions, add_rt_arguments, apply_rt, rt_options_from_args,
+from ehs_rt.flags import add_rt_arguments
+from ehs_rt.flags import rt_options as rt_options_from_args
+from ehs_rt.timing.rt import (RtError, RtOptions, apply_rt,
                                rt_section, rt_state)
 
 _PROBE = textwrap.dedent("""

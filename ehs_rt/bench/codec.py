@@ -31,7 +31,7 @@ from typing import Any
 import can
 
 from ehs_rt.can import FrameValidator, load_codecs
-from ehs_rt.can.bus import positive_int
+from ehs_rt.flags import positive_int
 from ehs_rt.config import ConfigError
 
 HELP = "pack/unpack microseconds per frame: fast codec vs cantools"

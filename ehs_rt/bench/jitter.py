@@ -42,8 +42,8 @@ from typing import Any
 from ehs_rt.config import ConfigError
 from ehs_rt.timing.clock import (DEFAULT_SPIN_NS, SLEEP_BACKEND, monotonic_ns, next_deadline,
                                   sleep_until_ns)
-from ehs_rt.timing.rt import (RtOptions, add_rt_arguments, apply_rt, reset_rt,
-                               rt_options_from_args, rt_section, rt_state)
+from ehs_rt.flags import add_rt_arguments, rt_options
+from ehs_rt.timing.rt import RtOptions, apply_rt, reset_rt, rt_section, rt_state
 from ehs_rt.runtime.stats import LoopStats
 
 HELP = "wake lateness and cycle work of the loop vs cyclictest (p50/p99 ratio)"
@@ -345,7 +345,7 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.spin_us < 1e6 / args.rate:
         raise ConfigError(f"--spin-us {args.spin_us} is out of range; valid: 0 .. below the "
                           f"period ({1e6 / args.rate:g} us)")
-    rt = rt_options_from_args(args)
+    rt = rt_options(args)
     report, stats = measure(args.duration, args.rate, rt, bare=args.bare,
                             spin_ns=int(args.spin_us * 1000), cyclictest=not args.no_cyclictest)
     print(format_report(report))

@@ -12,8 +12,8 @@ Example::
 See ``docs/can.md`` for the frame table, E2E, scalings and decoding traffic.
 """
 
-from ehs_rt.can.bus import (DEFAULT_BITRATE, BusOpenError, add_bus_arguments, bus_from_args,
-                            effective_bitrate, open_bus, resolve_config)
+from ehs_rt.can.bus import (DEFAULT_BITRATE, BusOpenError, BusOptions, effective_bitrate, open_bus,
+                            resolve_config)
 from ehs_rt.can.busload import (DEFAULT_LIMIT, BusLoadError, BusLoadReport, MessageLoad,
                                 check_bus_load, compute_bus_load, frame_bits)
 from ehs_rt.can.codec import DEFAULT_DBC, Codec, Codecs, DbcError, SignalSpec, load_codecs, load_dbc
@@ -23,9 +23,9 @@ from ehs_rt.can.validator import FrameValidator
 
 __all__ = [
     "DEFAULT_BITRATE", "DEFAULT_DBC", "DEFAULT_LIMIT", "REASONS",
-    "BusLoadError", "BusLoadReport", "BusOpenError", "Codec", "Codecs", "DbcError",
+    "BusLoadError", "BusLoadReport", "BusOpenError", "BusOptions", "Codec", "Codecs", "DbcError",
     "FrameValidator", "MessageLoad", "Reject", "SignalSpec",
-    "add_bus_arguments", "bus_from_args", "check_bus_load", "compute_bus_load",
+    "check_bus_load", "compute_bus_load",
     "crc8_j1850", "data_id", "e2e_crc", "effective_bitrate", "frame_bits", "load_codecs",
     "load_dbc", "open_bus", "resolve_config",
 ]

@@ -9,21 +9,18 @@ interfaces filter in python-can. Failures (no interface configured, unknown inte
 no SocketCAN in the kernel, no such device, device down, permission) become one
 :class:`BusOpenError` line that says what to do.
 
-Example::
+Example (the command-line flags: :mod:`ehs_rt.flags`)::
 
-    parser = argparse.ArgumentParser()
-    add_bus_arguments(parser)
-    args = parser.parse_args(["-i", "virtual", "-c", "lab"])
-    bus = bus_from_args(args, receive_ids=[0x190, 0x191, 0x1A0])
+    bus = BusOptions(interface="virtual", channel="lab").open(receive_ids=[0x190, 0x191])
 """
 
 from __future__ import annotations
 
-import argparse
 import errno
 import logging
 import socket
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -43,44 +40,34 @@ class BusOpenError(ConfigError):
     """The CAN bus could not be opened; the message says why and what to do."""
 
 
-def positive_int(text: str) -> int:
-    """argparse type: an integer > 0 (decimal, or 0x.. hex)."""
-    try:
-        value = int(text, 0)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} is out of range; valid: > 0")
-    return value
+@dataclass(frozen=True)
+class BusOptions:
+    """Which bus to open: each None is left to python-can's configuration.
 
+    :param interface: python-can interface name (socketcan, virtual, pcan, ...).
+    :param channel: the interface's channel (vcan0, can0, any name on virtual).
+    :param bitrate: bit/s, for the bus-load check and interfaces that set it.
+    :param rx_buffer: socket receive buffer in bytes (socketcan; ignored elsewhere).
+    """
 
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``, ``--rx-buffer``."""
-    g = parser.add_argument_group(
-        "CAN bus", "Without -i/-c, python-can's configuration is used (CAN_INTERFACE, "
-        "CAN_CHANNEL, CAN_BITRATE or ~/.canrc). Examples: -i socketcan -c vcan0; "
-        "-i virtual -c lab")
-    g.add_argument("-i", "--interface", metavar="NAME",
-                   help="python-can interface: socketcan, virtual, pcan, kvaser, ...")
-    g.add_argument("-c", "--channel", metavar="CHANNEL",
-                   help="channel of the interface, e.g. vcan0, can0 (socketcan) or any name "
-                        "(virtual)")
-    g.add_argument("-b", "--bitrate", metavar="BPS", type=positive_int,
-                   help=f"bus bit rate in bit/s for the bus-load check and for interfaces "
-                        f"that set it (default {DEFAULT_BITRATE}; socketcan's is set with "
-                        f"'ip link')")
-    g.add_argument("--rx-buffer", metavar="BYTES", type=positive_int,
-                   help="kernel receive buffer (SO_RCVBUF) on socketcan, e.g. 262144")
+    interface: str | None = None
+    channel: str | None = None
+    bitrate: int | None = None
+    rx_buffer: int | None = None
 
+    def open(self, receive_ids: Iterable[int] | None = None, **kwargs: Any) -> can.BusABC:
+        """:func:`open_bus` with these options."""
+        return open_bus(interface=self.interface, channel=self.channel, bitrate=self.bitrate,
+                        receive_ids=receive_ids, rx_buffer=self.rx_buffer, **kwargs)
 
-def bus_from_args(args: argparse.Namespace, receive_ids: Iterable[int] | None = None,
-                  **kwargs: Any) -> can.BusABC:
-    """:func:`open_bus` from the options of :func:`add_bus_arguments`."""
-    return open_bus(interface=getattr(args, "interface", None),
-                    channel=getattr(args, "channel", None),
-                    bitrate=getattr(args, "bitrate", None),
-                    receive_ids=receive_ids,
-                    rx_buffer=getattr(args, "rx_buffer", None), **kwargs)
+    def resolved(self) -> dict[str, Any]:
+        """:func:`resolve_config` of these options (interface, channel, ...)."""
+        return resolve_config(self.interface, self.channel, self.bitrate)
+
+    @property
+    def effective_bitrate(self) -> int:
+        """:func:`effective_bitrate` of these options."""
+        return effective_bitrate(self.bitrate)
 
 
 def resolve_config(interface: str | None = None, channel: str | None = None,
@@ -109,10 +96,10 @@ def resolve_config(interface: str | None = None, channel: str | None = None,
     return cfg
 
 
-def effective_bitrate(args: argparse.Namespace | None = None) -> int:
-    """Bit rate for the bus-load check: -b, else python-can's configured bitrate, else
-    :data:`DEFAULT_BITRATE`."""
-    b = getattr(args, "bitrate", None) if args is not None else None
+def effective_bitrate(bitrate: int | None = None) -> int:
+    """Bit rate for the bus-load check [bit/s]: ``bitrate`` (-b), else python-can's
+    configured bitrate, else :data:`DEFAULT_BITRATE`."""
+    b = bitrate
     if b:
         return int(b)
     try:

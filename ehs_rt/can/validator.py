@@ -38,7 +38,7 @@ Example::
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import can
@@ -237,10 +237,6 @@ class FrameValidator:
         t = self._track(name)
         return t.ok and now - t.last_time <= t.max_age
 
-    def all_valid(self, now: float, names: Iterable[str] | None = None) -> bool:
-        """Every expected message (or every one of ``names``) is valid."""
-        return all(self.valid(n, now) for n in (self._by_name if names is None else names))
-
     def age(self, name: str, now: float) -> float:
         """Seconds since the last accepted frame of ``name`` (``inf`` if none yet)."""
         return now - self._track(name).last_time
@@ -252,11 +248,6 @@ class FrameValidator:
     def codec(self, name: str) -> Codec:
         """The codec the validator decodes ``name`` into."""
         return self._track(name).codec
-
-    @property
-    def expected_ids(self) -> list[int]:
-        """Frame ids of the expected messages (for kernel receive filters)."""
-        return list(self._tracks)
 
     def stats(self, name: str) -> dict[str, Any]:
         """Counters of one message: accepted, lost, rejects by reason name, bucket, valid."""

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import logging
 import re
 import sys
 
@@ -94,7 +93,11 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"ehs-rt {__version__}")
-    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("-v", "--verbose", action="store_true",
+                        help="debug messages too (before the command: ehs-rt -v run ...)")
+    parser.add_argument("-q", "--quiet", action="store_true",
+                        help="only warnings and errors (no statistics line, no state changes; "
+                             "the summary table stays)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module in COMMANDS.values():
         importlib.import_module(module).add_parser(sub)
@@ -105,10 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
+    from ehs_rt.logs import level_for, setup_logging
+
+    setup_logging(level_for(args.verbose, args.quiet))
     try:
         require_extras(args)
         return int(args.func(args) or 0)

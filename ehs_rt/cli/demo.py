@@ -75,14 +75,14 @@ def _run(args: argparse.Namespace) -> int:
     from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
     from ehs_rt.outputs import EXIT_OUTPUT_LOST, check_output_dir, check_output_file, write_json
     from ehs_rt.runtime.daemon import summary_text
-    from ehs_rt.timing.rt import rt_options_from_args
+    from ehs_rt.flags import rt_options
 
     if not (args.duration > 0):
         raise ConfigError(f"--duration {args.duration!r} is invalid; valid: > 0 s")
     check_output_file("--record", args.record)
     check_output_file("--json", args.json)
     check_output_dir("--plot", args.plot)
-    rt = rt_options_from_args(args)
+    rt = rt_options(args)
     raw = load_toml(args.config)
     safety = raw.get("safety")
     if safety is None or isinstance(safety, dict):  # (a non-table is refused by the loader)

@@ -30,8 +30,8 @@ from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from ehs_rt.can import DEFAULT_DBC, add_bus_arguments
-    from ehs_rt.timing.rt import add_rt_arguments
+    from ehs_rt.can import DEFAULT_DBC
+    from ehs_rt.flags import add_bus_arguments, add_rt_arguments
 
     p = sub.add_parser("identify", help="excitation experiment + model fit (commissioning)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -73,7 +73,10 @@ def _run(args: argparse.Namespace) -> int:
     elif args.emulate:
         res = identify_emulated(raw, args.config, record_path=args.record)
     else:
-        res = identify_bus(args, raw, args.record)
+        from ehs_rt.cli.run import bus_run_options
+        from ehs_rt.runtime.options import BusRunOptions
+
+        res = identify_bus(BusRunOptions(**bus_run_options(args)), raw, args.record)
     exp = res.experiment
     if exp is not None:
         print(f"ehs-rt identify: experiment on the {res.source}: {exp.settings.duration_s:g} s "

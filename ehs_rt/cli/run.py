@@ -45,7 +45,7 @@ import argparse
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """Flags shared by ``run`` and ``demo``: config, controller, rate, time scale, RT."""
     from ehs_rt.can import DEFAULT_DBC
-    from ehs_rt.timing.rt import add_rt_arguments
+    from ehs_rt.flags import add_rt_arguments
 
     p.add_argument("--config", metavar="FILE", help="TOML: [loop] [safety] [limits] "
                    "[setpoint] [plant] [model] [disturbance] [trajectory] [controller] "
@@ -68,7 +68,7 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from ehs_rt.can import add_bus_arguments
+    from ehs_rt.flags import add_bus_arguments
 
     p = sub.add_parser("run", help="the controller daemon on a CAN bus",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -84,7 +84,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
 
+def bus_run_options(args: argparse.Namespace) -> dict:
+    """The fields of :class:`ehs_rt.runtime.options.BusRunOptions` from the flags."""
+    from ehs_rt.flags import bus_options, rt_options
+
+    return {"bus": bus_options(args), "rt": rt_options(args), "config": args.config,
+            "rate": args.rate, "dbc": args.dbc}
+
+
+def daemon_options(args: argparse.Namespace):  # -> DaemonOptions
+    """:class:`ehs_rt.runtime.options.DaemonOptions` from ``ehs-rt run``'s flags."""
+    from ehs_rt.runtime.options import DaemonOptions
+
+    return DaemonOptions(**bus_run_options(args), controller=args.controller,
+                         gains=args.gains, time_scale=args.time_scale,
+                         duration=args.duration, json=args.json, record=args.record,
+                         candump=args.candump, run_marker=args.run_marker)
+
+
 def _run(args: argparse.Namespace) -> int:
     from ehs_rt.runtime.daemon import run_daemon
 
-    return run_daemon(args)
+    return run_daemon(daemon_options(args))

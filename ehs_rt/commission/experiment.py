@@ -22,6 +22,7 @@ import numpy as np
 from ehs_rt.commission.excitation import ExcitationController, Hold, IdentifySettings
 from ehs_rt.config import from_table
 from ehs_rt.runtime.settings import DaemonSettings, LimitsSettings
+from ehs_rt.runtime.options import BusRunOptions
 from ehs_rt.runtime.supervisor import Fault, State
 
 #: control time [s] the loop gets on top of ``duration_s`` to reach ACTIVE (sensors fresh,
@@ -132,43 +133,42 @@ class _StopWhenDone(threading.Thread):
         self.join(timeout=1.0)
 
 
-def bus_experiment(args: Any, settings: IdentifySettings,
+def bus_experiment(opts: BusRunOptions, settings: IdentifySettings,
                    record_path: str | Path | None = None) -> Experiment:
-    """The experiment on a CAN bus (``-i/-c`` and the RT flags of ``ehs-rt run`` in
-    ``args``), in real time; the recording also goes to ``record_path`` when given.
+    """The experiment on a CAN bus (the bus, RT settings, axis file, rate and DBC of
+    ``opts``), in real time; the recording also goes to ``record_path`` when given.
 
     :raises ConfigError: bad configuration, interface or DBC.
     """
-    from ehs_rt.can import (FrameValidator, bus_from_args, check_bus_load, effective_bitrate,
-                            load_codecs, resolve_config)
+    from ehs_rt.can import FrameValidator, check_bus_load, load_codecs
     from ehs_rt.runtime.daemon import (RECEIVE_MESSAGES, Reporter, build_loop, control_setup,
                                        expected_frames, install_signals, summary)
     from ehs_rt.runtime.loop import COLUMNS
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.settings import load_settings
-    from ehs_rt.timing.rt import apply_rt, rt_options_from_args, rt_section
+    from ehs_rt.timing.rt import apply_rt, rt_section
 
-    overrides = {} if args.rate is None else {"rate_hz": args.rate}
-    daemon = load_settings(args.config, overrides)
-    base = Path(args.config).parent if args.config else None
+    overrides = {} if opts.rate is None else {"rate_hz": opts.rate}
+    daemon = load_settings(opts.config, overrides)
+    base = Path(opts.config).parent if opts.config else None
     setup = dataclasses.replace(control_setup(daemon, "custom", base_dir=base),
                                 reference=Hold(), reference_name="hold")
     ctrl = ExcitationController(settings, daemon.loop.period_s, setup.axis.model)
-    codecs = load_codecs(args.dbc)
-    check_bus_load(codecs, daemon.loop.rate_hz, effective_bitrate(args))
-    iface = resolve_config(args.interface, args.channel, getattr(args, "bitrate", None))
+    codecs = load_codecs(opts.dbc)
+    check_bus_load(codecs, daemon.loop.rate_hz, opts.bus.effective_bitrate)
+    iface = opts.bus.resolved()
     receive_ids = (codecs.ids(RECEIVE_MESSAGES) if iface.get("interface") == "socketcan"
                    else None)
     n = int(round((settings.duration_s + START_MARGIN_S) * daemon.loop.rate_hz))
     recorder = Recorder(record_path, COLUMNS, capacity=n + 1024)
-    bus = bus_from_args(args, receive_ids=receive_ids)
+    bus = opts.bus.open(receive_ids=receive_ids)
     try:
         validator = FrameValidator(codecs, expected=expected_frames(daemon))
         loop = build_loop(bus, codecs, validator, daemon, setup, sink=recorder, controller=ctrl)
         restore = install_signals(loop)
         reporter, stopper = Reporter(loop), _StopWhenDone(loop)
         try:
-            apply_rt(rt_options_from_args(args))
+            apply_rt(opts.rt)
             reporter.start()
             stopper.start()
             with rt_section():

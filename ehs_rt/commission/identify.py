@@ -19,6 +19,7 @@ from ehs_rt.axis.config import AxisConfig, axis_config
 from ehs_rt.commission.fit import PARAMS, UNITS, FitResult, fit_recording
 from ehs_rt.commission.recording import samples_from_recording
 from ehs_rt.physics.params import PlantParams
+from ehs_rt.runtime.options import BusRunOptions
 
 
 @dataclass
@@ -59,12 +60,13 @@ def identify_emulated(raw: Mapping[str, Any], config_path: str | Path | None = N
     return _after_run(exp, raw, base, f"emulated rig ({config_path or 'defaults'})")
 
 
-def identify_bus(args: Any, raw: Mapping[str, Any],
+def identify_bus(opts: BusRunOptions, raw: Mapping[str, Any],
                  record_path: str | Path | None = None) -> Identified:
-    """The experiment on the CAN bus of ``args`` (``ehs-rt run``'s bus and RT flags)."""
-    exp = bus_experiment(args, identify_settings(raw), record_path)
-    base = Path(args.config).parent if args.config else None
-    return _after_run(exp, raw, base, f"bus {args.interface or ''} {args.channel or ''}".strip())
+    """The experiment on the CAN bus of ``opts`` (``ehs-rt run``'s bus and RT flags)."""
+    exp = bus_experiment(opts, identify_settings(raw), record_path)
+    base = Path(opts.config).parent if opts.config else None
+    where = f"bus {opts.bus.interface or ''} {opts.bus.channel or ''}".strip()
+    return _after_run(exp, raw, base, where)
 
 
 def identified_tables(raw: Mapping[str, Any], res: Identified) -> dict[str, dict[str, Any]]:

@@ -202,9 +202,10 @@ class Controller:
 
 def _entry_point(kernel, args: tuple):
     """The compiled entry of ``kernel`` for float64/bool C arrays, skipping numba's per-call
-    type dispatch (~0.5 us of a ~1.5 us call). ``args`` (scratch copies) compile or load it
-    from the cache. Arguments of other types raise TypeError before anything runs, and
-    :meth:`Controller.step` then falls back to the dispatcher."""
+    type dispatch (a third of a call: docs/design.md, "What the code's choices cost").
+    ``args`` (scratch copies) compile or load it from the cache. Arguments of other types
+    raise TypeError before anything runs, and :meth:`Controller.step` then falls back to
+    the dispatcher."""
     import numba
 
     kernel(*args)

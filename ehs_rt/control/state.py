@@ -2,8 +2,8 @@
 
 Every controller keeps its inputs, all of its state, its packed gains and its nominal model
 in one preallocated float64 array ``block = [inputs + state (NS) | gains (NG) | model (NP)]``,
-so a step call passes one array and nothing else (each numba array argument costs ~0.1 us
-to unbox, ~0.5 us in all for six inputs). The public attributes (``y_in``, ``x2_hat``,
+so a step call passes one array and nothing else (each numba array argument costs its
+unboxing: docs/design.md, "What the code's choices cost"). The public attributes (``y_in``, ``x2_hat``,
 ``alpha1``, ``u``, ...) are column views of it: writing the inputs and reading the results
 allocates nothing and always shows the latest step.
 

@@ -135,7 +135,7 @@ class NumpyStep:
     """One period of every axis of ``block`` on the numpy path: ``NumpyStep(kind, block)()``.
 
     Holds the column views, scratch arrays and matrices of that block (built once: a slice
-    costs ~0.5 us here, as much as the arithmetic on it); a call allocates nothing. Same
+    costs as much as the arithmetic on it); a call allocates nothing. Same
     effects on the block as :func:`ehs_rt.control.kernel.control_step`.
     """
 
@@ -161,7 +161,7 @@ class NumpyStep:
         self.p = np.zeros((2, n, 2))  # scratch pairs
         self.f2 = np.zeros((n, 2))  # f2 at (x3m, x3p)
         self.f2_x3m, self.gain = self.f2[:, 0], self.f2[:, 1]
-        # scalars as 0-d arrays: a Python float operand costs a numpy call ~0.5 us more
+        # scalars as 0-d arrays: a Python float operand costs a numpy call about as much again
         self.c_T = np.array(self.T)
         self.c_lag, self.c_lag1 = np.array(self.lag), np.array(1.0 - self.lag)
 

@@ -40,7 +40,6 @@ class Plant:
             if isinstance(group, list):
                 n_axes = len(group)
         self.params_obj = params
-        self.valve_obj = valve
         self.params = pack_params(params, n_axes)
         self.dist = pack_disturbance(disturbance, n_axes)
         self.valve = pack_valve(valve, n_axes)

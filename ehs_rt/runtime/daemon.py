@@ -28,6 +28,7 @@ from ehs_rt.config import ConfigError
 from ehs_rt.control import make_controller
 from ehs_rt.reference import paper_reference
 from ehs_rt.runtime.loop import COLUMNS, ControlLoop, LoopResult
+from ehs_rt.runtime.options import DaemonOptions
 from ehs_rt.runtime.setpoint import SetpointReference
 from ehs_rt.runtime.settings import DaemonSettings
 from ehs_rt.runtime.supervisor import Fault, State
@@ -125,7 +126,9 @@ class Reporter(threading.Thread):
         #: a node it waits for silent (None: wait for ever); :attr:`silent` names them
         self.give_up_s = give_up_s
         self.silent: list[str] = []
-        self.out = out or (lambda line: print(line, file=sys.stderr, flush=True))
+        #: where the lines go: ``out(line)`` when given (a harness' progress), else the
+        #: ``ehs_rt.daemon`` logger at each line's level
+        self.out = out
         self._halt = threading.Event()
         self.lines = 0
         self._seen = {"faults": 0, "recoveries": 0, "risks": 0, "stalls": 0, "errors": 0}
@@ -161,24 +164,30 @@ class Reporter(threading.Thread):
             state = sv.state
             if blocked and not sv.start_blocked:
                 blocked = False
-                self.out(f"reset at cycle {self.loop.k}: the valve is claimed and the loop "
+                self._say(logging.INFO, f"reset at cycle {self.loop.k}: the valve is claimed and the loop "
                          "may start")
             if state != last_state:
-                self.out(f"state {last_state.name} -> {state.name} at cycle {self.loop.k}")
+                self._say(logging.INFO, f"state {last_state.name} -> {state.name} at cycle {self.loop.k}")
                 last_state = state
             if now >= self._next_warn:
                 warning = self._warning()
                 if warning:
-                    self.out(f"warning: {warning}")
+                    self._say(logging.WARNING, f"warning: {warning}")
                     self._next_warn = now + lp.warn_interval_s
             if lp.stats_interval_s > 0 and now >= next_stats:
                 next_stats = now + lp.stats_interval_s
-                self.out(f"{state.name} | {self.loop.stats.summary_line()} | stalls "
+                self._say(logging.INFO, f"{state.name} | {self.loop.stats.summary_line()} | stalls "
                          f"{self.loop.log.stalls.total} | rejects {self.loop.validator.rejected_total}")
                 self.lines += 1
         self._events()  # what the last cycles latched or recovered, before the summary
         while warning := self._warning():  # and each budget they put at risk, however soon
-            self.out(f"warning: {warning}")
+            self._say(logging.WARNING, f"warning: {warning}")
+
+    def _say(self, level: int, line: str) -> None:
+        if self.out is not None:
+            self.out(line)
+        else:
+            log.log(level, line)
 
     def _events(self) -> None:
         """Faults, recoveries and a latch that waits for an operator, as they happen."""
@@ -186,15 +195,15 @@ class Reporter(threading.Thread):
         while seen["faults"] < len(loop.log.faults):
             ev = loop.log.faults[seen["faults"]]
             seen["faults"] += 1
-            self.out(f"FAULT {ev.text()} at cycle {ev.k} (safe command: "
+            self._say(logging.ERROR, f"FAULT {ev.text()} at cycle {ev.k} (safe command: "
                      f"{sv.safety.safe_state.upper()}; {latch_text(sv)})")
         while seen["recoveries"] < len(loop.log.recoveries):
-            self.out(f"recovered from {loop.log.recoveries[seen['recoveries']].text()}")
+            self._say(logging.WARNING, f"recovered from {loop.log.recoveries[seen['recoveries']].text()}")
             seen["recoveries"] += 1
         if sv.keep_latched != self._kept:
             self._kept = sv.keep_latched
             if self._kept and sv.safety.auto_reset and sv.state == State.FAULT:
-                self.out(f"FAULT stays latched: {self._kept}; reset: EStop RESET frame or "
+                self._say(logging.ERROR, f"FAULT stays latched: {self._kept}; reset: EStop RESET frame or "
                          f"SIGUSR1")
 
     def _warning(self) -> str:
@@ -395,91 +404,89 @@ def install_signals(loop: ControlLoop) -> Callable[[], None]:
 
 
 def _warn(line: str) -> None:
-    print(f"warning: {line}", file=sys.stderr, flush=True)
+    log.warning("warning: %s", line)
 
 
-def run_daemon(args: Any) -> int:
+def run_daemon(opts: DaemonOptions) -> int:
     """``ehs-rt run``: see :mod:`ehs_rt.cli.run` for the flags and the exit codes."""
-    from ehs_rt.can import (FrameValidator, bus_from_args, check_bus_load, effective_bitrate,
-                            load_codecs, resolve_config)
+    from ehs_rt.can import FrameValidator, check_bus_load, load_codecs
     from ehs_rt.outputs import EXIT_OUTPUT_LOST, check_output_file, write_json
     from ehs_rt.runtime.candump import CandumpWriter, check_log_path
     from ehs_rt.runtime.loop import CODEC_NEEDS
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.settings import load_settings
     from ehs_rt.runtime.unclean import RunMarker, last_run_unclean
-    from ehs_rt.timing.rt import apply_rt, rt_options_from_args, rt_section
+    from ehs_rt.timing.rt import apply_rt, rt_section
 
-    if args.duration is not None and not 0 < args.duration < math.inf:
-        raise ConfigError(f"--duration {args.duration!r} is invalid; valid: a finite "
+    if opts.duration is not None and not 0 < opts.duration < math.inf:
+        raise ConfigError(f"--duration {opts.duration!r} is invalid; valid: a finite "
                           "number of seconds > 0 (without it the daemon runs until stopped)")
     overrides = {}
-    if args.rate is not None:
-        overrides["rate_hz"] = args.rate
-    if args.time_scale is not None:
-        overrides["time_scale"] = args.time_scale
-    settings = load_settings(args.config, overrides)
-    base = Path(args.config).parent if args.config else None
-    setup = control_setup(settings, args.controller, gains=args.gains, base_dir=base)
-    rt = rt_options_from_args(args)
-    codecs = load_codecs(args.dbc, CODEC_NEEDS, "the controller")
+    if opts.rate is not None:
+        overrides["rate_hz"] = opts.rate
+    if opts.time_scale is not None:
+        overrides["time_scale"] = opts.time_scale
+    settings = load_settings(opts.config, overrides)
+    base = Path(opts.config).parent if opts.config else None
+    setup = control_setup(settings, opts.controller, gains=opts.gains, base_dir=base)
+    rt = opts.rt
+    codecs = load_codecs(opts.dbc, CODEC_NEEDS, "the controller")
     check_bus_load(codecs, settings.loop.rate_hz / settings.loop.time_scale,
-                   effective_bitrate(args))
-    for flag, path in (("--record", args.record), ("--candump", args.candump),
-                       ("--json", args.json), ("--run-marker", args.run_marker)):
+                   opts.bus.effective_bitrate)
+    for flag, path in (("--record", opts.record), ("--candump", opts.candump),
+                       ("--json", opts.json), ("--run-marker", opts.run_marker)):
         check_output_file(flag, path)
-    if args.candump:
-        check_log_path(args.candump)
+    if opts.candump:
+        check_log_path(opts.candump)
     # kernel receive filters on socketcan; elsewhere python-can filters in software, and a
     # filtered frame at the head of the queue ends a non-blocking recv(0) early, so the
     # loop (which ignores and counts foreign ids) gets everything
-    iface = resolve_config(args.interface, args.channel, getattr(args, "bitrate", None))
+    iface = opts.bus.resolved()
     receive_ids = (codecs.ids(RECEIVE_MESSAGES) if iface.get("interface") == "socketcan"
                    else None)
-    unclean = last_run_unclean(args.record, args.run_marker)
+    unclean = last_run_unclean(opts.record, opts.run_marker)
     # the signal handlers stay until the summary is written: a second SIGINT/SIGTERM while
     # the recorder flushes or the summary is written does not kill the process
     with contextlib.ExitStack() as on_exit:
         recorder = None
-        if args.record:
-            recorder = Recorder(args.record, COLUMNS, capacity=settings.loop.record_capacity,
+        if opts.record:
+            recorder = Recorder(opts.record, COLUMNS, capacity=settings.loop.record_capacity,
                                 on_error=lambda m: _warn(f"{m}; the loop goes on without "
                                                          "recording"))
             for old, new in recorder.kept:
-                print(f"ehs-rt run: kept the earlier {str(old)!r} as {str(new)!r}",
-                      file=sys.stderr)
-        marker = RunMarker(args.run_marker)
-        bus = bus_from_args(args, receive_ids=receive_ids)
+                log.info("ehs-rt run: kept the earlier %r as %r", str(old), str(new))
+        marker = RunMarker(opts.run_marker)
+        bus = opts.bus.open(receive_ids=receive_ids)
         dump_bus = candump = None
         try:
-            if args.candump:
-                dump_bus = bus_from_args(args, receive_ids=None)
-                candump = CandumpWriter(dump_bus, args.candump,
+            if opts.candump:
+                dump_bus = opts.bus.open(receive_ids=None)
+                candump = CandumpWriter(dump_bus, opts.candump,
                                         on_error=lambda m: _warn(f"{m}; the loop goes on"))
                 for old, new in candump.kept:
-                    print(f"ehs-rt run: kept the earlier {str(old)!r} as {str(new)!r}",
-                          file=sys.stderr)
+                    log.info("ehs-rt run: kept the earlier %r as %r", str(old), str(new))
             validator = FrameValidator(codecs, expected=expected_frames(settings))
             loop = build_loop(bus, codecs, validator, settings, setup, sink=recorder)
-            print(f"ehs-rt run: {setup.controller} at {settings.loop.rate_hz:g} Hz "
-                  f"(wall-clock cycle {settings.loop.wall_period_ns / 1e6:g} ms), reference "
-                  f"{setup.reference_name}, {settings.loop.mode} mode; Ctrl-C or SIGTERM stops, "
-                  f"SIGUSR1 resets a fault", file=sys.stderr, flush=True)
+            log.info(f"ehs-rt run: {setup.controller} at {settings.loop.rate_hz:g} Hz "
+                     f"(wall-clock cycle {settings.loop.wall_period_ns / 1e6:g} ms), reference "
+                     f"{setup.reference_name}, {settings.loop.mode} mode; Ctrl-C or SIGTERM "
+                     f"stops, SIGUSR1 resets a fault")
             if unclean and settings.safety.start_disabled_after_crash:
                 loop.sv.block_start()
-                print(f"ehs-rt run: the last run ended uncleanly ({unclean}): the valve stays "
-                      "DISABLED until a reset (SIGUSR1 or an EStop RESET frame), auto_start "
-                      "or not ([safety] start_disabled_after_crash = false starts by itself)",
-                      file=sys.stderr, flush=True)
+                log.warning(f"ehs-rt run: the last run ended uncleanly ({unclean}): the valve "
+                            "stays DISABLED until a reset (SIGUSR1 or an EStop RESET frame), "
+                            "auto_start or not ([safety] start_disabled_after_crash = false "
+                            "starts by itself)")
             on_exit.callback(install_signals(loop))
             give_up = max(NO_ANSWER_S, NO_ANSWER_PERIODS * settings.loop.wall_period_ns * 1e-9)
             reporter = Reporter(loop, give_up_s=give_up)
             try:
                 for line in apply_rt(rt):
-                    print(f"rt: {line}", file=sys.stderr)
+                    log.log(logging.WARNING if line.startswith("warning") else logging.INFO,
+                            "rt: %s", line)
                 reporter.start()
                 with rt_section():
-                    result = loop.run(duration_s=args.duration)
+                    result = loop.run(duration_s=opts.duration)
             finally:
                 loop.shutdown_command()
                 reporter.stop()
@@ -494,22 +501,22 @@ def run_daemon(args: Any) -> int:
         d = summary(result, loop, {"recorded": recorder.count if recorder else None,
                                    "recording": recorder.summary() if recorder else None,
                                    "candump": None if candump is None else {
-                                       "path": args.candump, "frames": candump.frames,
+                                       "path": opts.candump, "frames": candump.frames,
                                        "complete": candump.complete,
                                        "error": candump.error},
                                    "unclean_start": unclean})
         print(summary_text(d), file=sys.stderr, flush=True)
         lost = [x.error for x in (recorder, candump) if x is not None and x.error]
-        if not write_json("--json", args.json, d, sys.stderr, "ehs-rt run"):
-            lost.append(f"--json {args.json!r}")
+        if not write_json("--json", opts.json, d, sys.stderr, "ehs-rt run"):
+            lost.append(f"--json {opts.json!r}")
         for what in lost:
-            print(f"ehs-rt run: incomplete output: {what}", file=sys.stderr)
+            log.error("ehs-rt run: incomplete output: %s", what)
         marker.clear()  # a clean end: the next start is a normal one
         if reporter.silent:
             where = " ".join(str(iface.get(k)) for k in ("interface", "channel") if iface.get(k))
-            print(f"ehs-rt run: error: no answer on {where} in {give_up:g} s from "
-                  f"{', '.join(reporter.silent)}: is the rig (or ehs-plant) on this bus and "
-                  "running?", file=sys.stderr, flush=True)
+            log.error(f"ehs-rt run: error: no answer on {where} in {give_up:g} s from "
+                      f"{', '.join(reporter.silent)}: is the rig (or ehs-plant) on this bus "
+                      "and running?")
             return EXIT_NO_ANSWER
         return (1 if result.state == State.FAULT else 0) | (EXIT_OUTPUT_LOST if lost else 0)
 

@@ -23,9 +23,8 @@ import numpy as np
 
 #: a fault detected at most this long (control time) after a stall ended names the stall
 STALL_BLAME_S = 0.1
-#: stalls a run keeps (the longest; the count of all of them is kept too): a 10 s demo
-#: on this 2-vCPU VM with a busy loop on one core and other work on the other had up to
-#: 385 stalls over 5 ms, 64 of them over 10 ms
+#: stalls a run keeps (the longest; the count of all of them is kept too): a loaded machine
+#: has hundreds over 5 ms in a 10 s demo (docs/daemon.md, "Stalls of the process")
 STALL_CAPACITY = 512
 
 

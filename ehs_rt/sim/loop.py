@@ -6,7 +6,7 @@ t_k becomes the spool's input at t_k + D and is held until t_{k+1} + D, so with
 D = n T + r the valve and plant run [t_k, t_k + r) on u_{k-n-1} and [t_k + r, t_{k+1}) on
 u_{k-n} (u = 0 before the first); :func:`ehs_rt.physics.valve.advance_valve` moves spool
 and plant together.
-:func:`run_loop` is one compiled function (about 1 us a step); :func:`run_loop_python`
+:func:`run_loop` is one compiled function (``ehs-rt bench sim`` times it); :func:`run_loop_python`
 does the same with ``Controller.step`` and ``Plant.advance`` (the numpy path, and the
 cross-check of the compiled loop).
 """

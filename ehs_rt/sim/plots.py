@@ -109,16 +109,6 @@ def plot_gains(runs: Sequence[SimResult], path: str | Path) -> Path:
     return _save(fig, Path(path))
 
 
-def plot_latency(table: dict[int, list[tuple[float, float]]], path: str | Path) -> Path:
-    """RMS of e1 against latency, one line per case."""
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    for case, rows in table.items():
-        ax.semilogy([d * 1e3 for d, _ in rows], [r for _, r in rows], "o-", label=f"case {case}")
-    ax.set(xlabel="latency [ms]", ylabel="RMS e1 [m]", title="latency robustness")
-    legend_outside(ax)
-    return _save(fig, Path(path))
-
-
 def plot_signals(res: SimResult, names: Sequence[tuple[str, str]], ylabel: str, title: str,
                  path: str | Path) -> Path:
     """Recorded channels of one run on one axes, e.g. [("x2", "true"), ("x2_hat", "AESO")]."""

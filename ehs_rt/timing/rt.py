@@ -32,7 +32,6 @@ Example::
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import ctypes
 import ctypes.util
@@ -258,41 +257,6 @@ def rt_section(switch_interval_s: float | None = None) -> Iterator[None]:
         gc.unfreeze()
         if was_enabled:
             gc.enable()
-
-
-# --- command line -------------------------------------------------------------------------
-def add_rt_arguments(parser: argparse.ArgumentParser) -> None:
-    """The RT flags shared by ``ehs-rt run``, ``demo`` and ``bench jitter``."""
-    g = parser.add_argument_group("real-time options (docs/realtime.md)")
-    g.add_argument("--rt-priority", type=int, metavar="N", default=None,
-                   help="SCHED_FIFO priority 1..99 for the loop thread (needs CAP_SYS_NICE)")
-    g.add_argument("--cpu", type=int, metavar="N", default=None,
-                   help="pin the loop thread to CPU N")
-    g.add_argument("--mlock", action="store_true",
-                   help="mlockall(MCL_CURRENT|MCL_FUTURE) (needs CAP_IPC_LOCK or memlock limit)")
-    g.add_argument("--rt-best-effort", action="store_true",
-                   help="skip RT settings that lack their privilege with a warning "
-                        "instead of exiting")
-    g.add_argument("--timer-slack-ns", type=int, metavar="NS", default=1,
-                   help="timer slack of the loop thread (default 1 ns; kernel default 50000)")
-
-
-def rt_options_from_args(args: argparse.Namespace) -> RtOptions:
-    """RtOptions from :func:`add_rt_arguments`'s flags (RtError names a bad value, and a
-    ``--cpu`` this process may not run on, before anything starts)."""
-    try:
-        opts = RtOptions(priority=args.rt_priority, cpu=args.cpu, mlock=args.mlock,
-                         best_effort=args.rt_best_effort, timer_slack_ns=args.timer_slack_ns)
-    except RtError as exc:  # "[rt] priority = 0 is out of range; ..." -> the flag's name
-        msg = str(exc).replace("[rt] priority =", "--rt-priority").replace(
-            "[rt] cpu =", "--cpu").replace("[rt] timer_slack_ns =", "--timer-slack-ns")
-        raise RtError(msg) from None
-    if opts.cpu is not None and not opts.best_effort:
-        allowed = sorted(os.sched_getaffinity(0))
-        if opts.cpu not in allowed:
-            raise RtError(f"--cpu {opts.cpu} is not available to this process; valid: "
-                          f"{', '.join(map(str, allowed))}; or pass --rt-best-effort")
-    return opts
 
 
 def _read_int(path: str) -> int | None:

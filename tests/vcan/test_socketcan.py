@@ -1,5 +1,5 @@
 """python-can's ``socketcan`` interface on kernel vcan0, opened the project's way
-(:func:`ehs_rt.can.open_bus` / :func:`ehs_rt.can.bus_from_args`): frames, kernel receive
+(:func:`ehs_rt.can.open_bus` / :class:`ehs_rt.can.BusOptions`): frames, kernel receive
 filters, the fast codecs, a candump log decoded by cantools, and the error paths (interface
 down mid-run, ENOBUFS). Runs where vcan0 exists: tools/vcan-vm or tools/vcan-up."""
 
@@ -19,7 +19,8 @@ from pathlib import Path
 import can
 import pytest
 
-from ehs_rt.can import BusOpenError, Reject, add_bus_arguments, bus_from_args, load_codecs, open_bus
+from ehs_rt.can import BusOpenError, Reject, load_codecs, open_bus
+from ehs_rt.flags import add_bus_arguments, bus_options
 
 REPO = Path(__file__).resolve().parents[2]
 DBC = REPO / "dbc" / "ehs.dbc"
@@ -70,7 +71,7 @@ def test_bus_from_args_installs_kernel_receive_filters(vcan0):
     parser = argparse.ArgumentParser()
     add_bus_arguments(parser)
     args = parser.parse_args(["-i", "socketcan", "-c", vcan0])
-    with bus_from_args(args, receive_ids=[0x190, 0x080]) as rx, \
+    with bus_options(args).open(receive_ids=[0x190, 0x080]) as rx, \
             open_bus("socketcan", vcan0) as everything, open_bus("socketcan", vcan0) as tx:
         # python-can must have delegated filtering to the kernel, not kept it in Python
         assert rx._is_filtered is True

@@ -106,7 +106,7 @@ class SensorInputs:
         position through its last three samples (a parabola: it moves fast and bends), x3
         through its last two (it moves with the spool). Each at its true instant: no
         estimate enters (the velocity estimate's error times the lateness would be position
-        error the gains turn into command noise; figures in docs/design.md). Without the
+        error the gains turn into command noise; docs/design.md, "Sample instants"). Without the
         earlier samples (start, a lost frame) the position goes back with the velocity
         estimate ``x2_hat[0]`` [m/s] and x3 stays."""
         if self.cycles.y == k:
