@@ -24,6 +24,7 @@ import math
 import random
 import threading
 import time
+from typing import Any
 
 import can
 import numpy as np
@@ -60,6 +61,32 @@ CODEC_NEEDS = {
 NMT_BOOTUP, NMT_OPERATIONAL = 0, 5
 
 _PENDING = 16  # lockstep: commands buffered per cycle (more are applied on arrival)
+
+
+class EmulatorFrames:
+    """The emulator's codecs of dbc/ehs.dbc, their signal indices, frame ids and the
+    preallocated messages it sends (one per frame id, around its codec's buffer)."""
+
+    def __init__(self, codecs: Any) -> None:
+        c = codecs
+        self.c_sync, self.c_cmd, self.c_estop = c["SYNC"], c["Valve_Command"], c["EStop"]
+        self.c_lvdt, self.c_pres, self.c_status = c["LVDT_Position"], c["Pressure"], c["Valve_Status"]
+        self.hb = ((c["Heartbeat_LVDT"], "lvdt"), (c["Heartbeat_Pressure"], "pressure"),
+                   (c["Heartbeat_Valve"], "valve"))
+        self.sync_id = self.c_sync.frame_id
+        self.cmd_id = self.c_cmd.frame_id
+        self.estop_id = self.c_estop.frame_id
+        self.rx_ids = [c[n].frame_id for n in RX_NAMES]
+        # one message per frame id around its codec's buffer, sent as it is
+        self.tx = {cd.frame_id: tx_frame(cd)
+                   for cd in (self.c_lvdt, self.c_pres, self.c_status, *(h for h, _ in self.hb))}
+        self.tx_lvdt, self.tx_pres = self.tx[self.c_lvdt.frame_id], self.tx[self.c_pres.frame_id]
+        st, cm = self.c_status, self.c_cmd
+        self.i_state, self.i_spool = st.index("DeviceState"), st.index("SpoolActual")
+        self.i_fault, self.i_rej = st.index("FaultCode"), st.index("CommandRejects")
+        self.i_cw, self.i_sp = cm.index("ControlWord"), cm.index("SpoolSetpoint")
+        self.i_hold = cm.index("HoldSetpoint")
+        self.i_estop = self.c_estop.index("Command")
 
 
 class Emulator:
@@ -106,15 +133,8 @@ class Emulator:
         self.error: BaseException | None = None
 
         self.codecs = codecs if codecs is not None else load_codecs(needs=CODEC_NEEDS)
-        c = self.codecs
-        self._c_sync, self._c_cmd, self._c_estop = c["SYNC"], c["Valve_Command"], c["EStop"]
-        self._c_lvdt, self._c_pres, self._c_status = c["LVDT_Position"], c["Pressure"], c["Valve_Status"]
-        self._hb = ((c["Heartbeat_LVDT"], "lvdt"), (c["Heartbeat_Pressure"], "pressure"),
-                    (c["Heartbeat_Valve"], "valve"))
-        self.sync_id = self._c_sync.frame_id
-        self.cmd_id = self._c_cmd.frame_id
-        self.estop_id = self._c_estop.frame_id
-        self.rx_ids = [c[n].frame_id for n in RX_NAMES]
+        self.frames = f = EmulatorFrames(self.codecs)
+        self.sync_id = f.sync_id
         # trace of the true state at each sample (before noise and quantisation): one row
         # per SYNC (TRACE_COLUMNS), written by the sensors' kernel
         cap = cfg.trace_capacity
@@ -122,19 +142,8 @@ class Emulator:
         self._trace_cap = cap
         self._trace_n = 0
         self.sensors = Sensors(cfg.sensors, self.node_faults["lvdt"], self.node_faults["pressure"],
-                               self.hydraulics, nprng, self._c_lvdt, self._c_pres, self._trace)
+                               self.hydraulics, nprng, f.c_lvdt, f.c_pres, self._trace)
         self.lvdt, self.pressure = self.sensors.lvdt, self.sensors.pressure
-        # one message per frame id around its codec's buffer, sent as it is
-        self._tx = {cd.frame_id: tx_frame(cd)
-                    for cd in (self._c_lvdt, self._c_pres, self._c_status, *(h for h, _ in self._hb))}
-        self._tx_lvdt, self._tx_pres = self._tx[self._c_lvdt.frame_id], self._tx[self._c_pres.frame_id]
-        st, cm = self._c_status, self._c_cmd
-        self._i_state, self._i_spool = st.index("DeviceState"), st.index("SpoolActual")
-        self._i_fault, self._i_rej = st.index("FaultCode"), st.index("CommandRejects")
-        self._i_cw, self._i_sp = cm.index("ControlWord"), cm.index("SpoolSetpoint")
-        self._i_hold = cm.index("HoldSetpoint")
-        self._i_estop = self._c_estop.index("Command")
-
         # time keeping
         self.started = False  #: True after the first SYNC (the plant's t = 0)
         self.n_sync = 0  #: SYNCs handled
@@ -219,9 +228,9 @@ class Emulator:
             self.tick(now)
         fid = msg.arbitration_id
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
-            if fid in self.rx_ids:
+            if fid in self.frames.rx_ids:
                 self.stats.reject(Reject.FRAME.name)
-                if fid == self.cmd_id:
+                if fid == self.frames.cmd_id:
                     self.valve.rejected()
             else:
                 self.stats.ignored += 1
@@ -233,9 +242,9 @@ class Emulator:
             cpu_end = time.thread_time_ns()
             if handled:
                 self.stats.add_work((t_end - t_start) * 1e-3, (cpu_end - cpu_start) * 1e-3)
-        elif fid == self.cmd_id:
+        elif fid == self.frames.cmd_id:
             self._on_command(msg, now)
-        elif fid == self.estop_id:
+        elif fid == self.frames.estop_id:
             self._on_estop(msg, now)
         else:
             self.stats.ignored += 1
@@ -249,7 +258,7 @@ class Emulator:
 
     def _on_sync(self, msg: can.Message, now: float) -> bool:
         """Integrate to the sample instant, sample, answer; False for a refused SYNC."""
-        if len(msg.data) != self._c_sync.length:
+        if len(msg.data) != self.frames.c_sync.length:
             self.stats.reject(Reject.DLC.name)
             return False
         counter = msg.data[0]
@@ -298,7 +307,7 @@ class Emulator:
         self._apply_pending()
 
     def _on_command(self, msg: can.Message, now: float) -> None:
-        c = self._c_cmd
+        c = self.frames.c_cmd
         reason = c.unpack(msg.data)
         if reason == Reject.OK and self.config.valve.counter_check and c.counter == self._last_cmd_counter:
             reason = Reject.COUNTER
@@ -309,7 +318,8 @@ class Emulator:
         self._last_cmd_counter = c.counter
         self.stats.commands += 1
         values = c.values
-        cw, sp, hold = int(values[self._i_cw]), values[self._i_sp], values[self._i_hold]
+        f = self.frames
+        cw, sp, hold = int(values[f.i_cw]), values[f.i_sp], values[f.i_hold]
         if self.lockstep and self.started and self._n_pending < _PENDING:
             row = self._pending[self._n_pending]
             row[0], row[1], row[2] = cw, sp, hold
@@ -330,12 +340,12 @@ class Emulator:
         self._n_pending = 0
 
     def _on_estop(self, msg: can.Message, now: float) -> None:
-        c = self._c_estop
+        c = self.frames.c_estop
         reason = c.unpack(msg.data)
         if reason != Reject.OK:
             self.stats.reject(Reject(reason).name)
             return
-        command = int(c.values[self._i_estop])
+        command = int(c.values[self.frames.i_estop])
         if command in (1, 2):  # STOP, RESET
             if self.started and not self.lockstep:
                 self._advance_to(now)
@@ -359,7 +369,7 @@ class Emulator:
         faults = self.node_faults[node]
         if not faults.any:
             codec.pack(counter)
-            self._send(self._tx[codec.frame_id])
+            self._send(self.frames.tx[codec.frame_id])
             return
         if faults.active("stop", t) is not None or faults.dropped(t):
             self.stats.dropped += 1
@@ -374,7 +384,7 @@ class Emulator:
             self._delayed.append((now + delay, copy))
             self.stats.delayed += 1
             return
-        self._send(self._tx[codec.frame_id])
+        self._send(self.frames.tx[codec.frame_id])
 
     def _send_sensors(self, counter: int, t: float, now: float, status: int) -> None:
         """Send the frames :meth:`Sensors.sample` packed (``status``: those it left to the
@@ -383,31 +393,31 @@ class Emulator:
         if status & 1 or self.lvdt.faults.any:
             self._send_data(sensors.to_codec(FRAME_LVDT), "lvdt", counter, t, now)
         else:
-            self._send(self._tx_lvdt)
+            self._send(self.frames.tx_lvdt)
         if status & 2 or self.pressure.faults.any:
             self._send_data(sensors.to_codec(FRAME_PRESSURE), "pressure", counter, t, now)
         else:
-            self._send(self._tx_pres)
+            self._send(self.frames.tx_pres)
 
     def _send_status(self, t: float, now: float) -> None:
-        st, valve = self._c_status, self.valve
+        st, valve = self.frames.c_status, self.valve
         v = st.values
-        v[self._i_state] = int(valve.state)
-        v[self._i_spool] = self.hydraulics.spool_pct
-        v[self._i_fault] = int(valve.fault_code)
-        v[self._i_rej] = valve.rejects & 0xFF
+        v[self.frames.i_state] = int(valve.state)
+        v[self.frames.i_spool] = self.hydraulics.spool_pct
+        v[self.frames.i_fault] = int(valve.fault_code)
+        v[self.frames.i_rej] = valve.rejects & 0xFF
         self._send_data(st, "valve", self._status_counter, t, now)
         self._status_counter = (self._status_counter + 1) & 0xFF
 
     def _send_heartbeats(self, t: float) -> None:
         state = NMT_OPERATIONAL if self._hb_sent else NMT_BOOTUP
-        for codec, node in self._hb:
+        for codec, node in self.frames.hb:
             if self.node_faults[node].active("stop", t) is not None:
                 self.stats.dropped += 1
                 continue
             codec.values[0] = state
             codec.pack(0)
-            self._send(self._tx[codec.frame_id])
+            self._send(self.frames.tx[codec.frame_id])
         self._hb_sent = True
 
     def _trace_row(self) -> int:

@@ -24,8 +24,6 @@ LIBRARY = ("ehs_rt", "firmware_sim", "tools")
 #: private names of other libraries read on purpose: argparse has no public way to walk
 #: a parser's subcommands (ehs_rt.cli's help rendering)
 FOREIGN_PRIVATE = {"_SubParsersAction", "_actions", "_choices_actions"}
-#: classes still over MAX_CLASS_ATTRIBUTES, to be split (the list only shrinks)
-NOT_SPLIT_YET = {"NumpyStep", "Emulator"}
 
 
 def _functions():
@@ -126,8 +124,7 @@ def test_the_loop_is_small():
 
 def test_no_class_has_more_than_fifty_attributes():
     over = [f"{path}:{cls.lineno} {cls.name} has {len(instance_attributes(cls))}"
-            for path, cls in _classes() if len(instance_attributes(cls)) > MAX_CLASS_ATTRIBUTES
-            and cls.name not in NOT_SPLIT_YET]
+            for path, cls in _classes() if len(instance_attributes(cls)) > MAX_CLASS_ATTRIBUTES]
     assert not over, "split it by the peer it talks to:\n" + "\n".join(over)
 
 

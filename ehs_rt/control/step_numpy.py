@@ -28,7 +28,7 @@ branches on them in Python. Have flags are 0.0 or 1.0.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -131,6 +131,16 @@ def set_observer_bandwidths(m: np.ndarray, w1: float, w2: float, T: float) -> No
     m[S_E3O - r, S_XE2H - r] = T * w2 * w2  # l22 = w2^2
 
 
+class _Group:
+    """A named group of a step's arrays and constants (attributes set by its owner)."""
+
+    def __getattr__(self, name: str) -> Any:  # (for the type checker: set in __init__)
+        raise AttributeError(name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        object.__setattr__(self, name, value)
+
+
 class NumpyStep:
     """One period of every axis of ``block`` on the numpy path: ``NumpyStep(kind, block)()``.
 
@@ -148,19 +158,25 @@ class NumpyStep:
         self.block = b = block
         n = block.shape[0]
         g0 = g[0]
+        #: the groups of arrays the step works on: the law's and observer's products, the
+        #: valve terms f2, the PID's own, the second-order spool lag's (step 4)
+        self.products = lp = _Group()
+        self.f2c = fc = _Group()
+        self.pid = pc = _Group()
+        self.valve_lag = sl = _Group()
         self.T, self.D = float(g0[G_T]), float(g0[G_LAT])
         self.velfree = g0[G_VELFREE] != 0.0
         self.lag = min(self.D / self.T, 1.0)
         self.schedule = tuple(float(g0[c]) for c in (G_OMEGA01, G_D11, G_D21, G_D31,
                                                      G_OMEGA02, G_D12, G_D22, G_D32, G_TC))
-        self.law = tuple(np.stack([law_matrix(g[i], first) for i in range(n)])
+        lp.law = tuple(np.stack([law_matrix(g[i], first) for i in range(n)])
                          for first in (False, True))  # (n, 20, 22) each
-        self.obs = observer_matrix(self.T)
-        self.w = (math.nan, math.nan)
+        lp.obs = observer_matrix(self.T)
+        lp.w = (math.nan, math.nan)
         self.r = np.zeros((7, n))  # scratch rows
         self.p = np.zeros((2, n, 2))  # scratch pairs
-        self.f2 = np.zeros((n, 2))  # f2 at (x3m, x3p)
-        self.f2_x3m, self.gain = self.f2[:, 0], self.f2[:, 1]
+        fc.f2 = np.zeros((n, 2))  # f2 at (x3m, x3p)
+        fc.f2_x3m, fc.gain = fc.f2[:, 0], fc.f2[:, 1]
         # scalars as 0-d arrays: a Python float operand costs a numpy call about as much again
         self.c_T = np.array(self.T)
         self.c_lag, self.c_lag1 = np.array(self.lag), np.array(1.0 - self.lag)
@@ -181,59 +197,57 @@ class NumpyStep:
         self.inn = r(S_EY, S_E3O)
         self.omega1, self.omega2 = c(S_OMEGA1), c(S_OMEGA2)
         self.t, self.first, self.since = c(S_T), c(S_FIRST), c(S_TR)
-        self.vf, self.int, self.e1 = c(S_VF), c(S_INT), c(S_E1)  # PID
+        pc.vf, pc.int, pc.e1 = c(S_VF), c(S_INT), c(S_E1)  # PID
         # the products write scratch arrays, copied to the block when the step is done
         # with them; one axis: 1-D views and np.dot, the cheapest product numpy has
-        self.law_scr = np.zeros((n, LAW_OUT.stop - LAW_OUT.start))
-        self.obs_scr = np.zeros((n, OBS_OUT.stop - OBS_OUT.start))
-        self.law_out, self.obs_out = b[:, LAW_OUT], b[:, OBS_OUT]
-        self.law_args: tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]
-        self.law_prod: Callable[..., Any]
+        lp.law_scr = np.zeros((n, LAW_OUT.stop - LAW_OUT.start))
+        lp.obs_scr = np.zeros((n, OBS_OUT.stop - OBS_OUT.start))
+        lp.law_out, lp.obs_out = b[:, LAW_OUT], b[:, OBS_OUT]
         if n == 1:
-            self.law_args = ((b[0, LAW_IN], self.law[0][0], self.law_scr[0]),
-                             (b[0, LAW_IN], self.law[1][0], self.law_scr[0]))
-            self.law_prod = np.dot
-            self.obs_args = (b[0, OBS_IN], self.obs, self.obs_scr[0])
+            lp.law_args = ((b[0, LAW_IN], lp.law[0][0], lp.law_scr[0]),
+                           (b[0, LAW_IN], lp.law[1][0], lp.law_scr[0]))
+            lp.law_prod = np.dot
+            lp.obs_args = (b[0, OBS_IN], lp.obs, lp.obs_scr[0])
         else:
-            self.law_args = tuple((b[:, None, LAW_IN], m, self.law_scr[:, None, :])
-                                  for m in self.law)
-            self.law_prod = np.matmul  # one (1, 20) @ (20, 22) product per axis
-            self.obs_args = (b[:, OBS_IN], self.obs, self.obs_scr)
+            lp.law_args = tuple((b[:, None, LAW_IN], m, lp.law_scr[:, None, :])
+                                for m in lp.law)
+            lp.law_prod = np.matmul  # one (1, 20) @ (20, 22) product per axis
+            lp.obs_args = (b[:, OBS_IN], lp.obs, lp.obs_scr)
         o = S_GX2  # scratch columns = LAW_OUT columns - S_GX2
-        self.s_x3m_x3p = self.law_scr[:, S_X3M - o:S_X3P - o + 1]
-        self.s_num, self.s_num_col = self.law_scr[:, S_NUM - o], self.law_scr[:, S_NUM - o:S_NUM - o + 1]
-        self.s_f2u = self.law_scr[:, S_F2U - o]
-        self.s_e3 = self.law_scr[:, S_E3 - o]
-        self.xvdp, self.xv1, self.xv2 = np.zeros(n), np.zeros(n), np.zeros(n)
+        lp.s_x3m_x3p = lp.law_scr[:, S_X3M - o:S_X3P - o + 1]
+        lp.s_num, lp.s_num_col = lp.law_scr[:, S_NUM - o], lp.law_scr[:, S_NUM - o:S_NUM - o + 1]
+        lp.s_f2u = lp.law_scr[:, S_F2U - o]
+        lp.s_e3 = lp.law_scr[:, S_E3 - o]
+        sl.xvdp, sl.xv1, sl.xv2 = np.zeros(n), np.zeros(n), np.zeros(n)
         self.uprev = np.zeros(n)  # the held command of a period without one (S_HOLD)
         # f2 = F2C sqrt(DP0 - s(u) PLX x3) (6) as sqrt(k0 - s(u) k1 x3): per axis, and for
         # the pair (x3m, x3p) whose second member, the divisor of (34), is floored
         f2c2 = b[:, NS + G_F2C] ** 2
-        self.k1, self.k0 = f2c2 * b[:, NS + G_PLX], f2c2 * b[:, NS + G_DP0]
-        self.k1_2, self.k0_2 = np.repeat(self.k1[:, None], 2, 1), np.repeat(self.k0[:, None], 2, 1)
-        self.lo, self.lo_2 = np.zeros(n), np.zeros((n, 2))
-        self.lo_2[:, 1] = F2_FLOOR ** 2
+        fc.k1, fc.k0 = f2c2 * b[:, NS + G_PLX], f2c2 * b[:, NS + G_DP0]
+        fc.k1_2, fc.k0_2 = np.repeat(fc.k1[:, None], 2, 1), np.repeat(fc.k0[:, None], 2, 1)
+        fc.lo, fc.lo_2 = np.zeros(n), np.zeros((n, 2))
+        fc.lo_2[:, 1] = F2_FLOOR ** 2
         self.umin, self.umax = c(NS + G_UMIN), c(NS + NG + P_UMAX)
-        self.kff_uff = g[:, G_KFF] * g[:, G_UFF]  # PID feed-forward volts per m/s
-        self.c_ewd1 = np.array(1.0 - g0[G_EWD])
-        self.inside = np.zeros(n)  # 1.0 where the PID command is not saturated
-        self.c_pid = tuple(np.array(g0[c]) for c in (G_KP, G_KI, G_KD, G_KX3))
+        pc.kff_uff = g[:, G_KFF] * g[:, G_UFF]  # PID feed-forward volts per m/s
+        pc.c_ewd1 = np.array(1.0 - g0[G_EWD])
+        pc.inside = np.zeros(n)  # 1.0 where the PID command is not saturated
+        pc.c_pid = tuple(np.array(g0[c]) for c in (G_KP, G_KI, G_KD, G_KX3))
         # step 4 (second-order nominal valve): the spool lag's segments as column views
         self.spool = bool(g0[G_SPOOL] != 0.0)
         if self.spool and np.any(g[:, G_SPOOL] == 0.0):
             raise ValueError("the numpy step needs the same nominal valve model on all axes")
-        self.seg1 = tuple(c(NS + G_S1A11 + j) for j in range(6))
-        self.seg2 = tuple(c(NS + G_S2A11 + j) for j in range(6))
-        self.xv, self.xvd, self.xvp = c(S_XV), c(S_XVD), c(S_XVP)
-        self.alpha3, self.a3f, self.a3fd, self.e4 = c(S_ALPHA3), c(S_A3F), c(S_A3FD), c(S_E4)
-        self.c_ef3 = np.array(g0[G_EF3])
-        self.c_tv = np.array(g0[G_TV])
-        self.c_k4, self.c_cross = np.array(g0[G_K4]), np.array(g0[G_CROSS])
-        self.ramp = float(g0[G_RAMP])
-        self.c_auth = np.array(g0[G_AUTH])
-        self.sp = np.zeros((8, n))  # spool scratch rows
-        self.f2s = np.zeros(n)  # f2 of a spool position
-        self.zero = np.zeros(n)
+        sl.seg1 = tuple(c(NS + G_S1A11 + j) for j in range(6))
+        sl.seg2 = tuple(c(NS + G_S2A11 + j) for j in range(6))
+        sl.xv, sl.xvd, sl.xvp = c(S_XV), c(S_XVD), c(S_XVP)
+        sl.alpha3, sl.a3f, sl.a3fd, sl.e4 = c(S_ALPHA3), c(S_A3F), c(S_A3FD), c(S_E4)
+        sl.c_ef3 = np.array(g0[G_EF3])
+        sl.c_tv = np.array(g0[G_TV])
+        sl.c_k4, sl.c_cross = np.array(g0[G_K4]), np.array(g0[G_CROSS])
+        sl.ramp = float(g0[G_RAMP])
+        sl.c_auth = np.array(g0[G_AUTH])
+        sl.sp = np.zeros((8, n))  # spool scratch rows
+        sl.f2s = np.zeros(n)  # f2 of a spool position
+        sl.zero = np.zeros(n)
 
     def __call__(self) -> None:
         if self.kind == KIND_PID:
@@ -276,59 +290,62 @@ class NumpyStep:
         """The nominal spool lag over one segment with ``u`` [V] held (see
         :func:`ehs_rt.control.gains.spool_segment`): e = xv - u, (e, e')+ = A (e, e'),
         mean = u + m1 e + m2 e'. Outputs must not be inputs."""
+        sl = self.valve_lag
         a11, a12, a21, a22, m1, m2 = seg
-        e0, a, b = self.sp[0], self.sp[1], self.sp[2]
+        e0, a, b = sl.sp[0], sl.sp[1], sl.sp[2]
         sub(xv, u, e0)
         mul(a11, e0, a)
         mul(a12, xvd, b)
-        add(a, b, self.sp[3])
-        add(u, self.sp[3], xv_out)  # xv+
+        add(a, b, sl.sp[3])
+        add(u, sl.sp[3], xv_out)  # xv+
         mul(a21, e0, a)
         mul(a22, xvd, b)
         add(a, b, xvd_out)  # xv'+
         mul(m1, e0, a)
         mul(m2, xvd, b)
-        add(a, b, self.sp[3])
-        add(u, self.sp[3], mean_out)  # the segment's mean position
+        add(a, b, sl.sp[3])
+        add(u, sl.sp[3], mean_out)  # the segment's mean position
 
     def _spool_term(self, x3: np.ndarray, xv: np.ndarray, out: np.ndarray) -> None:
         """out = f2(x3, s(xv)) xv [m/s^3]: the valve term of a spool position xv [V] (5)."""
-        self._f2(self.k1, self.k0, self.lo, x3, xv, self.f2s, self.sp[4], self.sp[5])
-        mul(self.f2s, xv, out)
+        fc, sl = self.f2c, self.valve_lag
+        self._f2(fc.k1, fc.k0, fc.lo, x3, xv, sl.f2s, sl.sp[4], sl.sp[5])
+        mul(sl.f2s, xv, out)
 
     def _spool_step(self, first: bool) -> None:
         """Step 4: ``u`` holds alpha3 (the saturated (34)); the command that brings the
         spool, predicted to t_k + D in ``xvp``, to alpha3f, then the spool over the rest of
         the period (kernel: the ``spool`` branch of ``cf_step``)."""
-        u, a3, a3f = self.u, self.alpha3, self.a3f
-        a, b, c = self.sp[5], self.sp[6], self.sp[7]
+        lp, fc, sl = self.products, self.f2c, self.valve_lag
+        u, a3, a3f = self.u, sl.alpha3, sl.a3f
+        a, b, c = sl.sp[5], sl.sp[6], sl.sp[7]
         np.copyto(a3, u)
         if first:
             np.copyto(a3f, a3)
         sub(a3f, a3, a)
-        mul(a, self.c_ef3, b)
+        mul(a, sl.c_ef3, b)
         add(a3, b, c)  # alpha3f+ (21), exact
         sub(c, a3f, a)
-        div(a, self.c_T, self.a3fd)
+        div(a, self.c_T, sl.a3fd)
         add(a3f, c, a)
         mul(a, 0.5, b)
-        sub(self.xvp, b, self.e4)  # e4 = xv^(t_k + D) - alpha3f at mid-period
+        sub(sl.xvp, b, sl.e4)  # e4 = xv^(t_k + D) - alpha3f at mid-period
         np.copyto(a3f, c)
-        mul(self.e4, self.c_k4, a)
-        sub(self.a3fd, a, b)
-        mul(self.gain, self.s_e3, a)
-        mul(a, self.c_cross, c)
+        mul(sl.e4, sl.c_k4, a)
+        sub(sl.a3fd, a, b)
+        mul(fc.gain, lp.s_e3, a)
+        mul(a, sl.c_cross, c)
         sub(b, c, a)
-        mul(a, self.c_tv, b)
-        add(self.xvp, b, a)
+        mul(a, sl.c_tv, b)
+        add(sl.xvp, b, a)
         since = self.block.item(0, S_TR)
-        if since < self.ramp:  # faded in after a (re)start (kernel: the same)
+        if since < sl.ramp:  # faded in after a (re)start (kernel: the same)
             sub(a, a3, b)
-            mul(b, since / self.ramp, c)
+            mul(b, since / sl.ramp, c)
             add(a3, c, a)
-        add(a3, self.c_auth, b)  # never more than the authority from alpha3
+        add(a3, sl.c_auth, b)  # never more than the authority from alpha3
         np.minimum(a, b, out=c)
-        sub(a3, self.c_auth, b)
+        sub(a3, sl.c_auth, b)
         np.maximum(c, b, out=a)
         np.maximum(a, self.umin, out=b)
         np.minimum(b, self.umax, out=u)
@@ -338,6 +355,7 @@ class NumpyStep:
 
     def _cf(self) -> None:
         """Numpy twin of :func:`ehs_rt.control.kernel.cf_step`."""
+        lp, fc, sl = self.products, self.f2c, self.valve_lag
         b = self.block
         first = b.item(0, S_FIRST) != 0.0
         r0, r1, r2, _, r4 = self.r[:5]
@@ -363,23 +381,23 @@ class NumpyStep:
             add(self.x3h, r2, x3m)
         f2u_prev = self.f2up
         if self.spool:  # the spool under the previous command until t_k + D
-            self._segment(self.seg1, self.xv, self.xvd, self.zero if first else u,
-                          self.xvp, self.xvdp, self.xv1)
+            self._segment(sl.seg1, sl.xv, sl.xvd, sl.zero if first else u,
+                          sl.xvp, sl.xvdp, sl.xv1)
             if self.D > 0.0:
-                self._spool_term(x3m, self.xv1, f2u_prev)
+                self._spool_term(x3m, sl.xv1, f2u_prev)
         elif self.D > 0.0:  # the valve term of the previous command, for the predictor
             if first:
                 f2u_prev.fill(0.0)
             else:
-                self._f2(self.k1, self.k0, self.lo, x3m, u, r0, r1, r2)
+                self._f2(fc.k1, fc.k0, fc.lo, x3m, u, r0, r1, r2)
                 mul(r0, u, f2u_prev)
 
         # predictor, law up to the division by f2, filters, xi, drifts: one product
-        self.law_prod(*self.law_args[first])
+        lp.law_prod(*lp.law_args[first])
 
         # u = num / f2(x3p, s(num)), floored and saturated (34); f2(x3m, s(u)) alongside
-        self._f2(self.k1_2, self.k0_2, self.lo_2, self.s_x3m_x3p, self.s_num_col, self.f2, p0, p1)
-        div(self.s_num, self.gain, r0)
+        self._f2(fc.k1_2, fc.k0_2, fc.lo_2, lp.s_x3m_x3p, lp.s_num_col, fc.f2, p0, p1)
+        div(lp.s_num, fc.gain, r0)
         np.maximum(r0, self.umin, out=r1)
         np.minimum(r1, self.umax, out=u)
         if self.spool:
@@ -387,12 +405,12 @@ class NumpyStep:
         if hold:  # no command goes out this period: the valve keeps the last one
             np.copyto(u, self.uprev)
         if self.spool:  # the spool from t_k + D to t_{k+1} under the command
-            self._segment(self.seg2, self.xvp, self.xvdp, u, self.xv, self.xvd, self.xv2)
+            self._segment(sl.seg2, sl.xvp, sl.xvdp, u, sl.xv, sl.xvd, sl.xv2)
 
         if self.velfree:
-            f2u = self.s_f2u  # the valve term f2(x3, u) u (5) as the valve sees it
+            f2u = lp.s_f2u  # the valve term f2(x3, u) u (5) as the valve sees it
             if self.spool:  # as the spool delivers it, segment by segment
-                self._spool_term(x3m, self.xv2, r0)
+                self._spool_term(x3m, sl.xv2, r0)
                 mul(r0, self.c_lag1, r1)
                 if self.D > 0.0:
                     mul(f2u_prev, self.c_lag, r2)
@@ -400,26 +418,26 @@ class NumpyStep:
                 else:
                     np.copyto(f2u, r1)
             elif self.D > 0.0 and not first:  # the previous command holds the valve to t_k + D
-                mul(self.f2_x3m, u, r0)
+                mul(fc.f2_x3m, u, r0)
                 mul(r0, self.c_lag1, r1)
                 mul(f2u_prev, self.c_lag, r2)
                 add(r2, r1, f2u)
             else:
-                mul(self.f2_x3m, u, f2u)
-            np.copyto(self.law_out, self.law_scr)
+                mul(fc.f2_x3m, u, f2u)
+            np.copyto(lp.law_out, lp.law_scr)
             o01, d11, d21, d31, o02, d12, d22, d32, tc = self.schedule
             t = b.item(0, S_T)
             w = (o01 * (d11 * math.tanh(d21 * (t - tc)) + d31),  # (12)
                  o02 * (d12 * math.tanh(d22 * (t - tc)) + d32))
-            if w != self.w or first:
-                set_observer_bandwidths(self.obs, w[0], w[1], self.T)
-                self.w = w
+            if w != lp.w or first:
+                set_observer_bandwidths(lp.obs, w[0], w[1], self.T)
+                lp.w = w
                 self.omega1.fill(w[0])
                 self.omega2.fill(w[1])
-            np.dot(*self.obs_args)  # (11, 14)
-            np.copyto(self.obs_out, self.obs_scr)
+            np.dot(*lp.obs_args)  # (11, 14)
+            np.copyto(lp.obs_out, lp.obs_scr)
         else:
-            np.copyto(self.law_out, self.law_scr)
+            np.copyto(lp.law_out, lp.law_scr)
             np.copyto(self.x1h, ym)
             np.copyto(self.x3h, x3m)
         if first:
@@ -431,12 +449,13 @@ class NumpyStep:
 
     def _pid(self) -> None:
         """Numpy twin of :func:`ehs_rt.control.kernel.pid_step` (same order of operations)."""
+        pc = self.pid
         first = self.block.item(0, S_FIRST) != 0.0
         ym, v, e, t1, a = self.r[:5]
-        vf, x3m, u, integ = self.vf, self.x3h, self.u, self.int
+        vf, x3m, u, integ = pc.vf, self.x3h, self.u, pc.int
         self._position(vf, first, ym, v)  # y used and its backward difference
         sub(v, vf, t1)
-        mul(t1, self.c_ewd1, a)
+        mul(t1, pc.c_ewd1, a)
         add(vf, a, t1)
         np.copyto(vf, t1)  # first-order filter at omega_d
         sub(self.x1d, ym, e)
@@ -444,8 +463,8 @@ class NumpyStep:
         mul(t1, self.have_x3, a)
         add(x3m, a, t1)
         np.copyto(x3m, t1)  # x3 used: the sample, or the last one
-        kp, ki, kd, kx3 = self.c_pid
-        mul(self.kff_uff, self.x1dd, a)  # velocity feed-forward
+        kp, ki, kd, kx3 = pc.c_pid
+        mul(pc.kff_uff, self.x1dd, a)  # velocity feed-forward
         mul(e, kp, t1)
         add(a, t1, v)
         mul(integ, ki, t1)
@@ -457,14 +476,14 @@ class NumpyStep:
         sub(t1, a, v)  # v: the command before saturation
         np.maximum(v, self.umin, out=a)
         np.minimum(a, self.umax, out=u)
-        np.equal(v, u, self.inside)  # not saturated: integrate (conditional integration)
+        np.equal(v, u, pc.inside)  # not saturated: integrate (conditional integration)
         mul(e, self.c_T, t1)
-        mul(t1, self.inside, a)
+        mul(t1, pc.inside, a)
         add(integ, a, t1)
         np.copyto(integ, t1)
         np.copyto(self.x1h, ym)
         np.copyto(self.x2h, vf)
-        np.negative(e, self.e1)
+        np.negative(e, pc.e1)
         np.copyto(self.ym, ym)
         if first:
             self.first.fill(0.0)
