@@ -124,7 +124,6 @@ class Emulator:
         self.plant = Plant(plant_params, disturbance, max_substep=cfg.max_substep_s, valve=vcfg)
         self.hydraulics = Hydraulics(self.plant, vcfg.failsafe_pct)
         rnd = random.Random(cfg.seed)
-        nprng = np.random.default_rng(cfg.seed)
         groups = split_faults(faults)
         self.faults = tuple(faults)
         self.node_faults = {name: NodeFaults(fs, rnd) for name, fs in groups.items()}
@@ -142,7 +141,7 @@ class Emulator:
         self._trace_cap = cap
         self._trace_n = 0
         self.sensors = Sensors(cfg.sensors, self.node_faults["lvdt"], self.node_faults["pressure"],
-                               self.hydraulics, nprng, f.c_lvdt, f.c_pres, self._trace)
+                               self.hydraulics, f.c_lvdt, f.c_pres, self._trace)
         self.lvdt, self.pressure = self.sensors.lvdt, self.sensors.pressure
         # time keeping
         self.started = False  #: True after the first SYNC (the plant's t = 0)
@@ -176,7 +175,7 @@ class Emulator:
             hyd.set_setpoint(1.0)
             hyd.advance(self.config.max_substep_s)
             sensors = Sensors(self.config.sensors, NodeFaults((), random.Random(0)),
-                              NodeFaults((), random.Random(0)), hyd, np.random.default_rng(0),
+                              NodeFaults((), random.Random(0)), hyd,
                               codecs["LVDT_Position"], codecs["Pressure"])
             sensors.sample(self.config.max_substep_s, 0)
 

@@ -8,6 +8,7 @@ import pytest
 
 from ehs_rt.control import make_controller
 from ehs_rt.physics import DisturbanceParams, Plant, PlantParams
+from ehs_rt.physics.sensor import NNOISE, SensorParams, pack_sensor, x3_per_pa
 from ehs_rt.sim import SimBackend, simulate
 from ehs_rt.sim.loop import NREC, R_XV, delay_split, run_loop_python
 from ehs_rt.sim.reproduce import paper_axis
@@ -92,7 +93,10 @@ def test_command_acts_after_the_latency():
     plant = Plant(p, DisturbanceParams(d1_amplitude=0.0))
     rec = np.zeros((3, 1, NREC))
     zeros = np.zeros(3)
-    run_loop_python(_Constant(), plant, zeros, zeros, zeros, 1.6e-3, rec)
+    sensor = pack_sensor(SensorParams(paper_noise=False, position_noise_m=0.0,
+                                      pressure_noise_pa=0.0))
+    run_loop_python(_Constant(), plant, sensor, np.array([x3_per_pa(p)]),
+                    np.zeros((3, NNOISE)), zeros, zeros, 1.6e-3, rec)
     assert rec[0, 0, 2] == 0.0 and rec[1, 0, 2] == 0.0  # t = 0, 1 ms: still no flow
     assert rec[2, 0, 2] > 0.0  # t = 2 ms: the command acted from 1.6 ms
     # the spool (channel xv): still at 0 V at 1 ms, on its way to 1 V at 2 ms (150 Hz lag)

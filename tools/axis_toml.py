@@ -1,6 +1,6 @@
 """Write ``examples/axis.toml``: every key of every table, generated from the dataclasses.
 
-    python tools/axis_toml.py > examples/axis.toml
+    python tools/axis_toml.py examples/axis.toml
 
 The tables are found, not listed: the generator runs the loaders of every program that
 reads an axis file (the daemon's settings, the control core's axis configuration, the
@@ -21,6 +21,7 @@ import json
 import sys
 import textwrap
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 from ehs_rt import config as config_mod
@@ -29,7 +30,7 @@ HEADER = """\
 # ehs-rt axis configuration: every table of every program that reads an axis file
 # (ehs-rt sim / run / demo, ehs-plant), every key with its default, unit and valid range.
 # Every key and every table is optional. Generated from the configuration dataclasses:
-#   python tools/axis_toml.py > examples/axis.toml
+#   python tools/axis_toml.py examples/axis.toml
 #
 #   ehs-rt sim --config examples/axis.toml --controller cfvftc-adc --latency-us 400
 """
@@ -58,6 +59,17 @@ NOTES = {
              "second-order approximation is Moog Technical Bulletin 103 (W. J. Thayer, "
              "\"Transfer Functions for Moog Servovalves\"). spool_model = \"ideal\" is the "
              "paper's static valve (examples/paper.toml).",
+    "sensors": "One sensor model for ehs-rt sim, the batched search and ehs-plant's LVDT and "
+               "pressure nodes (docs/control.md \"Sensor noise\"): y = x1 + the paper's noise "
+               "signal + white noise, clamped to the range, quantised to position_lsb_m; P_A, "
+               "P_B, P_S each + white noise, in 0 .. pressure_range_pa, quantised to "
+               "pressure_lsb_pa; the controller computes x3 from the measured P_A - P_B. "
+               "The LSBs 1e-8 m and 500 Pa are the DBC's scaling (LVDT_Position, Pressure), "
+               "so the offline loop sees what the bus carries. 0.5 um RMS is a real position "
+               "chain's (a Temposonics R-series resolves 2 um: 0.58 um RMS of quantisation "
+               "alone; a 16-bit ADC over +-50 mm has a 1.53 um LSB: 0.44 um RMS), 10 kPa RMS "
+               "a pressure transducer's 0.03 % of a 35 MPa full scale (0.03-0.15 % is "
+               "typical). examples/paper.toml keeps the paper's noise signal alone.",
 }
 #: [trajectory] is one of several kinds; the first is written, the others commented out
 TRAJECTORY = "trajectory"
@@ -238,8 +250,19 @@ def render() -> str:
     return "\n".join(out).rstrip("\n") + "\n"
 
 
-def main() -> int:
-    sys.stdout.write(render())
+def main(argv: list[str] | None = None) -> int:
+    """Print the file, or with a path write it there once it is whole (a shell redirect
+    would empty the file before a failed render)."""
+    argv = sys.argv[1:] if argv is None else argv
+    text = render()
+    if not argv:
+        sys.stdout.write(text)
+        return 0
+    target = Path(argv[0])
+    tmp = target.with_name(target.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(target)
+    print(f"wrote {target}")
     return 0
 
 
