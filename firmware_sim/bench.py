@@ -42,12 +42,14 @@ Examples::
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+
+from ehs_rt.timing.rt import RtOptions
 
 HELP = "emulator work per SYNC (integrate + pack + send): p50/p99/max"
 
@@ -82,64 +84,53 @@ def _cpu_ticks() -> tuple[int, int] | None:
     return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--duration", type=float, default=10.0, metavar="S",
-                        help="seconds of 1 kHz traffic (default 10)")
-    parser.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
-                        help="SYNC rate (default 1000)")
-    parser.add_argument("--mode", choices=("realtime", "lockstep"), default="realtime",
-                        help="emulator time mode (default realtime)")
-    parser.add_argument("--spool", choices=("second_order", "ideal"), default="second_order",
-                        help="valve spool model (default second_order)")
-    parser.add_argument("--driver", choices=("inline", "thread", "back-to-back"),
-                        default="inline",
-                        help="inline: the emulator handles frames in the timing thread "
-                        "(default); thread: emulator thread + scripted controller; "
-                        "back-to-back: no sleeps, a simulated 1 kHz clock (warm caches)")
-    parser.add_argument("--spin-us", type=float, default=100.0, metavar="US",
-                        help="inline driver: busy-wait the last US before each frame instead of "
-                        "sleeping (default 100; >= the period: never sleep)")
-    parser.add_argument("--reference", action="store_true",
-                        help="time a fixed reference workload instead of the emulator, on the "
-                        "same schedule (inline or back-to-back): the machine's share")
-    parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
-    from ehs_rt.flags import add_rt_arguments
-    add_rt_arguments(parser)
+@dataclass(frozen=True)
+class Options:
+    """The benchmark's settings (``ehs-rt bench plant``'s flags; the defaults are theirs)."""
+
+    duration: float = 10.0
+    rate: float = 1000.0
+    mode: str = "realtime"
+    spool: str = "second_order"
+    driver: str = "inline"
+    spin_us: float = 100.0
+    reference: bool = False
+    json: str | None = None
+    rt: RtOptions = field(default_factory=RtOptions)
 
 
-def run(args: argparse.Namespace) -> int:
+def run(opts: Options) -> int:
     import can
 
     from ehs_rt.can import load_codecs
     from ehs_rt.config import ConfigError
     from ehs_rt.timing.clock import monotonic_ns, sleep_until_ns
-    from ehs_rt.flags import rt_options
     from ehs_rt.timing.rt import apply_rt, reset_rt, rt_section, rt_state
     from firmware_sim.config import EmulatorConfig, ValveConfig
     from firmware_sim.emulator import Emulator
 
-    if not (args.duration > 0 and math.isfinite(args.duration)):
-        raise ConfigError(f"--duration {args.duration!r} must be > 0")
-    if not 1 <= args.rate <= 10_000:
-        raise ConfigError(f"--rate {args.rate!r} is out of range; valid: 1..10000 Hz")
-    if not 0 <= args.spin_us <= 1e6:
-        raise ConfigError(f"--spin-us {args.spin_us!r} is out of range; valid: 0..1000000")
-    spin_ns = int(args.spin_us * 1000)
-    if args.reference and args.driver == "thread":
+    if not (opts.duration > 0 and math.isfinite(opts.duration)):
+        raise ConfigError(f"--duration {opts.duration!r} must be > 0")
+    if not 1 <= opts.rate <= 10_000:
+        raise ConfigError(f"--rate {opts.rate!r} is out of range; valid: 1..10000 Hz")
+    if not 0 <= opts.spin_us <= 1e6:
+        raise ConfigError(f"--spin-us {opts.spin_us!r} is out of range; valid: 0..1000000")
+    spin_ns = int(opts.spin_us * 1000)
+    if opts.reference and opts.driver == "thread":
         raise ConfigError("--reference runs on the inline or back-to-back schedule, not --driver thread")
-    period = 1.0 / args.rate
-    rt = rt_options(args)
+    period = 1.0 / opts.rate
+    rt = opts.rt
     channel = f"ehs-bench-plant-{os.getpid()}"
     emu_bus = can.Bus(interface="virtual", channel=channel)
     ctl_bus = can.Bus(interface="virtual", channel=channel)
-    cfg = EmulatorConfig(mode=args.mode, period_s=period, latency_s=min(4e-4, 0.4 * period),
-                         valve=ValveConfig(spool_model=args.spool))
+    cfg = EmulatorConfig(mode=opts.mode, period_s=period, latency_s=min(4e-4, 0.4 * period),
+                         valve=ValveConfig(spool_model=opts.spool))
     emu = Emulator(emu_bus, config=cfg)
     codecs = load_codecs()
     sync, cmd = codecs["SYNC"], codecs["Valve_Command"]
     i_cw, i_sp = cmd.index("ControlWord"), cmd.index("SpoolSetpoint")
     lvdt_id, pres_id = codecs["LVDT_Position"].frame_id, codecs["Pressure"].frame_id
-    n = int(round(args.duration * args.rate))
+    n = int(round(opts.duration * opts.rate))
     period_ns = int(round(period * 1e9))
     missing = 0
     cmd_offset_ns = int(0.3 * period_ns)
@@ -155,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     reference_work()
 
     def handle(msg, now: float) -> None:
-        if args.reference:
+        if opts.reference:
             if msg is sync.msg:
                 t_ref = clock()
                 reference_work()
@@ -168,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
     section = rt_section()
     section.__enter__()
     try:
-        if args.driver == "thread":
+        if opts.driver == "thread":
             emu.start()
             time.sleep(0.05)
         t0 = monotonic_ns() + period_ns
@@ -176,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
             deadline = t0 + k * period_ns
             sync.values[0] = k & 0xFF
             sync.pack(k)
-            if args.driver == "back-to-back":
+            if opts.driver == "back-to-back":
                 handle(sync.msg, deadline * 1e-9)
                 command(k)
                 handle(cmd.msg, (deadline + cmd_offset_ns) * 1e-9)
@@ -184,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
                     pass
                 continue
             sleep_until_ns(deadline, spin_ns)
-            if args.driver == "inline":
+            if opts.driver == "inline":
                 handle(sync.msg, monotonic_ns() * 1e-9)
                 sleep_until_ns(deadline + cmd_offset_ns, spin_ns)
                 command(k)
@@ -223,22 +214,22 @@ def run(args: argparse.Namespace) -> int:
     if emu.error is not None:
         print(f"ehs-rt bench plant: emulator failed: {emu.error}")
         return 1
-    if args.reference:
+    if opts.reference:
         r = ref.summary()
-        print(f"reference workload (fixed, not the emulator; {args.driver} schedule, {args.rate:g} Hz, "
+        print(f"reference workload (fixed, not the emulator; {opts.driver} schedule, {opts.rate:g} Hz, "
               f"{r['count']} runs): min {r['min']:.1f}  p50 {r['p50']:.0f}  p99 {r['p99']:.0f}  "
               f"p99.9 {r['p999']:.0f}  max {r['max']:.1f} us")
-        if args.json:
-            Path(args.json).write_text(json.dumps(
-                {"reference": True, "driver": args.driver, "rate_hz": args.rate, "work_us": r,
+        if opts.json:
+            Path(opts.json).write_text(json.dumps(
+                {"reference": True, "driver": opts.driver, "rate_hz": opts.rate, "work_us": r,
                  "rt": state, "steal_fraction": steal}, indent=2) + "\n")
         return 0
     w = emu.stats.work.summary()
-    spin = f", spin {args.spin_us:g} us" if args.driver == "inline" else ""
-    print(f"emulator work per SYNC ({args.mode}, {args.spool} spool, {args.driver} driver{spin}, {args.rate:g} Hz, "
+    spin = f", spin {opts.spin_us:g} us" if opts.driver == "inline" else ""
+    print(f"emulator work per SYNC ({opts.mode}, {opts.spool} spool, {opts.driver} driver{spin}, {opts.rate:g} Hz, "
           f"{w['count']} SYNCs, virtual bus): min {w['min']:.1f}  p50 {w['p50']:.0f}  "
           f"p99 {w['p99']:.0f}  p99.9 {w['p999']:.0f}  max {w['max']:.1f} us")
-    if args.driver == "thread":
+    if opts.driver == "thread":
         print(f"sensor frames missing in the 0.6 T window: {missing}")
     print(f"emulator rejects: {emu.stats.rejected_total}; valve {emu.valve.state.name}")
     c = emu.stats.work_cpu.summary()
@@ -246,9 +237,9 @@ def run(args: argparse.Namespace) -> int:
           f"p50 {c['p50']:.0f}  p99 {c['p99']:.0f}  p99.9 {c['p999']:.0f}  max {c['max']:.1f} us")
     goal = w["p99"] is not None and w["p99"] <= 100.0
     print(f"goal p99 <= 100 us at 1 kHz: {'met' if goal else 'NOT met'}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(
-            {"mode": args.mode, "spool": args.spool, "driver": args.driver, "rate_hz": args.rate,
+    if opts.json:
+        Path(opts.json).write_text(json.dumps(
+            {"mode": opts.mode, "spool": opts.spool, "driver": opts.driver, "rate_hz": opts.rate,
              "work_us": w, "work_cpu_us": c, "rt": state, "steal_fraction": steal,
              "missing_sensor_frames": missing, "stats": emu.stats.as_dict()}, indent=2) + "\n")
     return 0

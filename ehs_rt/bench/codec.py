@@ -17,7 +17,6 @@ Examples:
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -25,28 +24,16 @@ import statistics
 import sys
 import time
 import timeit
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import can
 
 from ehs_rt.can import FrameValidator, load_codecs
-from ehs_rt.flags import positive_int
 from ehs_rt.config import ConfigError
 
 HELP = "pack/unpack microseconds per frame: fast codec vs cantools"
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--number", type=positive_int, default=20000, metavar="N",
-                        help="calls per timed batch of the fast codec (cantools: N/10; "
-                             "default 20000)")
-    parser.add_argument("--repeat", type=positive_int, default=7, metavar="R",
-                        help="timed batches per figure; the best is reported (default 7)")
-    parser.add_argument("--timer", choices=("wall", "cpu"), default="wall",
-                        help="wall: perf_counter; cpu: process_time (default wall)")
-    parser.add_argument("--dbc", metavar="FILE", help="DBC file (default: dbc/ehs.dbc)")
-    parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
 
 
 _TIMERS = {"wall": time.perf_counter, "cpu": time.process_time}
@@ -123,8 +110,19 @@ def measure(dbc: str | None = None, number: int = 20000, repeat: int = 7,
     }
 
 
-def run(args: argparse.Namespace) -> int:
-    doc = measure(args.dbc, args.number, args.repeat, args.timer)
+@dataclass(frozen=True)
+class Options:
+    """The benchmark's settings (``ehs-rt bench codec``'s flags; the defaults are theirs)."""
+
+    number: int = 20000
+    repeat: int = 7
+    timer: str = "wall"
+    dbc: str | None = None
+    json: str | None = None
+
+
+def run(opts: Options) -> int:
+    doc = measure(opts.dbc, opts.number, opts.repeat, opts.timer)
     print(f"{'message':<22} {'fast pack':>9} {'unpack':>8} {'cantools enc':>12} {'dec':>7}  (us/frame)")
     for r in doc["messages"]:
         print(f"{r['name']:<22} {r['fast_pack_us']:>9.3f} {r['fast_unpack_us']:>8.3f} "
@@ -136,11 +134,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"fast vs cantools: pack {c['pack_median_us'] / f['pack_median_us']:.0f}x, unpack "
           f"{c['unpack_median_us'] / f['unpack_median_us']:.0f}x faster; "
           f"FrameValidator.feed (LVDT_Position, SYNC mode) {doc['validator_feed_us']:.3f} us")
-    if args.json:
+    if opts.json:
         try:
-            p = Path(args.json)
+            p = Path(opts.json)
             p.parent.mkdir(parents=True, exist_ok=True)
             p.write_text(json.dumps(doc, indent=2) + "\n")
         except OSError as exc:
-            raise ConfigError(f"--json {args.json!r}: cannot write ({exc.strerror})") from None
+            raise ConfigError(f"--json {opts.json!r}: cannot write ({exc.strerror})") from None
     return 1 if any(r.get("mismatch") for r in doc["messages"]) else 0

@@ -28,7 +28,6 @@ Examples::
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import re
@@ -36,13 +35,13 @@ import shutil
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ehs_rt.config import ConfigError
 from ehs_rt.timing.clock import (DEFAULT_SPIN_NS, SLEEP_BACKEND, monotonic_ns, next_deadline,
                                   sleep_until_ns)
-from ehs_rt.flags import add_rt_arguments, rt_options
 from ehs_rt.timing.rt import RtOptions, apply_rt, reset_rt, rt_section, rt_state
 from ehs_rt.runtime.stats import LoopStats
 
@@ -51,24 +50,6 @@ HELP = "wake lateness and cycle work of the loop vs cyclictest (p50/p99 ratio)"
 #: summary keys of one series in the JSON (from Histogram.summary)
 _KEYS = (("min", "min_us"), ("mean", "mean_us"), ("p50", "p50_us"), ("p99", "p99_us"),
          ("p999", "p999_us"), ("max", "max_us"))
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--duration", type=float, default=10.0, metavar="S",
-                        help="seconds for each of the two runs (default 10)")
-    parser.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
-                        help="loop rate (default 1000 Hz; cyclictest interval = 1/rate)")
-    parser.add_argument("--json", metavar="FILE", default=None, help="write the figures as JSON")
-    parser.add_argument("--bare", action="store_true",
-                        help="time a loop that only sleeps to its deadlines (no CAN, no control)")
-    parser.add_argument("--spin-us", type=float, default=DEFAULT_SPIN_NS / 1000, metavar="US",
-                        help=f"spin before each deadline in --bare mode (default "
-                             f"{DEFAULT_SPIN_NS / 1000:g}; 0 = pure clock_nanosleep)")
-    parser.add_argument("--no-cyclictest", action="store_true",
-                        help="only the Python loop (cyclictest: null in the JSON)")
-    parser.add_argument("--plot", metavar="PNG", default=None,
-                        help="write the histograms (loop and cyclictest) to this PNG")
-    add_rt_arguments(parser)
 
 
 # --- the Python side ------------------------------------------------------------------------
@@ -337,21 +318,35 @@ def measure(duration_s: float, rate_hz: float, rt: RtOptions, *, bare: bool = Fa
     return report, stats
 
 
-def run(args: argparse.Namespace) -> int:
-    if not (args.duration > 0 and math.isfinite(args.duration)):
-        raise ConfigError(f"--duration {args.duration} is invalid; valid: > 0 seconds")
-    if not 1.0 <= args.rate <= 20_000.0:
-        raise ConfigError(f"--rate {args.rate} is out of range; valid: 1 .. 20000 Hz")
-    if not 0.0 <= args.spin_us < 1e6 / args.rate:
-        raise ConfigError(f"--spin-us {args.spin_us} is out of range; valid: 0 .. below the "
-                          f"period ({1e6 / args.rate:g} us)")
-    rt = rt_options(args)
-    report, stats = measure(args.duration, args.rate, rt, bare=args.bare,
-                            spin_ns=int(args.spin_us * 1000), cyclictest=not args.no_cyclictest)
+@dataclass(frozen=True)
+class Options:
+    """The benchmark's settings (``ehs-rt bench jitter``'s flags; the defaults are theirs)."""
+
+    duration: float = 10.0
+    rate: float = 1000.0
+    json: str | None = None
+    bare: bool = False
+    spin_us: float = DEFAULT_SPIN_NS / 1000
+    no_cyclictest: bool = False
+    plot: str | None = None
+    rt: RtOptions = field(default_factory=RtOptions)
+
+
+def run(opts: Options) -> int:
+    if not (opts.duration > 0 and math.isfinite(opts.duration)):
+        raise ConfigError(f"--duration {opts.duration} is invalid; valid: > 0 seconds")
+    if not 1.0 <= opts.rate <= 20_000.0:
+        raise ConfigError(f"--rate {opts.rate} is out of range; valid: 1 .. 20000 Hz")
+    if not 0.0 <= opts.spin_us < 1e6 / opts.rate:
+        raise ConfigError(f"--spin-us {opts.spin_us} is out of range; valid: 0 .. below the "
+                          f"period ({1e6 / opts.rate:g} us)")
+    rt = opts.rt
+    report, stats = measure(opts.duration, opts.rate, rt, bare=opts.bare,
+                            spin_ns=int(opts.spin_us * 1000), cyclictest=not opts.no_cyclictest)
     print(format_report(report))
-    if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
-        print(f"wrote {args.json}")
-    if args.plot:
-        print(f"wrote {plot_report(report, stats, Path(args.plot))}")
+    if opts.json:
+        Path(opts.json).write_text(json.dumps(report, indent=1) + "\n")
+        print(f"wrote {opts.json}")
+    if opts.plot:
+        print(f"wrote {plot_report(report, stats, Path(opts.plot))}")
     return 0

@@ -23,20 +23,12 @@ examples:
 
 from __future__ import annotations
 
-import argparse
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 HELP = "the loop's cycle work (rx-decode-step-encode-tx), back to back and after a wake"
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--cycles", type=int, default=5000, metavar="N",
-                        help="cycles per mode (default 5000)")
-    parser.add_argument("--controller", default="cfvftc-adc", metavar="NAME",
-                        help="controller to step (default cfvftc-adc)")
-    parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
 
 
 def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = None
@@ -159,8 +151,17 @@ class _Answers:
         return out
 
 
-def run(args: argparse.Namespace) -> int:
-    res = measure(args.cycles, args.controller)
+@dataclass(frozen=True)
+class Options:
+    """The benchmark's settings (``ehs-rt bench loop``'s flags; the defaults are theirs)."""
+
+    cycles: int = 5000
+    controller: str = "cfvftc-adc"
+    json: str | None = None
+
+
+def run(opts: Options) -> int:
+    res = measure(opts.cycles, opts.controller)
     print(f"ehs-rt bench loop: {res['controller']}, {res['cycles']} ACTIVE cycles per mode "
           f"on the virtual bus (answers queued at SYNC), us")
     print(f"  {'':14s} {'series':10s} {'median':>8s} {'p99':>8s} {'max':>8s}")
@@ -169,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
             r = res[mode][name]
             print(f"  {mode:14s} {name[:-3]:10s} {r['median']:8.1f} {r['p99']:8.1f} "
                   f"{r['max']:8.1f}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=2))
-        print(f"wrote {args.json}")
+    if opts.json:
+        Path(opts.json).write_text(json.dumps(res, indent=2))
+        print(f"wrote {opts.json}")
     return 0

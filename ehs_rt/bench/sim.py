@@ -15,10 +15,10 @@ Examples:
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,49 +33,50 @@ HELP = "batched offline simulation: sims/s of 20 s case-1 runs at 1 kHz"
 LATENCY_S = 0.5e-3
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--candidates", type=int, default=32, help="gain sets (default 32)")
-    parser.add_argument("--corners", type=int, default=2, help="plants per gain set (default 2)")
-    parser.add_argument("--threads", type=int, default=2, help="kernel calls in parallel (default 2)")
-    parser.add_argument("--substep-us", type=float, default=500.0, metavar="US",
-                        help="the plant's longest RK4 sub-step (default 500, as ehs-rt tune "
-                             "searches; ehs-rt sim integrates with 100)")
-    parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+@dataclass(frozen=True)
+class Options:
+    """The benchmark's settings (``ehs-rt bench sim``'s flags; the defaults are theirs)."""
+
+    candidates: int = 32
+    corners: int = 2
+    threads: int = 2
+    substep_us: float = 500.0
+    json: str | None = None
 
 
-def run(args: argparse.Namespace) -> int:
+def run(opts: Options) -> int:
     for name in ("candidates", "corners", "threads"):
-        v = getattr(args, name)
+        v = getattr(opts, name)
         if not 1 <= v <= 4096:
             raise ConfigError(f"--{name} {v!r} is invalid; valid: 1 to 4096")
-    if not 1.0 <= args.substep_us <= 1000.0:
-        raise ConfigError(f"--substep-us {args.substep_us!r} is invalid; valid: 1 to 1000 us")
+    if not 1.0 <= opts.substep_us <= 1000.0:
+        raise ConfigError(f"--substep-us {opts.substep_us!r} is invalid; valid: 1 to 1000 us")
     axis = axis_config({})
     corners = [Corner(f"mass x{f:g}", dataclasses.replace(axis.plant, m=axis.plant.m * f),
                       axis.valve, LATENCY_S, axis.disturbance)
-               for f in np.linspace(1.0, 1.2, args.corners)]
+               for f in np.linspace(1.0, 1.2, opts.corners)]
     batch = BatchSim("cfvftc-adc", axis.model, axis.model_valve, corners,
-                     Tracking(case=1), max_substep=args.substep_us * 1e-6)
+                     Tracking(case=1), max_substep=opts.substep_us * 1e-6)
     gains = [dataclasses.replace(axis.gains, k1=axis.gains.k1 * f)
-             for f in np.linspace(0.8, 1.2, args.candidates)]
+             for f in np.linspace(0.8, 1.2, opts.candidates)]
     batch.run(gains[:1])  # load (or compile) the kernel
     t0 = time.perf_counter()
-    res = batch.run(gains, threads=args.threads)
+    res = batch.run(gains, threads=opts.threads)
     wall = time.perf_counter() - t0
     single = simulate("cfvftc-adc", case=1, latency=LATENCY_S, config=axis)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     out = {"sims": res.sims, "seconds": wall, "sims_per_s": res.sims / wall,
-           "ms_per_sim_per_thread": 1e3 * wall * args.threads / res.sims,
-           "threads": args.threads, "candidates": args.candidates, "corners": args.corners,
-           "substep_us": args.substep_us,
+           "ms_per_sim_per_thread": 1e3 * wall * opts.threads / res.sims,
+           "threads": opts.threads, "candidates": opts.candidates, "corners": opts.corners,
+           "substep_us": opts.substep_us,
            "single_loop_s": single.loop_s, "single_sims_per_s": 1.0 / single.loop_s,
            "load_average_1min": load}
-    print(f"batched sim: {res.sims} runs of 20 s case 1 at 1 kHz ({args.candidates} gain sets x "
-          f"{args.corners} plants, RK4 sub-steps <= {args.substep_us:g} us) in {wall:.2f} s on "
-          f"{args.threads} thread(s): "
+    print(f"batched sim: {res.sims} runs of 20 s case 1 at 1 kHz ({opts.candidates} gain sets x "
+          f"{opts.corners} plants, RK4 sub-steps <= {opts.substep_us:g} us) in {wall:.2f} s on "
+          f"{opts.threads} thread(s): "
           f"{out['sims_per_s']:.1f} sims/s ({out['ms_per_sim_per_thread']:.1f} ms a run per thread)")
     print(f"one run through the single-axis loop (simulate): {single.loop_s * 1e3:.1f} ms "
           f"({out['single_sims_per_s']:.1f} sims/s); load average {load:.2f}")
-    if args.json:
-        write_json(args.json, out)
+    if opts.json:
+        write_json(opts.json, out)
     return 0

@@ -21,9 +21,9 @@ Examples:
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,17 +31,11 @@ import numpy as np
 from ehs_rt._jit import HAVE_NUMBA
 from ehs_rt.axis.config import axis_config
 from ehs_rt.config import ConfigError
-from ehs_rt.control import CONTROLLERS, make_controller
+from ehs_rt.control import make_controller
 
 HELP = "us per controller step (median, p99) for 1, 8, 64 axes, numba and numpy paths"
 AXES = (1, 8, 64)
 WARM_UP = 200
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--controller", choices=tuple(CONTROLLERS), default="cfvftc-adc")
-    parser.add_argument("--steps", type=int, default=10000, help="timed steps per case (default 10000)")
-    parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
 
 
 def _stats(dt_ns: np.ndarray, key: str) -> dict[str, float]:
@@ -112,14 +106,23 @@ def np_add_us(n: int = 20000) -> float:
     return float(np.median(dt)) * 1e-3
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.steps < 100:
-        raise ConfigError(f"--steps {args.steps} is invalid; valid: >= 100")
+@dataclass(frozen=True)
+class Options:
+    """The benchmark's settings (``ehs-rt bench step``'s flags; the defaults are theirs)."""
+
+    controller: str = "cfvftc-adc"
+    steps: int = 10000
+    json: str | None = None
+
+
+def run(opts: Options) -> int:
+    if opts.steps < 100:
+        raise ConfigError(f"--steps {opts.steps} is invalid; valid: >= 100")
     backends = ("numba", "numpy") if HAVE_NUMBA else ("numpy",)
     if not HAVE_NUMBA:
         print("numba is not available: timing the numpy path only")
     out: dict[str, dict] = {}
-    print(f"controller {args.controller}, {args.steps} steps each (numpy: a fifth): us per step")
+    print(f"controller {opts.controller}, {opts.steps} steps each (numpy: a fifth): us per step")
     print(f"{'':<11} {'step (target)':>17} {'write+step':>17} {'step(...)':>17}")
     print(f"{'path':<6} {'axes':>4} {'median':>8} {'p99':>8} {'median':>8} {'p99':>8} "
           f"{'median':>8} {'p99':>8}")
@@ -127,8 +130,8 @@ def run(args: argparse.Namespace) -> int:
     for backend in backends:
         out[backend] = {}
         for n in AXES:
-            steps = args.steps if backend == "numba" else max(100, args.steps // 5)
-            r = time_steps(args.controller, n, backend, steps)
+            steps = opts.steps if backend == "numba" else max(100, opts.steps // 5)
+            r = time_steps(opts.controller, n, backend, steps)
             out[backend][str(n)] = r
             print(f"{backend:<6} {n:>4} {r['median_us']:>8.2f} {r['p99_us']:>8.2f} "
                   f"{r['write_step_median_us']:>8.2f} {r['write_step_p99_us']:>8.2f} "
@@ -137,9 +140,9 @@ def run(args: argparse.Namespace) -> int:
     out["calibration"] = {"np_add_us": [round(c, 3) for c in cal]}
     print(f"calibration: np.add(a, b) on one-element arrays {cal[0]:.2f} us before, "
           f"{cal[1]:.2f} us after (the issue's figures assumed ~0.5 us)")
-    if args.json:
+    if opts.json:
         try:
-            Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+            Path(opts.json).write_text(json.dumps(out, indent=2) + "\n")
         except OSError as exc:
-            raise ConfigError(f"--json {args.json!r}: cannot write ({exc.strerror})") from None
+            raise ConfigError(f"--json {opts.json!r}: cannot write ({exc.strerror})") from None
     return 0
