@@ -65,3 +65,21 @@ def test_a_run_that_gets_going_is_not_stopped(capsys):
     # give-up)
     assert rc in (0, 1)
     assert "no answer" not in capsys.readouterr().err
+
+
+def test_quiet_keeps_the_error_and_the_summary_and_drops_the_info(short_wait, capsys):
+    rc = main(["-q", "run", "-i", "virtual", "-c", _channel("quiet"), "--duration", "30"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "error: no answer" in err and "final state" in err
+    assert "ehs-rt run: cfvftc-adc at" not in err  # the start-up line is INFO
+
+
+def test_under_systemd_each_line_carries_its_priority(short_wait, capsys, monkeypatch):
+    """journald reads a leading <N> as the line's syslog priority (sd-daemon)."""
+    monkeypatch.setenv("JOURNAL_STREAM", "8:12345")
+    rc = main(["run", "-i", "virtual", "-c", _channel("journal"), "--duration", "30"])
+    lines = capsys.readouterr().err.splitlines()
+    assert rc == 2
+    assert any(ln.startswith("<6>ehs-rt run: cfvftc-adc at") for ln in lines), lines
+    assert any(ln.startswith("<3>ehs-rt run: error: no answer") for ln in lines), lines
