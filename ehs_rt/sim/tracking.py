@@ -1,5 +1,6 @@
 """What a simulated axis tracks and senses: the reference over a horizon at a control
-rate, and the sensors' noise (:class:`ehs_rt.physics.sensor.SensorParams`). Shared by :func:`ehs_rt.sim.run.simulate` and
+rate, and the sensors' noise (:class:`ehs_rt.physics.sensor.SensorParams`). Shared by
+:func:`ehs_rt.sim.run.simulate` and
 :class:`ehs_rt.sim.batch.BatchSim`, so a batch of one is the single run to the last bit.
 """
 
