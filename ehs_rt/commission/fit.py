@@ -68,6 +68,9 @@ class FitResult:
     start: dict[str, float]
     fit: dict[str, Any]
     series: dict[str, np.ndarray] = field(default_factory=dict)
+    #: the sensors' white noise (:mod:`~ehs_rt.commission.noise`): position_noise_m,
+    #: pressure_noise_pa and their 95 % half-intervals (``*_ci95``), the window's samples
+    sensors: dict[str, float] = field(default_factory=dict)
 
     def plant(self, nominal: PlantParams) -> PlantParams:
         """``nominal`` with the identified m, B, beta_e, kt, Ct."""
@@ -81,9 +84,9 @@ class FitResult:
                        damping=self.params["damping"])
 
     def as_json(self) -> dict[str, Any]:
-        """``{"params", "ci95", "fit"}`` of ``ehs-rt identify --json``."""
+        """``{"params", "ci95", "fit", "sensors"}`` of ``ehs-rt identify --json``."""
         return {"params": dict(self.params), "ci95": dict(self.ci95),
-                "fit": {**self.fit, "start": dict(self.start)}}
+                "fit": {**self.fit, "start": dict(self.start)}, "sensors": dict(self.sensors)}
 
 
 def _nrmse(res: np.ndarray, signal: np.ndarray) -> float:
@@ -334,6 +337,7 @@ def fit_recording(smp: Samples, model: PlantParams, valve: ValveParams) -> FitRe
     params = {**mp, **vp}
     ci95 = {**mci, **vci}
     fit = {**vfit, **mfit, "samples": smp.n, "duration_s": smp.duration_s,
+           "rows": list(smp.rows), "gaps": smp.gaps,
            "rate_hz": 1.0 / smp.T, "seconds": time.perf_counter() - t0}
     series = {"t": smp.t[:-1], "pl": smp.pl[:-1], "pl_model": valve_part.out_pl.copy(),
               "y": smp.y, "y_model": model_y, "u": smp.u,
