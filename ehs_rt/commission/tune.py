@@ -315,7 +315,7 @@ class Objective:
             chunks = [alive[q:q + CHUNK] for q in range(0, len(alive), CHUNK)]
             tasks = [(part, ch) for part in parts for ch in chunks]
 
-            def one(task: tuple[_Plants, list[int]]) -> Any:
+            def one(task: tuple[_Plants, list[int]], j: int = j) -> Any:  # (map runs it now)
                 part, ch = task
                 return part.sims[j].run([gains[b] for b in ch],  # type: ignore[misc]
                                         stop_dead=stop_dead,
