@@ -108,12 +108,28 @@ def test_a_doc_command_runs_as_written(command, scratch, capsys):
     assert "Traceback" not in err, err
 
 
+def _stalled(outcome: tuple[int, str]) -> str | None:
+    """A real-time demo that ended in FAULT after stalls of this process (exit 1 and the
+    fault's line naming the stall): the machine's doing, not the command's."""
+    rc, err = outcome
+    lines = [line for line in err.splitlines() if "stall of this process" in line]
+    return lines[-1].strip() if rc == 1 and lines else None
+
+
 @pytest.mark.slow
+@pytest.mark.timing
 @pytest.mark.parametrize("command", BY_VERDICT["slow"], ids=_ids(BY_VERDICT["slow"]))
 def test_a_slow_doc_command_runs_as_written(command, scratch, capsys):
-    rc, err = _run(command, _where(command, scratch), capsys, timeout=600)
-    assert rc == command.exit_code, (command.id, err)
+    """Real time on this machine: a demo that a stalled machine faulted is run again with
+    its line as a warning (tests/realclock.py); the last such run skips with it."""
+    from realclock import retry_when_spoiled
+
+    rc, err = retry_when_spoiled(
+        lambda: _run(command, _where(command, scratch), capsys, timeout=600), _stalled)
     assert "Traceback" not in err, err
+    if rc != command.exit_code and _stalled((rc, err)):
+        pytest.skip(f"not checkable on this machine now: {_stalled((rc, err))}")
+    assert rc == command.exit_code, (command.id, err)
 
 
 def _segments(text: str) -> list[list[str]]:
