@@ -43,12 +43,19 @@ def test_sleeps_instead_of_spinning_the_whole_wait() -> None:
 
 def test_spin_lands_closer_to_the_deadline_than_the_spin_window() -> None:
     """With a 2 ms spin window, the wake is a busy-wait finish: lateness far below the
-    window for most cycles (generous bound for a loaded 2-core machine)."""
-    lates = []
-    for _ in range(20):
-        lates.append(sleep_until_ns(monotonic_ns() + 3 * MS, spin_ns=2 * MS))
-    lates.sort()
-    assert lates[len(lates) // 2] < 1 * MS
+    window for most cycles (generous bound for a loaded 2-core machine). A machine that
+    did not give this process its CPU for the spin (median 2.0 ms late at load 9 with a
+    busy loop) is measured again, with its figures as a warning (tests/realclock.py)."""
+    from realclock import retry_when_spoiled
+
+    def attempt() -> int:
+        lates = sorted(sleep_until_ns(monotonic_ns() + 3 * MS, spin_ns=2 * MS)
+                       for _ in range(20))
+        return lates[len(lates) // 2]
+
+    median = retry_when_spoiled(
+        attempt, lambda m: f"median lateness {m / 1e6:.2f} ms" if m >= MS else None)
+    assert median < 1 * MS, f"median lateness {median / 1e6:.2f} ms"
 
 
 def test_absolute_deadlines_do_not_drift_with_work_in_the_cycle() -> None:

@@ -238,30 +238,48 @@ def test_killing_the_emulator_is_a_sensor_timeout_within_max_missing():
     assert np.all(d["control_word"][after] == int(ControlWord.HOLD))
 
 
+@pytest.mark.timing  # real clock: the scripted nodes answer from their own thread
 def test_bus_errors_are_counted_not_raised():
     """A bus that refuses sends (ENOBUFS, interface down): the loop goes on, counts the
-    errors, and the missing answers become a SENSOR_TIMEOUT with the safe command."""
+    errors, and the missing answers become a SENSOR_TIMEOUT with the safe command. A run
+    that a stalled machine faulted before the bus broke (the nodes' answers late three
+    cycles in a row: it then stopped at once, and passed on that other fault's
+    SENSOR_TIMEOUT) is run again with its figures (tests/realclock.py)."""
     import can
 
-    rig = ScriptedRig(_config("hold", max_missing=3))
-    real_send = rig.loop.port.bus.send
-    state = {"broken": False}
+    from realclock import retry_when_spoiled
 
-    def send(msg, timeout=None):
+    def attempt():
+        rig = ScriptedRig(_config("hold", max_missing=3))
+        real_send = rig.loop.port.bus.send
+        state = {"broken": False}
+
+        def send(msg, timeout=None):
+            if state["broken"]:
+                raise can.CanOperationError("Failed to transmit: [Errno 105] No buffer space")
+            real_send(msg, timeout)
+
+        rig.loop.port.bus.send = send
+
+        def hook(loop, nodes):
+            if loop.sv.state == State.ACTIVE and loop.k > 40:
+                state["broken"] = True
+            if loop.sv.state == State.FAULT:
+                loop.stop()
+
+        rig.run(max_cycles=600, hook=hook)
+        rig.close()
+        return rig, state
+
+    def spoiled(outcome):
+        rig, state = outcome
         if state["broken"]:
-            raise can.CanOperationError("Failed to transmit: [Errno 105] No buffer space")
-        real_send(msg, timeout)
+            return None
+        return (f"{Fault(rig.loop.sv.last_fault).name} at cycle {rig.loop.k} before the bus "
+                f"broke, {rig.loop.stats.overruns} overruns")
 
-    rig.loop.port.bus.send = send
-
-    def hook(loop, nodes):
-        if loop.sv.state == State.ACTIVE and loop.k > 40:
-            state["broken"] = True
-        if loop.sv.state == State.FAULT:
-            loop.stop()
-
-    rig.run(max_cycles=600, hook=hook)
-    rig.close()
+    rig, state = retry_when_spoiled(attempt, spoiled)
+    assert state["broken"], spoiled((rig, state))
     assert rig.loop.port.tx_errors >= 4
     assert rig.loop.sv.last_fault == Fault.SENSOR_TIMEOUT
 
