@@ -34,3 +34,15 @@ def retry_when_spoiled(attempt: Callable[[], T], spoiled: Callable[[T], str | No
             f"attempt {i} of {attempts} spoiled by the machine ({why}) at load average "
             f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs: run again"), stacklevel=2)
     raise AssertionError("unreachable")
+
+
+def skip_if_oversubscribed(why: str) -> None:
+    """Skip, with ``why`` and the load, when more runnable work than CPUs could explain a
+    spoiled real-clock run (the 1-minute load average above the CPU count); return when
+    the machine had room, so that the caller's assertion fails for its own reason."""
+    import pytest
+
+    load, cpus = os.getloadavg()[0], os.cpu_count() or 1
+    if load > cpus:
+        pytest.skip(f"not checkable on this machine now: {why} at load average {load:.2f} "
+                    f"on {cpus} CPUs (more runnable work than CPUs)")

@@ -45,7 +45,8 @@ def test_spin_lands_closer_to_the_deadline_than_the_spin_window() -> None:
     """With a 2 ms spin window, the wake is a busy-wait finish: lateness far below the
     window for most cycles (generous bound for a loaded 2-core machine). A machine that
     did not give this process its CPU for the spin (median 2.0 ms late at load 9 with a
-    busy loop) is measured again, with its figures as a warning (tests/realclock.py)."""
+    busy loop) is measured again, with its figures as a warning (tests/realclock.py); after
+    three, on a machine with more runnable work than CPUs, it skips with them."""
     from realclock import retry_when_spoiled
 
     def attempt() -> int:
@@ -53,8 +54,12 @@ def test_spin_lands_closer_to_the_deadline_than_the_spin_window() -> None:
                        for _ in range(20))
         return lates[len(lates) // 2]
 
+    from realclock import skip_if_oversubscribed
+
     median = retry_when_spoiled(
         attempt, lambda m: f"median lateness {m / 1e6:.2f} ms" if m >= MS else None)
+    if median >= MS:
+        skip_if_oversubscribed(f"a spin's median lateness {median / 1e6:.2f} ms")
     assert median < 1 * MS, f"median lateness {median / 1e6:.2f} ms"
 
 

@@ -20,3 +20,16 @@ def test_a_spoiled_attempt_is_retried_with_a_warning_and_another_failure_is_not(
     assert calls == [1]  # a failure of another kind is asserted on at once
     with pytest.warns(MachineStalled):
         assert retry_when_spoiled(lambda: "stalled", lambda o: o, attempts=2) == "stalled"
+
+
+def test_skip_if_oversubscribed_skips_only_above_the_cpu_count(monkeypatch):
+    import os
+
+    from realclock import skip_if_oversubscribed
+
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.0, 1.0, 1.0))
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    skip_if_oversubscribed("late")  # room to spare: the caller asserts
+    monkeypatch.setattr(os, "getloadavg", lambda: (8.8, 7.0, 6.0))
+    with pytest.raises(pytest.skip.Exception, match=r"late at load average 8.80 on 2 CPUs"):
+        skip_if_oversubscribed("late")
