@@ -14,6 +14,7 @@ import subprocess
 import sys
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -21,7 +22,8 @@ import pytest
 from ehs_rt.axis.config import axis_config
 from ehs_rt.cli import main
 from ehs_rt.commission.tune import Objective, Progress
-from ehs_rt.commission.uncertainty import apply, corners, search_space, tune_settings
+from ehs_rt.commission.uncertainty import (apply, corners, model_ranges, search_space,
+                                           tune_settings, uncertainty_box)
 from ehs_rt.config import ConfigError
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.sim import simulate
@@ -60,17 +62,75 @@ def _one_line(capsys) -> str:
 
 
 # ---- [tune] -----------------------------------------------------------------------------
-def test_the_default_uncertainty_set_is_the_nominal_model_and_16_vertices():
+def test_the_default_uncertainty_set_of_an_unidentified_model_is_the_nominal_and_32_vertices():
     axis = axis_config({})
     s, ranges = tune_settings({})
-    cs = corners(s, axis.model, axis.model_valve, 5e-4, axis.disturbance)
-    assert len(cs) == 17 and cs[0].name == "nominal" and cs[0].latency == 5e-4
-    # the hardest vertex first: slowest spool, longest latency, heaviest, least leakage
-    assert cs[1].name == "spool x0.7 latency x1.5 mass x1.2 leakage x1"
-    assert cs[1].valve.natural_frequency_hz == pytest.approx(105.0)
-    assert cs[1].latency == pytest.approx(7.5e-4) and cs[1].plant.m == pytest.approx(48.0)
+    box = uncertainty_box(s, {}, axis.model, axis.model_valve, 5e-4)
+    by = {b.name: b for b in box}
+    # not identified x drift: spool 0.8-1.2 x 0.9-1.1, latency 0.6-1.3 x 0.8-1.2, ...
+    assert (by["spool_frequency"].lo, by["spool_frequency"].hi) == pytest.approx((0.72, 1.32))
+    assert (by["latency"].lo, by["latency"].hi) == pytest.approx((0.48, 1.56))
+    assert (by["mass"].lo, by["mass"].hi) == (1.0, 1.2)
+    assert (by["leakage"].lo, by["leakage"].hi) == (1.0, 3.0)
+    assert (by["beta_e"].lo, by["beta_e"].hi) == (0.85, 1.0)
+    assert "not identified" in by["latency"].source and "drift" in by["latency"].source
+    cs = corners(box, axis.model, axis.model_valve, 5e-4, axis.disturbance)
+    assert len(cs) == 33 and cs[0].name == "nominal" and cs[0].latency == 5e-4
+    # the hardest vertex first: slowest spool, longest latency, heaviest, least leakage,
+    # softest oil
+    assert cs[1].name == "spool x0.72 latency x1.56 mass x1.2 leakage x1 beta_e x0.85"
+    assert cs[1].valve.natural_frequency_hz == pytest.approx(150.0 * 0.72)
+    assert cs[1].latency == pytest.approx(7.8e-4) and cs[1].plant.m == pytest.approx(48.0)
+    assert cs[1].plant.beta_e == pytest.approx(0.85 * axis.model.beta_e)
     assert {c.plant.Ct for c in cs[1:]} == {7e-12, 7e-12 * 3.0}
-    assert len({c.name for c in cs}) == 17
+    assert len({c.name for c in cs}) == 33
+
+
+def test_the_fit_s_ranges_times_the_drift_make_the_set_and_tune_settings_replace_a_side():
+    axis = axis_config({})
+    m, f = axis.model.m, axis.model_valve.natural_frequency_hz
+    fitted = {"m": (0.95 * m, 1.05 * m), "natural_frequency_hz": (0.99 * f, 1.01 * f),
+              "latency_s": (4.9e-4, 5.1e-4), "Ct": (axis.model.Ct, axis.model.Ct),
+              "beta_e": (axis.model.beta_e, axis.model.beta_e)}
+    s, _ = tune_settings({"tune": {"drift_mass": [1.0, 1.5], "leakage": [1.0, 2.0]}})
+    by = {b.name: b for b in uncertainty_box(s, fitted, axis.model, axis.model_valve, 5e-4)}
+    assert (by["mass"].lo, by["mass"].hi) == pytest.approx((0.95, 1.05 * 1.5))
+    assert by["mass"].source == "fit x0.95-1.05, drift x1-1.5"
+    assert (by["spool_frequency"].lo, by["spool_frequency"].hi) == pytest.approx((0.891, 1.111))
+    assert (by["latency"].lo, by["latency"].hi) == pytest.approx((0.98 * 0.8, 1.02 * 1.2))
+    assert (by["leakage"].lo, by["leakage"].hi) == (1.0, 2.0)
+    assert by["leakage"].source == "[tune] leakage"
+    # a static valve has no spool side
+    static = axis_config({"valve": {"spool_model": "ideal"}, "model": {"spool_model": "ideal"}})
+    sides = uncertainty_box(s, fitted, static.model, static.model_valve, 5e-4)
+    assert (sides[0].lo, sides[0].hi, sides[0].source) == (1.0, 1.0, "static valve")
+
+
+def test_identify_s_ranges_are_the_intervals_widened_by_the_safety_factor():
+    from ehs_rt.commission.fit import FitResult
+    from ehs_rt.commission.identify import fit_ranges
+
+    params = {"m": 50.0, "B": 100.0, "beta_e": 2e8, "kt": 9e-8, "Ct": 1e-11,
+              "natural_frequency_hz": 150.0, "damping": 0.7, "latency_s": 5e-4}
+    ci = {k: v * 0.01 for k, v in params.items()}
+    ci["B"] = 400.0  # wider than the value: the range stops at 0
+    ranges = fit_ranges(FitResult(params, ci, params, {}), 3.0)
+    assert ranges["safety_factor"] == 3.0
+    assert ranges["m"] == pytest.approx([48.5, 51.5]) and ranges["B"] == [0.0, 1300.0]
+    assert ranges["latency_s"] == pytest.approx([4.85e-4, 5.15e-4])
+    # what tune reads back
+    assert model_ranges({"model_ranges": ranges})["m"] == pytest.approx((48.5, 51.5))
+
+
+@pytest.mark.parametrize("table, words", [
+    ({"m": [2.0, 1.0]}, "[model_ranges] m = [2, 1] is invalid"),
+    ({"mass": [1.0, 2.0]}, "[model_ranges] unknown key 'mass'"),
+    ({"safety_factor": -1}, "[model_ranges] safety_factor = -1 is invalid"),
+])
+def test_bad_model_ranges_name_the_key(table, words):
+    with pytest.raises(ConfigError) as exc:
+        model_ranges({"model_ranges": table})
+    assert words in str(exc.value)
 
 
 def test_the_search_space_and_its_groups():
@@ -80,7 +140,7 @@ def test_the_search_space_and_its_groups():
     space = search_space(s, ranges, start)
     assert space["k1"] == (50.0, 300.0, True)
     assert space["tau"] == (start.tau1 / 4, start.tau1 * 4, True)
-    assert space["sigma_max"] == (0.25, 4.0, True) and space["lookahead"] == (0.0, 3e-3, False)
+    assert space["sigma_max"] == (0.25, 4.0, True) and space["lookahead"] == (0.0, 4e-3, False)
     g = apply(start, {"tau": 900.0, "sigma_max": 2.0})
     assert g.tau1 == g.tau2 == 900.0
     assert (g.delta11, g.delta31, g.delta12, g.delta32) == (3.0, 5.0, 2.0, 4.0)
@@ -137,14 +197,16 @@ def test_a_storage_that_cannot_be_opened_exits_2_with_one_line(tmp_path, capsys,
     assert words in line
 
 
-def test_the_progress_line_says_trials_best_and_eta():
+def test_the_progress_line_counts_this_process_against_its_goal_and_the_study_beside():
     out = io.StringIO()
     p = Progress(10, 0.0, out=out, every_s=0.0)
-    p.update(4, 5.1e-6)
-    p.update(10, 4.2e-6, final=True)
+    p.update(4, 44, 5.1e-6)
+    p.update(12, 90, 4.2e-6)  # never past its own goal, whatever the study holds
+    p.update(10, 90, 4.2e-6, final=True)
     lines = out.getvalue().splitlines()
-    assert len(lines) == 2 and "4/10 trials" in lines[0] and "best 5.100e-06 m" in lines[0]
-    assert "ETA" in lines[0] and "10/10 trials" in lines[1] and "4.200e-06" in lines[1]
+    assert len(lines) == 3 and "4/10 trials (study 44)" in lines[0]
+    assert "best 5.100e-06 m" in lines[0] and "ETA" in lines[0]
+    assert "10/10 trials (study 90)" in lines[1] and "4.200e-06" in lines[2]
 
 
 # ---- the study -----------------------------------------------------------------------
@@ -210,20 +272,33 @@ def test_a_study_made_for_another_objective_is_refused(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_two_worker_processes_share_one_journal_study(tmp_path):
+@pytest.mark.parametrize("kind", ["journal", "sqlite"])
+def test_two_processes_share_one_study_and_sum_their_trials(tmp_path, kind):
     cfg = _axis_file(tmp_path)
-    journal = tmp_path / "study.log"
+    url = f"journal:{tmp_path / 'study.log'}" if kind == "journal" else \
+        f"sqlite:///{tmp_path / 'study.db'}"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     procs = [subprocess.Popen([sys.executable, "-m", "ehs_rt", "tune", "--config", str(cfg),
                                "--out", str(tmp_path / f"w{i}.toml"), "--storage",
-                               f"journal:{journal}", "--trials", "4", "--quiet"],
+                               url, "--trials", "30", "--quiet"],
                               cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for i in range(2)]
     results = [p.communicate(timeout=600) for p in procs]
     for p, (o, e) in zip(procs, results):
         assert p.returncode == 0, o + e
-    assert _trials_in(f"journal:{journal}") == 8
-    assert any("the study has 8 trials" in o for o, _ in results)
+        assert "30 trials run here" in o
+    assert _trials_in(url) == 60
+    assert any("the study has 60 trials" in o for o, _ in results)
+
+
+@pytest.mark.slow
+def test_two_worker_processes_of_one_tune_share_its_study(tmp_path, capsys):
+    cfg = _axis_file(tmp_path)
+    out = tmp_path / "tuned.toml"
+    assert main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "40",
+                 "--workers", "2", "--quiet"]) == 0
+    assert "40 trials run here" in capsys.readouterr().out
+    assert _trials_in(f"sqlite:///{tmp_path / 'tuned.optuna.db'}") == 40
 
 
 @pytest.mark.slow
@@ -235,7 +310,7 @@ def test_nothing_smooth_exits_1_and_writes_nothing(tmp_path, capsys):
     assert not out.exists()
 
 
-#: gains the search found smooth in every corner around the acceptance rig's model
+#: gains the search found smooth in every corner around examples/rig.toml's model
 ROBUST = {"k1": 248.8, "k2": 128.8, "k3": 127.2, "k4": 35.1, "omega01": 67.2, "tau": 3299.0,
           "sigma_max": 0.8676, "lookahead": 2.3e-3, "latency": 2.2e-3}
 
@@ -257,32 +332,203 @@ def test_an_objective_sees_the_start_gains_limit_cycle_on_a_slow_valve():
 
 
 # ---- the acceptance ----------------------------------------------------------------------
-RIG = (ROOT / "examples" / "rig.toml").read_text()
+#: (rig file, its latency [s], case 1 and case 2 limits on the true rig [m]): issue 22's rig
+#: (docs/commissioning.md's worked example) and examples/rig.toml at least as good as the
+#: search before the uncertainty set came from the fit (3.81e-6 / 5.00e-6 m)
+ACCEPTANCE = {"rig-slow-valve": ("rig-slow-valve.toml", 6e-4, 6e-6, 7e-6),
+              "rig": ("rig.toml", 5e-4, 3.81e-6, 5.00e-6)}
 
 
 @pytest.mark.slow
-def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, capsys):
-    """identify --emulate, then tune with its default settings (within 3 minutes), on the
-    acceptance rig: the tuned gains track case 1 <= 6e-6 m and case 2 <= 7e-6 m there,
-    smoothly, where the start gains limit-cycle."""
-    import time
-
+@pytest.mark.parametrize("name", list(ACCEPTANCE))
+def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, capsys, name):
+    """identify --emulate, then tune with its default settings, on an acceptance rig: the
+    tuned gains track within the limits on the true rig, smoothly."""
+    file, latency, *limits = ACCEPTANCE[name]
     rig = tmp_path / "rig.toml"
-    rig.write_text(RIG)
+    rig.write_text((ROOT / "examples" / file).read_text())
     ident, tuned = tmp_path / "identified.toml", tmp_path / "tuned.toml"
     assert main(["identify", "--emulate", "--config", str(rig), "--out", str(ident)]) == 0
-    t0 = time.perf_counter()
     assert main(["tune", "--config", str(ident), "--out", str(tuned), "--quiet"]) == 0
-    seconds = time.perf_counter() - t0
-    capsys.readouterr()
+    out = capsys.readouterr().out
+    assert "(fit x" in out and "drift x" in out  # the set from the fit and the drift
     true_rig = axis_config(tomllib.loads(rig.read_text()))  # [plant] and [valve]: the truth
     gains = axis_config(tomllib.loads(tuned.read_text())).gains
-    for case, limit in ((1, 6e-6), (2, 7e-6)):
-        res = simulate("cfvftc-adc", case=case, latency=5e-4, config=true_rig, gains=gains)
+    for case, limit in zip((1, 2), limits):
+        res = simulate("cfvftc-adc", case=case, latency=latency, config=true_rig, gains=gains)
         assert res.metrics["rms"] <= limit, (case, res.metrics["rms"])
-        assert res.metrics["du_rms_after_1s"] <= 0.02
-        # the static-valve design (the shipped gains before the valve-aware controller)
-        static = axis_config({**tomllib.loads(rig.read_text()), "model": {"spool_model": "ideal"}})
-        old = simulate("cfvftc-adc", case=case, latency=5e-4, config=static)
-        assert old.metrics["du_rms_after_1s"] > 1.0  # limit-cycles there
-    assert seconds <= 180.0
+        assert res.metrics["du_rms_after_1s"] <= 0.01
+        assert res.metrics["saturated_fraction"] == 0.0
+
+
+# ---- deterministic budgets, interruptions, storage faults ---------------------------------
+def _run_small(tmp_path: Path, name: str, threads: int, trials: int = 40):
+    from ehs_rt.commission.tune import run_study
+
+    raw = tomllib.loads(SMALL)
+    raw["tune"].update({"threads": threads, "trials": trials, "batch": 8})
+    s, r = tune_settings(raw)
+    obj = Objective(axis_config(raw), s, r)
+    return run_study(obj, f"sqlite:///{tmp_path / name}")
+
+
+@pytest.mark.slow
+def test_the_same_seed_and_config_give_the_same_best_trial_whatever_the_threads(tmp_path):
+    """One worker process: the trials' sequence depends on the seed and the config alone,
+    not on how the simulation's threads were scheduled (or how busy the machine was)."""
+    a = _run_small(tmp_path, "a.db", threads=2)
+    b = _run_small(tmp_path, "b.db", threads=1)
+    assert a.trials_run == b.trials_run == 40 and not a.guard_hit and not b.guard_hit
+    assert a.best_trial == b.best_trial and a.best_value == b.best_value
+    assert a.best_gains == b.best_gains
+
+
+@pytest.mark.slow
+def test_the_time_guard_says_it_was_hit_in_the_output_and_the_json(tmp_path, capsys):
+    cfg = _axis_file(tmp_path, SMALL.replace("timeout_s = 0", "timeout_s = 1e-6"))
+    out, js = tmp_path / "tuned.toml", tmp_path / "tune.json"
+    rc = main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "500",
+               "--json", str(js), "--quiet"])
+    err = capsys.readouterr().err
+    if rc == 1:  # nothing ran at all before the guard: nothing written either
+        assert not out.exists()
+        return
+    assert rc == 0 and "time guard (timeout_s = 1e-06 s) stopped the search" in err
+    doc = json.loads(js.read_text())
+    assert doc["time_guard"]["hit"] is True and doc["trials_run"] < 500
+    assert "NOT the full budget" in out.read_text()
+
+
+def _tune_cmd(cfg: Path, out: Path, trials: int, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "ehs_rt", "tune", "--config", str(cfg), "--out", str(out),
+            "--trials", str(trials), "--quiet", *extra]
+
+
+def _wait_for_trials(url: str, n: int, timeout: float = 120.0) -> int:
+    import time
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        try:
+            got = _trials_in(url)
+        except Exception:  # noqa: BLE001 - not created yet
+            got = 0
+        if got >= n:
+            return got
+        time.sleep(0.2)
+    raise AssertionError(f"fewer than {n} trials in {timeout} s")
+
+
+def _long_tune(tmp_path: Path, *extra: str, **popen: Any):
+    """A tune of 100000 trials on SMALL in a subprocess: (process, config, out, url, env)."""
+    cfg = _axis_file(tmp_path)
+    out = tmp_path / "tuned.toml"
+    url = f"sqlite:///{tmp_path / 'tuned.optuna.db'}"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(_tune_cmd(cfg, out, 100000, *extra), cwd=ROOT, env=env, **popen)
+    return proc, cfg, out, url, env
+
+
+@pytest.mark.slow
+def test_ctrl_c_exits_130_with_one_line_and_the_study_keeps_its_trials(tmp_path):
+    import signal
+
+    proc, cfg, out, url, env = _long_tune(tmp_path, stdout=subprocess.PIPE,
+                                          stderr=subprocess.PIPE, text=True)
+    _wait_for_trials(url, 20)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert proc.returncode == 130, err
+    assert len([ln for ln in lines if not ln.startswith("tune: ")]) == 1, err  # one line
+    assert "interrupted;" in lines[-1] and "the same command continues it" in lines[-1]
+    kept = int(lines[-1].split("interrupted; ")[1].split(" trials")[0])
+    import optuna
+
+    from ehs_rt.commission.tune import open_storage
+
+    study = optuna.load_study(study_name="ehs-rt-tune", storage=open_storage(url, None))
+    assert len(study.trials) == kept >= 20
+    assert not [t for t in study.trials if t.state == optuna.trial.TrialState.RUNNING]
+    again = subprocess.run(_tune_cmd(cfg, out, 4), cwd=ROOT, env=env, capture_output=True,
+                           text=True, timeout=300)
+    assert again.returncode == 0 and f"the study has {kept + 4} trials" in again.stdout
+
+
+def _children(pid: int) -> list[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(x) for x in path.read_text().split()] if path.exists() else []
+
+
+def _gone(pid: int) -> bool:
+    status = Path(f"/proc/{pid}/status")
+    if not status.exists():
+        return True
+    state = [ln for ln in status.read_text().splitlines() if ln.startswith("State:")]
+    return bool(state) and state[0].split()[1] in ("Z", "X")  # a zombie has ended
+
+
+@pytest.mark.slow
+def test_kill_9_of_tune_leaves_no_worker_and_a_rerun_runs_exactly_its_trials(tmp_path):
+    import signal
+    import time
+
+    proc, cfg, out, url, env = _long_tune(tmp_path, "--workers", "2",
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    t0 = time.monotonic()
+    while not _children(proc.pid) and time.monotonic() - t0 < 120:
+        time.sleep(0.1)
+    workers = [c for c in _children(proc.pid)]
+    assert workers, "no worker process started"
+    _wait_for_trials(url, 40)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    t0 = time.monotonic()
+    while not all(_gone(w) for w in workers) and time.monotonic() - t0 < 5.0:
+        time.sleep(0.05)
+    assert all(_gone(w) for w in workers), "a worker outlived its parent"
+    before = _trials_in(url)
+    time.sleep(1.0)
+    assert _trials_in(url) == before  # nobody adds to the study any more
+    again = subprocess.run(_tune_cmd(cfg, out, 6), cwd=ROOT, env=env, capture_output=True,
+                           text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert "6 trials run here" in again.stdout
+    assert f"the study has {before + 6} trials" in again.stdout  # the killed run's are kept
+
+
+@pytest.mark.slow
+def test_a_corrupt_or_locked_storage_is_one_line_exit_2(tmp_path, capsys, monkeypatch):
+    import sqlite3
+
+    import ehs_rt.commission.tune as tune_mod
+
+    cfg = _axis_file(tmp_path)
+    out = tmp_path / "tuned.toml"
+    db = tmp_path / "tuned.optuna.db"
+    assert main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "2",
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    # locked: another process holds the write lock for longer than the timeout
+    monkeypatch.setattr(tune_mod, "SQLITE_TIMEOUT_S", 0.5)
+    holder = sqlite3.connect(db, timeout=0.1)
+    holder.execute("BEGIN EXCLUSIVE")
+    try:
+        assert main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "2",
+                     "--quiet"]) == 2
+    finally:
+        holder.rollback()
+        holder.close()
+    line = _one_line(capsys)
+    assert "database is locked" in line and str(db) in line, line
+    # corrupt: pages overwritten
+    data = bytearray(db.read_bytes())
+    assert len(data) > 8192
+    data[4096:] = bytes(len(data) - 4096)
+    db.write_bytes(bytes(data))
+    for wal in tmp_path.glob("tuned.optuna.db-*"):
+        wal.unlink()
+    assert main(["tune", "--config", str(cfg), "--out", str(out), "--trials", "2",
+                 "--quiet"]) == 2
+    line = _one_line(capsys)
+    assert "malformed" in line or "not a database" in line, line

@@ -30,8 +30,8 @@ from pathlib import Path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from ehs_rt.can import DEFAULT_DBC, add_bus_arguments
-    from ehs_rt.timing.rt import add_rt_arguments
+    from ehs_rt.can import DEFAULT_DBC
+    from ehs_rt.flags import add_bus_arguments, add_rt_arguments
 
     p = sub.add_parser("identify", help="excitation experiment + model fit (commissioning)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -56,7 +56,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ehs_rt.commission.axisfile import write_axis_file, write_json
+    from ehs_rt.commission.axisfile import check_writable, write_axis_file, write_json
     from ehs_rt.commission.identify import (identified_tables, identify_bus, identify_emulated,
                                             identify_recording, table_text)
     from ehs_rt.config import load_toml
@@ -66,6 +66,9 @@ def _run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     raw = load_toml(args.config)
     settings_from_dict(raw, args.config or "defaults")  # every table checked before a run
+    for flag, path in (("--out", args.out), ("--json", args.json), ("--record", args.record)):
+        check_writable(path, flag)  # before the experiment, not after the fit
+    check_writable(args.plot, "--plot", folder=True)
     if args.recording:
         data = Recorder.load(args.recording)
         base = Path(args.config).parent if args.config else None
@@ -73,7 +76,10 @@ def _run(args: argparse.Namespace) -> int:
     elif args.emulate:
         res = identify_emulated(raw, args.config, record_path=args.record)
     else:
-        res = identify_bus(args, raw, args.record)
+        from ehs_rt.cli.run import bus_run_options
+        from ehs_rt.runtime.options import BusRunOptions
+
+        res = identify_bus(BusRunOptions(**bus_run_options(args)), raw, args.record)
     exp = res.experiment
     if exp is not None:
         print(f"ehs-rt identify: experiment on the {res.source}: {exp.settings.duration_s:g} s "
@@ -85,6 +91,10 @@ def _run(args: argparse.Namespace) -> int:
     assert fit is not None
     print(f"ehs-rt identify: fit of {fit.fit['duration_s']:.2f} s at {fit.fit['rate_hz']:g} Hz "
           f"from {res.source} in {fit.fit['seconds']:.1f} s")
+    if fit.fit.get("gaps"):
+        a, b = fit.fit["rows"]
+        print(f"ehs-rt identify: warning: the ACTIVE run has {fit.fit['gaps']} gap(s) in t; "
+              f"fitted its longest stretch without one, rows {a}-{b}", file=sys.stderr)
     print(table_text(res))
     if args.json:
         print(f"wrote {write_json(args.json, fit.as_json())}")
