@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from ehs_rt.control import CONTROLLERS, make_controller, paper_gains
+from ehs_rt.control import CONTROLLERS, design_gains, make_controller, paper_gains
 from ehs_rt.control.state import S_U
 from ehs_rt.control.step_numpy import NumpyStep
 from ehs_rt.physics import Plant, PlantParams, ValveParams
@@ -201,8 +201,11 @@ def test_a_held_period_keeps_the_command_and_moves_the_spool_estimate_under_it(b
     """hold_in = 1.0 (a skipped deadline: nothing is sent): the step's command is the
     previous one, and the spool estimate advances under that one, not under a command
     the valve never got; both paths agree on it."""
-    a = make_controller("cfvftc-adc", backend=backend)
-    ref = make_controller("cfvftc-adc", backend=backend)
+    # a horizon within the period, so the spool estimate moves under the new command in it
+    # (the shipped design predicts past the period: its second segment is empty)
+    gains = design_gains(ValveParams()).with_overrides(horizon=0.0)
+    a = make_controller("cfvftc-adc", backend=backend, gains=gains)
+    ref = make_controller("cfvftc-adc", backend=backend, gains=gains)
     for c in (a, ref):
         c.reset(np.array([0.0]), np.array([0.0]))
         for k in range(80):

@@ -202,9 +202,9 @@ def test_sync_answers_status_every_ten_cycles_and_heartbeats(buses):
         assert states[0] == 0 and set(states[1:]) == {5}  # BOOTUP, then OPERATIONAL
         assert 28 <= len(states) <= 31  # 10 Hz of wall clock over 2.99 s
     assert not ctl.bad
-    p = r["Pressure"][0]
-    assert p["P_A"] == pytest.approx(3.5e6) and p["P_B"] == pytest.approx(3.5e6)
-    assert p["P_S"] == pytest.approx(7e6)
+    p = r["Pressure"][0]  # at rest, with the default sensor's 10 kPa RMS of noise
+    assert p["P_A"] == pytest.approx(3.5e6, abs=6e4) and p["P_B"] == pytest.approx(3.5e6, abs=6e4)
+    assert p["P_S"] == pytest.approx(7e6, abs=6e4)
 
 
 @pytest.mark.parametrize("check", [True, False])

@@ -140,8 +140,8 @@ def test_estop_stop_latches_and_reset_clears(rig):
     assert emu.valve.state == DeviceState.ACTIVE
 
 
-def test_paper_noise_by_default_white_noise_on_request(rig):
-    emu, ctl = rig()
+def test_paper_noise_and_white_noise_on_request(rig):
+    emu, ctl = rig(sensors=SensorConfig(position_noise_m=0.0, pressure_noise_pa=0.0))
     for k in range(400):
         emu.handle(ctl.sync_message(k), 1.0 + k * 5e-3)
     ctl.drain()

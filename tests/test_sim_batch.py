@@ -13,6 +13,7 @@ from ehs_rt.axis.config import axis_config
 from ehs_rt.cli import main
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.physics.valve import ValveParams
+from ehs_rt.physics.sensor import PAPER_SENSOR
 from ehs_rt.sim import SensorParams, Tracking, simulate
 from ehs_rt.sim.batch import BatchSim, Corner
 
@@ -63,7 +64,9 @@ def test_every_axis_of_a_mixed_batch_is_its_own_run_in_any_thread_split():
 
 def test_stop_dead_ends_a_limit_cycle_early_and_keeps_a_smooth_run_whole():
     corner = _corner("c", 0.5e-3)
-    batch = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner])
+    # the paper's sensor: SMOOTH is smooth on it (not on the default sensor's white noise)
+    batch = BatchSim("cfvftc-adc", AXIS.model, AXIS.model_valve, [corner],
+                     Tracking(sensors=SensorParams(**PAPER_SENSOR)))
     shipped = ControllerGains()  # limit-cycles on a 170 Hz valve
     res = batch.run([shipped, SMOOTH], stop_dead=True, du_max=0.02)
     assert not res.completed[0, 0] and res.progress[0, 0] < 0.2

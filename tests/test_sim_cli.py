@@ -21,15 +21,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_sim_json_and_plots(tmp_path, capsys):
     out = tmp_path / "out.json"
-    cfg = tmp_path / "ideal.toml"  # the paper's valve: a smooth run with today's gains
-    cfg.write_text('[valve]\nspool_model = "ideal"\n')
+    cfg = tmp_path / "ideal.toml"  # the paper's valve and sensor: smooth with today's gains
+    cfg.write_text('[valve]\nspool_model = "ideal"\n[sensors]\nposition_noise_m = 0.0\n'
+                   'pressure_noise_pa = 0.0\nposition_lsb_m = 0.0\npressure_lsb_pa = 0.0\n')
     rc = main(["sim", "--case", "2", "--controller", "cfvftc-adc", "--duration", "4",
                "--latency-us", "400", "--json", str(out), "--plot", str(tmp_path / "p"),
                "--config", str(cfg)])
     assert rc == 0
     data = json.loads(out.read_text())
     for key in ("case", "controller", "rate_hz", "duration_s", "mean", "median", "rms",
-                "max_abs", "rms_after_3s", "du_rms", "du_rms_after_1s", "valve"):
+                "max_abs", "rms_after_3s", "du_rms", "du_rms_after_1s", "valve", "sensors",
+                "u_noise_rms"):
         assert key in data
     assert data["case"] == 2 and data["duration_s"] == 4.0 and data["rate_hz"] == 1000.0
     assert 0 < data["rms"] < 1e-4
@@ -99,7 +101,7 @@ def test_bad_config_exits_2_naming_the_key(tmp_path, capsys, toml, words):
 
 
 @pytest.mark.parametrize("argv, words", [
-    (["--rate", "100"], ["w1", "235", "rate > 235 Hz"]),
+    (["--rate", "100"], ["w1", "312", "rate > 312.153 Hz"]),
     (["--rate", "-3"], ["--rate", "valid"]),
     (["--duration", "-1"], ["--duration", "valid"]),
     (["--latency-us", "-5"], ["--latency-us", "valid"]),
@@ -125,9 +127,9 @@ def test_unknown_controller_exits_2(capsys):
 
 
 def test_observer_rate_check_in_make_controller():
-    make_controller("cfvftc-adc", T=1.0 / 250)  # w1 = 200 rad/s: w1 T = 0.8, stable
+    make_controller("cfvftc-adc", T=1.0 / 400)  # w1 = 312 rad/s: w1 T = 0.78, stable
     with pytest.raises(ConfigError, match="w1\\*T = 2"):
-        make_controller("cfvftc-adc", T=1.0 / 100)
+        make_controller("cfvftc-adc", T=1.0 / 150)
     with pytest.raises(ConfigError, match="leso_omega1"):
         make_controller("cfvftc-dc", T=1.0 / 40)
     make_controller("cftc", T=1.0 / 40)  # no observer, nothing to check
@@ -179,19 +181,24 @@ def test_numpy_path_without_numba_says_so_once():
 
 
 def test_white_noise_is_a_sensors_and_is_reported(tmp_path, capsys):
-    """--white-noise-um adds seeded white noise to the paper's: the same run twice gives the
-    same figures, the JSON says how much, and the command feels it (the shipped gains turn
-    0.05 um into about half a volt of command noise: docs/control.md, "Sensor noise")."""
+    """--white-noise-um replaces [sensors] position_noise_m (seeded: the same run twice gives
+    the same figures), the JSON says how much and what the sensor is, and the command feels
+    it (u_noise_rms: u minus the same run's without the white noise; docs/control.md,
+    "Sensor noise")."""
     figures = []
-    for sigma in ("0", "0.05", "0.05"):
+    for sigma in ("0", "0.5", "0.5"):
         out = tmp_path / f"w{len(figures)}.json"
         rc, _ = _run(["sim", "--case", "1", "--duration", "3", "--latency-us", "400",
-                      "--white-noise-um", sigma, "--json", str(out)], tmp_path, capsys)
+                      "--white-noise-um", sigma, "--pressure-noise-kpa", "0", "--json",
+                      str(out)], tmp_path, capsys)
         assert rc == 0
         figures.append(json.loads(out.read_text()))
     quiet, noisy, again = figures
-    assert quiet["white_noise_m"] == 0.0 and noisy["white_noise_m"] == pytest.approx(5e-8)
+    assert quiet["white_noise_m"] == 0.0 and noisy["white_noise_m"] == pytest.approx(5e-7)
+    assert noisy["sensors"]["position_noise_m"] == pytest.approx(5e-7)
+    assert noisy["sensors"]["pressure_noise_pa"] == 0.0
     assert noisy == again
-    assert quiet["du_rms_after_1s"] < 0.01
+    assert quiet["du_rms_after_1s"] < 0.01 and quiet["u_noise_rms"] == 0.0
     assert noisy["du_rms_after_1s"] > 10 * quiet["du_rms_after_1s"]
-    assert noisy["rms"] < 2 * quiet["rms"]  # the tracking barely notices
+    assert 0.005 < noisy["u_noise_rms"] < 0.5  # volts of u that are the sensor's noise
+    assert noisy["rms"] < 1.3 * quiet["rms"]  # the tracking barely notices

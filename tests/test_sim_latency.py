@@ -10,6 +10,7 @@ import pytest
 
 from ehs_rt.axis.config import axis_config
 from ehs_rt.control import paper_gains
+from ehs_rt.physics.sensor import PAPER_SENSOR
 from ehs_rt.sim import simulate
 from ehs_rt.sim.reproduce import paper_axis
 
@@ -18,8 +19,8 @@ LATENCIES_MS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
 
 @pytest.mark.parametrize("case", [1, 2])
 def test_shipped_gains_survive_0_to_0_6_ms(case):
-    """The static-valve design (predictor D = 0.6 ms) on the paper's static valve."""
-    cfg = axis_config({"valve": {"spool_model": "ideal"}})
+    """The static-valve design (predictor D = 0.6 ms) on the paper's static valve and sensor."""
+    cfg = axis_config({"valve": {"spool_model": "ideal"}, "sensors": dict(PAPER_SENSOR)})
     base = simulate("cfvftc-adc", case=case, config=cfg).metrics["rms"]
     for d in LATENCIES_MS:
         m = simulate("cfvftc-adc", case=case, latency=d * 1e-3, config=cfg).metrics
@@ -32,15 +33,16 @@ def test_shipped_gains_survive_0_to_0_6_ms(case):
 
 @pytest.mark.parametrize("case", [1, 2])
 def test_valve_design_survives_0_to_0_8_ms(case):
-    """The valve-aware design (predictor and look-ahead at 0.4 ms) on the default 150 Hz
-    spool: smooth and within 5 % of its 0.4 ms figure from 0 to 0.8 ms."""
+    """The valve-aware design (for 0.4 ms) on the default 150 Hz spool and sensor: smooth
+    (du_rms_after_1s <= 0.07 V) from 0 to 0.8 ms of true latency, within 1.3x of its 0.4 ms
+    figure to 0.6 ms and 1.6x at 0.7-0.8 ms (its horizon takes up the command filter's lag
+    for 0.4 ms: a longer true delay costs; docs/control.md, "Sensor noise")."""
     base = simulate("cfvftc-adc", case=case, latency=0.4e-3).metrics["rms"]
     for d in LATENCIES_MS + (0.7, 0.8):
         m = simulate("cfvftc-adc", case=case, latency=d * 1e-3).metrics
         assert m["finite"] and m["saturated_fraction"] == 0.0, d
-        assert m["du_rms"] < 0.1, d
-        assert m["du_rms_after_1s"] < 0.01, d
-        assert m["rms"] < 1.05 * base, d
+        assert m["du_rms_after_1s"] <= 0.07, d
+        assert m["rms"] < (1.3 if d <= 0.6 else 1.6) * base, (d, m["rms"], base)
 
 
 def test_shipped_gains_beat_the_paper_gains_without_latency_too():

@@ -1,6 +1,8 @@
 """The shipped controller on the real valve (a 150 Hz, zeta 0.7 G761-class spool) at 1 kHz
 with 0.4 ms of bus latency: accurate, smooth, and robust over the uncertainty set of
-docs/control.md ("The valve and the horizon"); the paper's static valve keeps today's design."""
+docs/control.md ("The valve and the horizon", "Sensor noise"), on the default sensor (0.5 um
++ 10 kPa RMS, the DBC's LSBs: smooth is du_rms_after_1s <= 0.07 V there); the paper's static
+valve with the paper's sensor keeps today's design."""
 
 from __future__ import annotations
 
@@ -9,6 +11,8 @@ import pytest
 
 from ehs_rt.axis.config import axis_config
 from ehs_rt.control import ControllerGains, design_gains
+from ehs_rt.control.gains import SPOOL_DESIGNS
+from ehs_rt.physics.sensor import PAPER_SENSOR
 from ehs_rt.physics.valve import ValveParams
 from ehs_rt.sim import simulate
 
@@ -38,8 +42,8 @@ def test_default_axis_beats_the_paper_on_the_real_valve(nominal, case, limit):
     assert nominal[case].valve == ValveParams()  # the default is the 150 Hz spool
     assert m["finite"]
     assert m["rms"] <= limit, m["rms"]
-    assert m["du_rms_after_1s"] <= 0.01, m["du_rms_after_1s"]
-    assert m["saturated_fraction"] <= 0.01
+    assert m["du_rms_after_1s"] <= 0.06, m["du_rms_after_1s"]
+    assert m["saturated_fraction"] == 0.0
 
 
 #: each alone, then all at once (slow and fast); the nominal model stays the default
@@ -60,17 +64,8 @@ CORNERS = {
 }
 
 
-#: corners today's shipped gains fail since x3 reaches the controller as on the bus (from the
-#: measured pressures with the nominal A / m: +20 % of mass is +20 % of x3); the redesign of
-#: issue 19 (design_gains with the sensor) is to pass them
-_FAILING = {("all, slow", 1), ("all, fast", 1), ("all, slow", 2)}
-_GRID = [pytest.param(name, case, marks=pytest.mark.xfail(
-    strict=True, reason="x3 as on the bus: fixed by the sensor-aware design"))
-         if (name, case) in _FAILING else (name, case)
-         for case in (1, 2) for name in CORNERS]
-
-
-@pytest.mark.parametrize("name, case", _GRID)
+@pytest.mark.parametrize("name", list(CORNERS))
+@pytest.mark.parametrize("case", [1, 2])
 def test_robust_over_the_uncertainty_set(nominal, name, case):
     """No limit cycle and RMS <= 2.5x nominal in every corner (the true plant changes, the
     controller's [model] stays at the defaults)."""
@@ -81,14 +76,15 @@ def test_robust_over_the_uncertainty_set(nominal, name, case):
     res = run(case, cfg, latency)
     m = res.metrics
     assert m["finite"], name
-    assert m["du_rms_after_1s"] <= 0.02, (name, m["du_rms_after_1s"])
+    assert m["du_rms_after_1s"] <= 0.07, (name, m["du_rms_after_1s"])
     assert late_saturation(res) == 0.0, name
     assert m["rms"] <= 2.5 * nominal[case].metrics["rms"], (name, m["rms"])
 
 
 @pytest.mark.parametrize("case", [1, 2])
 def test_ideal_valve_gets_the_design_that_beats_the_paper(case):
-    m = run(case, {"valve": {"spool_model": "ideal"}}).metrics
+    """With the paper's sensor (its noise alone): the static-valve design."""
+    m = run(case, {"valve": {"spool_model": "ideal"}, "sensors": dict(PAPER_SENSOR)}).metrics
     assert m["rms"] <= PAPER_RMS[case], m["rms"]
     assert m["du_rms_after_1s"] <= 0.01
 
@@ -106,40 +102,47 @@ def test_faster_valves_get_a_design_that_holds(hz):
         cfg = {"valve": {"natural_frequency_hz": true_hz}, "model": {"natural_frequency_hz": hz}}
         for case, limit in ((1, 4.3e-6), (2, 5.5e-6)):
             m = run(case, cfg).metrics
-            assert m["rms"] <= limit and m["du_rms_after_1s"] <= 0.01, (hz, true_hz, case, m)
+            assert m["rms"] <= limit and m["du_rms_after_1s"] <= 0.07, (hz, true_hz, case, m)
 
 
 def test_shipped_gains_follow_the_nominal_valve():
     assert design_gains(ValveParams(spool_model="ideal")) == ControllerGains()
     shipped = design_gains(ValveParams())
-    assert shipped != ControllerGains() and shipped.spool_model_scale == 0.87
-    # a spool faster than 1 kHz is modelled as a 1 kHz one
-    assert design_gains(ValveParams(natural_frequency_hz=2000.0)).spool_model_scale == 0.5
-    # predictor horizon and look-ahead follow the assumed latency
+    scale = SPOOL_DESIGNS[5e-7]["spool_model_scale"]
+    assert shipped != ControllerGains() and shipped.spool_model_scale == scale
+    # a spool faster than the design's 150 Hz is modelled as that one (gains.SPOOL_MODEL_HZ)
+    fast = design_gains(ValveParams(natural_frequency_hz=2000.0))
+    assert fast.spool_model_scale * 2000.0 == pytest.approx(scale * 150.0)
+    # the predictor's latency and the look-ahead follow the assumed bus latency (the
+    # horizon beyond it and the look-ahead's lag are the command filter's)
     slow_bus = design_gains(ValveParams(), latency=0.7e-3)
-    assert slow_bus.latency == slow_bus.lookahead == 0.7e-3
+    assert slow_bus.latency == 0.7e-3 and slow_bus.horizon == shipped.horizon
+    assert slow_bus.lookahead - 0.7e-3 == pytest.approx(shipped.lookahead - 0.4e-3)
     assert axis_config({}).gains == shipped
     assert axis_config({"controller": {"latency": 0.7e-3}}).gains == slow_bus
-    assert axis_config({"model": {"natural_frequency_hz": 2000.0}}).gains.spool_model_scale == 0.5
+    assert axis_config({"model": {"natural_frequency_hz": 2000.0}}).gains == fast
     # a [controller] key still overrides the derived value
     assert axis_config({"controller": {"k1": 123.0}}).gains.k1 == 123.0
 
 
 def test_the_controller_models_the_nominal_spool():
     """Step 4's spool model (Tv, exact segments) comes from the nominal valve's wn and
-    zeta: a 250 Hz nominal valve packs a shorter Tv than the 150 Hz one."""
+    zeta: a 130 Hz nominal valve packs a longer Tv than the 150 Hz one (one faster than
+    the design's 150 Hz is modelled as that one; gains.SPOOL_MODEL_HZ)."""
     from ehs_rt.control import make_controller
-    from ehs_rt.control.gains import G_S2A11, G_SPOOL, G_TV
+    from ehs_rt.control.gains import G_S1A11, G_SPOOL, G_TV
     from ehs_rt.control.state import NS
 
     def packed(hz):
         return make_controller("cfvftc-adc", valve=ValveParams(natural_frequency_hz=hz)).block[0, NS:]
 
-    a, b = packed(150.0), packed(250.0)
+    a, b = packed(150.0), packed(130.0)
     assert a[G_SPOOL] == b[G_SPOOL] == 1.0
-    assert a[G_TV] == pytest.approx(2 * 0.7 / (2 * np.pi * 150.0 * 0.87))
-    assert b[G_TV] == pytest.approx(a[G_TV] * 150.0 / 250.0)
-    assert a[G_S2A11] != b[G_S2A11]
+    scale = SPOOL_DESIGNS[5e-7]["spool_model_scale"]
+    assert a[G_TV] == pytest.approx(2 * 0.7 / (2 * np.pi * 150.0 * scale))
+    assert b[G_TV] == pytest.approx(a[G_TV] * 150.0 / 130.0)
+    assert packed(250.0)[G_TV] == pytest.approx(a[G_TV])
+    assert a[G_S1A11] != b[G_S1A11]  # (the horizon covers the whole period: S2 is h = 0)
     assert make_controller("cfvftc-adc", valve=ValveParams(spool_model="ideal")).block[0, NS + G_SPOOL] == 0.0
 
 

@@ -66,7 +66,8 @@ def test_ideal_valve_keeps_todays_figures(tmp_path, case):
     the golden figure of the shipped design on the static valve (tests/golden.py: the RMS
     before the valve model existed, to the rounding that differs between CPUs)."""
     cfg, out = tmp_path / "ideal.toml", tmp_path / "out.json"
-    cfg.write_text('[valve]\nspool_model = "ideal"\n')
+    cfg.write_text('[valve]\nspool_model = "ideal"\n[sensors]\nposition_noise_m = 0.0\n'
+                   'pressure_noise_pa = 0.0\nposition_lsb_m = 0.0\npressure_lsb_pa = 0.0\n')
     assert main(["sim", "--case", str(case), "--config", str(cfg), "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     pinned = FIGURES[f"ideal case{case} cfvftc-adc shipped"]

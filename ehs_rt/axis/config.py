@@ -47,9 +47,11 @@ class AxisConfig:
 
 
 def controller_gains(config: Mapping[str, Any], model_valve: ValveParams,
-                     gains: str = "default") -> ControllerGains:
+                     gains: str = "default", sensors: SensorParams | None = None
+                     ) -> ControllerGains:
     """``[controller]`` over the base gains: the paper's, or those designed for the
-    nominal valve and the latency [s] the table assumes (if that value is valid).
+    nominal valve, the latency [s] the table assumes (if that value is valid) and the
+    sensors (``[sensors]``; None: the default sensor).
 
     :raises ConfigError: naming the key and its valid range.
     """
@@ -59,7 +61,7 @@ def controller_gains(config: Mapping[str, Any], model_valve: ValveParams,
     else:  # derived from the nominal valve and the latency the file assumes (if it is valid)
         lat = ctrl_t.get("latency")
         ok = isinstance(lat, (int, float)) and not isinstance(lat, bool) and 0 <= lat < 0.1
-        base = design_gains(model_valve, float(lat) if ok else None)
+        base = design_gains(model_valve, float(lat) if ok else None, sensors)
     merged = {**{k: getattr(base, k) for k in base.__dataclass_fields__}, **ctrl_t}
     return from_table(ControllerGains, merged, "controller")
 
@@ -77,7 +79,7 @@ def axis_config(config: Mapping[str, Any], base_dir: str | Path | None = None,
         raise ConfigError(f"gains = {gains!r} is invalid; valid: 'default', 'paper'")
     # the tables in the order their errors are reported: the rig, the gains, the trajectory
     rig = plant_config(config, ideal_valve=gains == "paper", with_trajectory=False)
-    gain_obj = controller_gains(config, rig.model_valve, gains)
+    gain_obj = controller_gains(config, rig.model_valve, gains, rig.sensors)
     traj = trajectory_config(config, base_dir)
     return AxisConfig(rig.plant, rig.model, rig.disturbance, gain_obj, traj, rig.valve,
                       rig.model_valve, rig.sensors)

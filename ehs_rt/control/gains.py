@@ -11,12 +11,14 @@ each uses the keys it needs (see ``docs/control.md``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ehs_rt.config import ConfigError, param, validate
 from ehs_rt.physics.params import P_A, P_B, P_BETA, P_KT, P_M, P_PR, P_PS, P_UMAX, P_VT
+from ehs_rt.physics.sensor import SensorParams
 from ehs_rt.physics.valve import ValveParams, lag_coefficients
 
 # Column indices of the packed gain row (n_axes, NG) the kernels read.
@@ -69,6 +71,9 @@ class ControllerGains:
     leso_omega1: float = param(50.0, "rad/s", gt=0, doc="CFVFTC-DC third-order LESO bandwidth")
     leso_omega2: float = param(20.0, "rad/s", gt=0, doc="CFVFTC-DC second-order LESO bandwidth")
     latency: float = param(0.6e-3, "s", ge=0, lt=0.1, doc="sample-to-command delay the predictor assumes")
+    horizon: float = param(0.0, "s", ge=0, lt=0.1,
+                           doc="predicted further than latency: takes up step 4's command "
+                               "filter lag (the kernels use latency + horizon)")
     kp: float = param(8.0, "V/m", ge=0, doc="PID proportional gain")
     ki: float = param(500.0, "V/(m s)", ge=0, doc="PID integral gain")
     kd: float = param(1.5, "V s/m", ge=0, doc="PID derivative gain")
@@ -105,44 +110,103 @@ class ControllerGains:
         return replace(self, **kw)
 
 
-#: The outer loop of the valve-aware design (step 4 on): found by a robust search at the
-#: design point (150 Hz, zeta 0.7 nominal spool, 0.4 ms) over the uncertainty set of
-#: docs/control.md ("The valve and the horizon"); w1 = omega01 sigma1 rises 100 -> 235 rad/s.
-SPOOL_OUTER = {"k1": 260.0, "k2": 125.0, "k3": 42.0, "omega01": 100.0, "delta11": 0.675,
-               "delta31": 1.675, "tau1": 2250.0, "tau2": 2250.0}
-#: step 4 designs for a spool this much slower than the nominal one (a real spool slower
-#: than the model destabilises the loop, a faster one does not) and for one no faster than
-#: SPOOL_MODEL_MAX_HZ (a faster spool settles within a period: modelled as that one)
-SPOOL_MODEL_SCALE, SPOOL_MODEL_MAX_HZ = 0.87, 1000.0
-#: step 4's gain and the bandwidth of its command filter [1/s] at the 1 kHz loop: per
-#: period k4 T = 3.2, tau3 T = 3.7 (twice k4 makes the spool model's own loop ring)
-SPOOL_K4, SPOOL_TAU3 = 3200.0, 3700.0
+#: The valve-aware design (step 4 on): designs found by a robust search at the default
+#: 150 Hz, zeta 0.7 nominal spool and 0.4 ms of bus latency, one per sensor: the white
+#: position noise of the key [m] with the default sensor's rest (10 kPa RMS per pressure,
+#: the DBC's LSBs), each the least RMS of e1 with at most 0.05 V of command noise
+#: (du_rms_after_1s) in every corner of the uncertainty set of docs/control.md ("Sensor
+#: noise": the robustness grid and faster true valves, on that sensor). Keys: the outer
+#: loop's gains (tau: tau1 = tau2, delta31 = delta11 + 1), step 4's k4, command filter tau3
+#: [1/s] and spool model scale, and the two lags the filter needs taken up, per unit of its
+#: time constant 1 / tau3: the predictor's horizon beyond the bus latency
+#: (``horizon_lag``: horizon = horizon_lag / tau3) and the reference look-ahead's
+#: (``lookahead_lag``: lookahead = D + lookahead_lag / tau3).
+SPOOL_DESIGNS: dict[float, dict[str, float]] = {
+    2.5e-7: {"k1": 302.3, "k2": 187.6, "k3": 66.71, "k4": 1246.0, "omega01": 110.7, "omega02": 59.16, "tau": 589.2, "tau3": 60.4, "spool_model_scale": 0.5207, "delta11": 0.9677, "horizon_lag": 0.1843, "lookahead_lag": 0.2206},
+    5e-7: {"k1": 289.3, "k2": 177.8, "k3": 71.74, "k4": 1011.0, "omega01": 100.5, "omega02": 51.76, "tau": 603.6, "tau3": 60.4, "spool_model_scale": 0.537, "delta11": 1.053, "horizon_lag": 0.1916, "lookahead_lag": 0.2224},
+}
+#: step 4 models the nominal spool f_n at spool_model_scale x f_n with f_n taken within this
+#: range [Hz] (the designs were searched at 150 Hz): the designs hold from 105 Hz to 5 kHz
+#: of true spool on the 150 Hz model, while a model scaled with a faster nominal does not
+#: (a 250 Hz nominal modelled at 0.54 x 250 Hz limit-cycles on a true 175 Hz spool), nor one
+#: scaled down with a 105 Hz nominal (limit cycle on a true 105 Hz spool); issue 22's rig
+#: (125 Hz, zeta 0.55) needs its own 125 Hz model (the 150 Hz one limit-cycles at 0.9 x
+#: its spool and 1.2 x its latency). Measured, not derived: identify and tune a valve
+#: slower than 105 Hz
+SPOOL_MODEL_HZ = (125.0, 150.0)
 #: bus latency the valve-aware design assumes when ``[controller] latency`` is not given [s]
 SPOOL_LATENCY = 0.4e-3
+#: the pressure noise's weight in the command noise, in metres of position noise per Pa
+#: (measured: 10 kPa on each pressure raises the command noise as 0.2 um of position noise)
+PRESSURE_NOISE_WEIGHT = 2e-11
+#: keys of a design interpolated linearly (the others geometrically)
+_LINEAR_KEYS = ("delta11", "spool_model_scale")
 
 
-def design_gains(valve: ValveParams | None = None, latency: float | None = None
-                 ) -> ControllerGains:
-    """The shipped gains of the 1 kHz loop for a nominal valve and a bus latency [s].
+def sensor_noise_m(sensors: SensorParams) -> float:
+    """The sensor's noise as the command feels it [m]: the white position noise, the
+    position LSB's quantisation (LSB / sqrt(12)) and the pressures' (their white noise and
+    LSB / sqrt(12), weighted by :data:`PRESSURE_NOISE_WEIGHT`), added in quadrature."""
+    w = PRESSURE_NOISE_WEIGHT
+    return math.sqrt(sensors.position_noise_m ** 2 + sensors.position_lsb_m ** 2 / 12.0
+                     + (w * sensors.pressure_noise_pa) ** 2
+                     + (w * sensors.pressure_lsb_pa) ** 2 / 12.0)
+
+
+def _design_table() -> list[tuple[float, dict[str, float]]]:
+    """:data:`SPOOL_DESIGNS` by the noise each was searched at (:func:`sensor_noise_m`)."""
+    return sorted((sensor_noise_m(SensorParams(position_noise_m=k)), v)
+                  for k, v in SPOOL_DESIGNS.items())
+
+
+def spool_design(noise: float) -> dict[str, float]:
+    """The design for a sensor of ``noise`` [m] (:func:`sensor_noise_m`): the searched
+    design of that noise, between two of them interpolated in log(noise) (geometrically,
+    the damping-like keys linearly), outside the table the nearest one."""
+    table = _design_table()
+    if noise <= table[0][0]:
+        return dict(table[0][1])
+    if noise >= table[-1][0]:
+        return dict(table[-1][1])
+    for (n0, d0), (n1, d1) in zip(table, table[1:]):
+        if n0 <= noise <= n1:
+            w = math.log(noise / n0) / math.log(n1 / n0)
+            return {k: (d0[k] + w * (d1[k] - d0[k]) if k in _LINEAR_KEYS
+                        else d0[k] * (d1[k] / d0[k]) ** w) for k in d0}
+    raise AssertionError("unreachable")
+
+
+def design_gains(valve: ValveParams | None = None, latency: float | None = None,
+                 sensors: SensorParams | None = None) -> ControllerGains:
+    """The shipped gains of the 1 kHz loop for a nominal valve, a bus latency [s] and a
+    sensor (``[sensors]``; None: the default sensor).
 
     The paper's static valve (``spool_model = "ideal"``) gets ``ControllerGains()``: the
     paper's structure, latency predictor, early schedule, step 4 off. A second-order spool
-    gets step 4 on, modelling the spool at f_m = min(SPOOL_MODEL_SCALE f_n,
-    SPOOL_MODEL_MAX_HZ) (its natural frequency f_n, damping zeta: Tv = 2 zeta / (2 pi f_m)),
-    ``SPOOL_K4``, ``SPOOL_TAU3``, the predictor horizon and the reference look-ahead both
-    the latency (default :data:`SPOOL_LATENCY`) and the outer loop :data:`SPOOL_OUTER`; all
-    of it robust from 105 to 1000 Hz of true spool (docs/control.md, "The valve and the
-    horizon").
+    gets step 4 on, with the design of the sensor's noise (:func:`spool_design` of
+    :func:`sensor_noise_m`: a noisier sensor, a slower command filter tau3 and loop, the
+    command noise kept at the design's 0.05 V; docs/control.md, "Sensor noise"): the
+    spool modelled at f_m = spool_model_scale f_n, f_n taken within :data:`SPOOL_MODEL_HZ`
+    (its natural frequency f_n, damping zeta: Tv = 2 zeta / (2 pi f_m)), the predictor's
+    ``latency`` the
+    bus latency D (default :data:`SPOOL_LATENCY`), its ``horizon`` beyond it
+    horizon_lag / tau3, the reference look-ahead D + lookahead_lag / tau3.
     """
     valve = valve if valve is not None else ValveParams()
     if valve.ideal:
         base = ControllerGains()
         return base if latency is None else replace(base, latency=latency)
     D = SPOOL_LATENCY if latency is None else latency
-    f_model = min(SPOOL_MODEL_SCALE * valve.natural_frequency_hz, SPOOL_MODEL_MAX_HZ)
-    return ControllerGains(**SPOOL_OUTER, k4=SPOOL_K4, tau3=SPOOL_TAU3,
-                           spool_model_scale=f_model / valve.natural_frequency_hz,
-                           latency=D, lookahead=D)
+    d = spool_design(sensor_noise_m(sensors if sensors is not None else SensorParams()))
+    lo, hi = SPOOL_MODEL_HZ
+    f_model = d["spool_model_scale"] * min(max(valve.natural_frequency_hz, lo), hi)
+    tau3 = d["tau3"]
+    return ControllerGains(k1=d["k1"], k2=d["k2"], k3=d["k3"], omega01=d["omega01"],
+                           omega02=d["omega02"], tau1=d["tau"], tau2=d["tau"],
+                           delta11=d["delta11"], delta31=d["delta11"] + 1.0, k4=d["k4"],
+                           tau3=tau3, spool_model_scale=f_model / valve.natural_frequency_hz,
+                           latency=D, horizon=d["horizon_lag"] / tau3,
+                           lookahead=D + d["lookahead_lag"] / tau3)
 
 
 def paper_gains() -> ControllerGains:
@@ -177,7 +241,7 @@ def pack_gains(g: ControllerGains, T: float, velocity_free: bool, adaptive: bool
     row[G_DISTCOMP] = 1.0 if disturbance_compensation else 0.0
     row[G_KP], row[G_KI], row[G_KD], row[G_KFF], row[G_WD] = g.kp, g.ki, g.kd, g.kff, g.omega_d
     row[G_KX3] = g.kx3
-    row[G_LAT] = g.latency
+    row[G_LAT] = g.latency + g.horizon  # the predictor's whole horizon
     row[G_T] = T
     row[G_EF1], row[G_EF2] = np.exp(-g.tau1 * T), np.exp(-g.tau2 * T)  # (21)
     row[G_EK1], row[G_EK2], row[G_EK3] = np.exp(-g.k1 * T), np.exp(-g.k2 * T), np.exp(-g.k3 * T)
@@ -197,7 +261,7 @@ def pack_gains(g: ControllerGains, T: float, velocity_free: bool, adaptive: bool
     valves = valve if isinstance(valve, list) else [valve] * model.shape[0]
     if len(valves) != model.shape[0]:
         raise ConfigError(f"{len(valves)} nominal valves for n_axes = {model.shape[0]}")
-    h1 = min(g.latency, T)
+    h1 = min(g.latency + g.horizon, T)
     for i, v in enumerate(valves):
         out[i, G_H1], out[i, G_H2] = h1, T - h1
         if v is None or v.ideal:

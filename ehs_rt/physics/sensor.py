@@ -64,13 +64,13 @@ class SensorParams:
     """
 
     paper_noise: bool = param(True, doc="add the paper's position-noise signal of the case (section 4)")
-    position_noise_m: float = param(0.0, "m", ge=0, le=1e-3,
+    position_noise_m: float = param(5e-7, "m", ge=0, le=1e-3,
                                     doc="RMS of the white position noise")
-    pressure_noise_pa: float = param(0.0, "Pa", ge=0, le=1e7,
+    pressure_noise_pa: float = param(1e4, "Pa", ge=0, le=1e7,
                                      doc="RMS of the white noise on each of P_A, P_B, P_S")
-    position_lsb_m: float = param(0.0, "m", ge=0,
+    position_lsb_m: float = param(DBC_POSITION_LSB_M, "m", ge=0,
                                   doc="position quantisation step; 0 = none (the DBC's: 1e-8 m)")
-    pressure_lsb_pa: float = param(0.0, "Pa", ge=0,
+    pressure_lsb_pa: float = param(DBC_PRESSURE_LSB_PA, "Pa", ge=0,
                                    doc="pressure quantisation step; 0 = none (the DBC's: 500 Pa)")
     lvdt_range_m: float = param(2.0, "m", gt=0, le=2.0,
                                 doc="measuring range; outside: OutOfRange bit, clamped")
