@@ -35,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ehs_rt.config import ConfigError
 from ehs_rt.plotstyle import hist_panel, legend_outside
 from ehs_rt.runtime.events import STALL_BLAME_S, stalls_from_recording
 from ehs_rt.runtime.recorder import Recorder, RecordingError
@@ -80,15 +81,21 @@ def _closed_loop(d: Mapping[str, np.ndarray], values: np.ndarray) -> np.ndarray:
 
 def _mark_stalls(ax, stalls: Sequence[Mapping[str, float]], label: bool = True,
                  most: int = 4) -> None:
-    """Stalls as red spans (t_s to t_s + length); the ``most`` longest labelled in ms."""
+    """Stalls as red spans (t_s to t_s + length); the ``most`` longest of those inside the
+    axes' time range (call it after set_xlim) labelled in ms. A label outside the range
+    would be drawn beside the axes, and the tight bounding box would then squeeze the
+    figure to make room for it."""
     for s in stalls:
         ax.axvspan(s["t_s"], s["t_s"] + s["length_ms"] * 1e-3, color="tab:red", alpha=0.3,
                    lw=0, zorder=0.5)
     if not label:
         return
-    for s in sorted(stalls, key=lambda s: -s["length_ms"])[:most]:
+    lo, hi = ax.get_xlim()
+    shown = [s for s in stalls if lo <= s["t_s"] <= hi]
+    for s in sorted(shown, key=lambda s: -s["length_ms"])[:most]:
         ax.text(s["t_s"], 0.02, f" {s['length_ms']:.0f} ms stall", color="tab:red",
-                fontsize=7, rotation=90, va="bottom", transform=ax.get_xaxis_transform())
+                fontsize=7, rotation=90, va="bottom", transform=ax.get_xaxis_transform(),
+                clip_on=True)
 
 
 def _stall_before(stalls: Sequence[Mapping[str, float]], t: float) -> Mapping[str, float] | None:
@@ -355,11 +362,33 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def writable_folder(out: Path, what: str = "--out") -> Path:
+    """``out``, created, once a file can be written into it.
+
+    :raises ConfigError: one line naming the folder and why it cannot take the figures.
+    """
+    import tempfile
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{what} {str(out)!r} cannot take the figures: "
+                          f"{exc.strerror or exc}; valid: a folder you can write to") from None
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     path = Path(args.file)
     data = Recorder.load(path)
     out = Path(args.out) if args.out else path.with_name(path.name.split(".")[0] + "_plots")
-    written, skipped = plot_recording(data, out)
+    writable_folder(out, "--out" if args.out else "the output folder")
+    try:
+        written, skipped = plot_recording(data, out)
+    except OSError as exc:  # the folder filled up or changed under us
+        raise ConfigError(f"writing the figures into {str(out)!r} failed: "
+                          f"{exc.strerror or exc}") from None
     for f in written:
         print(f"wrote {f}")
     for s in skipped:
