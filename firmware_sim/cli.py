@@ -24,6 +24,7 @@ fault syntax: {HELP_SYNTAX}
   NODE   lvdt | pressure | valve
   KIND   drop=P  burst=N  delay=TIME  crc[=P]  counter[=OFFSET]  freeze  stop
          sensorfault (lvdt)  stuck[=PCT] (valve)
+         value faults (valid CRC and counter): replay[=N]  zero  jump=M, drift=M/s (lvdt)
   START/DURATION in simulated seconds since the first SYNC (s, ms, us suffixes)
 
 examples:
@@ -33,6 +34,7 @@ examples:
   ehs-plant -i socketcan -c vcan0 --fault lvdt:drop=0.1 --fault valve:stuck@5
   ehs-plant -i socketcan -c vcan0 --fault pressure:burst=20@3 --fault lvdt:delay=600us
   ehs-plant -i socketcan -c vcan0 --fault lvdt:freeze@2+0.5 --fault valve:crc@1+0.05
+  ehs-plant -i socketcan -c vcan0 --fault lvdt:replay=256@2 --fault pressure:zero@3
   sudo ehs-plant -i socketcan -c vcan0 --rt-priority 70 --cpu 0 --stats
 
 The status line (once a second): simulated time, plant position, valve state (fault),

@@ -17,10 +17,21 @@ delay=TIME          send each data frame TIME late (wall clock; e.g. ``delay=2ms
 crc[=P]             corrupt the CRC byte (of each frame, or with probability P)
 counter[=OFFSET]    put counter + OFFSET (default 1) in the Counter byte, CRC still valid
 freeze              lvdt/pressure: keep sending the value sampled when the fault began
+replay[=N]          lvdt/pressure: send the values sampled N SYNCs earlier (default 256: a
+                    replay of the genuine frames, whose 8-bit counter has wrapped)
+jump=VALUE          lvdt: add VALUE metres to the position (a step, e.g. ``jump=0.001``)
+drift=RATE          lvdt: add RATE x (t - START) metres (a ramp, e.g. ``drift=0.01``: 1 mm
+                    in 100 ms)
+zero                lvdt/pressure: every value of the node reads 0 (a dead transducer
+                    behind a live CAN bridge)
 stop                the node transmits nothing (data frames and heartbeat)
 sensorfault         lvdt: set the SensorFault bit
 stuck[=PCT]         valve: the spool stays where it is (or at PCT %) whatever the setpoint
 ==================  ====================================================================
+
+The value faults (freeze, replay, jump, drift, zero) change the sampled values before the
+node packs its frame, so the frame has a fresh counter and a valid CRC: only the
+controller's plausibility monitors (docs/safety.md) can tell.
 
 Examples::
 
@@ -30,6 +41,10 @@ Examples::
     valve:crc@1+0.05         Valve_Status with a bad CRC for 50 ms from t = 1 s
     lvdt:counter=2           LVDT counter off by two (stale-sample detection)
     lvdt:freeze@2            position frozen from t = 2 s
+    lvdt:replay@2+0.3        the positions of 256 SYNCs earlier for 0.3 s from t = 2 s
+    lvdt:jump=0.001@2        1 mm added to the position from t = 2 s
+    lvdt:drift=0.01@2+0.1    1 mm of drift over 100 ms from t = 2 s, then back
+    pressure:zero@2          P_A, P_B, P_S all read 0 from t = 2 s
     lvdt:stop@1.5            LVDT node dead from t = 1.5 s
     valve:stuck=30@2         spool stuck at 30 % from t = 2 s
 """
@@ -41,6 +56,8 @@ import random
 import re
 from collections.abc import Iterable
 from dataclasses import dataclass
+
+import numpy as np
 
 from ehs_rt.config import ConfigError
 
@@ -57,7 +74,15 @@ KINDS: dict[str, tuple[tuple[str, ...], bool, float]] = {
     "stop": (TARGETS, False, 0.0),
     "sensorfault": (("lvdt",), False, 0.0),
     "stuck": (("valve",), False, math.nan),
+    "replay": (("lvdt", "pressure"), False, 256.0),
+    "jump": (("lvdt",), True, 0.0),
+    "drift": (("lvdt",), True, 0.0),
+    "zero": (("lvdt", "pressure"), False, 0.0),
 }
+#: the faults that change a sensor's values (:meth:`NodeFaults.values`)
+VALUE_KINDS = ("freeze", "replay", "jump", "drift", "zero")
+#: the longest replay (samples kept)
+REPLAY_MAX = 4096
 
 _SPEC = re.compile(
     r"^(?P<target>[a-z_]+):(?P<kind>[a-z_]+)(?:=(?P<value>[^@]+))?"
@@ -146,7 +171,10 @@ def parse_fault(spec: str) -> Fault:
                 raise FaultSyntaxError(f"fault {spec!r}: counter offset {raw} must be 1..255")
             if kind == "stuck" and not -100.0 <= value <= 100.0:
                 raise FaultSyntaxError(f"fault {spec!r}: stuck position {raw} must be -100..100 %")
-            if kind in ("freeze", "stop", "sensorfault"):
+            if kind == "replay" and (value != int(value) or not 1 <= value <= REPLAY_MAX):
+                raise FaultSyntaxError(
+                    f"fault {spec!r}: replay {raw} must be a whole number of SYNCs 1..{REPLAY_MAX}")
+            if kind in ("freeze", "stop", "sensorfault", "zero"):
                 raise FaultSyntaxError(f"fault {spec!r}: {kind!r} takes no value")
     start = _time(m.group("start"), "start", spec) if m.group("start") else 0.0
     duration = _time(m.group("duration"), "duration", spec) if m.group("duration") else math.inf
@@ -168,6 +196,12 @@ class NodeFaults:
         self._burst_left = [int(f.value) if f.kind == "burst" else 0 for f in self.faults]
         #: value captured when a freeze began (per fault index), None while not frozen
         self._frozen: list[tuple[float, ...] | None] = [None] * len(self.faults)
+        replays = [int(f.value) for f in self.faults if f.kind == "replay"]
+        #: replay: the last samples (a ring of ``_history_n``), None without a replay fault
+        self._history_n = max(replays, default=0) + 1
+        self._replays = bool(replays)
+        self._history: np.ndarray | None = None
+        self._history_i = 0
 
     def active(self, kind: str, t: float) -> Fault | None:
         """The first fault of ``kind`` active at ``t``, or None."""
@@ -186,17 +220,47 @@ class NodeFaults:
                 return True
         return False
 
-    def frozen(self, t: float, live: tuple[float, ...]) -> tuple[float, ...]:
-        """``live`` values, or the values captured when an active freeze began."""
+    def values(self, t: float, live: tuple[float, ...]) -> tuple[float, ...]:
+        """The sample's values after the active value faults (the first active one of
+        freeze, replay, zero wins; jump and drift add to it); ``live`` if none is active.
+        A replay keeps every sample in a ring (allocated on the first sample)."""
+        out = live
+        if self._replays:
+            self._remember(live)
         for i, f in enumerate(self.faults):
-            if f.kind != "freeze":
+            if f.kind not in VALUE_KINDS:
                 continue
-            if f.active(t):
+            if not f.active(t):
+                self._frozen[i] = None
+                continue
+            if f.kind == "freeze":
                 if self._frozen[i] is None:
                     self._frozen[i] = live
-                return self._frozen[i]  # type: ignore[return-value]
-            self._frozen[i] = None
-        return live
+                out = self._frozen[i]  # type: ignore[assignment]
+            elif f.kind == "replay":
+                out = self._recalled(int(f.value))
+            elif f.kind == "zero":
+                out = (0.0,) * len(live)
+            elif f.kind == "jump":
+                out = (out[0] + f.value,) + out[1:]
+            else:  # drift
+                out = (out[0] + f.value * (t + _SLACK - f.start),) + out[1:]
+        return out
+
+    def _remember(self, live: tuple[float, ...]) -> None:
+        h = self._history
+        if h is None or h.shape[1] != len(live):
+            h = self._history = np.zeros((self._history_n, len(live)))
+            h[:] = live  # before the first sample: as the first one
+        h[self._history_i % self._history_n] = live
+        self._history_i += 1
+
+    def _recalled(self, n: int) -> tuple[float, ...]:
+        """The values of ``n`` samples before the current one (the oldest kept before)."""
+        h = self._history
+        assert h is not None
+        i = max(self._history_i - 1 - n, 0)
+        return tuple(float(v) for v in h[i % self._history_n])
 
     def counter_offset(self, t: float) -> int:
         f = self.active("counter", t)

@@ -152,9 +152,9 @@ class LvdtNode(_SensorNode):
             self.io[IO_NOISE_Y] = self.cfg.white_sigma_m * self._white.next()
 
     def apply_faults(self, t: float) -> None:
-        """Injected freeze and sensorfault on the sample at ``t`` [s] (fault path only)."""
+        """Injected value faults and sensorfault on the sample at ``t`` [s] (fault path only)."""
         io = self.io
-        (io[IO_Y],) = self.faults.frozen(t, (float(io[IO_Y]),))
+        (io[IO_Y],) = self.faults.values(t, (float(io[IO_Y]),))
         io[IO_SF] = 1.0 if self.faults.active("sensorfault", t) is not None else 0.0
 
 
@@ -175,9 +175,9 @@ class PressureNode(_SensorNode):
             io[IO_NOISE_PS] = sigma * w.next()
 
     def apply_faults(self, t: float) -> None:
-        """Injected freeze on the sample at ``t`` [s] (fault path only)."""
+        """Injected value faults on the sample at ``t`` [s] (fault path only)."""
         io = self.io
-        io[IO_PA], io[IO_PB], io[IO_PS] = self.faults.frozen(
+        io[IO_PA], io[IO_PB], io[IO_PS] = self.faults.values(
             t, (float(io[IO_PA]), float(io[IO_PB]), float(io[IO_PS])))
 
 

@@ -146,10 +146,13 @@ def test_node_side_faults(kind, safe_state):
     if kind == "SENSOR_TIMEOUT":
         safety = {"max_missing": 3}
     rig = ScriptedRig(_config(safe_state, **safety))
+    # a limit is an operator's (SIGUSR1) to clear, not an EStop RESET frame's (safety.md)
+    limit = kind in ("STROKE_LIMIT", "PRESSURE_LIMIT")
     _run_fault(kind, safe_state, rig,
                inject=lambda loop, nodes: setattr(nodes, attr, bad),
                clear=lambda loop, nodes: setattr(nodes, attr, good),
-               reset=lambda loop, nodes: nodes.send_estop(EStopCommand.RESET))
+               reset=(lambda loop, nodes: loop.request_reset()) if limit else
+               (lambda loop, nodes: nodes.send_estop(EStopCommand.RESET)))
 
 
 def test_estop_frame_latches_and_estop_reset_clears():

@@ -151,6 +151,19 @@ def _trip(kind: str, sv: Supervisor, k: int) -> None:
         sv.setpoint_timeout(k)
     elif kind == "ESTOP":
         sv.estop(k, EStopCommand.STOP)
+    elif kind == "POSITION_FROZEN":  # the same value while the reference moves
+        for _ in range(sv.safety.frozen_position_cycles + 1):
+            sv.check_position(k, 0.1, 0.1, 0.0, 0.1, 0.05)
+    elif kind == "POSITION_INNOVATION":  # 1 mm a cycle while the observer says still
+        for i in range(sv.safety.plausibility_settle_cycles + 2):
+            sv.check_position(k, 1e-3 * i, 1e-3 * i, 0.0, 1e-3 * i, 0.0)
+    elif kind == "FOLLOWING_ERROR":
+        sv.check_position(k, 0.0, 0.0, 0.0, sv.safety.following_error_max * 1.01, 0.0)
+    elif kind == "PRESSURE_FROZEN":
+        for _ in range(sv.safety.frozen_pressure_cycles + 1):
+            sv.check_pressure(k, 3.6e6, 3.4e6, 7e6, 0.05, 0.05)
+    elif kind == "PRESSURE_IMPLAUSIBLE":  # all zero
+        sv.check_pressure(k, 0.0, 0.0, 0.0, 0.0, 0.0)
     else:
         raise AssertionError(kind)
 

@@ -189,8 +189,9 @@ def test_the_valve_counts_as_healthy_only_after_the_pulse_settled():
     """A healthy Valve_Status 3 cycles after the R pulse may predate it: READY waits for
     one from the 4th cycle on."""
     sv = Supervisor(SafetySettings(ready_cycles=1), LimitsSettings(), T)
+    sv.valve_status(0, ValveState.DISABLED, 0)  # the pulse waits for the valve's first word
     k = 1
-    while sv.reset_cycle == 0:  # the start-up R pulse
+    while sv.reset_cycle == 0 and k < 1000:  # the start-up R pulse
         sv.command(k)
         k += 1
     r = sv.reset_cycle

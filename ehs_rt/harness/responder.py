@@ -192,7 +192,8 @@ class ScriptedRig:
     """A :class:`~ehs_rt.runtime.loop.ControlLoop` closed on :class:`ScriptedNodes` over a
     private virtual channel, recording every cycle in memory (tests, ``bench loop``).
 
-    :param config: a parsed TOML document for the daemon (``[loop]``, ``[safety]``, ...).
+    :param config: a parsed TOML document for the daemon (``[loop]``, ``[safety]``, ...);
+        ``[safety] plausibility`` is off unless it says otherwise (the nodes are no plant).
     :param controller: any name of :func:`ehs_rt.control.make_controller`, or an object
         with the controller interface (e.g. a wrapper that injects a slow or NaN step).
     :param clock: the loop's :class:`ehs_rt.timing.clock.Clock` (None: the real one).
@@ -214,7 +215,11 @@ class ScriptedRig:
 
         ScriptedRig._n += 1
         ch = f"ehs-rig-{os.getpid()}-{ScriptedRig._n}"
-        self.settings = settings_from_dict(config or {})
+        config = dict(config or {})
+        # scripted nodes are no plant: their position stands still while the reference
+        # moves, which the plausibility monitors rightly call frozen; off unless asked for
+        config["safety"] = {"plausibility": False, **(config.get("safety") or {})}
+        self.settings = settings_from_dict(config)
         self.setup = control_setup(self.settings, controller if isinstance(controller, str)
                                    else "cfvftc-adc")
         self.codecs = load_codecs()

@@ -73,7 +73,7 @@ PREDICT_MAX = 200
 CODEC_NEEDS = {
     "SYNC": ("Counter",),
     "LVDT_Position": ("Position", "SensorFault", "OutOfRange"),
-    "Pressure": ("P_A", "P_B"),
+    "Pressure": ("P_A", "P_B", "P_S"),
     "Valve_Command": ("ControlWord", "SpoolSetpoint", "HoldSetpoint"),
     "Valve_Status": ("DeviceState", "FaultCode"),
     "Controller_Status": ("State", "FaultCode", "TrackingError", "Overruns"),
@@ -250,6 +250,7 @@ class ControlLoop:
         self.y = 0.0
         self.p_a = 0.0
         self.p_b = 0.0
+        self.p_s = 0.0
         self.x3 = 0.0
         self.out_of_range = False
         self.spool_pct = math.nan  # last Valve_Status SpoolActual [%]
@@ -313,6 +314,7 @@ class ControlLoop:
         self.i_oor = self.c_lvdt.index("OutOfRange")
         self.i_pa = self.c_pres.index("P_A")
         self.i_pb = self.c_pres.index("P_B")
+        self.i_ps = self.c_pres.index("P_S")
         self.i_word = self.c_cmd.index("ControlWord")
         self.i_spool = self.c_cmd.index("SpoolSetpoint")
         self.i_hold = self.c_cmd.index("HoldSetpoint")
@@ -369,6 +371,7 @@ class ControlLoop:
                 return 1
             self.p_a = float(v[self.i_pa])
             self.p_b = float(v[self.i_pb])
+            self.p_s = float(v[self.i_ps])
             self.x3 = (self.p_a - self.p_b) * self._x3_per_pa  # x3 = A P_L / m (5)
             self.p_cycle = k
             return 2
@@ -651,6 +654,14 @@ class ControlLoop:
             x1d += self._samples_to_grid(k, deadline_ns) * x1d_dot
         self._have_y[0], self._have_x3[0] = self.sampling.innovations(k, have_y, have_p)
         ctrl = self.ctrl
+        x2 = float(ctrl.x2_hat[0])  # the plausibility monitors, before the step (safety.md)
+        if self._have_y[0]:
+            sv.check_position(n, self.y, float(self._y[0]), x2, x1d, x1d_dot)
+        if self._have_x3[0]:
+            sv.check_pressure(n, self.p_a, self.p_b, self.p_s, x1d_dot, x2)
+        if sv.state != State.ACTIVE:
+            self._e1 = self.y - x1d
+            return 0.0, x1d, x1d_dot
         u = float(ctrl.step_in_place()[0])
         finite = math.isfinite(u) and math.isfinite(float(ctrl.x2_hat[0])) \
             and math.isfinite(float(ctrl.xe2_hat[0]))

@@ -132,6 +132,40 @@ class SafetySettings:
                   "--run-marker file): keep the valve DISABLED until a reset (EStop RESET, "
                   "SIGUSR1), whatever auto_start says")
 
+    bus_reset_clears_limits: bool = param(
+        False, doc="an EStop RESET frame from the bus may also clear STROKE_LIMIT and "
+                   "PRESSURE_LIMIT (docs/safety.md, \"Who may clear what\"); SIGUSR1 always may")
+    # ---- plausibility monitors (ehs_rt.runtime.plausibility, docs/safety.md) ----------
+    plausibility: bool = param(True, doc="the plausibility monitors of the sensors' values "
+                                         "(each also has its own off switch: 0)")
+    moving_velocity: float = param(2e-3, "m/s", ge=0,
+                                   doc="the axis must move: |x1d'| or |x2^| at least this "
+                                       "(frozen position and frozen pressure)")
+    plausibility_settle_cycles: int = param(5, "cycles", ge=0, le=1000,
+                                            doc="innovation not judged this long after ACTIVE "
+                                                "(the observer was just seeded)")
+    frozen_position_cycles: int = param(4, "cycles", ge=0, le=1000,
+                                        doc="POSITION_FROZEN after this many exact repeats of "
+                                            "the LVDT value while moving; 0 = off")
+    innovation_max: float = param(2e-4, "m", ge=0,
+                                  doc="POSITION_INNOVATION: |y - x1^| (the observer's "
+                                      "prediction) above this; 0 = off")
+    drift_window_cycles: int = param(20, "cycles", ge=1, le=10000,
+                                     doc="the innovation's mean over this many cycles ...")
+    drift_max: float = param(0.0, "m", ge=0,
+                             doc="... above this: POSITION_INNOVATION (a drift); 0 = off")
+    following_error_max: float = param(3e-3, "m", ge=0,
+                                       doc="FOLLOWING_ERROR: |y - x1d| above this; 0 = off")
+    frozen_pressure_cycles: int = param(40, "cycles", ge=0, le=1000,
+                                        doc="PRESSURE_FROZEN after this many exact repeats of "
+                                            "both P_A and P_B while moving; 0 = off")
+    supply_min: float = param(3.5e6, "Pa", ge=0,
+                              doc="PRESSURE_IMPLAUSIBLE: P_S below this (half the 7 MPa "
+                                  "supply); 0 = off")
+    chamber_margin: float = param(1.5e6, "Pa", ge=0,
+                                  doc="PRESSURE_IMPLAUSIBLE: P_A or P_B above P_S + this; "
+                                      "0 = off")
+
     def __post_init__(self) -> None:
         validate(self, "safety")
 

@@ -38,6 +38,7 @@ from enum import IntEnum
 from ehs_rt.can.cia408 import ControlWord
 from ehs_rt.can.cia408 import DeviceState as ValveState
 from ehs_rt.can.cia408 import ValveFaultCode
+from ehs_rt.runtime.plausibility import NONE, Plausibility
 from ehs_rt.runtime.settings import LimitsSettings, SafetySettings
 
 
@@ -71,16 +72,34 @@ class Fault(IntEnum):
     NON_FINITE = 7
     SETPOINT_TIMEOUT = 8
     ESTOP = 9
+    POSITION_FROZEN = 10
+    POSITION_INNOVATION = 11
+    FOLLOWING_ERROR = 12
+    PRESSURE_FROZEN = 13
+    PRESSURE_IMPLAUSIBLE = 14
 
 
 #: faults ``[safety] auto_reset`` may reset once their cause has cleared; the others
 #: (ESTOP, STROKE_LIMIT, PRESSURE_LIMIT, NON_FINITE, SETPOINT_TIMEOUT) need an operator
 AUTO_RESETTABLE = frozenset({Fault.SENSOR_TIMEOUT, Fault.E2E_BUDGET, Fault.VALVE_FAULT,
                              Fault.OVERRUN_BUDGET})
+#: the plausibility monitors' faults (:mod:`ehs_rt.runtime.plausibility`): a sensor whose
+#: value cannot be believed; an operator at the axis must look (SIGUSR1), never the bus
+PLAUSIBILITY = frozenset({Fault.POSITION_FROZEN, Fault.POSITION_INNOVATION,
+                          Fault.FOLLOWING_ERROR, Fault.PRESSURE_FROZEN,
+                          Fault.PRESSURE_IMPLAUSIBLE})
+#: the limits: an EStop RESET frame clears them only with ``[safety] bus_reset_clears_limits``
+LIMITS = frozenset({Fault.STROKE_LIMIT, Fault.PRESSURE_LIMIT})
+#: faults an EStop RESET frame from the bus may clear (docs/safety.md, "Who may clear
+#: what"); the others (:data:`PLAUSIBILITY`, :data:`LIMITS` unless configured) need SIGUSR1
+BUS_RESETTABLE = frozenset(Fault) - PLAUSIBILITY - LIMITS - {Fault.NONE}
 #: valve fault codes an automatic R-bit pulse may clear: its command watchdog (the
 #: controller was silent or garbled); SPOOL_STUCK, ESTOP, INTERNAL need an operator
 RESETTABLE_VALVE_CODES = frozenset({ValveFaultCode.NONE, ValveFaultCode.COMMAND_WATCHDOG,
                                     ValveFaultCode.COMMAND_E2E})
+#: valve fault codes an EStop RESET frame may clear (its own EStop chain); SPOOL_STUCK and
+#: INTERNAL need SIGUSR1
+BUS_RESETTABLE_VALVE_CODES = RESETTABLE_VALVE_CODES | {ValveFaultCode.ESTOP}
 
 
 def valve_code_name(code: int) -> str:
@@ -142,19 +161,63 @@ class Supervisor:
         self._pulse_pending = True     # claim the valve at start-up: clear a stale latch
         #: the last run ended uncleanly: no R pulse, no ACTIVE until a reset (block_start)
         self.start_blocked = False
+        self.plausibility = Plausibility(safety, cycle_s)
+        #: faults latched since the last accepted reset (bit 1 << Fault), a held start's too
+        self.latched_mask = 0
+        #: why the last reset request was refused ("" none): the bus may not clear it
+        self.reset_refused = ""
+        #: the valve reports a fault an R pulse must not clear without an operator
+        #: (ESTOP, SPOOL_STUCK, INTERNAL): no pulse, no READY until a reset ("": none)
+        self.valve_wait = ""
+        self._operator_go = False      #: an accepted reset allows the next R pulse
+        self._reset_from_bus = False
+        self._bucket_cap = safety.e2e_budget + 1.0
 
     # ---- requests from outside the loop (CLI, signals, EStop RESET) -----------------------
-    def request_reset(self) -> None:
-        """Ask to leave FAULT for READY at the next :meth:`update` (EStop RESET or CLI)."""
+    def request_reset(self, from_bus: bool = False) -> None:
+        """Ask to leave FAULT for READY at the next :meth:`update`: an operator's reset
+        (SIGUSR1, ``from_bus`` False) clears any fault; an EStop RESET frame
+        (``from_bus``) only those of :data:`BUS_RESETTABLE` (and the limits with
+        ``[safety] bus_reset_clears_limits``)."""
         self._reset_requested = True
+        self._reset_from_bus = from_bus
 
-    def block_start(self) -> None:
+    def _bus_may_clear(self) -> str:
+        """"" if an EStop RESET frame may clear what is latched, else why not."""
+        allowed = BUS_RESETTABLE | (LIMITS if self.safety.bus_reset_clears_limits else set())
+        for f in Fault:
+            if self.latched_mask & (1 << f) and f not in allowed:
+                return (f"an EStop RESET frame may not clear {f.name} (docs/safety.md); "
+                        "an operator's reset (SIGUSR1) may")
+        if (self.valve_seen_cycle >= 0 and self.valve_code not in BUS_RESETTABLE_VALVE_CODES
+                and (self.state == State.FAULT or self.valve_wait)):
+            return (f"an EStop RESET frame may not clear the valve's "
+                    f"{valve_code_name(self.valve_code)}; an operator's reset (SIGUSR1) may")
+        return ""
+
+    def _accept_reset(self) -> bool:
+        """Take the pending reset request if its source may clear what is latched."""
+        self._reset_requested = False
+        why = self._bus_may_clear() if self._reset_from_bus else ""
+        self.reset_refused = why
+        if why:
+            return False
+        self.latched_mask = 0
+        self.valve_wait = ""
+        self._operator_go = True
+        return True
+
+    def block_start(self, latched: Fault = Fault.NONE) -> None:
         """Keep the valve DISABLED until a reset request (EStop RESET, SIGUSR1), whatever
-        ``auto_start`` says: the daemon calls this when the last run ended uncleanly. No
-        R pulse either, so a fault the valve latched meanwhile stays on the bus for the
-        operator to see; the reset then claims the valve as a normal start does."""
+        ``auto_start`` says: the daemon calls this when the last run ended uncleanly or
+        ended with ``latched`` latched (then only a reset that may clear that fault
+        releases it, :data:`BUS_RESETTABLE`). No R pulse either, so a fault the valve
+        latched meanwhile stays on the bus for the operator to see; the reset then claims
+        the valve as a normal start does."""
         self.start_blocked = True
         self._pulse_pending = False
+        if latched != Fault.NONE:
+            self.latched_mask |= 1 << latched
 
     def request_start(self) -> None:
         """Ask READY -> ACTIVE (what ``auto_start`` does by itself)."""
@@ -168,6 +231,7 @@ class Supervisor:
         it comes while another fault is latched (an EStop during a valve fault)."""
         if fault not in AUTO_RESETTABLE and not self.keep_latched:
             self.keep_latched = f"{fault.name} is never reset automatically"
+        self.latched_mask |= 1 << fault
         if self.state == State.FAULT:
             return False
         self.state = State.FAULT
@@ -204,6 +268,25 @@ class Supervisor:
         elif pa > lim.pressure_max or pb > lim.pressure_max:
             self.trip(Fault.PRESSURE_LIMIT, k)
 
+    def check_position(self, k: int, y: float, y_grid: float, x2_hat: float,
+                       x1d: float, x1d_dot: float) -> None:
+        """ACTIVE, a fresh LVDT sample: the plausibility monitors of the position
+        (:meth:`ehs_rt.runtime.plausibility.Plausibility.position`: the arguments)."""
+        if self.state != State.ACTIVE:
+            return
+        name = self.plausibility.position(k, y, y_grid, x2_hat, x1d, x1d_dot)
+        if name != NONE:
+            self.trip(Fault[name], k)
+
+    def check_pressure(self, k: int, p_a: float, p_b: float, p_s: float, x1d_dot: float,
+                       x2_hat: float) -> None:
+        """ACTIVE, a fresh Pressure sample [Pa]: the pressure plausibility monitors."""
+        if self.state != State.ACTIVE:
+            return
+        name = self.plausibility.pressure(p_a, p_b, p_s, x1d_dot, x2_hat)
+        if name != NONE:
+            self.trip(Fault[name], k)
+
     def valve_status(self, k: int, device_state: int, fault_code: int) -> None:
         """A valid Valve_Status: a valve fault or watchdog trips VALVE_FAULT."""
         self.valve_device = device_state
@@ -223,12 +306,14 @@ class Supervisor:
         if command == EStopCommand.STOP:
             self.trip(Fault.ESTOP, k)
         elif command == EStopCommand.RESET:
-            self.request_reset()
+            self.request_reset(from_bus=True)
 
     def rejects(self, k: int, n_new: int) -> None:
         """``n_new`` frames rejected this cycle (CRC, counter, length, range) into the bucket."""
         b = self.reject_bucket + n_new - self._leak
-        self.reject_bucket = b if b > 0.0 else 0.0
+        # capped just past the budget: a burst of any length trips E2E_BUDGET and then
+        # drains to half the budget (auto_reset's condition) in a bounded time
+        self.reject_bucket = 0.0 if b < 0.0 else (b if b < self._bucket_cap else self._bucket_cap)
         if self.reject_bucket > self.safety.e2e_budget and self.state in (State.READY, State.ACTIVE):
             self.trip(Fault.E2E_BUDGET, k)
 
@@ -260,8 +345,7 @@ class Supervisor:
         (seed the observers, offset the reference, restart the gain schedule's t)."""
         st = self.state
         if st == State.FAULT:
-            if self._reset_requested:
-                self._reset_requested = False
+            if self._reset_requested and self._accept_reset():
                 self._leave_fault()
                 self.start_blocked = False  # the operator's reset is the go, as at start
                 self.reject_bucket = 0.0  # the operator acknowledged the rejects too
@@ -277,12 +361,13 @@ class Supervisor:
                 self.auto_resets += 1
                 self._leave_fault()
             return False
-        if self._reset_requested and self.start_blocked:
-            # the operator's go after an unclean exit: claim the valve (R pulse) first; READY
-            # and ACTIVE follow as at a normal start, after a healthy Valve_Status
-            self._reset_requested = False
-            self.start_blocked = False
-            self._pulse_pending = True
+        if self._reset_requested and (self.start_blocked or self.valve_wait):
+            # the operator's go after an unclean or latched exit, or for a valve that
+            # reports a fault only an operator may clear: claim the valve (R pulse) first;
+            # READY and ACTIVE follow as at a normal start, after a healthy Valve_Status
+            if self._accept_reset():
+                self.start_blocked = False
+                self._pulse_pending = True
             return False
         self._reset_requested = False
         if st == State.ACTIVE:
@@ -308,6 +393,7 @@ class Supervisor:
         if self.arm_left > 0:
             return False
         self.state = State.ACTIVE
+        self.plausibility.start()
         return True
 
     def _leave_fault(self) -> None:
@@ -331,6 +417,24 @@ class Supervisor:
             return False
         return self._overrun_run == 0 and self.reject_bucket <= 0.5 * self.safety.e2e_budget
 
+    def _may_pulse(self) -> bool:
+        """May the pending R pulse go out now? Not before the valve has reported once
+        (``require_valve_status``): its latch may need an operator. Never over a valve
+        fault code outside :data:`RESETTABLE_VALVE_CODES` (ESTOP, SPOOL_STUCK, INTERNAL)
+        without an accepted reset: the pulse is dropped and :attr:`valve_wait` says why."""
+        if self._operator_go:
+            return True
+        if self.valve_seen_cycle < 0:
+            return not self.safety.require_valve_status
+        if self.valve_code in RESETTABLE_VALVE_CODES:
+            return True
+        self._pulse_pending = False
+        name = valve_code_name(self.valve_code)
+        bus = " or an EStop RESET frame" if self.valve_code in BUS_RESETTABLE_VALVE_CODES else ""
+        self.valve_wait = (f"the valve reports {name}, which only an operator may clear: "
+                           f"DISABLED until a reset (SIGUSR1{bus})")
+        return False
+
     def command(self, k: int) -> tuple[int, bool]:
         """Valve control word for cycle ``k`` and whether the spool setpoint is live (ACTIVE).
 
@@ -350,12 +454,12 @@ class Supervisor:
             # INIT, valve still (or again) latched, e.g. its watchdog tripped while the
             # loop stalled before closing it: claim it again (DISABLED either way)
             self._pulse_pending = True
-        if self._pulse_pending and k > self.reset_cycle:
+        if self._pulse_pending and k > self.reset_cycle and k >= 1 and self._may_pulse():
             # R acts on its 0 -> 1 edge: one DISABLED cycle before, the pulse, DISABLED after
-            if k >= 1:
-                self._pulse_pending = False
-                self.reset_cycle = k
-                return int(ControlWord.DISABLED_RESET), False
+            self._pulse_pending = False
+            self._operator_go = False
+            self.reset_cycle = k
+            return int(ControlWord.DISABLED_RESET), False
         if self.arm_left > 0:
             return int(ControlWord.HOLD), False
         return int(ControlWord.DISABLED), False
