@@ -108,6 +108,7 @@ class Reporter(threading.Thread):
         self.lines = 0
         self._seen = {"faults": 0, "recoveries": 0, "risks": 0, "stalls": 0, "errors": 0}
         self._kept = ""
+        self._said: dict[str, str] = {}
         self._bucket_high = False
         self._next_warn = 0.0
 
@@ -161,6 +162,11 @@ class Reporter(threading.Thread):
             if self._kept and sv.safety.auto_reset and sv.state == State.FAULT:
                 self.out(f"FAULT stays latched: {self._kept}; reset: EStop RESET frame or "
                          f"SIGUSR1")
+        for attr in ("reset_refused", "valve_wait"):
+            text = getattr(sv, attr)
+            if text != self._said.get(attr, "") and text:
+                self.out(f"{'reset refused' if attr == 'reset_refused' else 'held'}: {text}")
+            self._said[attr] = text
 
     def _warning(self) -> str:
         """The first budget at risk since the last look ('' if none)."""
@@ -229,9 +235,10 @@ def summary(result: LoopResult, loop: ControlLoop, extra: Mapping[str, Any] | No
         "stalls": [st.as_dict() for st in loop.stalls.stalls()],
         "fault_events": [_fault_dict(ev, loop) for ev in loop.faults],
         "recoveries": [r.as_dict() for r in loop.recoveries],
-        "latched_because": (loop.sv.keep_latched or ("auto_reset is off"
-                            if not loop.sv.safety.auto_reset else "its cause has not cleared"))
+        "latched_because": loop.sv.waiting_for()
                            if result.state == State.FAULT else None,
+        "held_because": (loop.sv.waiting_for() or None)
+                        if result.state != State.FAULT else None,
         "stats": result.stats.as_dict(),
     }
     if extra:
@@ -356,7 +363,7 @@ def run_daemon(args: Any) -> int:
     from ehs_rt.runtime.loop import CODEC_NEEDS
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.settings import load_settings
-    from ehs_rt.runtime.unclean import RunMarker, last_run_unclean
+    from ehs_rt.runtime.unclean import RunMarker, last_run_latch, last_run_unclean
     from ehs_rt.timing.rt import apply_rt, rt_options_from_args, rt_section
 
     if args.duration is not None and not 0 < args.duration < math.inf:
@@ -386,6 +393,7 @@ def run_daemon(args: Any) -> int:
     receive_ids = (codecs.ids(RECEIVE_MESSAGES) if iface.get("interface") == "socketcan"
                    else None)
     unclean = last_run_unclean(args.record, args.run_marker)
+    latched = last_run_latch(args.run_marker)
     # the signal handlers stay until the summary is written: a second SIGINT/SIGTERM while
     # the recorder flushes or the summary is written does not kill the process
     with contextlib.ExitStack() as on_exit:
@@ -397,7 +405,7 @@ def run_daemon(args: Any) -> int:
             for old, new in recorder.kept:
                 print(f"ehs-rt run: kept the earlier {str(old)!r} as {str(new)!r}",
                       file=sys.stderr)
-        marker = RunMarker(args.run_marker)
+        marker = RunMarker(args.run_marker, latched)
         bus = bus_from_args(args, receive_ids=receive_ids)
         dump_bus = candump = None
         try:
@@ -414,7 +422,13 @@ def run_daemon(args: Any) -> int:
                   f"(wall-clock cycle {settings.loop.wall_period_ns / 1e6:g} ms), reference "
                   f"{setup.reference_name}, {settings.loop.mode} mode; Ctrl-C or SIGTERM stops, "
                   f"SIGUSR1 resets a fault", file=sys.stderr, flush=True)
-            if unclean and settings.safety.start_disabled_after_crash:
+            if latched:
+                loop.sv.block_start(Fault.__members__.get(latched, Fault.NONE))
+                print(f"ehs-rt run: the last run ended with {latched} latched: the valve stays "
+                      "DISABLED until an operator's reset (SIGUSR1; an EStop RESET frame only "
+                      "for a fault the bus may clear, docs/safety.md)", file=sys.stderr,
+                      flush=True)
+            elif unclean and settings.safety.start_disabled_after_crash:
                 loop.sv.block_start()
                 print(f"ehs-rt run: the last run ended uncleanly ({unclean}): the valve stays "
                       "DISABLED until a reset (SIGUSR1 or an EStop RESET frame), auto_start "
@@ -445,15 +459,26 @@ def run_daemon(args: Any) -> int:
                                        "path": args.candump, "frames": candump.frames,
                                        "complete": candump.complete,
                                        "error": candump.error},
-                                   "unclean_start": unclean})
+                                   "unclean_start": unclean, "latched_at_start": latched})
         print(summary_text(d), file=sys.stderr, flush=True)
         lost = [x.error for x in (recorder, candump) if x is not None and x.error]
         if not write_json("--json", args.json, d, sys.stderr, "ehs-rt run"):
             lost.append(f"--json {args.json!r}")
         for what in lost:
             print(f"ehs-rt run: incomplete output: {what}", file=sys.stderr)
-        marker.clear()  # a clean end: the next start is a normal one
+        _end_marker(marker, loop, result)
         return (1 if result.state == State.FAULT else 0) | (EXIT_OUTPUT_LOST if lost else 0)
+
+
+def _end_marker(marker: Any, loop: ControlLoop, result: LoopResult) -> None:
+    """A run ending with a fault latched keeps its marker with the fault in it, one still
+    holding its start keeps the marker as it was (either way the next start holds the
+    valve); only a run that ends free removes it."""
+    sv = loop.sv
+    if result.state == State.FAULT:
+        marker.latch(Fault(sv.fault).name, latch_text(sv))
+    elif not sv.start_blocked:
+        marker.clear()  # a clean end: the next start is a normal one
 
 
 def expected_frames(settings: DaemonSettings) -> dict[str, float | None]:

@@ -15,7 +15,8 @@ POSITION_FROZEN             the raw LVDT value repeats exactly for ``frozen_posi
                             ``|x2^|`` at least ``moving_velocity``)
 POSITION_INNOVATION         the sample against its prediction from the last one and the
                             observer's velocity (``y_j + (k - j) T x2^``) off by more than
-                            ``innovation_max``: a jump, a replay; or the mean of that
+                            ``innovation_max`` (+ ``acceleration_max`` dt^2 / 2 over a gap
+                            dt of lost samples or skipped deadlines): a jump, a replay; or the mean of that
                             innovation over ``drift_window_cycles`` above ``drift_max``: a
                             drift that the observer is following
 FOLLOWING_ERROR             ``|y - x1d|`` above ``following_error_max``
@@ -88,8 +89,10 @@ class Innovation:
     drift, which the observer follows with a lag: white noise averages out of the mean,
     a drift's lag does not."""
 
-    def __init__(self, max_m: float, window: int, drift_max_m: float, cycle_s: float) -> None:
+    def __init__(self, max_m: float, window: int, drift_max_m: float, cycle_s: float,
+                 accel_max: float) -> None:
         self.max_m = max_m
+        self.accel_max = accel_max
         self.drift_max_m = drift_max_m
         self.cycle_s = cycle_s
         self.y_prev = 0.0
@@ -117,9 +120,13 @@ class Innovation:
         if j < 0:
             self.y_prev = y
             return False
-        e = y - (self.y_prev + (k - j) * self.cycle_s * x2_hat)
+        dt = (k - j) * self.cycle_s
+        e = y - (self.y_prev + dt * x2_hat)
         self.y_prev = y
         self.last = e
+        # over a gap (lost samples, skipped deadlines) the prediction's error grows with
+        # the acceleration the axis may have had: half a_max dt^2 more (0.025 mm a cycle)
+        bound = self.max_m + 0.5 * self.accel_max * dt * dt
         i = self._i
         self._sum += e - self._ring[i]
         self._ring[i] = e
@@ -127,7 +134,7 @@ class Innovation:
         if self._n < self.window:
             self._n += 1
         self.mean = self._sum / self._n
-        if self.max_m > 0.0 and abs(e) > self.max_m:
+        if self.max_m > 0.0 and abs(e) > bound:
             return True
         return (self.drift_max_m > 0.0 and self._n == self.window
                 and abs(self.mean) > self.drift_max_m)
@@ -176,7 +183,7 @@ class Plausibility:
         self.settle_cycles = s.plausibility_settle_cycles
         self.frozen_position = FrozenPosition(s.frozen_position_cycles)
         self.innovation = Innovation(s.innovation_max, s.drift_window_cycles, s.drift_max,
-                                     cycle_s)
+                                     cycle_s, s.acceleration_max)
         self.following_error_max = s.following_error_max
         self.frozen_pressure = FrozenPressure(s.frozen_pressure_cycles)
         self.pressure_range = PressureRange(s.supply_min, s.chamber_margin)

@@ -150,11 +150,14 @@ class SafetySettings:
     innovation_max: float = param(2e-4, "m", ge=0,
                                   doc="POSITION_INNOVATION: |y - x1^| (the observer's "
                                       "prediction) above this; 0 = off")
+    acceleration_max: float = param(50.0, "m/s^2", ge=0,
+                                    doc="POSITION_INNOVATION's bound grows by a/2 dt^2 over "
+                                        "a gap dt without samples (a stall)")
     drift_window_cycles: int = param(20, "cycles", ge=1, le=10000,
                                      doc="the innovation's mean over this many cycles ...")
     drift_max: float = param(0.0, "m", ge=0,
                              doc="... above this: POSITION_INNOVATION (a drift); 0 = off")
-    following_error_max: float = param(3e-3, "m", ge=0,
+    following_error_max: float = param(5e-3, "m", ge=0,
                                        doc="FOLLOWING_ERROR: |y - x1d| above this; 0 = off")
     frozen_pressure_cycles: int = param(40, "cycles", ge=0, le=1000,
                                         doc="PRESSURE_FROZEN after this many exact repeats of "

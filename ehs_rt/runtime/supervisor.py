@@ -172,6 +172,7 @@ class Supervisor:
         self._operator_go = False      #: an accepted reset allows the next R pulse
         self._reset_from_bus = False
         self._bucket_cap = safety.e2e_budget + 1.0
+        self._cycle_s = cycle_s
 
     # ---- requests from outside the loop (CLI, signals, EStop RESET) -----------------------
     def request_reset(self, from_bus: bool = False) -> None:
@@ -434,6 +435,39 @@ class Supervisor:
         self.valve_wait = (f"the valve reports {name}, which only an operator may clear: "
                            f"DISABLED until a reset (SIGUSR1{bus})")
         return False
+
+    def waiting_for(self) -> str:
+        """What the latched fault (or the held start) waits for and how long, for the
+        operator's line and the summary ("" when nothing is latched or held). Called by
+        the reporter and at the end, never in the cycle (it builds a string)."""
+        if self.state != State.FAULT:
+            if self.start_blocked:
+                return "the start is held until a reset (SIGUSR1 or an EStop RESET frame)"
+            return self.valve_wait
+        refused = f" (a reset was refused: {self.reset_refused})" if self.reset_refused else ""
+        if self.keep_latched:
+            return self.keep_latched + refused
+        if not self.safety.auto_reset:
+            return "auto_reset is off" + refused
+        s = self.safety
+        cycle_s = self._cycle_s
+        half = 0.5 * s.e2e_budget
+        if self.reject_bucket > half:
+            left = (self.reject_bucket - half) * s.e2e_leak_cycles
+            return (f"auto_reset waits for the reject bucket to drain to {half:g} (now "
+                    f"{self.reject_bucket:.1f}): {left * cycle_s:.2f} s more if no frame is "
+                    "rejected meanwhile")
+        if self.fresh < s.ready_cycles:
+            return (f"auto_reset waits for both sensors fresh for {s.ready_cycles} cycles "
+                    f"(now {self.fresh})")
+        if s.require_valve_status and self.valve_seen_cycle < self.fault_cycle:
+            return "auto_reset waits for a Valve_Status since the fault"
+        if s.require_valve_status and self.valve_code not in RESETTABLE_VALVE_CODES:
+            return (f"auto_reset waits for the valve to report a fault a pulse may clear "
+                    f"(now {valve_code_name(self.valve_code)})")
+        if self._overrun_run:
+            return "auto_reset waits for a cycle without an overrun"
+        return "auto_reset: the cause has cleared, the reset follows"
 
     def command(self, k: int) -> tuple[int, bool]:
         """Valve control word for cycle ``k`` and whether the spool setpoint is live (ACTIVE).

@@ -7,6 +7,12 @@ the last run never commanded the valve DISABLED nor wrote its summary; with ``[s
 start_disabled_after_crash = true`` (the default) the daemon then keeps the valve DISABLED
 until an operator resets it, even with ``auto_start`` (a ``Restart=on-failure`` unit would
 otherwise bring a crashed controller back to ACTIVE by itself).
+
+A run that ends with a fault latched (any exit: SIGTERM, SIGINT, the end of
+``--duration``), or still held from such a start, keeps its marker: :meth:`RunMarker.latch`
+writes ``latched FAULT_NAME: why`` into it, and the next start comes up DISABLED until an
+operator's reset, whatever ``start_disabled_after_crash`` says; an EStop RESET frame
+releases it only for a fault the bus may clear (docs/safety.md, "Who may clear what").
 """
 
 from __future__ import annotations
@@ -33,6 +39,26 @@ def last_run_unclean(record: str | os.PathLike | None,
     return " and ".join(reasons) or None
 
 
+#: the marker's line that names the fault the run ended latched in
+LATCH_PREFIX = "latched "
+
+
+def last_run_latch(marker: str | os.PathLike | None) -> str | None:
+    """The fault the last run ended latched in (its marker's ``latched NAME`` line), or
+    None (no marker, or a marker without that line: a crash or a held start)."""
+    if marker is None:
+        return None
+    try:
+        text = Path(marker).read_text(errors="replace")
+    except OSError:
+        return None
+    for line in text.splitlines():
+        if line.startswith(LATCH_PREFIX):
+            name = line[len(LATCH_PREFIX):].split(":")[0].strip()
+            return name or None
+    return None
+
+
 class RunMarker:
     """The ``--run-marker`` file: present while the daemon runs (pid and start time in
     it, for a human), removed by :meth:`clear` at a clean end.
@@ -40,8 +66,11 @@ class RunMarker:
     :raises ConfigError: a marker that cannot be created (missing or read-only folder).
     """
 
-    def __init__(self, path: str | os.PathLike | None) -> None:
+    def __init__(self, path: str | os.PathLike | None, latched: str | None = None) -> None:
+        """``latched``: the fault the last run ended latched in; the line stays in the
+        marker while this run holds the start for it."""
         self.path = None if path is None else Path(path)
+        self._carry = f"{LATCH_PREFIX}{latched}: carried from the last run\n" if latched else ""
         if self.path is None:
             return
         try:
@@ -50,12 +79,24 @@ class RunMarker:
             raise ConfigError(f"--run-marker {str(self.path)!r}: cannot create "
                               f"({exc.strerror})") from None
         try:
-            os.write(fd, f"ehs-rt run pid {os.getpid()} since "
-                         f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')}\n".encode())
+            os.write(fd, (self._carry + f"ehs-rt run pid {os.getpid()} since "
+                          f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')}\n").encode())
         except OSError:
             pass  # a full disk: the empty file marks the run as well
         finally:
             os.close(fd)
+
+    def latch(self, fault: str, why: str) -> None:
+        """The run ends with ``fault`` latched: the marker stays and says so, so the next
+        start holds the valve DISABLED until an operator's reset."""
+        if self.path is None:
+            return
+        try:
+            self.path.write_text(f"{LATCH_PREFIX}{fault}: {why}\n"
+                                 f"ehs-rt run pid {os.getpid()} ended "
+                                 f"{time.strftime('%Y-%m-%dT%H:%M:%S%z')}\n")
+        except OSError:
+            pass  # the marker itself is still there: the next start holds as after a crash
 
     def clear(self) -> None:
         """The run ended cleanly: remove the marker."""

@@ -1,0 +1,145 @@
+"""The plausibility monitors on the lockstep rig (issue 20's acceptance): every value fault
+the emulator injects (frames packed by the project's codecs: CRC and counter valid) is
+caught in its bound, named in the summary and in ``fault_events``; and none fires on a
+healthy axis with the real sensor's noise (0.5 um RMS position, 10 kPa RMS per pressure,
+LSB 10 nm / 500 Pa) over every corner of the valve robustness grid, both paper cases, the
+offline runs and the identification experiment."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
+from ehs_rt.runtime.plausibility import Plausibility
+from ehs_rt.runtime.settings import SafetySettings
+from ehs_rt.runtime.supervisor import PLAUSIBILITY
+
+pytestmark = pytest.mark.slow
+
+#: the real sensor's noise (the "sensor" issue's [sensors] defaults), with the emulator's
+#: noise options; the DBC's LSB (10 nm, 0.5 kPa) is the quantisation
+NOISE = {"noise": "white", "white_sigma_m": 0.5e-6, "pressure_sigma_pa": 10e3}
+PLAUSIBLE_NAMES = {f.name for f in PLAUSIBILITY}
+ONSET = 2.0  # s of plant time (the emulator's clock: SYNCs x T)
+
+
+def _lockstep(duration: float, cfg: dict | None = None, faults=(), case: int = 1,
+              latency: float | None = None):
+    cfg = {"sensors": NOISE, **(cfg or {})}
+    opts = LoopbackOptions(mode="lockstep", synchronous=True, config=cfg, faults=list(faults),
+                           case=case)
+    if latency is not None:
+        opts = LoopbackOptions(mode="lockstep", synchronous=True, config=cfg,
+                               faults=list(faults), case=case, latency_s=latency)
+    return run_loopback(duration, opts)
+
+
+@pytest.mark.parametrize("spec, names, bound_s", [
+    ("lvdt:freeze@2+0.3", {"POSITION_FROZEN", "POSITION_INNOVATION"}, 0.010),
+    ("lvdt:replay@2+0.3", {"POSITION_INNOVATION"}, 0.010),
+    ("lvdt:jump=0.001@2", {"POSITION_INNOVATION"}, 0.010),
+    ("pressure:freeze@2", {"PRESSURE_FROZEN"}, 0.050),
+    ("pressure:zero@2", {"PRESSURE_IMPLAUSIBLE"}, 0.050),
+])
+def test_a_value_fault_is_caught_in_its_bound_and_named(spec, names, bound_s):
+    res = _lockstep(2.2, faults=[spec])
+    s = res.summary
+    assert s["state"] == "FAULT" and s["faults"] == 1, s["fault_events"]
+    ev = s["fault_events"][0]
+    assert ev["fault"] in names, ev
+    assert s["last_fault"] == ev["fault"]
+    delay = ev["t_s"] - ONSET
+    assert -1e-9 <= delay <= bound_s + 1e-9, (spec, delay)
+    # the safe command went out in the detection cycle: every row from there is FAULT
+    d = res.data
+    i = int(np.argmax(d["state"] == 3))
+    assert np.all(d["state"][i:] == 3) and np.all(d["u"][i:] == 0.0)
+    # the true rod never ran away while the loop was closed
+    active = d["state"] == 2
+    assert np.max(np.abs(d["x1"] - d["x1d"])[active]) <= 5e-3
+
+
+def test_a_freeze_at_a_slow_phase_is_caught_by_the_repeat_count():
+    """At 27 mm/s the innovation of a freeze (27 um a cycle) stays below its bound: the
+    exact repeats of the raw value catch it, frozen_position_cycles after the onset."""
+    res = _lockstep(3.0, faults=["lvdt:freeze@2.95"])
+    ev = res.summary["fault_events"]
+    assert [e["fault"] for e in ev] == ["POSITION_FROZEN"]
+    n = SafetySettings().frozen_position_cycles
+    assert 0.0 <= ev[0]["t_s"] - 2.95 <= (n + 1) * 1e-3 + 1e-9
+
+
+#: the valve robustness grid of tests/test_sim_valve.py (the true plant changes, the
+#: controller's [model] stays nominal), over the lockstep rig with the sensors' noise
+CORNERS = {
+    "nominal": {},
+    "spool 105 Hz": {"valve": {"natural_frequency_hz": 105.0}},
+    "spool 195 Hz": {"valve": {"natural_frequency_hz": 195.0}},
+    "zeta 0.5": {"valve": {"damping": 0.5}},
+    "zeta 0.9": {"valve": {"damping": 0.9}},
+    "latency 0.2 ms": {"latency": 0.2e-3},
+    "latency 0.8 ms": {"latency": 0.8e-3},
+    "mass +20 %": {"plant": {"m": 48.0}},
+    "leakage x3": {"plant": {"Ct": 21e-12}},
+    "d1 x2": {"disturbance": {"d1_amplitude": 400.0}},
+    "all, slow": {"valve": {"natural_frequency_hz": 105.0, "damping": 0.5}, "latency": 0.8e-3,
+                  "plant": {"m": 48.0, "Ct": 21e-12}, "disturbance": {"d1_amplitude": 400.0}},
+    "all, fast": {"valve": {"natural_frequency_hz": 195.0, "damping": 0.9}, "latency": 0.2e-3,
+                  "plant": {"m": 48.0, "Ct": 21e-12}, "disturbance": {"d1_amplitude": 400.0}},
+}
+
+
+def test_the_grid_of_corners_matches_the_valve_robustness_tests():
+    import test_sim_valve
+
+    assert {k: v for k, v in CORNERS.items() if k != "nominal"} == test_sim_valve.CORNERS
+
+
+@pytest.mark.parametrize("case", [1, 2])
+@pytest.mark.parametrize("name", list(CORNERS))
+def test_no_plausibility_fault_on_a_healthy_axis_in_any_corner(name, case):
+    spec = {t: dict(v) for t, v in CORNERS[name].items() if t != "latency"}
+    spec["model"] = {"natural_frequency_hz": 150.0, "damping": 0.7, "m": 40.0, "Ct": 7e-12}
+    # timing budgets out of the way: the lockstep plant does not move with the wall clock
+    spec["safety"] = {"overrun_budget": 100000, "valve_status_timeout_s": 100.0}
+    res = _lockstep(4.0, spec, case=case, latency=CORNERS[name].get("latency"))
+    faults = [e["fault"] for e in res.summary["fault_events"]]
+    assert not set(faults) & PLAUSIBLE_NAMES, (name, case, res.summary["fault_events"])
+    assert res.summary["state"] == "ACTIVE", (name, case, faults)
+
+
+def _scan_offline(res) -> list[str]:
+    """The position monitors over an offline run (``ehs-rt sim``: its measured y, the
+    observer's x2^ before each step, the reference): the names they would trip."""
+    p = Plausibility(SafetySettings(), 1.0 / res.rate_hz)
+    p.start()
+    y, x2 = res.channel("y"), res.channel("x2_hat")
+    hits = []
+    for k in range(1, len(y)):
+        name = p.position(k, float(y[k]), float(y[k]), float(x2[k - 1]), float(res.x1d[k]),
+                          float(res.x1d_dot[k]))
+        if name:
+            hits.append(f"{name} at t = {res.t[k]:.3f} s: {p.detail}")
+            p.start()
+    return hits
+
+
+@pytest.mark.parametrize("controller", ["cfvftc-adc", "cfvftc-dc", "cftc", "pid"])
+@pytest.mark.parametrize("case", [1, 2])
+@pytest.mark.parametrize("valve", ["ideal", "second_order"])
+def test_no_plausibility_fault_over_the_golden_offline_runs(controller, case, valve):
+    from ehs_rt.axis.config import axis_config
+    from ehs_rt.sim import simulate
+
+    res = simulate(controller, case=case, duration=10.0, latency=0.4e-3,
+                   config=axis_config({"valve": {"spool_model": valve}}))
+    assert _scan_offline(res) == []
+
+
+def test_no_plausibility_fault_in_the_identification_experiment():
+    from ehs_rt.commission.experiment import emulated_experiment, identify_settings
+
+    raw = {"sensors": NOISE}
+    exp = emulated_experiment(raw, identify_settings(raw))
+    assert exp.fault is None, exp.message
