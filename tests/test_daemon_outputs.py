@@ -37,7 +37,10 @@ assert RIG != RUN_RIG
 def _config(tmp_path: Path, extra: str = "") -> Path:
     p = tmp_path / "axis.toml"
     # generous budgets: these tests are about files and restarts, not timing on a busy host
+    # the scripted nodes are no plant (their position stands still while the reference
+    # moves): the plausibility monitors would rightly call it frozen
     p.write_text("[safety]\nready_cycles = 5\nmax_missing = 200\nvalve_status_timeout_s = 10.0\n"
+                 "plausibility = false\n"
                  "overrun_budget = 100000\n" + extra + "[loop]\nstats_interval_s = 0.5\n")
     return p
 
@@ -154,7 +157,9 @@ def test_a_run_marker_left_behind_holds_the_valve_unless_configured(tmp_path, se
     summary = json.loads(js.read_text())
     assert ("ended uncleanly" in done.stderr) is blocked
     assert summary["state"] == ("READY" if blocked else "ACTIVE"), summary["state"]
-    assert not marker.exists()  # a clean end removes it: the next start is normal
+    # a clean end removes it (the next start is normal), unless the run still held its
+    # start: then the next start holds too (SIGTERM while held must not release it)
+    assert marker.exists() is blocked
 
 
 def test_the_run_marker_is_created_while_the_daemon_runs(tmp_path):
@@ -232,3 +237,40 @@ def test_the_systemd_unit_runs_flags_that_exist_and_documents_the_restart():
     assert "Restart=on-failure" in unit
     for needle in ("SIGUSR1", "start_disabled_after_crash", "DISABLED", "run.N.npz.part"):
         assert needle in unit, needle
+
+
+def test_a_run_that_ended_latched_restarts_disabled_until_an_operators_reset(tmp_path):
+    """Issue 20: a run latched in FAULT and stopped (any exit) came back ACTIVE by itself.
+    Now the marker keeps the latch: every start holds the valve DISABLED (no R pulse)
+    until SIGUSR1, through clean ends of the held runs; an EStop RESET frame may not
+    release a held STROKE_LIMIT."""
+    marker = tmp_path / "running"
+    bad = _config(tmp_path, "[limits]\nstroke_min = 0.5\nstroke_max = 1.0\n")  # y = 0: out
+    first = _run(tmp_path, "latch-1", "--duration", "0.5", "--run-marker", str(marker),
+                 config=bad)
+    assert first.returncode == 1 and "FAULT STROKE_LIMIT" in first.stderr, first.stderr
+    assert marker.exists() and "latched STROKE_LIMIT" in marker.read_text()
+    for i in (2, 3):  # twice: a held run's clean end keeps the latch
+        rec, js = tmp_path / f"held{i}.npz", tmp_path / f"held{i}.json"
+        held = _run(tmp_path, f"latch-{i}", "--duration", "0.6", "--run-marker", str(marker),
+                    "--record", str(rec), "--json", str(js))
+        assert held.returncode == 0, held.stderr
+        assert "ended with STROKE_LIMIT latched" in held.stderr, held.stderr
+        words = set(Recorder.load(rec)["control_word"].astype(int))
+        assert words == {int(ControlWord.DISABLED)}, words  # no pulse, no HOLD, no ACTIVE
+        summary = json.loads(js.read_text())
+        assert summary["latched_at_start"] == "STROKE_LIMIT" and summary["state"] != "ACTIVE"
+        assert "latched STROKE_LIMIT" in marker.read_text()
+    rec = tmp_path / "released.npz"
+    released = Daemon(_args(tmp_path, "latch-4", "--run-marker", str(marker), "--record",
+                            str(rec)))
+    try:
+        released.wait_for("ended with STROKE_LIMIT latched")
+        time.sleep(1.0)
+        released.proc.send_signal(signal.SIGUSR1)
+        released.wait_for("-> ACTIVE")
+        rc, out, err = released.finish(signal.SIGTERM)
+    finally:
+        released.kill()
+    assert rc == 0, err
+    assert not marker.exists()  # ended free: the next start is a normal one

@@ -102,7 +102,10 @@ def test_sigterm_exits_0_sends_disabled_and_keeps_every_cycle(tmp_path):
 def _cfg(tmp_path: Path) -> Path:
     p = tmp_path / "axis.toml"
     # generous budgets: these tests are about the process, not about timing on a busy host
+    # the scripted nodes are no plant (their position stands still while the reference
+    # moves): the plausibility monitors would rightly call it frozen
     p.write_text("[safety]\nready_cycles = 5\nmax_missing = 200\nvalve_status_timeout_s = 10.0\n"
+                 "plausibility = false\n"
                  "overrun_budget = 1000\n[loop]\nstats_interval_s = 0.5\n")
     return p
 
