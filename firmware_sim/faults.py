@@ -244,7 +244,7 @@ class NodeFaults:
             elif f.kind == "jump":
                 out = (out[0] + f.value,) + out[1:]
             else:  # drift
-                out = (out[0] + f.value * (t + _SLACK - f.start),) + out[1:]
+                out = (out[0] + f.value * max(t - f.start, 0.0),) + out[1:]
         return out
 
     def _remember(self, live: tuple[float, ...]) -> None:

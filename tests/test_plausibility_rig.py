@@ -49,6 +49,7 @@ def test_a_value_fault_is_caught_in_its_bound_and_named(spec, names, bound_s):
     ev = s["fault_events"][0]
     assert ev["fault"] in names, ev
     assert s["last_fault"] == ev["fault"]
+    assert s["rx_rejects"] == 0  # the frames themselves were valid: CRC, counter, range
     delay = ev["t_s"] - ONSET
     assert -1e-9 <= delay <= bound_s + 1e-9, (spec, delay)
     # the safe command went out in the detection cycle: every row from there is FAULT
