@@ -17,9 +17,11 @@ from ehs_rt.runtime.supervisor import PLAUSIBILITY
 
 pytestmark = pytest.mark.slow
 
-#: the real sensor's noise (the "sensor" issue's [sensors] defaults), with the emulator's
-#: noise options; the DBC's LSB (10 nm, 0.5 kPa) is the quantisation
-NOISE = {"noise": "white", "white_sigma_m": 0.5e-6, "pressure_sigma_pa": 10e3}
+#: the real sensor ([sensors] of ehs_rt.physics.sensor): white noise of 0.5 um RMS on the
+#: position and 10 kPa RMS on each pressure, quantised to the DBC's LSBs, on top of the
+#: paper's noise signal
+NOISE = {"position_noise_m": 0.5e-6, "pressure_noise_pa": 10e3, "position_lsb_m": 1e-8,
+         "pressure_lsb_pa": 500.0}
 PLAUSIBLE_NAMES = {f.name for f in PLAUSIBILITY}
 ONSET = 2.0  # s of plant time (the emulator's clock: SYNCs x T)
 
@@ -130,15 +132,21 @@ def _scan_offline(res) -> list[str]:
     return hits
 
 
+@pytest.mark.parametrize("sensors", ["golden", "real"])
 @pytest.mark.parametrize("controller", ["cfvftc-adc", "cfvftc-dc", "cftc", "pid"])
 @pytest.mark.parametrize("case", [1, 2])
 @pytest.mark.parametrize("valve", ["ideal", "second_order"])
-def test_no_plausibility_fault_over_the_golden_offline_runs(controller, case, valve):
+def test_no_plausibility_fault_over_the_golden_offline_runs(controller, case, valve, sensors):
+    """The golden figures' runs (their [sensors] defaults), and the same with the real
+    sensor's noise."""
     from ehs_rt.axis.config import axis_config
     from ehs_rt.sim import simulate
 
+    cfg = {"valve": {"spool_model": valve}}
+    if sensors == "real":
+        cfg["sensors"] = dict(NOISE)
     res = simulate(controller, case=case, duration=10.0, latency=0.4e-3,
-                   config=axis_config({"valve": {"spool_model": valve}}))
+                   config=axis_config(cfg))
     assert _scan_offline(res) == []
 
 
