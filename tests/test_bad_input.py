@@ -219,6 +219,8 @@ BAD_VALUE = {
     "stuck": ["101", "-100.5", "nan", "inf"],
     "delay": ["0", "-1ms", "nan", "inf", "1e400s", "5min", "x"],
     "freeze": ["1"], "stop": ["1"], "sensorfault": ["1"],
+    "replay": ["0", "2.5", "4097", "nan", "inf"], "jump": ["nan", "inf", "x"],
+    "drift": ["nan", "-inf", "x"], "zero": ["1"],
 }
 BAD_TIME = ["nan", "inf", "1e400", "-1", "abc", "1h", ""]
 

@@ -73,7 +73,8 @@ def test_demo_exits_1_when_it_ends_in_fault_and_0_when_active(tmp_path, capsys):
     d = json.loads(js.read_text())
     assert rc == 1 and d["state"] == "FAULT" and d["auto_reset"] is True
     assert d["fault_events"][0]["fault"] == "SENSOR_TIMEOUT"
-    assert d["latched_because"] == "its cause has not cleared"
+    # what auto_reset waits for (the dead LVDT: fresh samples), not only that it waits
+    assert d["latched_because"].startswith("auto_reset waits for both sensors fresh")
     # a burst of lost LVDT frames: the same fault, reset once the frames are back
     rc = main(["demo", "--lockstep", "--duration", "1.5", "--fault", "lvdt:stop@0.5+0.05",
                "--json", str(js)])

@@ -104,7 +104,8 @@ def emulated_experiment(raw: Mapping[str, Any], settings: IdentifySettings, *,
         # busy machine would see a silent valve that is not (the emulator's own command
         # watchdog counts SYNCs and stays armed)
         raw["safety"] = {**(raw.get("safety") or {}), "valve_status_timeout_s": LOCKSTEP_STATUS_S}
-    raw["safety"] = {**experiment_safety(settings), **(raw.get("safety") or {})}
+    raw["safety"] = {"following_error_max": experiment_following_error(settings),
+                     **(raw.get("safety") or {})}
     options = LoopbackOptions(rate_hz=None, config=raw, config_path=config_path,
                               controller=make, reference=Hold(), mode="lockstep",
                               synchronous=True, record_path=record_path, on_cycle=on_cycle,
@@ -133,11 +134,11 @@ class _StopWhenDone(threading.Thread):
         self.join(timeout=1.0)
 
 
-def experiment_safety(settings: IdentifySettings) -> dict[str, float]:
-    """``[safety]`` defaults of the experiment: the excitation moves the axis up to
-    ``band_m`` (and its overshoot) from the hold position on purpose, so the following
-    error limit is twice that unless the file sets it (docs/safety.md)."""
-    return {"following_error_max": 2.0 * settings.band_m}
+def experiment_following_error(settings: IdentifySettings) -> float:
+    """The experiment's ``[safety] following_error_max`` unless the file sets it [m]: the
+    excitation moves the axis up to ``band_m`` (and its overshoot) from the hold position
+    on purpose, so twice that (docs/safety.md)."""
+    return 2.0 * settings.band_m
 
 
 def bus_experiment(args: Any, settings: IdentifySettings,
@@ -160,7 +161,7 @@ def bus_experiment(args: Any, settings: IdentifySettings,
     daemon = load_settings(args.config, overrides)
     if "following_error_max" not in (daemon.raw.get("safety") or {}):
         daemon = dataclasses.replace(daemon, safety=dataclasses.replace(
-            daemon.safety, **experiment_safety(settings)))
+            daemon.safety, following_error_max=experiment_following_error(settings)))
     base = Path(args.config).parent if args.config else None
     setup = dataclasses.replace(control_setup(daemon, "custom", base_dir=base),
                                 reference=Hold(), reference_name="hold")

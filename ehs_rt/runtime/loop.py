@@ -263,21 +263,13 @@ class ControlLoop:
         x1d, x1d_dot = ph.reference(k, self.cycles)
         ctrl.y_in[0] = s.y
         ctrl.x3_in[0] = s.x3
-        ctrl.x1d_in[0] = x1d
-        ctrl.x1d_dot_in[0] = x1d_dot
+        ctrl.x1d_in[0], ctrl.x1d_dot_in[0] = x1d, x1d_dot
         if ph.ref_at_sync:  # (recorded and e1: the reference at the sample instant)
             dt = self.peers.sync.late_ns * ph.sync_s_per_ns
             s.to_grid(k, deadline_ns, dt, ctrl.x2_hat, ctrl.y_in, ctrl.x3_in)
             x1d += dt * x1d_dot
         ctrl.have_y_in[0], ctrl.have_x3_in[0] = self.sampling.innovations(k, have_y, have_p)
-        x2 = float(ctrl.x2_hat[0])  # the plausibility monitors, before the step (safety.md)
-        if ctrl.have_y_in[0]:
-            sv.check_position(n, s.y, float(ctrl.y_in[0]), x2, x1d, x1d_dot)
-        if ctrl.have_x3_in[0]:
-            sv.check_pressure(n, s.p_a, s.p_b, s.p_s, x1d_dot, x2)
-        if sv.state != State.ACTIVE:
-            self._e1 = s.y - x1d
-            return 0.0, x1d, x1d_dot
+        s.judge(sv, n, ctrl, x1d, x1d_dot)  # the plausibility monitors (docs/safety.md)
         u = float(ctrl.step_in_place()[0])
         finite = math.isfinite(u) and math.isfinite(float(ctrl.x2_hat[0])) \
             and math.isfinite(float(ctrl.xe2_hat[0]))

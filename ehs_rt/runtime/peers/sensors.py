@@ -1,10 +1,11 @@
 """The sensor nodes' side of the loop: LVDT_Position and Pressure decoded into the latest
-samples, the recent samples at their instants, and their interpolation to the
-controller's t_k grid (docs/design.md, "The cycle", step 2)."""
+samples, the recent samples at their instants, their interpolation to the controller's
+t_k grid (docs/design.md, "The cycle", step 2), and the fresh samples handed to the
+supervisor's plausibility monitors (docs/safety.md)."""
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable
 
 import can
 import numpy as np
@@ -12,6 +13,7 @@ import numpy as np
 from ehs_rt.can.codec import Codec, Codecs
 from ehs_rt.runtime.bus_port import GOT_POSITION, GOT_PRESSURE, NOTHING, FrameTable
 from ehs_rt.runtime.samples import NEVER, RecentSamples, SampleCycles
+from ehs_rt.runtime.supervisor import Supervisor
 
 __all__ = ["SensorInputs", "SENSOR_NEEDS"]
 
@@ -93,6 +95,18 @@ class SensorInputs:
         self.x3 = (self.p_a - self.p_b) * self.x3_per_pa  # x3 = A P_L / m (5)
         self.cycles.p = k
         return GOT_PRESSURE
+
+    def judge(self, sv: Supervisor, n: int, ctrl: Any, x1d: float, x1d_dot: float) -> None:
+        """Hand this cycle's fresh samples to the supervisor's plausibility monitors
+        (docs/safety.md) before the control step: the raw position and it on the
+        controller's grid (``ctrl.y_in``), the pressures, with the observer's velocity
+        ``ctrl.x2_hat`` [m/s] and the reference ``x1d`` [m], ``x1d_dot`` [m/s]. A fault
+        latches here; the step that follows sends nothing live."""
+        x2 = float(ctrl.x2_hat[0])
+        if ctrl.have_y_in[0]:
+            sv.check_position(n, self.y, float(ctrl.y_in[0]), x2, x1d, x1d_dot)
+        if ctrl.have_x3_in[0]:
+            sv.check_pressure(n, self.p_a, self.p_b, self.p_s, x1d_dot, x2)
 
     def keep(self, k: int, t_plant: int) -> None:
         """The fresh samples of cycle k at their plant time [ns x time scale]."""
