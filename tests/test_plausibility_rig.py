@@ -14,6 +14,7 @@ from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 from ehs_rt.runtime.plausibility import Plausibility
 from ehs_rt.runtime.settings import SafetySettings
 from ehs_rt.runtime.supervisor import PLAUSIBILITY
+from test_sim_valve import CORNERS as VALVE_CORNERS
 
 pytestmark = pytest.mark.slow
 
@@ -75,28 +76,7 @@ def test_a_freeze_at_a_slow_phase_is_caught_by_the_repeat_count():
 
 #: the valve robustness grid of tests/test_sim_valve.py (the true plant changes, the
 #: controller's [model] stays nominal), over the lockstep rig with the sensors' noise
-CORNERS = {
-    "nominal": {},
-    "spool 105 Hz": {"valve": {"natural_frequency_hz": 105.0}},
-    "spool 195 Hz": {"valve": {"natural_frequency_hz": 195.0}},
-    "zeta 0.5": {"valve": {"damping": 0.5}},
-    "zeta 0.9": {"valve": {"damping": 0.9}},
-    "latency 0.2 ms": {"latency": 0.2e-3},
-    "latency 0.8 ms": {"latency": 0.8e-3},
-    "mass +20 %": {"plant": {"m": 48.0}},
-    "leakage x3": {"plant": {"Ct": 21e-12}},
-    "d1 x2": {"disturbance": {"d1_amplitude": 400.0}},
-    "all, slow": {"valve": {"natural_frequency_hz": 105.0, "damping": 0.5}, "latency": 0.8e-3,
-                  "plant": {"m": 48.0, "Ct": 21e-12}, "disturbance": {"d1_amplitude": 400.0}},
-    "all, fast": {"valve": {"natural_frequency_hz": 195.0, "damping": 0.9}, "latency": 0.2e-3,
-                  "plant": {"m": 48.0, "Ct": 21e-12}, "disturbance": {"d1_amplitude": 400.0}},
-}
-
-
-def test_the_grid_of_corners_matches_the_valve_robustness_tests():
-    import test_sim_valve
-
-    assert {k: v for k, v in CORNERS.items() if k != "nominal"} == test_sim_valve.CORNERS
+CORNERS = {"nominal": {}, **VALVE_CORNERS}
 
 
 @pytest.mark.parametrize("case", [1, 2])

@@ -25,6 +25,16 @@ as an operator's reset (R-bit pulse, READY, HOLD for ``arm_cycles``, ACTIVE), at
 pressure limit, a non-finite step or a valve fault code that needs an operator, the
 fault stays latched until an operator's reset (:attr:`Supervisor.keep_latched` says why).
 
+The plausibility monitors (:mod:`ehs_rt.runtime.plausibility`: :meth:`check_position`,
+:meth:`check_pressure`, ACTIVE only) latch their own faults (:data:`PLAUSIBILITY`). Who may
+clear what (docs/safety.md): an operator's reset (SIGUSR1, :meth:`request_reset`) any
+fault; an EStop RESET frame only :data:`BUS_RESETTABLE` (plus :data:`LIMITS` with ``[safety]
+bus_reset_clears_limits``), for every fault latched since the last accepted reset. The R
+pulse never goes out over a valve fault code outside :data:`RESETTABLE_VALVE_CODES`
+without an accepted reset (:attr:`valve_wait` says why), and the start-up pulse waits for
+the valve's first Valve_Status. The reject bucket is capped at ``e2e_budget + 1``:
+:meth:`waiting_for` says what a latch waits for and how long.
+
 Pure and O(1) per cycle: no I/O, no clock, no allocation. Times are cycle numbers in the
 time base of the plant the supervisor watches: the deadline index for a plant that moves
 with the wall clock, the count of cycles run for a lockstep plant (one period per SYNC,
