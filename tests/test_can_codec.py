@@ -339,7 +339,11 @@ def test_a_dbc_without_what_a_program_needs_is_refused_by_name(tmp_path) -> None
     with pytest.raises(DbcError, match="has no message LVDT_Position, which the controller "
                                        "needs; it has: EStop, SYNC, Pressure"):
         load_codecs(_write(tmp_path, no_lvdt), CODEC_NEEDS, "the controller")
-    renamed = src.replace("SG_ P_S ", "SG_ P_Supply ")
-    load_codecs(_write(tmp_path, renamed), CODEC_NEEDS, "the controller")  # it reads no P_S
-    with pytest.raises(DbcError, match="Pressure has no signal P_S, which the emulator needs"):
+    renamed = src.replace("SG_ CommandRejects ", "SG_ Rejects ")
+    load_codecs(_write(tmp_path, renamed), CODEC_NEEDS, "the controller")  # it reads none
+    with pytest.raises(DbcError, match="Valve_Status has no signal CommandRejects, which the "
+                                       "emulator needs"):
         load_codecs(_write(tmp_path, renamed), EMULATOR_NEEDS, "the emulator")
+    no_ps = src.replace("SG_ P_S ", "SG_ P_Supply ")  # the plausibility monitors read P_S
+    with pytest.raises(DbcError, match="Pressure has no signal P_S, which the controller needs"):
+        load_codecs(_write(tmp_path, no_ps), CODEC_NEEDS, "the controller")

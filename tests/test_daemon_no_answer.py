@@ -51,13 +51,15 @@ def test_only_the_silent_node_is_named(short_wait, capsys):
     assert "the valve node" in line and "LVDT node" not in line and "pressure node" not in line
 
 
-def test_a_run_that_gets_going_is_not_stopped(capsys):
+def test_a_run_that_gets_going_is_not_stopped(capsys, tmp_path):
     """A run whose nodes answer reaches READY and is never given up on."""
     ch = _channel("ok")
     bus = can.Bus(interface="virtual", channel=ch)
     nodes = ScriptedNodes(bus, load_codecs()).start()
+    cfg = tmp_path / "axis.toml"  # the scripted position stands still: no plausibility
+    cfg.write_text("[safety]\nplausibility = false\n")
     try:
-        rc = main(["run", "-i", "virtual", "-c", ch, "--duration", "0.5"])
+        rc = main(["run", "-i", "virtual", "-c", ch, "--duration", "0.5", "--config", str(cfg)])
     finally:
         nodes.stop()
         bus.shutdown()
