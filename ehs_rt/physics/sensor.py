@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, replace
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -87,7 +87,7 @@ class SensorParams:
                     f"[sensors] {lsb} = {getattr(self, lsb)!r} is larger than the range "
                     f"{rng} = {getattr(self, rng)!r}; valid: 0 to {getattr(self, rng)!r}")
 
-    def replace(self, **changes: Any) -> "SensorParams":
+    def replace(self, **changes: Any) -> Self:
         """A copy with some values changed (validated again)."""
         return replace(self, **changes)
 
