@@ -192,3 +192,35 @@ def test_a_burst_of_1000_rejects_recovers_within_2_s_of_the_cause_clearing():
     assert sv.state == State.ACTIVE, sv.waiting_for()
     assert (i - start) * T <= 2.0
     assert (i - start) * T <= seconds + 0.05  # as long as it said, and the reset path
+
+
+# ---- over the bus: the loop against scripted nodes whose valve latched ESTOP ----------
+@pytest.mark.slow
+def test_the_loop_keeps_a_valve_latched_in_estop_disabled_until_an_operators_reset():
+    """The valve node reports FAULT_DISABLED / ESTOP from power-on (an EStop heard only by
+    it): 300 cycles of start-up and INIT re-pulse time send DISABLED and no R pulse; an
+    EStop RESET frame is its own chain's and claims it too, here the operator's SIGUSR1
+    path (``request_reset``) does; then the pulse clears it and the loop goes ACTIVE."""
+    from ehs_rt.harness.responder import ScriptedRig
+
+    rig = ScriptedRig({"loop": {"time_scale": 3.0, "stats_interval_s": 0},
+                       "safety": {"ready_cycles": 5, "max_missing": 50,
+                                  "valve_status_timeout_s": 5.0}})
+    rig.nodes.valve_fault = int(ValveFaultCode.ESTOP)
+    marks: dict[str, int] = {}
+
+    def hook(loop, nodes):
+        if loop.cycles == 300:
+            marks["reset"] = len(nodes.commands)
+            nodes.valve_fault = 0  # the cause is gone, the valve's latch is not
+            loop.request_reset()
+        if loop.sv.state == State.ACTIVE:
+            loop.stop()
+
+    rig.run(max_cycles=1000, hook=hook)
+    rig.close()
+    words = [c[1] for c in rig.nodes.commands]
+    assert "reset" in marks and rig.loop.sv.state == State.ACTIVE
+    before = words[:marks["reset"]]
+    assert len(before) >= 290 and set(before) == {int(ControlWord.DISABLED)}
+    assert int(ControlWord.DISABLED_RESET) in words[marks["reset"]:]
