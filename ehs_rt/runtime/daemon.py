@@ -133,6 +133,7 @@ class Reporter(threading.Thread):
         self.lines = 0
         self._seen = {"faults": 0, "recoveries": 0, "risks": 0, "stalls": 0, "errors": 0}
         self._kept = ""
+        self._said: dict[str, str] = {}
         self._bucket_high = False
         self._next_warn = 0.0
 
@@ -205,6 +206,12 @@ class Reporter(threading.Thread):
             if self._kept and sv.safety.auto_reset and sv.state == State.FAULT:
                 self._say(logging.ERROR, f"FAULT stays latched: {self._kept}; reset: EStop RESET frame or "
                          f"SIGUSR1")
+        for attr in ("reset_refused", "valve_wait"):
+            text = getattr(sv, attr)
+            if text != self._said.get(attr, "") and text:
+                self._say(logging.WARNING,
+                          f"{'reset refused' if attr == 'reset_refused' else 'held'}: {text}")
+            self._said[attr] = text
 
     def _warning(self) -> str:
         """The first budget at risk since the last look ('' if none)."""
@@ -291,9 +298,10 @@ def summary(result: LoopResult, loop: ControlLoop, extra: Mapping[str, Any] | No
         "stalls": [st.as_dict() for st in loop.log.stalls.stalls()],
         "fault_events": [_fault_dict(ev, loop) for ev in loop.log.faults],
         "recoveries": [r.as_dict() for r in loop.log.recoveries],
-        "latched_because": (loop.sv.keep_latched or ("auto_reset is off"
-                            if not loop.sv.safety.auto_reset else "its cause has not cleared"))
+        "latched_because": loop.sv.waiting_for()
                            if result.state == State.FAULT else None,
+        "held_because": (loop.sv.waiting_for() or None)
+                        if result.state != State.FAULT else None,
         "stats": result.stats.as_dict(),
     }
     if extra:
@@ -417,7 +425,7 @@ def run_daemon(opts: DaemonOptions) -> int:
     from ehs_rt.runtime.loop import CODEC_NEEDS
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.settings import load_settings
-    from ehs_rt.runtime.unclean import RunMarker, last_run_unclean
+    from ehs_rt.runtime.unclean import RunMarker, last_run_latch, last_run_unclean
     from ehs_rt.timing.rt import apply_rt, rt_section
 
     if opts.duration is not None and not 0 < opts.duration < math.inf:
@@ -447,6 +455,7 @@ def run_daemon(opts: DaemonOptions) -> int:
     receive_ids = (codecs.ids(RECEIVE_MESSAGES) if iface.get("interface") == "socketcan"
                    else None)
     unclean = last_run_unclean(opts.record, opts.run_marker)
+    latched = last_run_latch(opts.run_marker)
     # the signal handlers stay until the summary is written: a second SIGINT/SIGTERM while
     # the recorder flushes or the summary is written does not kill the process
     with contextlib.ExitStack() as on_exit:
@@ -457,7 +466,7 @@ def run_daemon(opts: DaemonOptions) -> int:
                                                          "recording"))
             for old, new in recorder.kept:
                 log.info("ehs-rt run: kept the earlier %r as %r", str(old), str(new))
-        marker = RunMarker(opts.run_marker)
+        marker = RunMarker(opts.run_marker, latched)
         bus = opts.bus.open(receive_ids=receive_ids)
         dump_bus = candump = None
         try:
@@ -473,7 +482,12 @@ def run_daemon(opts: DaemonOptions) -> int:
                      f"(wall-clock cycle {settings.loop.wall_period_ns / 1e6:g} ms), reference "
                      f"{setup.reference_name}, {settings.loop.mode} mode; Ctrl-C or SIGTERM "
                      f"stops, SIGUSR1 resets a fault")
-            if unclean and settings.safety.start_disabled_after_crash:
+            if latched:
+                loop.sv.block_start(Fault.__members__.get(latched, Fault.NONE))
+                log.warning(f"ehs-rt run: the last run ended with {latched} latched: the valve "
+                            "stays DISABLED until an operator's reset (SIGUSR1; an EStop RESET "
+                            "frame only for a fault the bus may clear, docs/safety.md)")
+            elif unclean and settings.safety.start_disabled_after_crash:
                 loop.sv.block_start()
                 log.warning(f"ehs-rt run: the last run ended uncleanly ({unclean}): the valve "
                             "stays DISABLED until a reset (SIGUSR1 or an EStop RESET frame), "
@@ -506,14 +520,14 @@ def run_daemon(opts: DaemonOptions) -> int:
                                        "path": opts.candump, "frames": candump.frames,
                                        "complete": candump.complete,
                                        "error": candump.error},
-                                   "unclean_start": unclean})
+                                   "unclean_start": unclean, "latched_at_start": latched})
         print(summary_text(d), file=sys.stderr, flush=True)
         lost = [x.error for x in (recorder, candump) if x is not None and x.error]
         if not write_json("--json", opts.json, d, sys.stderr, "ehs-rt run"):
             lost.append(f"--json {opts.json!r}")
         for what in lost:
             log.error("ehs-rt run: incomplete output: %s", what)
-        marker.clear()  # a clean end: the next start is a normal one
+        _end_marker(marker, loop, result)
         if reporter.silent:
             where = " ".join(str(iface.get(k)) for k in ("interface", "channel") if iface.get(k))
             log.error(f"ehs-rt run: error: no answer on {where} in {give_up:g} s from "
@@ -521,6 +535,17 @@ def run_daemon(opts: DaemonOptions) -> int:
                       "and running?")
             return EXIT_NO_ANSWER
         return (1 if result.state == State.FAULT else 0) | (EXIT_OUTPUT_LOST if lost else 0)
+
+
+def _end_marker(marker: Any, loop: ControlLoop, result: LoopResult) -> None:
+    """A run ending with a fault latched keeps its marker with the fault in it, one still
+    holding its start keeps the marker as it was (either way the next start holds the
+    valve); only a run that ends free removes it."""
+    sv = loop.sv
+    if result.state == State.FAULT:
+        marker.latch(Fault(sv.fault).name, latch_text(sv))
+    elif not sv.start_blocked:
+        marker.clear()  # a clean end: the next start is a normal one
 
 
 def expected_frames(settings: DaemonSettings) -> dict[str, float | None]:
