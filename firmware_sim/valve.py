@@ -54,6 +54,11 @@ class ValveNode:
         self._timeout = float(cfg.watchdog_cycles if lockstep else cfg.watchdog_s)
         self._apply()
 
+    def set_watchdog(self, timeout: float) -> None:
+        """The command watchdog's limit: seconds in real time, SYNC cycles in lockstep (0:
+        off). The CANopen valve takes it from its RPDO's event timer (0x1400:5)."""
+        self._timeout = float(timeout)
+
     @property
     def state(self) -> DeviceState:
         """The CiA 408 device state."""
