@@ -3,8 +3,10 @@ valve as :class:`firmware_sim.emulator.Emulator`, served as a CiA 408 valve (nod
 CiA 406 position transducer (node 0x10) and a CiA 404 pressure node (node 0x11).
 
 Each device is a ``canopen.LocalNode`` built from the project's EDS (``ehs_rt/data/canopen``):
-the library serves SDO, the NMT slave, boot-up, heartbeat and EMCY on its own python-can
-bus (a ``canopen.Network``). What the library lacks is here, on the rig's PDO bus:
+the library serves SDO, the NMT slave, boot-up, heartbeat and EMCY through a
+``canopen.Network`` on the rig's bus, which the rig feeds from its own receive (no
+notifier thread: the rig is one node set with one thread, or none when a harness drives
+it frame by frame). What the library lacks is here:
 
 - TPDOs on SYNC, only in OPERATIONAL, from the mapping and transmission type the master
   wrote (0x1800 / 0x1A00): the position value 0x6004, the pressures 0x9130:n, the valve's
@@ -38,10 +40,9 @@ from typing import Any, Callable
 
 import can
 import canopen
-from canopen.objectdictionary import INTEGER8, INTEGER16, INTEGER32
 
 from ehs_rt.can import load_codecs
-from ehs_rt.can.canopen import STATUS_WORD, MappedObject, PdoLayout
+from ehs_rt.can.canopen import STATUS_WORD, PdoLayout, layout_of
 from ehs_rt.can.canopen import objects as co
 from ehs_rt.can.canopen.objects import EDS_FILES
 from ehs_rt.can.cia408 import ValveFaultCode
@@ -50,7 +51,6 @@ log = logging.getLogger("firmware_sim.canopen")
 
 NODE_IDS = {"lvdt": int(co.NodeRole.LVDT), "pressure": int(co.NodeRole.PRESSURE),
             "valve": int(co.NodeRole.VALVE)}
-_SIGNED = (INTEGER8, INTEGER16, INTEGER32)
 _COMM_FIRST, _COMM_LAST = 0x1000, 0x1FFF
 #: EMCY code of each valve fault (CiA 301 table 21)
 VALVE_EMCY = {ValveFaultCode.COMMAND_WATCHDOG: co.EMCY_RPDO_TIMEOUT,
@@ -147,16 +147,10 @@ class EmulatedDevice:
         if not self.has(comm):
             return None
         cob = self.raw(comm, 1)
-        entries = []
-        od = self.node.object_dictionary
-        for i in range(1, self.raw(mapping, 0) + 1):
-            m = self.raw(mapping, i)
-            index, sub, bits = m >> 16, (m >> 8) & 0xFF, m & 0xFF
-            obj = od[index]
-            var = obj if isinstance(obj, canopen.objectdictionary.ODVariable) else obj[sub]
-            entries.append(MappedObject(index, sub, bits, var.data_type in _SIGNED))
+        words = [self.raw(mapping, i) for i in range(1, self.raw(mapping, 0) + 1)]
+        entries = [(m >> 16, (m >> 8) & 0xFF, m & 0xFF) for m in words]
         return PdoConfig(cob & 0x7FF, not cob & co.PDO_COB_INVALID, self.raw(comm, 2),
-                         self.raw(comm, 5), PdoLayout(entries))
+                         self.raw(comm, 5), layout_of(self.node.object_dictionary, entries))
 
     def _compile(self) -> None:
         self.tpdo = self._pdo(co.OD_TPDO_COMM, co.OD_TPDO_MAP)
@@ -222,17 +216,15 @@ class _DbcSide:
 class CanopenRig:
     """The emulator's rig as three CANopen devices.
 
-    :param bus: the PDO bus (SYNC and the RPDO in, the TPDOs out).
-    :param network: a connected ``canopen.Network`` on its own bus object of the same
-        channel (SDO, NMT, heartbeat, EMCY).
+    :param bus: the rig's bus: SYNC, the RPDO, NMT and SDO requests in; TPDOs, SDO
+        responses, boot-ups, heartbeats and EMCYs out.
     :param make_emulator: builds the inner :class:`~firmware_sim.emulator.Emulator` on the
         bus it is given (mode, period, faults, plant as for the DBC profile).
     """
 
-    def __init__(self, bus: can.BusABC, network: canopen.Network,
-                 make_emulator: Callable[[Any], Any]) -> None:
+    def __init__(self, bus: can.BusABC, make_emulator: Callable[[Any], Any]) -> None:
         self.bus = bus
-        self.network = network
+        network = self.network = canopen.Network(bus)  # fed by handle(), no notifier
         self.emulator = make_emulator(_DbcSide(self))
         emu = self.emulator
         self.lockstep = emu.lockstep
@@ -294,15 +286,24 @@ class CanopenRig:
     def handle(self, msg: can.Message, now: float) -> None:
         """One frame from the bus at ``now`` [s]: SYNC, the valve's RPDO; then the timers."""
         fid = msg.arbitration_id
+        rpdo = self.valve_dev.rpdo
         if fid == co.SYNC_ID and not msg.is_remote_frame:
             self._on_sync(msg, now)
-        else:
-            rpdo = self.valve_dev.rpdo
-            if rpdo is not None and fid == rpdo.cob_id:
-                self._on_rpdo(msg, now)
+        elif rpdo is not None and fid == rpdo.cob_id:
+            self._on_rpdo(msg, now)
+        elif not msg.is_error_frame:
+            self.network.notify(fid, msg.data, msg.timestamp)  # NMT, SDO: the LocalNodes
         self.tick(now)
 
+    def serve_queued(self) -> None:
+        """Handle the service frames (NMT, SDO) queued on the rig's bus, for a harness that
+        hands the loop's frames to :meth:`handle` directly (they never reach the bus)."""
+        while (msg := self.bus.recv(0.0)) is not None:
+            self.handle(msg, time.monotonic())
+
     def _on_sync(self, msg: can.Message, now: float) -> None:
+        if self._thread is None:
+            self.serve_queued()
         for d in self.devices.values():
             d.accept_sync(msg.data)
         self.syncs += 1
@@ -437,10 +438,15 @@ class CanopenRig:
             log.exception("CANopen rig thread stopped by an error")
 
     def stop(self, timeout: float = 2.0) -> None:
+        """End the rig's thread (idempotent); the devices stay powered (heartbeats)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout)
             self._thread = None
+
+    def power_off(self) -> None:
+        """Stop the thread and the devices' heartbeats."""
+        self.stop()
         for d in self.devices.values():
             d.node.nmt.stop_heartbeat()
 

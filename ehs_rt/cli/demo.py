@@ -28,6 +28,7 @@ examples:
   ehs-rt demo --lockstep                       # lockstep emulator (one period per SYNC):
                                                # deterministic, whatever the machine's load
   ehs-rt demo --emulator-thread                # emulator in its own thread (shares the GIL)
+  ehs-rt demo --profile canopen --lockstep     # the rig as CANopen devices (docs/canopen.md)
   ehs-rt demo --config axis.toml --record demo.npz
 
 Ctrl-C (SIGINT) or SIGTERM ends the run early with the same table; SIGUSR1 resets a fault.
@@ -95,11 +96,11 @@ def _run(args: argparse.Namespace) -> int:
             synchronous=args.lockstep or not args.emulator_thread,
             time_scale=args.time_scale, record_path=args.record, dbc=args.dbc,
             progress=lambda line: print(line, file=sys.stderr, flush=True),
-            stop_on_signals=True,
+            stop_on_signals=True, profile=args.profile,
         ))
     d = res.summary
     print(f"ehs-rt demo: {d['controller']} on {d['reference']}, {d['duration_s']:g} s "
-          f"at {d['rate_hz']:g} Hz, emulator {d['emulator_mode']}")
+          f"at {d['rate_hz']:g} Hz, emulator {d['emulator_mode']}, profile {d['profile']}")
     print(summary_text(d))
     rec = d.get("recording")
     lost = bool(rec and not rec["complete"])

@@ -63,6 +63,10 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", metavar="FILE", help="write the run's figures as JSON")
     p.add_argument("--dbc", default=str(DEFAULT_DBC), metavar="FILE",
                    help="the CAN contract (default: the shipped dbc/ehs.dbc)")
+    p.add_argument("--profile", choices=("dbc", "canopen"), default=None,
+                   help="bus profile (overrides [bus] profile, default dbc): dbc = the "
+                        "DBC's E2E frames; canopen = CiA 301 / 408 / 406 / 404 devices, "
+                        "started up by SDO before the loop (docs/canopen.md)")
     add_rt_arguments(p)
 
 

@@ -216,6 +216,16 @@ class LoopbackOptions:
     #: :class:`ehs_rt.timing.clock.VirtualClock`); the synchronous emulator reads it too.
     #: None: the real clock
     clock: Any = None
+    #: bus profile, ``"dbc"`` or ``"canopen"`` (None: the file's ``[bus] profile``); with
+    #: canopen the emulator serves its rig as CANopen devices (firmware_sim.canopen_rig) and
+    #: the controller starts them up with the canopen library before the loop
+    profile: str | None = None
+
+
+def _close_rig(emu: Any, *buses: Any) -> None:
+    getattr(emu, "power_off", emu.stop)()
+    for b in buses:
+        b.shutdown()
 
 
 def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> LoopbackResult:
@@ -286,9 +296,32 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
     # polls would stop early); the loop ignores (and counts) ids it does not consume
     bus = can.Bus(interface="virtual", channel=channel)
     emu_bus = can.Bus(interface="virtual", channel=channel)
-    emu = Emulator(emu_bus, config=emu_cfg, plant_params=plant, disturbance=disturbance,
-                   mode=opts.mode, period=lp.period_s, faults=parsed, codecs=emu_codecs)
+    from ehs_rt.runtime.profile import open_profile, profile_name
+
+    profile = profile_name(settings, opts.profile)
+
+    def make_emulator(on_bus: Any) -> Any:
+        return Emulator(on_bus, config=emu_cfg, plant_params=plant, disturbance=disturbance,
+                        mode=opts.mode, period=lp.period_s, faults=parsed, codecs=emu_codecs)
+
+    if profile == "canopen":
+        from firmware_sim.canopen_rig import CanopenRig
+
+        emu = CanopenRig(emu_bus, make_emulator)  # the rig as CANopen devices
+        emu.boot()
+        emu.start()  # serves the start-up's SDO and NMT in its own thread
+    else:
+        emu = make_emulator(emu_bus)
     warm_up_emulator(Emulator, load_codecs(opts.dbc), lp.period_s)
+    try:
+        bus_profile = open_profile(profile, settings, codecs, lambda: can.Bus(
+            interface="virtual", channel=channel), base)
+    except BaseException:
+        _close_rig(emu, bus, emu_bus)
+        raise
+    if profile == "canopen" and opts.synchronous:
+        emu.stop()  # from here driven frame by frame in the loop's thread
+    codecs = bus_profile.codecs
     say = opts.progress or (lambda line: None)
     recorder = Recorder(opts.record_path, COLUMNS, capacity=min(max(n_cycles + 16, 1024), 1 << 20),
                         on_error=lambda m: say(f"warning: {m}; the loop goes on without "
@@ -300,7 +333,10 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
     if opts.clock is not None:
         now_s = lambda: opts.clock.monotonic_ns() * 1e-9  # noqa: E731
     loop_bus = SynchronousEmulatorBus(bus, emu, now_s) if opts.synchronous else bus
-    hook = None if opts.on_cycle is None else (lambda lp: opts.on_cycle(lp, emu))
+    from ehs_rt.runtime.profile import chain
+
+    hook = chain(bus_profile.on_cycle,
+                 None if opts.on_cycle is None else (lambda lp: opts.on_cycle(lp, emu)))
     loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder,
                       on_cycle=hook, controller=ctrl, clock=opts.clock)
     restore = install_signals(loop) if opts.stop_on_signals else None
@@ -323,10 +359,9 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
             restore()
         if reporter is not None:
             reporter.stop()
-        emu.stop()
         recorder.close()
-        bus.shutdown()
-        emu_bus.shutdown()
+        bus_profile.close()
+        _close_rig(emu, bus, emu_bus)
     data = recorder.data()  # from memory, the file, or what the part file kept
     trace = emu.trace_array()
     # the trace has one row per sensor sample: per SYNC, except with cyclic sensors
@@ -357,5 +392,6 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
         "frames_tx": int(emu.stats.frames_in), "frames_rx": int(emu.stats.frames_out),
         "emulator_rejects": int(emu.stats.rejected_total),
         "rt": list(applied),
+        "profile": profile,
     })
     return LoopbackResult(result, loop.stats, d, data, trace, loop, emu, setup)

@@ -36,11 +36,11 @@ from typing import Any, Callable, Mapping
 
 import can
 import canopen
-from canopen.objectdictionary import INTEGER8, INTEGER16, INTEGER32
 
-from ehs_rt.can.canopen import (MappedObject, PdoLayout, PositionPdo, PressurePdo, ProfileCodecs,
+from ehs_rt.can.canopen import (PdoLayout, layout_of, PositionPdo, PressurePdo, ProfileCodecs,
                                 SyncCodec, ValveCommandPdo, ValveStatusPdo)
 from ehs_rt.can.canopen import objects as co
+from ehs_rt.can.canopen.receive import receive_only
 from ehs_rt.config import ConfigError
 from ehs_rt.runtime.canopen_settings import CanopenSettings
 from ehs_rt.runtime.supervisor import Fault
@@ -52,7 +52,6 @@ _NAMES = {"valve": "the valve", "lvdt": "the position transducer",
           "pressure": "the pressure node"}
 _PROFILE = {"valve": co.PROFILE_VALVE, "lvdt": co.PROFILE_ENCODER,
             "pressure": co.PROFILE_MEASURING}
-_SIGNED = (INTEGER8, INTEGER16, INTEGER32)
 #: pressure channels: P_A, P_B (CiA 404 AI process values)
 PRESSURE_CHANNELS = ((co.OD_AI_PV_INT32, 1), (co.OD_AI_PV_INT32, 2))
 
@@ -339,13 +338,7 @@ class CanopenStartup:
                 raise StartupError(f"{self._who(role)}: {p.kind}1 reads back as "
                                    f"{back.describe()}{'' if m.enabled else ' (disabled)'}; "
                                    f"written: {p.describe()}")
-            od = node.object_dictionary
-            entries = []
-            for index, sub, bits in got:
-                obj = od[index]
-                var = obj if isinstance(obj, canopen.objectdictionary.ODVariable) else obj[sub]
-                entries.append(MappedObject(index, sub, bits, var.data_type in _SIGNED))
-            out[p.kind] = PdoLayout(entries)
+            out[p.kind] = layout_of(node.object_dictionary, got)
             log.info("%s: %s read back", self._who(role), p.describe())
         return out
 
@@ -415,6 +408,9 @@ def start_canopen(bus: can.BusABC, dbc_codecs: Mapping[str, Any], plan: StartupP
         net.disconnect()
         raise
     monitor = CanopenMonitor(su.nodes, su.hb, plan)
+    # from here the network only monitors: its EMCYs and heartbeats
+    ids = plan.node_ids.values()
+    receive_only(bus, [co.EMCY_BASE + n for n in ids] + [co.HEARTBEAT_BASE + n for n in ids])
     log.info("start-up done: handing over to the loop")
     return CanopenLink(codecs, net, monitor, found["identity"])
 
@@ -498,3 +494,16 @@ def _state_name(state: int | None) -> str:
     return {None: "no heartbeat", co.HB_BOOTUP: "boot-up", co.HB_STOPPED: "STOPPED",
             co.HB_OPERATIONAL: "OPERATIONAL", co.HB_PRE_OPERATIONAL: "PRE-OPERATIONAL"
             }.get(state, f"state {state}")
+
+
+def planned_codecs(plan: StartupPlan, dbc_codecs: Mapping[str, Any]) -> ProfileCodecs:
+    """The codecs :func:`compile_codecs` builds when every PDO reads back as planned and the
+    devices have the project's EDS (10 nm position step, 100 % = 16384)."""
+    layouts: dict[str, dict[str, PdoLayout]] = {}
+    for role in ROLES:
+        od = canopen.import_od(str(plan.eds[role]), plan.node_ids[role])
+        for p in plan.pdos[role]:
+            layouts.setdefault(role, {})[p.kind] = layout_of(od, p.entries)
+    step_nm = plan.settings.position_step_nm or 10.0
+    return compile_codecs(dbc_codecs, {"layouts": layouts, "step_m": step_nm * 1e-9,
+                                       "full_scale": co.SPOOL_FULL_SCALE}, plan)

@@ -45,6 +45,9 @@ class SyncSampling:
         self.window_ns = loop.settings.loop.window_ns
         self.recent = [-1] * LATE_SPAN  #: counters of the last SYNCs sent
         self._i = 0
+        #: the sensors' frames carry the SYNC's counter in byte 6 (the DBC profile; a
+        #: CANopen PDO has none: freshness is its arrival after SYNC(k) in the window)
+        self.counters = getattr(loop.c_pres, "has_counter", True)
 
     def before_sync(self, k: int) -> None:
         """Handle what was queued before SYNC(k): status, EStop, Setpoint, late answers."""
@@ -61,7 +64,8 @@ class SyncSampling:
         answer is counted; only an intact one: junk is a reject)."""
         loop = self.loop
         data = msg.data
-        if before_sync or (len(data) == 8 and data[6] != (k & 0xFF) and data[6] in self.recent):
+        if before_sync or (self.counters and len(data) == 8 and data[6] != (k & 0xFF)
+                           and data[6] in self.recent):
             if loop.validator.feed_late(msg):
                 loop.late_frames += 1
             return None

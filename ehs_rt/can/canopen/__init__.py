@@ -6,7 +6,9 @@ See docs/canopen.md.
 
 from ehs_rt.can.canopen.cia408 import STATUS_WORD, device_state
 from ehs_rt.can.canopen.pdo import (MappedObject, PdoLayout, PositionPdo, PressurePdo,
-                                    ProfileCodecs, SyncCodec, ValveCommandPdo, ValveStatusPdo)
+                                    ProfileCodecs, SyncCodec, ValveCommandPdo, ValveStatusPdo,
+                                    layout_of)
 
 __all__ = ["STATUS_WORD", "MappedObject", "PdoLayout", "PositionPdo", "PressurePdo",
-           "ProfileCodecs", "SyncCodec", "ValveCommandPdo", "ValveStatusPdo", "device_state"]
+           "ProfileCodecs", "SyncCodec", "ValveCommandPdo", "ValveStatusPdo", "device_state",
+           "layout_of"]

@@ -20,10 +20,12 @@ import math
 import struct
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import can
 
 from ehs_rt.can.canopen import cia408
+from ehs_rt.can.cia408 import DeviceState, ValveFaultCode
 from ehs_rt.can.canopen.objects import (OD_POSITION_VALUE, OD_SPOOL_ACTUAL, OD_SPOOL_SETPOINT,
                                         OD_VALVE_CONTROL_WORD, OD_VALVE_STATUS_WORD,
                                         SPOOL_FULL_SCALE, SYNC_COUNTER_MAX, SYNC_COUNTER_MIN,
@@ -113,11 +115,39 @@ class PdoLayout:
         return "PdoLayout(" + ", ".join(map(str, self.entries)) + ")"
 
 
+#: CiA 301 data types INTEGER8, INTEGER16, INTEGER32 (the signed ones a PDO maps here)
+SIGNED_TYPES = (0x2, 0x3, 0x4)
+
+
+def layout_of(od: Any, entries: Sequence[tuple[int, int, int]]) -> PdoLayout:
+    """A PDO's layout from its mapping entries (index, subindex, bits), each object's
+    signedness from the device's object dictionary ``od`` (a ``canopen``
+    ObjectDictionary: ``od[index]`` a variable with ``data_type``, or a record / array
+    whose ``[subindex]`` is one)."""
+    mapped = []
+    for index, sub, bits in entries:
+        obj = od[index]
+        var = obj if hasattr(obj, "data_type") else obj[sub]
+        mapped.append(MappedObject(index, sub, bits, var.data_type in SIGNED_TYPES))
+    return PdoLayout(mapped)
+
+
+@dataclass(frozen=True)
+class PdoSignal:
+    """A signal's name and value names (the DBC codec's ``signals[i]`` for tools)."""
+
+    name: str
+    choices: Mapping[int, str]
+
+
 class _FrameCodec:
     """The DBC codec's interface over a CANopen frame (see the module's docstring)."""
 
     name = ""
     signal_names: tuple[str, ...] = ()
+    choices: Mapping[str, Mapping[int, str]] = {}
+    #: no counter in the frame (the loop's sync sampling reads none)
+    has_counter = False
 
     def __init__(self, frame_id: int, length: int) -> None:
         self.frame_id = frame_id
@@ -125,6 +155,7 @@ class _FrameCodec:
         self.values: list[float | int] = [0.0] * len(self.signal_names)
         self.data = bytearray(length)
         self.msg = can.Message(arbitration_id=frame_id, is_extended_id=False, data=self.data)
+        self.signals = [PdoSignal(n, self.choices.get(n, {})) for n in self.signal_names]
         self.counter = -1        #: PDOs carry no counter
         self.seen_counter = -1
         self.saturated = 0
@@ -219,6 +250,8 @@ class ValveStatusPdo(_FrameCodec):
 
     name = "Valve_Status"
     signal_names = ("DeviceState", "SpoolActual", "FaultCode", "CommandRejects")
+    choices = {"DeviceState": {int(s): s.name for s in DeviceState},
+               "FaultCode": {int(c): c.name for c in ValveFaultCode}}
 
     def __init__(self, frame_id: int, layout: PdoLayout, full_scale: int = SPOOL_FULL_SCALE) -> None:
         super().__init__(frame_id, layout.length)
