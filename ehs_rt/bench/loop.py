@@ -15,10 +15,15 @@ Figures: ``cycle`` = wake-up to end of the cycle's work, ``compute`` = samples i
 command sent (supervisor + step + encode + send), ``s2c`` = SYNC sent to command sent,
 in us (median, p99, max).
 
+``--profile canopen``: the CANopen profile's codecs (SYNC per CiA 301, the PDOs of the
+project's devices as the start-up compiles them) instead of the DBC's; the answers are
+the two sensor TPDOs.
+
 examples:
   ehs-rt bench loop
   ehs-rt bench loop --cycles 20000 --json loop.json
   ehs-rt bench loop --controller pid
+  ehs-rt bench loop --profile canopen
 """
 
 from __future__ import annotations
@@ -37,10 +42,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", default="cfvftc-adc", metavar="NAME",
                         help="controller to step (default cfvftc-adc)")
     parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    parser.add_argument("--profile", choices=("dbc", "canopen"), default="dbc",
+                        help="bus profile whose codecs the loop runs (default dbc)")
 
 
-def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = None
-            ) -> dict[str, Any]:
+def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = None,
+            profile: str = "dbc") -> dict[str, Any]:
     """Run ``n_cycles`` ACTIVE cycles back to back and ``n_cycles`` after a wake; returns
     ``{"back_to_back": {...}, "after_wake": {...}}`` with median/p99/max per series.
 
@@ -56,14 +63,22 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = N
 
     if n_cycles < 100:
         raise ConfigError(f"--cycles {n_cycles} is invalid; valid: >= 100")
-    rig = ScriptedRig({"loop": {"stats_interval_s": 0},
-                       "safety": {"ready_cycles": 5, "require_valve_status": False,
-                                  "max_missing": 1000, "overrun_budget": 10**6}},
-                      controller=controller, start_nodes=False, clock=clock)
+    config = {"loop": {"stats_interval_s": 0},
+              "safety": {"ready_cycles": 5, "require_valve_status": False,
+                         "max_missing": 1000, "overrun_budget": 10**6}}
+    codecs = answers = None
+    if profile == "canopen":
+        from ehs_rt.runtime.profile import planned_codecs
+        from ehs_rt.runtime.settings import settings_from_dict
+
+        codecs = planned_codecs(settings_from_dict(config), load_codecs())
+        answers = _Answers(planned_codecs(settings_from_dict(config), load_codecs()))
+    rig = ScriptedRig(config, controller=controller, start_nodes=False, clock=clock,
+                      codecs=codecs)
     loop, node_bus = rig.loop, rig.node_bus
     monotonic_ns = loop.clock.monotonic_ns
-    loop.bus = _PrimedBus(loop.bus, _Answers(load_codecs()))
-    out: dict[str, Any] = {"controller": controller, "cycles": n_cycles}
+    loop.bus = _PrimedBus(loop.bus, answers or _Answers(load_codecs()))
+    out: dict[str, Any] = {"controller": controller, "cycles": n_cycles, "profile": profile}
     try:
         loop.warm_up()
         loop._rejects_seen = loop.validator.rejected_total
@@ -130,7 +145,8 @@ class _PrimedBus:
         self.bus.send(msg, timeout)
         if msg.arbitration_id == 0x080:
             put = self.bus.queue.put
-            for m in self.answers.by_counter[msg.data[0]]:
+            # a CiA 301 SYNC without a counter (DLC 0) is answered by the same TPDOs
+            for m in self.answers.by_counter[msg.data[0] if msg.data else 0]:
                 put(m)
 
     def recv(self, timeout: float | None = None) -> Any:
@@ -162,9 +178,9 @@ class _Answers:
 
 
 def run(args: argparse.Namespace) -> int:
-    res = measure(args.cycles, args.controller)
+    res = measure(args.cycles, args.controller, profile=args.profile)
     print(f"ehs-rt bench loop: {res['controller']}, {res['cycles']} ACTIVE cycles per mode "
-          f"on the virtual bus (answers queued at SYNC), us")
+          f"on the virtual bus (answers queued at SYNC), profile {res['profile']}, us")
     print(f"  {'':14s} {'series':10s} {'median':>8s} {'p99':>8s} {'max':>8s}")
     for mode in ("back_to_back", "after_wake"):
         for name in ("cycle_us", "compute_us", "s2c_us"):

@@ -196,12 +196,15 @@ class ScriptedRig:
     :param controller: any name of :func:`ehs_rt.control.make_controller`, or an object
         with the controller interface (e.g. a wrapper that injects a slow or NaN step).
     :param clock: the loop's :class:`ehs_rt.timing.clock.Clock` (None: the real one).
+    :param codecs: the loop's codecs (None: the DBC's; the loop bench passes the CANopen
+        profile's).
     """
 
     _n = 0
 
     def __init__(self, config: dict | None = None, controller: Any = "cfvftc-adc",
-                 start_nodes: bool = True, clock: Any = None, **node_kw: Any) -> None:
+                 start_nodes: bool = True, clock: Any = None, codecs: Any = None,
+                 **node_kw: Any) -> None:
         import os
 
         import can
@@ -217,7 +220,7 @@ class ScriptedRig:
         self.settings = settings_from_dict(config or {})
         self.setup = control_setup(self.settings, controller if isinstance(controller, str)
                                    else "cfvftc-adc")
-        self.codecs = load_codecs()
+        self.codecs = codecs if codecs is not None else load_codecs()
         self.bus = can.Bus(interface="virtual", channel=ch)
         self.node_bus = can.Bus(interface="virtual", channel=ch)
         self.nodes = ScriptedNodes(self.node_bus, load_codecs(), **node_kw)

@@ -10,6 +10,7 @@ the same for both.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -44,6 +45,9 @@ def require_canopen() -> None:
     except ImportError:
         raise ConfigError("the CANopen profile needs the canopen library: pip install "
                           "'ehs-rt[canopen]'") from None
+    # the library logs every SDO transfer at INFO; the start-up's own log (ehs_rt.canopen)
+    # names every step
+    logging.getLogger("canopen").setLevel(logging.WARNING)
 
 
 def make_plan(settings: DaemonSettings, base_dir: Path | None = None) -> Any:

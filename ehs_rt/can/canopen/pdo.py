@@ -345,6 +345,15 @@ class PressurePdo(_FrameCodec):
             v[2] = raw[self._i_s] * self.scale
         return _OK
 
+    def pack(self, counter: int = 0) -> bytearray:  # for tests and tools
+        v = self.values
+        raws = {self.layout.entries[self._i_a].key: round(v[0] / self.scale),
+                self.layout.entries[self._i_b].key: round(v[1] / self.scale)}
+        if self._i_s >= 0 and v[2] == v[2]:
+            raws[self.layout.entries[self._i_s].key] = round(v[2] / self.scale)
+        self.data[:] = self.layout.encode(raws)
+        return self.data
+
 
 class ProfileCodecs(Mapping[str, object]):
     """The loop's codecs under the CANopen profile: the PDO codecs above for SYNC, the
