@@ -1,0 +1,195 @@
+"""ehs-plant's CANopen rig held to a master built only from the canopen library (its
+RemoteNode, SDO client, NMT and PDO API, not the project's code): it boots, configures
+and reads the emulated valve and position transducer; the valve's RPDO event timer is its
+command watchdog (FAULT + EMCY 0x8250), a wrong-length SYNC is an EMCY 0x8240, 0x6042
+is honoured, PDOs flow only in OPERATIONAL."""
+
+from __future__ import annotations
+
+import time
+
+import can
+import canopen
+import pytest
+
+from canopen_rig_fixtures import channel, close, rig_on
+from firmware_sim.canopen_rig import eds_path
+
+VALVE, LVDT = 0x20, 0x10
+ACTIVE_WORD, DISABLED_WORD = 7, 1
+
+
+@pytest.fixture
+def bench():
+    ch = channel()
+    net = canopen.Network(can.Bus(interface="virtual", channel=ch))
+    net.connect()
+    valve = canopen.RemoteNode(VALVE, str(eds_path("valve")))
+    lvdt = canopen.RemoteNode(LVDT, str(eds_path("lvdt")))
+    net.add_node(valve)
+    net.add_node(lvdt)
+    rig = rig_on(ch)
+    yield net, valve, lvdt, rig
+    close(rig)
+    net.disconnect()
+
+
+def _boot(net, *nodes):
+    """NMT reset communication (all nodes), then every node's boot-up (heartbeat
+    callbacks: ``wait_for_bootup`` one node after the other would miss the second's)."""
+    booted = set()
+    for n in nodes:
+        n.nmt.add_heartbeat_callback(lambda state, i=n.id: state == 0 and booted.add(i))
+    net.nmt.send_command(0x82)
+    end = time.monotonic() + 2
+    while booted != {n.id for n in nodes} and time.monotonic() < end:
+        time.sleep(0.005)
+    assert booted == {n.id for n in nodes}
+
+
+def _configure_valve(valve, device_mode=1, event_timer_ms=10):
+    valve.sdo[0x6042].raw = device_mode
+    valve.rpdo.read()
+    valve.tpdo.read()
+    r = valve.rpdo[1]
+    r.clear()
+    r.add_variable(0x6040)
+    r.add_variable(0x6300, 1)
+    r.trans_type = 255
+    r.event_timer = event_timer_ms
+    r.enabled = True
+    r.save()
+    t = valve.tpdo[1]
+    t.clear()
+    t.add_variable(0x6041)
+    t.add_variable(0x6301, 1)
+    t.trans_type = 1
+    t.enabled = True
+    t.save()
+
+
+def _emcy_seen(node, code, timeout=1.0):
+    """An EMCY ``code`` in the library's EMCY log of ``node`` within ``timeout``."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if any(e.code == code for e in node.emcy.log):
+            return True
+        time.sleep(0.005)
+    return False
+
+
+def _cycle(net, valve, word, setpoint, n=1):
+    for _ in range(n):
+        net.sync.transmit()
+        r = valve.rpdo[1]
+        r["Control word"].raw = word
+        r["Spool position set-point.Set-point"].raw = setpoint
+        r.transmit()
+        time.sleep(0.002)
+
+
+def test_an_independent_master_boots_configures_and_reads_the_valve(bench):
+    net, valve, lvdt, rig = bench
+    _boot(net, valve, lvdt)
+    assert valve.sdo[0x1000].raw & 0xFFFF == 408
+    assert lvdt.sdo[0x1000].raw & 0xFFFF == 406
+    assert valve.sdo[0x1018][1].raw == rig.valve_dev.raw(0x1018, 1)
+    _configure_valve(valve)
+    valve.rpdo.read()
+    assert [(v.index, v.subindex) for v in valve.rpdo[1].map] == [(0x6040, 0), (0x6300, 1)]
+    assert valve.rpdo[1].event_timer == 10
+    valve.nmt.state = "OPERATIONAL"
+    time.sleep(0.02)
+    _cycle(net, valve, DISABLED_WORD, 0, 3)
+    _cycle(net, valve, ACTIVE_WORD, 8192, 30)  # 50 %
+    tpdo = valve.tpdo[1]
+    tpdo.wait_for_reception(1)
+    assert tpdo["Status word"].raw & 0x0F == 0b1111  # R M H D: DEVICE_MODE_ACTIVE
+    assert tpdo["Spool position actual value.Actual value"].raw > 4000  # moving to 8192
+    assert valve.sdo[0x6041].raw & 0x0F == 0b1111  # the same by SDO
+
+
+def test_the_position_transducer_sends_on_sync_only_in_operational(bench):
+    net, valve, lvdt, rig = bench
+    _boot(net, valve, lvdt)
+    lvdt.tpdo.read()
+    assert [(v.index, v.subindex) for v in lvdt.tpdo[1].map] == [(0x6004, 0)]
+    assert lvdt.sdo[0x6005][1].raw == 10  # nm per count
+    got = []
+    net.subscribe(0x190, lambda cid, data, ts: got.append(bytes(data)))
+    for _ in range(5):
+        net.sync.transmit()
+        time.sleep(0.002)
+    assert got == []  # PRE-OPERATIONAL: no PDO
+    lvdt.nmt.state = "OPERATIONAL"
+    time.sleep(0.02)
+    for _ in range(5):
+        net.sync.transmit()
+        time.sleep(0.002)
+    time.sleep(0.02)
+    assert len(got) == 5 and all(len(d) == 4 for d in got)
+    lvdt.nmt.state = "STOPPED"
+    time.sleep(0.02)
+    n = len(got)
+    for _ in range(3):
+        net.sync.transmit()
+        time.sleep(0.002)
+    assert len(got) == n  # an NMT stop ends them
+
+
+def test_the_rpdo_event_timer_is_the_command_watchdog(bench):
+    net, valve, lvdt, rig = bench
+    _boot(net, valve, lvdt)
+    _configure_valve(valve, event_timer_ms=10)
+    valve.nmt.state = "OPERATIONAL"
+    time.sleep(0.02)
+    valve.emcy.reset()
+    _cycle(net, valve, ACTIVE_WORD, 0, 5)
+    for _ in range(15):  # lockstep: 10 SYNCs without a command trip it
+        net.sync.transmit()
+        time.sleep(0.002)
+    assert _emcy_seen(valve, 0x8250)
+    valve.tpdo[1].wait_for_reception(1)
+    assert valve.tpdo[1]["Status word"].raw & 0x0F == 0b0001  # FAULT_DISABLED (R = 0)
+
+
+def test_a_sync_of_the_wrong_length_is_refused_with_an_emcy(bench):
+    net, valve, lvdt, rig = bench
+    _boot(net, valve, lvdt)
+    valve.emcy.reset()
+    net.send_message(0x080, b"\x01")  # 0x1019 = 0: DLC 0 only
+    assert _emcy_seen(valve, 0x8240)
+    valve.sdo[0x1019].raw = 5  # with a counter 1..5: DLC 1 only
+    valve.emcy.reset()
+    lvdt.emcy.reset()
+    valve.nmt.state = "OPERATIONAL"  # (0x1019 is taken at NMT start)
+    time.sleep(0.02)
+    net.send_message(0x080, b"\x01")  # a good one: the EMCY condition ends
+    time.sleep(0.01)
+    assert not _emcy_seen(valve, 0x8240, 0.05)
+    net.send_message(0x080, b"")
+    assert _emcy_seen(valve, 0x8240)
+    net.send_message(0x080, b"\x06")  # counter beyond 0x1019
+    time.sleep(0.01)
+    assert rig.valve_dev.sync_refused
+
+
+def test_device_mode_other_than_bus_ignores_the_bus_setpoint(bench):
+    net, valve, lvdt, rig = bench
+    _boot(net, valve, lvdt)
+    _configure_valve(valve, device_mode=0)
+    valve.nmt.state = "OPERATIONAL"
+    time.sleep(0.02)
+    _cycle(net, valve, DISABLED_WORD, 0, 2)
+    _cycle(net, valve, ACTIVE_WORD, 8192, 30)
+    assert rig.emulator.valve.state.name == "ACTIVE"
+    assert abs(rig.emulator.hydraulics.spool_pct) < 1e-6  # no set-point from the bus
+
+
+def test_nmt_reset_communication_restores_the_default_mapping(bench):
+    net, valve, lvdt, rig = bench
+    _boot(net, valve, lvdt)
+    _configure_valve(valve)
+    _boot(net, valve, lvdt)
+    valve.tpdo.read()
+    assert [(v.index, v.subindex) for v in valve.tpdo[1].map] == [(0x6041, 0)]  # the EDS's
