@@ -34,6 +34,9 @@ examples:
   ehs-plant -i socketcan -c vcan0 --fault pressure:burst=20@3 --fault lvdt:delay=600us
   ehs-plant -i socketcan -c vcan0 --fault lvdt:freeze@2+0.5 --fault valve:crc@1+0.05
   sudo ehs-plant -i socketcan -c vcan0 --rt-priority 70 --cpu 0 --stats
+  ehs-plant -i socketcan -c vcan0 --profile canopen    the rig as CANopen devices (CiA 408
+                                                       valve 0x20, CiA 406 position 0x10,
+                                                       CiA 404 pressure 0x11; docs/canopen.md)
 
 The status line (once a second): simulated time, plant position, valve state (fault),
 spool position, frames in/out, rejected frames, the emulator's work per SYNC
@@ -50,7 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="ehs-plant",
         description="Emulated rig on the CAN bus: LVDT node, pressure node, G761 valve-driver "
         "node (CiA 408 device state machine, command watchdog) and the paper's hydraulic "
-        "axis between them. Speaks only the frames of dbc/ehs.dbc.",
+        "axis between them. Speaks the frames of dbc/ehs.dbc, or (--profile canopen) "
+        "CANopen: NMT, SDO, heartbeat, EMCY and the PDOs of CiA 408 / 406 / 404 devices.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(p)
     p.add_argument("--config", metavar="TOML",
@@ -72,6 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", help="write the final statistics as JSON")
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.add_argument("--dbc", metavar="FILE", help="DBC file (default: the repo's dbc/ehs.dbc)")
+    p.add_argument("--profile", choices=("dbc", "canopen"), default=None,
+                   help="bus profile (overrides [bus] profile; default dbc)")
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     add_rt_arguments(p)  # applied before the emulator thread starts, which inherits them
     return p
@@ -109,7 +115,13 @@ def run(args: argparse.Namespace) -> int:
     codecs = load_codecs(args.dbc, CODEC_NEEDS, "ehs-plant")
     bitrate = effective_bitrate(args)
     report = check_bus_load(codecs, 1.0 / cfg.period_s, bitrate)
-    bus = bus_from_args(args, receive_ids=codecs.ids(RX_NAMES))
+    bus_table = load_toml(args.config).get("bus") or {}
+    profile = args.profile or (bus_table.get("profile", "dbc") if isinstance(bus_table, dict)
+                               else "dbc")
+    if profile not in ("dbc", "canopen"):
+        raise ConfigError(f"[bus] profile = {profile!r} is invalid; valid: one of 'dbc', 'canopen'")
+    # the CANopen rig takes NMT and SDO requests too: no receive filter
+    bus = bus_from_args(args, receive_ids=codecs.ids(RX_NAMES) if profile == "dbc" else None)
     stop = threading.Event()
 
     def on_signal(signum, frame):  # noqa: ARG001
@@ -122,10 +134,19 @@ def run(args: argparse.Namespace) -> int:
         emu = None
         section = None
         try:
-            emu = Emulator(bus, config=cfg, plant_params=plant, disturbance=dist, faults=faults,
-                           codecs=codecs)
+            def make_emulator(on_bus):
+                return Emulator(on_bus, config=cfg, plant_params=plant, disturbance=dist,
+                                faults=faults, codecs=codecs)
+
+            if profile == "canopen":
+                from firmware_sim.canopen_rig import CanopenRig
+
+                emu = CanopenRig(bus, make_emulator)
+            else:
+                emu = make_emulator(bus)
             load = getattr(report, "fraction", None)
-            print(f"ehs-plant: {cfg.mode} on {getattr(bus, 'channel_info', bus)}, period "
+            print(f"ehs-plant: {cfg.mode} on {getattr(bus, 'channel_info', bus)}, {profile} "
+                  f"profile, period "
                   f"{cfg.period_s * 1e3:g} ms"
                   + (f", bus load {100 * load:.1f} % at {bitrate / 1e6:g} Mbit/s" if load is not None else "")
                   + (f", faults: {', '.join(f.spec for f in faults)}" if faults else ""),
@@ -136,6 +157,8 @@ def run(args: argparse.Namespace) -> int:
             section = rt_section()
             section.__enter__()  # gc frozen and off while serving the bus
             emu.start()
+            if profile == "canopen":
+                emu.boot()  # power on: boot-ups, PRE-OPERATIONAL; the master starts them
             end = time.monotonic() + args.duration if args.duration else None
             next_line = time.monotonic() + 1.0
             while not stop.is_set():
@@ -152,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
                     next_line += 1.0
         finally:
             if emu is not None:
-                emu.stop()
+                getattr(emu, "power_off", emu.stop)()
             if section is not None:
                 section.__exit__(None, None, None)
             bus.shutdown()

@@ -354,6 +354,7 @@ def run_daemon(args: Any) -> int:
     from ehs_rt.outputs import EXIT_OUTPUT_LOST, check_output_file, write_json
     from ehs_rt.runtime.candump import CandumpWriter, check_log_path
     from ehs_rt.runtime.loop import CODEC_NEEDS
+    from ehs_rt.runtime.profile import open_profile, profile_name
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.settings import load_settings
     from ehs_rt.runtime.unclean import RunMarker, last_run_unclean
@@ -383,8 +384,9 @@ def run_daemon(args: Any) -> int:
     # filtered frame at the head of the queue ends a non-blocking recv(0) early, so the
     # loop (which ignores and counts foreign ids) gets everything
     iface = resolve_config(args.interface, args.channel, getattr(args, "bitrate", None))
+    profile = profile_name(settings, getattr(args, "profile", None))
     receive_ids = (codecs.ids(RECEIVE_MESSAGES) if iface.get("interface") == "socketcan"
-                   else None)
+                   else None)  # (the same ids under both profiles)
     unclean = last_run_unclean(args.record, args.run_marker)
     # the signal handlers stay until the summary is written: a second SIGINT/SIGTERM while
     # the recorder flushes or the summary is written does not kill the process
@@ -400,6 +402,7 @@ def run_daemon(args: Any) -> int:
         marker = RunMarker(args.run_marker)
         bus = bus_from_args(args, receive_ids=receive_ids)
         dump_bus = candump = None
+        bus_profile = None
         try:
             if args.candump:
                 dump_bus = bus_from_args(args, receive_ids=None)
@@ -408,11 +411,18 @@ def run_daemon(args: Any) -> int:
                 for old, new in candump.kept:
                     print(f"ehs-rt run: kept the earlier {str(old)!r} as {str(new)!r}",
                           file=sys.stderr)
+            # the profile's start-up (CANopen: NMT, SDO) on a bus object of its own; a
+            # start-up error ends the run here, before any valve command
+            bus_profile = open_profile(profile, settings, codecs,
+                                       lambda: bus_from_args(args, receive_ids=None), base)
+            codecs = bus_profile.codecs
             validator = FrameValidator(codecs, expected=expected_frames(settings))
-            loop = build_loop(bus, codecs, validator, settings, setup, sink=recorder)
+            loop = build_loop(bus, codecs, validator, settings, setup, sink=recorder,
+                              on_cycle=bus_profile.on_cycle)
             print(f"ehs-rt run: {setup.controller} at {settings.loop.rate_hz:g} Hz "
                   f"(wall-clock cycle {settings.loop.wall_period_ns / 1e6:g} ms), reference "
-                  f"{setup.reference_name}, {settings.loop.mode} mode; Ctrl-C or SIGTERM stops, "
+                  f"{setup.reference_name}, {settings.loop.mode} mode, {profile} profile; "
+                  f"Ctrl-C or SIGTERM stops, "
                   f"SIGUSR1 resets a fault", file=sys.stderr, flush=True)
             if unclean and settings.safety.start_disabled_after_crash:
                 loop.sv.block_start()
@@ -436,6 +446,8 @@ def run_daemon(args: Any) -> int:
                 candump.stop()  # writes what is queued (the shutdown commands), closes the log
             if dump_bus is not None:
                 dump_bus.shutdown()
+            if bus_profile is not None:
+                bus_profile.close()
             bus.shutdown()
             if recorder is not None:
                 recorder.close()
