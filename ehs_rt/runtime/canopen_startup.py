@@ -435,6 +435,10 @@ class CanopenMonitor:
         for role, node in nodes.items():
             node.emcy.add_callback(self._on_emcy(role))
 
+    def name(self, role: str) -> str:
+        """The node of ``role`` as the log names it (e.g. "the valve (node 0x20)")."""
+        return self._names[role]
+
     def _on_emcy(self, role: str) -> Callable[[Any], None]:
         def cb(err: Any) -> None:
             if err.code & 0xFF00 == 0:
