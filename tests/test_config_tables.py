@@ -29,10 +29,12 @@ def _pyproject_tables() -> dict[str, str]:
 def test_the_registered_tables_are_the_packages_own():
     from ehs_rt.axis.config import AXIS_TABLES
     from ehs_rt.commission import COMMISSION_TABLES
+    from ehs_rt.runtime.canopen_settings import PROFILE_TABLES
     from ehs_rt.runtime.settings import DAEMON_TABLES
     from firmware_sim.config import TABLES as EMULATOR_TABLES
 
-    own = set(DAEMON_TABLES) | set(AXIS_TABLES) | set(EMULATOR_TABLES) | set(COMMISSION_TABLES)
+    own = (set(DAEMON_TABLES) | set(AXIS_TABLES) | set(EMULATOR_TABLES) | set(COMMISSION_TABLES)
+           | set(PROFILE_TABLES))
     assert set(_pyproject_tables()) == own
 
 
@@ -68,6 +70,7 @@ def test_missing_metadata_says_how_to_install(monkeypatch):
 
 
 def test_every_program_refuses_an_unregistered_table():
-    with pytest.raises(ConfigError, match=r"unknown table \[plnat\]; valid tables: "
+    with pytest.raises(ConfigError, match=r"unknown table \[plnat\]; valid tables: \[bus\], "
+                                          r"\[canopen\], "
                                           r"\[controller\], \[disturbance\]"):
         config_mod.check_known_tables({"plant": {}, "plnat": {}}, "axis.toml")
