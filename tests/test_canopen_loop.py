@@ -84,7 +84,7 @@ def test_an_nmt_stop_of_the_position_transducer_is_a_sensor_timeout():
 
     res = _run(0.5, hook)
     assert res.result.state == State.FAULT and res.result.last_fault == 1  # SENSOR_TIMEOUT
-    fault = res.loop.faults[0]
+    fault = res.loop.log.faults[0]
     # no PDO from the next SYNC on: max_missing (3) predicted cycles, then the fault
     assert at["k"] < fault.cycle <= at["k"] + 3 + 2
 

@@ -58,7 +58,6 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = N
     from ehs_rt.can import load_codecs
     from ehs_rt.config import ConfigError
     from ehs_rt.harness.responder import ScriptedRig
-    from ehs_rt.runtime.stats import LoopStats
     from ehs_rt.runtime.supervisor import State
 
     if n_cycles < 100:
@@ -66,22 +65,23 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = N
     config = {"loop": {"stats_interval_s": 0},
               "safety": {"ready_cycles": 5, "require_valve_status": False,
                          "max_missing": 1000, "overrun_budget": 10**6}}
-    codecs = answers = None
+    codecs = answers = peers = None
     if profile == "canopen":
+        from ehs_rt.runtime.peers.canopen import canopen_profile
         from ehs_rt.runtime.profile import planned_codecs
         from ehs_rt.runtime.settings import settings_from_dict
 
         codecs = planned_codecs(settings_from_dict(config), load_codecs())
         answers = _Answers(planned_codecs(settings_from_dict(config), load_codecs()))
+        peers = canopen_profile
     rig = ScriptedRig(config, controller=controller, start_nodes=False, clock=clock,
-                      codecs=codecs)
+                      codecs=codecs, peers=peers)
     loop, node_bus = rig.loop, rig.node_bus
     monotonic_ns = loop.clock.monotonic_ns
-    loop.bus = _PrimedBus(loop.bus, answers or _Answers(load_codecs()))
+    loop.port.bus = _PrimedBus(loop.port.bus, answers or _Answers(load_codecs()))
     out: dict[str, Any] = {"controller": controller, "cycles": n_cycles, "profile": profile}
     try:
-        loop.warm_up()
-        loop._rejects_seen = loop.validator.rejected_total
+        loop.configure()
         k = 0
 
         def one(k: int, deadline: int) -> None:
@@ -97,8 +97,8 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = N
             raise RuntimeError(f"loop did not reach ACTIVE ({loop.sv.state.name})")
         rows: dict[str, tuple[int, int]] = {}
         for mode, spacing_ns in (("back_to_back", 0), ("after_wake", 1_000_000)):
-            loop.stats = LoopStats(1e-3)
-            late_before = loop.late_frames
+            loop.restart_stats()
+            late_before = loop.sampling.late_frames
             first_row = loop.cycles
             t = monotonic_ns()
             for _ in range(n_cycles):
@@ -116,7 +116,7 @@ def measure(n_cycles: int = 5000, controller: str = "cfvftc-adc", clock: Any = N
                 p50, p99 = h.percentiles((50.0, 99.0))
                 res[name] = {"median": p50, "p99": p99, "max": h.max}
             res["overruns"] = st.overruns
-            res["late_frames"] = int(loop.late_frames - late_before)
+            res["late_frames"] = int(loop.sampling.late_frames - late_before)
             rows[mode] = (first_row, loop.cycles)
             out[mode] = res
         out["state"] = loop.sv.state.name

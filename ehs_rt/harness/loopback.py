@@ -338,7 +338,8 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
     hook = chain(bus_profile.on_cycle,
                  None if opts.on_cycle is None else (lambda lp: opts.on_cycle(lp, emu)))
     loop = build_loop(loop_bus, codecs, validator, settings, setup, sink=recorder,
-                      on_cycle=hook, controller=ctrl, clock=opts.clock)
+                      controller=ctrl, clock=opts.clock, profile=bus_profile.peers)
+    loop.on_cycle = hook
     restore = install_signals(loop) if opts.stop_on_signals else None
     reporter = None
     if opts.progress is not None:

@@ -17,6 +17,8 @@ from typing import Any, Callable, Mapping
 
 from ehs_rt.config import ConfigError
 from ehs_rt.runtime.canopen_settings import bus_settings, canopen_settings
+from ehs_rt.runtime.peers import dbc_profile
+from ehs_rt.runtime.peers.canopen import canopen_profile
 from ehs_rt.runtime.settings import DaemonSettings, valve_watchdog_s
 
 Hook = Callable[[Any], None]
@@ -24,10 +26,12 @@ Hook = Callable[[Any], None]
 
 @dataclass
 class BusProfile:
-    """What a profile gives the loop: its codecs, an after-cycle hook, a close."""
+    """What a profile gives the loop: its codecs, its peers (the ``profile`` argument of
+    :class:`~ehs_rt.runtime.loop.ControlLoop`), an after-cycle hook, a close."""
 
     name: str
     codecs: Mapping[str, Any]
+    peers: Any = dbc_profile
     on_cycle: Hook | None = None
     close: Callable[[], None] = lambda: None
     details: dict[str, Any] = field(default_factory=dict)
@@ -74,7 +78,7 @@ def open_profile(name: str, settings: DaemonSettings, dbc_codecs: Mapping[str, A
 
     plan = make_plan(settings, base_dir)
     link = start_canopen(open_bus(), dbc_codecs, plan)
-    return BusProfile("canopen", link.codecs, link.monitor.on_cycle, link.close,
+    return BusProfile("canopen", link.codecs, canopen_profile, link.monitor.on_cycle, link.close,
                       {"identity": link.identity, "monitor": link.monitor})
 
 
