@@ -46,6 +46,7 @@ from ehs_rt.can.canopen import STATUS_WORD, PdoLayout, layout_of
 from ehs_rt.can.canopen import objects as co
 from ehs_rt.can.canopen.objects import EDS_FILES
 from ehs_rt.can.cia408 import ValveFaultCode
+from firmware_sim.frames import TxFrame
 
 log = logging.getLogger("firmware_sim.canopen")
 
@@ -196,7 +197,8 @@ class _TxPdo:
     def __init__(self, cfg: PdoConfig) -> None:
         self.cfg = cfg
         self.data = bytearray(cfg.layout.length)
-        self.msg = can.Message(arbitration_id=cfg.cob_id, is_extended_id=False, data=self.data)
+        # (a TxFrame: python-can's virtual bus deep-copies it cheaply for each receiver)
+        self.msg = TxFrame(arbitration_id=cfg.cob_id, is_extended_id=False, data=self.data)
         self.keys = [e.key for e in cfg.layout.entries]
 
 

@@ -47,25 +47,24 @@ def _boot(net, *nodes):
     assert booted == {n.id for n in nodes}
 
 
+def _map(pdo, objects, trans_type, event_timer=None):
+    """Map ``objects`` ((index, subindex) pairs) into ``pdo`` and save it by SDO."""
+    pdo.clear()
+    for index, sub in objects:
+        pdo.add_variable(index, sub)
+    pdo.trans_type = trans_type
+    if event_timer is not None:
+        pdo.event_timer = event_timer
+    pdo.enabled = True
+    pdo.save()
+
+
 def _configure_valve(valve, device_mode=1, event_timer_ms=10):
     valve.sdo[0x6042].raw = device_mode
     valve.rpdo.read()
     valve.tpdo.read()
-    r = valve.rpdo[1]
-    r.clear()
-    r.add_variable(0x6040)
-    r.add_variable(0x6300, 1)
-    r.trans_type = 255
-    r.event_timer = event_timer_ms
-    r.enabled = True
-    r.save()
-    t = valve.tpdo[1]
-    t.clear()
-    t.add_variable(0x6041)
-    t.add_variable(0x6301, 1)
-    t.trans_type = 1
-    t.enabled = True
-    t.save()
+    _map(valve.rpdo[1], ((0x6040, 0), (0x6300, 1)), 255, event_timer_ms)
+    _map(valve.tpdo[1], ((0x6041, 0), (0x6301, 1)), 1)
 
 
 def _emcy_seen(node, code, timeout=1.0):

@@ -93,10 +93,11 @@ def table_order() -> tuple[str, ...]:
     the commissioning commands' (the order of the example file)."""
     from ehs_rt.axis.config import AXIS_TABLES
     from ehs_rt.commission import COMMISSION_TABLES
+    from ehs_rt.runtime.canopen_settings import PROFILE_TABLES
     from ehs_rt.runtime.settings import DAEMON_TABLES
     from firmware_sim.config import TABLES as EMULATOR_TABLES
 
-    return tuple(dict.fromkeys(DAEMON_TABLES + AXIS_TABLES + EMULATOR_TABLES
+    return tuple(dict.fromkeys(DAEMON_TABLES + PROFILE_TABLES + AXIS_TABLES + EMULATOR_TABLES
                                + COMMISSION_TABLES))
 
 
@@ -106,6 +107,7 @@ def discover() -> dict[str, list[type]]:
     from ehs_rt.commission.experiment import identify_settings
     from ehs_rt.commission.uncertainty import tune_settings
     from ehs_rt.reference import KINDS, make_reference
+    from ehs_rt.runtime.canopen_settings import bus_settings, canopen_settings
     from ehs_rt.runtime.settings import settings_from_dict
     from firmware_sim.config import load_emulator_config, load_plant_config
 
@@ -118,6 +120,8 @@ def discover() -> dict[str, list[type]]:
     doc: dict[str, Any] = {name: {} for name in order if name != TRAJECTORY}
     with _recording() as seen:
         settings_from_dict(doc, "generator")
+        bus_settings(doc)
+        canopen_settings(doc)
         axis_config(doc)
         axis_config({"model": {"spool_model": "second_order"}})  # [model]'s valve keys
         load_emulator_config(doc)

@@ -220,29 +220,31 @@ class CanopenStartup:
         obj = node.sdo[index]
         return obj if isinstance(obj, canopen.sdo.base.Variable) else obj[sub]
 
-    def read(self, role: str, index: int, sub: int = 0) -> int:
+    def _transfer(self, role: str, index: int, sub: int, value: int | None, what: str) -> int:
+        """One SDO upload (``value`` None) or download, an abort or a timeout named."""
+        obj = f"0x{index:04X}:{sub:02X}"
+        doing = f"reading {obj}" if value is None else f"writing {obj} = {value} ({what})"
         try:
-            value = int(self._var(role, index, sub).raw)
+            var = self._var(role, index, sub)
+            if value is None:
+                return int(var.raw)
+            var.raw = value
+            return value
         except canopen.SdoAbortedError as exc:
-            raise StartupError(f"{self._who(role)} refused reading 0x{index:04X}:{sub:02X}: "
-                               f"SDO abort {_abort(exc)}") from None
+            raise StartupError(f"{self._who(role)} refused {doing}: SDO abort "
+                               f"{_abort(exc)}") from None
         except canopen.SdoCommunicationError as exc:
-            raise StartupError(f"{self._who(role)} did not answer reading "
-                               f"0x{index:04X}:{sub:02X} ({exc})") from None
+            raise StartupError(f"{self._who(role)} did not answer {doing}: {exc}") from None
+
+    def read(self, role: str, index: int, sub: int = 0) -> int:
+        value = self._transfer(role, index, sub, None, "")
         log.debug("%s: read 0x%04X:%02X = 0x%X", self._who(role), index, sub, value)
         return value
 
     def write(self, role: str, index: int, sub: int, value: int, what: str) -> None:
         log.info("%s: write 0x%04X:%02X = %d (0x%X) %s", self._who(role), index, sub, value,
                  value & 0xFFFFFFFF, what)
-        try:
-            self._var(role, index, sub).raw = value
-        except canopen.SdoAbortedError as exc:
-            raise StartupError(f"{self._who(role)} refused writing 0x{index:04X}:{sub:02X} = "
-                               f"{value} ({what}): SDO abort {_abort(exc)}") from None
-        except canopen.SdoCommunicationError as exc:
-            raise StartupError(f"{self._who(role)} did not answer writing "
-                               f"0x{index:04X}:{sub:02X} ({what}: {exc})") from None
+        self._transfer(role, index, sub, value, what)
 
     # ---- the steps ---------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
