@@ -19,6 +19,8 @@ it frame by frame). What the library lacks is here:
 - a SYNC whose length is not the one 0x1019 implies (DLC 0 without a counter, DLC 1 with
   a counter 1..N), or a counter outside 1..N: the SYNC is refused and the node sends EMCY
   0x8240 (once, until a good SYNC); an RPDO of the wrong length: EMCY 0x8210;
+- the valve's heartbeat consumer (0x1016:1): no heartbeat of that node for that long,
+  once the first has come -> FAULT_DISABLED and EMCY 0x8130;
 - NMT reset (communication / node): the communication objects back to the EDS defaults,
   a boot-up, PRE-OPERATIONAL.
 
@@ -252,6 +254,7 @@ class CanopenRig:
         self._hold_pct = 0.0
         self._valve_faulted = False
         self._last_sw = -1
+        self._hb_id, self._hb_limit, self._hb_seen = -1, 0.0, math.nan
         self._next_event = math.inf
         self.syncs = 0
         self.rpdos = 0
@@ -283,6 +286,11 @@ class CanopenRig:
         self._spool_ref = dev.raw(co.OD_SPOOL_REFERENCE, 1) or co.SPOOL_FULL_SCALE
         self._hold_pct = dev.raw(co.OD_SPOOL_HOLD_SETPOINT, 1) * 100.0 / self._spool_ref
         self._last_sw = -1
+        consumer = dev.raw(co.OD_CONSUMER_HEARTBEAT, 1) if dev.has(co.OD_CONSUMER_HEARTBEAT) else 0
+        node, ms = (consumer >> 16) & 0x7F, consumer & 0xFFFF
+        self._hb_id = co.HEARTBEAT_BASE + node if node and ms else -1
+        self._hb_limit = ms * 1e-3
+        self._hb_seen = math.nan  # CiA 301: the watch starts with the first heartbeat
 
     # ---- frames in -----------------------------------------------------------------------
     def handle(self, msg: can.Message, now: float) -> None:
@@ -293,6 +301,8 @@ class CanopenRig:
             self._on_sync(msg, now)
         elif rpdo is not None and fid == rpdo.cob_id:
             self._on_rpdo(msg, now)
+        elif fid == self._hb_id:
+            self._hb_seen = now  # the master's heartbeat (0x1016:1)
         elif not msg.is_error_frame:
             self.network.notify(fid, msg.data, msg.timestamp)  # NMT, SDO: the LocalNodes
         self.tick(now)
@@ -395,6 +405,12 @@ class CanopenRig:
         emu = self.emulator
         emu.tick(now)
         v = self.valve_dev
+        if now - self._hb_seen > self._hb_limit and v.operational and not emu.valve.dsm.faulted:
+            # the master's heartbeat is lost: the valve goes to its fail-safe state
+            emu.valve.fault(ValveFaultCode.COMMAND_WATCHDOG)
+            v.emcy(co.EMCY_HEARTBEAT, _REG_GENERIC | _REG_COMMUNICATION)
+            self._hb_seen = math.nan
+            self._valve_faulted = True  # (its EMCY is the heartbeat's, sent)
         faulted = emu.valve.dsm.faulted
         if faulted and not self._valve_faulted:
             v.emcy(VALVE_EMCY.get(emu.valve.fault_code, co.EMCY_GENERIC))

@@ -134,3 +134,11 @@ def test_a_controller_stall_past_the_rpdo_timeout_faults_the_valve_with_an_emcy(
     assert res.result.state == State.FAULT and res.result.last_fault == 5
     events = res.summary["canopen_events"]
     assert any("EMCY 0x8250 (RPDO timeout)" in e for e in events), events
+
+
+def test_with_a_sync_counter_the_devices_take_dlc_1_and_the_loop_closes():
+    res = _run(0.5, config={"canopen": {"sync_counter": 7}, "safety": {"auto_reset": False}})
+    assert res.result.state == State.ACTIVE and res.result.fault_count == 0
+    assert res.loop.peers.sync.sync.length == 1
+    assert all(d.raw(0x1019) == 7 for d in res.emulator.devices.values())
+    assert not any(d.emcy_codes for d in res.emulator.devices.values())

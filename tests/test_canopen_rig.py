@@ -192,3 +192,23 @@ def test_nmt_reset_communication_restores_the_default_mapping(bench):
     _boot(net, valve, lvdt)
     valve.tpdo.read()
     assert [(v.index, v.subindex) for v in valve.tpdo[1].map] == [(0x6041, 0)]  # the EDS's
+
+
+def test_the_valve_watches_the_masters_heartbeat(bench):
+    net, valve, lvdt, rig = bench
+    _boot(net, valve, lvdt)
+    _configure_valve(valve)
+    valve.sdo[0x1016][1].raw = (1 << 16) | 50  # node 1, 50 ms
+    valve.nmt.state = "OPERATIONAL"
+    time.sleep(0.02)
+    _cycle(net, valve, ACTIVE_WORD, 0, 3)
+    for _ in range(5):  # the master's heartbeat every 20 ms: healthy
+        net.send_message(0x701, b"\x05")
+        _cycle(net, valve, ACTIVE_WORD, 0, 1)
+        time.sleep(0.018)
+    assert rig.emulator.valve.state.name == "ACTIVE"
+    for _ in range(40):  # commands go on, the heartbeat stops
+        _cycle(net, valve, ACTIVE_WORD, 0, 1)
+    assert _emcy_seen(valve, 0x8130)
+    assert rig.emulator.valve.state.name == "FAULT_DISABLED"
+    assert 0x8250 not in rig.valve_dev.emcy_codes  # one EMCY, the heartbeat's

@@ -62,7 +62,7 @@ def test_the_start_up_configures_every_device_and_compiles_the_codecs(rig_channe
             assert rig.devices[role].operational
         v = rig.valve_dev
         assert v.raw(0x6042) == 1 and v.raw(0x1400, 5) == 10 and v.raw(0x1800, 2) == 10
-        assert v.raw(0x1017) == 100 and v.raw(0x1016, 1) == (1 << 16) | 300
+        assert v.raw(0x1017) == 100 and v.raw(0x1016, 1) == (1 << 16) | 0
         assert rig.devices["lvdt"].raw(0x1800, 2) == 1
         assert link.identity["valve"]["device_type"] & 0xFFFF == 408
         assert not PDO_IDS & set(_sent_ids(spy))  # the start-up sends no PDO

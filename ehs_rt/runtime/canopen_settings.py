@@ -54,8 +54,10 @@ class CanopenSettings:
                               doc="the nodes' producer heartbeat time 0x1017 (0: none, not checked)")
     heartbeat_factor: float = param(3.0, "", ge=1.5, le=20,
                                     doc="a node silent for this many heartbeat times is a fault")
-    consumer_ms: int = param(300, "ms", ge=0, le=65535,
-                             doc="the nodes' consumer time 0x1016:1 of the controller's heartbeat")
+    consumer_ms: int = param(0, "ms", ge=0, le=65535,
+                             doc="the nodes' consumer time 0x1016:1 of the controller's "
+                                 "heartbeat (0: not watched; the valve's RPDO timeout "
+                                 "watches the controller every cycle)")
     boot_timeout_s: float = param(2.0, "s", gt=0, le=60,
                                   doc="wait this long for every boot-up after NMT reset communication")
     state_timeout_s: float = param(1.0, "s", gt=0, le=60,
