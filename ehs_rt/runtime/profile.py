@@ -30,7 +30,8 @@ class BusProfile:
     :class:`~ehs_rt.runtime.loop.ControlLoop`), an after-cycle hook, a close."""
 
     name: str
-    codecs: Mapping[str, Any]
+    #: the DBC's ``Codecs``, or the CANopen profile's ``ProfileCodecs`` (the same interface)
+    codecs: Any
     peers: Any = dbc_profile
     on_cycle: Hook | None = None
     close: Callable[[], None] = lambda: None

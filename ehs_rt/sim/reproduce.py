@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ehs_rt.axis.config import AxisConfig, axis_config
 from ehs_rt.control import ControllerGains, paper_gains
+from ehs_rt.physics.sensor import PAPER_SENSOR
 from ehs_rt.sim.run import SimResult, simulate
 
 NAMES = ("cfvftc-adc", "cftc", "cfvftc-dc")  # the paper's table order
@@ -26,8 +27,9 @@ LATENCIES_MS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
 
 
 def paper_axis() -> AxisConfig:
-    """The default axis with the paper's static valve (true and nominal)."""
-    return axis_config({"valve": {"spool_model": "ideal"}})
+    """The default axis with the paper's static valve (true and nominal) and its sensor
+    (the noise signal of section 4 alone, not quantised)."""
+    return axis_config({"valve": {"spool_model": "ideal"}, "sensors": dict(PAPER_SENSOR)})
 
 
 def latency_table(gains: ControllerGains, cases=(1, 2), latencies_ms=LATENCIES_MS,
@@ -96,7 +98,8 @@ def reproduce(out_dir: str | Path, progress: Callable[[str], None] = print,
     result: dict = {"tables": {}, "latency": {}}
     for case, table in ((1, 2), (2, 3)):
         lines += [f"## Case {case} (paper Table {table})", "",
-                  "| controller | Mea ours | Med ours | RMS ours | RMS shipped | Mea paper | Med paper | RMS paper | RMS ours / paper |",
+                  "| controller | Mea ours | Med ours | RMS ours | RMS shipped | Mea paper "
+                  "| Med paper | RMS paper | RMS ours / paper |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for name in NAMES:
             m, ms = runs[case, name].metrics, shipped[case, name].metrics
@@ -117,7 +120,9 @@ def reproduce(out_dir: str | Path, progress: Callable[[str], None] = print,
                   "Latency D: the command of the samples at t_k acts from t_k + D. "
                   "Entries: RMS e1 [m] / RMS of the per-sample change of u [V] "
                   "(a limit cycle shows as volts).", "",
-                  "| latency [ms] | " + " | ".join(f"{lab} case {c}" for lab in ("shipped", "paper") for c in (1, 2)) + " |",
+                  "| latency [ms] | "
+                  + " | ".join(f"{lab} case {c}" for lab in ("shipped", "paper") for c in (1, 2))
+                  + " |",
                   "|---|" + "---|" * 4]
         for j, d in enumerate(LATENCIES_MS):
             cells = []

@@ -257,9 +257,8 @@ class ValveStatusPdo(_FrameCodec):
         super().__init__(frame_id, layout.length)
         self.layout = layout
         self._st = layout.struct
-        self._i_sw = layout.position.get((OD_VALVE_STATUS_WORD, 0))
-        if self._i_sw is None:
-            layout.field(OD_VALVE_STATUS_WORD, 0)  # raises, naming the mapping
+        layout.field(OD_VALVE_STATUS_WORD, 0)  # raises, naming the mapping, if not mapped
+        self._i_sw = layout.position[(OD_VALVE_STATUS_WORD, 0)]
         self._i_act = layout.position.get((OD_SPOOL_ACTUAL, 1), -1)
         self._pct_per_count = 100.0 / full_scale
         self.values = [0, math.nan, 0, 0]
@@ -355,21 +354,21 @@ class PressurePdo(_FrameCodec):
         return self.data
 
 
-class ProfileCodecs(Mapping[str, object]):
+class ProfileCodecs(Mapping[str, Any]):
     """The loop's codecs under the CANopen profile: the PDO codecs above for SYNC, the
     sensors and the valve, the DBC's own for the controller's frames (Controller_Status =
     its TPDO1 0x181, Controller_Estimates = TPDO2 0x281, the heartbeat 0x701) and the
     supervisor's (EStop, Setpoint)."""
 
-    def __init__(self, dbc_codecs: Mapping[str, object], pdo_codecs: Sequence[_FrameCodec]) -> None:
-        self._by_name: dict[str, object] = dict(dbc_codecs)
+    def __init__(self, dbc_codecs: Mapping[str, Any], pdo_codecs: Sequence[_FrameCodec]) -> None:
+        self._by_name: dict[str, Any] = dict(dbc_codecs)
         for c in pdo_codecs:
             self._by_name[c.name] = c
-        self.by_id = {getattr(c, "frame_id"): c for c in self._by_name.values()}
+        self.by_id = {c.frame_id: c for c in self._by_name.values()}
         self.path = getattr(dbc_codecs, "path", None)
         self.db = getattr(dbc_codecs, "db", None)
 
-    def __getitem__(self, name: str) -> object:
+    def __getitem__(self, name: str) -> Any:
         try:
             return self._by_name[name]
         except KeyError:
@@ -383,4 +382,4 @@ class ProfileCodecs(Mapping[str, object]):
         return len(self._by_name)
 
     def ids(self, names: Sequence[str]) -> list[int]:
-        return [getattr(self[n], "frame_id") for n in names]
+        return [self[n].frame_id for n in names]

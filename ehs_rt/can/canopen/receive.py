@@ -15,7 +15,7 @@ import can
 _WAKE = can.Message(arbitration_id=0x7FF, is_extended_id=False, data=b"")
 
 
-class _IdQueue(queue.Queue):  # type: ignore[type-arg]
+class _IdQueue(queue.Queue[Any]):
     """A virtual bus's receive queue that keeps only frames of the given ids."""
 
     def __init__(self, ids: Iterable[int]) -> None:
