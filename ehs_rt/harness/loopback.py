@@ -399,9 +399,9 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
         n = len(data["k"])
         m = min(n, trace.shape[0])
         data["x1"] = x1
-        for name, col in (("x2", 2), ("x3_true", 3)):
-            data[name] = np.full(n, np.nan)
-            data[name][:m] = trace[:m, col]
+        for column, col in (("x2", 2), ("x3_true", 3)):  # (not `name`: the controller's)
+            data[column] = np.full(n, np.nan)
+            data[column][:m] = trace[:m, col]
         if opts.record_path is not None and recorder.saved_path == Path(opts.record_path):
             _add_true_state(Path(opts.record_path), data)
     d = summary(result, loop, {"recording": recorder.summary()})
