@@ -120,3 +120,37 @@ def test_the_axis_file_is_checked():
     with pytest.raises(ConfigError, match="valve_eds = 'nope.dcf': no such file"):
         make_plan(canopen_settings({"canopen": {"valve_eds": "nope.dcf"}}), status_every=10,
                   watchdog_s=0.01, hold_pct=0.0)
+
+
+def test_ehs_rt_run_on_a_bus_where_no_node_answers_exits_2_naming_them(capsys):
+    from ehs_rt.cli import main
+
+    ch = channel()
+    spy = can.Bus(interface="virtual", channel=ch)
+    try:
+        rc = main(["run", "-i", "virtual", "-c", ch, "--profile", "canopen", "--duration", "1"])
+        ids = set(_sent_ids(spy))
+    finally:
+        spy.shutdown()
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert ("no boot-up within 2 s after NMT reset communication from the valve (node 0x20), "
+            "the position transducer (node 0x10), the pressure node (node 0x11)") in err
+    assert ids == {0x000}  # the NMT reset, and nothing after it (no SYNC, no command)
+
+
+def test_a_vendor_eds_without_an_object_the_profile_writes_is_named(rig_channel, tmp_path):
+    from ehs_rt.can.canopen.objects import project_eds
+
+    text = project_eds("valve").read_text()
+    start = text.index("[6042]")
+    eds = tmp_path / "vendor.eds"  # the valve's description without 0x6042
+    eds.write_text(text[:start] + text[text.index("\n[", start + 1) + 1:]
+                   .replace("0x6042\n", "0x6041\n"))
+    ch, rig, spy = rig_channel
+    plan = make_plan(canopen_settings({"canopen": {"valve_eds": "vendor.eds"}}), status_every=10,
+                     watchdog_s=0.01, hold_pct=0.0, base_dir=tmp_path)
+    with pytest.raises(StartupError, match=r"the valve \(node 0x20\): its EDS \(vendor.eds\) has no "
+                                           r"object 0x6042"):
+        _start(ch, plan)
+    assert not PDO_IDS & set(_sent_ids(spy))

@@ -268,7 +268,7 @@ class CanopenStartup:
             raise StartupError(
                 "no boot-up within %g s after NMT reset communication from %s; check the "
                 "node's power, node id, bit rate and termination (the others answered: %s)"
-                % (timeout, " and ".join(self._who(r) for r in missing),
+                % (timeout, ", ".join(self._who(r) for r in missing),
                    ", ".join(self._who(r) for r in ROLES if r in hb.booted) or "none"))
         for role in ROLES:
             log.info("%s: boot-up", self._who(role))
