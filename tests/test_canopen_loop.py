@@ -23,18 +23,39 @@ CANOPEN_DIR = os.path.dirname(canopen.__file__) + os.sep
 FIRMWARE_DIR = str(Path(__file__).resolve().parent.parent / "firmware_sim") + os.sep
 
 
+def _safe_from_the_fault_on(res):
+    """The first cycle recorded in FAULT already commands HOLD ([safety] safe_state), and so
+    does every later one."""
+    import numpy as np
+
+    fault = np.flatnonzero(res.data["state"] == int(State.FAULT))
+    assert fault.size, "no FAULT cycle recorded"
+    words = res.data["control_word"][fault[0]:]
+    return bool(np.all(words == 3))
+
+
+#: a heartbeat watch that a loaded machine's thread scheduling cannot trip (1 s), except
+#: in the test of the watch itself
+RELAXED = {"safety": {"auto_reset": False}, "canopen": {"heartbeat_factor": 10}}
+
+
 def _run(duration, hook=None, **kw):
     opts = dict(mode="lockstep", synchronous=True, profile="canopen", on_cycle=hook,
-                config={"safety": {"auto_reset": False}})
+                config=RELAXED)
     opts.update(kw)
     return run_loopback(duration, LoopbackOptions(**opts))
 
 
+def _why(res):
+    return (res.result.state, [(f.cycle, f.fault) for f in res.loop.log.faults],
+            res.summary.get("canopen_events"))
+
+
 def test_the_canopen_profile_tracks_as_the_dbc_profile():
     dbc = run_loopback(2.0, LoopbackOptions(mode="lockstep", synchronous=True, profile="dbc"))
-    co = run_loopback(2.0, LoopbackOptions(mode="lockstep", synchronous=True, profile="canopen"))
+    co = _run(2.0)
     assert co.summary["profile"] == "canopen" and dbc.summary["profile"] == "dbc"
-    assert co.result.state == State.ACTIVE and co.result.fault_count == 0
+    assert co.result.state == State.ACTIVE and co.result.fault_count == 0, _why(co)
     # the same plant and quantisation (10 nm, 0.5 kPa from the emulator's sensors): e1
     # within 1 % of the DBC run's
     assert co.summary["rms"] == pytest.approx(dbc.summary["rms"], rel=0.01)
@@ -69,7 +90,7 @@ def test_no_canopen_library_call_is_on_the_loops_path():
         res = _run(0.5, hook)
     finally:
         sys.setprofile(None)
-    assert tracing["on"] and res.result.state == State.ACTIVE
+    assert tracing["on"] and res.result.state == State.ACTIVE, _why(res)
     assert offenders == []
 
 
@@ -83,10 +104,11 @@ def test_an_nmt_stop_of_the_position_transducer_is_a_sensor_timeout():
                        time.monotonic())
 
     res = _run(0.5, hook)
-    assert res.result.state == State.FAULT and res.result.last_fault == 1  # SENSOR_TIMEOUT
+    assert res.result.state == State.FAULT and res.result.last_fault == 1, _why(res)  # SENSOR_TIMEOUT
     fault = res.loop.log.faults[0]
     # no PDO from the next SYNC on: max_missing (3) predicted cycles, then the fault
-    assert at["k"] < fault.cycle <= at["k"] + 3 + 2
+    assert at["k"] < fault.cycle <= at["k"] + 3 + 2, _why(res)
+    assert _safe_from_the_fault_on(res), _why(res)
 
 
 def test_an_emcy_from_the_valve_is_a_valve_fault_named_by_its_code():
@@ -98,6 +120,7 @@ def test_an_emcy_from_the_valve_is_a_valve_fault_named_by_its_code():
     assert res.result.state == State.FAULT and res.result.last_fault == 5  # VALVE_FAULT
     events = res.summary["canopen_events"]
     assert any("EMCY 0x5000 (device hardware)" in e for e in events), events
+    assert _safe_from_the_fault_on(res)
 
 
 def test_a_wrong_length_sync_makes_the_devices_send_emcy_and_faults_the_loop():
@@ -117,10 +140,11 @@ def test_a_lost_heartbeat_is_a_fault():
         if loop.cycles == 200:
             emu.valve_dev.node.nmt.stop_heartbeat()
 
-    res = _run(1.0, hook)
-    assert res.result.state == State.FAULT and res.result.last_fault == 5
+    res = _run(1.0, hook, config={"safety": {"auto_reset": False}})  # the watch at 0.3 s
+    assert res.result.state == State.FAULT and res.result.last_fault == 5, _why(res)
     events = res.summary["canopen_events"]
     assert any("the valve (node 0x20): no heartbeat" in e for e in events), events
+    assert _safe_from_the_fault_on(res)
 
 
 @pytest.mark.timing
@@ -137,8 +161,8 @@ def test_a_controller_stall_past_the_rpdo_timeout_faults_the_valve_with_an_emcy(
 
 
 def test_with_a_sync_counter_the_devices_take_dlc_1_and_the_loop_closes():
-    res = _run(0.5, config={"canopen": {"sync_counter": 7}, "safety": {"auto_reset": False}})
-    assert res.result.state == State.ACTIVE and res.result.fault_count == 0
+    res = _run(0.5, config={**RELAXED, "canopen": {"sync_counter": 7, "heartbeat_factor": 10}})
+    assert res.result.state == State.ACTIVE and res.result.fault_count == 0, _why(res)
     assert res.loop.peers.sync.sync.length == 1
     assert all(d.raw(0x1019) == 7 for d in res.emulator.devices.values())
     assert not any(d.emcy_codes for d in res.emulator.devices.values())
