@@ -60,6 +60,8 @@ class CanopenSettings:
                                  "watches the controller every cycle)")
     boot_timeout_s: float = param(2.0, "s", gt=0, le=60,
                                   doc="wait this long for every boot-up after NMT reset communication")
+    sdo_timeout_s: float = param(0.5, "s", gt=0, le=60,
+                                 doc="wait this long for each SDO response (then one retry)")
     state_timeout_s: float = param(1.0, "s", gt=0, le=60,
                                    doc="wait this long for every node's OPERATIONAL heartbeat")
     position_step_nm: float = param(0.0, "nm", ge=0,

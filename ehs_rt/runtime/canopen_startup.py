@@ -204,6 +204,7 @@ class CanopenStartup:
         self.nodes: dict[str, canopen.RemoteNode] = {}
         for role in ROLES:
             node = canopen.RemoteNode(plan.node_ids[role], str(plan.eds[role]))
+            node.sdo.RESPONSE_TIMEOUT = plan.settings.sdo_timeout_s
             network.add_node(node)
             node.nmt.add_heartbeat_callback(self.hb.callback(role))
             self.nodes[role] = node

@@ -12,11 +12,13 @@ import signal
 
 import pytest
 from test_two_process import IDEAL_VALVE, RUN_TIMEOUT, START_TIMEOUT, TIME_SCALE, _frames, _log
+from test_two_process import nodes, run_dir  # noqa: F401 (the two-process tests' fixtures)
 
 pytestmark = pytest.mark.vcan
 
 #: the guest is slow: generous start-up waits (the cycle's own timing is the time scale's)
-CANOPEN = "[canopen]\nboot_timeout_s = 60\nstate_timeout_s = 60\nheartbeat_factor = 20\n"
+CANOPEN = ("[canopen]\nboot_timeout_s = 60\nstate_timeout_s = 60\nheartbeat_factor = 20\n"
+           "sdo_timeout_s = 5\n")
 
 
 def _plant(nodes, vcan0, out):
@@ -60,7 +62,8 @@ def test_the_canopen_profile_closes_the_loop_over_vcan0(vcan0, nodes, run_dir):
 def test_a_node_nobody_has_stops_the_start_up_before_any_pdo(vcan0, nodes, run_dir):
     plant = _plant(nodes, vcan0, run_dir)
     config = run_dir / "axis.toml"
-    config.write_text(IDEAL_VALVE + "[canopen]\nboot_timeout_s = 5\nlvdt_node = 0x12\n")
+    config.write_text(IDEAL_VALVE + "[canopen]\nboot_timeout_s = 5\nsdo_timeout_s = 5\n"
+                      "lvdt_node = 0x12\n")
     daemon = nodes("ehs-rt", ["ehs-rt", "run", "-i", "socketcan", "-c", vcan0, "--profile",
                               "canopen", "--config", str(config), "--duration", "0.8",
                               "--candump", str(run_dir / "run.log")], run_dir)
