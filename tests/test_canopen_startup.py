@@ -18,9 +18,9 @@ from ehs_rt.runtime.canopen_startup import StartupError, make_plan, planned_code
 PDO_IDS = {0x080, 0x220, 0x190, 0x191, 0x1A0}
 
 
-def _plan(**canopen):
+def _plan(hold_pct=0.0, **canopen):
     return make_plan(canopen_settings({"canopen": {"boot_timeout_s": 0.5, **canopen}}),
-                     status_every=10, watchdog_s=0.01, hold_pct=0.0)
+                     status_every=10, watchdog_s=0.01, hold_pct=hold_pct)
 
 
 @pytest.fixture
@@ -62,6 +62,7 @@ def test_the_start_up_configures_every_device_and_compiles_the_codecs(rig_channe
             assert rig.devices[role].operational
         v = rig.valve_dev
         assert v.raw(0x6042) == 1 and v.raw(0x1400, 5) == 10 and v.raw(0x1800, 2) == 10
+        assert v.raw(0x1400, 2) == 255 and v.raw(0x1400, 1) == 0x220 and v.raw(0x1800, 1) == 0x1A0
         assert v.raw(0x1017) == 100 and v.raw(0x1016, 1) == (1 << 16) | 0
         assert rig.devices["lvdt"].raw(0x1800, 2) == 1
         assert link.identity["valve"]["device_type"] & 0xFFFF == 408
@@ -154,3 +155,16 @@ def test_a_vendor_eds_without_an_object_the_profile_writes_is_named(rig_channel,
                                            r"object 0x6042"):
         _start(ch, plan)
     assert not PDO_IDS & set(_sent_ids(spy))
+
+
+def test_the_hold_set_point_and_the_status_rate_come_from_the_axis_file(rig_channel):
+    ch, rig, spy = rig_channel
+    plan = make_plan(canopen_settings({}), status_every=5, watchdog_s=0.02, hold_pct=-5.0)
+    link = _start(ch, plan)
+    try:
+        v = rig.valve_dev
+        assert v.raw(0x6314, 1) == -819          # -5 % of 16384
+        assert v.raw(0x1800, 2) == 5             # the status TPDO every 5th SYNC
+        assert v.raw(0x1400, 5) == 20            # the command watchdog [ms]
+    finally:
+        link.close()
