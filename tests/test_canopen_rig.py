@@ -212,3 +212,41 @@ def test_the_valve_watches_the_masters_heartbeat(bench):
     assert _emcy_seen(valve, 0x8130)
     assert rig.emulator.valve.state.name == "FAULT_DISABLED"
     assert 0x8250 not in rig.valve_dev.emcy_codes  # one EMCY, the heartbeat's
+
+
+def test_ehs_plant_profile_canopen_serves_the_devices(capsys):
+    """``ehs-plant --profile canopen`` (its main, in this thread) answers a master in
+    another: boot-ups after an NMT reset, identity by SDO, then a clean exit."""
+    import threading
+
+    from firmware_sim.cli import main
+
+    ch = channel()
+    found = {}
+
+    def master():
+        net = canopen.Network(can.Bus(interface="virtual", channel=ch))
+        net.connect()
+        try:
+            valve = canopen.RemoteNode(VALVE, str(eds_path("valve")))
+            lvdt = canopen.RemoteNode(LVDT, str(eds_path("lvdt")))
+            net.add_node(valve)
+            net.add_node(lvdt)
+            end = time.monotonic() + 20
+            while time.monotonic() < end and "valve" not in found:
+                try:
+                    _boot(net, valve, lvdt)
+                    found["valve"] = valve.sdo[0x1000].raw
+                    found["lvdt"] = lvdt.sdo[0x1000].raw
+                except (AssertionError, canopen.SdoCommunicationError):
+                    time.sleep(0.2)  # the plant is still starting
+        finally:
+            net.disconnect()
+
+    t = threading.Thread(target=master, daemon=True)
+    t.start()
+    rc = main(["-i", "virtual", "-c", ch, "--profile", "canopen", "--mode", "lockstep",
+               "--duration", "4", "--quiet"])
+    t.join(20)
+    assert rc == 0
+    assert found == {"valve": 0x198, "lvdt": 0x80196}
