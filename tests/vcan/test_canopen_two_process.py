@@ -11,8 +11,12 @@ import json
 import signal
 
 import pytest
+import test_two_process as two_process
 from test_two_process import IDEAL_VALVE, RUN_TIMEOUT, START_TIMEOUT, TIME_SCALE, _frames, _log
-from test_two_process import nodes, run_dir  # noqa: F401 (the two-process tests' fixtures)
+
+# the two-process tests' fixtures (processes with their output in files, a run directory)
+nodes = two_process.nodes
+run_dir = two_process.run_dir
 
 pytestmark = pytest.mark.vcan
 
