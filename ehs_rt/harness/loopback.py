@@ -422,7 +422,5 @@ def run_loopback(duration_s: float, options: LoopbackOptions | None = None) -> L
         "rt": list(applied),
         "profile": profile,
     })
-    monitor = bus_profile.details.get("monitor")
-    if monitor is not None:
-        d["canopen_events"] = [f"{monitor.name(role)}: {cause}" for role, cause in monitor.events]
+    d.update(bus_profile.summary())
     return LoopbackResult(result, loop.stats, d, data, trace, loop, emu, setup)

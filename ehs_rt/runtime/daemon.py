@@ -518,7 +518,9 @@ def run_daemon(opts: DaemonOptions) -> int:
                                        "path": opts.candump, "frames": candump.frames,
                                        "complete": candump.complete,
                                        "error": candump.error},
-                                   "unclean_start": unclean})
+                                   "unclean_start": unclean,
+                                   "profile": profile,
+                                   **bus_profile.summary()})
         print(summary_text(d), file=sys.stderr, flush=True)
         lost = [x.error for x in (recorder, candump) if x is not None and x.error]
         if not write_json("--json", opts.json, d, sys.stderr, "ehs-rt run"):

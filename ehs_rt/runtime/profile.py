@@ -37,6 +37,15 @@ class BusProfile:
     close: Callable[[], None] = lambda: None
     details: dict[str, Any] = field(default_factory=dict)
 
+    def summary(self) -> dict[str, Any]:
+        """The run's figures of the profile: the CANopen monitor's events, each "node:
+        cause" (an EMCY with its code's meaning, a lost heartbeat, a wrong NMT state)."""
+        monitor = self.details.get("monitor")
+        if monitor is None:
+            return {}
+        return {"canopen_events": [f"{monitor.name(role)}: {cause}"
+                                   for role, cause in monitor.events]}
+
 
 def profile_name(settings: DaemonSettings, override: str | None = None) -> str:
     """``[bus] profile`` of the file, or the command line's ``--profile``."""
