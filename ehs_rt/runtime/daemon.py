@@ -423,6 +423,7 @@ def run_daemon(opts: DaemonOptions) -> int:
     from ehs_rt.outputs import EXIT_OUTPUT_LOST, check_output_file, write_json
     from ehs_rt.runtime.candump import CandumpWriter, check_log_path
     from ehs_rt.runtime.loop import CODEC_NEEDS
+    from ehs_rt.runtime.profile import open_profile, profile_name
     from ehs_rt.runtime.recorder import Recorder
     from ehs_rt.runtime.settings import load_settings
     from ehs_rt.runtime.unclean import RunMarker, last_run_latch, last_run_unclean
@@ -452,8 +453,9 @@ def run_daemon(opts: DaemonOptions) -> int:
     # filtered frame at the head of the queue ends a non-blocking recv(0) early, so the
     # loop (which ignores and counts foreign ids) gets everything
     iface = opts.bus.resolved()
+    profile = profile_name(settings, opts.profile)
     receive_ids = (codecs.ids(RECEIVE_MESSAGES) if iface.get("interface") == "socketcan"
-                   else None)
+                   else None)  # (the same ids under both profiles)
     unclean = last_run_unclean(opts.record, opts.run_marker)
     latched = last_run_latch(opts.run_marker)
     # the signal handlers stay until the summary is written: a second SIGINT/SIGTERM while
@@ -469,6 +471,7 @@ def run_daemon(opts: DaemonOptions) -> int:
         marker = RunMarker(opts.run_marker, latched)
         bus = opts.bus.open(receive_ids=receive_ids)
         dump_bus = candump = None
+        bus_profile = None
         try:
             if opts.candump:
                 dump_bus = opts.bus.open(receive_ids=None)
@@ -476,12 +479,19 @@ def run_daemon(opts: DaemonOptions) -> int:
                                         on_error=lambda m: _warn(f"{m}; the loop goes on"))
                 for old, new in candump.kept:
                     log.info("ehs-rt run: kept the earlier %r as %r", str(old), str(new))
+            # the profile's start-up (CANopen: NMT, SDO) on a bus object of its own; a
+            # start-up error ends the run here, before any valve command
+            bus_profile = open_profile(profile, settings, codecs,
+                                       lambda: opts.bus.open(receive_ids=None), base)
+            codecs = bus_profile.codecs
             validator = FrameValidator(codecs, expected=expected_frames(settings))
-            loop = build_loop(bus, codecs, validator, settings, setup, sink=recorder)
+            loop = build_loop(bus, codecs, validator, settings, setup, sink=recorder,
+                              profile=bus_profile.peers)
+            loop.on_cycle = bus_profile.on_cycle
             log.info(f"ehs-rt run: {setup.controller} at {settings.loop.rate_hz:g} Hz "
                      f"(wall-clock cycle {settings.loop.wall_period_ns / 1e6:g} ms), reference "
-                     f"{setup.reference_name}, {settings.loop.mode} mode; Ctrl-C or SIGTERM "
-                     f"stops, SIGUSR1 resets a fault")
+                     f"{setup.reference_name}, {settings.loop.mode} mode, {profile} profile; "
+                     f"Ctrl-C or SIGTERM stops, SIGUSR1 resets a fault")
             if latched:
                 loop.sv.block_start(Fault.__members__.get(latched, Fault.NONE))
                 log.warning(f"ehs-rt run: the last run ended with {latched} latched: the valve "
@@ -511,6 +521,8 @@ def run_daemon(opts: DaemonOptions) -> int:
                 candump.stop()  # writes what is queued (the shutdown commands), closes the log
             if dump_bus is not None:
                 dump_bus.shutdown()
+            if bus_profile is not None:
+                bus_profile.close()
             bus.shutdown()
             if recorder is not None:
                 recorder.close()
@@ -520,7 +532,9 @@ def run_daemon(opts: DaemonOptions) -> int:
                                        "path": opts.candump, "frames": candump.frames,
                                        "complete": candump.complete,
                                        "error": candump.error},
-                                   "unclean_start": unclean, "latched_at_start": latched})
+                                   "unclean_start": unclean, "latched_at_start": latched,
+                                   "profile": profile,
+                                   **bus_profile.summary()})
         print(summary_text(d), file=sys.stderr, flush=True)
         lost = [x.error for x in (recorder, candump) if x is not None and x.error]
         if not write_json("--json", opts.json, d, sys.stderr, "ehs-rt run"):

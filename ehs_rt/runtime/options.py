@@ -36,3 +36,4 @@ class DaemonOptions(BusRunOptions):
     record: str | None = None
     candump: str | None = None
     run_marker: str | None = None
+    profile: str | None = None      #: the bus profile; None: the file's [bus] profile
