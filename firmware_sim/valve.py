@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 
 from firmware_sim.config import ValveConfig
-from firmware_sim.dsm import FAILSAFE_STATES, HOLD_STATES, DeviceState, FaultCode, ValveDSM
+from firmware_sim.dsm import HOLD_STATES, DeviceState, FaultCode, ValveDSM
 from firmware_sim.faults import NodeFaults
 from firmware_sim.hydraulics import Hydraulics
 
@@ -53,6 +53,11 @@ class ValveNode:
         self._dev_since = math.nan
         self._timeout = float(cfg.watchdog_cycles if lockstep else cfg.watchdog_s)
         self._apply()
+
+    def set_watchdog(self, timeout: float) -> None:
+        """The command watchdog's limit: seconds in real time, SYNC cycles in lockstep (0:
+        off). The CANopen valve takes it from its RPDO's event timer (0x1400:5)."""
+        self._timeout = float(timeout)
 
     @property
     def state(self) -> DeviceState:
@@ -144,7 +149,3 @@ class ValveNode:
                 self.fault(FaultCode.SPOOL_STUCK)
         else:
             self._dev_since = math.nan
-
-    def spool_in_failsafe(self) -> bool:
-        """Is the state one whose spool sits at the fail-safe position?"""
-        return self.dsm.state in FAILSAFE_STATES

@@ -30,7 +30,7 @@ FAKE_PYTHON = textwrap.dedent("""\
     case "$1 $2" in
         "-m venv")
             mkdir -p "$3/bin" && cp "$0" "$3/bin/python" && cp "$0" "$3/bin/python3"
-            printf '#!/usr/bin/env bash\\necho "RUN ehs-rt $*"\\n' > "$3/bin/ehs-rt"
+            printf '#!/usr/bin/env bash\\necho "RUN ehs-rt $* (in $PWD)"\\n' > "$3/bin/ehs-rt"
             chmod +x "$3/bin/ehs-rt" ;;
         "-m pip")
             echo "WARNING: Location 'file:///opt/wheels' is ignored: it is neither a file nor a directory." >&2
@@ -59,7 +59,7 @@ def tree(tmp_path: Path) -> Path:
     cannot boot."""
     tools = tmp_path / "tools"
     tools.mkdir()
-    for name in ("demo", "test", "soak", "golden-spread", "_venv.sh"):
+    for name in ("demo", "test", "soak", "golden-spread", "ehs-rt", "_venv.sh"):
         shutil.copy2(ROOT / "tools" / name, tools / name)
     shutil.copy2(ROOT / "pyproject.toml", tmp_path / "pyproject.toml")
     _executable(tools / "vcan-vm", "#!/usr/bin/env bash\necho 'tools/vcan-vm: error: "
@@ -81,19 +81,51 @@ def test_first_demo_run_prints_one_line_per_phase_and_no_pip_warning(tree):
     before_run = res.stderr.splitlines()
     assert "RUN ehs-rt demo --duration 2" in res.stdout
     assert len(before_run) <= 15, before_run
+    assert before_run[-1].startswith("tools/demo: "), before_run  # its real-time line
     assert not any("WARNING" in line or "Warning" in line for line in before_run), before_run
     log = tree / ".venv" / "ehs-rt-setup.log"
     assert f"the log: {log}" in before_run[0]
-    phases = before_run[1:]
+    phases = [p for p in before_run[1:] if not p.startswith("tools/demo: ")]
     assert [p.split(" ... ")[1].split(" (")[0] for p in phases] == ["done"] * 4, phases
     assert any("installing ehs-rt" in p for p in phases)
     # pip's own output is kept, in the log
     text = log.read_text()
     assert "WARNING: Location 'file:///opt/wheels' is ignored" in text
     assert "BuildBackendWarning" in text and "Successfully installed" in text
-    # the second run sets nothing up
+    # the second run sets nothing up: its only line is what it asked of real time
     again = _run(tree, "demo")
-    assert again.returncode == 0 and again.stderr == "", again.stderr
+    assert again.returncode == 0, again.stderr
+    assert len(again.stderr.splitlines()) == 1, again.stderr
+    assert again.stderr.startswith(("tools/demo: real-time settings: ",
+                                    "tools/demo: running without ")), again.stderr
+
+
+def test_demo_asks_for_the_real_time_settings_this_process_may_have(tree):
+    """As root (or with CAP_SYS_NICE / CAP_IPC_LOCK): SCHED_FIFO 80 and mlock; without
+    them: one line on what running without costs; the user's own choice is left alone."""
+    res = _run(tree, "demo", "--duration", "2")
+    if os.geteuid() == 0:
+        assert "RUN ehs-rt demo --duration 2 --rt-priority 80 --mlock (in " in res.stdout
+        assert res.stderr.splitlines()[-1] == ("tools/demo: real-time settings: "
+                                               "--rt-priority 80 --mlock")
+    else:
+        assert "running without " in res.stderr and "docs/realtime.md" in res.stderr
+    own = _run(tree, "demo", "--lockstep")
+    assert "RUN ehs-rt demo --lockstep (in " in own.stdout and "real-time" not in own.stderr
+    own = _run(tree, "demo", "--rt-priority", "50")
+    assert "RUN ehs-rt demo --rt-priority 50 --mlock (in " in own.stdout or os.geteuid() != 0
+
+
+def test_tools_ehs_rt_runs_the_venvs_ehs_rt_in_the_callers_folder(tree):
+    """After tools/demo (or without it: it sets the environment up the same way)."""
+    sub = tree / "work"
+    sub.mkdir()
+    e = {k: v for k, v in os.environ.items() if k not in ("CI", "EHS_VENV")}
+    e["PYTHON"] = str(tree / "fake-python3")
+    res = subprocess.run(["bash", str(tree / "tools" / "ehs-rt"), "sim", "--case", "1"],
+                         cwd=sub, env=e, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert f"RUN ehs-rt sim --case 1 (in {sub})" in res.stdout
 
 
 def test_a_failed_phase_shows_the_end_of_the_log_and_fails(tree):

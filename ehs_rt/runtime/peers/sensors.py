@@ -1,10 +1,11 @@
 """The sensor nodes' side of the loop: LVDT_Position and Pressure decoded into the latest
-samples, the recent samples at their instants, and their interpolation to the
-controller's t_k grid (docs/design.md, "The cycle", step 2)."""
+samples, the recent samples at their instants, their interpolation to the controller's
+t_k grid (docs/design.md, "The cycle", step 2), and the fresh samples handed to the
+supervisor's plausibility monitors (docs/safety.md)."""
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable
 
 import can
 import numpy as np
@@ -12,13 +13,14 @@ import numpy as np
 from ehs_rt.can.codec import Codec, Codecs
 from ehs_rt.runtime.bus_port import GOT_POSITION, GOT_PRESSURE, NOTHING, FrameTable
 from ehs_rt.runtime.samples import NEVER, RecentSamples, SampleCycles
+from ehs_rt.runtime.supervisor import Supervisor
 
 __all__ = ["SensorInputs", "SENSOR_NEEDS"]
 
 #: the messages and signals this peer decodes
 SENSOR_NEEDS = {
     "LVDT_Position": ("Position", "SensorFault", "OutOfRange"),
-    "Pressure": ("P_A", "P_B"),
+    "Pressure": ("P_A", "P_B", "P_S"),
 }
 
 #: a sensor frame's validated codec for cycle k, or None (the sampling strategy's rule)
@@ -43,12 +45,14 @@ class SensorInputs:
         self.i_oor = self.lvdt.index("OutOfRange")
         self.i_pa = self.pres.index("P_A")
         self.i_pb = self.pres.index("P_B")
+        self.i_ps = self.pres.index("P_S")
         self.x3_per_pa = x3_per_pa
         self.cycles = cycles
         self.validate = validate
         self.y = 0.0                   #: latest valid position [m]
         self.p_a = 0.0                 #: latest valid chamber pressures [Pa]
         self.p_b = 0.0
+        self.p_s = 0.0                 #: latest valid supply pressure [Pa] (plausibility)
         self.x3 = 0.0                  #: x3 of the latest pressures [m/s^2]
         self.out_of_range = False
         # the last fresh positions and x3 at their plant-time instants [ns x time scale]:
@@ -87,9 +91,22 @@ class SensorInputs:
         v = codec.values
         self.p_a = float(v[self.i_pa])
         self.p_b = float(v[self.i_pb])
+        self.p_s = float(v[self.i_ps])
         self.x3 = (self.p_a - self.p_b) * self.x3_per_pa  # x3 = A P_L / m (5)
         self.cycles.p = k
         return GOT_PRESSURE
+
+    def judge(self, sv: Supervisor, n: int, ctrl: Any, x1d: float, x1d_dot: float) -> None:
+        """Hand this cycle's fresh samples to the supervisor's plausibility monitors
+        (docs/safety.md) before the control step: the raw position and it on the
+        controller's grid (``ctrl.y_in``), the pressures, with the observer's velocity
+        ``ctrl.x2_hat`` [m/s] and the reference ``x1d`` [m], ``x1d_dot`` [m/s]. A fault
+        latches here; the step that follows sends nothing live."""
+        x2 = float(ctrl.x2_hat[0])
+        if ctrl.have_y_in[0]:
+            sv.check_position(n, self.y, float(ctrl.y_in[0]), x2, x1d, x1d_dot)
+        if ctrl.have_x3_in[0]:
+            sv.check_pressure(n, self.p_a, self.p_b, self.p_s, x1d_dot, x2)
 
     def keep(self, k: int, t_plant: int) -> None:
         """The fresh samples of cycle k at their plant time [ns x time scale]."""
@@ -106,7 +123,7 @@ class SensorInputs:
         position through its last three samples (a parabola: it moves fast and bends), x3
         through its last two (it moves with the spool). Each at its true instant: no
         estimate enters (the velocity estimate's error times the lateness would be position
-        error the gains turn into command noise; figures in docs/design.md). Without the
+        error the gains turn into command noise; docs/design.md, "Sample instants"). Without the
         earlier samples (start, a lost frame) the position goes back with the velocity
         estimate ``x2_hat[0]`` [m/s] and x3 stays."""
         if self.cycles.y == k:
