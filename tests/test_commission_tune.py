@@ -33,11 +33,15 @@ pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: a small, fast axis for the study tests: the paper's static valve, on which the shipped
-#: gains are smooth at their 0.6 ms latency; one corner (mass and leakage up), 2 gains
+#: a small, fast axis for the study tests: the paper's static valve and a sensor without
+#: white noise, on which the shipped gains are smooth at their 0.6 ms latency; one corner
+#: (mass and leakage up), 2 gains
 SMALL = """
 [valve]
 spool_model = "ideal"
+[sensors]
+position_noise_m = 0.0
+pressure_noise_pa = 0.0
 [tune]
 spool_frequency = [1.0, 1.0]
 latency = [1.0, 1.0]
@@ -140,7 +144,7 @@ def test_the_search_space_and_its_groups():
     space = search_space(s, ranges, start)
     assert space["k1"] == (50.0, 300.0, True)
     assert space["tau"] == (start.tau1 / 4, start.tau1 * 4, True)
-    assert space["sigma_max"] == (0.25, 4.0, True) and space["lookahead"] == (0.0, 4e-3, False)
+    assert space["sigma_max"] == (0.25, 4.0, True) and space["lookahead"] == (0.0, 6e-3, False)
     g = apply(start, {"tau": 900.0, "sigma_max": 2.0})
     assert g.tau1 == g.tau2 == 900.0
     assert (g.delta11, g.delta31, g.delta12, g.delta32) == (3.0, 5.0, 2.0, 4.0)
@@ -318,16 +322,17 @@ ROBUST = {"k1": 248.8, "k2": 128.8, "k3": 127.2, "k4": 35.1, "omega01": 67.2, "t
 def test_an_objective_sees_the_start_gains_limit_cycle_on_a_slow_valve():
     axis = axis_config({"plant": {"m": 46.0, "Ct": 2.03e-11, "kt": 8.7875e-8},
                         "valve": {"natural_frequency_hz": 170.0, "damping": 0.65},
-                        "controller": {"latency": 5e-4}})
+                        "controller": {"latency": 5e-4},
+                        "sensors": {"position_noise_m": 0.0, "pressure_noise_pa": 0.0}})
     s, ranges = tune_settings({})
     obj = Objective(axis, s, ranges)
     # the static-valve design (the shipped gains before the valve-aware controller)
     static = replace(ControllerGains(), latency=axis.gains.latency)
     ev = obj.nominal(static, stop_dead=False)
-    assert not ev.smooth.all() and ev.violation(s.du_rms_max) > 0
+    assert not ev.smooth.all() and ev.violation(obj.du_max) > 0
     assert obj.score(ev) == 1.0  # INFEASIBLE
     ev = obj.everywhere(apply(static, ROBUST))
-    assert ev.smooth.all() and ev.violation(s.du_rms_max) == 0.0
+    assert ev.smooth.all() and ev.violation(obj.du_max) == 0.0
     assert obj.score(ev) == pytest.approx(float(np.sqrt(ev.rms[0, 0] * ev.rms[0, 1])))
 
 
@@ -357,7 +362,8 @@ def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, ca
     for case, limit in zip((1, 2), limits):
         res = simulate("cfvftc-adc", case=case, latency=latency, config=true_rig, gains=gains)
         assert res.metrics["rms"] <= limit, (case, res.metrics["rms"])
-        assert res.metrics["du_rms_after_1s"] <= 0.01
+        # the default sensor (0.5 um + 10 kPa): its chatter through the tuned design
+        assert res.metrics["du_rms_after_1s"] <= 0.06
         assert res.metrics["saturated_fraction"] == 0.0
 
 

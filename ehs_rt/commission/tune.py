@@ -71,9 +71,9 @@ INFEASIBLE = 1.0
 #: nominal latency), k1 x SCREEN_LOOP[0], k2, k3, k4 x SCREEN_LOOP[1]
 SCREEN_LATENCY = (1.0, 2.0, 3.0, 4.5)
 SCREEN_LOOP = ((1.0, 0.6), (1.0, 0.6, 0.36, 0.22))
-#: and step 4's command filter tau3 at these values [1/s] (the start's, a low-pass of the
-#: spool demand for a noisy sensor), those within its range
-SCREEN_TAU3 = (None, 90.0)
+#: and step 4's command filter tau3 at the start's and at the other regime's: a low-pass
+#: of the spool demand (a noisy sensor's) when the start passes it, and the reverse [1/s]
+SCREEN_TAU3_LOW, SCREEN_TAU3_HIGH, SCREEN_TAU3_SPLIT = 60.0, 3000.0, 500.0
 #: then the trials round the best of them: each gain x / DESIGN_STEP (log ranges) or
 #: -/+ DESIGN_STEP_ABS of its range (linear ranges)
 DESIGN_STEP = 1.5
@@ -116,6 +116,22 @@ def search_sensors(sensors: SensorParams, settings: TuneSettings) -> SensorParam
     if settings.white_noise_m > 0.0:
         return sensors.replace(position_noise_m=settings.white_noise_m)
     return sensors
+
+
+#: the smoothness rule's default limit on the RMS of the command's change after 1 s [V]:
+#: a sensor without white noise, and one with it (the noise's own chatter through a
+#: quiet design is 0.03-0.06 V at 0.5 um + 10 kPa: the limit the sensor-aware design is
+#: held to over the robustness grid)
+DU_QUIET, DU_NOISY = 0.02, 0.07
+
+
+def smooth_limit(sensors: SensorParams, settings: TuneSettings) -> float:
+    """``[tune] du_rms_max``, or (0) :data:`DU_QUIET` / :data:`DU_NOISY` by the sensors'
+    white noise."""
+    if settings.du_rms_max > 0.0:
+        return settings.du_rms_max
+    noisy = sensors.position_noise_m > 0.0 or sensors.pressure_noise_pa > 0.0
+    return DU_NOISY if noisy else DU_QUIET
 
 
 @dataclass
@@ -195,6 +211,7 @@ class Objective:
         kw = dict(saturation_after_s=settings.saturation_after_s,
                   max_substep=settings.plant_substep_s)
         self.sensors = search_sensors(axis.sensors, settings)
+        self.du_max = smooth_limit(self.sensors, settings)
         tracks = [Tracking(sc.case, duration=sc.duration, reference=sc.reference,
                            sensors=self.sensors)
                   for sc in self.scenarios]
@@ -220,7 +237,7 @@ class Objective:
                             asdict(c.disturbance)) for c in self.corners],
                "scenarios": [(s.name, s.case, s.duration) for s in self.scenarios],
                "space": self.space, "start": asdict(self.start),
-               "smooth": (self.settings.du_rms_max, self.settings.saturation_after_s),
+               "smooth": (self.du_max, self.settings.saturation_after_s),
                "objective": self.settings.objective,
                "sensor": (self.sensors.as_dict(), self.settings.plant_substep_s)}
         return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
@@ -259,18 +276,22 @@ class Objective:
         """The first trials of a new study: the start gains (the warm start) with the
         predictor's latency (and the reference's look-ahead, the same) x SCREEN_LATENCY of
         the nominal latency, the loop gains (k1; k2, k3, k4 together) x SCREEN_LOOP and
-        tau3 at SCREEN_TAU3,
+        tau3 at the start's and the other regime's (SCREEN_TAU3_*),
         those of them that are searched (within their ranges); the first is the start
         gains themselves. A slow valve wants more latency and look-ahead and less loop
         gain than a start designed for a fast one, and the search should know where the
         smooth region lies before it models it."""
         out = [self.start_values(self.start)]
-        for t3, fd, f1, f2 in itertools.product(SCREEN_TAU3, SCREEN_LATENCY, *SCREEN_LOOP):
-            kw = {"latency": self.latency * fd, "lookahead": self.latency * fd,
-                  "k1": self.start.k1 * f1, "tau3": self.start.tau3 if t3 is None else t3}
-            kw.update({k: getattr(self.start, k) * f2 for k in ("k2", "k3", "k4")})
-            values = self.start_values(apply(self.start, {k: v for k, v in kw.items()
-                                                          if k in self.space}))
+        st = self.start
+        other = SCREEN_TAU3_HIGH if st.tau3 < SCREEN_TAU3_SPLIT else SCREEN_TAU3_LOW
+        for t3, fd, f1, f2 in itertools.product((st.tau3, other), SCREEN_LATENCY, *SCREEN_LOOP):
+            more = self.latency * (fd - 1.0)  # the predictor's and the look-ahead's
+            kw = {"latency": st.latency + (0.0 if "horizon" in self.space else more),
+                  "horizon": st.horizon + more,
+                  "lookahead": st.lookahead + more, "k1": st.k1 * f1, "tau3": t3}
+            kw.update({k: getattr(st, k) * f2 for k in ("k2", "k3", "k4")})
+            values = self.start_values(apply(st, {k: v for k, v in kw.items()
+                                                  if k in self.space}))
             if values not in out:
                 out.append(values)
         return out
@@ -298,7 +319,7 @@ class Objective:
         releases the GIL), each trajectory in turn (the shortest first); with
         ``stop_dead`` a candidate stops at its first run that is not smooth (its other
         figures stay NaN, not smooth). ``None``: a candidate not simulated."""
-        du_max = self.settings.du_rms_max
+        du_max = self.du_max
         nb = len(gains)
         nc = sum(len(p.index) for p in parts)
         ns = len(self.scenarios)
@@ -376,7 +397,7 @@ class Objective:
         """A batch of candidates (a string: why its gains were refused): each on the
         nominal model and the hardest corner, then those smooth there whose score can
         still beat ``best`` on every other corner, all in one batch."""
-        du_max = self.settings.du_rms_max
+        du_max = self.du_max
         first = self._run(self._first, [None if isinstance(g, str) else g for g in gains],
                           True)
         out: list[Verdict | None] = [None] * len(gains)

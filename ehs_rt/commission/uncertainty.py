@@ -26,8 +26,10 @@ two groups: ``tau`` sets tau1 = tau2, ``sigma_max`` scales delta11, delta31, del
 delta32 together, i.e. both observers' top bandwidth); each is searched log-uniformly
 from ``start / span`` to ``start * span`` around the start gains unless ``range_<name> =
 [lo, hi]`` gives its range (``lookahead``, ``latency`` and ``spool_coupling`` have
-absolute default ranges: they may start at 0; ``tau3`` has one from 20 to 12000 /s,
-whatever the start: a noisy sensor wants it low, a quiet one high).
+absolute default ranges, widened to hold the start: they may start at 0; ``tau3`` has
+one from 20 to 12000 /s, whatever the start: a noisy sensor wants it low, a quiet one
+high). The default search has ``horizon`` (the predictor beyond the bus latency), not
+``latency`` (the bus's, which identify measured).
 
 Example::
 
@@ -64,11 +66,11 @@ GROUPS = {"tau": ("tau1", "tau2"), "sigma_max": ("delta11", "delta31", "delta12"
 #: (tau3: from a command filter that low-passes the spool demand under sensor noise,
 #: ~70-95 /s, to one that passes it, ~3000 /s and above; the predictor's horizon and the
 #: look-ahead up to 4 ms, what a filtered step 4 needs to take up its lag)
-ABSOLUTE = {"lookahead": (0.0, 4e-3), "latency": (0.0, 4e-3), "spool_coupling": (0.0, 1.0),
-            "tau3": (20.0, 12000.0)}
+ABSOLUTE = {"lookahead": (0.0, 6e-3), "latency": (0.0, 4e-3), "horizon": (0.0, 6e-3),
+            "spool_coupling": (0.0, 1.0), "tau3": (20.0, 12000.0)}
 #: the gains of the default search
 DEFAULT_SEARCH = ("k1", "k2", "k3", "k4", "omega01", "tau", "tau3", "sigma_max", "lookahead",
-                  "latency")
+                  "horizon")
 #: the sides of the box (multipliers) and the [model_ranges] parameter each comes from
 BOX = ("spool_frequency", "latency", "mass", "leakage", "beta_e")
 FROM_FIT = {"spool_frequency": "natural_frequency_hz", "latency": "latency_s", "mass": "m",
@@ -107,7 +109,9 @@ class TuneSettings:
     seed: int = param(0, "", ge=0, doc="the sampler's seed")
     objective: str = param("nominal", choices=("nominal", "worst"),
                            doc="score of the nominal model, or of the worst corner")
-    du_rms_max: float = param(0.02, "V", gt=0, doc="smooth: RMS of u[k] - u[k-1] after 1 s at most")
+    du_rms_max: float = param(0.0, "V", ge=0,
+                              doc="smooth: RMS of u[k] - u[k-1] after 1 s at most (0: 0.02 V "
+                                  "on a sensor without white noise, 0.07 V with it)")
     saturation_after_s: float = param(0.5, "s", ge=0, doc="smooth: no saturated command after")
     white_noise_m: float = param(0.0, "m", ge=0, le=1e-3,
                                  doc="the white position noise in the search instead of "
@@ -299,8 +303,8 @@ def search_space(s: TuneSettings, ranges: Mapping[str, tuple[float, float]],
         value = 1.0 if name == "sigma_max" else getattr(start, first)
         if name in ranges:
             lo, hi = ranges[name]
-        elif name in ABSOLUTE:
-            lo, hi = ABSOLUTE[name]
+        elif name in ABSOLUTE:  # and the start within it, whatever it is
+            lo, hi = min(ABSOLUTE[name][0], value), max(ABSOLUTE[name][1], 2.0 * value)
         else:
             lo, hi = value / s.span, value * s.span
         space[name] = (lo, hi, lo > 0.0)
