@@ -117,6 +117,8 @@ RULES: list[tuple[str, str, str]] = [
      "virtual environment the tests run in has bin/activate)"),
     (r"^ehs-rt tune\b", "not here", "a 1-3 min Optuna search on a rig's identified.toml: "
      "tests/test_commission_tune.py runs it end to end on examples/rig.toml"),
+    (r"^ehs-rt sim --config tuned\.toml\b", "not here", "the output of that search: "
+     "tests/test_commission_tune.py's acceptance simulates the tuned gains on the rig"),
     (r"\[-|\|[a-z]|\bNAME\b|\bFILE\b|\bDIR\b", "synopsis", "placeholders: a synopsis"),
     (r"^tools/demo\b|^ehs-rt demo\b(?!.*--lockstep)|^ehs-rt bench jitter\b"
      r"|^tools/golden-spread\b|^python tests/golden\.py",

@@ -129,7 +129,7 @@ def test_identify_s_ranges_are_the_intervals_widened_by_the_safety_factor():
 @pytest.mark.parametrize("table, words", [
     ({"m": [2.0, 1.0]}, "[model_ranges] m = [2, 1] is invalid"),
     ({"mass": [1.0, 2.0]}, "[model_ranges] unknown key 'mass'"),
-    ({"safety_factor": -1}, "[model_ranges] safety_factor = -1 is invalid"),
+    ({"safety_factor": -1}, "[model_ranges] safety_factor = -1.0 is out of range"),
 ])
 def test_bad_model_ranges_name_the_key(table, words):
     with pytest.raises(ConfigError) as exc:

@@ -37,6 +37,9 @@ HEADER = """\
 
 #: tables whose presence changes behaviour: written commented out, with the reason
 COMMENTED_TABLES = {
+    "model_ranges": "what ehs-rt identify writes: each identified parameter's [lo, hi] "
+                    "(its 95 % interval x safety_factor), the fit's side of tune's "
+                    "uncertainty set (docs/commissioning.md)",
     "model": "the controller's nominal plant and valve; absent: the same as [plant] and "
              "[valve] (a key left out takes theirs; uncomment to study model mismatch)",
     "controller": "the gains; absent, they are derived from the nominal valve and the "
@@ -117,7 +120,7 @@ def discover() -> dict[str, list[type]]:
     """Table name -> the dataclasses the loaders build for it, in :func:`table_order`."""
     from ehs_rt.axis.config import axis_config
     from ehs_rt.commission.experiment import identify_settings
-    from ehs_rt.commission.uncertainty import tune_settings
+    from ehs_rt.commission.uncertainty import model_ranges, tune_settings
     from ehs_rt.reference import KINDS, make_reference
     from ehs_rt.runtime.canopen_settings import bus_settings, canopen_settings
     from ehs_rt.runtime.settings import settings_from_dict
@@ -140,6 +143,7 @@ def discover() -> dict[str, list[type]]:
         load_plant_config(doc)
         identify_settings(doc)
         tune_settings(doc)
+        model_ranges(doc)
         for kind in KINDS:
             with contextlib.suppress(config_mod.ConfigError):  # csv: needs a file
                 make_reference({"kind": kind})

@@ -28,8 +28,8 @@ from ``start / span`` to ``start * span`` around the start gains unless ``range_
 [lo, hi]`` gives its range (``lookahead``, ``latency`` and ``spool_coupling`` have
 absolute default ranges, widened to hold the start: they may start at 0; ``tau3`` has
 one from 20 to 12000 /s, whatever the start: a noisy sensor wants it low, a quiet one
-high). The default search has ``horizon`` (the predictor beyond the bus latency), not
-``latency`` (the bus's, which identify measured).
+high). The default search moves the predictor's horizon through ``latency`` (the kernels
+use latency + horizon; ``horizon`` stays the start's).
 
 Example::
 
@@ -70,7 +70,7 @@ ABSOLUTE = {"lookahead": (0.0, 6e-3), "latency": (0.0, 4e-3), "horizon": (0.0, 6
             "spool_coupling": (0.0, 1.0), "tau3": (20.0, 12000.0)}
 #: the gains of the default search
 DEFAULT_SEARCH = ("k1", "k2", "k3", "k4", "omega01", "tau", "tau3", "sigma_max", "lookahead",
-                  "horizon")
+                  "latency")
 #: the sides of the box (multipliers) and the [model_ranges] parameter each comes from
 BOX = ("spool_frequency", "latency", "mass", "leakage", "beta_e")
 FROM_FIT = {"spool_frequency": "natural_frequency_hz", "latency": "latency_s", "mass": "m",
@@ -209,28 +209,44 @@ class Side:
         return f"{self.name} x{self.lo:.4g}-{self.hi:.4g} ({self.source})"
 
 
+@dataclass(frozen=True)
+class ModelRanges:
+    """The identified parameters' ranges (``[model_ranges]``, ``ehs-rt identify``'s).
+
+    Each [lo, hi] is the value +- ``safety_factor`` x its 95 % half-interval, in its unit.
+    """
+
+    safety_factor: float = param(3.0, "", gt=0, doc="the factor on the 95 % intervals")
+    m: tuple = param((), "kg", doc="moving mass")
+    B: tuple = param((), "N s/m", doc="viscous friction")
+    beta_e: tuple = param((), "Pa", doc="bulk modulus")
+    kt: tuple = param((), "m^4/(s V N^0.5)", doc="flow gain")
+    Ct: tuple = param((), "m^5/(N s)", doc="internal leakage")
+    natural_frequency_hz: tuple = param((), "Hz", doc="spool natural frequency")
+    damping: tuple = param((), "", doc="spool damping")
+    latency_s: tuple = param((), "s", doc="sample-to-command latency")
+    position_noise_m: tuple = param((), "m", doc="RMS of the position's white noise")
+    pressure_noise_pa: tuple = param((), "Pa", doc="RMS of each pressure's white noise")
+
+    def __post_init__(self) -> None:
+        validate(self, "model_ranges")
+        for key in RANGED:
+            if getattr(self, key) != ():
+                _check_range(key, getattr(self, key), positive=False, table="model_ranges")
+
+
 def model_ranges(raw: Mapping[str, Any]) -> dict[str, tuple[float, float]]:
-    """``[model_ranges]`` of a parsed TOML document (``ehs-rt identify`` writes it):
-    ``{parameter: (lo, hi)}`` in the parameter's unit, and ``safety_factor``.
+    """``[model_ranges]`` of a parsed TOML document (:class:`ModelRanges`) as
+    ``{parameter: (lo, hi)}`` in the parameter's unit (the ones given).
 
     :raises ConfigError: an unknown key, a range that is not [lo, hi] with 0 <= lo <= hi.
     """
     table = raw.get("model_ranges") or {}
     if not isinstance(table, Mapping):
         raise ConfigError("[model_ranges] must be a table")
-    out: dict[str, tuple[float, float]] = {}
-    for key, value in table.items():
-        if key == "safety_factor":
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-                raise ConfigError(f"[model_ranges] safety_factor = {value!r} is invalid; "
-                                  f"valid: a number > 0")
-            continue
-        if key not in RANGED:
-            raise ConfigError(f"[model_ranges] unknown key {key!r}; valid keys: "
-                              + ", ".join(RANGED + ("safety_factor",)))
-        lo, hi = _check_range(key, value, positive=False, table="model_ranges")
-        out[key] = (lo, hi)
-    return out
+    mr = from_table(ModelRanges, table, "model_ranges")
+    return {k: (float(getattr(mr, k)[0]), float(getattr(mr, k)[1])) for k in RANGED
+            if getattr(mr, k) != ()}
 
 
 def uncertainty_box(s: TuneSettings, fitted: Mapping[str, tuple[float, float]],
