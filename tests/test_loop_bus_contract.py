@@ -147,9 +147,11 @@ def test_valve_command_is_ten_percent_per_volt_of_the_recorded_u(run):
         assert cmd["HoldSetpoint"] == pytest.approx(rig.settings.safety.hold_setpoint,
                                                     abs=0.5 * lsb)
     active = data["state"] == int(State.ACTIVE)
-    # the run covers commands inside the range and saturated ones
+    # the run covers commands inside the range and saturated ones (the shipped design's
+    # slow step-4 command filter, tau3 = 60 /s, holds the 5 cm jump's saturation for 4
+    # cycles; the clip is what is checked, once is enough, three leave a margin)
     assert np.sum(active & (np.abs(u) > 0.5) & (np.abs(u) < 9.5)) >= 5
-    assert np.sum(active & (np.abs(u) >= 10.0 - 1e-9)) >= 5
+    assert np.sum(active & (np.abs(u) >= 10.0 - 1e-9)) >= 3
 
 
 def test_x3_is_a_times_the_load_pressure_over_m_from_the_frame_of_the_cycle(run):
@@ -265,7 +267,9 @@ def test_the_row_is_the_cycle_that_ran(run):
     assert np.all(data["cycle_us"] >= s2c)
     assert np.all(np.diff(data["overruns"]) >= 0) and np.all(np.diff(data["rejects"]) >= 0)
     loop = rig.loop
-    assert data["overruns"][-1] == loop.stats.overruns
+    # (an overrun of the last cycle itself is counted after its row, when run() finds its
+    # next deadline passed: a loaded machine's last cycle may have one)
+    assert loop.stats.overruns - data["overruns"][-1] in (0, 1)
     assert data["rejects"][-1] == rig.validator.rejected_total >= 3  # the bad CRCs
     # the last row (FAULT: the controller no longer steps) holds the controller's estimates
     c = loop.ctrl
