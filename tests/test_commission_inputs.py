@@ -182,3 +182,17 @@ def test_the_noise_estimate_finds_white_noise_under_slow_motion_within_its_inter
     assert est.position_ci95 == pytest.approx(0.094 * est.position_m, rel=0.05)  # +-9.4 %
     assert est.position_m == pytest.approx(sigma_y, rel=0.2)
     assert est.pressure_pa == pytest.approx(sigma_p, rel=0.2)
+
+
+def test_the_smoothness_limit_follows_the_sensor_s_white_noise():
+    from ehs_rt.commission.tune import DU_NOISY, DU_QUIET, smooth_limit
+    from ehs_rt.physics.sensor import SensorParams
+
+    s = tune_settings({})[0]
+    assert smooth_limit(SensorParams(), s) == DU_NOISY == 0.07  # 0.5 um + 10 kPa
+    quiet = SensorParams(position_noise_m=0.0, pressure_noise_pa=0.0)
+    assert smooth_limit(quiet, s) == DU_QUIET == 0.02
+    # what identify estimates on a sensor without white noise: below one LSB
+    assert smooth_limit(quiet.replace(position_noise_m=1.3e-9, pressure_noise_pa=135.0), s) == 0.02
+    assert smooth_limit(quiet.replace(pressure_noise_pa=2e3), s) == 0.07
+    assert smooth_limit(SensorParams(), tune_settings({"tune": {"du_rms_max": 0.05}})[0]) == 0.05

@@ -56,7 +56,7 @@ from ehs_rt.commission.uncertainty import (GROUPS, Side, TuneSettings, apply, co
 from ehs_rt.config import ConfigError
 from ehs_rt.control.gains import ControllerGains
 from ehs_rt.sim.batch import BatchSim, Corner
-from ehs_rt.physics.sensor import SensorParams
+from ehs_rt.physics.sensor import DBC_POSITION_LSB_M, DBC_PRESSURE_LSB_PA, SensorParams
 from ehs_rt.sim.tracking import DEFAULT_DURATION, Tracking
 
 #: default study name in a storage
@@ -127,10 +127,13 @@ DU_QUIET, DU_NOISY = 0.02, 0.07
 
 def smooth_limit(sensors: SensorParams, settings: TuneSettings) -> float:
     """``[tune] du_rms_max``, or (0) :data:`DU_QUIET` / :data:`DU_NOISY` by the sensors'
-    white noise."""
+    white noise (noisy: above one LSB of the position or of a pressure)."""
     if settings.du_rms_max > 0.0:
         return settings.du_rms_max
-    noisy = sensors.position_noise_m > 0.0 or sensors.pressure_noise_pa > 0.0
+    # white noise below one LSB (the bus's at least) is what identify cannot tell from the
+    # quantisation and a slow drift: a quiet sensor
+    noisy = (sensors.position_noise_m > max(sensors.position_lsb_m, DBC_POSITION_LSB_M)
+             or sensors.pressure_noise_pa > max(sensors.pressure_lsb_pa, DBC_PRESSURE_LSB_PA))
     return DU_NOISY if noisy else DU_QUIET
 
 
