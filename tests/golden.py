@@ -7,7 +7,10 @@ depends on the run (docs/testing.md, "Figures across machines", has the measured
 
 * a run that settles (``Smooth``) damps a rounding difference: its RMS is pinned to
   ``SMOOTH_REL`` relative, far above the spread measured between CPU paths (1.6e-11) and
-  far below the smallest real difference between two pinned figures (3e-6);
+  far below the smallest real difference between two pinned figures (3e-6); one through
+  the real sensor's quantisation (the default axis's [sensors]: the DBC's LSBs) to
+  ``SENSED_REL``: a sample at a rounding edge flips by one LSB when the CPU path rounds
+  the position differently, and the RMS moves by that (1.5e-4 measured);
 * a run that limit-cycles or chatters (``LimitCycle``: the paper's gains with latency, the
   static-valve design on the real valve) amplifies it: its RMS is a statistic of the orbit
   (2.9 % apart between CPU paths), so it is checked by what defines the limit cycle: the
@@ -27,6 +30,9 @@ from dataclasses import dataclass
 
 #: relative tolerance of a smooth run's RMS (spread measured between CPU paths: 1.6e-11)
 SMOOTH_REL = 1e-7
+#: ... of a smooth run through the quantising sensor (spread measured: 1.5e-4, case 1 on
+#: the default axis; the smallest real difference between two such figures: 2 %)
+SENSED_REL = 2e-3
 #: a smooth run's sample-to-sample change of u after 1 s stays below this [V]
 SMOOTH_DU_MAX = 0.1
 #: a limit cycle swings u by at least this per sample after 1 s [V]
@@ -43,13 +49,14 @@ class Smooth:
     """A run that settles: RMS of e1 [m] as recomputed on the machine it was pinned on."""
 
     rms: float
+    rel: float = SMOOTH_REL  #: SENSED_REL for a run through the quantising sensor
 
     def check(self, metrics: dict[str, float], name: str = "") -> None:
         """Assert that ``metrics`` (a sim's ``.metrics``) is this smooth run."""
         assert metrics["finite"], name
         assert metrics["du_rms_after_1s"] < SMOOTH_DU_MAX, (name, metrics["du_rms_after_1s"])
         assert metrics["saturated_fraction"] == 0.0, (name, metrics["saturated_fraction"])
-        assert close(metrics["rms"], self.rms), (name, metrics["rms"], self.rms)
+        assert close(metrics["rms"], self.rms, self.rel), (name, metrics["rms"], self.rms)
 
 
 @dataclass(frozen=True)
@@ -74,9 +81,9 @@ class LimitCycle:
 Figure = Smooth | LimitCycle
 
 
-def close(value: float, pinned: float) -> bool:
+def close(value: float, pinned: float, rel: float = SMOOTH_REL) -> bool:
     """A smooth run's figure ``value`` equals ``pinned`` up to the CPU paths' rounding."""
-    return math.isclose(value, pinned, rel_tol=SMOOTH_REL, abs_tol=0.0)
+    return math.isclose(value, pinned, rel_tol=rel, abs_tol=0.0)
 
 
 #: name -> the run's figure, as `ehs-rt sim` / `ehs-rt reproduce` print them (20 s / 10 s);
@@ -99,12 +106,12 @@ FIGURES: dict[str, Figure] = {
     'ideal case1 latency 0.6 paper': LimitCycle(0.0014023395149419607, 4.210, 0.977),
     'ideal case1 latency 0.7 shipped': Smooth(3.187485607488535e-06),
     'ideal case1 latency 0.7 paper': LimitCycle(0.0015978344045806804, 4.166, 0.981),
-    'valve case1 latency 0.0': Smooth(3.7930641774304085e-06),
-    'valve case1 latency 0.2': Smooth(3.871533419009373e-06),
-    'valve case1 latency 0.4': Smooth(3.9787766221078985e-06),
-    'valve case1 latency 0.6': Smooth(4.209241892975474e-06),
-    'valve case1 latency 0.8': Smooth(5.1509540679532795e-06),
-    'valve case1 latency 1.0': Smooth(6.057575829407379e-06),
+    'valve case1 latency 0.0': Smooth(3.7930641774304085e-06, SENSED_REL),
+    'valve case1 latency 0.2': Smooth(3.871533419009373e-06, SENSED_REL),
+    'valve case1 latency 0.4': Smooth(3.9787766221078985e-06, SENSED_REL),
+    'valve case1 latency 0.6': Smooth(4.209241892975474e-06, SENSED_REL),
+    'valve case1 latency 0.8': Smooth(5.1509540679532795e-06, SENSED_REL),
+    'valve case1 latency 1.0': Smooth(6.057575829407379e-06, SENSED_REL),
     'valve case1 static design': LimitCycle(0.027571015489309365, 2.122, 0.998),
     'ideal case2 cfvftc-adc shipped': Smooth(6.664777698017599e-06),
     'ideal case2 cfvftc-adc paper': Smooth(1.5916947392156067e-05),
@@ -123,12 +130,12 @@ FIGURES: dict[str, Figure] = {
     'ideal case2 latency 0.6 paper': LimitCycle(0.001671553335088501, 4.110, 0.978),
     'ideal case2 latency 0.7 shipped': Smooth(6.665332853185335e-06),
     'ideal case2 latency 0.7 paper': LimitCycle(0.0019519931464302722, 4.061, 0.981),
-    'valve case2 latency 0.0': Smooth(4.115271260692732e-06),
-    'valve case2 latency 0.2': Smooth(4.208526457870884e-06),
-    'valve case2 latency 0.4': Smooth(4.348248567242217e-06),
-    'valve case2 latency 0.6': Smooth(4.81094734700462e-06),
-    'valve case2 latency 0.8': Smooth(6.3979914995239985e-06),
-    'valve case2 latency 1.0': Smooth(7.849272758902911e-06),
+    'valve case2 latency 0.0': Smooth(4.115271260692732e-06, SENSED_REL),
+    'valve case2 latency 0.2': Smooth(4.208526457870884e-06, SENSED_REL),
+    'valve case2 latency 0.4': Smooth(4.348248567242217e-06, SENSED_REL),
+    'valve case2 latency 0.6': Smooth(4.81094734700462e-06, SENSED_REL),
+    'valve case2 latency 0.8': Smooth(6.3979914995239985e-06, SENSED_REL),
+    'valve case2 latency 1.0': Smooth(7.849272758902911e-06, SENSED_REL),
     'valve case2 static design': LimitCycle(0.021040352609587462, 2.187, 0.997),
 }
 
@@ -154,18 +161,25 @@ def recompute(name: str) -> dict[str, float]:
     return simulate("cfvftc-adc", case=case, latency=0.4e-3, config=cfg).metrics
 
 
-def figure_of(metrics: dict[str, float]) -> Figure:
+def sensed(name: str) -> bool:
+    """Does the run behind ``name`` measure through the quantising sensor? The default
+    axis's runs ("valve ...") do ([sensors]); the paper's setup ("ideal ...") does not."""
+    return name.startswith("valve")
+
+
+def figure_of(metrics: dict[str, float], name: str = "") -> Figure:
     """The figure a run's metrics pin: a limit cycle when u swings by volts per sample."""
     if metrics["du_rms_after_1s"] >= LIMIT_CYCLE_DU_MIN:
         return LimitCycle(metrics["rms"], round(metrics["du_rms_after_1s"], 3),
                           round(metrics["saturated_fraction"], 3))
-    return Smooth(metrics["rms"])
+    return Smooth(metrics["rms"], SENSED_REL if sensed(name) else SMOOTH_REL)
 
 
 def source(figure: Figure) -> str:
     """``figure`` as it is written in ``FIGURES``."""
     if isinstance(figure, Smooth):
-        return f"Smooth({figure.rms!r})"
+        rel = "" if figure.rel == SMOOTH_REL else ", SENSED_REL"
+        return f"Smooth({figure.rms!r}{rel})"
     return (f"LimitCycle({figure.rms!r}, {figure.du_rms_after_1s:.3f}, "
             f"{figure.saturated_fraction:.3f})")
 
@@ -174,7 +188,7 @@ def main() -> int:
     """Print ``FIGURES`` recomputed on this machine, in this file's structure."""
     print("FIGURES: dict[str, Figure] = {")
     for name in FIGURES:
-        print(f"    {name!r}: {source(figure_of(recompute(name)))},")
+        print(f"    {name!r}: {source(figure_of(recompute(name), name))},")
     print("}")
     return 0
 
