@@ -117,8 +117,12 @@ RULES: list[tuple[str, str, str]] = [
      "virtual environment the tests run in has bin/activate)"),
     (r"^ehs-rt tune\b", "not here", "a 1-3 min Optuna search on a rig's identified.toml: "
      "tests/test_commission_tune.py runs it end to end on examples/rig.toml"),
+    (r"--config (identified|tuned)\.toml", "not here", "it reads what the commands before it "
+     "write: identify on a rig, then tune's 1-3 min search (the commissioning tests run "
+     "that sequence end to end)"),
     (r"\[-|\|[a-z]|\bNAME\b|\bFILE\b|\bDIR\b", "synopsis", "placeholders: a synopsis"),
     (r"^tools/demo\b|^ehs-rt demo\b(?!.*--lockstep)|^ehs-rt bench jitter\b"
+     r"|^ehs-rt identify --emulate\b"
      r"|^tools/golden-spread\b|^python tests/golden\.py",
      "slow", "real time, or tens of seconds"),
 ]
