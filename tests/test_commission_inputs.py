@@ -107,6 +107,10 @@ def test_identify_checks_its_outputs_before_the_experiment(tmp_path, capsys, mon
 @pytest.fixture(scope="module")
 def small_objective():
     raw = {"valve": {"spool_model": "ideal"}, "model": {"spool_model": "ideal"},
+           # the paper's sensor: the static-valve design is smooth on it (the default
+           # sensor's white noise shakes its command by 0.8 V)
+           "sensors": {"position_noise_m": 0.0, "pressure_noise_pa": 0.0,
+                       "position_lsb_m": 0.0, "pressure_lsb_pa": 0.0},
            "tune": {"latency": [1.0, 1.0], "mass": [0.8, 1.2], "leakage": [1.0, 1.0],
                     "beta_e": [1.0, 1.0], "search": ["k1"]}}
     axis = axis_config(raw)
