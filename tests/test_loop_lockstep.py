@@ -1,9 +1,10 @@
 """Accuracy over the bus: the daemon's loop against the emulator in lockstep on the virtual
 bus tracks within 1.2x of the offline simulation with the same rate and latency (so the
 DBC's quantisation and the start-up are the only differences: both run the same valve
-model), and 10 % random loss of LVDT frames is bridged by the observer's prediction: no
-fault, RMS within 2x of the lossless run. On the paper's static valve and on the default
-150 Hz spool with the shipped, valve-aware controller.
+model and the same sensor model with the same seed), and 10 % random loss of LVDT frames is
+bridged by the observer's prediction: no fault, RMS within 2x of the lossless run. On the
+paper's static valve and on the default 150 Hz spool and sensor (0.5 um + 10 kPa) with the
+shipped, valve-aware controller.
 
 The emulator is driven in the loop's thread (``synchronous``): every SYNC is answered
 before the loop receives, so the machine's load cannot turn into missing samples; the
@@ -25,7 +26,10 @@ D = 4.0            # s of control time
 LATENCY = 0.4e-3   # the emulator's lockstep default, and the sim's --latency-us 400
 # timing budgets out of the way: these tests are about the control over the bus
 SAFETY = {"overrun_budget": 100000, "valve_status_timeout_s": 100.0}
-CFG = {"safety": SAFETY, "valve": {"spool_model": "ideal"}}
+#: the paper's static valve with the paper's sensor (its noise signal alone: the static-valve
+#: design is not made for white noise); the default valve with the default sensor
+CFG = {"safety": SAFETY, "valve": {"spool_model": "ideal"},
+       "sensors": {"position_noise_m": 0.0, "pressure_noise_pa": 0.0}}
 DEFAULT_VALVE = {"safety": SAFETY}
 
 
