@@ -76,6 +76,8 @@ def _loop_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", default="cfvftc-adc", metavar="NAME",
                         help="controller to step (default cfvftc-adc)")
     parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    parser.add_argument("--profile", choices=("dbc", "canopen"), default="dbc",
+                        help="bus profile whose codecs and peers the loop runs (default dbc)")
 
 
 def _jitter_arguments(parser: argparse.ArgumentParser) -> None:
