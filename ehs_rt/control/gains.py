@@ -122,8 +122,14 @@ class ControllerGains:
 #: (``horizon_lag``: horizon = horizon_lag / tau3) and the reference look-ahead's
 #: (``lookahead_lag``: lookahead = D + lookahead_lag / tau3).
 SPOOL_DESIGNS: dict[float, dict[str, float]] = {
-    2.5e-7: {"k1": 302.3, "k2": 187.6, "k3": 66.71, "k4": 1246.0, "omega01": 110.7, "omega02": 59.16, "tau": 589.2, "tau3": 60.4, "spool_model_scale": 0.5207, "delta11": 0.9677, "horizon_lag": 0.1843, "lookahead_lag": 0.2206},
-    5e-7: {"k1": 289.3, "k2": 177.8, "k3": 71.74, "k4": 1011.0, "omega01": 100.5, "omega02": 51.76, "tau": 603.6, "tau3": 60.4, "spool_model_scale": 0.537, "delta11": 1.053, "horizon_lag": 0.1916, "lookahead_lag": 0.2224},
+    2.5e-7: {
+        "k1": 302.3, "k2": 187.6, "k3": 66.71, "k4": 1246.0, "omega01": 110.7,
+        "omega02": 59.16, "tau": 589.2, "tau3": 60.4, "spool_model_scale": 0.5207,
+        "delta11": 0.9677, "horizon_lag": 0.1843, "lookahead_lag": 0.2206},
+    5e-7: {
+        "k1": 289.3, "k2": 177.8, "k3": 71.74, "k4": 1011.0, "omega01": 100.5,
+        "omega02": 51.76, "tau": 603.6, "tau3": 60.4, "spool_model_scale": 0.537,
+        "delta11": 1.053, "horizon_lag": 0.1916, "lookahead_lag": 0.2224},
 }
 #: step 4 models the nominal spool f_n at spool_model_scale x f_n with f_n taken within this
 #: range [Hz] (the designs were searched at 150 Hz): the designs hold from 105 Hz to 5 kHz
