@@ -38,6 +38,11 @@ ROOT = Path(__file__).resolve().parents[1]
 SMALL = """
 [valve]
 spool_model = "ideal"
+[sensors]               # the paper's sensor: the static-valve design is smooth on it
+position_noise_m = 0.0
+pressure_noise_pa = 0.0
+position_lsb_m = 0.0
+pressure_lsb_pa = 0.0
 [tune]
 spool_frequency = [1.0, 1.0]
 latency = [1.0, 1.0]
