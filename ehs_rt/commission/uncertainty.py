@@ -26,8 +26,10 @@ two groups: ``tau`` sets tau1 = tau2, ``sigma_max`` scales delta11, delta31, del
 delta32 together, i.e. both observers' top bandwidth); each is searched log-uniformly
 from ``start / span`` to ``start * span`` around the start gains unless ``range_<name> =
 [lo, hi]`` gives its range (``lookahead``, ``latency`` and ``spool_coupling`` have
-absolute default ranges: they may start at 0; ``tau3`` has one from 20 to 12000 /s,
-whatever the start: a noisy sensor wants it low, a quiet one high).
+absolute default ranges, widened to hold the start: they may start at 0; ``tau3`` has
+one from 20 to 12000 /s, whatever the start: a noisy sensor wants it low, a quiet one
+high). The default search moves the predictor's horizon through ``latency`` (the kernels
+use latency + horizon; ``horizon`` stays the start's).
 
 Example::
 
@@ -64,8 +66,8 @@ GROUPS = {"tau": ("tau1", "tau2"), "sigma_max": ("delta11", "delta31", "delta12"
 #: (tau3: from a command filter that low-passes the spool demand under sensor noise,
 #: ~70-95 /s, to one that passes it, ~3000 /s and above; the predictor's horizon and the
 #: look-ahead up to 4 ms, what a filtered step 4 needs to take up its lag)
-ABSOLUTE = {"lookahead": (0.0, 4e-3), "latency": (0.0, 4e-3), "spool_coupling": (0.0, 1.0),
-            "tau3": (20.0, 12000.0)}
+ABSOLUTE = {"lookahead": (0.0, 6e-3), "latency": (0.0, 4e-3), "horizon": (0.0, 6e-3),
+            "spool_coupling": (0.0, 1.0), "tau3": (20.0, 12000.0)}
 #: the gains of the default search
 DEFAULT_SEARCH = ("k1", "k2", "k3", "k4", "omega01", "tau", "tau3", "sigma_max", "lookahead",
                   "latency")
@@ -107,7 +109,9 @@ class TuneSettings:
     seed: int = param(0, "", ge=0, doc="the sampler's seed")
     objective: str = param("nominal", choices=("nominal", "worst"),
                            doc="score of the nominal model, or of the worst corner")
-    du_rms_max: float = param(0.02, "V", gt=0, doc="smooth: RMS of u[k] - u[k-1] after 1 s at most")
+    du_rms_max: float = param(0.0, "V", ge=0,
+                              doc="smooth: RMS of u[k] - u[k-1] after 1 s at most (0: 0.02 V "
+                                  "on a sensor without white noise, 0.07 V with it)")
     saturation_after_s: float = param(0.5, "s", ge=0, doc="smooth: no saturated command after")
     white_noise_m: float = param(0.0, "m", ge=0, le=1e-3,
                                  doc="the white position noise in the search instead of "
@@ -205,28 +209,44 @@ class Side:
         return f"{self.name} x{self.lo:.4g}-{self.hi:.4g} ({self.source})"
 
 
+@dataclass(frozen=True)
+class ModelRanges:
+    """The identified parameters' ranges (``[model_ranges]``, ``ehs-rt identify``'s).
+
+    Each [lo, hi] is the value +- ``safety_factor`` x its 95 % half-interval, in its unit.
+    """
+
+    safety_factor: float = param(3.0, "", gt=0, doc="the factor on the 95 % intervals")
+    m: tuple = param((), "kg", doc="moving mass")
+    B: tuple = param((), "N s/m", doc="viscous friction")
+    beta_e: tuple = param((), "Pa", doc="bulk modulus")
+    kt: tuple = param((), "m^4/(s V N^0.5)", doc="flow gain")
+    Ct: tuple = param((), "m^5/(N s)", doc="internal leakage")
+    natural_frequency_hz: tuple = param((), "Hz", doc="spool natural frequency")
+    damping: tuple = param((), "", doc="spool damping")
+    latency_s: tuple = param((), "s", doc="sample-to-command latency")
+    position_noise_m: tuple = param((), "m", doc="RMS of the position's white noise")
+    pressure_noise_pa: tuple = param((), "Pa", doc="RMS of each pressure's white noise")
+
+    def __post_init__(self) -> None:
+        validate(self, "model_ranges")
+        for key in RANGED:
+            if getattr(self, key) != ():
+                _check_range(key, getattr(self, key), positive=False, table="model_ranges")
+
+
 def model_ranges(raw: Mapping[str, Any]) -> dict[str, tuple[float, float]]:
-    """``[model_ranges]`` of a parsed TOML document (``ehs-rt identify`` writes it):
-    ``{parameter: (lo, hi)}`` in the parameter's unit, and ``safety_factor``.
+    """``[model_ranges]`` of a parsed TOML document (:class:`ModelRanges`) as
+    ``{parameter: (lo, hi)}`` in the parameter's unit (the ones given).
 
     :raises ConfigError: an unknown key, a range that is not [lo, hi] with 0 <= lo <= hi.
     """
     table = raw.get("model_ranges") or {}
     if not isinstance(table, Mapping):
         raise ConfigError("[model_ranges] must be a table")
-    out: dict[str, tuple[float, float]] = {}
-    for key, value in table.items():
-        if key == "safety_factor":
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-                raise ConfigError(f"[model_ranges] safety_factor = {value!r} is invalid; "
-                                  f"valid: a number > 0")
-            continue
-        if key not in RANGED:
-            raise ConfigError(f"[model_ranges] unknown key {key!r}; valid keys: "
-                              + ", ".join(RANGED + ("safety_factor",)))
-        lo, hi = _check_range(key, value, positive=False, table="model_ranges")
-        out[key] = (lo, hi)
-    return out
+    mr = from_table(ModelRanges, table, "model_ranges")
+    return {k: (float(getattr(mr, k)[0]), float(getattr(mr, k)[1])) for k in RANGED
+            if getattr(mr, k) != ()}
 
 
 def uncertainty_box(s: TuneSettings, fitted: Mapping[str, tuple[float, float]],
@@ -299,8 +319,8 @@ def search_space(s: TuneSettings, ranges: Mapping[str, tuple[float, float]],
         value = 1.0 if name == "sigma_max" else getattr(start, first)
         if name in ranges:
             lo, hi = ranges[name]
-        elif name in ABSOLUTE:
-            lo, hi = ABSOLUTE[name]
+        elif name in ABSOLUTE:  # and the start within it, whatever it is
+            lo, hi = min(ABSOLUTE[name][0], value), max(ABSOLUTE[name][1], 2.0 * value)
         else:
             lo, hi = value / s.span, value * s.span
         space[name] = (lo, hi, lo > 0.0)
