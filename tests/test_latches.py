@@ -122,6 +122,19 @@ def test_a_bus_reset_clears_exactly_the_table(kind):
         assert sv.state == State.READY and not sv.reset_refused
 
 
+@pytest.mark.parametrize("kind, bus", [(Fault.SENSOR_TIMEOUT, True), (Fault.ESTOP, True),
+                                       (Fault.STROKE_LIMIT, False),
+                                       (Fault.POSITION_FROZEN, False)])
+def test_the_operators_line_names_the_resets_that_may_clear_the_latch(kind, bus):
+    from ehs_rt.runtime.daemon import latch_text
+
+    sv, _ = _latched(kind)
+    text = latch_text(sv)
+    assert "SIGUSR1" in text
+    assert ("EStop RESET frame or SIGUSR1" in text) is bus, text
+    assert ("may not clear" in text) is not bus, text
+
+
 def test_the_table_keeps_limits_and_plausibility_for_an_operator():
     assert not (LIMITS | PLAUSIBILITY) & BUS_RESETTABLE
     assert Fault.ESTOP in BUS_RESETTABLE and Fault.VALVE_FAULT in BUS_RESETTABLE

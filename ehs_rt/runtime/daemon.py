@@ -204,8 +204,8 @@ class Reporter(threading.Thread):
         if sv.keep_latched != self._kept:
             self._kept = sv.keep_latched
             if self._kept and sv.safety.auto_reset and sv.state == State.FAULT:
-                self._say(logging.ERROR, f"FAULT stays latched: {self._kept}; reset: EStop RESET frame or "
-                         f"SIGUSR1")
+                self._say(logging.ERROR, f"FAULT stays latched: {self._kept}; reset: "
+                          f"{sv.reset_by()}")
         for attr in ("reset_refused", "valve_wait"):
             text = getattr(sv, attr)
             if text != self._said.get(attr, "") and text:
@@ -264,9 +264,9 @@ def silent_nodes(loop: ControlLoop) -> list[str]:
 def latch_text(sv: Any) -> str:
     """What ends a latched fault: the operator's reset, or auto_reset and its limits."""
     if not sv.safety.auto_reset:
-        return "latched until reset: EStop RESET frame or SIGUSR1"
+        return f"latched until reset: {sv.reset_by()}"
     if sv.keep_latched:
-        return f"latched until reset ({sv.keep_latched}): EStop RESET frame or SIGUSR1"
+        return f"latched until reset ({sv.keep_latched}): {sv.reset_by()}"
     return "auto_reset: reset once its cause has cleared"
 
 

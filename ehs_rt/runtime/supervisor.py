@@ -215,6 +215,12 @@ class Supervisor:
                     f"{valve_code_name(self.valve_code)}; an operator's reset (SIGUSR1) may")
         return ""
 
+    def reset_by(self) -> str:
+        """Which resets may clear what is latched now, for the operator's line."""
+        if self._bus_may_clear():
+            return "SIGUSR1 (an EStop RESET frame may not clear it, docs/safety.md)"
+        return "EStop RESET frame or SIGUSR1"
+
     def _accept_reset(self) -> bool:
         """Take the pending reset request if its source may clear what is latched."""
         self._reset_requested = False
