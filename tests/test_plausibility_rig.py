@@ -13,7 +13,7 @@ import pytest
 from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 from ehs_rt.runtime.plausibility import Plausibility
 from ehs_rt.runtime.settings import SafetySettings
-from ehs_rt.runtime.supervisor import PLAUSIBILITY
+from ehs_rt.runtime.supervisor import PLAUSIBILITY, ControlWord
 from test_sim_valve import CORNERS as VALVE_CORNERS
 
 pytestmark = pytest.mark.slow
@@ -59,6 +59,8 @@ def test_a_value_fault_is_caught_in_its_bound_and_named(spec, names, bound_s):
     d = res.data
     i = int(np.argmax(d["state"] == 3))
     assert np.all(d["state"][i:] == 3) and np.all(d["u"][i:] == 0.0)
+    assert np.all(d["control_word"][i:] == int(ControlWord.HOLD))  # from the detection on
+    assert d["state"][i - 1] == 2  # the row before was still closed-loop
     # the true rod never ran away while the loop was closed
     active = d["state"] == 2
     assert np.max(np.abs(d["x1"] - d["x1d"])[active]) <= 5e-3
