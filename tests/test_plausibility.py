@@ -52,9 +52,10 @@ def test_an_innovation_jump_trips_in_its_cycle_after_the_settling():
     ys[10] += 1e-3  # a 1 mm step of the conditioner
     got = feed(p, ys, x2=v, x1d_dot=v)
     assert got.index(pl.POSITION_INNOVATION) == 10
-    # just below the bound passes, above trips
-    for step, expect in ((0.9 * s.innovation_max, ""), (1.2 * s.innovation_max,
-                                                          pl.POSITION_INNOVATION)):
+    # just below the bound passes, above trips; the bound: innovation_max, half the
+    # acceleration allowed over one period, the velocity times the sample jitter allowed
+    bound = s.innovation_max + 0.5 * s.acceleration_max * T * T + v * s.sample_jitter
+    for step, expect in ((0.95 * bound, ""), (1.05 * bound, pl.POSITION_INNOVATION)):
         q = monitors()
         ys = list(v * T * np.arange(20))
         ys[10] += step

@@ -16,7 +16,8 @@ POSITION_FROZEN             the raw LVDT value repeats exactly for ``frozen_posi
 POSITION_INNOVATION         the sample against its prediction from the last one and the
                             observer's velocity (``y_j + (k - j) T x2^``) off by more than
                             ``innovation_max`` (+ ``acceleration_max`` dt^2 / 2 over a gap
-                            dt of lost samples or skipped deadlines): a jump, a replay; or the mean of that
+                            dt of lost samples or skipped deadlines, + ``|x2^|
+                            sample_jitter`` for a sample taken off its instant): a jump, a replay; or the mean of that
                             innovation over ``drift_window_cycles`` above ``drift_max``: a
                             drift that the observer is following
 FOLLOWING_ERROR             ``|y - x1d|`` above ``following_error_max``
@@ -90,9 +91,10 @@ class Innovation:
     a drift's lag does not."""
 
     def __init__(self, max_m: float, window: int, drift_max_m: float, cycle_s: float,
-                 accel_max: float) -> None:
+                 accel_max: float, jitter_s: float) -> None:
         self.max_m = max_m
         self.accel_max = accel_max
+        self.jitter_s = jitter_s
         self.drift_max_m = drift_max_m
         self.cycle_s = cycle_s
         self.y_prev = 0.0
@@ -125,8 +127,10 @@ class Innovation:
         self.y_prev = y
         self.last = e
         # over a gap (lost samples, skipped deadlines) the prediction's error grows with
-        # the acceleration the axis may have had: half a_max dt^2 more (0.025 mm a cycle)
-        bound = self.max_m + 0.5 * self.accel_max * dt * dt
+        # the acceleration the axis may have had: half a_max dt^2 more (0.025 mm a cycle);
+        # a sample taken up to jitter_s off the instant the loop assumes is v jitter_s off
+        bound = (self.max_m + 0.5 * self.accel_max * dt * dt
+                 + (x2_hat if x2_hat > 0.0 else -x2_hat) * self.jitter_s)
         i = self._i
         self._sum += e - self._ring[i]
         self._ring[i] = e
@@ -183,7 +187,7 @@ class Plausibility:
         self.settle_cycles = s.plausibility_settle_cycles
         self.frozen_position = FrozenPosition(s.frozen_position_cycles)
         self.innovation = Innovation(s.innovation_max, s.drift_window_cycles, s.drift_max,
-                                     cycle_s, s.acceleration_max)
+                                     cycle_s, s.acceleration_max, s.sample_jitter)
         self.following_error_max = s.following_error_max
         self.frozen_pressure = FrozenPressure(s.frozen_pressure_cycles)
         self.pressure_range = PressureRange(s.supply_min, s.chamber_margin)

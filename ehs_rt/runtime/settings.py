@@ -154,6 +154,10 @@ class SafetySettings:
     acceleration_max: float = param(50.0, "m/s^2", ge=0,
                                     doc="POSITION_INNOVATION's bound grows by a/2 dt^2 over "
                                         "a gap dt without samples (a stall)")
+    sample_jitter: float = param(1e-3, "s", ge=0,
+                                 doc="POSITION_INNOVATION's bound grows by |x2^| times this: "
+                                     "a sample taken that far off the instant the loop "
+                                     "assumes (SYNC's send)")
     drift_window_cycles: int = param(20, "cycles", ge=1, le=10000,
                                      doc="the innovation's mean over this many cycles ...")
     drift_max: float = param(0.0, "m", ge=0,
