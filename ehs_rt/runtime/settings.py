@@ -162,7 +162,7 @@ class SafetySettings:
                                      doc="the innovation's mean over this many cycles ...")
     drift_max: float = param(0.0, "m", ge=0,
                              doc="... above this: POSITION_INNOVATION (a drift); 0 = off")
-    following_error_max: float = param(5e-3, "m", ge=0,
+    following_error_max: float = param(20e-3, "m", ge=0,
                                        doc="FOLLOWING_ERROR: |y - x1d| above this; 0 = off")
     frozen_pressure_cycles: int = param(40, "cycles", ge=0, le=1000,
                                         doc="PRESSURE_FROZEN after this many exact repeats of "
