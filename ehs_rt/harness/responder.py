@@ -197,12 +197,15 @@ class ScriptedRig:
     :param controller: any name of :func:`ehs_rt.control.make_controller`, or an object
         with the controller interface (e.g. a wrapper that injects a slow or NaN step).
     :param clock: the loop's :class:`ehs_rt.timing.clock.Clock` (None: the real one).
+    :param codecs: the loop's codecs (None: the DBC's; the loop bench passes the CANopen
+        profile's), with ``peers``: their peers (``ControlLoop``'s ``profile``).
     """
 
     _n = 0
 
     def __init__(self, config: dict | None = None, controller: Any = "cfvftc-adc",
-                 start_nodes: bool = True, clock: Any = None, **node_kw: Any) -> None:
+                 start_nodes: bool = True, clock: Any = None, codecs: Any = None,
+                 peers: Any = None, **node_kw: Any) -> None:
         import os
 
         import can
@@ -222,19 +225,20 @@ class ScriptedRig:
         self.settings = settings_from_dict(config)
         self.setup = control_setup(self.settings, controller if isinstance(controller, str)
                                    else "cfvftc-adc")
-        self.codecs = load_codecs()
+        self.codecs = codecs if codecs is not None else load_codecs()
         self.bus = can.Bus(interface="virtual", channel=ch)
         self.node_bus = can.Bus(interface="virtual", channel=ch)
         self.nodes = ScriptedNodes(self.node_bus, load_codecs(), **node_kw)
         self.validator = FrameValidator(self.codecs, expected=expected_frames(self.settings))
         self.recorder = Recorder(None, COLUMNS, capacity=1 << 17)
+        extra = {} if peers is None else {"profile": peers}
         if isinstance(controller, str):
             self.loop = build_loop(self.bus, self.codecs, self.validator, self.settings,
-                                   self.setup, sink=self.recorder, clock=clock)
+                                   self.setup, sink=self.recorder, clock=clock, **extra)
         else:
             self.loop = ControlLoop(self.bus, self.codecs, self.validator, controller,
                                     self.setup.reference, self.settings, self.setup.axis.model,
-                                    sink=self.recorder, clock=clock)
+                                    sink=self.recorder, clock=clock, **extra)
         if start_nodes:
             self.nodes.start()
         self._data: dict | None = None
