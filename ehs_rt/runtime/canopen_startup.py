@@ -21,18 +21,16 @@ readers of one bus object would split the frames):
 Every step is logged (logger ``ehs_rt.canopen``); an SDO abort, a timeout or a read-back
 that differs stops the start-up with :class:`StartupError` naming the node, the object
 and the abort code's meaning, before any PDO (no valve command) is sent. The network stays
-open afterwards for :class:`CanopenMonitor` (EMCY, heartbeats), which the loop reads at its
+open afterwards for :class:`~ehs_rt.runtime.canopen_monitor.CanopenMonitor` (EMCY, heartbeats), which the loop reads at its
 next cycle through its ``on_cycle`` hook, as it reads ``request_reset``.
 """
 
 from __future__ import annotations
 
 import logging
-import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 import can
 import canopen
@@ -42,14 +40,11 @@ from ehs_rt.can.canopen import (PdoLayout, layout_of, PositionPdo, PressurePdo, 
 from ehs_rt.can.canopen import objects as co
 from ehs_rt.can.canopen.receive import receive_only
 from ehs_rt.config import ConfigError
+from ehs_rt.runtime.canopen_monitor import ROLES, CanopenMonitor, Heartbeats, node_name, state_name
 from ehs_rt.runtime.canopen_settings import CanopenSettings
-from ehs_rt.runtime.supervisor import Fault
 
 log = logging.getLogger("ehs_rt.canopen")
 
-ROLES = ("valve", "lvdt", "pressure")
-_NAMES = {"valve": "the valve", "lvdt": "the position transducer",
-          "pressure": "the pressure node"}
 _PROFILE = {"valve": co.PROFILE_VALVE, "lvdt": co.PROFILE_ENCODER,
             "pressure": co.PROFILE_MEASURING}
 #: pressure channels: P_A, P_B (CiA 404 AI process values)
@@ -164,43 +159,13 @@ def open_network(bus: can.BusABC) -> canopen.Network:
     return net
 
 
-class _Heartbeats:
-    """Boot-ups and NMT states by role, from the library's heartbeat callbacks."""
-
-    def __init__(self) -> None:
-        self.cond = threading.Condition()
-        self.booted: set[str] = set()
-        self.state: dict[str, int] = {}
-        self.last: dict[str, float] = {}
-
-    def callback(self, role: str) -> Callable[[int], None]:
-        def on_heartbeat(state: int) -> None:
-            with self.cond:
-                if state == co.HB_BOOTUP:
-                    self.booted.add(role)
-                self.state[role] = state
-                self.last[role] = time.monotonic()
-                self.cond.notify_all()
-        return on_heartbeat
-
-    def wait(self, done: Callable[[], bool], timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        with self.cond:
-            while not done():
-                left = end - time.monotonic()
-                if left <= 0:
-                    return False
-                self.cond.wait(left)
-        return True
-
-
 class CanopenStartup:
     """The start-up sequence of the module's docstring on one ``canopen.Network``."""
 
     def __init__(self, network: canopen.Network, plan: StartupPlan) -> None:
         self.network = network
         self.plan = plan
-        self.hb = _Heartbeats()
+        self.hb = Heartbeats()
         self.nodes: dict[str, canopen.RemoteNode] = {}
         for role in ROLES:
             node = canopen.RemoteNode(plan.node_ids[role], str(plan.eds[role]))
@@ -210,7 +175,7 @@ class CanopenStartup:
             self.nodes[role] = node
 
     def _who(self, role: str) -> str:
-        return f"{_NAMES[role]} (node 0x{self.plan.node_ids[role]:02X})"
+        return node_name(role, self.plan.node_ids[role])
 
     # ---- SDO with named errors ---------------------------------------------------------
     def _var(self, role: str, index: int, sub: int) -> Any:
@@ -376,7 +341,7 @@ class CanopenStartup:
         if not hb.wait(lambda: all(hb.state.get(r) == co.HB_OPERATIONAL for r in ROLES), timeout):
             bad = [r for r in ROLES if hb.state.get(r) != co.HB_OPERATIONAL]
             raise StartupError("not OPERATIONAL within %g s after NMT start: %s" % (
-                timeout, ", ".join(f"{self._who(r)} ({_state_name(hb.state.get(r))})" for r in bad)))
+                timeout, ", ".join(f"{self._who(r)} ({state_name(hb.state.get(r))})" for r in bad)))
         for role in ROLES:
             log.info("%s: OPERATIONAL", self._who(role))
 
@@ -410,7 +375,8 @@ def start_canopen(bus: can.BusABC, dbc_codecs: Mapping[str, Any], plan: StartupP
     except BaseException:
         net.disconnect()
         raise
-    monitor = CanopenMonitor(su.nodes, su.hb, plan)
+    cs = plan.settings
+    monitor = CanopenMonitor(su.nodes, su.hb, plan.node_ids, cs.heartbeat_ms * 1e-3 * cs.heartbeat_factor)
     # from here the network only monitors: its EMCYs and heartbeats
     ids = plan.node_ids.values()
     receive_only(bus, [co.EMCY_BASE + n for n in ids] + [co.HEARTBEAT_BASE + n for n in ids])
@@ -418,89 +384,8 @@ def start_canopen(bus: can.BusABC, dbc_codecs: Mapping[str, Any], plan: StartupP
     return CanopenLink(codecs, net, monitor, found["identity"])
 
 
-class CanopenMonitor:
-    """Off the loop: EMCYs (the library's consumer) and the heartbeat-timeout check (the
-    library has none: ``heartbeat_factor`` x the producer time, or a state other than
-    OPERATIONAL). The loop calls :meth:`on_cycle` after each cycle (its ``on_cycle`` hook),
-    which trips the supervisor: VALVE_FAULT for the valve, SENSOR_TIMEOUT for a sensor;
-    the next cycle's command is the safe one. ``events`` names each (node, cause)."""
-
-    def __init__(self, nodes: Mapping[str, Any], hb: _Heartbeats, plan: StartupPlan) -> None:
-        self.hb = hb
-        self.plan = plan
-        self._pending: list[tuple[str, str]] = []
-        self._lock = threading.Lock()
-        self.events: list[tuple[str, str]] = []
-        self._limit = plan.settings.heartbeat_ms * 1e-3 * plan.settings.heartbeat_factor
-        self._next_check = 0.0
-        self._lost: set[str] = set()
-        self._names = {r: f"{_NAMES[r]} (node 0x{plan.node_ids[r]:02X})" for r in ROLES}
-        for role, node in nodes.items():
-            node.emcy.add_callback(self._on_emcy(role))
-
-    def name(self, role: str) -> str:
-        """The node of ``role`` as the log names it (e.g. "the valve (node 0x20)")."""
-        return self._names[role]
-
-    def _on_emcy(self, role: str) -> Callable[[Any], None]:
-        def cb(err: Any) -> None:
-            if err.code & 0xFF00 == 0:
-                return  # error reset
-            self._raise(role, f"EMCY 0x{err.code:04X} ({co.emcy_meaning(err.code)}), error "
-                              f"register 0x{err.register:02X}")
-        return cb
-
-    def _raise(self, role: str, cause: str) -> None:
-        log.warning("%s: %s", self._names[role], cause)
-        with self._lock:
-            self._pending.append((role, cause))
-
-    def check(self, now: float | None = None) -> None:
-        """The heartbeat check (in the loop's thread, at most every 10 ms)."""
-        if self._limit <= 0:
-            return
-        now = time.monotonic() if now is None else now
-        if now < self._next_check:
-            return
-        self._next_check = now + 0.01
-        hb = self.hb
-        for role in ROLES:
-            last = hb.last.get(role, -1e30)
-            state = hb.state.get(role)
-            if role in self._lost:
-                if now - last <= self._limit and state == co.HB_OPERATIONAL:
-                    self._lost.discard(role)
-                continue
-            if now - last > self._limit:
-                self._lost.add(role)
-                self._raise(role, f"no heartbeat for {now - last:.3f} s (limit {self._limit:g} s)")
-            elif state != co.HB_OPERATIONAL:
-                self._lost.add(role)
-                self._raise(role, f"NMT state {_state_name(state)}, not OPERATIONAL")
-
-    def on_cycle(self, loop: Any) -> None:
-        """Trip the supervisor for what came since the last cycle (the loop's thread)."""
-        self.check()
-        if not self._pending:
-            return
-        with self._lock:
-            pending, self._pending = self._pending, []
-        for role, cause in pending:
-            self.events.append((role, cause))
-            loop.sv.trip(Fault.VALVE_FAULT if role == "valve" else Fault.SENSOR_TIMEOUT, loop.k)
-
-    def close(self) -> None:
-        pass
-
-
 def _abort(exc: Any) -> str:
     return f"0x{exc.code:08X} ({canopen.SdoAbortedError.CODES.get(exc.code, 'no meaning in CiA 301')})"
-
-
-def _state_name(state: int | None) -> str:
-    return {None: "no heartbeat", co.HB_BOOTUP: "boot-up", co.HB_STOPPED: "STOPPED",
-            co.HB_OPERATIONAL: "OPERATIONAL", co.HB_PRE_OPERATIONAL: "PRE-OPERATIONAL"
-            }.get(state, f"state {state}")
 
 
 def planned_codecs(plan: StartupPlan, dbc_codecs: Mapping[str, Any]) -> ProfileCodecs:
