@@ -26,6 +26,7 @@ fault syntax: {HELP_SYNTAX}
   NODE   lvdt | pressure | valve
   KIND   drop=P  burst=N  delay=TIME  crc[=P]  counter[=OFFSET]  freeze  stop
          sensorfault (lvdt)  stuck[=PCT] (valve)
+         value faults (valid CRC and counter): replay[=N]  zero  jump=M, drift=M/s (lvdt)
   START/DURATION in simulated seconds since the first SYNC (s, ms, us suffixes)
 
 examples:
@@ -35,6 +36,7 @@ examples:
   ehs-plant -i socketcan -c vcan0 --fault lvdt:drop=0.1 --fault valve:stuck@5
   ehs-plant -i socketcan -c vcan0 --fault pressure:burst=20@3 --fault lvdt:delay=600us
   ehs-plant -i socketcan -c vcan0 --fault lvdt:freeze@2+0.5 --fault valve:crc@1+0.05
+  ehs-plant -i socketcan -c vcan0 --fault lvdt:replay=256@2 --fault pressure:zero@3
   sudo ehs-plant -i socketcan -c vcan0 --rt-priority 70 --cpu 0 --stats
   ehs-plant -i socketcan -c vcan0 --profile canopen    the rig as CANopen devices (CiA 408
                                                        valve 0x20, CiA 406 position 0x10,

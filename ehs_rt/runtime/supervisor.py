@@ -25,6 +25,16 @@ as an operator's reset (R-bit pulse, READY, HOLD for ``arm_cycles``, ACTIVE), at
 pressure limit, a non-finite step or a valve fault code that needs an operator, the
 fault stays latched until an operator's reset (:attr:`Supervisor.keep_latched` says why).
 
+The plausibility monitors (:mod:`ehs_rt.runtime.plausibility`: :meth:`check_position`,
+:meth:`check_pressure`, ACTIVE only) latch their own faults (:data:`PLAUSIBILITY`). Who may
+clear what (docs/safety.md): an operator's reset (SIGUSR1, :meth:`request_reset`) any
+fault; an EStop RESET frame only :data:`BUS_RESETTABLE` (plus :data:`LIMITS` with ``[safety]
+bus_reset_clears_limits``), for every fault latched since the last accepted reset. The R
+pulse never goes out over a valve fault code outside :data:`RESETTABLE_VALVE_CODES`
+without an accepted reset (:attr:`valve_wait` says why), and the start-up pulse waits for
+the valve's first Valve_Status. The reject bucket is capped at ``e2e_budget + 1``:
+:meth:`waiting_for` says what a latch waits for and how long.
+
 Pure and O(1) per cycle: no I/O, no clock, no allocation. Times are cycle numbers in the
 time base of the plant the supervisor watches: the deadline index for a plant that moves
 with the wall clock, the count of cycles run for a lockstep plant (one period per SYNC,
@@ -38,6 +48,7 @@ from enum import IntEnum
 from ehs_rt.can.cia408 import ControlWord
 from ehs_rt.can.cia408 import DeviceState as ValveState
 from ehs_rt.can.cia408 import ValveFaultCode
+from ehs_rt.runtime.plausibility import NONE, Plausibility
 from ehs_rt.runtime.settings import LimitsSettings, SafetySettings
 
 
@@ -79,16 +90,34 @@ class Fault(IntEnum):
     NON_FINITE = 7
     SETPOINT_TIMEOUT = 8
     ESTOP = 9
+    POSITION_FROZEN = 10
+    POSITION_INNOVATION = 11
+    FOLLOWING_ERROR = 12
+    PRESSURE_FROZEN = 13
+    PRESSURE_IMPLAUSIBLE = 14
 
 
 #: faults ``[safety] auto_reset`` may reset once their cause has cleared; the others
 #: (ESTOP, STROKE_LIMIT, PRESSURE_LIMIT, NON_FINITE, SETPOINT_TIMEOUT) need an operator
 AUTO_RESETTABLE = frozenset({Fault.SENSOR_TIMEOUT, Fault.E2E_BUDGET, Fault.VALVE_FAULT,
                              Fault.OVERRUN_BUDGET})
+#: the plausibility monitors' faults (:mod:`ehs_rt.runtime.plausibility`): a sensor whose
+#: value cannot be believed; an operator at the axis must look (SIGUSR1), never the bus
+PLAUSIBILITY = frozenset({Fault.POSITION_FROZEN, Fault.POSITION_INNOVATION,
+                          Fault.FOLLOWING_ERROR, Fault.PRESSURE_FROZEN,
+                          Fault.PRESSURE_IMPLAUSIBLE})
+#: the limits: an EStop RESET frame clears them only with ``[safety] bus_reset_clears_limits``
+LIMITS = frozenset({Fault.STROKE_LIMIT, Fault.PRESSURE_LIMIT})
+#: faults an EStop RESET frame from the bus may clear (docs/safety.md, "Who may clear
+#: what"); the others (:data:`PLAUSIBILITY`, :data:`LIMITS` unless configured) need SIGUSR1
+BUS_RESETTABLE = frozenset(Fault) - PLAUSIBILITY - LIMITS - {Fault.NONE}
 #: valve fault codes an automatic R-bit pulse may clear: its command watchdog (the
 #: controller was silent or garbled); SPOOL_STUCK, ESTOP, INTERNAL need an operator
 RESETTABLE_VALVE_CODES = frozenset({ValveFaultCode.NONE, ValveFaultCode.COMMAND_WATCHDOG,
                                     ValveFaultCode.COMMAND_E2E})
+#: valve fault codes an EStop RESET frame may clear (its own EStop chain); SPOOL_STUCK and
+#: INTERNAL need SIGUSR1
+BUS_RESETTABLE_VALVE_CODES = RESETTABLE_VALVE_CODES | {ValveFaultCode.ESTOP}
 
 
 def valve_code_name(code: int) -> str:
@@ -151,19 +180,64 @@ class Supervisor:
         self._pulse_pending = True     # claim the valve at start-up: clear a stale latch
         #: the last run ended uncleanly: no R pulse, no ACTIVE until a reset (block_start)
         self.start_blocked = False
+        self.plausibility = Plausibility(safety, cycle_s)
+        #: faults latched since the last accepted reset (bit 1 << Fault), a held start's too
+        self.latched_mask = 0
+        #: why the last reset request was refused ("" none): the bus may not clear it
+        self.reset_refused = ""
+        #: the valve reports a fault an R pulse must not clear without an operator
+        #: (ESTOP, SPOOL_STUCK, INTERNAL): no pulse, no READY until a reset ("": none)
+        self.valve_wait = ""
+        self._operator_go = False      #: an accepted reset allows the next R pulse
+        self._reset_from_bus = False
+        self._bucket_cap = safety.e2e_budget + 1.0
+        self._cycle_s = cycle_s
 
     # ---- requests from outside the loop (CLI, signals, EStop RESET) -----------------------
-    def request_reset(self) -> None:
-        """Ask to leave FAULT for READY at the next :meth:`update` (EStop RESET or CLI)."""
+    def request_reset(self, from_bus: bool = False) -> None:
+        """Ask to leave FAULT for READY at the next :meth:`update`: an operator's reset
+        (SIGUSR1, ``from_bus`` False) clears any fault; an EStop RESET frame
+        (``from_bus``) only those of :data:`BUS_RESETTABLE` (and the limits with
+        ``[safety] bus_reset_clears_limits``)."""
         self._reset_requested = True
+        self._reset_from_bus = from_bus
 
-    def block_start(self) -> None:
+    def _bus_may_clear(self) -> str:
+        """"" if an EStop RESET frame may clear what is latched, else why not."""
+        allowed = BUS_RESETTABLE | (LIMITS if self.safety.bus_reset_clears_limits else set())
+        for f in Fault:
+            if self.latched_mask & (1 << f) and f not in allowed:
+                return (f"an EStop RESET frame may not clear {f.name} (docs/safety.md); "
+                        "an operator's reset (SIGUSR1) may")
+        if (self.valve_seen_cycle >= 0 and self.valve_code not in BUS_RESETTABLE_VALVE_CODES
+                and (self.state == State.FAULT or self.valve_wait)):
+            return (f"an EStop RESET frame may not clear the valve's "
+                    f"{valve_code_name(self.valve_code)}; an operator's reset (SIGUSR1) may")
+        return ""
+
+    def _accept_reset(self) -> bool:
+        """Take the pending reset request if its source may clear what is latched."""
+        self._reset_requested = False
+        why = self._bus_may_clear() if self._reset_from_bus else ""
+        self.reset_refused = why
+        if why:
+            return False
+        self.latched_mask = 0
+        self.valve_wait = ""
+        self._operator_go = True
+        return True
+
+    def block_start(self, latched: Fault = Fault.NONE) -> None:
         """Keep the valve DISABLED until a reset request (EStop RESET, SIGUSR1), whatever
-        ``auto_start`` says: the daemon calls this when the last run ended uncleanly. No
-        R pulse either, so a fault the valve latched meanwhile stays on the bus for the
-        operator to see; the reset then claims the valve as a normal start does."""
+        ``auto_start`` says: the daemon calls this when the last run ended uncleanly or
+        ended with ``latched`` latched (then only a reset that may clear that fault
+        releases it, :data:`BUS_RESETTABLE`). No R pulse either, so a fault the valve
+        latched meanwhile stays on the bus for the operator to see; the reset then claims
+        the valve as a normal start does."""
         self.start_blocked = True
         self._pulse_pending = False
+        if latched != Fault.NONE:
+            self.latched_mask |= 1 << latched
 
     def request_start(self) -> None:
         """Ask READY -> ACTIVE (what ``auto_start`` does by itself)."""
@@ -177,6 +251,7 @@ class Supervisor:
         it comes while another fault is latched (an EStop during a valve fault)."""
         if fault not in AUTO_RESETTABLE and not self.keep_latched:
             self.keep_latched = f"{fault.name} is never reset automatically"
+        self.latched_mask |= 1 << fault
         if self.state == State.FAULT:
             return False
         self.state = State.FAULT
@@ -213,6 +288,25 @@ class Supervisor:
         elif pa > lim.pressure_max or pb > lim.pressure_max:
             self.trip(Fault.PRESSURE_LIMIT, k)
 
+    def check_position(self, k: int, y: float, y_grid: float, x2_hat: float,
+                       x1d: float, x1d_dot: float) -> None:
+        """ACTIVE, a fresh LVDT sample: the plausibility monitors of the position
+        (:meth:`ehs_rt.runtime.plausibility.Plausibility.position`: the arguments)."""
+        if self.state != State.ACTIVE:
+            return
+        name = self.plausibility.position(k, y, y_grid, x2_hat, x1d, x1d_dot)
+        if name != NONE:
+            self.trip(Fault[name], k)
+
+    def check_pressure(self, k: int, p_a: float, p_b: float, p_s: float, x1d_dot: float,
+                       x2_hat: float) -> None:
+        """ACTIVE, a fresh Pressure sample [Pa]: the pressure plausibility monitors."""
+        if self.state != State.ACTIVE:
+            return
+        name = self.plausibility.pressure(p_a, p_b, p_s, x1d_dot, x2_hat)
+        if name != NONE:
+            self.trip(Fault[name], k)
+
     def valve_status(self, k: int, device_state: int, fault_code: int) -> None:
         """A valid Valve_Status: a valve fault or watchdog trips VALVE_FAULT."""
         self.valve_device = device_state
@@ -232,12 +326,14 @@ class Supervisor:
         if command == EStopCommand.STOP:
             self.trip(Fault.ESTOP, k)
         elif command == EStopCommand.RESET:
-            self.request_reset()
+            self.request_reset(from_bus=True)
 
     def rejects(self, k: int, n_new: int) -> None:
         """``n_new`` frames rejected this cycle (CRC, counter, length, range) into the bucket."""
         b = self.reject_bucket + n_new - self._leak
-        self.reject_bucket = b if b > 0.0 else 0.0
+        # capped just past the budget: a burst of any length trips E2E_BUDGET and then
+        # drains to half the budget (auto_reset's condition) in a bounded time
+        self.reject_bucket = 0.0 if b < 0.0 else (b if b < self._bucket_cap else self._bucket_cap)
         if self.reject_bucket > self.safety.e2e_budget and self.state in (State.READY, State.ACTIVE):
             self.trip(Fault.E2E_BUDGET, k)
 
@@ -270,8 +366,7 @@ class Supervisor:
         schedule's t, RECOVER after an automatic reset rejoins the run), else NONE."""
         st = self.state
         if st == State.FAULT:
-            if self._reset_requested:
-                self._reset_requested = False
+            if self._reset_requested and self._accept_reset():
                 self._leave_fault()
                 self.start_blocked = False  # the operator's reset is the go, as at start
                 self.reject_bucket = 0.0  # the operator acknowledged the rejects too
@@ -289,12 +384,13 @@ class Supervisor:
                 self._leave_fault()
                 self._entry = Transition.RECOVER
             return Transition.NONE
-        if self._reset_requested and self.start_blocked:
-            # the operator's go after an unclean exit: claim the valve (R pulse) first; READY
-            # and ACTIVE follow as at a normal start, after a healthy Valve_Status
-            self._reset_requested = False
-            self.start_blocked = False
-            self._pulse_pending = True
+        if self._reset_requested and (self.start_blocked or self.valve_wait):
+            # the operator's go after an unclean or latched exit, or for a valve that
+            # reports a fault only an operator may clear: claim the valve (R pulse) first;
+            # READY and ACTIVE follow as at a normal start, after a healthy Valve_Status
+            if self._accept_reset():
+                self.start_blocked = False
+                self._pulse_pending = True
             return Transition.NONE
         self._reset_requested = False
         if st == State.ACTIVE:
@@ -320,6 +416,7 @@ class Supervisor:
         if self.arm_left > 0:
             return Transition.NONE
         self.state = State.ACTIVE
+        self.plausibility.start()
         return self._entry
 
     def _leave_fault(self) -> None:
@@ -343,6 +440,57 @@ class Supervisor:
             return False
         return self._overrun_run == 0 and self.reject_bucket <= 0.5 * self.safety.e2e_budget
 
+    def _may_pulse(self) -> bool:
+        """May the pending R pulse go out now? Not before the valve has reported once
+        (``require_valve_status``): its latch may need an operator. Never over a valve
+        fault code outside :data:`RESETTABLE_VALVE_CODES` (ESTOP, SPOOL_STUCK, INTERNAL)
+        without an accepted reset: the pulse is dropped and :attr:`valve_wait` says why."""
+        if self._operator_go:
+            return True
+        if self.valve_seen_cycle < 0:
+            return not self.safety.require_valve_status
+        if self.valve_code in RESETTABLE_VALVE_CODES:
+            return True
+        self._pulse_pending = False
+        name = valve_code_name(self.valve_code)
+        bus = " or an EStop RESET frame" if self.valve_code in BUS_RESETTABLE_VALVE_CODES else ""
+        self.valve_wait = (f"the valve reports {name}, which only an operator may clear: "
+                           f"DISABLED until a reset (SIGUSR1{bus})")
+        return False
+
+    def waiting_for(self) -> str:
+        """What the latched fault (or the held start) waits for and how long, for the
+        operator's line and the summary ("" when nothing is latched or held). Called by
+        the reporter and at the end, never in the cycle (it builds a string)."""
+        if self.state != State.FAULT:
+            if self.start_blocked:
+                return "the start is held until a reset (SIGUSR1 or an EStop RESET frame)"
+            return self.valve_wait
+        refused = f" (a reset was refused: {self.reset_refused})" if self.reset_refused else ""
+        if self.keep_latched:
+            return self.keep_latched + refused
+        if not self.safety.auto_reset:
+            return "auto_reset is off" + refused
+        s = self.safety
+        cycle_s = self._cycle_s
+        half = 0.5 * s.e2e_budget
+        if self.reject_bucket > half:
+            left = (self.reject_bucket - half) * s.e2e_leak_cycles
+            return (f"auto_reset waits for the reject bucket to drain to {half:g} (now "
+                    f"{self.reject_bucket:.1f}): {left * cycle_s:.2f} s more if no frame is "
+                    "rejected meanwhile")
+        if self.fresh < s.ready_cycles:
+            return (f"auto_reset waits for both sensors fresh for {s.ready_cycles} cycles "
+                    f"(now {self.fresh})")
+        if s.require_valve_status and self.valve_seen_cycle < self.fault_cycle:
+            return "auto_reset waits for a Valve_Status since the fault"
+        if s.require_valve_status and self.valve_code not in RESETTABLE_VALVE_CODES:
+            return (f"auto_reset waits for the valve to report a fault a pulse may clear "
+                    f"(now {valve_code_name(self.valve_code)})")
+        if self._overrun_run:
+            return "auto_reset waits for a cycle without an overrun"
+        return "auto_reset: the cause has cleared, the reset follows"
+
     def command(self, k: int) -> tuple[int, bool]:
         """Valve control word for cycle ``k`` and whether the spool setpoint is live (ACTIVE).
 
@@ -362,12 +510,12 @@ class Supervisor:
             # INIT, valve still (or again) latched, e.g. its watchdog tripped while the
             # loop stalled before closing it: claim it again (DISABLED either way)
             self._pulse_pending = True
-        if self._pulse_pending and k > self.reset_cycle:
+        if self._pulse_pending and k > self.reset_cycle and k >= 1 and self._may_pulse():
             # R acts on its 0 -> 1 edge: one DISABLED cycle before, the pulse, DISABLED after
-            if k >= 1:
-                self._pulse_pending = False
-                self.reset_cycle = k
-                return int(ControlWord.DISABLED_RESET), False
+            self._pulse_pending = False
+            self._operator_go = False
+            self.reset_cycle = k
+            return int(ControlWord.DISABLED_RESET), False
         if self.arm_left > 0:
             return int(ControlWord.HOLD), False
         return int(ControlWord.DISABLED), False
