@@ -21,8 +21,9 @@ readers of one bus object would split the frames):
 Every step is logged (logger ``ehs_rt.canopen``); an SDO abort, a timeout or a read-back
 that differs stops the start-up with :class:`StartupError` naming the node, the object
 and the abort code's meaning, before any PDO (no valve command) is sent. The network stays
-open afterwards for :class:`~ehs_rt.runtime.canopen_monitor.CanopenMonitor` (EMCY, heartbeats), which the loop reads at its
-next cycle through its ``on_cycle`` hook, as it reads ``request_reset``.
+open afterwards for the monitor (:mod:`ehs_rt.runtime.canopen_monitor`: EMCYs,
+heartbeats), which the loop reads after each cycle through its ``on_cycle`` hook, as it
+reads ``request_reset``.
 """
 
 from __future__ import annotations
