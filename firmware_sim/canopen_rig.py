@@ -9,7 +9,7 @@ notifier thread: the rig is one node set with one thread, or none when a harness
 it frame by frame). What the library lacks is here:
 
 - TPDOs on SYNC, only in OPERATIONAL, from the mapping and transmission type the master
-  wrote (0x1800 / 0x1A00): the position value 0x6004, the pressures 0x9130:n, the valve's
+  wrote (0x1800 / 0x1A00): the position value 0x6004, the pressures 0x7130:1..3, the valve's
   status word 0x6041 and spool actual value 0x6301:1 (every n-th SYNC, or on a change of
   the status word for transmission type 254/255);
 - the valve's RPDO (0x1400 / 0x1600): control word 0x6040 and spool set-point 0x6300:1
@@ -380,7 +380,7 @@ class CanopenRig:
             p[(co.OD_POSITION_VALUE, 0)] = round(vals[0] / self._step_m)
         else:
             for sub, i in ((1, 0), (2, 1), (3, 2)):
-                p[(co.OD_AI_PV_INT32, sub)] = round(vals[i])
+                p[(co.OD_AI_PV_INT16, sub)] = round(vals[i] / co.EMULATED_PA_PER_COUNT)
         self._send(tx, p)
 
     def _send_valve(self, tx: _TxPdo) -> None:

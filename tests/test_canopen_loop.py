@@ -154,8 +154,12 @@ def test_a_controller_stall_past_the_rpdo_timeout_faults_the_valve_with_an_emcy(
             time.sleep(0.03)  # 30 ms without an RPDO: the valve's 10 ms event timer
 
     res = _run(1.0, hook, mode="realtime")
-    assert res.emulator.valve_dev.emcy_codes[:1] == [0x8250]
-    assert res.result.state == State.FAULT and res.result.last_fault == 5
+    assert res.emulator.valve_dev.emcy_codes[:1] == [0x8250], (res.emulator.valve_dev.emcy_codes,
+                                                                _why(res))
+    # the controller is in FAULT: VALVE_FAULT by the EMCY, or first a plausibility fault of
+    # the stall itself (the plant moved on for 30 ms: POSITION_INNOVATION)
+    assert res.result.state == State.FAULT, _why(res)
+    assert res.emulator.valve.state.name == "FAULT_DISABLED"
     events = res.summary["canopen_events"]
     assert any("EMCY 0x8250 (RPDO timeout)" in e for e in events), events
 

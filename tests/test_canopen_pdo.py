@@ -129,11 +129,15 @@ def test_position_and_pressure_decode_with_their_scalings():
     assert pos.unpack(_reference(LVDT_OD, [((0x6004, 0), -123456)])) == Reject.OK
     assert pos.values[0] == pytest.approx(-1.23456e-3)
     assert pos.unpack(b"\x00\x00\x00") == Reject.DLC
-    lay = layout_of(PRES_OD, [(0x9130, 1, 32), (0x9130, 2, 32)])
-    p = PressurePdo(0x191, lay, ((0x9130, 1), (0x9130, 2)), 1.0)
-    assert p.unpack(_reference(PRES_OD, [((0x9130, 1), 3_600_000), ((0x9130, 2), 3_400_500)])) == Reject.OK
-    assert p.values[:2] == [3.6e6, 3_400_500.0]
-    assert p.unpack(_reference(PRES_OD, [((0x9130, 1), -1), ((0x9130, 2), 0)])) == Reject.RANGE
+    ch = ((0x7130, 1), (0x7130, 2), (0x7130, 3))
+    lay = layout_of(PRES_OD, [(i, s, 16) for i, s in ch])
+    p = PressurePdo(0x191, lay, ch, 500.0)
+    frame = _reference(PRES_OD, [(ch[0], 7200), (ch[1], 6801), (ch[2], 14000)])
+    assert len(frame) == 6 and p.unpack(frame) == Reject.OK
+    assert p.values == [3.6e6, 3_400_500.0, 7e6]
+    for bad in ((-1, 0, 14000), (0, -1, 14000), (7200, 6800, -2)):
+        assert p.unpack(_reference(PRES_OD, list(zip(ch, bad)))) == Reject.RANGE
+    assert p.values == [3.6e6, 3_400_500.0, 7e6]
 
 
 def test_a_codec_refuses_a_mapping_without_its_object():

@@ -72,7 +72,7 @@ def test_the_controller_drives_plain_localnode_devices():
     net.connect()
     valve = PlainDevice(net, "valve", {(0x6041, 0): 0x08})
     PlainDevice(net, "lvdt", {(0x6004, 0): 12345})               # 0.12345 mm
-    PlainDevice(net, "pressure", {(0x9130, 1): 3_600_000, (0x9130, 2): 3_400_000})
+    PlainDevice(net, "pressure", {(0x7130, 1): 7200, (0x7130, 2): 6800, (0x7130, 3): 14000})
 
     words = []
 
@@ -108,5 +108,6 @@ def test_the_controller_drives_plain_localnode_devices():
     assert reached.is_set(), (res.state, res.last_fault)
     assert abs(loop.sensors.y - 12345e-8) < 1e-12
     assert abs(loop.sensors.p_a - 3.6e6) < 1e-6 and abs(loop.sensors.p_b - 3.4e6) < 1e-6
+    assert abs(loop.sensors.p_s - 7e6) < 1e-6
     assert 7 in words and words[-1] == 1  # commanded ACTIVE, DISABLED at the end
     assert 9 in words  # the R-bit pulse before it

@@ -66,7 +66,9 @@ class CanopenSettings:
                                    doc="wait this long for every node's OPERATIONAL heartbeat")
     position_step_nm: float = param(0.0, "nm", ge=0,
                                     doc="position value step (0: read from 0x6005:1)")
-    pressure_pa_per_count: float = param(1.0, "Pa", gt=0, doc="pressure process value 0x9130 unit")
+    pressure_pa_per_count: float = param(500.0, "Pa", gt=0,
+                                         doc="one count of the pressure process values "
+                                             "0x7130:1..3 (P_A, P_B, P_S)")
 
     def __post_init__(self) -> None:
         validate(self, "canopen")

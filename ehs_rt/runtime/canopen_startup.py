@@ -11,7 +11,7 @@ readers of one bus object would split the frames):
    hold set-point 0x6314:1, RPDO1 = 0x6040 + 0x6300:1 with transmission type 255 and the
    event timer as the command watchdog (``[valve] watchdog_s``), TPDO1 = 0x6041 + 0x6301:1
    every ``[loop] status_every`` SYNCs; the position TPDO (0x6004) and the pressure TPDO
-   (0x9130:1, 0x9130:2) on every SYNC; on every node 0x1019 (the SYNC counter), 0x1017
+   (0x7130:1..3: P_A, P_B, P_S) on every SYNC; on every node 0x1019 (the SYNC counter), 0x1017
    (heartbeat producer) and 0x1016:1 (consumer of the controller's heartbeat);
 4. the mappings read back (the library's PDO API) and compared with what was written; the
    loop's codecs compiled from what was read (:mod:`ehs_rt.can.canopen.pdo`), the position
@@ -48,8 +48,8 @@ log = logging.getLogger("ehs_rt.canopen")
 
 _PROFILE = {"valve": co.PROFILE_VALVE, "lvdt": co.PROFILE_ENCODER,
             "pressure": co.PROFILE_MEASURING}
-#: pressure channels: P_A, P_B (CiA 404 AI process values)
-PRESSURE_CHANNELS = ((co.OD_AI_PV_INT32, 1), (co.OD_AI_PV_INT32, 2))
+#: pressure channels: P_A, P_B, P_S (CiA 404 AI process values, INTEGER16)
+PRESSURE_CHANNELS = ((co.OD_AI_PV_INT16, 1), (co.OD_AI_PV_INT16, 2), (co.OD_AI_PV_INT16, 3))
 
 
 class StartupError(ConfigError):
@@ -123,7 +123,7 @@ def make_plan(cs: CanopenSettings, *, status_every: int, watchdog_s: float | Non
         "lvdt": (PdoPlan("TPDO", co.TPDO1_BASE + lv, co.TT_SYNC_EVERY, 0,
                          ((co.OD_POSITION_VALUE, 0, 32),)),),
         "pressure": (PdoPlan("TPDO", co.TPDO1_BASE + pr, co.TT_SYNC_EVERY, 0,
-                             tuple((i, s, 32) for i, s in PRESSURE_CHANNELS)),),
+                             tuple((i, s, 16) for i, s in PRESSURE_CHANNELS)),),
     }
     hold_raw = round(max(-100.0, min(100.0, hold_pct)) * co.SPOOL_FULL_SCALE / 100.0)
     common = ((co.OD_SYNC_COUNTER_OVERFLOW, 0, cs.sync_counter, "SYNC counter overflow"),

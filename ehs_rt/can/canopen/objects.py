@@ -67,7 +67,9 @@ OD_POSITION_VALUE = 0x6004       #: INTEGER32 here (a linear, centre-zero transd
 OD_MEASURING_STEP = 0x6005       #: sub 1: position step [nm]
 
 # CiA 404 measuring device: analogue inputs
-OD_AI_PV_INT32 = 0x9130          #: sub n: process value of channel n (INTEGER32)
+OD_AI_PV_INT16 = 0x7130          #: sub n: process value of channel n (INTEGER16)
+#: the emulated pressure node's unit of 0x7130 [Pa] (its EDS: 0.5 kPa, the DBC's resolution)
+EMULATED_PA_PER_COUNT = 500.0
 
 SPOOL_FULL_SCALE = 16384         #: counts of 100 % of the spool stroke (CiA 408)
 

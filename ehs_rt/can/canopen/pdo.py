@@ -307,8 +307,9 @@ class PositionPdo(_FrameCodec):
 
 class PressurePdo(_FrameCodec):
     """The pressure node's TPDO (CiA 404): the analogue inputs' process values of the
-    channels mapped for P_A and P_B (and P_S when mapped, else NaN), x ``pa_per_count``
-    [Pa]. A negative pressure is a ``Reject.RANGE`` (a broken transducer)."""
+    channels mapped for P_A, P_B and P_S (P_S NaN when only two are given: the supply
+    plausibility check then has nothing to check), x ``pa_per_count`` [Pa]. A negative
+    pressure is a ``Reject.RANGE`` (a broken transducer)."""
 
     name = "Pressure"
     signal_names = ("P_A", "P_B", "P_S")
@@ -335,13 +336,14 @@ class PressurePdo(_FrameCodec):
             return _DLC
         raw = self._st.unpack_from(data)
         a, b = raw[self._i_a], raw[self._i_b]
-        if a < 0 or b < 0:
+        ps = raw[self._i_s] if self._i_s >= 0 else 0
+        if a < 0 or b < 0 or ps < 0:
             return _RANGE
         v = self.values
         v[0] = a * self.scale
         v[1] = b * self.scale
         if self._i_s >= 0:
-            v[2] = raw[self._i_s] * self.scale
+            v[2] = ps * self.scale
         return _OK
 
     def pack(self, counter: int = 0) -> bytearray:  # for tests and tools
