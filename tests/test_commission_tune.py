@@ -152,6 +152,30 @@ def test_the_search_space_and_its_groups():
     assert (g.delta11, g.delta31, g.delta12, g.delta32) == (3.0, 5.0, 2.0, 4.0)
 
 
+def test_the_predictor_horizon_follows_tau3_when_it_is_not_searched():
+    """design_gains' horizon covers the command filter's lag (horizon_lag / tau3): a
+    candidate with another tau3 gets the horizon for it, and the screen's trials of the
+    other tau3 regime have the look-ahead for it, so a fast filter is not held to a slow
+    one's 3 ms horizon."""
+    axis = axis_config({"controller": {"latency": 6e-4},
+                        "tune": {"spool_frequency": [1.0, 1.0], "latency": [1.0, 1.0],
+                                 "mass": [1.0, 1.0], "leakage": [1.0, 1.0],
+                                 "beta_e": [1.0, 1.0]}})
+    st = axis.gains
+    assert st.horizon > 0.0 and st.tau3 < 500.0  # the default sensor's noise design
+    s, ranges = tune_settings({"tune": {}})
+    obj = Objective(axis, s, ranges)
+    assert "horizon" not in obj.space and "tau3" in obj.space
+    assert obj.gains({"tau3": 2.0 * st.tau3}).horizon == pytest.approx(st.horizon / 2.0)
+    assert obj.gains({"k1": st.k1}).horizon == st.horizon  # tau3 not given: the start's
+    s2, ranges2 = tune_settings({"tune": {"search": ["k1", "tau3", "horizon"]}})
+    assert Objective(axis, s2, ranges2).gains({"tau3": 2.0 * st.tau3,
+                                               "horizon": 1e-3}).horizon == 1e-3
+    fast = [v for v in obj.screen() if v["tau3"] > 500.0]
+    assert fast and min(v["lookahead"] for v in fast) == pytest.approx(
+        st.latency + (st.lookahead - st.latency) * st.tau3 / fast[0]["tau3"])
+
+
 @pytest.mark.parametrize("table, words", [
     ({"trails": 5}, "[tune] unknown key 'trails'; valid keys:"),
     ({"mass": [-0.2, 1.2]}, "[tune] mass = [-0.2, 1.2] is invalid; valid: > 0 and lo <= hi"),
@@ -372,10 +396,15 @@ def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, ca
     assert main(["tune", "--config", str(ident), "--out", str(tuned), "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "(fit x" in out and "drift x" in out  # the set from the fit and the drift
-    true_rig = axis_config(tomllib.loads(rig.read_text()))  # [plant] and [valve]: the truth
-    gains = axis_config(tomllib.loads(tuned.read_text())).gains
+    true_rig = axis_config(tomllib.loads(rig.read_text()))  # [plant] [valve] [sensors]: the truth
+    # `ehs-rt sim --config tuned.toml`: the true [plant] and [valve] (carried through identify
+    # and tune), the controller on the fitted [model] with the tuned gains; on the true
+    # sensor (the file's [sensors] is identify's estimate of it)
+    tuned_axis = axis_config(tomllib.loads(tuned.read_text()))
+    assert (tuned_axis.plant, tuned_axis.valve) == (true_rig.plant, true_rig.valve)
     for case, limit in zip((1, 2), limits):
-        res = simulate("cfvftc-adc", case=case, latency=latency, config=true_rig, gains=gains)
+        res = simulate("cfvftc-adc", case=case, latency=latency, config=tuned_axis,
+                       sensors=true_rig.sensors)
         assert res.metrics["rms"] <= limit, (case, res.metrics["rms"])
         assert res.metrics["du_rms_after_1s"] <= du_max
         assert res.metrics["saturated_fraction"] == 0.0

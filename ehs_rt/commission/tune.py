@@ -44,7 +44,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -242,12 +242,17 @@ class Objective:
                "space": self.space, "start": asdict(self.start),
                "smooth": (self.du_max, self.settings.saturation_after_s),
                "objective": self.settings.objective,
+               "horizon": "tied to tau3" if "horizon" not in self.space else "searched",
                "sensor": (self.sensors.as_dict(), self.settings.plant_substep_s)}
         return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     def gains(self, values: Mapping[str, float]) -> ControllerGains:
-        """The start gains with the searched ``values`` set."""
-        return apply(self.start, values)
+        """The start gains with the searched ``values`` set; with tau3 searched and the
+        predictor's ``horizon`` not, the horizon follows tau3 (:func:`tied_horizon`)."""
+        gains = apply(self.start, values)
+        if "tau3" in values and "horizon" not in self.space:
+            gains = replace(gains, horizon=tied_horizon(self.start, gains.tau3))
+        return gains
 
     def start_values(self, gains: ControllerGains) -> dict[str, float]:
         """``gains``' values of the searched names (within their ranges)."""
@@ -289,9 +294,11 @@ class Objective:
         other = SCREEN_TAU3_HIGH if st.tau3 < SCREEN_TAU3_SPLIT else SCREEN_TAU3_LOW
         for t3, fd, f1, f2 in itertools.product((st.tau3, other), SCREEN_LATENCY, *SCREEN_LOOP):
             more = self.latency * (fd - 1.0)  # the predictor's and the look-ahead's
+            lag = st.tau3 / t3  # the filter lags the horizon and the look-ahead cover
             kw = {"latency": st.latency + (0.0 if "horizon" in self.space else more),
-                  "horizon": st.horizon + more,
-                  "lookahead": st.lookahead + more, "k1": st.k1 * f1, "tau3": t3}
+                  "horizon": tied_horizon(st, t3) + more,
+                  "lookahead": st.latency + max(st.lookahead - st.latency, 0.0) * lag + more,
+                  "k1": st.k1 * f1, "tau3": t3}
             kw.update({k: getattr(st, k) * f2 for k in ("k2", "k3", "k4")})
             values = self.start_values(apply(st, {k: v for k, v in kw.items()
                                                   if k in self.space}))
@@ -430,6 +437,14 @@ class Objective:
                           if v == 0.0 else
                           Verdict("infeasible", INFEASIBLE + v, v, sims=whole.sims))
         return out  # type: ignore[return-value]
+
+
+def tied_horizon(start: ControllerGains, tau3: float) -> float:
+    """The predictor's horizon beyond the latency [s] for a command filter ``tau3`` [1/s]:
+    the start's horizon x start.tau3 / tau3 (it covers the filter's lag 1 / tau3, as
+    :func:`~ehs_rt.control.gains.design_gains` makes it, horizon_lag / tau3), so a quiet
+    sensor's fast filter is not held to a noisy one's long horizon."""
+    return start.horizon * start.tau3 / tau3
 
 
 def _joined(first: Evaluation, rest: Evaluation, parts: Sequence[_Plants]) -> Evaluation:
