@@ -371,12 +371,15 @@ ACCEPTANCE = {"rig-slow-valve": ("rig-slow-valve.toml", 6e-4, 6e-6, 7e-6),
 #: the rigs' sensor: without white noise (paper's noise signal, DBC LSBs), and the default
 #: 0.5 um + 10 kPa. Both short of the limits since design_gains became sensor-aware (its
 #: lowest design is the 0.25 um one, so tune starts from a noise design even on a quiet
-#: sensor). Measured: quiet 8.4e-6 / 8.8e-6 m on rig-slow-valve (3.84e-6 / 3.93e-6 m from
-#: the quiet design before), 1.02e-5 m case 1 on rig.toml; default 1.34e-5 / 1.42e-5 m on
-#: rig-slow-valve, 4.98e-6 m case 1 on rig.toml (docs/commissioning.md)
+#: sensor). Measured as the test does (docs/commissioning.md "Figures"): default sensor,
+#: rig-slow-valve 1.01e-5 / 1.06e-5 m at 61 mV; the start itself 6.16e-6 / 6.48e-6 m at
+#: 90 mV and limit cycles in the heavy corners; the best the search finds on the nominal
+#: model alone (no corner) at <= 0.06 V is 6.67e-6 / 6.82e-6 m: the noise, not the search,
+#: bounds it. rig.toml 4.68e-6 / 5.69e-6 m at 50 mV. Quiet sensor: rig-slow-valve
+#: 7.89e-6 / 8.44e-6 m with a saturated sample in case 2
 QUIET = "\n[sensors]\nposition_noise_m = 0.0\npressure_noise_pa = 0.0\n"
-SHORT = pytest.mark.xfail(strict=True, reason="the search from the sensor-aware start does "
-                          "not reach the limits within 600 trials (measured, see above)")
+SHORT = pytest.mark.xfail(strict=True, reason="the sensor-aware start and the robust search "
+                          "do not reach the limits within 600 trials (measured, see above)")
 SENSORS = [pytest.param(QUIET, 0.01, id="quiet-sensor", marks=SHORT),
            pytest.param("", 0.06, id="default-sensor", marks=SHORT)]
 
