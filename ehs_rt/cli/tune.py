@@ -11,7 +11,8 @@ Each candidate runs the paper's two trajectories (or the file's [trajectory]) in
 batched offline simulation, on the nominal model and on every corner of that set; its
 score is sqrt(RMS1 RMS2) of e1 on the nominal model ([tune] objective = "worst": of the
 worst corner), and it counts only if it is smooth in every corner (no saturation after
-0.5 s, RMS of the command's change after 1 s <= 0.02 V). The search: structured trials
+0.5 s, RMS of the command's change after 1 s <= 0.02 V, or 0.07 V on a sensor with white
+noise above one LSB; [tune] du_rms_max). The search: structured trials
 from the start gains, multivariate TPE with smoothness as its constraint, then a local
 refinement round the best, asked and simulated [tune] batch trials at a time. The budget
 is [tune] trials (600): with one worker process (the default) the same command gives the
