@@ -54,7 +54,7 @@ def test_an_innovation_jump_trips_in_its_cycle_after_the_settling():
     assert got.index(pl.POSITION_INNOVATION) == 10
     # just below the bound passes, above trips; the bound: innovation_max, half the
     # acceleration allowed over one period, the velocity times the sample jitter allowed
-    bound = s.innovation_max + 0.5 * s.acceleration_max * T * T + v * s.sample_jitter
+    bound = s.innovation_max + s.acceleration_max * T * T + v * s.sample_jitter
     for step, expect in ((0.95 * bound, ""), (1.05 * bound, pl.POSITION_INNOVATION)):
         q = monitors()
         ys = list(v * T * np.arange(20))
@@ -83,10 +83,12 @@ def test_the_innovation_bound_grows_over_a_gap_of_samples():
 
 
 def test_the_drift_mean_trips_only_when_configured():
-    ys = list(2e-5 * np.arange(60))  # 20 um a cycle that the observer does not follow
+    """A drift that bends (1 um a cycle off the straight line, every cycle): far inside
+    the one-cycle bound, its mean over the window is what a drift_max sees."""
+    ys = list(0.5e-6 * np.arange(60) ** 2)
     assert set(feed(monitors(), ys, x2=0.0, x1d_dot=0.0)) == {""}  # default: off
-    got = feed(monitors(drift_max=1e-5, drift_window_cycles=10), ys, x2=0.0, x1d_dot=0.0)
-    assert got.index(pl.POSITION_INNOVATION) == 10  # a full window after the first sample
+    got = feed(monitors(drift_max=0.5e-6, drift_window_cycles=10), ys, x2=0.0, x1d_dot=0.0)
+    assert got.index(pl.POSITION_INNOVATION) == 10  # a full window of innovations
 
 
 def test_the_following_error_limit():

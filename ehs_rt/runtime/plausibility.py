@@ -13,10 +13,10 @@ fault                       when (``[safety]`` keys; 0 turns a monitor off)
 POSITION_FROZEN             the raw LVDT value repeats exactly for ``frozen_position_cycles``
                             samples in a row while the axis must move (``|x1d'|`` or
                             ``|x2^|`` at least ``moving_velocity``)
-POSITION_INNOVATION         the sample against its prediction from the last one and the
-                            observer's velocity (``y_j + (k - j) T x2^``) off by more than
-                            ``innovation_max`` (+ ``acceleration_max`` dt^2 / 2 over a gap
-                            dt of lost samples or skipped deadlines, + ``|x2^|
+POSITION_INNOVATION         the sample against the straight line through the two before
+                            it off by more than
+                            ``innovation_max`` (+ ``acceleration_max`` dt (dt + dt') / 2 over
+                            gaps dt, dt' of lost samples or skipped deadlines, + ``|v|
                             sample_jitter`` for a sample taken off its instant): a jump, a replay; or the mean of that
                             innovation over ``drift_window_cycles`` above ``drift_max``: a
                             drift that the observer is following
@@ -81,9 +81,11 @@ class FrozenPosition:
 
 
 class Innovation:
-    """POSITION_INNOVATION: each sample against its prediction from the sample before and
-    the observer's velocity, ``y_j + (k - j) T x2^`` (any controller of the loop has an
-    x2^; the prediction's error is half the acceleration times T^2, 5 um at 10 m/s^2).
+    """POSITION_INNOVATION: each sample against the straight line through the two samples
+    before it (the first one after a start: the sample before and the observer's velocity
+    x2^). The measurements alone: no observer lag, which in a hard transient (a starved
+    loop's bang-bang after a stall) is tenths of a millimetre a period. The line's error is
+    the acceleration times dt (dt + dt') / 2 (50 um a period at 50 m/s^2).
 
     One cycle above ``max_m`` is a jump (a replay, a glitch, a step of the conditioner's
     offset); the mean of the last ``window`` innovations above ``drift_max_m`` is a slow
@@ -99,6 +101,8 @@ class Innovation:
         self.cycle_s = cycle_s
         self.y_prev = 0.0
         self.k_prev = -1         #: cycle of ``y_prev`` (-1: none since :meth:`clear`)
+        self.y_prev2 = 0.0       #: the sample before ``y_prev``
+        self.k_prev2 = -1
         self.window = max(window, 1)
         self._ring = np.zeros(self.window)
         self._i = 0
@@ -112,25 +116,27 @@ class Innovation:
         self._i = self._n = 0
         self._sum = 0.0
         self.last = self.mean = 0.0
-        self.k_prev = -1
+        self.k_prev = self.k_prev2 = -1
 
     def check(self, k: int, y: float, x2_hat: float) -> bool:
         """The sample ``y`` [m] of cycle ``k`` with the observer's velocity [m/s]; True if
         it is implausible."""
-        j = self.k_prev
-        self.k_prev = k
+        j, i = self.k_prev, self.k_prev2
         if j < 0:
-            self.y_prev = y
+            self.y_prev, self.k_prev = y, k
             return False
         dt = (k - j) * self.cycle_s
-        e = y - (self.y_prev + dt * x2_hat)
-        self.y_prev = y
+        dt2 = (j - i) * self.cycle_s if i >= 0 else 0.0
+        v = (self.y_prev - self.y_prev2) / dt2 if dt2 > 0.0 else x2_hat
+        e = y - (self.y_prev + dt * v)
+        self.y_prev2, self.k_prev2 = self.y_prev, j
+        self.y_prev, self.k_prev = y, k
         self.last = e
-        # over a gap (lost samples, skipped deadlines) the prediction's error grows with
-        # the acceleration the axis may have had: half a_max dt^2 more (0.025 mm a cycle);
-        # a sample taken up to jitter_s off the instant the loop assumes is v jitter_s off
-        bound = (self.max_m + 0.5 * self.accel_max * dt * dt
-                 + (x2_hat if x2_hat > 0.0 else -x2_hat) * self.jitter_s)
+        # the line's error grows with the acceleration the axis may have had over the
+        # gap (lost samples, skipped deadlines): a_max dt (dt + dt') / 2; a sample taken
+        # up to jitter_s off the instant the loop assumes is v jitter_s off
+        bound = (self.max_m + 0.5 * self.accel_max * dt * (dt + dt2)
+                 + (v if v > 0.0 else -v) * self.jitter_s)
         i = self._i
         self._sum += e - self._ring[i]
         self._ring[i] = e
