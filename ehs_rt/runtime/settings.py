@@ -152,10 +152,10 @@ class SafetySettings:
                                   doc="POSITION_INNOVATION: |y - x1^| (the observer's "
                                       "prediction) above this; 0 = off")
     acceleration_max: float = param(50.0, "m/s^2", ge=0,
-                                    doc="POSITION_INNOVATION's bound grows by a/2 dt^2 over "
-                                        "a gap dt without samples (a stall)")
+                                    doc="POSITION_INNOVATION's bound grows by a dt (dt + dt') "
+                                        "/ 2 over the gaps dt, dt' between samples (a stall)")
     sample_jitter: float = param(1e-3, "s", ge=0,
-                                 doc="POSITION_INNOVATION's bound grows by |x2^| times this: "
+                                 doc="POSITION_INNOVATION's bound grows by |v| times this: "
                                      "a sample taken that far off the instant the loop "
                                      "assumes (SYNC's send)")
     drift_window_cycles: int = param(20, "cycles", ge=1, le=10000,
