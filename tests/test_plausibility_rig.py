@@ -87,9 +87,9 @@ def test_no_plausibility_fault_on_a_healthy_axis_in_any_corner(name, case):
     spec = {t: dict(v) for t, v in CORNERS[name].items() if t != "latency"}
     spec["model"] = {"natural_frequency_hz": 150.0, "damping": 0.7, "m": 40.0, "Ct": 7e-12}
     # timing budgets out of the way: the lockstep plant does not move with the wall clock;
-    # the valve's spool monitor too: with this pressure noise case 2's command chatters
-    # past it (SPOOL_STUCK at 0.72 s with the monitors off as well), which would end the
-    # run before the monitors had seen it
+    # the valve's spool monitor too: with this pressure noise the gains before the
+    # sensor-aware design chattered past it in case 2 (SPOOL_STUCK at 0.72 s, monitors
+    # off as well), which ends the run before the monitors have seen it
     spec["safety"] = {"overrun_budget": 100000, "valve_status_timeout_s": 100.0}
     spec.setdefault("valve", {})["deviation_time_s"] = 0.0
     res = _lockstep(4.0, spec, case=case, latency=CORNERS[name].get("latency"))
