@@ -90,9 +90,10 @@ def _corner(name, spec):
     return Corner(name, PlantParams(**plant), valve, latency, DisturbanceParams(**dist))
 
 
-def _batch(corners, case, sensors):
-    """The default design (nominal model and valve at the defaults) on ``corners``."""
-    g = axis_config({}).gains
+def _batch(corners, case, sensors, gains=None):
+    """``gains`` (None: the default design; nominal model and valve at the defaults) on
+    ``corners``."""
+    g = axis_config({}).gains if gains is None else gains
     batch = BatchSim("cfvftc-adc", PlantParams(), ValveParams(),
                      [Corner("nominal", PlantParams(), ValveParams(), LATENCY)] + corners,
                      Tracking(case=case, sensors=sensors))
@@ -116,16 +117,18 @@ def test_smooth_over_the_grid_with_1_um_of_position_noise(case):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured 2.51x / 2.65x in the slow all-at-once corner "
-                                       "(1.13e-5 / 1.31e-5 m): the design is the 0.5 um one")
 @pytest.mark.parametrize("case", [1, 2])
-def test_within_2_5x_over_the_grid_with_1_um_of_position_noise(case):
-    _check_grid(case, DEFAULT.replace(position_noise_m=1e-6), du_max=0.10, ratio=2.5)
+def test_a_1_um_sensors_own_design_is_within_2_5x_over_the_grid(case):
+    """A 1 um sensor's own design (``[sensors] position_noise_m = 1e-6``: design_gains picks
+    SPOOL_DESIGNS[1e-6], tools/design_search.py's): every corner smooth at the 1 um line's
+    0.10 V and within 2.5x of nominal (the default design reaches 2.51x / 2.65x there)."""
+    own = axis_config({"sensors": {"position_noise_m": 1e-6}}).gains
+    _check_grid(case, DEFAULT.replace(position_noise_m=1e-6), du_max=0.10, ratio=2.5, gains=own)
 
 
-def _check_grid(case, sensors, du_max, ratio):
+def _check_grid(case, sensors, du_max, ratio, gains=None):
     corners = [_corner(n, s) for n, s in GRID.items()]
-    r = _batch(corners, case, sensors)
+    r = _batch(corners, case, sensors, gains)
     for j, name in enumerate(["nominal"] + list(GRID)):
         assert r.completed[0, j] and r.finite[0, j], name
         assert r.saturated_after[0, j] == 0.0, name
@@ -217,7 +220,8 @@ def test_the_design_follows_the_sensor():
     quiet = design_gains(ValveParams(), LATENCY, quiet_sensor)
     between = design_gains(ValveParams(), LATENCY, DEFAULT.replace(position_noise_m=3.5e-7))
     assert quiet.k1 > between.k1 > base.k1 and quiet.k4 > between.k4 > base.k4
-    assert design_gains(ValveParams(), LATENCY, DEFAULT.replace(position_noise_m=2e-6)) == base
+    noisiest = design_gains(ValveParams(), LATENCY, DEFAULT.replace(position_noise_m=1e-6))
+    assert design_gains(ValveParams(), LATENCY, DEFAULT.replace(position_noise_m=2e-6)) == noisiest
     assert base.latency == quiet.latency == LATENCY  # the bus's; the lag is the horizon's
     assert axis_config({}).gains == base
     assert axis_config({"sensors": {"position_noise_m": 2.5e-7}}).gains == quiet

@@ -114,7 +114,7 @@ class ControllerGains:
 #: 150 Hz, zeta 0.7 nominal spool and 0.4 ms of bus latency, one per sensor: the white
 #: position noise of the key [m] with the default sensor's rest (10 kPa RMS per pressure,
 #: the DBC's LSBs), each the least RMS of e1 with at most 0.05 V of command noise
-#: (du_rms_after_1s) in every corner of the uncertainty set of docs/control.md ("Sensor
+#: (du_rms_after_1s; the 1 um design 0.10 V, issue 19's line for that sensor) in every corner of the uncertainty set of docs/control.md ("Sensor
 #: noise": the robustness grid and faster true valves, on that sensor). Keys: the outer
 #: loop's gains (tau: tau1 = tau2, delta31 = delta11 + 1), step 4's k4, command filter tau3
 #: [1/s] and spool model scale, and the two lags the filter needs taken up, per unit of its
@@ -128,6 +128,10 @@ SPOOL_DESIGNS: dict[float, dict[str, float]] = {
     5e-7: {"k1": 289.3, "k2": 177.8, "k3": 71.74, "k4": 1011.0, "omega01": 100.5, "omega02": 51.76,
            "tau": 603.6, "tau3": 60.4, "spool_model_scale": 0.537, "delta11": 1.053,
            "horizon_lag": 0.1916, "lookahead_lag": 0.2224},
+    # python tools/design_search.py --noise-um 1 --start 5e-7 --du-max 0.10 --iterations 25
+    1e-6: {"k1": 325.8, "k2": 151.7, "k3": 65.37, "k4": 918.0, "omega01": 101.1,
+           "omega02": 49.18, "tau": 677.2, "tau3": 60.4, "spool_model_scale": 0.5046,
+           "delta11": 1.014, "horizon_lag": 0.1616, "lookahead_lag": 0.19},
 }
 #: step 4 models the nominal spool f_n at spool_model_scale x f_n with f_n taken within this
 #: range [Hz] (the designs were searched at 150 Hz): the designs hold from 105 Hz to 5 kHz
@@ -200,8 +204,16 @@ def design_gains(valve: ValveParams | None = None, latency: float | None = None,
     if valve.ideal:
         base = ControllerGains()
         return base if latency is None else replace(base, latency=latency)
-    D = SPOOL_LATENCY if latency is None else latency
     d = spool_design(sensor_noise_m(sensors if sensors is not None else SensorParams()))
+    return spool_gains(d, valve, latency)
+
+
+def spool_gains(d: dict[str, float], valve: ValveParams,
+                latency: float | None = None) -> ControllerGains:
+    """The gains of one design ``d`` (a row of :data:`SPOOL_DESIGNS`) for a second-order
+    nominal ``valve`` and a bus latency [s] (None: :data:`SPOOL_LATENCY`), as
+    :func:`design_gains` documents them (``tools/design_search.py`` searches ``d``)."""
+    D = SPOOL_LATENCY if latency is None else latency
     lo, hi = SPOOL_MODEL_HZ
     f_model = d["spool_model_scale"] * min(max(valve.natural_frequency_hz, lo), hi)
     tau3 = d["tau3"]
