@@ -20,8 +20,8 @@ def _tool():
 
 
 def _design(capsys, *args):
-    assert _tool().main(["--noise-um", "0.5", "--nominal-iterations", "2", "--iterations", "0",
-                         "--step", "0.3", *args]) == 0
+    assert _tool().main(["--noise-um", "0.25", "--du-max", "0.1", "--nominal-iterations", "2",
+                         "--iterations", "0", "--step", "0.3", *args]) == 0
     out = capsys.readouterr().out.splitlines()
     return out[-1]  # the SPOOL_DESIGNS row
 
@@ -29,7 +29,7 @@ def _design(capsys, *args):
 @pytest.mark.slow
 def test_two_runs_give_the_same_design(capsys):
     first = _design(capsys)
-    assert first.startswith("5e-07: {") and '"tau3": 60.4' in first
+    assert first.startswith("2.5e-07: {") and '"tau3": 60.4' in first
     assert _design(capsys) == first
     assert _design(capsys, "--seed", "1") != first
 

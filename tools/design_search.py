@@ -122,7 +122,7 @@ class Scorer:
                     obj[b] += r.rms[b, 0] / len(self.sims)
                 if np.all(np.isfinite(r.du_rms_after_1s[b])):
                     worst[b] = (f"du {np.max(r.du_rms_after_1s[b]):.3f} V, "
-                                f"ratio {np.nanmax(ratio[b, 1:]):.2f}")
+                                f"ratio {np.nanmax(ratio[b]):.2f}")
         return obj, worst
 
 
@@ -215,8 +215,9 @@ def main(argv: list[str]) -> int:
         if a.nominal_iterations:
             d, obj, step = search(Scorer(sensors, latency, False, a), d, a.nominal_iterations,
                                   rng, step, "nominal")
-        d, obj, step = search(Scorer(sensors, latency, True, a), d, a.iterations, rng, step,
-                              "all corners")
+        if a.iterations:
+            d, obj, step = search(Scorer(sensors, latency, True, a), d, a.iterations, rng,
+                                  step, "all corners")
     except _Stopped as s:
         d, obj = s.best, s.obj
     row = ", ".join(f'"{k}": {v:.4g}' for k, v in d.items())
