@@ -114,8 +114,9 @@ class ControllerGains:
 #: 150 Hz, zeta 0.7 nominal spool and 0.4 ms of bus latency, one per sensor: the white
 #: position noise of the key [m] with the default sensor's rest (10 kPa RMS per pressure,
 #: the DBC's LSBs), each the least RMS of e1 with at most 0.05 V of command noise
-#: (du_rms_after_1s; the 1 um design 0.10 V, issue 19's line for that sensor) in every corner of the uncertainty set of docs/control.md ("Sensor
-#: noise": the robustness grid and faster true valves, on that sensor). Keys: the outer
+#: (du_rms_after_1s; the 1 um design 0.10 V, issue 19's line for that sensor) in every
+#: corner of the uncertainty set of docs/control.md ("Sensor noise": the robustness grid
+#: and faster true valves, on that sensor; ``tools/design_search.py``). Keys: the outer
 #: loop's gains (tau: tau1 = tau2, delta31 = delta11 + 1), step 4's k4, command filter tau3
 #: [1/s] and spool model scale, and the two lags the filter needs taken up, per unit of its
 #: time constant 1 / tau3: the predictor's horizon beyond the bus latency
