@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from ehs_rt.axis.config import axis_config
-from ehs_rt.control.gains import design_gains, sensor_noise_m
+from ehs_rt.control.gains import SPOOL_DESIGNS, design_gains, sensor_noise_m
 from ehs_rt.physics import DisturbanceParams, PlantParams
 from ehs_rt.physics.sensor import SensorParams
 from ehs_rt.physics.valve import ValveParams
@@ -222,6 +222,10 @@ def test_the_design_follows_the_sensor():
     assert quiet.k1 > between.k1 > base.k1 and quiet.k4 > between.k4 > base.k4
     noisiest = design_gains(ValveParams(), LATENCY, DEFAULT.replace(position_noise_m=1e-6))
     assert design_gains(ValveParams(), LATENCY, DEFAULT.replace(position_noise_m=2e-6)) == noisiest
+    for g, key in ((base, 5e-7), (quiet, 2.5e-7), (noisiest, 1e-6)):  # a searched noise: exactly
+        d = SPOOL_DESIGNS[key]
+        assert (g.k1, g.k4, g.lookahead) == (d["k1"], d["k4"],
+                                             LATENCY + d["lookahead_lag"] / d["tau3"]), key
     assert base.latency == quiet.latency == LATENCY  # the bus's; the lag is the horizon's
     assert axis_config({}).gains == base
     assert axis_config({"sensors": {"position_noise_m": 2.5e-7}}).gains == quiet

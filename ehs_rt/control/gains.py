@@ -178,7 +178,7 @@ def spool_design(noise: float) -> dict[str, float]:
     if noise >= table[-1][0]:
         return dict(table[-1][1])
     for (n0, d0), (n1, d1) in zip(table, table[1:]):
-        if n0 <= noise <= n1:
+        if n0 <= noise < n1:  # a searched noise gets its design exactly
             w = math.log(noise / n0) / math.log(n1 / n0)
             return {k: (d0[k] + w * (d1[k] - d0[k]) if k in _LINEAR_KEYS
                         else d0[k] * (d1[k] / d0[k]) ** w) for k in d0}
