@@ -62,6 +62,25 @@ def test_an_innovation_jump_trips_in_its_cycle_after_the_settling():
         assert feed(q, ys, x2=v, x1d_dot=v)[10] == expect, step
 
 
+def test_the_innovation_bound_grows_with_the_sample_window_only_past_the_jitter():
+    """A node that samples somewhere in the window after its SYNC (an emulator thread a
+    loaded machine starves) puts the line up to 2 v w off: the bound takes the larger of
+    sample_jitter and twice the longest window of the three samples; a window within half
+    the jitter changes nothing (a real rig's sensors answer in a fraction of it)."""
+    s = SafetySettings()
+    v, w = 0.2, 1.5e-3
+    bound_w = s.innovation_max + s.acceleration_max * T * T + v * 2.0 * w
+    for window, step, expect in ((w, 0.95 * bound_w, ""),
+                                 (w, 1.05 * bound_w, pl.POSITION_INNOVATION),
+                                 (0.0, 0.95 * bound_w, pl.POSITION_INNOVATION),
+                                 (0.4 * s.sample_jitter, 0.95 * bound_w, pl.POSITION_INNOVATION)):
+        p = monitors()
+        ys = list(v * T * np.arange(20))
+        ys[10] += step
+        got = [p.position(k, y, y, v, y, v, window) for k, y in enumerate(ys)]
+        assert got[10] == expect, (window, step)
+
+
 def test_the_innovation_is_not_judged_right_after_active():
     p = monitors()
     settle = SafetySettings().plausibility_settle_cycles

@@ -141,13 +141,13 @@ class ControlLoop:
         # instant (x1d + dt x1d'). The trajectory's t = 0 is the ACTIVE cycle's sample.
         self.phase = Activation(controller, self.sensors, source, time, rejoin, self.T,
                                 1e-9 / lp.time_scale, self._wall_plant and self.sampling.at_sync)
+        self.sensors.window_s_per_ns = 1e-9 / lp.time_scale if self._wall_plant else 0.0
         self.k = 0
         self.k_end = 0
         self.cycles = 0
         self.consecutive_overruns = 0
         self.t0_ns = 0
-        self.reset_requests = 0
-        self._reset_flag = False
+        self.reset_requests, self._reset_flag = 0, False
         self._rejects_seen = 0
         self._e1 = 0.0
         self.overrun_risks = 0          #: runs of overruns that reached half the budget
@@ -182,7 +182,7 @@ class ControlLoop:
         t_sync = now()
         have_y, have_p = self.sampling.collect(k, deadline_ns)                # 2. collect
         t_rx = now()
-        self.sensors.keep(k, t_sample if self._wall_plant else self.cycles * self.P)
+        self.sensors.keep(k, t_sample if self._wall_plant else self.cycles * self.P, t_rx - t_sync)
         rejects = self._supervise(n, k, have_y, have_p)                       # 3. supervise
         u, x1d, x1d_dot = self._control(n, k, deadline_ns, have_y, have_p)    # 3. control
         word = self._command(n, k, u)                                         # 4. command

@@ -103,6 +103,8 @@ class Innovation:
         self.k_prev = -1         #: cycle of ``y_prev`` (-1: none since :meth:`clear`)
         self.y_prev2 = 0.0       #: the sample before ``y_prev``
         self.k_prev2 = -1
+        self.w_prev = 0.0         #: the sample windows of the last two samples [s]
+        self.w_prev2 = 0.0
         self.window = max(window, 1)
         self._ring = np.zeros(self.window)
         self._i = 0
@@ -117,11 +119,14 @@ class Innovation:
         self._sum = 0.0
         self.last = self.mean = 0.0
         self.k_prev = self.k_prev2 = -1
+        self.w_prev = self.w_prev2 = 0.0
 
-    def check(self, k: int, y: float, x2_hat: float) -> bool:
-        """The sample ``y`` [m] of cycle ``k`` with the observer's velocity [m/s]; True if
-        it is implausible."""
+    def check(self, k: int, y: float, x2_hat: float, window_s: float = 0.0) -> bool:
+        """The sample ``y`` [m] of cycle ``k`` with the observer's velocity [m/s], taken
+        somewhere in the ``window_s`` [s] after its SYNC; True if it is implausible."""
         j, i = self.k_prev, self.k_prev2
+        w = max(window_s, self.w_prev, self.w_prev2)
+        self.w_prev2, self.w_prev = self.w_prev, window_s
         if j < 0:
             self.y_prev, self.k_prev = y, k
             return False
@@ -134,9 +139,11 @@ class Innovation:
         self.last = e
         # the line's error grows with the acceleration the axis may have had over the
         # gap (lost samples, skipped deadlines): a_max dt (dt + dt') / 2; a sample taken
-        # up to jitter_s off the instant the loop assumes is v jitter_s off
+        # up to jitter_s off the instant the loop assumes is v jitter_s off; three samples
+        # each taken somewhere in a window w after their SYNC put the line up to 2 v w off
+        # (a node that samples late, like an emulator thread a loaded machine starves)
         bound = (self.max_m + 0.5 * self.accel_max * dt * (dt + dt2)
-                 + (v if v > 0.0 else -v) * self.jitter_s)
+                 + (v if v > 0.0 else -v) * max(self.jitter_s, 2.0 * w))
         i = self._i
         self._sum += e - self._ring[i]
         self._ring[i] = e
@@ -209,11 +216,12 @@ class Plausibility:
         self.innovation.clear()
 
     def position(self, k: int, y: float, y_grid: float, x2_hat: float, x1d: float,
-                 x1d_dot: float) -> str:
+                 x1d_dot: float, window_s: float = 0.0) -> str:
         """The fresh LVDT sample of cycle ``k``: ``y`` [m] as sent, ``y_grid`` it carried
         to the cycle's deadline (the controller's grid; the same in lockstep), the
         observer's velocity ``x2_hat`` [m/s], the reference at the sample ``x1d`` [m],
-        ``x1d_dot`` [m/s]. Returns the fault's name, or "" (:data:`NONE`)."""
+        ``x1d_dot`` [m/s], the sample window ``window_s`` [s] after the SYNC it was taken
+        in. Returns the fault's name, or "" (:data:`NONE`)."""
         if not self.on:
             return NONE
         self._active_for += 1
@@ -223,7 +231,7 @@ class Plausibility:
                            f"({y:.6f} m) while the axis must move ({x1d_dot:+.4f} m/s commanded)")
             return POSITION_FROZEN
         settled = self._active_for > self.settle_cycles
-        if self.innovation.check(k, y_grid, x2_hat) and settled:
+        if self.innovation.check(k, y_grid, x2_hat, window_s) and settled:
             inn = self.innovation
             self.detail = (f"LVDT {y:.6f} m, {inn.last * 1e3:+.3f} mm from the observer's "
                            f"prediction (mean over {inn.window} cycles {inn.mean * 1e3:+.4f} mm)")

@@ -295,12 +295,12 @@ class Supervisor:
             self.trip(Fault.PRESSURE_LIMIT, k)
 
     def check_position(self, k: int, y: float, y_grid: float, x2_hat: float,
-                       x1d: float, x1d_dot: float) -> None:
+                       x1d: float, x1d_dot: float, window_s: float = 0.0) -> None:
         """ACTIVE, a fresh LVDT sample: the plausibility monitors of the position
         (:meth:`ehs_rt.runtime.plausibility.Plausibility.position`: the arguments)."""
         if self.state != State.ACTIVE:
             return
-        name = self.plausibility.position(k, y, y_grid, x2_hat, x1d, x1d_dot)
+        name = self.plausibility.position(k, y, y_grid, x2_hat, x1d, x1d_dot, window_s)
         if name != NONE:
             self.trip(Fault[name], k)
 

@@ -55,6 +55,11 @@ class SensorInputs:
         self.p_s = 0.0                 #: latest valid supply pressure [Pa] (plausibility)
         self.x3 = 0.0                  #: x3 of the latest pressures [m/s^2]
         self.out_of_range = False
+        # the sample window of the cycle (SYNC sent to the frames collected) in plant
+        # seconds: a sensor answering SYNC sampled somewhere in it (0 for a lockstep
+        # plant, which samples at its SYNC whatever the wall clock did)
+        self.window_s_per_ns = 0.0
+        self.window_s = 0.0
         # the last fresh positions and x3 at their plant-time instants [ns x time scale]:
         # carried to the t_k grid (to_grid), a recovery's velocity
         self.y_recent = RecentSamples(3)
@@ -104,12 +109,14 @@ class SensorInputs:
         latches here; the step that follows sends nothing live."""
         x2 = float(ctrl.x2_hat[0])
         if ctrl.have_y_in[0]:
-            sv.check_position(n, self.y, float(ctrl.y_in[0]), x2, x1d, x1d_dot)
+            sv.check_position(n, self.y, float(ctrl.y_in[0]), x2, x1d, x1d_dot, self.window_s)
         if ctrl.have_x3_in[0]:
             sv.check_pressure(n, self.p_a, self.p_b, self.p_s, x1d_dot, x2)
 
-    def keep(self, k: int, t_plant: int) -> None:
-        """The fresh samples of cycle k at their plant time [ns x time scale]."""
+    def keep(self, k: int, t_plant: int, window_ns: int = 0) -> None:
+        """The fresh samples of cycle k at their plant time [ns x time scale], taken within
+        ``window_ns`` [wall ns] after the SYNC."""
+        self.window_s = window_ns * self.window_s_per_ns
         if self.cycles.y == k:
             self.y_recent.push(self.y, t_plant, k)
         if self.cycles.p == k:
