@@ -54,12 +54,31 @@ def test_an_innovation_jump_trips_in_its_cycle_after_the_settling():
     assert got.index(pl.POSITION_INNOVATION) == 10
     # just below the bound passes, above trips; the bound: innovation_max, half the
     # acceleration allowed over one period, the velocity times the sample jitter allowed
-    bound = s.innovation_max + 0.5 * s.acceleration_max * T * T + v * s.sample_jitter
+    bound = s.innovation_max + s.acceleration_max * T * T + v * s.sample_jitter
     for step, expect in ((0.95 * bound, ""), (1.05 * bound, pl.POSITION_INNOVATION)):
         q = monitors()
         ys = list(v * T * np.arange(20))
         ys[10] += step
         assert feed(q, ys, x2=v, x1d_dot=v)[10] == expect, step
+
+
+def test_the_innovation_bound_grows_with_the_sample_window_only_past_the_jitter():
+    """A node that samples somewhere in the window after its SYNC (an emulator thread a
+    loaded machine starves) puts the line up to 2 v w off: the bound takes the larger of
+    sample_jitter and twice the longest window of the three samples; a window within half
+    the jitter changes nothing (a real rig's sensors answer in a fraction of it)."""
+    s = SafetySettings()
+    v, w = 0.2, 1.5e-3
+    bound_w = s.innovation_max + s.acceleration_max * T * T + v * 2.0 * w
+    for window, step, expect in ((w, 0.95 * bound_w, ""),
+                                 (w, 1.05 * bound_w, pl.POSITION_INNOVATION),
+                                 (0.0, 0.95 * bound_w, pl.POSITION_INNOVATION),
+                                 (0.4 * s.sample_jitter, 0.95 * bound_w, pl.POSITION_INNOVATION)):
+        p = monitors()
+        ys = list(v * T * np.arange(20))
+        ys[10] += step
+        got = [p.position(k, y, y, v, y, v, window) for k, y in enumerate(ys)]
+        assert got[10] == expect, (window, step)
 
 
 def test_the_innovation_is_not_judged_right_after_active():
@@ -83,10 +102,12 @@ def test_the_innovation_bound_grows_over_a_gap_of_samples():
 
 
 def test_the_drift_mean_trips_only_when_configured():
-    ys = list(2e-5 * np.arange(60))  # 20 um a cycle that the observer does not follow
+    """A drift that bends (1 um a cycle off the straight line, every cycle): far inside
+    the one-cycle bound, its mean over the window is what a drift_max sees."""
+    ys = list(0.5e-6 * np.arange(60) ** 2)
     assert set(feed(monitors(), ys, x2=0.0, x1d_dot=0.0)) == {""}  # default: off
-    got = feed(monitors(drift_max=1e-5, drift_window_cycles=10), ys, x2=0.0, x1d_dot=0.0)
-    assert got.index(pl.POSITION_INNOVATION) == 10  # a full window after the first sample
+    got = feed(monitors(drift_max=0.5e-6, drift_window_cycles=10), ys, x2=0.0, x1d_dot=0.0)
+    assert got.index(pl.POSITION_INNOVATION) == 10  # a full window of innovations
 
 
 def test_the_following_error_limit():
