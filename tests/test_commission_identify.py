@@ -5,6 +5,7 @@ tripped limit, bad input."""
 from __future__ import annotations
 
 import json
+import math
 import time
 import tomllib
 from pathlib import Path
@@ -17,6 +18,7 @@ from ehs_rt.commission.excitation import (ExcitationController, IdentifySettings
                                           excitation_signal, prbs)
 from ehs_rt.config import ConfigError
 from ehs_rt.physics.params import PlantParams
+from ehs_rt.physics.sensor import SensorParams
 from ehs_rt.runtime.recorder import Recorder
 from ehs_rt.runtime.supervisor import ControlWord, State
 
@@ -141,7 +143,15 @@ def test_identify_emulate_recovers_the_acceptance_rig_within_30_s(acceptance):
         assert p[key] == pytest.approx(TRUE[key], rel=0.05), key
     assert p["Ct"] == pytest.approx(TRUE["Ct"], rel=0.20)
     assert abs(p["latency_s"] - TRUE["latency_s"]) <= 1e-4
-    assert doc["fit"]["pressure_nrmse"] < 0.01 and doc["fit"]["spool_samples"] > 500
+    # the load pressure's residual is the sensors' white noise (P_A - P_B: sqrt(2) x the
+    # [sensors] default per transducer) and what the fit leaves: that part under 1 % of the
+    # signal's spread, and the noise itself there (the residual is not below its floor)
+    fit = doc["fit"]
+    floor = math.sqrt(2.0) * SensorParams().pressure_noise_pa
+    spread = fit["pressure_rms_pa"] / fit["pressure_nrmse"]
+    assert fit["pressure_rms_pa"] >= 0.9 * floor, fit
+    assert math.sqrt(max(fit["pressure_rms_pa"] ** 2 - floor ** 2, 0.0)) < 0.01 * spread, fit
+    assert fit["spool_samples"] > 500
     assert "95 % interval" in out and "residual: load pressure" in out
     assert sorted(x.name for x in f["plot"].glob("*.png")) == ["identify_fit.png",
                                                               "identify_zoom.png"]
