@@ -592,3 +592,37 @@ def test_a_corrupt_or_locked_storage_is_one_line_exit_2(tmp_path, capsys, monkey
                  "--quiet"]) == 2
     line = _one_line(capsys)
     assert "malformed" in line or "not a database" in line, line
+
+
+def test_the_loser_of_a_schema_race_opens_the_study_again(monkeypatch, tmp_path):
+    """Two processes creating one new SQLite study at once: the second's schema insert fails
+    (UNIQUE constraint on alembic_version) while the first writes it; it opens again and
+    gets the study (seen in CI as a one-line exit 2 of one of two tunes); any other error
+    is the one-line ConfigError at once."""
+    import optuna
+
+    from ehs_rt.commission import tune as tune_mod
+
+    real, calls = optuna.storages.RDBStorage, []
+
+    def racy(url, **kw):
+        calls.append(url)
+        if len(calls) == 1:
+            raise RuntimeError("(sqlite3.IntegrityError) UNIQUE constraint failed: "
+                               "alembic_version.version_num")
+        return real(url, **kw)
+
+    monkeypatch.setattr(optuna.storages, "RDBStorage", racy)
+    monkeypatch.setattr(tune_mod.time, "sleep", lambda s: None)
+    assert tune_mod.open_storage(f"sqlite:///{tmp_path / 'a.db'}", None) is not None
+    assert len(calls) == 2
+
+    def broken(url, **kw):
+        calls.append(url)
+        raise RuntimeError("disk I/O error")
+
+    monkeypatch.setattr(optuna.storages, "RDBStorage", broken)
+    calls.clear()
+    with pytest.raises(ConfigError, match="disk I/O error"):
+        tune_mod.open_storage(f"sqlite:///{tmp_path / 'b.db'}", None)
+    assert len(calls) == 1

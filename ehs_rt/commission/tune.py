@@ -527,14 +527,35 @@ def open_storage(url: str | None, default_path: Path | None) -> Any:
             if not path:
                 raise ValueError("journal: needs a file name, e.g. journal:study.log")
             return optuna.storages.JournalStorage(JournalFileBackend(path))
-        storage = optuna.storages.RDBStorage(url, engine_kwargs=(
-            {"connect_args": {"timeout": SQLITE_TIMEOUT_S}} if url.startswith("sqlite") else None))
+        storage = _rdb_storage(url)
         if url.startswith("sqlite"):
             _fast_sqlite(storage.engine)
         return storage
     except Exception as exc:  # noqa: BLE001 - any driver's error: one line, exit 2
         msg = _cause(exc)
         raise ConfigError(f"--storage {url!r} cannot be opened: {msg}") from None
+
+
+#: what the loser of two processes creating one new database at once is told while the
+#: winner writes the schema (Optuna's alembic_version row, its tables)
+_SCHEMA_RACE = ("UNIQUE constraint failed", "already exists")
+
+
+def _rdb_storage(url: str, attempts: int = 5) -> Any:
+    """Optuna's RDB storage of ``url``; opened again (after 0.2, 0.4, ... s) when another
+    process was creating the same new database's schema at that moment."""
+    import optuna
+
+    for attempt in range(attempts):
+        try:
+            return optuna.storages.RDBStorage(url, engine_kwargs=(
+                {"connect_args": {"timeout": SQLITE_TIMEOUT_S}} if url.startswith("sqlite")
+                else None))
+        except Exception as exc:  # noqa: BLE001 - any driver's words for the race
+            if attempt == attempts - 1 or not any(w in str(exc) for w in _SCHEMA_RACE):
+                raise
+            time.sleep(0.2 * (attempt + 1))
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def _fast_sqlite(engine: Any) -> None:
