@@ -14,7 +14,7 @@ import time
 import can
 import pytest
 
-from ehs_rt.can import DEFAULT_BITRATE, BusOpenError, effective_bitrate, load_codecs, open_bus
+from ehs_rt.can import DEFAULT_BITRATE, BusOpenError, load_codecs, open_bus
 from ehs_rt.flags import add_bus_arguments, bus_options
 from ehs_rt.can.bus import _set_rx_buffer
 from ehs_rt.config import ConfigError
