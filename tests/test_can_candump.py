@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import can
+import pytest
 
 from ehs_rt.can import DEFAULT_DBC, load_codecs
 
@@ -44,7 +45,7 @@ def _decode(log_text: str) -> list[tuple[str, dict[str, str]]]:
 
 def _check(decoded, codecs) -> None:
     assert [name for name, _ in decoded] == list(TRAFFIC)
-    for (name, fields), (want_name, sent) in zip(decoded, TRAFFIC.items()):
+    for (name, fields), (_, sent) in zip(decoded, TRAFFIC.items()):
         codec = codecs[name]
         for sig, value in sent.items():
             spec = codec.signals[codec.index(sig)]
@@ -129,40 +130,76 @@ def _thread_errors(monkeypatch) -> list:
     return errors
 
 
+def _wait_for(condition, timeout_s: float = 10.0) -> bool:
+    """Poll ``condition()`` every 10 ms until it holds (True) or ``timeout_s`` passed: a
+    loaded machine takes longer to get there, never a different way."""
+    import time
+
+    end = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+@pytest.mark.timing  # real clock: how long the stop takes, threads of their own
 def test_candump_stops_promptly_on_a_bus_that_never_falls_silent(tmp_path, virtual_channel,
                                                                  monkeypatch) -> None:
+    """The stop drains what is queued for at most drain_s (0.3 s) and returns, although
+    the bus never falls silent; the frame sent just before it is in the log. The writer
+    is first let catch up with the chatter (60 frames written), so what the stop has to
+    drain is a few frames on any machine; an attempt whose stop a starved machine still
+    kept over 2 s is run once more with its figures and the load (tests/realclock.py)."""
     import time
+
+    from realclock import retry_when_spoiled
 
     from ehs_rt.runtime.candump import CandumpWriter
 
     errors = _thread_errors(monkeypatch)
-    chatter = Chatter(virtual_channel)
-    dump_bus = can.Bus(interface="virtual", channel=virtual_channel)
-    sender = can.Bus(interface="virtual", channel=virtual_channel)
-    try:
-        writer = CandumpWriter(dump_bus, str(tmp_path / "run.log"), drain_s=0.3)
-        time.sleep(0.3)
-        sender.send(can.Message(arbitration_id=0x220, is_extended_id=False, data=bytes(8)))
-        t0 = time.monotonic()
-        writer.stop()  # the frame sent just before (the shutdown command) is in the log
-        took = time.monotonic() - t0
-        alive = writer._thread.is_alive()
-        dump_bus.shutdown()  # the bus goes away only after the thread has ended
-    finally:
-        chatter.stop()
-        sender.shutdown()
+
+    def attempt():
+        chatter = Chatter(virtual_channel)
+        dump_bus = can.Bus(interface="virtual", channel=virtual_channel)
+        sender = can.Bus(interface="virtual", channel=virtual_channel)
+        log = tmp_path / f"run-{time.monotonic_ns()}.log"
+        try:
+            writer = CandumpWriter(dump_bus, str(log), drain_s=0.3)
+            caught_up = _wait_for(lambda: writer.frames >= 60)
+            sender.send(can.Message(arbitration_id=0x220, is_extended_id=False, data=bytes(8)))
+            t0 = time.monotonic()
+            writer.stop()  # the frame sent just before (the shutdown command) is in the log
+            took = time.monotonic() - t0
+            alive = writer._thread.is_alive()
+            dump_bus.shutdown()  # the bus goes away only after the thread has ended
+        finally:
+            chatter.stop()
+            sender.shutdown()
+        return writer, log.read_text().splitlines(), took, alive, caught_up, chatter.sent
+
+    def spoiled(outcome):
+        writer, lines, took, alive, caught_up, sent = outcome
+        if not alive and took >= 2.0:
+            return f"the stop took {took:.2f} s ({writer.frames} of {sent} frames written)"
+        return None
+
+    writer, lines, took, alive, caught_up, sent = retry_when_spoiled(attempt, spoiled,
+                                                                     attempts=2)
+    assert caught_up, f"the writer wrote {writer.frames} of {sent} frames in 10 s"
     assert not alive and took < 2.0, took
     assert errors == []
-    lines = (tmp_path / "run.log").read_text().splitlines()
     assert any(" 220#" in line for line in lines)
     assert writer.frames == len(lines) > 50 and writer.complete
 
 
 def test_candump_on_a_full_disk_warns_once_and_keeps_going(tmp_path, virtual_channel,
                                                            monkeypatch) -> None:
+    """A write that fails (ENOSPC) stops the log with one warning; the thread goes on
+    reading (and dropping) the bus. Each step waits for what it needs (frames written, a
+    failed write, frames read after it), not for a fixed time."""
     import errno
     import os
-    import time
 
     from ehs_rt.runtime.candump import CandumpWriter
 
@@ -172,16 +209,24 @@ def test_candump_on_a_full_disk_warns_once_and_keeps_going(tmp_path, virtual_cha
     warnings: list[str] = []
     try:
         writer = CandumpWriter(dump_bus, str(tmp_path / "run.log"), on_error=warnings.append)
-        time.sleep(0.2)
+        assert _wait_for(lambda: writer.frames >= 20), writer.frames
         real = writer.writer.on_message_received
         calls = {"n": 0}
+        reads = {"n": 0}
+        real_recv = writer._recv
+
+        def counting_recv(timeout):
+            msg = real_recv(timeout)
+            reads["n"] += msg is not None
+            return msg
 
         def full(msg):
             calls["n"] += 1
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
+        writer._recv = counting_recv
         writer.writer.on_message_received = full
-        time.sleep(0.3)
+        assert _wait_for(lambda: calls["n"] >= 1 and reads["n"] >= 30), (calls, reads)
         assert writer._thread.is_alive()  # still reading (and dropping) the bus
         writer.writer.on_message_received = real
         writer.stop()

@@ -4,6 +4,7 @@ still printed: nothing is lost); a node that answers is not named."""
 
 from __future__ import annotations
 
+import itertools
 import os
 
 import can
@@ -37,18 +38,43 @@ def test_no_node_answering_names_them_all_and_exits_2(short_wait, capsys):
     assert "Traceback" not in err
 
 
-def test_only_the_silent_node_is_named(short_wait, capsys):
-    ch = _channel("valve")
-    bus = can.Bus(interface="virtual", channel=ch)
-    nodes = ScriptedNodes(bus, load_codecs(), status_every=10**9).start()  # no Valve_Status
-    try:
-        rc = main(["run", "-i", "virtual", "-c", ch, "--duration", "30"])
-    finally:
-        nodes.stop()
-        bus.shutdown()
-    line = next(ln for ln in capsys.readouterr().err.splitlines() if "error: no answer" in ln)
-    assert rc == 2
+@pytest.mark.timing  # real clock: the scripted nodes answer from a thread of their own
+def test_only_the_silent_node_is_named(short_wait, capsys, monkeypatch):
+    """The LVDT and pressure nodes answer (from their own thread, on the real clock), the
+    valve node sends no Valve_Status: only the valve node is named. The answering nodes
+    have 1 s to get one answer into a sample window; a machine that starved their thread
+    for all of it (each answer late: no valid frame) spoils the attempt, which is then run
+    once more with its figures and the load (tests/realclock.py)."""
+    from realclock import retry_when_spoiled
+
+    monkeypatch.setattr(daemon, "NO_ANSWER_S", 1.0)
+
+    def attempt():
+        ch = _channel(f"valve-{next(_attempts)}")
+        bus = can.Bus(interface="virtual", channel=ch)
+        nodes = ScriptedNodes(bus, load_codecs(), status_every=10**9).start()  # no Valve_Status
+        try:
+            rc = main(["run", "-i", "virtual", "-c", ch, "--duration", "30"])
+        finally:
+            nodes.stop()
+            bus.shutdown()
+        lines = [ln for ln in capsys.readouterr().err.splitlines() if "error: no answer" in ln]
+        return rc, lines, nodes.syncs
+
+    def spoiled(outcome):
+        rc, lines, syncs = outcome
+        if rc == 2 and lines and ("LVDT node" in lines[0] or "pressure node" in lines[0]) \
+                and syncs > 0:
+            return f"the nodes answered {syncs} SYNCs, none in its window: {lines[0]}"
+        return None
+
+    rc, lines, _ = retry_when_spoiled(attempt, spoiled, attempts=2)
+    assert rc == 2 and len(lines) == 1, (rc, lines)
+    line = lines[0]
     assert "the valve node" in line and "LVDT node" not in line and "pressure node" not in line
+
+
+_attempts = itertools.count()
 
 
 def test_a_run_that_gets_going_is_not_stopped(capsys, tmp_path):

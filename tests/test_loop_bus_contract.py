@@ -15,7 +15,10 @@ The rig's LVDT stays at 0 while paper case 1 moves away, then jumps to 5 cm, so 
 has small and saturated tracking errors of both signs and commands; the pressures change
 every cycle so a sample matched to the wrong cycle shows; three LVDT frames with a bad
 CRC are rejected; a valve fault at the end covers FAULT. Nothing here
-depends on timing: a deadline a loaded machine skips is simply a cycle without a row.
+depends on the machine: the nodes answer in the loop's own thread
+(``ScriptedRig(synchronous=True)``) and the loop runs on a ``VirtualClock`` (some
+wake-ups late, a few by whole periods: :func:`_late`), so a loaded machine runs the same
+cycles as a quiet one.
 Each test runs its own rig (under a second), so a test reaches the loop's code itself
 (mutation testing selects the tests per function they reach).
 """
@@ -32,6 +35,7 @@ import pytest
 from ehs_rt.can.codec import DEFAULT_DBC
 from ehs_rt.harness.responder import ScriptedRig
 from ehs_rt.runtime.supervisor import Fault, State
+from ehs_rt.timing.clock import VirtualClock
 
 TS = 2.0                 #: time scale: 2 ms wall-clock cycles at 1 kHz
 RATE_HZ = 1000.0
@@ -83,13 +87,21 @@ def _cycles(log: list[tuple[str, int, bytes]]) -> list[Cycle]:
     return out
 
 
+def _late(n: int) -> int:
+    """How late the n-th wake-up is [ns]: every 7th 30 us (the lateness column is not all
+    zeros), every 97th 2.5 periods (an overrun that skips deadlines: the Overruns signal
+    counts up)."""
+    return 5_000_000 if n % 97 == 0 else 30_000 if n % 7 == 0 else 0
+
+
 @pytest.fixture(scope="module")
 def run() -> tuple[dict, list[Cycle], ScriptedRig, dict]:
     """One recorded run that every test reads (none changes it)."""
     rig = ScriptedRig({"loop": {"time_scale": TS, "rate_hz": RATE_HZ, "stats_interval_s": 0},
                        "safety": {"ready_cycles": 5, "max_missing": 1000,
                                   "valve_status_timeout_s": 100.0, "overrun_budget": 10**6}},
-                      p_a=3.6e6, p_b=3.4e6)
+                      p_a=3.6e6, p_b=3.4e6, synchronous=True,
+                      clock=VirtualClock(lateness_ns=_late))
     tap = Tap(rig.loop.port.bus)
     rig.loop.port.bus = tap
     marks: dict[str, int] = {}
@@ -167,9 +179,8 @@ def test_x3_is_a_times_the_load_pressure_over_m_from_the_frame_of_the_cycle(run)
         assert (data["p_a"][i], data["p_b"][i]) == (p_a, p_b)
         assert data["x3"][i] == pytest.approx(model.A * (p_a - p_b) / model.m, rel=1e-12)
         matched += 1
-    # enough cycles checked: a loaded machine leaves more cycles without their Pressure
-    # frame in the window (454 cycles, 214 with it at load 9 with a busy loop; ~all alone)
-    assert matched >= 100, (matched, len(cycles))
+    # every cycle took its own Pressure frame (the nodes answer in the loop's thread)
+    assert matched == len(cycles) > 400, (matched, len(cycles))
     assert len(set(data["x3"][data["have_p"] == 1])) > 10  # the pressures did change
     # Table 1: A / m = 2e-4 / 40 = 5e-6 m^2/kg, 0.2 MPa of load pressure = 1 m/s^2
     assert model.A / model.m == pytest.approx(5e-6, rel=1e-12)
@@ -267,9 +278,8 @@ def test_the_row_is_the_cycle_that_ran(run):
     assert np.all(data["cycle_us"] >= s2c)
     assert np.all(np.diff(data["overruns"]) >= 0) and np.all(np.diff(data["rejects"]) >= 0)
     loop = rig.loop
-    # (an overrun of the last cycle itself is counted after its row, when run() finds its
-    # next deadline passed: a loaded machine's last cycle may have one)
-    assert loop.stats.overruns - data["overruns"][-1] in (0, 1)
+    # the overruns _late made, each counted in its own row (the last cycle has none)
+    assert loop.stats.overruns == data["overruns"][-1] >= 3
     assert data["rejects"][-1] == rig.validator.rejected_total >= 3  # the bad CRCs
     # the last row (FAULT: the controller no longer steps) holds the controller's estimates
     c = loop.ctrl

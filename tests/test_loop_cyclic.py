@@ -1,6 +1,8 @@
 """Cyclic mode: sensors on their own timers (their own counters, no SYNC answer). The loop
 takes the newest valid sample, innovates only with a sample new in the cycle, and treats
-one older than ``stale_periods`` as missing (then SENSOR_TIMEOUT)."""
+one older than ``stale_periods`` as missing (then SENSOR_TIMEOUT). The sensors' timer
+runs on the loop's ``VirtualClock`` in the loop's thread (``ScriptedRig(synchronous=True)``):
+the same samples in the same cycles under any load."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ import numpy as np
 
 from ehs_rt.harness.responder import ScriptedRig
 from ehs_rt.runtime.supervisor import Fault, State
+from ehs_rt.timing.clock import VirtualClock
 
 TS = 5.0
 
@@ -18,7 +21,7 @@ def test_cyclic_sensors_close_the_loop_and_go_stale():
            "safety": {"ready_cycles": 5, "max_missing": 5, "valve_status_timeout_s": 100.0,
                       "overrun_budget": 1000}}
     # the sensors' own period: a little faster than the loop's, so the counters never match k
-    rig = ScriptedRig(cfg, cyclic_period_s=0.9e-3 * TS)
+    rig = ScriptedRig(cfg, cyclic_period_s=0.9e-3 * TS, clock=VirtualClock(), synchronous=True)
     marks = {}
 
     def hook(loop, nodes):

@@ -4,8 +4,9 @@ logs every Valve_Command with the SYNC it followed), the state stays latched unt
 reset, and after the reset the loop closes again (bumpless). Plus: killing the emulator
 mid-run is a SENSOR_TIMEOUT within the configured cycles.
 
-The loops run with a stretched wall-clock cycle (time scale 5: 5 ms cycles, 2 ms sample
-window) so a busy 2-core machine does not turn scheduling delays into sensor timeouts.
+The loops run on a ``VirtualClock`` with the scripted nodes served in the loop's own
+thread (``ScriptedRig(synchronous=True)``; time scale 5: 5 ms cycles), so a busy machine
+runs the same cycles as a quiet one: no scheduling delay turns into a sensor timeout.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import pytest
 from ehs_rt.control import make_controller
 from ehs_rt.harness.responder import ScriptedRig
 from ehs_rt.runtime.supervisor import ControlWord, EStopCommand, Fault, State
+from ehs_rt.timing.clock import VirtualClock
 
 TS = 5.0  # time scale of these tests
 SAFE = {"hold": int(ControlWord.HOLD), "disabled": int(ControlWord.DISABLED)}
@@ -44,24 +46,28 @@ class NanController:
 
 
 class SlowController(NanController):
-    """Sleeps ``delay_s`` in the step while ``slow`` is set (an injected slow step)."""
+    """Takes ``delay_s`` in the step (advances ``clock``) while ``slow`` is set (an
+    injected slow step)."""
 
-    def __init__(self, delay_s: float) -> None:
+    def __init__(self, delay_s: float, clock: VirtualClock) -> None:
         super().__init__()
         self.delay_s = delay_s
+        self.clock = clock
         self.slow = False
 
     def step_in_place(self):
-        import time
-
         if self.slow:
-            time.sleep(self.delay_s)
+            self.clock.advance(round(self.delay_s * 1e9))
         return self.inner.step_in_place()
 
 
+def _rig(config: dict, clock: VirtualClock | None = None, **kw) -> ScriptedRig:
+    """The scripted rig on a virtual clock, its nodes answering in the loop's thread."""
+    return ScriptedRig(config, clock=clock or VirtualClock(), synchronous=True, **kw)
+
+
 def _config(safe_state: str, **safety) -> dict:
-    # max_missing 25 (125 ms at this time scale): only the sensor tests lose samples on
-    # purpose; a starved machine must not turn into a SENSOR_TIMEOUT in the others
+    # max_missing 25: only the sensor tests lose samples on purpose
     safety = {"safe_state": safe_state, "ready_cycles": 5, "max_missing": 25,
               "valve_status_timeout_s": 2.0, **safety}
     return {"loop": {"time_scale": TS, "stats_interval_s": 0}, "safety": safety}
@@ -145,7 +151,7 @@ def test_node_side_faults(kind, safe_state):
     safety = {"e2e_budget": 2, "max_missing": 50} if kind == "E2E_BUDGET" else {}
     if kind == "SENSOR_TIMEOUT":
         safety = {"max_missing": 3}
-    rig = ScriptedRig(_config(safe_state, **safety))
+    rig = _rig(_config(safe_state, **safety))
     # a limit is an operator's (SIGUSR1) to clear, not an EStop RESET frame's (safety.md)
     limit = kind in ("STROKE_LIMIT", "PRESSURE_LIMIT")
     _run_fault(kind, safe_state, rig,
@@ -156,7 +162,7 @@ def test_node_side_faults(kind, safe_state):
 
 
 def test_estop_frame_latches_and_estop_reset_clears():
-    rig = ScriptedRig(_config("hold"))
+    rig = _rig(_config("hold"))
     _run_fault("ESTOP", "hold", rig,
                inject=lambda loop, nodes: nodes.send_estop(EStopCommand.STOP),
                clear=lambda loop, nodes: None,
@@ -165,18 +171,18 @@ def test_estop_frame_latches_and_estop_reset_clears():
 
 def test_non_finite_step_and_cli_reset():
     ctrl = NanController()
-    rig = ScriptedRig(_config("disabled"), controller=ctrl)
+    rig = _rig(_config("disabled"), controller=ctrl)
     _run_fault("NON_FINITE", "disabled", rig,
                inject=lambda loop, nodes: setattr(ctrl, "poison", True),
                clear=lambda loop, nodes: setattr(ctrl, "poison", False),
                reset=lambda loop, nodes: loop.request_reset())  # what SIGUSR1 does
 
 
-@pytest.mark.timing  # real clock: slow steps sleep, wake-ups are the kernel's
 def test_consecutive_overruns_over_budget():
     P = 1e-3 * TS
-    ctrl = SlowController(1.6 * P)
-    rig = ScriptedRig(_config("hold", overrun_budget=3), controller=ctrl)
+    clock = VirtualClock()
+    ctrl = SlowController(1.6 * P, clock)
+    rig = _rig(_config("hold", overrun_budget=3), clock, controller=ctrl)
     _run_fault("OVERRUN_BUDGET", "hold", rig,
                inject=lambda loop, nodes: setattr(ctrl, "slow", True),
                clear=lambda loop, nodes: setattr(ctrl, "slow", False),
@@ -188,7 +194,7 @@ def test_setpoint_timeout():
     cfg = _config("hold")
     cfg["trajectory"] = {"kind": "setpoint"}
     cfg["setpoint"] = {"timeout_s": 0.05}
-    rig = ScriptedRig(cfg)
+    rig = _rig(cfg)
     streaming = {"on": True}
 
     def stream(loop, nodes):  # the supervisor's stream, one frame a cycle while on
@@ -215,74 +221,68 @@ def test_setpoint_timeout():
 def test_killing_the_emulator_is_a_sensor_timeout_within_max_missing():
     from ehs_rt.harness.loopback import LoopbackOptions, run_loopback
 
-    MISSING = 6  # x 10 ms cycles: a starved emulator thread must not fault before the kill
+    MISSING = 6
     kill: dict[str, int] = {}
+
+    class Dead:
+        """The emulator after the kill: it hears nothing and answers nothing."""
+
+        sync_id = -1
+
+        def handle(self, msg, now) -> None:
+            pass
 
     def hook(loop, emu):
         if loop.sv.state == State.ACTIVE and "k" not in kill and loop.k > 30:
             kill["k"] = loop.k
-            emu.stop()
+            loop.port.bus.emulator = Dead()  # (the emulator runs in the loop's thread)
         if "k" in kill and loop.k > kill["k"] + 30:
             loop.stop()
 
+    # the emulator in the loop's thread on a virtual clock: no starved emulator thread
+    # can miss answers before the kill
     res = run_loopback(2.0, LoopbackOptions(
-        mode="lockstep", time_scale=2 * TS, on_cycle=hook,
+        mode="lockstep", time_scale=2 * TS, on_cycle=hook, synchronous=True,
+        clock=VirtualClock(),
         config={"safety": {"max_missing": MISSING, "ready_cycles": 5}}))
     sv = res.loop.sv
     assert "k" in kill
     assert sv.last_fault == Fault.SENSOR_TIMEOUT
     # killed after cycle k: the next MISSING cycles run are predicted, the one after is the
-    # fault (sooner if samples of the cycles before were already missing)
+    # fault
     d = res.data
     k_fault = res.loop.log.faults[-1].k  # (sv.fault_cycle counts cycles run: a lockstep plant)
     run_between = np.sum((d["k"] > kill["k"]) & (d["k"] <= k_fault))
-    assert 1 <= run_between <= MISSING + 1
+    assert run_between == MISSING + 1
     after = d["k"] >= k_fault
     assert np.all(d["control_word"][after] == int(ControlWord.HOLD))
 
 
-@pytest.mark.timing  # real clock: the scripted nodes answer from their own thread
 def test_bus_errors_are_counted_not_raised():
     """A bus that refuses sends (ENOBUFS, interface down): the loop goes on, counts the
-    errors, and the missing answers become a SENSOR_TIMEOUT with the safe command. A run
-    that a stalled machine faulted before the bus broke (the nodes' answers late three
-    cycles in a row: it then stopped at once, and passed on that other fault's
-    SENSOR_TIMEOUT) is run again with its figures (tests/realclock.py)."""
+    errors, and the missing answers become a SENSOR_TIMEOUT with the safe command."""
     import can
 
-    from realclock import retry_when_spoiled
+    rig = _rig(_config("hold", max_missing=3))
+    real_send = rig.loop.port.bus.send
+    state = {"broken": False}
 
-    def attempt():
-        rig = ScriptedRig(_config("hold", max_missing=3))
-        real_send = rig.loop.port.bus.send
-        state = {"broken": False}
-
-        def send(msg, timeout=None):
-            if state["broken"]:
-                raise can.CanOperationError("Failed to transmit: [Errno 105] No buffer space")
-            real_send(msg, timeout)
-
-        rig.loop.port.bus.send = send
-
-        def hook(loop, nodes):
-            if loop.sv.state == State.ACTIVE and loop.k > 40:
-                state["broken"] = True
-            if loop.sv.state == State.FAULT:
-                loop.stop()
-
-        rig.run(max_cycles=600, hook=hook)
-        rig.close()
-        return rig, state
-
-    def spoiled(outcome):
-        rig, state = outcome
+    def send(msg, timeout=None):
         if state["broken"]:
-            return None
-        return (f"{Fault(rig.loop.sv.last_fault).name} at cycle {rig.loop.k} before the bus "
-                f"broke, {rig.loop.stats.overruns} overruns")
+            raise can.CanOperationError("Failed to transmit: [Errno 105] No buffer space")
+        real_send(msg, timeout)
 
-    rig, state = retry_when_spoiled(attempt, spoiled)
-    assert state["broken"], spoiled((rig, state))
+    rig.loop.port.bus.send = send
+
+    def hook(loop, nodes):
+        if loop.sv.state == State.ACTIVE and loop.k > 40:
+            state["broken"] = True
+        if loop.sv.state == State.FAULT:
+            loop.stop()
+
+    rig.run(max_cycles=600, hook=hook)
+    rig.close()
+    assert state["broken"], f"{Fault(rig.loop.sv.last_fault).name} before the bus broke"
     assert rig.loop.port.tx_errors >= 4
     assert rig.loop.sv.last_fault == Fault.SENSOR_TIMEOUT
 

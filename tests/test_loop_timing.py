@@ -1,7 +1,12 @@
 """Loop correctness (no tight wall-clock asserts): absolute deadlines do not drift,
 an injected slow step produces counted, skipped overruns and no catch-up burst, the
 statistics' percentiles agree with the raw per-cycle samples, and the loop's cycle work
-allocates no arrays."""
+allocates no arrays.
+
+The slow-step, late-answer, spin and allocation tests run on a ``VirtualClock`` with the
+scripted nodes served in the loop's thread (``ScriptedRig(synchronous=True)``): a slow
+step advances the clock instead of sleeping, so a loaded machine runs the very cycles a
+quiet one does. Only the drift and percentile runs (``slow``) are on the real clock."""
 
 from __future__ import annotations
 
@@ -16,16 +21,19 @@ from ehs_rt.control import make_controller
 from ehs_rt.harness.responder import ScriptedRig
 from ehs_rt.runtime.stats import SERIES
 from ehs_rt.runtime.supervisor import State
-from ehs_rt.timing.clock import monotonic_ns
+from ehs_rt.timing.clock import VirtualClock, monotonic_ns
 
 
 class SlowSteps:
-    """A real controller whose step sleeps ``delay_s`` on the listed step numbers."""
+    """A real controller whose step takes ``delay_s`` on the listed step numbers: it
+    advances ``clock`` (a ``VirtualClock``) that much, or sleeps without one."""
 
-    def __init__(self, delay_s: float, slow_steps: set[int]) -> None:
+    def __init__(self, delay_s: float, slow_steps: set[int],
+                 clock: VirtualClock | None = None) -> None:
         self.inner = make_controller("cfvftc-adc")
         self.delay_s = delay_s
         self.slow_steps = slow_steps
+        self.clock = clock
         self.n = 0
 
     def __getattr__(self, name):
@@ -37,7 +45,10 @@ class SlowSteps:
     def step_in_place(self):
         self.n += 1
         if self.n in self.slow_steps:
-            time.sleep(self.delay_s)
+            if self.clock is None:
+                time.sleep(self.delay_s)
+            else:
+                self.clock.advance(round(self.delay_s * 1e9))
         return self.inner.step_in_place()
 
 
@@ -47,14 +58,16 @@ P = 1e-3 * TS     #: their wall-clock period [s]
 
 def _slow_step_rig(delay_periods: float, slow_steps: set[int], reference_time: str = "deadline",
                    max_missing: int = 50) -> tuple[ScriptedRig, SlowSteps]:
-    """A rig at time scale TS whose controller sleeps ``delay_periods`` P on the listed
-    steps (budgets wide open: the overruns are the point)."""
-    ctrl = SlowSteps(delay_periods * P, slow_steps)
+    """A rig at time scale TS whose controller takes ``delay_periods`` P on the listed
+    steps (budgets wide open: the overruns are the point), on a virtual clock with the
+    nodes in the loop's thread."""
+    clock = VirtualClock()
+    ctrl = SlowSteps(delay_periods * P, slow_steps, clock)
     rig = ScriptedRig({"loop": {"time_scale": TS, "stats_interval_s": 0,
                                 "reference_time": reference_time},
                        "safety": {"ready_cycles": 5, "max_missing": max_missing,
                                   "valve_status_timeout_s": 100.0, "overrun_budget": 100}},
-                      controller=ctrl)
+                      controller=ctrl, clock=clock, synchronous=True)
     return rig, ctrl
 
 
@@ -79,7 +92,6 @@ def test_no_drift_over_5_s():
     assert res.cycles + res.stats.missed_cycles == loop.k_end
 
 
-@pytest.mark.timing  # real clock: slow steps sleep, wake-ups are the kernel's
 def test_slow_steps_are_counted_and_skipped_without_a_burst():
     slow = {40, 80, 120}
     rig, _ = _slow_step_rig(3.5, slow)
@@ -87,11 +99,12 @@ def test_slow_steps_are_counted_and_skipped_without_a_burst():
     d = rig.close()
     st = res.stats
     assert rig.loop.sv.state == State.ACTIVE
-    # each slow step is one overrun event that skipped 3 or 4 deadlines (3.5 P late)
+    # each slow step is one overrun that skipped the 3 deadlines its 3.5 P covered (on
+    # the virtual clock nothing else is late)
     k = d["k"].astype(int)
     jumps = np.diff(k)
     big = np.flatnonzero(jumps > 1)
-    assert st.overruns >= len(slow)
+    assert st.overruns == len(slow) and list(jumps[big]) == [4] * len(slow)
     # every cycle index is either run or counted as missed
     assert len(k) + st.missed_cycles == rig.loop.k_end
     assert int(np.sum(jumps - 1)) == st.missed_cycles - (rig.loop.k_end - 1 - k[-1])
@@ -110,13 +123,14 @@ def test_the_loop_wakes_with_the_configured_spin():
 
     spins = []
 
-    class Recording(clock.SystemClock):
-        def sleep_until_ns(self, deadline_ns, spin_ns=clock.DEFAULT_SPIN_NS):
+    class Recording(VirtualClock):
+        def sleep_until_ns(self, deadline_ns, spin_ns=clock.DEFAULT_SPIN_NS, ts=None):
             spins.append(spin_ns)
-            return clock.sleep_until_ns(deadline_ns, spin_ns)
+            return super().sleep_until_ns(deadline_ns, spin_ns)
 
     rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0, "spin_us": 1234.0},
-                       "safety": {"valve_status_timeout_s": 100.0}}, clock=Recording())
+                       "safety": {"valve_status_timeout_s": 100.0}}, clock=Recording(),
+                      synchronous=True)
     res = rig.run(max_cycles=30)
     rig.close()
     assert res.cycles == 30 and len(spins) == 30
@@ -152,7 +166,8 @@ def test_a_cycle_allocates_no_arrays():
     """tracemalloc over 300 ACTIVE cycles: no growth beyond Python's small-object noise."""
     rig = ScriptedRig({"loop": {"time_scale": 2.0, "stats_interval_s": 0, "reference_time": "deadline"},
                        "safety": {"ready_cycles": 5, "max_missing": 1000,
-                                  "valve_status_timeout_s": 100.0}})
+                                  "valve_status_timeout_s": 100.0}},
+                      clock=VirtualClock(), synchronous=True)
     snap = {}
 
     def hook(loop, nodes):
@@ -181,7 +196,6 @@ def test_a_cycle_allocates_no_arrays():
     assert grown < 8_000, [str(s) for s in ours[:5]]
 
 
-@pytest.mark.timing  # real clock: slow steps sleep, wake-ups are the kernel's
 def test_late_answers_are_late_frames_not_protection_errors():
     """Answers that arrive after the window (a slow node), also across skipped deadlines,
     are counted as late and predicted over; the E2E reject count stays 0."""
@@ -202,7 +216,6 @@ def test_late_answers_are_late_frames_not_protection_errors():
     assert d["have_y"][late].mean() < 0.5  # the cycles predicted over the late answers
 
 
-@pytest.mark.timing  # real clock: slow steps sleep
 @pytest.mark.parametrize("reference_time", ["deadline", "cycle"])
 def test_skipped_deadlines_keep_the_controller_on_the_plants_time(reference_time):
     """A plant on the wall clock (reference_time = "deadline") moved on during skipped

@@ -166,26 +166,79 @@ class ScriptedNodes:
                 msg = recv(max(0.0, min(0.05, due - time.monotonic())))
             else:
                 msg = recv(0.05)
-            if msg is None:
-                continue
-            fid = msg.arbitration_id
-            if fid == self._sync_id:
-                self.last_sync = msg.data[0]
-                if period is None:
-                    self.syncs += 1
-                    if self.answer_delay_s > 0.0:
-                        time.sleep(self.answer_delay_s)
-                    self.answer(msg.data[0])
-            elif fid == self._cmd_id:
-                c = self._cmd
-                if c.unpack(msg.data) == 0:
-                    v = c.values
-                    word = int(v[c.index("ControlWord")])
-                    if word & 8 and not self._word & 8 and not self.valve_fault:
-                        self._latched = False  # R bit edge clears the latch
-                    self._word = word
-                    self.commands.append((self.last_sync, word, float(v[c.index("SpoolSetpoint")]),
-                                          float(v[c.index("HoldSetpoint")])))
+            if msg is not None:
+                self.handle(msg)
+
+    def handle(self, msg: Any, later: list[int] | None = None) -> None:
+        """One frame from the controller: a SYNC is answered (``answer_delay_s`` late: in
+        this thread it sleeps that long; with ``later`` its counter is appended there for
+        the caller to answer after the loop's window), a Valve_Command is logged and
+        moves the valve's state."""
+        fid = msg.arbitration_id
+        if fid == self._sync_id:
+            self.last_sync = msg.data[0]
+            if self.cyclic_period_s is None:
+                self.syncs += 1
+                if self.answer_delay_s > 0.0:
+                    if later is not None:
+                        later.append(msg.data[0])
+                        return
+                    import time
+
+                    time.sleep(self.answer_delay_s)
+                self.answer(msg.data[0])
+        elif fid == self._cmd_id:
+            c = self._cmd
+            if c.unpack(msg.data) == 0:
+                v = c.values
+                word = int(v[c.index("ControlWord")])
+                if word & 8 and not self._word & 8 and not self.valve_fault:
+                    self._latched = False  # R bit edge clears the latch
+                self._word = word
+                self.commands.append((self.last_sync, word, float(v[c.index("SpoolSetpoint")]),
+                                      float(v[c.index("HoldSetpoint")])))
+
+
+class SynchronousNodesBus:
+    """The loop's bus with :class:`ScriptedNodes` served in the loop's own thread: each
+    frame the loop sends goes straight to :meth:`ScriptedNodes.handle`, so the answers to
+    SYNC(k) are queued before the loop starts receiving. No second thread, so nothing
+    depends on how the machine schedules one; with a
+    :class:`~ehs_rt.timing.clock.VirtualClock` as the loop's clock a run is the same on
+    any machine under any load. With ``answer_delay_s`` set, the answers to SYNC(k) go out
+    when the loop sends its next frame (its command, after the sample window): late
+    frames, as a slow node's, in every cycle. Cyclic sensors (``cyclic_period_s``) send,
+    whenever the loop sends a frame, every sample that fell due by ``now_ns()`` (the
+    loop's clock [ns])."""
+
+    def __init__(self, bus: Any, nodes: ScriptedNodes, now_ns: Any = None) -> None:
+        self.bus = bus
+        self.nodes = nodes
+        self._later: list[int] = []
+        self._now_ns = now_ns
+        self._due_ns: int | None = None
+
+    def send(self, msg: Any, timeout: float | None = None) -> None:
+        nodes, later = self.nodes, self._later
+        while later:
+            nodes.answer(later.pop(0))
+        period = nodes.cyclic_period_s
+        if period is not None and self._now_ns is not None:
+            now = self._now_ns()
+            if self._due_ns is None:
+                self._due_ns = now
+            while self._due_ns <= now:  # the sensors' own timer, its own counter
+                nodes.syncs += 1
+                nodes.answer(nodes.cyclic_counter)
+                nodes.cyclic_counter = (nodes.cyclic_counter + 1) & 0xFF
+                self._due_ns += round(period * 1e9)
+        nodes.handle(msg, later)
+
+    def recv(self, timeout: float | None = None) -> Any:
+        return self.bus.recv(timeout)
+
+    def shutdown(self) -> None:
+        self.bus.shutdown()
 
 
 class ScriptedRig:
@@ -199,13 +252,16 @@ class ScriptedRig:
     :param clock: the loop's :class:`ehs_rt.timing.clock.Clock` (None: the real one).
     :param codecs: the loop's codecs (None: the DBC's; the loop bench passes the CANopen
         profile's), with ``peers``: their peers (``ControlLoop``'s ``profile``).
+    :param synchronous: serve the nodes in the loop's thread (:class:`SynchronousNodesBus`)
+        instead of a thread of their own (cyclic sensors on the loop's ``clock``); with a
+        ``VirtualClock`` the run is then independent of the machine's load.
     """
 
     _n = 0
 
     def __init__(self, config: dict | None = None, controller: Any = "cfvftc-adc",
                  start_nodes: bool = True, clock: Any = None, codecs: Any = None,
-                 peers: Any = None, **node_kw: Any) -> None:
+                 peers: Any = None, synchronous: bool = False, **node_kw: Any) -> None:
         import os
 
         import can
@@ -229,17 +285,25 @@ class ScriptedRig:
         self.bus = can.Bus(interface="virtual", channel=ch)
         self.node_bus = can.Bus(interface="virtual", channel=ch)
         self.nodes = ScriptedNodes(self.node_bus, load_codecs(), **node_kw)
+        loop_bus: Any = self.bus
+        if synchronous:
+            from ehs_rt.timing.clock import SYSTEM_CLOCK
+
+            c = clock if clock is not None else SYSTEM_CLOCK
+            # a VirtualClock is looked at without moving it (a reading advances it)
+            now_ns = (lambda: c.now_ns) if hasattr(c, "now_ns") else c.monotonic_ns
+            loop_bus = SynchronousNodesBus(self.bus, self.nodes, now_ns)
         self.validator = FrameValidator(self.codecs, expected=expected_frames(self.settings))
         self.recorder = Recorder(None, COLUMNS, capacity=1 << 17)
         extra = {} if peers is None else {"profile": peers}
         if isinstance(controller, str):
-            self.loop = build_loop(self.bus, self.codecs, self.validator, self.settings,
+            self.loop = build_loop(loop_bus, self.codecs, self.validator, self.settings,
                                    self.setup, sink=self.recorder, clock=clock, **extra)
         else:
-            self.loop = ControlLoop(self.bus, self.codecs, self.validator, controller,
+            self.loop = ControlLoop(loop_bus, self.codecs, self.validator, controller,
                                     self.setup.reference, self.settings, self.setup.axis.model,
                                     sink=self.recorder, clock=clock, **extra)
-        if start_nodes:
+        if start_nodes and not synchronous:
             self.nodes.start()
         self._data: dict | None = None
 
