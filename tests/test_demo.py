@@ -259,3 +259,51 @@ def test_demo_runs_the_paper_case_from_a_file_that_follows_setpoints(tmp_path):
     assert d["case"] == 1
     assert d["reference"].startswith("paper case 1 (the file's [trajectory] follows Setpoint")
     assert abs(res.data["x1d"][res.data["state"] == 2]).max() > 0  # a moving reference
+
+
+# ---- one lockstep figure everywhere -----------------------------------------------------
+#: ``ehs-rt demo --lockstep`` (10 s, the defaults): e1 RMS after 3 s [m], the figure that
+#: README.md and docs/*.md quote for the lockstep demo (deterministic: the same on a quiet
+#: and a loaded machine; across CPU paths within golden.SENSED_REL, the run goes through the
+#: quantising sensor). Re-pin it and every page's quote together.
+LOCKSTEP_DEMO_E1_AFTER_3S = 4.020e-6
+#: a line that quotes the lockstep demo's e1 RMS after 3 s: the demo named, then the figure
+_LOCKSTEP_QUOTE = r"(?:demo --lockstep|with `--lockstep`|lockstep demos)[^\n]*?after 3 s\s+" \
+                  r"([0-9.]+e-0?6)"
+
+
+def _lockstep_quotes() -> list[tuple[str, float]]:
+    import re
+
+    from conftest import REPO_ROOT
+
+    out = []
+    for page in [REPO_ROOT / "README.md", *sorted((REPO_ROOT / "docs").glob("*.md"))]:
+        for line in page.read_text(encoding="utf-8").splitlines():
+            for m in re.finditer(_LOCKSTEP_QUOTE, line):
+                out.append((f"{page.name}: {line[:80]}", float(m.group(1))))
+    return out
+
+
+def test_the_docs_quote_one_lockstep_demo_figure():
+    """Every page that gives the lockstep demo's e1 RMS after 3 s gives the same one, to
+    the digits it prints (README's table, docs/daemon.md, docs/safety.md, docs/canopen.md)."""
+    quotes = _lockstep_quotes()
+    assert len(quotes) >= 4, quotes
+    for where, value in quotes:
+        digits = len(f"{value:e}".split("e")[0].rstrip("0").replace(".", "")) - 1
+        assert value == float(f"{LOCKSTEP_DEMO_E1_AFTER_3S:.{max(digits, 2)}e}"), (where, value)
+
+
+@pytest.mark.slow
+def test_the_lockstep_demo_measures_the_figure_the_docs_quote(tmp_path, capsys):
+    """``ehs-rt demo --lockstep`` as the docs write it: exit 0, no fault, and its e1 RMS
+    after 3 s is the quoted figure (within golden.SENSED_REL: other CPU paths)."""
+    from golden import SENSED_REL
+
+    js = tmp_path / "ls.json"
+    assert main(["demo", "--lockstep", "--json", str(js)]) == 0
+    capsys.readouterr()
+    d = json.loads(js.read_text())
+    assert d["faults"] == 0 and d["state"] == "ACTIVE" and d["cycles"] == 10_000
+    assert d["rms_after_3s"] == pytest.approx(LOCKSTEP_DEMO_E1_AFTER_3S, rel=SENSED_REL)
