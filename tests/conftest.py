@@ -50,11 +50,24 @@ def vcan_problem(ifname: str = VCAN_IFNAME) -> str | None:
     return None
 
 
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--no-own-slow", action="store_true",
+                     help="leave out the tests marked slow by their own decorator (whole "
+                          "runs: subprocesses, searches); a module's blanket slow mark does "
+                          "not count, so its unit tests stay (tools/mutate's selection)")
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark every test under tests/vcan/ with ``vcan`` so ``-m "not vcan"`` never runs it."""
+    """Mark every test under tests/vcan/ with ``vcan`` so ``-m "not vcan"`` never runs it;
+    with ``--no-own-slow`` deselect the tests whose own decorator marks them slow."""
     for item in items:
         if _VCAN_DIR in Path(item.path).resolve().parents:
             item.add_marker(pytest.mark.vcan)
+    if config.getoption("--no-own-slow"):
+        slow = [i for i in items if any(m.name == "slow" for m in i.own_markers)]
+        if slow:
+            config.hook.pytest_deselected(items=slow)
+            items[:] = [i for i in items if i not in slow]
 
 
 def pytest_runtest_setup(item: pytest.Item) -> None:

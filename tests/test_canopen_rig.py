@@ -2,7 +2,12 @@
 RemoteNode, SDO client, NMT and PDO API, not the project's code): it boots, configures
 and reads the emulated valve and position transducer; the valve's RPDO event timer is its
 command watchdog (FAULT + EMCY 0x8250), a wrong-length SYNC is an EMCY 0x8240, 0x6042
-is honoured, PDOs flow only in OPERATIONAL."""
+is honoured, PDOs flow only in OPERATIONAL.
+
+The rig serves its bus from a thread of its own, on the real clock: each step waits for
+what it needs (the device operational, the rig's count of SYNCs and RPDOs handled, the
+PDOs received), never for a fixed time, so a loaded machine only takes longer. The
+heartbeat watch alone is a wall-clock timer (``timing``)."""
 
 from __future__ import annotations
 
@@ -32,6 +37,29 @@ def bench():
     yield net, valve, lvdt, rig
     close(rig)
     net.disconnect()
+
+
+def _until(condition, timeout_s: float = 5.0) -> bool:
+    """Poll ``condition()`` every 2 ms until it holds (True) or ``timeout_s`` passed."""
+    end = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > end:
+            return False
+        time.sleep(0.002)
+    return True
+
+
+def _operational(rig, role: str, value: bool = True) -> None:
+    """Wait until the rig's ``role`` device took the NMT state the master sent."""
+    assert _until(lambda: rig.devices[role].operational == value), (role, value)
+
+
+def _syncs(net, rig, n: int) -> None:
+    """``n`` SYNCs, each handled by the rig before the next goes out."""
+    for _ in range(n):
+        before = rig.syncs
+        net.sync.transmit()
+        assert _until(lambda: rig.syncs > before), rig.syncs
 
 
 def _boot(net, *nodes):
@@ -77,14 +105,22 @@ def _emcy_seen(node, code, timeout=1.0):
     return False
 
 
-def _cycle(net, valve, word, setpoint, n=1):
+def _cycle(net, valve, word, setpoint, n=1, rig=None):
+    """``n`` cycles of SYNC then the valve's RPDO; with ``rig``, each handled by it (an
+    operational valve's RPDO counted) before the next."""
     for _ in range(n):
+        syncs, rpdos = (rig.syncs, rig.rpdos) if rig is not None else (0, 0)
         net.sync.transmit()
         r = valve.rpdo[1]
         r["Control word"].raw = word
         r["Spool position set-point.Set-point"].raw = setpoint
         r.transmit()
-        time.sleep(0.002)
+        if rig is None:
+            time.sleep(0.002)
+            continue
+        counted = rig.valve_dev.operational
+        assert _until(lambda: rig.syncs > syncs and (rig.rpdos > rpdos or not counted)), \
+            (rig.syncs, rig.rpdos)
 
 
 def test_an_independent_master_boots_configures_and_reads_the_valve(bench):
@@ -98,10 +134,11 @@ def test_an_independent_master_boots_configures_and_reads_the_valve(bench):
     assert [(v.index, v.subindex) for v in valve.rpdo[1].map] == [(0x6040, 0), (0x6300, 1)]
     assert valve.rpdo[1].event_timer == 10
     valve.nmt.state = "OPERATIONAL"
-    time.sleep(0.02)
-    _cycle(net, valve, DISABLED_WORD, 0, 3)
-    _cycle(net, valve, ACTIVE_WORD, 8192, 30)  # 50 %
+    _operational(rig, "valve")
+    _cycle(net, valve, DISABLED_WORD, 0, 3, rig)
+    _cycle(net, valve, ACTIVE_WORD, 8192, 30, rig)  # 50 %
     tpdo = valve.tpdo[1]
+    net.sync.transmit()  # the status after the 30 commands
     tpdo.wait_for_reception(1)
     assert tpdo["Status word"].raw & 0x0F == 0b1111  # R M H D: DEVICE_MODE_ACTIVE
     assert tpdo["Spool position actual value.Actual value"].raw > 4000  # moving to 8192
@@ -116,23 +153,20 @@ def test_the_position_transducer_sends_on_sync_only_in_operational(bench):
     assert lvdt.sdo[0x6005][1].raw == 10  # nm per count
     got = []
     net.subscribe(0x190, lambda cid, data, ts: got.append(bytes(data)))
-    for _ in range(5):
-        net.sync.transmit()
-        time.sleep(0.002)
+    _syncs(net, rig, 5)
+    time.sleep(0.02)  # (what the rig sent is received by now on a quiet machine)
     assert got == []  # PRE-OPERATIONAL: no PDO
     lvdt.nmt.state = "OPERATIONAL"
-    time.sleep(0.02)
-    for _ in range(5):
-        net.sync.transmit()
-        time.sleep(0.002)
+    _operational(rig, "lvdt")
+    _syncs(net, rig, 5)
+    assert _until(lambda: len(got) >= 5), got
     time.sleep(0.02)
     assert len(got) == 5 and all(len(d) == 4 for d in got)
     lvdt.nmt.state = "STOPPED"
-    time.sleep(0.02)
+    _operational(rig, "lvdt", False)
     n = len(got)
-    for _ in range(3):
-        net.sync.transmit()
-        time.sleep(0.002)
+    _syncs(net, rig, 3)
+    time.sleep(0.02)
     assert len(got) == n  # an NMT stop ends them
 
 
@@ -141,12 +175,10 @@ def test_the_rpdo_event_timer_is_the_command_watchdog(bench):
     _boot(net, valve, lvdt)
     _configure_valve(valve, event_timer_ms=10)
     valve.nmt.state = "OPERATIONAL"
-    time.sleep(0.02)
+    _operational(rig, "valve")
     valve.emcy.reset()
-    _cycle(net, valve, ACTIVE_WORD, 0, 5)
-    for _ in range(15):  # lockstep: 10 SYNCs without a command trip it
-        net.sync.transmit()
-        time.sleep(0.002)
+    _cycle(net, valve, ACTIVE_WORD, 0, 5, rig)
+    _syncs(net, rig, 15)  # lockstep: 10 SYNCs without a command trip it
     assert _emcy_seen(valve, 0x8250)
     valve.tpdo[1].wait_for_reception(1)
     assert valve.tpdo[1]["Status word"].raw & 0x0F == 0b0001  # FAULT_DISABLED (R = 0)
@@ -162,15 +194,15 @@ def test_a_sync_of_the_wrong_length_is_refused_with_an_emcy(bench):
     valve.emcy.reset()
     lvdt.emcy.reset()
     valve.nmt.state = "OPERATIONAL"  # (0x1019 is taken at NMT start)
-    time.sleep(0.02)
+    _operational(rig, "valve")
+    syncs = rig.syncs
     net.send_message(0x080, b"\x01")  # a good one: the EMCY condition ends
-    time.sleep(0.01)
+    assert _until(lambda: rig.syncs > syncs)
     assert not _emcy_seen(valve, 0x8240, 0.05)
     net.send_message(0x080, b"")
     assert _emcy_seen(valve, 0x8240)
     net.send_message(0x080, b"\x06")  # counter beyond 0x1019
-    time.sleep(0.01)
-    assert rig.valve_dev.sync_refused
+    assert _until(lambda: rig.valve_dev.sync_refused)
 
 
 def test_device_mode_other_than_bus_ignores_the_bus_setpoint(bench):
@@ -178,9 +210,9 @@ def test_device_mode_other_than_bus_ignores_the_bus_setpoint(bench):
     _boot(net, valve, lvdt)
     _configure_valve(valve, device_mode=0)
     valve.nmt.state = "OPERATIONAL"
-    time.sleep(0.02)
-    _cycle(net, valve, DISABLED_WORD, 0, 2)
-    _cycle(net, valve, ACTIVE_WORD, 8192, 30)
+    _operational(rig, "valve")
+    _cycle(net, valve, DISABLED_WORD, 0, 2, rig)
+    _cycle(net, valve, ACTIVE_WORD, 8192, 30, rig)
     assert rig.emulator.valve.state.name == "ACTIVE"
     assert abs(rig.emulator.hydraulics.spool_pct) < 1e-6  # no set-point from the bus
 
@@ -194,22 +226,28 @@ def test_nmt_reset_communication_restores_the_default_mapping(bench):
     assert [(v.index, v.subindex) for v in valve.tpdo[1].map] == [(0x6041, 0)]  # the EDS's
 
 
+@pytest.mark.timing  # the valve's heartbeat consumer is a wall-clock timer
 def test_the_valve_watches_the_masters_heartbeat(bench):
+    """Heartbeats every 20 ms against a 300 ms consumer time keep the valve ACTIVE (a
+    loaded machine's stall of the sending thread stays well inside it); when they stop,
+    the valve faults with EMCY 0x8130, not before 300 ms after the last one."""
     net, valve, lvdt, rig = bench
     _boot(net, valve, lvdt)
     _configure_valve(valve)
-    valve.sdo[0x1016][1].raw = (1 << 16) | 50  # node 1, 50 ms
+    valve.sdo[0x1016][1].raw = (1 << 16) | 300  # node 1, 300 ms
     valve.nmt.state = "OPERATIONAL"
-    time.sleep(0.02)
-    _cycle(net, valve, ACTIVE_WORD, 0, 3)
+    _operational(rig, "valve")
+    _cycle(net, valve, ACTIVE_WORD, 0, 3, rig)
     for _ in range(5):  # the master's heartbeat every 20 ms: healthy
+        last = time.monotonic()  # (the rig hears it at this instant or later)
         net.send_message(0x701, b"\x05")
-        _cycle(net, valve, ACTIVE_WORD, 0, 1)
+        _cycle(net, valve, ACTIVE_WORD, 0, 1, rig)
         time.sleep(0.018)
     assert rig.emulator.valve.state.name == "ACTIVE"
-    for _ in range(40):  # commands go on, the heartbeat stops
-        _cycle(net, valve, ACTIVE_WORD, 0, 1)
-    assert _emcy_seen(valve, 0x8130)
+    # commands go on, the heartbeat stops (the event timer's 10 ms is served every cycle)
+    assert _until(lambda: (_cycle(net, valve, ACTIVE_WORD, 0, 1, rig),
+                           valve.emcy.log and any(e.code == 0x8130 for e in valve.emcy.log))[1])
+    assert time.monotonic() - last >= 0.3
     assert rig.emulator.valve.state.name == "FAULT_DISABLED"
     assert 0x8250 not in rig.valve_dev.emcy_codes  # one EMCY, the heartbeat's
 
