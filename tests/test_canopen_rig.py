@@ -59,7 +59,7 @@ def _syncs(net, rig, n: int) -> None:
     for _ in range(n):
         before = rig.syncs
         net.sync.transmit()
-        assert _until(lambda: rig.syncs > before), rig.syncs
+        assert _until(lambda b=before: rig.syncs > b), rig.syncs
 
 
 def _boot(net, *nodes):
@@ -119,7 +119,7 @@ def _cycle(net, valve, word, setpoint, n=1, rig=None):
             time.sleep(0.002)
             continue
         counted = rig.valve_dev.operational
-        assert _until(lambda: rig.syncs > syncs and (rig.rpdos > rpdos or not counted)), \
+        assert _until(lambda s=syncs, r=rpdos, c=counted: rig.syncs > s and (rig.rpdos > r or not c)), \
             (rig.syncs, rig.rpdos)
 
 
