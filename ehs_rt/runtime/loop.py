@@ -260,7 +260,8 @@ class ControlLoop:
         sv, ph, s, ctrl = self.sv, self.phase, self.sensors, self.ctrl
         if sv.state != State.ACTIVE:
             return 0.0, 0.0, 0.0
-        x1d, x1d_dot = ph.reference(k, self.cycles)
+        i = n - ph.i0_active  # control periods since ACTIVE (n: since the start)
+        x1d, x1d_dot = ph.source.at(i)
         ctrl.y_in[0] = s.y
         ctrl.x3_in[0] = s.x3
         ctrl.x1d_in[0], ctrl.x1d_dot_in[0] = x1d, x1d_dot
@@ -269,7 +270,8 @@ class ControlLoop:
             s.to_grid(k, deadline_ns, dt, ctrl.x2_hat, ctrl.y_in, ctrl.x3_in)
             x1d += dt * x1d_dot
         ctrl.have_y_in[0], ctrl.have_x3_in[0] = self.sampling.innovations(k, have_y, have_p)
-        s.judge(sv, n, ctrl, x1d, x1d_dot)  # the plausibility monitors (docs/safety.md)
+        if s.monitors_on:  # the plausibility monitors (docs/safety.md)
+            s.judge(sv, n, ctrl, x1d, x1d_dot)
         u = float(ctrl.step_in_place()[0])
         finite = math.isfinite(u) and math.isfinite(float(ctrl.x2_hat[0])) \
             and math.isfinite(float(ctrl.xe2_hat[0]))
@@ -277,7 +279,7 @@ class ControlLoop:
         self._e1 = s.y - x1d
         if sv.state != State.ACTIVE:
             return 0.0, x1d, x1d_dot
-        self.metrics.add(ph.t_active(k, self.cycles), self._e1)
+        self.metrics.add(i * self.T, self._e1)
         return u, x1d, x1d_dot
 
     def _command(self, n: int, k: int, u: float) -> int:
@@ -289,14 +291,14 @@ class ControlLoop:
             self.log.fault(self.phase.t_row(k, self.cycles), k, self.cycles,
                            sv.last_fault.name, valve_code_name(sv.valve_code))
         if sv.state == State.ACTIVE:  # next cycle's reference, off the s2c path
-            self.phase.source.prefetch(self.phase.i_active(k, self.cycles) + 1)
+            self.phase.source.prefetch(n - self.phase.i0_active + 1)
         return word
 
     def _fill_row(self, k: int, x1d: float, x1d_dot: float, have_y: bool, have_p: bool,
                   word: int, rejects: int) -> None:
         """The cycle's row, column by name (the timing columns: :meth:`cycle`)."""
         r, c, sv, s = self.row, self.ctrl, self.sv, self.sensors
-        r[COL_T] = self.phase.t_row(k, self.cycles)
+        r[COL_T] = self.frames.n * self.T  # the cycle's control time (t_row)
         r[COL_K] = k
         r[COL_STATE] = int(sv.state)
         r[COL_FAULT] = int(sv.fault)
