@@ -189,11 +189,8 @@ class ControlLoop:
         t_cmd = self.valve.t_cmd_ns
         self.telemetry.cycle(k, self._e1)                                     # 4. status
         t_end = now()                                                         # 5. account
-        wake_us = late_ns * 1e-3
-        rx_us = (t_rx - t_sync) * 1e-3
-        comp_us = (t_cmd - t_rx) * 1e-3
-        s2c_us = (t_cmd - t_sync) * 1e-3
-        cyc_us = (t_end - t_wake) * 1e-3
+        wake_us, rx_us = late_ns * 1e-3, (t_rx - t_sync) * 1e-3
+        comp_us, s2c_us, cyc_us = (t_cmd - t_rx) * 1e-3, (t_cmd - t_sync) * 1e-3, (t_end - t_wake) * 1e-3
         self.stats.record_cycle(wake_us, rx_us, comp_us, s2c_us, cyc_us)
         if self.sink is not None:
             self._fill_row(k, x1d, x1d_dot, have_y, have_p, word, rejects)
