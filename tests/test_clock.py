@@ -25,11 +25,25 @@ def test_wakes_at_or_after_the_deadline_and_reports_the_lateness() -> None:
         assert after - deadline >= late  # lateness was measured at the wake, before now
 
 
-def test_deadline_in_the_past_returns_at_once_with_its_lateness() -> None:
+def test_deadline_in_the_past_returns_at_once_with_its_lateness(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """No sleep and no spin: the clock is read once, the deadline has passed, and that
+    reading gives the lateness (counted readings, not a wall-clock bound that a loaded
+    machine's preemption can break)."""
+    readings = []
+
+    def reading() -> int:
+        readings.append(1)
+        return time.monotonic_ns()
+
+    def no_sleep(*_a: object) -> None:
+        raise AssertionError("slept for a deadline in the past")
+
     deadline = monotonic_ns() - 5 * MS
-    t0 = time.perf_counter()
+    monkeypatch.setattr(clock, "monotonic_ns", reading)
+    monkeypatch.setattr(clock, "_sleep_abs_ns", no_sleep)
     late = sleep_until_ns(deadline)
-    assert time.perf_counter() - t0 < 0.002
+    assert len(readings) == 1  # the deadline had passed at the first reading: no spin
     assert 5 * MS <= late < 500 * MS
 
 
