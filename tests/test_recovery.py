@@ -191,8 +191,40 @@ def test_stalls_estimated_from_a_recording_match_the_loops_table():
     est = stalls_from_recording(res.data)
     assert [s["skipped"] for s in est] == [s["skipped"] for s in res.summary["stalls"]]
     for a, b in zip(est, res.summary["stalls"]):
+        # the loop's table is in whole microseconds; the estimate's lag term (the change
+        # of wake lateness + SYNC-to-command, here up to 0.16 ms) is in it
         assert a["t_s"] == pytest.approx(b["t_s"]) and a["length_ms"] == pytest.approx(
-            b["length_ms"], abs=0.2)
+            b["length_ms"], abs=1e-3)
+    # without the timing columns: whole periods only
+    bare = stalls_from_recording({"k": res.data["k"], "t": res.data["t"]})
+    assert [round(s["length_ms"], 9) for s in bare] == [22.0, 8.0]
+
+
+def test_stalls_from_a_recording_take_the_period_from_consecutive_rows():
+    """T is the median ``t`` step of rows one deadline apart (rows across a skip and a
+    repeated ``t`` do not count); a gap of exactly the threshold is no stall; a recording
+    with one consecutive pair has its T, one without any has no stalls."""
+    from ehs_rt.runtime.events import stalls_from_recording
+
+    def est(k, t, threshold_ms=250.0):
+        return stalls_from_recording({"k": np.array(k), "t": np.array(t)}, threshold_ms)
+
+    # a plant on the wall clock: t jumps with k (T = 0.125 s: exact in binary)
+    k = [0, 1, 3, 7, 11, 12, 13, 14]
+    t = [0.0, 0.125, 0.375, 0.875, 1.375, 1.5, 1.5, 1.5]
+    # steps in k: 1 (0.125 s), 2 (a skip), 4, 4, 1 (0.125 s), 1, 1 (t repeated: no step)
+    want = [{"t_s": 0.375, "length_ms": 500.0, "skipped": 3},
+            {"t_s": 0.875, "length_ms": 500.0, "skipped": 3}]
+    assert est(k, t) == want
+    # one timing column without the other: no lag term
+    assert stalls_from_recording({"k": np.array(k), "t": np.array(t),
+                                  "wake_late_us": np.arange(8.0) * 1e3}, 250.0) == want
+    # exactly the threshold (2 T = 250 ms) is no stall; 3 T is
+    assert est([0, 1, 3], [0.0, 0.125, 0.375]) == []
+    assert est([0, 1, 4], [0.0, 0.125, 0.5]) == [{"t_s": 0.125, "length_ms": 375.0,
+                                                  "skipped": 2}]
+    assert est([0, 5], [0.0, 0.625]) == []  # no consecutive rows: no period to go by
+    assert est([0], [0.0]) == [] and stalls_from_recording({"k": np.array([0, 9])}) == []
 
 
 def test_a_fault_names_the_longest_recent_stall_not_a_shorter_later_one():
