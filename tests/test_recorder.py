@@ -291,6 +291,9 @@ def test_a_full_disk_stops_the_recording_not_the_producer(tmp_path: Path) -> Non
     rec.close()
     rec.close()
     assert len(messages) == 1 and "No space left on device" in messages[0], messages
+    # the one line names the recording and says what is kept
+    assert messages[0].startswith(f"recording {str(path)!r}: "), messages[0]
+    assert messages[0].endswith("; the rows written so far are kept"), messages[0]
     assert rec.error == messages[0] and not rec.complete
     assert rec.saved_path == tmp_path / "full.npz.incomplete.part"
     got = Recorder.load(rec.saved_path)  # the rows that fit, whole, first ones, in order
@@ -300,6 +303,35 @@ def test_a_full_disk_stops_the_recording_not_the_producer(tmp_path: Path) -> Non
     assert rec.count + rec.unwritten + rec.dropped >= 2000 - 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["full.npz.incomplete.part"]  # no tmp
     assert rec.data()["t"].shape == (n,)
+
+
+def test_a_second_incomplete_run_keeps_the_first_ones_and_lists_every_move(
+        tmp_path: Path, monkeypatch, caplog) -> None:
+    """Two runs in a row that end incomplete at one path: the second keeps the first's
+    ``.incomplete.part`` under the next number (never over it) and lists that move after
+    the one of its start; a reporting callback that raises is logged, the writer goes on."""
+    import logging
+
+    def savez_on_a_full_disk(file, **arrays):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    def broken_callback(message: str) -> None:
+        raise RuntimeError("the operator's console is gone")
+
+    monkeypatch.setattr(np, "savez", savez_on_a_full_disk)
+    path = tmp_path / "r.npz"
+    first = _record(path, rows(100))
+    assert first.saved_path == tmp_path / "r.npz.incomplete.part"
+    path.write_bytes(b"an earlier complete recording")
+    with caplog.at_level(logging.ERROR, logger="ehs_rt.runtime.recorder"):
+        second = _record(path, rows(200), on_error=broken_callback)
+    assert "recorder: on_error callback failed" in caplog.text
+    assert second.saved_path == tmp_path / "r.npz.incomplete.part"
+    assert second.kept == [(path, tmp_path / "r.1.npz"),
+                           (tmp_path / "r.npz.incomplete.part",
+                            tmp_path / "r.npz.incomplete.1.part")], second.kept
+    assert len(Recorder.load(second.saved_path)["t"]) == 200
+    assert len(Recorder.load(tmp_path / "r.npz.incomplete.1.part")["t"]) == 100
 
 
 def test_a_final_file_that_does_not_fit_leaves_the_part_and_no_temp(tmp_path: Path,
