@@ -135,12 +135,28 @@ def test_a_wrong_length_sync_makes_the_devices_send_emcy_and_faults_the_loop():
     assert any("EMCY 0x8240 (unexpected SYNC data length)" in e for e in events), events
 
 
+@pytest.mark.timing  # the heartbeat watch is on the wall clock, the producers are threads
 def test_a_lost_heartbeat_is_a_fault():
+    """The valve's heartbeat stops: VALVE_FAULT, named, the safe command from the fault on.
+    The watch (0.3 s here) runs on the wall clock against the devices' heartbeat threads;
+    an attempt in which a starved machine let another node's heartbeat lapse first (a
+    SENSOR_TIMEOUT from the pressure node's, 0.465 s at load 6.7 with a busy loop) is run
+    once more with its figures and the load (tests/realclock.py)."""
+    from realclock import retry_when_spoiled
+
     def hook(loop, emu):
         if loop.cycles == 200:
             emu.valve_dev.node.nmt.stop_heartbeat()
 
-    res = _run(1.0, hook, config={"safety": {"auto_reset": False}})  # the watch at 0.3 s
+    def spoiled(res):
+        others = [e for e in res.summary.get("canopen_events") or []
+                  if "no heartbeat" in e and "the valve" not in e]
+        if res.result.last_fault != 5 and others:
+            return f"{others[0]} before the valve's, fault {res.result.last_fault}"
+        return None
+
+    res = retry_when_spoiled(  # the watch at 0.3 s
+        lambda: _run(1.0, hook, config={"safety": {"auto_reset": False}}), spoiled, attempts=2)
     assert res.result.state == State.FAULT and res.result.last_fault == 5, _why(res)
     events = res.summary["canopen_events"]
     assert any("the valve (node 0x20): no heartbeat" in e for e in events), events

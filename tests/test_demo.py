@@ -274,11 +274,11 @@ _LOCKSTEP_QUOTE = r"(?:demo --lockstep|with `--lockstep`|lockstep demos)[^\n]*?a
 
 def _lockstep_quotes() -> list[tuple[str, float]]:
     import re
+    from pathlib import Path
 
-    from conftest import REPO_ROOT
-
+    root = Path(__file__).resolve().parent.parent
     out = []
-    for page in [REPO_ROOT / "README.md", *sorted((REPO_ROOT / "docs").glob("*.md"))]:
+    for page in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
         for line in page.read_text(encoding="utf-8").splitlines():
             for m in re.finditer(_LOCKSTEP_QUOTE, line):
                 out.append((f"{page.name}: {line[:80]}", float(m.group(1))))

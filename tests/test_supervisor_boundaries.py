@@ -245,3 +245,46 @@ def test_without_valve_status_required_the_valve_counts_as_healthy():
         sv.sensors(k, True, True)
         sv.update(k)
     assert sv.state == State.READY  # no Valve_Status ever seen
+
+
+# ---- auto_reset's condition at its edges (_cause_cleared) ---------------------------------
+def _latched(**safety) -> tuple[Supervisor, int]:
+    """An auto_reset supervisor latched in VALVE_FAULT / COMMAND_WATCHDOG at cycle k, every
+    other condition of its reset met: sensors fresh, the valve seen since, no overrun, an
+    empty bucket."""
+    safety = {"ready_cycles": 5, "auto_reset": True, **safety}
+    sv, k = _active(**safety)
+    sv.valve_status(k, ValveState.FAULT_DISABLED, 1)  # COMMAND_WATCHDOG
+    assert sv.state == State.FAULT
+    sv.fresh = sv.safety.ready_cycles
+    sv.valve_seen_cycle, sv.valve_code = sv.fault_cycle, 1
+    sv._overrun_run, sv.reject_bucket = 0, 0.0
+    assert sv._cause_cleared(k)
+    return sv, k
+
+
+def test_auto_reset_waits_for_exactly_ready_cycles_of_fresh_sensors():
+    sv, k = _latched()
+    sv.fresh = sv.safety.ready_cycles - 1
+    assert not sv._cause_cleared(k)
+
+
+def test_auto_reset_takes_a_valve_status_since_the_fault_within_its_timeout():
+    sv, k = _latched()
+    timeout = sv._valve_timeout_cycles
+    seen = sv.fault_cycle
+    assert sv._cause_cleared(seen + timeout)      # exactly the timeout old: still recent
+    assert not sv._cause_cleared(seen + timeout + 1)
+    sv.valve_seen_cycle = sv.fault_cycle - 1     # recent, resettable, but from before
+    assert not sv._cause_cleared(sv.fault_cycle)
+    sv.valve_seen_cycle = sv.fault_cycle         # since the fault, but a code for an operator
+    sv.valve_code = 3                            # SPOOL_STUCK
+    assert not sv._cause_cleared(sv.fault_cycle)
+
+
+def test_auto_reset_takes_a_bucket_at_exactly_half_the_budget():
+    sv, k = _latched()
+    sv.reject_bucket = 0.5 * sv.safety.e2e_budget
+    assert sv._cause_cleared(k)
+    sv.reject_bucket = 0.5 * sv.safety.e2e_budget + 0.01
+    assert not sv._cause_cleared(k)
