@@ -73,20 +73,26 @@ def test_the_default_uncertainty_set_of_an_unidentified_model_is_the_nominal_and
     s, ranges = tune_settings({})
     box = uncertainty_box(s, {}, axis.model, axis.model_valve, 5e-4)
     by = {b.name: b for b in box}
-    # not identified x drift: spool 0.8-1.2 x 0.9-1.1, latency 0.6-1.3 x 0.8-1.2, ...
-    assert (by["spool_frequency"].lo, by["spool_frequency"].hi) == pytest.approx((0.72, 1.32))
-    assert (by["latency"].lo, by["latency"].hi) == pytest.approx((0.48, 1.56))
+    # not identified: the envelope of the datasheet's spread and the drift (the datasheet
+    # holds the drift already), spool 0.8-1.2 and 0.9-1.1, latency 0.6-1.3 and 0.8-1.2;
+    # the other sides the drift's
+    assert (by["spool_frequency"].lo, by["spool_frequency"].hi) == pytest.approx((0.8, 1.2))
+    assert (by["latency"].lo, by["latency"].hi) == pytest.approx((0.6, 1.3))
     assert (by["mass"].lo, by["mass"].hi) == (1.0, 1.2)
     assert (by["leakage"].lo, by["leakage"].hi) == (1.0, 3.0)
     assert (by["beta_e"].lo, by["beta_e"].hi) == (0.85, 1.0)
-    assert "not identified" in by["latency"].source and "drift" in by["latency"].source
+    assert "not identified" in by["latency"].source and "envelope" in by["latency"].source
+    # a drift wider than the datasheet's spread widens the side
+    wide, _ = tune_settings({"tune": {"drift_latency": [0.5, 1.2]}})
+    lat = uncertainty_box(wide, {}, axis.model, axis.model_valve, 5e-4)[1]
+    assert (lat.lo, lat.hi) == pytest.approx((0.5, 1.3))
     cs = corners(box, axis.model, axis.model_valve, 5e-4, axis.disturbance)
     assert len(cs) == 33 and cs[0].name == "nominal" and cs[0].latency == 5e-4
     # the hardest vertex first: slowest spool, longest latency, heaviest, least leakage,
     # softest oil
-    assert cs[1].name == "spool x0.72 latency x1.56 mass x1.2 leakage x1 beta_e x0.85"
-    assert cs[1].valve.natural_frequency_hz == pytest.approx(150.0 * 0.72)
-    assert cs[1].latency == pytest.approx(7.8e-4) and cs[1].plant.m == pytest.approx(48.0)
+    assert cs[1].name == "spool x0.8 latency x1.3 mass x1.2 leakage x1 beta_e x0.85"
+    assert cs[1].valve.natural_frequency_hz == pytest.approx(150.0 * 0.8)
+    assert cs[1].latency == pytest.approx(6.5e-4) and cs[1].plant.m == pytest.approx(48.0)
     assert cs[1].plant.beta_e == pytest.approx(0.85 * axis.model.beta_e)
     assert {c.plant.Ct for c in cs[1:]} == {7e-12, 7e-12 * 3.0}
     assert len({c.name for c in cs}) == 33
@@ -357,8 +363,18 @@ def test_an_objective_sees_the_start_gains_limit_cycle_on_a_slow_valve():
     ev = obj.nominal(static, stop_dead=False)
     assert not ev.smooth.all() and ev.violation(obj.du_max) > 0
     assert obj.score(ev) == 1.0  # INFEASIBLE
+    ev = obj.everywhere(apply(static, ROBUST), stop_dead=False)
+    # the nominal model is held to 0.01 V on a quiet sensor (the shipped design's line
+    # there), the corners to 0.02 V: these gains chatter 0.012 V on the nominal model
+    assert (obj.du_nominal, obj.du_max) == (0.01, 0.02)
+    assert ev.smooth[1:].all() and not ev.smooth[0].any()
+    assert np.all((ev.du[0] > 0.01) & (ev.du[0] < 0.02)), ev.du[0]
+    assert ev.violation(obj.du_limits) > 0 and obj.score(ev) == 1.0
+    # with one limit for every plant ([tune] du_rms_max = 0.02) they are smooth everywhere
+    s02, _ = tune_settings({"tune": {"du_rms_max": 0.02}})
+    obj = Objective(axis, s02, ranges)
     ev = obj.everywhere(apply(static, ROBUST))
-    assert ev.smooth.all() and ev.violation(obj.du_max) == 0.0
+    assert ev.smooth.all() and ev.violation(obj.du_limits) == 0.0
     assert obj.score(ev) == pytest.approx(float(np.sqrt(ev.rms[0, 0] * ev.rms[0, 1])))
 
 
@@ -384,7 +400,7 @@ SHORT = pytest.mark.xfail(strict=True, reason="the sensor-aware start and the ro
 #: the sensors (the text added to the rig file) and their limit on du_rms_after_1s [V]
 SENSORS = {"quiet-sensor": (QUIET, 0.01), "default-sensor": ("", 0.06)}
 #: the (rig, sensor) pairs that pass: rig.toml on the quiet sensor (2.46e-6 / 2.73e-6 m)
-PASSING = {("rig", "quiet-sensor")}
+PASSING = {("rig", "quiet-sensor"), ("rig-slow-valve", "quiet-sensor")}
 CASES = [pytest.param(name, *SENSORS[sid], id=f"{name}-{sid}",
                       marks=() if (name, sid) in PASSING else SHORT)
          for name in ACCEPTANCE for sid in SENSORS]

@@ -71,6 +71,9 @@ INFEASIBLE = 1.0
 #: nominal latency), k1 x SCREEN_LOOP[0], k2, k3, k4 x SCREEN_LOOP[1]
 SCREEN_LATENCY = (1.0, 2.0, 3.0, 4.5)
 SCREEN_LOOP = ((1.0, 0.6), (1.0, 0.6, 0.36, 0.22))
+#: and the loop's gain moved outward: k1 x SCREEN_SHIFT[0], k2 and k3 x SCREEN_SHIFT[1]
+#: (k4 and the look-ahead the start's), the predictor's latency x SCREEN_LATENCY[1:]
+SCREEN_SHIFT = (1.5, (0.6, 0.36))
 #: and step 4's command filter tau3 at the start's and at the other regime's: a low-pass
 #: of the spool demand (a noisy sensor's) when the start passes it, and the reverse [1/s]
 SCREEN_TAU3_LOW, SCREEN_TAU3_HIGH, SCREEN_TAU3_SPLIT = 60.0, 3000.0, 500.0
@@ -81,7 +84,7 @@ DESIGN_STEP_ABS = 0.15
 #: the local refinement: its first step (standard deviation, share of each normalised
 #: range), the factor it shrinks by after a batch that found nothing better, the smallest
 #: step before it starts again from REFINE_SIGMA0
-REFINE_SIGMA0 = 0.08
+REFINE_SIGMA0 = 0.03
 REFINE_SHRINK = 0.7
 REFINE_SIGMA_MIN = 0.004
 #: candidates a kernel call simulates (a call ends when all of its candidates are out)
@@ -118,23 +121,40 @@ def search_sensors(sensors: SensorParams, settings: TuneSettings) -> SensorParam
     return sensors
 
 
-#: the smoothness rule's default limit on the RMS of the command's change after 1 s [V]:
-#: a sensor without white noise, and one with it (the noise's own chatter through a
-#: quiet design is 0.03-0.06 V at 0.5 um + 10 kPa: the limit the sensor-aware design is
-#: held to over the robustness grid)
+#: the smoothness rule's default limits on the RMS of the command's change after 1 s [V] in
+#: the corners: a sensor without white noise, and one with it (the noise's own chatter
+#: through a quiet design is 0.03-0.06 V at 0.5 um + 10 kPa: the limit the sensor-aware
+#: design is held to over the robustness grid)
 DU_QUIET, DU_NOISY = 0.02, 0.07
+#: and on the nominal model, where the axis runs: the acceptance lines of the shipped
+#: design on the nominal axis (0.01 V without white noise, 0.06 V on the default sensor),
+#: so a tuned design is held to what the shipped one meets there, and a corner (a drifted
+#: rig) may chatter a little more
+DU_QUIET_NOMINAL, DU_NOISY_NOMINAL = 0.01, 0.06
+
+
+def _noisy(sensors: SensorParams) -> bool:
+    """White noise above one LSB (the bus's at least) of the position or of a pressure:
+    below it is what identify cannot tell from the quantisation and a slow drift."""
+    return (sensors.position_noise_m > max(sensors.position_lsb_m, DBC_POSITION_LSB_M)
+            or sensors.pressure_noise_pa > max(sensors.pressure_lsb_pa, DBC_PRESSURE_LSB_PA))
 
 
 def smooth_limit(sensors: SensorParams, settings: TuneSettings) -> float:
-    """``[tune] du_rms_max``, or (0) :data:`DU_QUIET` / :data:`DU_NOISY` by the sensors'
-    white noise (noisy: above one LSB of the position or of a pressure)."""
+    """The corners' limit: ``[tune] du_rms_max``, or (0) :data:`DU_QUIET` /
+    :data:`DU_NOISY` by the sensors' white noise (noisy: above one LSB of the position or
+    of a pressure)."""
     if settings.du_rms_max > 0.0:
         return settings.du_rms_max
-    # white noise below one LSB (the bus's at least) is what identify cannot tell from the
-    # quantisation and a slow drift: a quiet sensor
-    noisy = (sensors.position_noise_m > max(sensors.position_lsb_m, DBC_POSITION_LSB_M)
-             or sensors.pressure_noise_pa > max(sensors.pressure_lsb_pa, DBC_PRESSURE_LSB_PA))
-    return DU_NOISY if noisy else DU_QUIET
+    return DU_NOISY if _noisy(sensors) else DU_QUIET
+
+
+def nominal_smooth_limit(sensors: SensorParams, settings: TuneSettings) -> float:
+    """The nominal model's limit: ``[tune] du_rms_max``, or (0) :data:`DU_QUIET_NOMINAL`
+    / :data:`DU_NOISY_NOMINAL` by the sensors' white noise."""
+    if settings.du_rms_max > 0.0:
+        return settings.du_rms_max
+    return DU_NOISY_NOMINAL if _noisy(sensors) else DU_QUIET_NOMINAL
 
 
 @dataclass
@@ -148,15 +168,17 @@ class Evaluation:
     sims: int
     error: str = ""            #: why the controller refused the gains
 
-    def violation(self, du_max: float) -> float:
+    def violation(self, du_max: float | np.ndarray) -> float:
         """How far from smooth, averaged over the runs (0: smooth everywhere), for the
         sampler to steer by: a run stopped early counts 1 + 9 x the share it did not
         reach, a complete one that is not smooth its command change's excess over
-        ``du_max`` (relative, 1 at least, 10 at most), a run not simulated 10."""
+        ``du_max`` (one limit, or one per corner; relative, 1 at least, 10 at most), a run
+        not simulated 10."""
         if self.error:
             return 100.0
+        limit = np.reshape(du_max, (-1, 1)) if np.ndim(du_max) else du_max
         with np.errstate(invalid="ignore"):
-            excess = np.clip(np.nan_to_num(self.du / du_max - 1.0, nan=10.0), 1.0, 10.0)
+            excess = np.clip(np.nan_to_num(self.du / limit - 1.0, nan=10.0), 1.0, 10.0)
         v = np.where(self.progress < 1.0, 1.0 + 9.0 * (1.0 - self.progress), excess)
         return float(np.mean(np.where(self.smooth, 0.0, v)))
 
@@ -215,6 +237,9 @@ class Objective:
                   max_substep=settings.plant_substep_s)
         self.sensors = search_sensors(axis.sensors, settings)
         self.du_max = smooth_limit(self.sensors, settings)
+        self.du_nominal = nominal_smooth_limit(self.sensors, settings)
+        #: each corner's limit (the nominal model's first)
+        self.du_limits = np.array([self.du_nominal] + [self.du_max] * (len(self.corners) - 1))
         tracks = [Tracking(sc.case, duration=sc.duration, reference=sc.reference,
                            sensors=self.sensors)
                   for sc in self.scenarios]
@@ -240,7 +265,7 @@ class Objective:
                             asdict(c.disturbance)) for c in self.corners],
                "scenarios": [(s.name, s.case, s.duration) for s in self.scenarios],
                "space": self.space, "start": asdict(self.start),
-               "smooth": (self.du_max, self.settings.saturation_after_s),
+               "smooth": (self.du_nominal, self.du_max, self.settings.saturation_after_s),
                "objective": self.settings.objective,
                "horizon": "tied to tau3" if "horizon" not in self.space else "searched",
                "sensor": (self.sensors.as_dict(), self.settings.plant_substep_s)}
@@ -304,6 +329,17 @@ class Objective:
                                                   if k in self.space}))
             if values not in out:
                 out.append(values)
+        # a heavier or softer plant (a lower hydraulic resonance) is excited by the inner
+        # loops: their gain moved to the outer one, the reference's look-ahead kept
+        for fd, f23 in itertools.product(SCREEN_LATENCY[1:], SCREEN_SHIFT[1]):
+            more = self.latency * (fd - 1.0)
+            kw = {"latency": st.latency + (0.0 if "horizon" in self.space else more),
+                  "horizon": st.horizon + more, "k1": st.k1 * SCREEN_SHIFT[0],
+                  "k2": st.k2 * f23, "k3": st.k3 * f23}
+            values = self.start_values(apply(st, {k: v for k, v in kw.items()
+                                                  if k in self.space}))
+            if values not in out:
+                out.append(values)
         return out
 
     def to_unit(self, values: Mapping[str, float]) -> np.ndarray:
@@ -355,7 +391,7 @@ class Objective:
             results = list(self._pool().map(one, tasks))
             for (part, ch), r in zip(tasks, results):
                 cols = [col[i] for i in part.index]
-                sm = r.smooth(du_max)
+                sm = r.smooth(du_max) & (r.du_rms_after_1s <= self.du_limits[part.index])
                 for q, b in enumerate(ch):
                     errors[b] = errors[b] or r.errors[q]
                     if r.feasible[q]:
@@ -407,7 +443,6 @@ class Objective:
         """A batch of candidates (a string: why its gains were refused): each on the
         nominal model and the hardest corner, then those smooth there whose score can
         still beat ``best`` on every other corner, all in one batch."""
-        du_max = self.du_max
         first = self._run(self._first, [None if isinstance(g, str) else g for g in gains],
                           True)
         out: list[Verdict | None] = [None] * len(gains)
@@ -417,7 +452,7 @@ class Objective:
                 out[b] = Verdict("error", INFEASIBLE + 100.0, 100.0,
                                  error=g if isinstance(g, str) else ev.error, sims=ev.sims)
             elif not ev.smooth.all():
-                v = ev.violation(du_max)
+                v = ev.violation(self.du_limits[:ev.du.shape[0]])
                 out[b] = Verdict("infeasible", INFEASIBLE + v, v, sims=ev.sims)
             else:
                 sc = ev.scores()  # a bound: the other corners can only make it worse
@@ -432,7 +467,7 @@ class Objective:
             rest = self._run(self._rest, [gains[b] for b in todo], True)  # type: ignore[misc]
             for b, ev in zip(todo, rest):
                 whole = _joined(first[b], ev, self._rest)
-                v = whole.violation(du_max)
+                v = whole.violation(self.du_limits)
                 out[b] = (Verdict("complete", self.score(whole), 0.0, sims=whole.sims)
                           if v == 0.0 else
                           Verdict("infeasible", INFEASIBLE + v, v, sims=whole.sims))

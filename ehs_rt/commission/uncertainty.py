@@ -8,9 +8,15 @@ what was measured times what no experiment can know:
 
 - **the fit**: ``[model_ranges]``, written by ``ehs-rt identify`` next to ``[model]``: each
   identified parameter's value +- ``safety_factor`` (3 by default, ``[identify]
-  range_safety_factor``) times its 95 % half-interval (a model that was not identified,
-  i.e. no ``[model_ranges]``, gets :data:`UNIDENTIFIED` instead: a datasheet's spool and an
-  estimated latency);
+  range_safety_factor``) times its 95 % half-interval. The fit's interval is the
+  uncertainty of one measurement at one operating point, so the drift multiplies it;
+- **a model that was not identified** (no ``[model_ranges]``, e.g. a hand-written
+  ``[model]``) gets :data:`UNIDENTIFIED` instead, a datasheet's spool frequency and an
+  estimated latency, and each side is the *envelope* of it and the drift, not their
+  product: a datasheet's spread is the spread over units and operating conditions (oil
+  temperature, supply pressure, the bus's timing), the very changes the drift names, so
+  multiplying them would count the same variation twice (spool x0.72-1.32, latency
+  x0.48-1.56 instead of x0.8-1.2 and x0.6-1.3 with the defaults);
 - **the drift** in ``[tune]``, what changes after commissioning: ``drift_mass`` (the
   payload), ``drift_leakage`` (seal wear, warm oil), ``drift_beta_e`` (oil temperature and
   entrained air), ``drift_latency`` (the bus and the loop's timing),
@@ -252,8 +258,9 @@ def model_ranges(raw: Mapping[str, Any]) -> dict[str, tuple[float, float]]:
 def uncertainty_box(s: TuneSettings, fitted: Mapping[str, tuple[float, float]],
                     model: PlantParams, valve: ValveParams, latency: float) -> list[Side]:
     """The box's sides (:data:`BOX` order): ``[tune] <side>`` if given, else the fit's
-    range (``fitted``, i.e. ``[model_ranges]``, relative to the nominal value; without it
-    :data:`UNIDENTIFIED`) times ``[tune] drift_<side>``. The spool's side is one value on
+    range (``fitted``, i.e. ``[model_ranges]``, relative to the nominal value) times
+    ``[tune] drift_<side>``; without a fitted range the envelope of :data:`UNIDENTIFIED`
+    and the drift (the module doc says why). The spool's side is one value on
     a static valve."""
     nominal: dict[str, float | None] = {
                "spool_frequency": None if valve.ideal else valve.natural_frequency_hz,
@@ -276,9 +283,13 @@ def uncertainty_box(s: TuneSettings, fitted: Mapping[str, tuple[float, float]],
             where = f"fit x{flo:.4g}-{fhi:.4g}"
         elif key in fitted:  # a nominal latency of 0: the fit's range is absolute
             flo, fhi, where = 1.0, 1.0, "fit (nominal 0)"
-        else:
+        else:  # a datasheet's spread holds the drift already: the two's envelope
             flo, fhi = UNIDENTIFIED[name]
-            where = f"not identified x{flo:g}-{fhi:g}"
+            dlo, dhi = getattr(s, f"drift_{name}")
+            sides.append(Side(name, min(flo, dlo), max(fhi, dhi),
+                              f"not identified x{flo:g}-{fhi:g}, drift x{dlo:g}-{dhi:g}: "
+                              "the envelope"))
+            continue
         dlo, dhi = getattr(s, f"drift_{name}")
         sides.append(Side(name, max(flo, 0.0) * dlo, fhi * dhi,
                           f"{where}, drift x{dlo:g}-{dhi:g}"))
