@@ -385,21 +385,21 @@ def test_an_objective_sees_the_start_gains_limit_cycle_on_a_slow_valve():
 ACCEPTANCE = {"rig-slow-valve": ("rig-slow-valve.toml", 6e-4, 6e-6, 7e-6),
               "rig": ("rig.toml", 5e-4, 3.81e-6, 5.00e-6)}
 #: the rigs' sensor: without white noise (paper's noise signal, DBC LSBs), and the default
-#: 0.5 um + 10 kPa. Both short of the limits since design_gains became sensor-aware (its
-#: lowest design is the 0.25 um one, so tune starts from a noise design even on a quiet
-#: sensor). Measured as the test does (docs/commissioning.md "Figures"): default sensor,
-#: rig-slow-valve 1.01e-5 / 1.06e-5 m at 61 mV; the start itself 6.16e-6 / 6.48e-6 m at
-#: 90 mV and limit cycles in the heavy corners; the best the search finds on the nominal
-#: model alone (no corner) at <= 0.06 V is 6.67e-6 / 6.82e-6 m: the noise, not the search,
-#: bounds it. rig.toml 4.68e-6 / 5.69e-6 m at 50 mV. Quiet sensor: rig-slow-valve
-#: 7.89e-6 / 8.44e-6 m at 2 mV; rig.toml 2.46e-6 / 2.73e-6 m at 2.3 mV (case 2 touches the
-#: limit at 11 and 16 ms: the start-up transient the search's rule allows)
+#: 0.5 um + 10 kPa. Measured as the test does (docs/commissioning.md "Figures"): quiet
+#: sensor, rig-slow-valve 5.73e-6 / 6.67e-6 m at 7.3 mV, rig.toml 2.39e-6 / 2.78e-6 m at
+#: 1.5 mV (both pass; rig.toml's 3.81e-6 / 5.00e-6 m were measured on this sensor, before
+#: the default sensor became 0.5 um + 10 kPa). Default sensor, short: rig-slow-valve
+#: 1.13e-5 / 1.21e-5 m at 60 mV (its start, design_gains of the fit, 6.16e-6 / 6.48e-6 m at
+#: 90 mV, limit-cycles in the heavy corners; the search on the nominal model alone reaches
+#: 6.67e-6 / 6.82e-6 m at <= 0.06 V: the noise through this rig's 0.57x flow gain per volt,
+#: not the search, bounds it); rig.toml 4.37e-6 / 4.73e-6 m at 50 mV (case 1 over the
+#: quiet-sensor figure it is compared with)
 QUIET = "\n[sensors]\nposition_noise_m = 0.0\npressure_noise_pa = 0.0\n"
 SHORT = pytest.mark.xfail(strict=True, reason="the sensor-aware start and the robust search "
                           "do not reach the limits within 600 trials (measured, see above)")
 #: the sensors (the text added to the rig file) and their limit on du_rms_after_1s [V]
 SENSORS = {"quiet-sensor": (QUIET, 0.01), "default-sensor": ("", 0.06)}
-#: the (rig, sensor) pairs that pass: rig.toml on the quiet sensor (2.46e-6 / 2.73e-6 m)
+#: the (rig, sensor) pairs that pass (figures above)
 PASSING = {("rig", "quiet-sensor"), ("rig-slow-valve", "quiet-sensor")}
 CASES = [pytest.param(name, *SENSORS[sid], id=f"{name}-{sid}",
                       marks=() if (name, sid) in PASSING else SHORT)
@@ -435,6 +435,53 @@ def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, ca
         # saturation_after_s (a start-up transient may touch the limit)
         late = res.t >= tune_settings({})[0].saturation_after_s
         assert not np.any(np.abs(res.channel("u")[late]) >= res.u_max * (1.0 - 1e-9))
+
+
+#: issue 19's first line (ehs-rt sim --case C --latency-us 400, default sensor) for the
+#: gains ``ehs-rt tune`` finds on the default axis with default settings. Measured (this
+#: test, 600 trials): 4.26e-6 / 5.14e-6 m at 57 mV. The shipped gains meet it (3.98e-6 /
+#: 4.35e-6 m at 48 mV) but are not tune's answer: they limit-cycle in 9 of the 32 corners
+#: of the default set (two of: mass +20 %, a 15 % softer oil, a 20 % slower spool; see
+#: test_the_shipped_gains_limit_cycle_in_the_heavy_soft_corners_of_the_default_set), so
+#: the search must leave them, and its robust designs pay for the robustness in tracking
+#: (3000 trials on examples/axis.toml's case 1: 3.91e-6 / 4.11e-6 m at 60 mV)
+DEFAULT_AXIS_LINE = pytest.mark.xfail(strict=True, reason="tune's robust design on the "
+                                      "default set tracks 7-18 % worse than the shipped one "
+                                      "(measured, see above)")
+
+
+@pytest.mark.slow
+@DEFAULT_AXIS_LINE
+def test_tune_on_the_default_axis_meets_the_shipped_design_s_first_line(tmp_path, capsys):
+    tuned = tmp_path / "tuned.toml"
+    assert main(["tune", "--out", str(tuned), "--quiet"]) == 0
+    axis = axis_config(tomllib.loads(tuned.read_text()))
+    for case, limit in ((1, 4.0e-6), (2, 4.5e-6)):
+        m = simulate("cfvftc-adc", case=case, latency=4e-4, config=axis).metrics
+        assert m["du_rms_after_1s"] <= 0.06 and m["saturated_fraction"] == 0.0, (case, m)
+        assert m["rms"] <= limit, (case, m["rms"])
+
+
+def test_the_shipped_gains_limit_cycle_in_the_heavy_soft_corners_of_the_default_set():
+    """The default axis's set (not identified: spool x0.8-1.2, latency x0.6-1.3; drift: mass
+    x1-1.2, leakage x1-3, beta_e x0.85-1): the shipped gains are smooth on the nominal
+    model within its 0.06 V and in every corner where at most one of the mass, the oil and
+    the spool lowers a resonance, and limit-cycle in 9 of those where two or three do (the
+    reason tune's answer on the default axis is not the shipped design)."""
+    axis = axis_config({"trajectory": {"kind": "case1"}})
+    s, ranges = tune_settings({})
+    obj = Objective(axis, s, ranges)
+    ev = obj.everywhere(obj.start, stop_dead=False)
+    ok = ev.smooth.all(axis=1)
+    assert ok[0] and ev.du[0, 0] <= obj.du_nominal
+    # the resonances lowered: the hydraulic one (heavier, softer oil), the spool's (slower)
+    def lowered(name: str) -> int:
+        return sum(w in name + " " for w in ("mass x1.2 ", "beta_e x0.85 ", "spool x0.8 "))
+
+    bad = [c.name for c, good in zip(obj.corners, ok) if not good]
+    assert len(bad) == 9, bad
+    assert all(lowered(c.name) >= 2 for c, good in zip(obj.corners, ok) if not good), bad
+    assert all(good for c, good in zip(obj.corners, ok) if lowered(c.name) <= 1)
 
 
 # ---- deterministic budgets, interruptions, storage faults ---------------------------------

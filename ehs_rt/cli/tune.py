@@ -4,15 +4,18 @@ uncertainty set around the axis file's nominal model ([model], e.g. from ehs-rt 
 The uncertainty set: each side (spool frequency, latency, mass, leakage, bulk modulus) is
 the fit's range ([model_ranges], written by ehs-rt identify: the 95 % intervals widened
 by a safety factor) times the drift no experiment can know ([tune] drift_mass,
-drift_leakage, drift_beta_e, drift_latency, drift_spool_frequency), or [tune] <side> =
-[lo, hi] as given; tune prints the set and where each side came from.
+drift_leakage, drift_beta_e, drift_latency, drift_spool_frequency); without
+[model_ranges] the envelope of a datasheet's spread (spool x0.8-1.2, latency x0.6-1.3)
+and the drift; or [tune] <side> = [lo, hi] as given. tune prints the set and where each
+side came from.
 
 Each candidate runs the paper's two trajectories (or the file's [trajectory]) in the
 batched offline simulation, on the nominal model and on every corner of that set; its
 score is sqrt(RMS1 RMS2) of e1 on the nominal model ([tune] objective = "worst": of the
 worst corner), and it counts only if it is smooth in every corner (no saturation after
-0.5 s, RMS of the command's change after 1 s <= 0.02 V, or 0.07 V on a sensor with white
-noise above one LSB; [tune] du_rms_max). The search: structured trials
+0.5 s, RMS of the command's change after 1 s <= 0.01 V on the nominal model and 0.02 V in
+the corners, or 0.06 V and 0.07 V on a sensor with white noise above one LSB; [tune]
+du_rms_max sets one limit for all). The search: structured trials
 from the start gains, multivariate TPE with smoothness as its constraint, then a local
 refinement round the best, asked and simulated [tune] batch trials at a time. The budget
 is [tune] trials (600): with one worker process (the default) the same command gives the

@@ -6,7 +6,9 @@ model and on every corner of the uncertainty set (:mod:`~ehs_rt.commission.uncer
 by :class:`ehs_rt.sim.batch.BatchSim`. Its score is sqrt(RMS1 RMS2) of e1 (one RMS with a
 ``[trajectory]``) on the nominal model (``objective = "worst"``: of the worst corner). It
 counts only if it is smooth everywhere (ran to the end, no saturated command after
-``saturation_after_s``, RMS of u[k] - u[k-1] after 1 s at most ``du_rms_max``), which
+``saturation_after_s``, RMS of u[k] - u[k-1] after 1 s at most ``du_rms_max``, by
+default the shipped design's lines on the nominal model and a little more in the
+corners: :data:`DU_NOISY_NOMINAL`, :data:`DU_NOISY`), which
 Optuna sees as a constraint, graded by how far from smooth it was. The nominal model and
 the hardest corner run first: a candidate that is not smooth there fails at once, one
 whose score is already no better than the best so far is pruned (the other corners can
@@ -20,8 +22,8 @@ sequence of trials, hence the result, is the same on any machine and under any l
 ``timeout_s`` is only a guard, and a result reached under it says so.
 
 A new study starts with structured trials (the start gains, a screen of the predictor
-latency and the loop gains, then a step either side of the best of them in every
-searched gain); then multivariate TPE with the smoothness as its constraint; then a local
+latency and the loop gains, the loop's gain moved from the inner loops to the outer one,
+then a step either side of the best of them in every searched gain); then multivariate TPE with the smoothness as its constraint; then a local
 refinement around the best smooth candidate (an evolution strategy in the normalised
 search space whose step shrinks while it finds nothing better).
 

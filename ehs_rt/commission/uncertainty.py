@@ -116,8 +116,9 @@ class TuneSettings:
     objective: str = param("nominal", choices=("nominal", "worst"),
                            doc="score of the nominal model, or of the worst corner")
     du_rms_max: float = param(0.0, "V", ge=0,
-                              doc="smooth: RMS of u[k] - u[k-1] after 1 s at most (0: 0.02 V "
-                                  "on a sensor without white noise, 0.07 V with it)")
+                              doc="smooth: RMS of u[k] - u[k-1] after 1 s at most, on every "
+                                  "plant (0: the nominal model 0.01 V and the corners 0.02 V "
+                                  "on a sensor without white noise, 0.06 V and 0.07 V with it)")
     saturation_after_s: float = param(0.5, "s", ge=0, doc="smooth: no saturated command after")
     white_noise_m: float = param(0.0, "m", ge=0, le=1e-3,
                                  doc="the white position noise in the search instead of "
