@@ -23,9 +23,10 @@ sequence of trials, hence the result, is the same on any machine and under any l
 
 A new study starts with structured trials (the start gains, a screen of the predictor
 latency and the loop gains, the loop's gain moved from the inner loops to the outer one,
-then a step either side of the best of them in every searched gain); then multivariate TPE with the smoothness as its constraint; then a local
-refinement around the best smooth candidate (an evolution strategy in the normalised
-search space whose step shrinks while it finds nothing better).
+then a step either side of the best of them in every searched gain); then multivariate
+TPE with the smoothness as its constraint; then a local refinement around the best
+smooth candidate (an evolution strategy in the normalised search space whose step
+shrinks while it finds nothing better).
 
 The study lives in Optuna's storage: an SQLite file next to the output by default, so a
 second ``tune`` continues it; any RDB URL or ``journal:FILE`` (Optuna's journal storage)
