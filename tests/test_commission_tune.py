@@ -263,7 +263,11 @@ def test_tune_writes_an_axis_file_every_program_takes_and_a_second_run_continues
                  "--json", str(js), "--plot", str(tmp_path / "p"), "--quiet"]) == 0
     text = capsys.readouterr().out
     assert "start case 1" in text and "tuned smooth" in text and "nominal" in text
+    # SMALL's sensor has no white noise: the quiet limits, named in the output and the JSON
+    assert "smooth: du <= 0.01 V on the nominal model, 0.02 V in the corners" in text
     doc = json.loads(js.read_text())
+    assert doc["smoothness"] == {"du_rms_nominal_v": 0.01, "du_rms_corners_v": 0.02,
+                                 "saturation_after_s": 0.5}
     assert set(doc["best"]) == {"score", "rms_case1", "rms_case2"}
     assert doc["trials"] == 4 and doc["sims"] > 0 and doc["seconds"] > 0
     assert doc["best"]["score"] == pytest.approx(

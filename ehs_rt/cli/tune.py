@@ -118,7 +118,9 @@ def _run(args: argparse.Namespace) -> int:
           f"{len(objective.scenarios)} trajectories, {len(objective.space)} gains "
           f"({', '.join(objective.space)}), {settings.trials} trials ({settings.sampler}, "
           f"then refinement) in batches of {settings.batch} over {settings.workers} worker "
-          f"process(es) x {settings.threads} thread(s), study {args.study!r} in {where}",
+          f"process(es) x {settings.threads} thread(s), study {args.study!r} in {where}; "
+          f"smooth: du <= {objective.du_nominal:g} V on the nominal model, "
+          f"{objective.du_max:g} V in the corners",
           flush=True)
     progress = None if args.quiet else Progress(settings.trials, settings.timeout_s)
     try:
@@ -171,7 +173,10 @@ def _run(args: argparse.Namespace) -> int:
                "time_guard": {"hit": outcome.guard_hit, "timeout_s": settings.timeout_s,
                               "trials_goal": outcome.goal},
                "uncertainty": [{"side": b.name, "lo": b.lo, "hi": b.hi, "source": b.source}
-                               for b in objective.box]}
+                               for b in objective.box],
+               "smoothness": {"du_rms_nominal_v": objective.du_nominal,
+                              "du_rms_corners_v": objective.du_max,
+                              "saturation_after_s": settings.saturation_after_s}}
         print(f"wrote {write_json(args.json, doc)}")
     if args.plot:
         from ehs_rt.commission.plots import plot_tracking
