@@ -448,7 +448,8 @@ def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, ca
 #: of the default set (two of: mass +20 %, a 15 % softer oil, a 20 % slower spool; see
 #: test_the_shipped_gains_limit_cycle_in_the_heavy_soft_corners_of_the_default_set), so
 #: the search must leave them, and its robust designs pay for the robustness in tracking
-#: (3000 trials on examples/axis.toml's case 1: 3.91e-6 / 4.11e-6 m at 60 mV)
+#: (3000 trials: 4.007e-6 / 4.648e-6 m at 59 mV; on examples/axis.toml's case 1 alone
+#: 3.91e-6 / 4.11e-6 m at 60 mV)
 DEFAULT_AXIS_LINE = pytest.mark.xfail(strict=True, reason="tune's robust design on the "
                                       "default set tracks 7-18 % worse than the shipped one "
                                       "(measured, see above)")
