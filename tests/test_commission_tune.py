@@ -73,20 +73,26 @@ def test_the_default_uncertainty_set_of_an_unidentified_model_is_the_nominal_and
     s, ranges = tune_settings({})
     box = uncertainty_box(s, {}, axis.model, axis.model_valve, 5e-4)
     by = {b.name: b for b in box}
-    # not identified x drift: spool 0.8-1.2 x 0.9-1.1, latency 0.6-1.3 x 0.8-1.2, ...
-    assert (by["spool_frequency"].lo, by["spool_frequency"].hi) == pytest.approx((0.72, 1.32))
-    assert (by["latency"].lo, by["latency"].hi) == pytest.approx((0.48, 1.56))
+    # not identified: the envelope of the datasheet's spread and the drift (the datasheet
+    # holds the drift already), spool 0.8-1.2 and 0.9-1.1, latency 0.6-1.3 and 0.8-1.2;
+    # the other sides the drift's
+    assert (by["spool_frequency"].lo, by["spool_frequency"].hi) == pytest.approx((0.8, 1.2))
+    assert (by["latency"].lo, by["latency"].hi) == pytest.approx((0.6, 1.3))
     assert (by["mass"].lo, by["mass"].hi) == (1.0, 1.2)
     assert (by["leakage"].lo, by["leakage"].hi) == (1.0, 3.0)
     assert (by["beta_e"].lo, by["beta_e"].hi) == (0.85, 1.0)
-    assert "not identified" in by["latency"].source and "drift" in by["latency"].source
+    assert "not identified" in by["latency"].source and "envelope" in by["latency"].source
+    # a drift wider than the datasheet's spread widens the side
+    wide, _ = tune_settings({"tune": {"drift_latency": [0.5, 1.2]}})
+    lat = uncertainty_box(wide, {}, axis.model, axis.model_valve, 5e-4)[1]
+    assert (lat.lo, lat.hi) == pytest.approx((0.5, 1.3))
     cs = corners(box, axis.model, axis.model_valve, 5e-4, axis.disturbance)
     assert len(cs) == 33 and cs[0].name == "nominal" and cs[0].latency == 5e-4
     # the hardest vertex first: slowest spool, longest latency, heaviest, least leakage,
     # softest oil
-    assert cs[1].name == "spool x0.72 latency x1.56 mass x1.2 leakage x1 beta_e x0.85"
-    assert cs[1].valve.natural_frequency_hz == pytest.approx(150.0 * 0.72)
-    assert cs[1].latency == pytest.approx(7.8e-4) and cs[1].plant.m == pytest.approx(48.0)
+    assert cs[1].name == "spool x0.8 latency x1.3 mass x1.2 leakage x1 beta_e x0.85"
+    assert cs[1].valve.natural_frequency_hz == pytest.approx(150.0 * 0.8)
+    assert cs[1].latency == pytest.approx(6.5e-4) and cs[1].plant.m == pytest.approx(48.0)
     assert cs[1].plant.beta_e == pytest.approx(0.85 * axis.model.beta_e)
     assert {c.plant.Ct for c in cs[1:]} == {7e-12, 7e-12 * 3.0}
     assert len({c.name for c in cs}) == 33
@@ -257,7 +263,11 @@ def test_tune_writes_an_axis_file_every_program_takes_and_a_second_run_continues
                  "--json", str(js), "--plot", str(tmp_path / "p"), "--quiet"]) == 0
     text = capsys.readouterr().out
     assert "start case 1" in text and "tuned smooth" in text and "nominal" in text
+    # SMALL's sensor has no white noise: the quiet limits, named in the output and the JSON
+    assert "smooth: du <= 0.01 V on the nominal model, 0.02 V in the corners" in text
     doc = json.loads(js.read_text())
+    assert doc["smoothness"] == {"du_rms_nominal_v": 0.01, "du_rms_corners_v": 0.02,
+                                 "saturation_after_s": 0.5}
     assert set(doc["best"]) == {"score", "rms_case1", "rms_case2"}
     assert doc["trials"] == 4 and doc["sims"] > 0 and doc["seconds"] > 0
     assert doc["best"]["score"] == pytest.approx(
@@ -357,8 +367,18 @@ def test_an_objective_sees_the_start_gains_limit_cycle_on_a_slow_valve():
     ev = obj.nominal(static, stop_dead=False)
     assert not ev.smooth.all() and ev.violation(obj.du_max) > 0
     assert obj.score(ev) == 1.0  # INFEASIBLE
+    ev = obj.everywhere(apply(static, ROBUST), stop_dead=False)
+    # the nominal model is held to 0.01 V on a quiet sensor (the shipped design's line
+    # there), the corners to 0.02 V: these gains chatter 0.012 V on the nominal model
+    assert (obj.du_nominal, obj.du_max) == (0.01, 0.02)
+    assert ev.smooth[1:].all() and not ev.smooth[0].any()
+    assert np.all((ev.du[0] > 0.01) & (ev.du[0] < 0.02)), ev.du[0]
+    assert ev.violation(obj.du_limits) > 0 and obj.score(ev) == 1.0
+    # with one limit for every plant ([tune] du_rms_max = 0.02) they are smooth everywhere
+    s02, _ = tune_settings({"tune": {"du_rms_max": 0.02}})
+    obj = Objective(axis, s02, ranges)
     ev = obj.everywhere(apply(static, ROBUST))
-    assert ev.smooth.all() and ev.violation(obj.du_max) == 0.0
+    assert ev.smooth.all() and ev.violation(obj.du_limits) == 0.0
     assert obj.score(ev) == pytest.approx(float(np.sqrt(ev.rms[0, 0] * ev.rms[0, 1])))
 
 
@@ -369,22 +389,22 @@ def test_an_objective_sees_the_start_gains_limit_cycle_on_a_slow_valve():
 ACCEPTANCE = {"rig-slow-valve": ("rig-slow-valve.toml", 6e-4, 6e-6, 7e-6),
               "rig": ("rig.toml", 5e-4, 3.81e-6, 5.00e-6)}
 #: the rigs' sensor: without white noise (paper's noise signal, DBC LSBs), and the default
-#: 0.5 um + 10 kPa. Both short of the limits since design_gains became sensor-aware (its
-#: lowest design is the 0.25 um one, so tune starts from a noise design even on a quiet
-#: sensor). Measured as the test does (docs/commissioning.md "Figures"): default sensor,
-#: rig-slow-valve 1.01e-5 / 1.06e-5 m at 61 mV; the start itself 6.16e-6 / 6.48e-6 m at
-#: 90 mV and limit cycles in the heavy corners; the best the search finds on the nominal
-#: model alone (no corner) at <= 0.06 V is 6.67e-6 / 6.82e-6 m: the noise, not the search,
-#: bounds it. rig.toml 4.68e-6 / 5.69e-6 m at 50 mV. Quiet sensor: rig-slow-valve
-#: 7.89e-6 / 8.44e-6 m at 2 mV; rig.toml 2.46e-6 / 2.73e-6 m at 2.3 mV (case 2 touches the
-#: limit at 11 and 16 ms: the start-up transient the search's rule allows)
+#: 0.5 um + 10 kPa. Measured as the test does (docs/commissioning.md "Figures"): quiet
+#: sensor, rig-slow-valve 5.73e-6 / 6.67e-6 m at 7.3 mV, rig.toml 2.39e-6 / 2.78e-6 m at
+#: 1.5 mV (both pass; rig.toml's 3.81e-6 / 5.00e-6 m were measured on this sensor, before
+#: the default sensor became 0.5 um + 10 kPa). Default sensor, short: rig-slow-valve
+#: 1.13e-5 / 1.21e-5 m at 60 mV (its start, design_gains of the fit, 6.16e-6 / 6.48e-6 m at
+#: 90 mV, limit-cycles in the heavy corners; the search on the nominal model alone reaches
+#: 6.67e-6 / 6.82e-6 m at <= 0.06 V: the noise through this rig's 0.57x flow gain per volt,
+#: not the search, bounds it); rig.toml 4.37e-6 / 4.73e-6 m at 50 mV (case 1 over the
+#: quiet-sensor figure it is compared with)
 QUIET = "\n[sensors]\nposition_noise_m = 0.0\npressure_noise_pa = 0.0\n"
 SHORT = pytest.mark.xfail(strict=True, reason="the sensor-aware start and the robust search "
                           "do not reach the limits within 600 trials (measured, see above)")
 #: the sensors (the text added to the rig file) and their limit on du_rms_after_1s [V]
 SENSORS = {"quiet-sensor": (QUIET, 0.01), "default-sensor": ("", 0.06)}
-#: the (rig, sensor) pairs that pass: rig.toml on the quiet sensor (2.46e-6 / 2.73e-6 m)
-PASSING = {("rig", "quiet-sensor")}
+#: the (rig, sensor) pairs that pass (figures above)
+PASSING = {("rig", "quiet-sensor"), ("rig-slow-valve", "quiet-sensor")}
 CASES = [pytest.param(name, *SENSORS[sid], id=f"{name}-{sid}",
                       marks=() if (name, sid) in PASSING else SHORT)
          for name in ACCEPTANCE for sid in SENSORS]
@@ -419,6 +439,54 @@ def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, ca
         # saturation_after_s (a start-up transient may touch the limit)
         late = res.t >= tune_settings({})[0].saturation_after_s
         assert not np.any(np.abs(res.channel("u")[late]) >= res.u_max * (1.0 - 1e-9))
+
+
+#: issue 19's first line (ehs-rt sim --case C --latency-us 400, default sensor) for the
+#: gains ``ehs-rt tune`` finds on the default axis with default settings. Measured (this
+#: test, 600 trials): 4.26e-6 / 5.14e-6 m at 57 mV. The shipped gains meet it (3.98e-6 /
+#: 4.35e-6 m at 48 mV) but are not tune's answer: they limit-cycle in 9 of the 32 corners
+#: of the default set (two of: mass +20 %, a 15 % softer oil, a 20 % slower spool; see
+#: test_the_shipped_gains_limit_cycle_in_the_heavy_soft_corners_of_the_default_set), so
+#: the search must leave them, and its robust designs pay for the robustness in tracking
+#: (3000 trials: 4.007e-6 / 4.648e-6 m at 59 mV; on examples/axis.toml's case 1 alone
+#: 3.91e-6 / 4.11e-6 m at 60 mV)
+DEFAULT_AXIS_LINE = pytest.mark.xfail(strict=True, reason="tune's robust design on the "
+                                      "default set tracks 7-18 % worse than the shipped one "
+                                      "(measured, see above)")
+
+
+@pytest.mark.slow
+@DEFAULT_AXIS_LINE
+def test_tune_on_the_default_axis_meets_the_shipped_design_s_first_line(tmp_path, capsys):
+    tuned = tmp_path / "tuned.toml"
+    assert main(["tune", "--out", str(tuned), "--quiet"]) == 0
+    axis = axis_config(tomllib.loads(tuned.read_text()))
+    for case, limit in ((1, 4.0e-6), (2, 4.5e-6)):
+        m = simulate("cfvftc-adc", case=case, latency=4e-4, config=axis).metrics
+        assert m["du_rms_after_1s"] <= 0.06 and m["saturated_fraction"] == 0.0, (case, m)
+        assert m["rms"] <= limit, (case, m["rms"])
+
+
+def test_the_shipped_gains_limit_cycle_in_the_heavy_soft_corners_of_the_default_set():
+    """The default axis's set (not identified: spool x0.8-1.2, latency x0.6-1.3; drift: mass
+    x1-1.2, leakage x1-3, beta_e x0.85-1): the shipped gains are smooth on the nominal
+    model within its 0.06 V and in every corner where at most one of the mass, the oil and
+    the spool lowers a resonance, and limit-cycle in 9 of those where two or three do (the
+    reason tune's answer on the default axis is not the shipped design)."""
+    axis = axis_config({"trajectory": {"kind": "case1"}})
+    s, ranges = tune_settings({})
+    obj = Objective(axis, s, ranges)
+    ev = obj.everywhere(obj.start, stop_dead=False)
+    ok = ev.smooth.all(axis=1)
+    assert ok[0] and ev.du[0, 0] <= obj.du_nominal
+    # the resonances lowered: the hydraulic one (heavier, softer oil), the spool's (slower)
+    def lowered(name: str) -> int:
+        return sum(w in name + " " for w in ("mass x1.2 ", "beta_e x0.85 ", "spool x0.8 "))
+
+    bad = [c.name for c, good in zip(obj.corners, ok) if not good]
+    assert len(bad) == 9, bad
+    assert all(lowered(c.name) >= 2 for c, good in zip(obj.corners, ok) if not good), bad
+    assert all(good for c, good in zip(obj.corners, ok) if lowered(c.name) <= 1)
 
 
 # ---- deterministic budgets, interruptions, storage faults ---------------------------------
