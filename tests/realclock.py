@@ -46,3 +46,18 @@ def skip_if_oversubscribed(why: str) -> None:
     if load > cpus:
         pytest.skip(f"not checkable on this machine now: {why} at load average {load:.2f} "
                     f"on {cpus} CPUs (more runnable work than CPUs)")
+
+
+def wait_until(condition: Callable[[], object], timeout_s: float = 10.0,
+               poll_s: float = 0.005) -> bool:
+    """Poll ``condition()`` every ``poll_s`` until it holds (True) or ``timeout_s`` of wall
+    clock passed (False): a test that waits for a thread of its own waits for what it
+    needs, not for a fixed time, so a loaded machine makes it slower, not different."""
+    import time
+
+    end = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > end:
+            return False
+        time.sleep(poll_s)
+    return True

@@ -10,6 +10,7 @@ import can
 import pytest
 
 from ehs_rt.can import DEFAULT_DBC, load_codecs
+from realclock import wait_until as _wait_for
 
 #: frames sent, by message: the values to pack
 TRAFFIC = {
@@ -128,19 +129,6 @@ def _thread_errors(monkeypatch) -> list:
     errors: list = []
     monkeypatch.setattr(threading, "excepthook", lambda args: errors.append(args.exc_value))
     return errors
-
-
-def _wait_for(condition, timeout_s: float = 10.0) -> bool:
-    """Poll ``condition()`` every 10 ms until it holds (True) or ``timeout_s`` passed: a
-    loaded machine takes longer to get there, never a different way."""
-    import time
-
-    end = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > end:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 @pytest.mark.timing  # real clock: how long the stop takes, threads of their own

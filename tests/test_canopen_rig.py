@@ -19,9 +19,15 @@ import pytest
 
 from canopen_rig_fixtures import channel, close, rig_on
 from firmware_sim.canopen_rig import eds_path
+from realclock import wait_until
 
 VALVE, LVDT = 0x20, 0x10
 ACTIVE_WORD, DISABLED_WORD = 7, 1
+
+
+def _until5(condition) -> bool:
+    """The rig's thread within 5 s, polled every 2 ms."""
+    return wait_until(condition, 5.0, 0.002)
 
 
 @pytest.fixture
@@ -39,19 +45,9 @@ def bench():
     net.disconnect()
 
 
-def _until(condition, timeout_s: float = 5.0) -> bool:
-    """Poll ``condition()`` every 2 ms until it holds (True) or ``timeout_s`` passed."""
-    end = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > end:
-            return False
-        time.sleep(0.002)
-    return True
-
-
 def _operational(rig, role: str, value: bool = True) -> None:
     """Wait until the rig's ``role`` device took the NMT state the master sent."""
-    assert _until(lambda: rig.devices[role].operational == value), (role, value)
+    assert _until5(lambda: rig.devices[role].operational == value), (role, value)
 
 
 def _syncs(net, rig, n: int) -> None:
@@ -59,7 +55,7 @@ def _syncs(net, rig, n: int) -> None:
     for _ in range(n):
         before = rig.syncs
         net.sync.transmit()
-        assert _until(lambda b=before: rig.syncs > b), rig.syncs
+        assert _until5(lambda b=before: rig.syncs > b), rig.syncs
 
 
 def _boot(net, *nodes):
@@ -119,7 +115,7 @@ def _cycle(net, valve, word, setpoint, n=1, rig=None):
             time.sleep(0.002)
             continue
         counted = rig.valve_dev.operational
-        assert _until(lambda s=syncs, r=rpdos, c=counted: rig.syncs > s and (rig.rpdos > r or not c)), \
+        assert _until5(lambda s=syncs, r=rpdos, c=counted: rig.syncs > s and (rig.rpdos > r or not c)), \
             (rig.syncs, rig.rpdos)
 
 
@@ -159,7 +155,7 @@ def test_the_position_transducer_sends_on_sync_only_in_operational(bench):
     lvdt.nmt.state = "OPERATIONAL"
     _operational(rig, "lvdt")
     _syncs(net, rig, 5)
-    assert _until(lambda: len(got) >= 5), got
+    assert _until5(lambda: len(got) >= 5), got
     time.sleep(0.02)
     assert len(got) == 5 and all(len(d) == 4 for d in got)
     lvdt.nmt.state = "STOPPED"
@@ -197,12 +193,12 @@ def test_a_sync_of_the_wrong_length_is_refused_with_an_emcy(bench):
     _operational(rig, "valve")
     syncs = rig.syncs
     net.send_message(0x080, b"\x01")  # a good one: the EMCY condition ends
-    assert _until(lambda: rig.syncs > syncs)
+    assert _until5(lambda: rig.syncs > syncs)
     assert not _emcy_seen(valve, 0x8240, 0.05)
     net.send_message(0x080, b"")
     assert _emcy_seen(valve, 0x8240)
     net.send_message(0x080, b"\x06")  # counter beyond 0x1019
-    assert _until(lambda: rig.valve_dev.sync_refused)
+    assert _until5(lambda: rig.valve_dev.sync_refused)
 
 
 def test_device_mode_other_than_bus_ignores_the_bus_setpoint(bench):
@@ -245,7 +241,7 @@ def test_the_valve_watches_the_masters_heartbeat(bench):
         time.sleep(0.018)
     assert rig.emulator.valve.state.name == "ACTIVE"
     # commands go on, the heartbeat stops (the event timer's 10 ms is served every cycle)
-    assert _until(lambda: (_cycle(net, valve, ACTIVE_WORD, 0, 1, rig),
+    assert _until5(lambda: (_cycle(net, valve, ACTIVE_WORD, 0, 1, rig),
                            valve.emcy.log and any(e.code == 0x8130 for e in valve.emcy.log))[1])
     assert time.monotonic() - last >= 0.3
     assert rig.emulator.valve.state.name == "FAULT_DISABLED"
