@@ -352,3 +352,50 @@ def test_a_disk_full_before_the_first_row_is_refused_and_leaves_nothing(tmp_path
     with pytest.raises(RecordingError, match="No space left on device"):
         Recorder(tmp_path / "r.npz", COLS, opener=lambda p: FullDisk(p, 10))
     assert list(tmp_path.iterdir()) == []
+
+
+# --- what a run reports of its recording (the daemon's JSON), and the sizes it takes -------
+
+def test_the_summary_names_the_file_its_rows_and_every_file_moved_aside(tmp_path: Path) -> None:
+    path = tmp_path / "run.npz"
+    first = _record(path, rows(10))
+    assert first.summary() == {"path": str(path), "rows": 10, "complete": True,
+                               "error": None, "kept": []}
+    second = _record(path, rows(7))
+    (moved,) = second.kept
+    assert second.summary() == {"path": str(path), "rows": 7, "complete": True, "error": None,
+                                "kept": [[str(path), str(moved[1])]]}
+    assert moved[0] == path and moved[1] != path and moved[1].exists()
+    memory = Recorder(None, COLS)
+    memory.close()
+    assert memory.summary() is None and memory.saved_path is None
+
+
+@pytest.mark.parametrize("capacity, chunk", [(1, 1), (2, 0), (0, 5)])
+def test_a_ring_too_small_is_refused_naming_both_sizes(capacity: int, chunk: int) -> None:
+    with pytest.raises(RecordingError) as err:
+        Recorder(None, COLS, capacity=capacity, chunk=chunk)
+    assert str(err.value) == ("recorder needs capacity >= 2 and chunk >= 1, "
+                              f"got capacity={capacity}, chunk={chunk}")
+
+
+def test_the_smallest_ring_records_every_row_and_the_chunk_is_at_most_half_of_it() -> None:
+    rec = Recorder(None, COLS, capacity=2, chunk=1)
+    assert rec.chunk == 1
+    big = Recorder(None, COLS, capacity=8, chunk=100)
+    assert big.chunk == 4 and isinstance(big.chunk, int)
+    for r in (rec, big):
+        r.close()
+
+
+def test_a_path_that_cannot_be_a_recording_is_named_with_what_is_wrong(tmp_path: Path) -> None:
+    (tmp_path / "dir.npz").mkdir()
+    with pytest.raises(RecordingError) as err:
+        Recorder(tmp_path / "dir.npz", COLS)
+    assert str(err.value) == (f"recording {str(tmp_path / 'dir.npz')!r} is a directory, "
+                              "expected a .npz or .csv file")
+    missing = tmp_path / "no" / "r.npz"
+    with pytest.raises(RecordingError) as err:
+        Recorder(missing, COLS)
+    assert str(err.value) == (f"cannot write recording {str(missing)!r}: "
+                              f"no folder {str(missing.parent)!r}")
