@@ -113,7 +113,7 @@ def test_advancing_the_valve_allocates_nothing():
     hyd = Hydraulics(plant)
     offline = Plant(valve=ValveParams(slew_limit_pct_per_ms=5.0))
     u = np.zeros(1)
-    for k in range(50):  # load the kernels
+    for _ in range(50):  # load the kernels
         hyd.set_setpoint(10.0)
         hyd.advance(4e-4)
         offline.advance(1e-3, u)

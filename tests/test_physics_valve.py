@@ -25,7 +25,10 @@ def _rk4_lag(e0, v0, h, wn, zeta, n=20000):
     st = np.array([e0, v0, 0.0])
     dt = h / n
     for _ in range(n):
-        k1 = f(st); k2 = f(st + dt / 2 * k1); k3 = f(st + dt / 2 * k2); k4 = f(st + dt * k3)
+        k1 = f(st)
+        k2 = f(st + dt / 2 * k1)
+        k3 = f(st + dt / 2 * k2)
+        k4 = f(st + dt * k3)
         st = st + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return st
 

@@ -133,7 +133,7 @@ def test_an_intermittent_sample_resets_the_missing_count():
 
 def _trip(kind: str, sv: Supervisor, k: int) -> None:
     if kind == "SENSOR_TIMEOUT":
-        for i in range(sv.safety.max_missing + 1):
+        for _ in range(sv.safety.max_missing + 1):
             sv.sensors(k, True, False)
     elif kind == "E2E_BUDGET":
         sv.rejects(k, sv.safety.e2e_budget + 1)

@@ -41,8 +41,8 @@ def cycle(sv: Supervisor, k: int, *, sensors: bool = True, valve_code: int = 0,
     return sv.command(k)[0]
 
 
-def to_active(sv: Supervisor, k: int = 0) -> int:
-    for k in range(k, k + 300):
+def to_active(sv: Supervisor, k0: int = 0) -> int:
+    for k in range(k0, k0 + 300):
         cycle(sv, k)
         if sv.state == State.ACTIVE:
             return k + 1
@@ -126,7 +126,7 @@ def test_on_an_e2e_fault_waits_for_the_bucket_to_drain_to_half_its_budget():
 def test_more_than_the_limit_in_a_minute_stays_latched_until_an_operator():
     sv = make(auto_reset_per_minute=2)
     k = to_active(sv)
-    for n in range(3):  # three watchdog faults, 5 s apart
+    for _ in range(3):  # three watchdog faults, 5 s apart
         sv.valve_status(k, ValveState.FAULT_DISABLED, WATCHDOG)
         assert sv.state == State.FAULT
         for i in range(5000):
