@@ -201,10 +201,10 @@ def test_the_smoothness_limit_follows_the_sensor_s_white_noise():
     assert smooth_limit(SensorParams(), tune_settings({"tune": {"du_rms_max": 0.05}})[0]) == 0.05
     # the nominal model is held to the shipped design's lines on the nominal axis (issue 19:
     # 0.06 V on the default sensor, 0.01 V without white noise); du_rms_max sets both
-    from ehs_rt.commission.tune import DU_NOISY_NOMINAL, DU_QUIET_NOMINAL, nominal_smooth_limit
+    from ehs_rt.commission.tune import DU_NOISY_NOMINAL, DU_QUIET_NOMINAL, smooth_limits
 
-    assert nominal_smooth_limit(SensorParams(), s) == DU_NOISY_NOMINAL == 0.06
-    assert nominal_smooth_limit(quiet, s) == DU_QUIET_NOMINAL == 0.01
-    assert nominal_smooth_limit(quiet.replace(pressure_noise_pa=2e3), s) == 0.06
-    assert nominal_smooth_limit(SensorParams(),
-                                tune_settings({"tune": {"du_rms_max": 0.05}})[0]) == 0.05
+    assert smooth_limits(SensorParams(), s) == (DU_NOISY_NOMINAL, DU_NOISY) == (0.06, 0.07)
+    assert smooth_limits(quiet, s) == (DU_QUIET_NOMINAL, DU_QUIET) == (0.01, 0.02)
+    assert smooth_limits(quiet.replace(pressure_noise_pa=2e3), s) == (0.06, 0.07)
+    assert smooth_limits(SensorParams(),
+                         tune_settings({"tune": {"du_rms_max": 0.05}})[0]) == (0.05, 0.05)

@@ -24,6 +24,7 @@ from ehs_rt.physics.sensor import SensorParams
 from ehs_rt.physics.valve import ValveParams
 from ehs_rt.sim import simulate
 from ehs_rt.sim.batch import BatchSim, Corner
+from ehs_rt.sim.robustness import FASTER_HZ, GRID, faster_corner, grid_corner
 from ehs_rt.sim.tracking import Tracking
 
 LATENCY = 0.4e-3
@@ -64,32 +65,6 @@ def test_position_noise_alone(sigma_um, limits, du_max):
         assert m["saturated_fraction"] == 0.0
 
 
-#: tests/test_sim_valve.py's grid: each alone, then all at once (slow and fast)
-GRID = {
-    "spool 105 Hz": ({}, ValveParams(natural_frequency_hz=105.0), LATENCY, {}),
-    "spool 195 Hz": ({}, ValveParams(natural_frequency_hz=195.0), LATENCY, {}),
-    "zeta 0.5": ({}, ValveParams(damping=0.5), LATENCY, {}),
-    "zeta 0.9": ({}, ValveParams(damping=0.9), LATENCY, {}),
-    "latency 0.2 ms": ({}, ValveParams(), 0.2e-3, {}),
-    "latency 0.8 ms": ({}, ValveParams(), 0.8e-3, {}),
-    "mass +20 %": ({"m": 48.0}, ValveParams(), LATENCY, {}),
-    "leakage x3": ({"Ct": 21e-12}, ValveParams(), LATENCY, {}),
-    "d1 x2": ({}, ValveParams(), LATENCY, {"d1_amplitude": 400.0}),
-    "all, slow": ({"m": 48.0, "Ct": 21e-12}, ValveParams(natural_frequency_hz=105.0, damping=0.5),
-                  0.8e-3, {"d1_amplitude": 400.0}),
-    "all, fast": ({"m": 48.0, "Ct": 21e-12}, ValveParams(natural_frequency_hz=195.0, damping=0.9),
-                  0.2e-3, {"d1_amplitude": 400.0}),
-}
-#: faster true valves than the nominal 150 Hz one
-FASTER = {f"spool {f:g} Hz": ({}, ValveParams(natural_frequency_hz=f), LATENCY, {})
-          for f in (210.0, 250.0, 300.0, 1000.0, 5000.0)}
-
-
-def _corner(name, spec):
-    plant, valve, latency, dist = spec
-    return Corner(name, PlantParams(**plant), valve, latency, DisturbanceParams(**dist))
-
-
 def _batch(corners, case, sensors, gains=None):
     """``gains`` (None: the default design; nominal model and valve at the defaults) on
     ``corners``."""
@@ -127,7 +102,7 @@ def test_a_1_um_sensors_own_design_is_within_2_5x_over_the_grid(case):
 
 
 def _check_grid(case, sensors, du_max, ratio, gains=None):
-    corners = [_corner(n, s) for n, s in GRID.items()]
+    corners = [grid_corner(n, LATENCY) for n in GRID]
     r = _batch(corners, case, sensors, gains)
     for j, name in enumerate(["nominal"] + list(GRID)):
         assert r.completed[0, j] and r.finite[0, j], name
@@ -141,8 +116,9 @@ def _check_grid(case, sensors, du_max, ratio, gains=None):
 def test_a_faster_true_valve_never_hurts(case):
     """``[model]`` at the default 150 Hz, true spool 210 Hz to 5 kHz, default sensor:
     smooth, RMS <= 1.5x the default axis's."""
-    r = _batch([_corner(n, s) for n, s in FASTER.items()], case, DEFAULT)
-    for j, name in enumerate(["nominal"] + list(FASTER)):
+    faster = [faster_corner(hz, LATENCY) for hz in FASTER_HZ]
+    r = _batch(faster, case, DEFAULT)
+    for j, name in enumerate(["nominal"] + [c.name for c in faster]):
         assert r.completed[0, j] and r.saturated_after[0, j] == 0.0, name
         assert r.du_rms_after_1s[0, j] <= 0.07, (name, r.du_rms_after_1s[0, j])
         assert r.rms[0, j] <= 1.5 * r.rms[0, 0], (name, r.rms[0, j], r.rms[0, 0])

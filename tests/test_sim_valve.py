@@ -15,6 +15,7 @@ from ehs_rt.control.gains import SPOOL_DESIGNS
 from ehs_rt.physics.sensor import PAPER_SENSOR
 from ehs_rt.physics.valve import ValveParams
 from ehs_rt.sim import simulate
+from ehs_rt.sim.robustness import GRID
 
 LATENCY = 0.4e-3
 PAPER_RMS = {1: 4.315e-6, 2: 8.065e-6}  # the paper's Table 2 / 3, ideal valve
@@ -47,21 +48,7 @@ def test_default_axis_beats_the_paper_on_the_real_valve(nominal, case, limit):
 
 
 #: each alone, then all at once (slow and fast); the nominal model stays the default
-CORNERS = {
-    "spool 105 Hz": {"valve": {"natural_frequency_hz": 105.0}},
-    "spool 195 Hz": {"valve": {"natural_frequency_hz": 195.0}},
-    "zeta 0.5": {"valve": {"damping": 0.5}},
-    "zeta 0.9": {"valve": {"damping": 0.9}},
-    "latency 0.2 ms": {"latency": 0.2e-3},
-    "latency 0.8 ms": {"latency": 0.8e-3},
-    "mass +20 %": {"plant": {"m": 48.0}},
-    "leakage x3": {"plant": {"Ct": 21e-12}},
-    "d1 x2": {"disturbance": {"d1_amplitude": 400.0}},
-    "all, slow": {"valve": {"natural_frequency_hz": 105.0, "damping": 0.5}, "latency": 0.8e-3,
-                  "plant": {"m": 48.0, "Ct": 21e-12}, "disturbance": {"d1_amplitude": 400.0}},
-    "all, fast": {"valve": {"natural_frequency_hz": 195.0, "damping": 0.9}, "latency": 0.2e-3,
-                  "plant": {"m": 48.0, "Ct": 21e-12}, "disturbance": {"d1_amplitude": 400.0}},
-}
+CORNERS = GRID
 
 
 @pytest.mark.parametrize("name", list(CORNERS))

@@ -39,30 +39,15 @@ import time
 import numpy as np
 
 from ehs_rt.control.gains import SPOOL_DESIGNS, SPOOL_LATENCY, spool_gains
-from ehs_rt.physics import DisturbanceParams, PlantParams
+from ehs_rt.physics import PlantParams
 from ehs_rt.physics.sensor import SensorParams
 from ehs_rt.physics.valve import ValveParams
 from ehs_rt.sim.batch import BatchSim, Corner
+from ehs_rt.sim.robustness import GRID, faster_corner, grid_corner
 from ehs_rt.sim.tracking import Tracking
 
-#: the robustness grid of tests/test_sim_valve.py: (plant, true valve, latency [s] or None
-#: for the nominal latency, disturbance)
-GRID = {
-    "spool 105 Hz": ({}, {"natural_frequency_hz": 105.0}, None, {}),
-    "spool 195 Hz": ({}, {"natural_frequency_hz": 195.0}, None, {}),
-    "zeta 0.5": ({}, {"damping": 0.5}, None, {}),
-    "zeta 0.9": ({}, {"damping": 0.9}, None, {}),
-    "latency 0.2 ms": ({}, {}, 0.2e-3, {}),
-    "latency 0.8 ms": ({}, {}, 0.8e-3, {}),
-    "mass +20 %": ({"m": 48.0}, {}, None, {}),
-    "leakage x3": ({"Ct": 21e-12}, {}, None, {}),
-    "d1 x2": ({}, {}, None, {"d1_amplitude": 400.0}),
-    "all, slow": ({"m": 48.0, "Ct": 21e-12}, {"natural_frequency_hz": 105.0, "damping": 0.5},
-                  0.8e-3, {"d1_amplitude": 400.0}),
-    "all, fast": ({"m": 48.0, "Ct": 21e-12}, {"natural_frequency_hz": 195.0, "damping": 0.9},
-                  0.2e-3, {"d1_amplitude": 400.0}),
-}
-#: true spools faster than the nominal 150 Hz [Hz]
+#: the true spools faster than the nominal 150 Hz the search checks [Hz] (the robustness
+#: grid's FASTER_HZ without 250 Hz, which the tests check)
 FASTER_HZ = (210.0, 300.0, 1000.0, 5000.0)
 CASES = (1, 2)
 #: candidates per iteration
@@ -74,13 +59,10 @@ def corners(latency: float, full: bool) -> tuple[list[Corner], int]:
     index of the first faster valve."""
     out = [Corner("nominal", PlantParams(), ValveParams(), latency)]
     if full:
-        for name, (plant, valve, lat, dist) in GRID.items():
-            out.append(Corner(name, PlantParams(**plant), ValveParams(**valve),
-                              latency if lat is None else lat, DisturbanceParams(**dist)))
+        out += [grid_corner(name, latency) for name in GRID]
     first_faster = len(out)
     if full:
-        out += [Corner(f"spool {f:g} Hz", PlantParams(), ValveParams(natural_frequency_hz=f),
-                       latency) for f in FASTER_HZ]
+        out += [faster_corner(f, latency) for f in FASTER_HZ]
     return out, first_faster
 
 

@@ -143,21 +143,19 @@ def _noisy(sensors: SensorParams) -> bool:
             or sensors.pressure_noise_pa > max(sensors.pressure_lsb_pa, DBC_PRESSURE_LSB_PA))
 
 
-def smooth_limit(sensors: SensorParams, settings: TuneSettings) -> float:
-    """The corners' limit: ``[tune] du_rms_max``, or (0) :data:`DU_QUIET` /
+def smooth_limits(sensors: SensorParams, settings: TuneSettings) -> tuple[float, float]:
+    """The limits (nominal model, corners) [V]: ``[tune] du_rms_max`` for both, or (0)
+    :data:`DU_QUIET_NOMINAL`, :data:`DU_QUIET` / :data:`DU_NOISY_NOMINAL`,
     :data:`DU_NOISY` by the sensors' white noise (noisy: above one LSB of the position or
     of a pressure)."""
     if settings.du_rms_max > 0.0:
-        return settings.du_rms_max
-    return DU_NOISY if _noisy(sensors) else DU_QUIET
+        return settings.du_rms_max, settings.du_rms_max
+    return (DU_NOISY_NOMINAL, DU_NOISY) if _noisy(sensors) else (DU_QUIET_NOMINAL, DU_QUIET)
 
 
-def nominal_smooth_limit(sensors: SensorParams, settings: TuneSettings) -> float:
-    """The nominal model's limit: ``[tune] du_rms_max``, or (0) :data:`DU_QUIET_NOMINAL`
-    / :data:`DU_NOISY_NOMINAL` by the sensors' white noise."""
-    if settings.du_rms_max > 0.0:
-        return settings.du_rms_max
-    return DU_NOISY_NOMINAL if _noisy(sensors) else DU_QUIET_NOMINAL
+def smooth_limit(sensors: SensorParams, settings: TuneSettings) -> float:
+    """The corners' limit of :func:`smooth_limits`."""
+    return smooth_limits(sensors, settings)[1]
 
 
 @dataclass
@@ -239,8 +237,7 @@ class Objective:
         kw = dict(saturation_after_s=settings.saturation_after_s,
                   max_substep=settings.plant_substep_s)
         self.sensors = search_sensors(axis.sensors, settings)
-        self.du_max = smooth_limit(self.sensors, settings)
-        self.du_nominal = nominal_smooth_limit(self.sensors, settings)
+        self.du_nominal, self.du_max = smooth_limits(self.sensors, settings)
         #: each corner's limit (the nominal model's first)
         self.du_limits = np.array([self.du_nominal] + [self.du_max] * (len(self.corners) - 1))
         tracks = [Tracking(sc.case, duration=sc.duration, reference=sc.reference,
@@ -319,30 +316,30 @@ class Objective:
         smooth region lies before it models it."""
         out = [self.start_values(self.start)]
         st = self.start
+
+        def add(kw: dict[str, float], more: float) -> None:
+            """The start with ``kw`` and the predictor ``more`` [s] ahead, if new."""
+            kw["latency"] = st.latency + (0.0 if "horizon" in self.space else more)
+            values = self.start_values(apply(st, {k: v for k, v in kw.items()
+                                                  if k in self.space}))
+            if values not in out:
+                out.append(values)
+
         other = SCREEN_TAU3_HIGH if st.tau3 < SCREEN_TAU3_SPLIT else SCREEN_TAU3_LOW
         for t3, fd, f1, f2 in itertools.product((st.tau3, other), SCREEN_LATENCY, *SCREEN_LOOP):
             more = self.latency * (fd - 1.0)  # the predictor's and the look-ahead's
             lag = st.tau3 / t3  # the filter lags the horizon and the look-ahead cover
-            kw = {"latency": st.latency + (0.0 if "horizon" in self.space else more),
-                  "horizon": tied_horizon(st, t3) + more,
+            kw = {"horizon": tied_horizon(st, t3) + more,
                   "lookahead": st.latency + max(st.lookahead - st.latency, 0.0) * lag + more,
                   "k1": st.k1 * f1, "tau3": t3}
             kw.update({k: getattr(st, k) * f2 for k in ("k2", "k3", "k4")})
-            values = self.start_values(apply(st, {k: v for k, v in kw.items()
-                                                  if k in self.space}))
-            if values not in out:
-                out.append(values)
+            add(kw, more)
         # a heavier or softer plant (a lower hydraulic resonance) is excited by the inner
         # loops: their gain moved to the outer one, the reference's look-ahead kept
         for fd, f23 in itertools.product(SCREEN_LATENCY[1:], SCREEN_SHIFT[1]):
             more = self.latency * (fd - 1.0)
-            kw = {"latency": st.latency + (0.0 if "horizon" in self.space else more),
-                  "horizon": st.horizon + more, "k1": st.k1 * SCREEN_SHIFT[0],
-                  "k2": st.k2 * f23, "k3": st.k3 * f23}
-            values = self.start_values(apply(st, {k: v for k, v in kw.items()
-                                                  if k in self.space}))
-            if values not in out:
-                out.append(values)
+            add({"horizon": st.horizon + more, "k1": st.k1 * SCREEN_SHIFT[0],
+                 "k2": st.k2 * f23, "k3": st.k3 * f23}, more)
         return out
 
     def to_unit(self, values: Mapping[str, float]) -> np.ndarray:
@@ -394,7 +391,7 @@ class Objective:
             results = list(self._pool().map(one, tasks))
             for (part, ch), r in zip(tasks, results):
                 cols = [col[i] for i in part.index]
-                sm = r.smooth(du_max) & (r.du_rms_after_1s <= self.du_limits[part.index])
+                sm = r.smooth(self.du_limits[part.index])
                 for q, b in enumerate(ch):
                     errors[b] = errors[b] or r.errors[q]
                     if r.feasible[q]:

@@ -19,6 +19,7 @@ Example::
 from __future__ import annotations
 
 import threading
+import time
 from typing import Any
 
 from ehs_rt.runtime.supervisor import ControlWord, ValveState
@@ -150,8 +151,6 @@ class ScriptedNodes:
         self.bus.send(c.msg)
 
     def _run(self) -> None:
-        import time
-
         recv = self.bus.recv
         period = self.cyclic_period_s
         due = time.monotonic() + (period or 0.0)
@@ -159,15 +158,19 @@ class ScriptedNodes:
             if period is not None:  # cyclic sensors: own timer, own counter
                 now = time.monotonic()
                 if now >= due:
-                    self.syncs += 1
-                    self.answer(self.cyclic_counter)
-                    self.cyclic_counter = (self.cyclic_counter + 1) & 0xFF
+                    self.cyclic_sample()
                     due = max(due + period, now)
                 msg = recv(max(0.0, min(0.05, due - time.monotonic())))
             else:
                 msg = recv(0.05)
             if msg is not None:
                 self.handle(msg)
+
+    def cyclic_sample(self) -> None:
+        """Cyclic sensors: one sample on their own timer, under their own counter."""
+        self.syncs += 1
+        self.answer(self.cyclic_counter)
+        self.cyclic_counter = (self.cyclic_counter + 1) & 0xFF
 
     def handle(self, msg: Any, later: list[int] | None = None) -> None:
         """One frame from the controller: a SYNC is answered (``answer_delay_s`` late: in
@@ -183,8 +186,6 @@ class ScriptedNodes:
                     if later is not None:
                         later.append(msg.data[0])
                         return
-                    import time
-
                     time.sleep(self.answer_delay_s)
                 self.answer(msg.data[0])
         elif fid == self._cmd_id:
@@ -228,9 +229,7 @@ class SynchronousNodesBus:
             if self._due_ns is None:
                 self._due_ns = now
             while self._due_ns <= now:  # the sensors' own timer, its own counter
-                nodes.syncs += 1
-                nodes.answer(nodes.cyclic_counter)
-                nodes.cyclic_counter = (nodes.cyclic_counter + 1) & 0xFF
+                nodes.cyclic_sample()
                 self._due_ns += round(period * 1e9)
         nodes.handle(msg, later)
 

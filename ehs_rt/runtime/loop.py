@@ -267,7 +267,7 @@ class ControlLoop:
             s.to_grid(k, deadline_ns, dt, ctrl.x2_hat, ctrl.y_in, ctrl.x3_in)
             x1d += dt * x1d_dot
         ctrl.have_y_in[0], ctrl.have_x3_in[0] = self.sampling.innovations(k, have_y, have_p)
-        if s.monitors_on:  # the plausibility monitors (docs/safety.md)
+        if sv.plausibility.on:  # the plausibility monitors (docs/safety.md)
             s.judge(sv, n, ctrl, x1d, x1d_dot)
         u = float(ctrl.step_in_place()[0])
         finite = math.isfinite(u) and math.isfinite(float(ctrl.x2_hat[0])) \

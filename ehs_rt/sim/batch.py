@@ -156,9 +156,9 @@ class BatchResult:
     sims: int                          #: (candidate, corner) runs simulated
     seconds: float                     #: wall time of the kernel calls
 
-    def smooth(self, du_max: float) -> np.ndarray:
+    def smooth(self, du_max: float | np.ndarray) -> np.ndarray:
         """(B, C) bool: ran to the end, finite, never saturated after 0.5 s, RMS of the
-        command's change after 1 s at most ``du_max`` [V]."""
+        command's change after 1 s at most ``du_max`` [V] (one limit, or one per corner)."""
         return (self.completed & self.finite & (self.saturated_after == 0.0)
                 & (self.du_rms_after_1s <= du_max))
 

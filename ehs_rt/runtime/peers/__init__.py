@@ -96,8 +96,7 @@ def dbc_profile(ctx: PeerContext) -> Peers:
     lp = ctx.settings.loop
     return Peers(
         sync=SyncProducer(ctx.codecs, ctx.port, ctx.now),
-        sensors=SensorInputs(ctx.codecs, ctx.x3_per_pa, ctx.cycles, ctx.sensor_validate,
-                             ctx.settings.safety.plausibility),
+        sensors=SensorInputs(ctx.codecs, ctx.x3_per_pa, ctx.cycles, ctx.sensor_validate),
         valve=ValveLink(ctx.codecs, ctx.port, ctx.validator, ctx.sv, ctx.now,
                         ctx.settings.safety.hold_setpoint, ctx.stalls, ctx.time),
         telemetry=Telemetry(ctx.codecs, ctx.port, ctx.sv, ctx.ctrl, ctx.stats,

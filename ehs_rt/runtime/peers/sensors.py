@@ -34,12 +34,10 @@ class SensorInputs:
     :param x3_per_pa: the nominal model's A / m [m/(s^2 Pa)]: x3 = A P_L / m (5).
     :param cycles: the cycles of the last samples (shared with the sampling strategy).
     :param validate: the sampling strategy's rule for a sensor frame of cycle k.
-    :param monitors_on: ``[safety] plausibility``: the loop hands the samples to the
-        supervisor's plausibility monitors (:meth:`judge`) only when they are on.
     """
 
     def __init__(self, codecs: Codecs, x3_per_pa: float, cycles: SampleCycles,
-                 validate: SensorValidate, monitors_on: bool = True) -> None:
+                 validate: SensorValidate) -> None:
         self.lvdt = codecs["LVDT_Position"]
         self.pres = codecs["Pressure"]
         self.i_pos = self.lvdt.index("Position")
@@ -51,7 +49,6 @@ class SensorInputs:
         self.x3_per_pa = x3_per_pa
         self.cycles = cycles
         self.validate = validate
-        self.monitors_on = monitors_on
         self.y = 0.0                   #: latest valid position [m]
         self.p_a = 0.0                 #: latest valid chamber pressures [Pa]
         self.p_b = 0.0
