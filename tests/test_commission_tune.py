@@ -390,10 +390,10 @@ ACCEPTANCE = {"rig-slow-valve": ("rig-slow-valve.toml", 6e-4, 6e-6, 7e-6),
               "rig": ("rig.toml", 5e-4, 3.81e-6, 5.00e-6)}
 #: the rigs' sensor: without white noise (paper's noise signal, DBC LSBs), and the default
 #: 0.5 um + 10 kPa. Measured as the test does (docs/commissioning.md "Figures"): quiet
-#: sensor, rig-slow-valve 5.73e-6 / 6.67e-6 m at 7.3 mV, rig.toml 2.39e-6 / 2.78e-6 m at
+#: sensor, rig-slow-valve 5.72e-6 / 6.66e-6 m at 8.0 mV, rig.toml 2.39e-6 / 2.78e-6 m at
 #: 1.5 mV (both pass; rig.toml's 3.81e-6 / 5.00e-6 m were measured on this sensor, before
 #: the default sensor became 0.5 um + 10 kPa). Default sensor, short: rig-slow-valve
-#: 1.13e-5 / 1.21e-5 m at 60 mV (its start, design_gains of the fit, 6.16e-6 / 6.48e-6 m at
+#: 1.13e-5 / 1.20e-5 m at 59 mV (its start, design_gains of the fit, 6.16e-6 / 6.48e-6 m at
 #: 90 mV, limit-cycles in the heavy corners; the search on the nominal model alone reaches
 #: 6.67e-6 / 6.82e-6 m at <= 0.06 V: the noise through this rig's 0.57x flow gain per volt,
 #: not the search, bounds it); rig.toml 4.37e-6 / 4.73e-6 m at 50 mV (case 1 over the
@@ -449,7 +449,8 @@ def test_acceptance_identify_then_tune_on_a_rig_away_from_the_paper(tmp_path, ca
 #: test_the_shipped_gains_limit_cycle_in_the_heavy_soft_corners_of_the_default_set), so
 #: the search must leave them, and its robust designs pay for the robustness in tracking
 #: (3000 trials: 4.007e-6 / 4.648e-6 m at 59 mV; on examples/axis.toml's case 1 alone
-#: 3.91e-6 / 4.11e-6 m at 60 mV)
+#: 3.91e-6 / 4.11e-6 m at 60 mV). The side that costs it is the oil's drift (beta_e
+#: x0.85-1): without it the same search meets the line (the next test)
 DEFAULT_AXIS_LINE = pytest.mark.xfail(strict=True, reason="tune's robust design on the "
                                       "default set tracks 7-18 % worse than the shipped one "
                                       "(measured, see above)")
@@ -460,6 +461,25 @@ DEFAULT_AXIS_LINE = pytest.mark.xfail(strict=True, reason="tune's robust design 
 def test_tune_on_the_default_axis_meets_the_shipped_design_s_first_line(tmp_path, capsys):
     tuned = tmp_path / "tuned.toml"
     assert main(["tune", "--out", str(tuned), "--quiet"]) == 0
+    axis = axis_config(tomllib.loads(tuned.read_text()))
+    for case, limit in ((1, 4.0e-6), (2, 4.5e-6)):
+        m = simulate("cfvftc-adc", case=case, latency=4e-4, config=axis).metrics
+        assert m["du_rms_after_1s"] <= 0.06 and m["saturated_fraction"] == 0.0, (case, m)
+        assert m["rms"] <= limit, (case, m["rms"])
+
+
+@pytest.mark.slow
+def test_tune_meets_the_first_line_on_the_default_axis_when_the_oil_does_not_soften(tmp_path):
+    """What the default set's robustness costs, side by side: the same search on the default
+    axis with the bulk modulus held at its nominal (``[tune] beta_e = [1, 1]``: no oil
+    temperature drift, every other side as default) meets issue 19's first line (measured:
+    3.77e-6 / 4.22e-6 m at 59.5 mV), while with the default drift (beta_e x0.85-1) it
+    reaches 4.26e-6 / 5.14e-6 m (and x0.9-1: 4.26e-6 / 4.95e-6 m): the softer oil with
+    the heavier payload and the slower spool is the corner the robust design pays for, not
+    the search's reach."""
+    axis_file, tuned = tmp_path / "axis.toml", tmp_path / "tuned.toml"
+    axis_file.write_text("[tune]\nbeta_e = [1.0, 1.0]\n")
+    assert main(["tune", "--config", str(axis_file), "--out", str(tuned), "--quiet"]) == 0
     axis = axis_config(tomllib.loads(tuned.read_text()))
     for case, limit in ((1, 4.0e-6), (2, 4.5e-6)):
         m = simulate("cfvftc-adc", case=case, latency=4e-4, config=axis).metrics
