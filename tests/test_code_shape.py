@@ -24,7 +24,7 @@ LIBRARY = ("ehs_rt", "firmware_sim", "tools")
 #: private names of other libraries read on purpose: argparse has no public way to walk
 #: a parser's subcommands (ehs_rt.cli's help rendering); os._exit is the documented exit
 #: of a forked worker; Optuna has no public call that fails a trial another process
-#: left RUNNING (ehs_rt.commission.tune's clean-up of a killed worker's trials)
+#: left RUNNING (ehs_rt.commission.study's clean-up of a killed worker's trials)
 FOREIGN_PRIVATE = {"_SubParsersAction", "_actions", "_choices_actions", "_exit", "_storage",
                    "_trial_id"}
 

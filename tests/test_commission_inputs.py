@@ -12,7 +12,7 @@ import pytest
 from ehs_rt.axis.config import axis_config
 from ehs_rt.cli import main
 from ehs_rt.commission.recording import samples_from_recording
-from ehs_rt.commission.tune import Evaluation, Objective
+from ehs_rt.commission.objective import Evaluation, Objective
 from ehs_rt.commission.uncertainty import tune_settings
 from ehs_rt.config import ConfigError
 
@@ -188,7 +188,7 @@ def test_the_noise_estimate_finds_white_noise_under_slow_motion_within_its_inter
 
 
 def test_the_smoothness_limit_follows_the_sensor_s_white_noise():
-    from ehs_rt.commission.tune import DU_NOISY, DU_QUIET, smooth_limit
+    from ehs_rt.commission.objective import DU_NOISY, DU_QUIET, smooth_limit
     from ehs_rt.physics.sensor import SensorParams
 
     s = tune_settings({})[0]
@@ -201,7 +201,7 @@ def test_the_smoothness_limit_follows_the_sensor_s_white_noise():
     assert smooth_limit(SensorParams(), tune_settings({"tune": {"du_rms_max": 0.05}})[0]) == 0.05
     # the nominal model is held to the shipped design's lines on the nominal axis (issue 19:
     # 0.06 V on the default sensor, 0.01 V without white noise); du_rms_max sets both
-    from ehs_rt.commission.tune import DU_NOISY_NOMINAL, DU_QUIET_NOMINAL, smooth_limits
+    from ehs_rt.commission.objective import DU_NOISY_NOMINAL, DU_QUIET_NOMINAL, smooth_limits
 
     assert smooth_limits(SensorParams(), s) == (DU_NOISY_NOMINAL, DU_NOISY) == (0.06, 0.07)
     assert smooth_limits(quiet, s) == (DU_QUIET_NOMINAL, DU_QUIET) == (0.01, 0.02)

@@ -21,7 +21,8 @@ import pytest
 
 from ehs_rt.axis.config import axis_config
 from ehs_rt.cli import main
-from ehs_rt.commission.tune import Objective, Progress
+from ehs_rt.commission.objective import Objective
+from ehs_rt.commission.tune import Progress
 from ehs_rt.commission.uncertainty import (apply, corners, model_ranges, search_space,
                                            tune_settings, uncertainty_box)
 from ehs_rt.config import ConfigError
@@ -249,7 +250,7 @@ def test_the_progress_line_counts_this_process_against_its_goal_and_the_study_be
 def _trials_in(url: str) -> int:
     import optuna
 
-    from ehs_rt.commission.tune import open_storage
+    from ehs_rt.commission.study import open_storage
 
     return len(optuna.load_study(study_name="ehs-rt-tune", storage=open_storage(url, None)).trials)
 
@@ -593,7 +594,7 @@ def test_ctrl_c_exits_130_with_one_line_and_the_study_keeps_its_trials(tmp_path)
     kept = int(lines[-1].split("interrupted; ")[1].split(" trials")[0])
     import optuna
 
-    from ehs_rt.commission.tune import open_storage
+    from ehs_rt.commission.study import open_storage
 
     study = optuna.load_study(study_name="ehs-rt-tune", storage=open_storage(url, None))
     assert len(study.trials) == kept >= 20
@@ -649,7 +650,7 @@ def test_kill_9_of_tune_leaves_no_worker_and_a_rerun_runs_exactly_its_trials(tmp
 def test_a_corrupt_or_locked_storage_is_one_line_exit_2(tmp_path, capsys, monkeypatch):
     import sqlite3
 
-    import ehs_rt.commission.tune as tune_mod
+    import ehs_rt.commission.study as study_mod
 
     cfg = _axis_file(tmp_path)
     out = tmp_path / "tuned.toml"
@@ -658,7 +659,7 @@ def test_a_corrupt_or_locked_storage_is_one_line_exit_2(tmp_path, capsys, monkey
                  "--quiet"]) == 0
     capsys.readouterr()
     # locked: another process holds the write lock for longer than the timeout
-    monkeypatch.setattr(tune_mod, "SQLITE_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(study_mod, "SQLITE_TIMEOUT_S", 0.5)
     holder = sqlite3.connect(db, timeout=0.1)
     holder.execute("BEGIN EXCLUSIVE")
     try:
@@ -689,7 +690,7 @@ def test_the_loser_of_a_schema_race_opens_the_study_again(monkeypatch, tmp_path)
     is the one-line ConfigError at once."""
     import optuna
 
-    from ehs_rt.commission import tune as tune_mod
+    from ehs_rt.commission import study as study_mod
 
     real, calls = optuna.storages.RDBStorage, []
 
@@ -701,8 +702,8 @@ def test_the_loser_of_a_schema_race_opens_the_study_again(monkeypatch, tmp_path)
         return real(url, **kw)
 
     monkeypatch.setattr(optuna.storages, "RDBStorage", racy)
-    monkeypatch.setattr(tune_mod.time, "sleep", lambda s: None)
-    assert tune_mod.open_storage(f"sqlite:///{tmp_path / 'a.db'}", None) is not None
+    monkeypatch.setattr(study_mod.time, "sleep", lambda s: None)
+    assert study_mod.open_storage(f"sqlite:///{tmp_path / 'a.db'}", None) is not None
     assert len(calls) == 2
 
     def broken(url, **kw):
@@ -712,5 +713,5 @@ def test_the_loser_of_a_schema_race_opens_the_study_again(monkeypatch, tmp_path)
     monkeypatch.setattr(optuna.storages, "RDBStorage", broken)
     calls.clear()
     with pytest.raises(ConfigError, match="disk I/O error"):
-        tune_mod.open_storage(f"sqlite:///{tmp_path / 'b.db'}", None)
+        study_mod.open_storage(f"sqlite:///{tmp_path / 'b.db'}", None)
     assert len(calls) == 1

@@ -84,3 +84,14 @@ def test_a_run_log_blames_each_fault_on_its_own_stall():
     assert log.faults[1].stall is None
     log.recovered(0.07, 64)
     assert log.recoveries[0].cycles == 14 and log.recoveries[0].fault is log.faults[1]
+
+
+def test_with_a_lockstep_plant_no_fault_names_a_stall():
+    """blame_cycles None (a lockstep plant: a stall of this process is no time for it): a
+    fault just after a stall does not name it, and its text says nothing of one; the stall
+    is still listed."""
+    table = _table((0.0, 9.0, 0))
+    log = RunLog(table, blame_cycles=None, valve_watchdog_s=0.01)
+    log.fault(0.005, 7, 5, "SENSOR_TIMEOUT", "")
+    assert log.faults[0].stall is None and "stall" not in log.faults[0].text()
+    assert table.total == 1 and table.stalls() == [Stall(0.0, 9.0, 9, 0)]

@@ -71,6 +71,21 @@ def test_lockstep_rides_a_300_deadline_stall_identically():
     assert stall["t_s"] == pytest.approx(1.499)  # control time of the cycle before it
 
 
+def test_only_a_plant_on_the_wall_clock_blames_faults_on_stalls():
+    """The loop hands its run log the blame window with a plant on the wall clock and none
+    with a lockstep one (whose faults cannot follow from a stall of this process)."""
+    seen = {}
+
+    def hook(loop, emulator):
+        seen.setdefault("blame", loop.log.blame_cycles)
+
+    for mode, blame in (("lockstep", None), ("realtime", 100)):
+        seen.clear()
+        run_loopback(0.05, LoopbackOptions(mode=mode, synchronous=True,
+                                           clock=VirtualClock(), on_cycle=hook))
+        assert seen["blame"] == blame, mode
+
+
 def test_a_stall_past_the_watchdog_is_a_fault_that_names_it():
     """auto_reset off (ehs-rt run's default): a 21.3 ms stall in real time trips the
     valve's 10 ms command watchdog; the fault latches and every report names the stall."""

@@ -90,8 +90,10 @@ def _settings(raw: dict, args: argparse.Namespace):
 
 def _run(args: argparse.Namespace) -> int:
     from ehs_rt.commission.axisfile import check_writable, write_axis_file, write_json
-    from ehs_rt.commission.tune import (STUDY, Interrupted, Objective, Progress, compare,
-                                        open_storage, run_study, storage_url, table_text)
+    from ehs_rt.commission.objective import Objective
+    from ehs_rt.commission.study import open_storage, storage_url
+    from ehs_rt.commission.tune import (STUDY, Interrupted, Progress, compare, run_study,
+                                        table_text)
     from ehs_rt.commission.uncertainty import model_ranges
     from ehs_rt.axis.config import axis_config
     from ehs_rt.config import load_toml

@@ -11,8 +11,14 @@ and the robust gain search over an uncertainty set (``ehs-rt tune``).
 - :mod:`~ehs_rt.commission.axisfile`: writing a complete axis TOML file;
 - :mod:`~ehs_rt.commission.uncertainty`: the ``[tune]`` and ``[model_ranges]`` tables,
   the uncertainty set and its corners;
-- :mod:`~ehs_rt.commission.tune`: the Optuna study over the batched simulation
-  (:mod:`ehs_rt.sim.batch`).
+- :mod:`~ehs_rt.commission.objective`: a candidate's figures on the uncertainty set
+  (:mod:`ehs_rt.sim.batch`), its score and smoothness, the structured first trials;
+- :mod:`~ehs_rt.commission.search`: one process's side of the study (ask and tell in
+  batches, TPE, the local refinement, the worker processes);
+- :mod:`~ehs_rt.commission.study`: the study's storage (SQLite, journal, RDB) and the
+  thread that writes to it;
+- :mod:`~ehs_rt.commission.tune`: a whole run (the workers, Ctrl-C, the outcome), the
+  progress line and the comparison table.
 """
 
 #: the tables of the commissioning commands (``[identify]``, ``[tune]``, and

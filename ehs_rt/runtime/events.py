@@ -195,11 +195,13 @@ class RunLog:
     follows (called on a fault or a recovery, never per cycle).
 
     :param blame_cycles: a fault detected at most this many cycles after a stall ended
-        names it (:data:`STALL_BLAME_S` in cycles).
+        names it (:data:`STALL_BLAME_S` in cycles); None: no fault names a stall (a
+        lockstep plant advances one period per SYNC, so a stall of this process is no
+        time for it and cannot be a fault's cause; the stalls are still listed).
     :param valve_watchdog_s: the valve's command watchdog [s], only to explain a fault.
     """
 
-    def __init__(self, stalls: StallTable, blame_cycles: int,
+    def __init__(self, stalls: StallTable, blame_cycles: int | None,
                  valve_watchdog_s: float | None) -> None:
         self.stalls = stalls
         self.blame_cycles = blame_cycles
@@ -210,8 +212,9 @@ class RunLog:
     def fault(self, t_s: float, k: int, cycle: int, fault: str, valve_code: str) -> None:
         """A fault latched in the cycle of deadline ``k`` (``cycle`` cycles run before)."""
         after = self.faults[-1].cycle if self.faults else -1
-        self.faults.append(FaultEvent(t_s, k, cycle, fault, valve_code,
-                                      self.stalls.blamed(cycle, self.blame_cycles, after),
+        stall = (None if self.blame_cycles is None else
+                 self.stalls.blamed(cycle, self.blame_cycles, after))
+        self.faults.append(FaultEvent(t_s, k, cycle, fault, valve_code, stall,
                                       self.valve_watchdog_s))
 
     def recovered(self, t_s: float, cycle: int) -> None:

@@ -124,8 +124,9 @@ class ControlLoop:
         # on the plant's; a lockstep plant ("cycle") waits for the next SYNC instead
         self._wall_plant = time.wall_plant
         stalls = StallTable(lp.stall_ms)
-        self.log = RunLog(stalls, max(1, int(round(STALL_BLAME_S / self.T))),
-                          valve_watchdog_s(settings.raw))
+        # a fault names the stall it follows only with a plant on the wall clock
+        blame = max(1, int(round(STALL_BLAME_S / self.T))) if time.wall_plant else None
+        self.log = RunLog(stalls, blame, valve_watchdog_s(settings.raw))
         rejoin = Rejoin(model, self.T, settings.safety.hold_setpoint / (100.0 / VALVE_FULL_SCALE_V))
         source = make_source(reference, self.T, rejoin)
         peers = profile(PeerContext(codecs, self.port, validator, self.sv, controller,
