@@ -186,6 +186,33 @@ def test_design_gains_of_issue_22s_rig_do_not_limit_cycle(case):
     assert np.nanmax(r.du_rms_after_1s[0]) <= 0.10, np.nanmax(r.du_rms_after_1s[0])
 
 
+#: a sensor without white noise (the paper's signal and the DBC's LSBs): the quietest
+#: design (SPOOL_DESIGNS' first row) and the corners' limit of tune for such a sensor
+QUIET = DEFAULT.replace(position_noise_m=0.0, pressure_noise_pa=0.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("axis", list(AXES))
+@pytest.mark.parametrize("case", [1, 2])
+def test_design_gains_of_a_quiet_sensor_survive_their_uncertainty_set(axis, case):
+    """Issue 22 item 3 on a sensor without white noise: the quiet design is smooth on every
+    vertex of the +-10 % set (du <= 0.02 V, no saturation, ran to the end) and tracks
+    (<= 1e-5 m everywhere). Its k4 is the default design's: the search's 1246 /s put
+    issue 22's rig (125 Hz, zeta 0.55, 0.6 ms) into a 4.5 V limit cycle on its nominal
+    model, 1.74e-4 m (measured: the quiet design with each of its keys from the default
+    design in turn, only k4 cures it; on the default valve it costs nothing: 3.11e-6 ->
+    3.12e-6 m nominal)."""
+    plant, valve, latency, dist = AXES[axis]
+    corners = _around(plant, valve, latency, dist)
+    r = BatchSim("cfvftc-adc", plant, valve, corners,
+                 Tracking(case=case, sensors=QUIET)).run([design_gains(valve, latency, QUIET)])
+    for j, c in enumerate(corners):
+        assert r.completed[0, j] and r.finite[0, j], (axis, c.name)
+        assert r.saturated_after[0, j] == 0.0, (axis, c.name)
+        assert r.du_rms_after_1s[0, j] <= 0.02, (axis, c.name, r.du_rms_after_1s[0, j])
+        assert r.rms[0, j] <= 1e-5, (axis, c.name, r.rms[0, j])
+
+
 def test_the_design_follows_the_sensor():
     """A quieter sensor gets its own design (a faster loop: it tracks better on that sensor
     than the default design does, at no more command noise than the default design's on the
@@ -195,7 +222,7 @@ def test_the_design_follows_the_sensor():
     base = design_gains(ValveParams(), LATENCY, DEFAULT)
     quiet = design_gains(ValveParams(), LATENCY, quiet_sensor)
     between = design_gains(ValveParams(), LATENCY, DEFAULT.replace(position_noise_m=3.5e-7))
-    assert quiet.k1 > between.k1 > base.k1 and quiet.k4 > between.k4 > base.k4
+    assert quiet.k1 > between.k1 > base.k1 and quiet.k4 >= between.k4 >= base.k4
     noisiest = design_gains(ValveParams(), LATENCY, DEFAULT.replace(position_noise_m=1e-6))
     assert design_gains(ValveParams(), LATENCY, DEFAULT.replace(position_noise_m=2e-6)) == noisiest
     for g, key in ((base, 5e-7), (quiet, 2.5e-7), (noisiest, 1e-6)):  # a searched noise: exactly

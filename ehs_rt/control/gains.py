@@ -122,8 +122,12 @@ class ControllerGains:
 #: time constant 1 / tau3: the predictor's horizon beyond the bus latency
 #: (``horizon_lag``: horizon = horizon_lag / tau3) and the reference look-ahead's
 #: (``lookahead_lag``: lookahead = D + lookahead_lag / tau3).
+#: The first row's k4 is the second's, not the search's 1246 /s: that put issue 22's rig
+#: (125 Hz, zeta 0.55, 0.6 ms), a valve outside the search's grid, into a 4.5 V limit cycle
+#: on its nominal model on a quiet sensor; on the default valve the lower k4 costs nothing
+#: (3.11e-6 -> 3.12e-6 m; tests/test_sensor_design.py).
 SPOOL_DESIGNS: dict[float, dict[str, float]] = {
-    2.5e-7: {"k1": 302.3, "k2": 187.6, "k3": 66.71, "k4": 1246.0, "omega01": 110.7,
+    2.5e-7: {"k1": 302.3, "k2": 187.6, "k3": 66.71, "k4": 1011.0, "omega01": 110.7,
              "omega02": 59.16, "tau": 589.2, "tau3": 60.4, "spool_model_scale": 0.5207,
              "delta11": 0.9677, "horizon_lag": 0.1843, "lookahead_lag": 0.2206},
     5e-7: {"k1": 289.3, "k2": 177.8, "k3": 71.74, "k4": 1011.0, "omega01": 100.5, "omega02": 51.76,
