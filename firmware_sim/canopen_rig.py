@@ -48,6 +48,7 @@ from ehs_rt.can.canopen import STATUS_WORD, PdoLayout, layout_of
 from ehs_rt.can.canopen import objects as co
 from ehs_rt.can.canopen.objects import EDS_FILES
 from ehs_rt.can.cia408 import ValveFaultCode
+from firmware_sim.emulator import sync_arrival
 from firmware_sim.frames import TxFrame
 
 log = logging.getLogger("firmware_sim.canopen")
@@ -439,7 +440,7 @@ class CanopenRig:
             msg = self.bus.recv(min(max(self.next_due(now) - now, 0.0), 0.01, end - now))
             now = time.monotonic()
             if msg is not None:
-                self.handle(msg, now)
+                self.handle(msg, sync_arrival(msg, now, co.SYNC_ID))
             else:
                 self.tick(now)
 

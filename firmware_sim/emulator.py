@@ -270,8 +270,8 @@ class Emulator:
                 dt = self.period - self.latency  # [t_k + L, t_{k+1})
             else:
                 self._start(now)
-        elif self.started:
-            dt = (now - self._t0) - self.plant.t
+        elif self.started:  # not back in time (a timer moved the plant past the arrival)
+            dt = max((now - self._t0) - self.plant.t, 0.0)
         else:
             self._start(now)
         hyd = self.hydraulics
@@ -531,9 +531,29 @@ class Emulator:
             msg = bus.recv(timeout)
             now = time.monotonic()
             if msg is not None:
-                self.handle(msg, now)
+                self.handle(msg, sync_arrival(msg, now, self.sync_id))
             else:
                 self.tick(now)
+
+
+#: a frame's bus timestamp older than this [s] is taken for another clock's, not its arrival
+ARRIVAL_MAX_AGE_S = 0.1
+
+
+def sync_arrival(msg: can.Message, now: float, sync_id: int) -> float:
+    """The instant [s, monotonic] a SYNC reached this node, for a node served in a thread or
+    process of its own: the frame's bus timestamp (python-can's virtual bus stamps a frame
+    with ``time.time()`` as it is sent, SocketCAN with the kernel's receive time) carried
+    onto the monotonic clock of ``now``, its receipt here. The sensors sample when SYNC
+    reaches them, not when this thread got the GIL or was scheduled: that wait (tens to
+    hundreds of microseconds, varying) read as the sample instant is position noise the
+    loop cannot correct (velocity x the jitter). Any other frame, a SYNC without a
+    timestamp or one that does not fit (older than ARRIVAL_MAX_AGE_S, or in the future):
+    ``now``."""
+    if msg.arbitration_id != sync_id or not msg.timestamp:
+        return now
+    waited = time.time() - msg.timestamp
+    return now - waited if 0.0 <= waited < ARRIVAL_MAX_AGE_S else now
 
 
 def _next_deadline(previous: float, period: float, now: float) -> float:

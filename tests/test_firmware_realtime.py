@@ -200,3 +200,42 @@ def test_thread_answers_every_sync_and_follows_the_wall_clock(rig):
                                                        FaultCode.COMMAND_WATCHDOG)
     assert elapsed < emu.t < t_stop + 0.05  # the plant's clock is the wall clock since SYNC 0
     assert emu.stats.work.count == n and math.isfinite(emu.stats.work.percentile(99))
+
+
+def test_a_node_in_its_own_thread_samples_at_the_sync_s_arrival_not_its_receipt():
+    """The sensors sample when SYNC reaches them: a thread (or process) that got the frame
+    late (the GIL, the scheduler) still samples at the frame's bus timestamp, carried onto
+    the monotonic clock; other frames, and a timestamp of another clock, keep the receipt.
+    (Sampling at the receipt put 0.47 V RMS of command change on the real-time demo with
+    --emulator-thread, e1 3-4x the in-loop emulator's; at the arrival 0.05 V, the same.)"""
+    from firmware_sim.emulator import ARRIVAL_MAX_AGE_S, sync_arrival
+
+    sync = can.Message(arbitration_id=0x080, data=[1], is_extended_id=False)
+    now = time.monotonic()
+    sync.timestamp = time.time() - 3e-4  # sent 0.3 ms before this receipt
+    assert now - sync_arrival(sync, now, 0x080) == pytest.approx(3e-4, abs=2e-4)
+    assert sync_arrival(sync, now, 0x081) == now  # not the SYNC: received now
+    for stamp in (0.0, time.time() - 2 * ARRIVAL_MAX_AGE_S, time.time() + 1.0):
+        sync.timestamp = stamp
+        assert sync_arrival(sync, now, 0x080) == now, stamp
+
+
+def test_the_emulator_thread_hands_a_sync_its_arrival(rig, monkeypatch):
+    """Emulator.run: the instant it handles a SYNC with is the frame's arrival."""
+    emu, ctl = rig(valve=IDEAL, sensors=QUIET)
+    seen = []
+    sync = ctl.sync_message(0)
+    sync.timestamp = time.time() - 5e-3  # on the wire 5 ms before the thread takes it
+    frames = iter([sync])
+
+    def recv(timeout=None):
+        msg = next(frames, None)
+        if msg is None:
+            emu.stop()
+        return msg
+
+    monkeypatch.setattr(emu.bus, "recv", recv)
+    monkeypatch.setattr(emu, "handle", lambda msg, now: seen.append((msg, now, time.monotonic())))
+    emu.run(duration=1.0)
+    (msg, now, after), = seen
+    assert after - now == pytest.approx(5e-3, abs=2e-3)
