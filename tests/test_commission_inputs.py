@@ -188,17 +188,17 @@ def test_the_noise_estimate_finds_white_noise_under_slow_motion_within_its_inter
 
 
 def test_the_smoothness_limit_follows_the_sensor_s_white_noise():
-    from ehs_rt.commission.objective import DU_NOISY, DU_QUIET, smooth_limit
+    from ehs_rt.commission.objective import DU_NOISY, DU_QUIET, smooth_limits
     from ehs_rt.physics.sensor import SensorParams
 
     s = tune_settings({})[0]
-    assert smooth_limit(SensorParams(), s) == DU_NOISY == 0.07  # 0.5 um + 10 kPa
+    assert smooth_limits(SensorParams(), s)[1] == DU_NOISY == 0.07  # 0.5 um + 10 kPa
     quiet = SensorParams(position_noise_m=0.0, pressure_noise_pa=0.0)
-    assert smooth_limit(quiet, s) == DU_QUIET == 0.02
+    assert smooth_limits(quiet, s)[1] == DU_QUIET == 0.02
     # what identify estimates on a sensor without white noise: below one LSB
-    assert smooth_limit(quiet.replace(position_noise_m=1.3e-9, pressure_noise_pa=135.0), s) == 0.02
-    assert smooth_limit(quiet.replace(pressure_noise_pa=2e3), s) == 0.07
-    assert smooth_limit(SensorParams(), tune_settings({"tune": {"du_rms_max": 0.05}})[0]) == 0.05
+    assert smooth_limits(quiet.replace(position_noise_m=1.3e-9, pressure_noise_pa=135.0), s)[1] == 0.02
+    assert smooth_limits(quiet.replace(pressure_noise_pa=2e3), s)[1] == 0.07
+    assert smooth_limits(SensorParams(), tune_settings({"tune": {"du_rms_max": 0.05}})[0])[1] == 0.05
     # the nominal model is held to the shipped design's lines on the nominal axis (issue 19:
     # 0.06 V on the default sensor, 0.01 V without white noise); du_rms_max sets both
     from ehs_rt.commission.objective import DU_NOISY_NOMINAL, DU_QUIET_NOMINAL, smooth_limits

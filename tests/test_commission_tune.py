@@ -467,16 +467,23 @@ DEFAULT_AXIS_LINE = pytest.mark.xfail(strict=True, reason="tune's robust design 
                                       "(measured, see above)")
 
 
-@pytest.mark.slow
-@DEFAULT_AXIS_LINE
-def test_tune_on_the_default_axis_meets_the_shipped_design_s_first_line(tmp_path, capsys):
-    tuned = tmp_path / "tuned.toml"
-    assert main(["tune", "--out", str(tuned), "--quiet"]) == 0
+def _assert_first_line(tuned: Path) -> None:
+    """Issue 19's first line for the tuned axis file, `ehs-rt sim --case C --latency-us
+    400` on the default sensor: case 1 <= 4.0e-6 m, case 2 <= 4.5e-6 m, du <= 0.06 V, no
+    saturation."""
     axis = axis_config(tomllib.loads(tuned.read_text()))
     for case, limit in ((1, 4.0e-6), (2, 4.5e-6)):
         m = simulate("cfvftc-adc", case=case, latency=4e-4, config=axis).metrics
         assert m["du_rms_after_1s"] <= 0.06 and m["saturated_fraction"] == 0.0, (case, m)
         assert m["rms"] <= limit, (case, m["rms"])
+
+
+@pytest.mark.slow
+@DEFAULT_AXIS_LINE
+def test_tune_on_the_default_axis_meets_the_shipped_design_s_first_line(tmp_path, capsys):
+    tuned = tmp_path / "tuned.toml"
+    assert main(["tune", "--out", str(tuned), "--quiet"]) == 0
+    _assert_first_line(tuned)
 
 
 @pytest.mark.slow
@@ -491,11 +498,7 @@ def test_tune_meets_the_first_line_on_the_default_axis_when_the_oil_does_not_sof
     axis_file, tuned = tmp_path / "axis.toml", tmp_path / "tuned.toml"
     axis_file.write_text("[tune]\nbeta_e = [1.0, 1.0]\n")
     assert main(["tune", "--config", str(axis_file), "--out", str(tuned), "--quiet"]) == 0
-    axis = axis_config(tomllib.loads(tuned.read_text()))
-    for case, limit in ((1, 4.0e-6), (2, 4.5e-6)):
-        m = simulate("cfvftc-adc", case=case, latency=4e-4, config=axis).metrics
-        assert m["du_rms_after_1s"] <= 0.06 and m["saturated_fraction"] == 0.0, (case, m)
-        assert m["rms"] <= limit, (case, m["rms"])
+    _assert_first_line(tuned)
 
 
 def test_the_shipped_gains_limit_cycle_in_the_heavy_soft_corners_of_the_default_set():

@@ -149,6 +149,24 @@ def _around(plant, valve, latency, dist):
     return out
 
 
+def _on_its_set(axis: str, case: int, sensors: SensorParams):
+    """design_gains of ``axis``'s nominal (valve, latency) and ``sensors`` on the nominal and
+    every vertex of its +-10 % set: (corners, BatchResult)."""
+    plant, valve, latency, dist = AXES[axis]
+    corners = _around(plant, valve, latency, dist)
+    r = BatchSim("cfvftc-adc", plant, valve, corners, Tracking(case=case, sensors=sensors)).run(
+        [design_gains(valve, latency, sensors)])
+    return corners, r
+
+
+def _assert_smooth(axis: str, corners, r, du_max: float) -> None:
+    """Every corner ran to the end, finite, no saturation after 0.5 s, du <= ``du_max`` [V]."""
+    for j, c in enumerate(corners):
+        assert r.completed[0, j] and r.finite[0, j], (axis, c.name)
+        assert r.saturated_after[0, j] == 0.0, (axis, c.name)
+        assert r.du_rms_after_1s[0, j] <= du_max, (axis, c.name, r.du_rms_after_1s[0, j])
+
+
 _RIG22_NOISY = pytest.mark.xfail(
     strict=True, reason="issue 22's rig (beta_e 1.5e8, m 52 kg: 0.57x the default's flow gain "
                         "per volt) turns the default sensor into up to 0.097 V of command noise "
@@ -163,14 +181,7 @@ def test_design_gains_survive_their_uncertainty_set(axis, case):
     """Issue 22 item 3: design_gains of a nominal (valve, latency, the default sensor) is
     smooth on every vertex of the +-10 % set around it (du <= 0.07 V, no saturation after
     0.5 s, ran to the end)."""
-    plant, valve, latency, dist = AXES[axis]
-    g = design_gains(valve, latency, DEFAULT)
-    corners = _around(plant, valve, latency, dist)
-    r = BatchSim("cfvftc-adc", plant, valve, corners, Tracking(case=case, sensors=DEFAULT)).run([g])
-    for j, c in enumerate(corners):
-        assert r.completed[0, j] and r.finite[0, j], (axis, c.name)
-        assert r.saturated_after[0, j] == 0.0, (axis, c.name)
-        assert r.du_rms_after_1s[0, j] <= 0.07, (axis, c.name, r.du_rms_after_1s[0, j])
+    _assert_smooth(axis, *_on_its_set(axis, case, DEFAULT), 0.07)
 
 
 @pytest.mark.slow
@@ -178,10 +189,7 @@ def test_design_gains_survive_their_uncertainty_set(axis, case):
 def test_design_gains_of_issue_22s_rig_do_not_limit_cycle(case):
     """What holds on issue 22's rig: every vertex of its +-10 % set runs to the end without
     saturating, command noise at most 0.10 V (measured: up to 0.097 V)."""
-    plant, valve, latency, dist = AXES["issue 22's rig"]
-    corners = _around(plant, valve, latency, dist)
-    r = BatchSim("cfvftc-adc", plant, valve, corners,
-                 Tracking(case=case, sensors=DEFAULT)).run([design_gains(valve, latency, DEFAULT)])
+    _, r = _on_its_set("issue 22's rig", case, DEFAULT)
     assert np.all(r.completed[0]) and np.all(r.saturated_after[0] == 0.0)
     assert np.nanmax(r.du_rms_after_1s[0]) <= 0.10, np.nanmax(r.du_rms_after_1s[0])
 
@@ -202,15 +210,9 @@ def test_design_gains_of_a_quiet_sensor_survive_their_uncertainty_set(axis, case
     model, 1.74e-4 m (measured: the quiet design with each of its keys from the default
     design in turn, only k4 cures it; on the default valve it costs nothing: 3.11e-6 ->
     3.12e-6 m nominal)."""
-    plant, valve, latency, dist = AXES[axis]
-    corners = _around(plant, valve, latency, dist)
-    r = BatchSim("cfvftc-adc", plant, valve, corners,
-                 Tracking(case=case, sensors=QUIET)).run([design_gains(valve, latency, QUIET)])
-    for j, c in enumerate(corners):
-        assert r.completed[0, j] and r.finite[0, j], (axis, c.name)
-        assert r.saturated_after[0, j] == 0.0, (axis, c.name)
-        assert r.du_rms_after_1s[0, j] <= 0.02, (axis, c.name, r.du_rms_after_1s[0, j])
-        assert r.rms[0, j] <= 1e-5, (axis, c.name, r.rms[0, j])
+    corners, r = _on_its_set(axis, case, QUIET)
+    _assert_smooth(axis, corners, r, 0.02)
+    assert np.nanmax(r.rms[0]) <= 1e-5, (axis, np.nanmax(r.rms[0]))
 
 
 def test_the_design_follows_the_sensor():

@@ -119,11 +119,6 @@ def smooth_limits(sensors: SensorParams, settings: TuneSettings) -> tuple[float,
     return (DU_NOISY_NOMINAL, DU_NOISY) if _noisy(sensors) else (DU_QUIET_NOMINAL, DU_QUIET)
 
 
-def smooth_limit(sensors: SensorParams, settings: TuneSettings) -> float:
-    """The corners' limit of :func:`smooth_limits`."""
-    return smooth_limits(sensors, settings)[1]
-
-
 @dataclass
 class Evaluation:
     """A candidate on the nominal model (``corner 0``) and the corners it reached."""

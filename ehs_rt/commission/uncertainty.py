@@ -279,21 +279,18 @@ def uncertainty_box(s: TuneSettings, fitted: Mapping[str, tuple[float, float]],
         key = FROM_FIT[name]
         value = nominal[name]
         assert value is not None
-        if key in fitted and value > 0:
+        dlo, dhi = getattr(s, f"drift_{name}")
+        drift = f"drift x{dlo:g}-{dhi:g}"
+        if key in fitted and value > 0:  # the fit times the drift
             flo, fhi = fitted[key][0] / value, fitted[key][1] / value
-            where = f"fit x{flo:.4g}-{fhi:.4g}"
+            sides.append(Side(name, max(flo, 0.0) * dlo, fhi * dhi,
+                              f"fit x{flo:.4g}-{fhi:.4g}, {drift}"))
         elif key in fitted:  # a nominal latency of 0: the fit's range is absolute
-            flo, fhi, where = 1.0, 1.0, "fit (nominal 0)"
+            sides.append(Side(name, dlo, dhi, f"fit (nominal 0), {drift}"))
         else:  # a datasheet's spread holds the drift already: the two's envelope
             flo, fhi = UNIDENTIFIED[name]
-            dlo, dhi = getattr(s, f"drift_{name}")
             sides.append(Side(name, min(flo, dlo), max(fhi, dhi),
-                              f"not identified x{flo:g}-{fhi:g}, drift x{dlo:g}-{dhi:g}: "
-                              "the envelope"))
-            continue
-        dlo, dhi = getattr(s, f"drift_{name}")
-        sides.append(Side(name, max(flo, 0.0) * dlo, fhi * dhi,
-                          f"{where}, drift x{dlo:g}-{dhi:g}"))
+                              f"not identified x{flo:g}-{fhi:g}, {drift}: the envelope"))
     return sides
 
 
